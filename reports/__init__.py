@@ -1,0 +1,1 @@
+"""Crossover QA, statistics, figures and the HTML report."""
