@@ -1,0 +1,185 @@
+"""Numerical-Jacobian tests of every vgrav factor family at a generic point.
+
+Generic: non-trivial rotations, non-zero biases, velocities and map values, positions at
+an arbitrary latitude and below the sea surface. Each analytic Jacobian block is compared with
+central differences taken through GTSAM's own ``retract`` of the variable.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pyproj
+import pytest
+
+from vgrav.factors.batch import RobustLoss
+from vgrav.factors.bias_model import bias_chain_family, bias_initial_family
+from vgrav.factors.depth_factor import depth_family
+from vgrav.factors.dvl_factor import dvl_family
+from vgrav.factors.ellipsoids import get_ellipsoid
+from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.geodesy import geodetic_to_ecef
+from vgrav.factors.gnss_factor import gnss_family
+from vgrav.factors.map_prior import curl_family, smoothness_family
+from vgrav.factors.normal_gravity import normal_gravity_ecef
+from vgrav.factors.state import B, C, Estimate, G, M, S, V, X
+from vgrav.factors.tie_factor import gravity_tie_family
+from vgrav.pipeline.grid import MapGrid
+
+ELL = get_ellipsoid("PZ-90.11")
+K = 4
+LAT0, LON0 = 59.7, 29.3
+
+
+def _grid():
+    crs = pyproj.CRS.from_epsg(32635)
+    tr = pyproj.Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True)
+    x, y = tr.transform(LON0, LAT0)
+    return MapGrid(crs, x0=x - 600.0, y0=y - 500.0, spacing=250.0, nx=6, ny=5)
+
+
+@pytest.fixture
+def problem():
+    rng = np.random.default_rng(7)
+    grid = _grid()
+    lat = LAT0 + rng.uniform(-0.002, 0.002, K)
+    lon = LON0 + rng.uniform(-0.004, 0.004, K)
+    h = -300.0 + rng.uniform(-5, 5, K)
+    pos = geodetic_to_ecef(lat, lon, h, ELL)
+    values = gtsam.Values()
+    for k in range(K):
+        rot = gtsam.Rot3.Expmap(rng.normal(size=3))
+        values.insert(X(k), gtsam.Pose3(rot, pos[k]))
+        values.insert(V(k), rng.normal(size=3))
+        values.insert(B(k), gtsam.imuBias.ConstantBias(rng.normal(size=3) * 1e-3,
+                                                       rng.normal(size=3) * 1e-5))
+    gam = normal_gravity_ecef(0.5 * (pos[:-1] + pos[1:]), ELL, centrifugal=False)
+    for k in range(K - 1):
+        values.insert(G(k), gam[k] + rng.normal(size=3) * 3e-4)
+    for j in range(grid.n_nodes):
+        values.insert(M(j), rng.normal(size=3) * 20.0)
+    values.insert(S(0), np.array([0.003]))
+    values.insert(C(0), rng.normal(size=12) * 1e-4)
+    return grid, values, rng
+
+
+def _estimate(values, grid):
+    return Estimate.from_values(values, n_key=K, n_nodes=grid.n_nodes,
+                                grav_index=np.arange(K - 1))
+
+
+def _check(family, values, grid, *, rtol=1e-5, atol=1e-7):
+    est = _estimate(values, grid)
+    lin = family.evaluate(est)
+    for slot in range(family.keys.shape[1]):
+        for i in range(family.size):
+            key = int(family.keys[i, slot])
+            dim = values.dim() and _dim_of(values, key)
+            num = np.zeros((lin.residual.shape[1], dim))
+            for j in range(dim):
+                eps = _step(key, dim)
+                d = np.zeros(dim)
+                d[j] = eps
+                rp = _residual_at(family, values, grid, key, d)[i]
+                rm = _residual_at(family, values, grid, key, -d)[i]
+                num[:, j] = (rp - rm) / (2 * eps)
+            np.testing.assert_allclose(lin.jacobians[slot][i], num, rtol=rtol, atol=atol,
+                                       err_msg=f"{family.name} slot {slot} row {i}")
+
+
+def _dim_of(values, key):
+    delta = values.zeroVectors()
+    return delta.at(key).size
+
+
+def _step(key, dim):
+    char = chr(gtsam.Symbol(key).chr())
+    # ECEF coordinates are ~6.4e6 m: steps must be large enough for the rounding of p + dp
+    return {"x": 1e-3, "v": 1e-3, "b": 1e-6, "g": 1e-6, "m": 1e-2, "s": 1e-5, "c": 1e-6}[char]
+
+
+def _residual_at(family, values, grid, key, d):
+    delta = gtsam.VectorValues()
+    delta.insert(key, d)
+    moved = values.retract(delta)
+    return family.evaluate(_estimate(moved, grid)).residual
+
+
+def test_field_factor_with_map(problem):
+    grid, values, rng = problem
+    model = FieldModel(ELL, grid, h_ref=-300.0, water_gradient=-8.61e-7,
+                       sigma_enu=np.array([2e-5, 3e-5, 1e-5]))
+    est = _estimate(values, grid)
+    fam = field_family(model, np.arange(K - 1), rng.normal(size=K - 1) * 1e-6, est.pos_e)
+    _check(fam, values, grid, rtol=1e-4, atol=1e-4)
+
+
+def test_field_factor_without_map(problem):
+    grid, values, rng = problem
+    model = FieldModel(ELL, None, h_ref=-300.0, water_gradient=-8.61e-7,
+                       sigma_enu=np.array([5e-4, 5e-4, 5e-4]))
+    est = _estimate(values, grid)
+    fam = field_family(model, np.arange(K - 1), np.zeros(K - 1), est.pos_e, name="free")
+    _check(fam, values, grid, rtol=1e-4, atol=1e-6)
+
+
+def test_depth_factor(problem):
+    grid, values, rng = problem
+    fam = depth_family(ELL, np.array([0, 1, 3]), np.array([0.3, -0.2, 0.1]),
+                       np.array([-299.0, -301.0, -300.5]), np.array([0.01, 0.02, 0.01]),
+                       np.array([0.5, -0.1, 0.2]))
+    _check(fam, values, grid, rtol=1e-5, atol=1e-3)
+
+
+def test_dvl_factor(problem):
+    grid, values, rng = problem
+    n = 3
+    rot_bd = gtsam.Rot3.Ypr(0.7, 0.01, -0.02).matrix()
+    rot_delta = np.array([gtsam.Rot3.Expmap(rng.normal(size=3) * 0.01).matrix()
+                          for _ in range(n)])
+    fam = dvl_family(np.array([0, 2, 3]), np.array([0.2, -0.4, 0.1]), rng.normal(size=(n, 3)),
+                     np.full(n, 0.003), rot_bd, np.array([1.0, 0.1, 0.3]),
+                     rng.normal(size=(n, 3)) * 0.01, rot_delta=rot_delta,
+                     accel_e=rng.normal(size=(n, 3)) * 0.01)
+    _check(fam, values, grid, rtol=1e-5, atol=1e-3)
+
+
+def test_gnss_factor(problem):
+    grid, values, rng = problem
+    est = _estimate(values, grid)
+    fix = est.pos_e[[1, 2]] + rng.normal(size=(2, 3)) * 3
+    fam = gnss_family(np.array([1, 2]), np.array([0.4, -0.3]), fix, np.array([LAT0, LAT0]),
+                      np.array([LON0, LON0]), np.array([[3.0, 3.0, 5.0], [2.0, 4.0, 6.0]]),
+                      np.array([-0.5, 0.0, -0.6]))
+    _check(fam, values, grid, rtol=1e-5, atol=1e-5)
+
+
+def test_gravity_tie_factor(problem):
+    grid, values, rng = problem
+    fam = gravity_tie_family(np.array([0, 1]), 9.8185, 5e-7, ELL.omega, rng.normal(size=(2, 3)) * 1e-6)
+    _check(fam, values, grid, rtol=1e-4, atol=1e-4)
+
+
+def test_bias_model_factors(problem):
+    grid, values, rng = problem
+    t_key = np.array([0.0, 2.0, 4.0, 7.0])
+    tau = np.array([3600.0] * 3 + [1800.0] * 3)
+    sigma = np.array([1e-4] * 3 + [1.5e-8] * 3)
+    chain = bias_chain_family(t_key, np.array([[0, 1], [1, 2], [2, 3]]), tau, sigma)
+    _check(chain, values, grid, rtol=1e-5, atol=1e-2)
+    init = bias_initial_family(0.0, sigma)
+    _check(init, values, grid, rtol=1e-5, atol=1e-2)
+
+
+def test_map_prior_factors(problem):
+    grid, values, rng = problem
+    _check(smoothness_family(grid, np.array([3.0, 3.0, 2.0])), values, grid)
+    _check(curl_family(grid, 0.5), values, grid)
+
+
+def test_robust_weights_follow_loss_derivative():
+    r = np.array([0.1, 1.0, 3.0, 10.0])
+    for loss in (RobustLoss("huber"), RobustLoss("cauchy", k=2.5)):
+        eps = 1e-6
+        drho = (loss.rho(r + eps) - loss.rho(r - eps)) / (2 * eps)
+        np.testing.assert_allclose(loss.weights(r), drho / r, rtol=1e-6)
