@@ -115,7 +115,7 @@ def test_field_factor_with_map(problem):
 
 
 def test_field_factor_without_map(problem):
-    grid, values, rng = problem
+    grid, values, _rng = problem
     model = FieldModel(ELL, None, h_ref=-300.0, water_gradient=-8.61e-7,
                        sigma_enu=np.array([5e-4, 5e-4, 5e-4]))
     est = _estimate(values, grid)
@@ -124,7 +124,7 @@ def test_field_factor_without_map(problem):
 
 
 def test_depth_factor(problem):
-    grid, values, rng = problem
+    grid, values, _rng = problem
     fam = depth_family(ELL, np.array([0, 1, 3]), np.array([0.3, -0.2, 0.1]),
                        np.array([-299.0, -301.0, -300.5]), np.array([0.01, 0.02, 0.01]),
                        np.array([0.5, -0.1, 0.2]))
@@ -156,12 +156,13 @@ def test_gnss_factor(problem):
 
 def test_gravity_tie_factor(problem):
     grid, values, rng = problem
-    fam = gravity_tie_family(np.array([0, 1]), 9.8185, 5e-7, ELL.omega, rng.normal(size=(2, 3)) * 1e-6)
+    tide = rng.normal(size=(2, 3)) * 1e-6
+    fam = gravity_tie_family(np.array([0, 1]), 9.8185, 5e-7, ELL.omega, tide)
     _check(fam, values, grid, rtol=1e-4, atol=1e-4)
 
 
 def test_bias_model_factors(problem):
-    grid, values, rng = problem
+    grid, values, _rng = problem
     t_key = np.array([0.0, 2.0, 4.0, 7.0])
     tau = np.array([3600.0] * 3 + [1800.0] * 3)
     sigma = np.array([1e-4] * 3 + [1.5e-8] * 3)
@@ -172,7 +173,7 @@ def test_bias_model_factors(problem):
 
 
 def test_map_prior_factors(problem):
-    grid, values, rng = problem
+    grid, values, _rng = problem
     _check(smoothness_family(grid, np.array([3.0, 3.0, 2.0])), values, grid)
     _check(curl_family(grid, 0.5), values, grid)
 
