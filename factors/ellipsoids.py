@@ -48,13 +48,28 @@ def _q0_functions(ep: float) -> tuple[float, float]:
     """Return (q0, q0') of Heiskanen & Moritz eqs. (2-58), (2-64) for e' = E/b.
 
     q0 = ((1 + 3/e'^2) atan e' - 3/e') / 2 and q0' = 3 (1 + 1/e'^2)(1 - atan(e')/e') - 1.
-    For the Earth (e' ~ 0.082) the closed forms cancel to about 1e-4 of their terms, losing
-    four of sixteen digits; that is far below the 1e-12 relative accuracy needed here.
+    For the Earth (e' ~ 0.082) these closed forms cancel to about 1e-4 of their terms and would
+    lose four digits (1e-12 in J2 and f), so they are summed as the power series
+
+        q0  = sum_{k>=1} (-1)^(k+1) 2k / ((2k+1)(2k+3)) e'^(2k+1),
+        q0' = sum_{k>=1} (-1)^(k+1) 6 / ((2k+1)(2k+3)) e'^(2k),
+
+    which follow from the series of atan; the closed forms serve for e' >= 0.5.
     """
-    at = math.atan(ep)
-    q0 = 0.5 * ((1.0 + 3.0 / ep**2) * at - 3.0 / ep)
-    q0p = 3.0 * (1.0 + 1.0 / ep**2) * (1.0 - at / ep) - 1.0
-    return q0, q0p
+    if ep >= 0.5:
+        at = math.atan(ep)
+        q0 = 0.5 * ((1.0 + 3.0 / ep**2) * at - 3.0 / ep)
+        q0p = 3.0 * (1.0 + 1.0 / ep**2) * (1.0 - at / ep) - 1.0
+        return q0, q0p
+    x2 = ep * ep
+    q0 = 0.0
+    q0p = 0.0
+    for k in range(60, 0, -1):  # Horner from the top; 60 terms are exact to rounding at 0.5
+        sign = 1.0 if k % 2 == 1 else -1.0
+        den = (2.0 * k + 1.0) * (2.0 * k + 3.0)
+        q0 = q0 * x2 + sign * 2.0 * k / den
+        q0p = q0p * x2 + sign * 6.0 / den
+    return q0 * ep * x2, q0p * x2
 
 
 def _j2_from_flattening(a: float, f: float, gm: float, omega: float) -> float:
