@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from vgrav.factors.ellipsoids import (
     ARCSEC,
     ELLIPSOIDS,
@@ -93,5 +94,6 @@ def test_to_boule_matches():
     ell = get_ellipsoid("PZ-90.11")
     be = ell.to_boule()
     assert be.semiminor_axis == pytest.approx(ell.b, abs=1e-9)
-    assert be.gravity_equator == pytest.approx(ell.gamma_equator, abs=1e-12)
-    assert be.gravity_pole == pytest.approx(ell.gamma_pole, abs=1e-12)
+    # boule evaluates q0 in closed form, which cancels to 1e-4 of its terms: 1e-12 relative.
+    assert be.gravity_equator == pytest.approx(ell.gamma_equator, abs=1e-11)
+    assert be.gravity_pole == pytest.approx(ell.gamma_pole, abs=1e-11)
