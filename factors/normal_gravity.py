@@ -36,7 +36,7 @@ import math
 import numpy as np
 
 from vgrav.factors.ellipsoids import Ellipsoid
-from vgrav.factors.geodesy import ecef_to_enu, geodetic_to_ecef, resolve_ellipsoid
+from vgrav.factors.geodesy import geodetic_to_ecef, resolve_ellipsoid
 
 __all__ = [
     "FIXTURE_W0_SQUARED",
@@ -53,56 +53,81 @@ _SERIES_MAX_X = 0.5
 _SERIES_TOL = 1e-18
 
 
-def _q_functions(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """q, dq/dx and d2q/dx2 at x = E/u (x > 0).
+def _q_series(x: np.ndarray, x2_max: float, *, second: bool):
+    """q, dq/dx (and d2q/dx2) at x = E/u < 0.5 by the power series of q.
 
     q(x) = ((1 + 3/x^2) atan x - 3/x)/2 = sum_{k>=1} (-1)^(k+1) 2k / ((2k+1)(2k+3)) x^(2k+1).
     """
-    q = np.empty_like(x)
-    q_x = np.empty_like(x)
-    q_xx = np.empty_like(x)
-    small = x < _SERIES_MAX_X
-    if np.any(small):
-        xs = x[small]
-        x2 = xs * xs
-        x2_max = float(np.max(x2))
-        n_terms = 2
-        if x2_max > 0.0:
-            n_terms = max(2, math.ceil(math.log(_SERIES_TOL) / math.log(x2_max)))
-        # Horner in x^2 from the highest term down; coefficients with k = 1..n_terms.
-        s_q = np.zeros_like(xs)
-        s_qx = np.zeros_like(xs)
-        s_qxx = np.zeros_like(xs)
-        for k in range(n_terms, 0, -1):
-            sign = 1.0 if k % 2 == 1 else -1.0
-            c_qx = sign * 2.0 * k / (2.0 * k + 3.0)
-            s_q = s_q * x2 + c_qx / (2.0 * k + 1.0)
-            s_qx = s_qx * x2 + c_qx
-            s_qxx = s_qxx * x2 + c_qx * 2.0 * k
-        # q = x^3 * s_q(x^2), q_x = x^2 * s_qx, q_xx = x * s_qxx
-        q[small] = xs * x2 * s_q
-        q_x[small] = x2 * s_qx
-        q_xx[small] = xs * s_qxx
-    big = ~small
-    if np.any(big):
-        xb = x[big]
-        at = np.arctan(xb)
-        inv = 1.0 / xb
-        inv2 = inv * inv
-        one_x2 = 1.0 + xb * xb
-        q[big] = 0.5 * ((1.0 + 3.0 * inv2) * at - 3.0 * inv)
-        q_x[big] = 0.5 * (-6.0 * inv2 * inv * at + (1.0 + 3.0 * inv2) / one_x2 + 3.0 * inv2)
-        q_xx[big] = 0.5 * (
+    n_terms = 2
+    if x2_max > 0.0:
+        n_terms = max(2, math.ceil(math.log(_SERIES_TOL) / math.log(x2_max)))
+    x2 = x * x
+    # Horner in x^2 from the highest term down (k = n_terms .. 1).
+    s_q = np.zeros_like(x)
+    s_qx = np.zeros_like(x)
+    s_qxx = np.zeros_like(x) if second else None
+    for k in range(n_terms, 0, -1):
+        sign = 1.0 if k % 2 == 1 else -1.0
+        c_qx = sign * 2.0 * k / (2.0 * k + 3.0)
+        s_q *= x2
+        s_q += c_qx / (2.0 * k + 1.0)
+        s_qx *= x2
+        s_qx += c_qx
+        if second:
+            s_qxx *= x2
+            s_qxx += c_qx * 2.0 * k
+    # q = x^3 s_q(x^2), q_x = x^2 s_qx(x^2), q_xx = x s_qxx(x^2)
+    s_qx *= x2
+    s_q *= x2
+    s_q *= x
+    if second:
+        s_qxx *= x
+    return s_q, s_qx, s_qxx
+
+
+def _q_closed(x: np.ndarray, *, second: bool):
+    """q, dq/dx (and d2q/dx2) at x = E/u from the closed forms (used for x >= 0.5)."""
+    at = np.arctan(x)
+    inv = 1.0 / x
+    inv2 = inv * inv
+    one_x2 = 1.0 + x * x
+    q = 0.5 * ((1.0 + 3.0 * inv2) * at - 3.0 * inv)
+    q_x = 0.5 * (-6.0 * inv2 * inv * at + (1.0 + 3.0 * inv2) / one_x2 + 3.0 * inv2)
+    q_xx = None
+    if second:
+        q_xx = 0.5 * (
             18.0 * inv2 * inv2 * at
             - 12.0 * inv2 * inv / one_x2
-            - 2.0 * xb * (1.0 + 3.0 * inv2) / one_x2**2
+            - 2.0 * x * (1.0 + 3.0 * inv2) / one_x2**2
             - 6.0 * inv2 * inv
         )
     return q, q_x, q_xx
 
 
+def _q_functions(x: np.ndarray, *, second: bool = True):
+    """q, dq/dx and d2q/dx2 at x = E/u > 0: series below 0.5, closed forms above."""
+    small = x < _SERIES_MAX_X
+    if np.all(small):
+        return _q_series(x, float(np.max(x, initial=0.0)) ** 2, second=second)
+    if not np.any(small):
+        return _q_closed(x, second=second)
+    out = [np.empty_like(x), np.empty_like(x), np.empty_like(x) if second else None]
+    xs = x[small]
+    parts_small = _q_series(xs, float(np.max(xs)) ** 2, second=second)
+    parts_big = _q_closed(x[~small], second=second)
+    for o, a, b in zip(out, parts_small, parts_big, strict=True):
+        if o is not None:
+            o[small] = a
+            o[~small] = b
+    return tuple(out)
+
+
 class _Field:
-    """Intermediate quantities of the normal field at ECEF points (shared by value/gradient)."""
+    """Intermediate quantities of the normal field at ECEF points (shared by value/gradient).
+
+    Works on the three coordinate arrays separately (component-wise arithmetic is several
+    times faster in numpy than (..., 3, 3) broadcasting for millions of points).
+    """
 
     def __init__(self, r_e: np.ndarray, ell: Ellipsoid, *, hessian: bool) -> None:
         x = r_e[..., 0]
@@ -110,11 +135,14 @@ class _Field:
         z = r_e[..., 2]
         big_e = ell.linear_eccentricity
         e_sq = big_e * big_e
-        t = x * x + y * y + z * z - e_sq
-        d = np.sqrt(t * t + 4.0 * e_sq * z * z)
-        # s = u^2 without cancellation on either side of t = 0.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.where(t >= 0.0, 0.5 * (t + d), 2.0 * e_sq * z * z / (d - t))
+        zz = z * z
+        t = x * x + y * y + zz - e_sq
+        d = np.sqrt(t * t + 4.0 * e_sq * zz)
+        s = 0.5 * (t + d)
+        neg = t < 0.0
+        if np.any(neg):
+            # s = u^2 without cancellation when t < 0 (points within E of the centre).
+            s[neg] = 2.0 * e_sq * zz[neg] / (d[neg] - t[neg])
         if np.any(~(s > 0.0) & np.isfinite(s)):
             raise ValueError(
                 "normal gravity is undefined on the focal disc (u = 0) of the ellipsoid; "
@@ -122,53 +150,68 @@ class _Field:
             )
         u = np.sqrt(s)
         xq = big_e / u
-        q, q_x, q_xx = _q_functions(xq)
+        q, q_x, q_xx = _q_functions(xq, second=hessian)
         # Derivatives with respect to u: dx/du = -x^2/E.
-        dq = -q_x * xq * xq / big_e
+        xq2 = xq * xq
+        dq = -q_x * xq2 / big_e
         k = ell.omega**2 * ell.a**2 / (2.0 * ell.q0)
         gm = ell.gm
-        # A(u) = GM/E atan(E/u) - k q / 3;  B(u) = k q / u^2
+        # V = A(u) + B(u) z^2 with A = GM/E atan(E/u) - k q / 3, B = k q / u^2.
         s_e = s + e_sq
-        a1 = -gm / s_e - k * dq / 3.0
-        b0 = k * q / s
-        b1 = k * (dq / s - 2.0 * q / (s * u))
-        # grad s = x_i + M_i / D with M = t r + 2 E^2 z e_z
-        m_vec = t[..., None] * r_e
-        m_vec[..., 2] += 2.0 * e_sq * z
-        grad_s = r_e + m_vec / d[..., None]
-        grad_u = grad_s / (2.0 * u[..., None])
-        c1 = a1 + b1 * z * z
-        grav = c1[..., None] * grad_u
-        grav[..., 2] += 2.0 * b0 * z
+        inv_s = 1.0 / s
+        a1 = -gm / s_e - (k / 3.0) * dq
+        b0 = k * q * inv_s
+        b1 = k * inv_s * (dq - 2.0 * q / u)
+        # grad s = r + M / D with M = t r + 2 E^2 z e_z, i.e. grad s = (1 + t/D) r + 2E^2 z/D e_z
+        inv_d = 1.0 / d
+        f_r = 1.0 + t * inv_d
+        f_z = 2.0 * e_sq * z * inv_d
+        inv_2u = 0.5 / u
+        gu_x = f_r * x * inv_2u
+        gu_y = f_r * y * inv_2u
+        gu_z = (f_r * z + f_z) * inv_2u
+        c1 = a1 + b1 * zz
+        grav = np.empty(r_e.shape)
+        grav[..., 0] = c1 * gu_x
+        grav[..., 1] = c1 * gu_y
+        grav[..., 2] = c1 * gu_z + 2.0 * b0 * z
         self.gravitation = grav
         if not hessian:
             return
-        ddq = (q_xx * xq**4 + 2.0 * q_x * xq**3) / e_sq
-        a2 = 2.0 * gm * u / s_e**2 - k * ddq / 3.0
-        b2 = k * (ddq / s - 4.0 * dq / (s * u) + 6.0 * q / (s * s))
-        eye = np.eye(3)
-        e_z = eye[2]
-        dm = (
-            2.0 * r_e[..., :, None] * r_e[..., None, :]
-            + t[..., None, None] * eye
-            + 2.0 * e_sq * np.outer(e_z, e_z)
-        )
-        hess_s = (
-            eye
-            + dm / d[..., None, None]
-            - 2.0 * m_vec[..., :, None] * m_vec[..., None, :] / (d**3)[..., None, None]
-        )
-        hess_u = hess_s / (2.0 * u)[..., None, None] - grad_s[..., :, None] * grad_s[
-            ..., None, :
-        ] / (4.0 * u * s)[..., None, None]
-        c2 = a2 + b2 * z * z
-        hess = c2[..., None, None] * grad_u[..., :, None] * grad_u[..., None, :]
-        hess += c1[..., None, None] * hess_u
-        # 2 B' z (e_z grad_u^T + grad_u e_z^T) + 2 B e_z e_z^T
+        ddq = (q_xx * xq2 * xq2 + 2.0 * q_x * xq2 * xq) / e_sq
+        a2 = 2.0 * gm * u / (s_e * s_e) - (k / 3.0) * ddq
+        b2 = k * inv_s * (ddq - 4.0 * dq / u + 6.0 * q * inv_s)
+        c2 = a2 + b2 * zz
         coupling = 2.0 * b1 * z
-        hess[..., 2, :] += coupling[..., None] * grad_u
-        hess[..., :, 2] += coupling[..., None] * grad_u
-        hess[..., 2, 2] += 2.0 * b0
+        # d2s/dxi dxj = delta_ij + (2 x_i x_j + t delta_ij + 2 E^2 dz_i dz_j)/D - 2 M_i M_j / D^3
+        # d2u/dxi dxj = d2s/(2u) - ds_i ds_j / (4 u s);  ds_i = 2 u gu_i
+        m_x = t * x
+        m_y = t * y
+        m_z = t * z + 2.0 * e_sq * z
+        inv_d3 = inv_d * inv_d * inv_d
+        diag = 1.0 + t * inv_d
+        comps = {"x": (x, m_x, gu_x), "y": (y, m_y, gu_y), "z": (z, m_z, gu_z)}
+        hess = np.empty((*r_e.shape, 3))
+        names = "xyz"
+        for i in range(3):
+            xi, mi, gi = comps[names[i]]
+            for j in range(i, 3):
+                xj, mj, gj = comps[names[j]]
+                hs = 2.0 * xi * xj * inv_d - 2.0 * mi * mj * inv_d3
+                if i == j:
+                    hs += diag
+                if i == 2 and j == 2:
+                    hs += 2.0 * e_sq * inv_d
+                # hess_u = hs/(2u) - gu_i gu_j / u   (since ds_i ds_j/(4us) = gu_i gu_j u / s)
+                h_ij = c2 * gi * gj + c1 * (hs * inv_2u - gi * gj / u)
+                if j == 2:
+                    h_ij += coupling * gi
+                if i == 2:
+                    h_ij += coupling * gj
+                if i == 2 and j == 2:
+                    h_ij += 2.0 * b0
+                hess[..., i, j] = h_ij
+                hess[..., j, i] = h_ij
         self.gravitation_gradient = hess
 
 
@@ -199,12 +242,13 @@ def normal_gravity_ecef(r_e, ellipsoid: Ellipsoid | str, *, centrifugal: bool = 
     """
     ell = resolve_ellipsoid(ellipsoid)
     r_e = _as_points(r_e)
-    g_e = _Field(r_e, ell, hessian=False).gravitation
+    flat = r_e.reshape(-1, 3)
+    g_e = _Field(flat, ell, hessian=False).gravitation
     if centrifugal:
         w2 = ell.omega**2
-        g_e[..., 0] += w2 * r_e[..., 0]
-        g_e[..., 1] += w2 * r_e[..., 1]
-    return g_e
+        g_e[:, 0] += w2 * flat[:, 0]
+        g_e[:, 1] += w2 * flat[:, 1]
+    return g_e.reshape(r_e.shape)
 
 
 def normal_gravity_gradient_ecef(
@@ -228,12 +272,12 @@ def normal_gravity_gradient_ecef(
     """
     ell = resolve_ellipsoid(ellipsoid)
     r_e = _as_points(r_e)
-    hess = _Field(r_e, ell, hessian=True).gravitation_gradient
+    hess = _Field(r_e.reshape(-1, 3), ell, hessian=True).gravitation_gradient
     if centrifugal:
         w2 = ell.omega**2
-        hess[..., 0, 0] += w2
-        hess[..., 1, 1] += w2
-    return hess
+        hess[:, 0, 0] += w2
+        hess[:, 1, 1] += w2
+    return hess.reshape((*r_e.shape, 3))
 
 
 def normal_gravity_enu(
@@ -264,7 +308,18 @@ def normal_gravity_enu(
     )
     r_e = geodetic_to_ecef(lat, lon, h, ell)
     g_e = normal_gravity_ecef(r_e, ell, centrifugal=centrifugal)
-    return ecef_to_enu(g_e, lat, lon)
+    # Rotate component-wise (R^T g with the columns of enu_to_ecef_matrix), without 3x3 arrays.
+    phi = np.radians(lat)
+    lam = np.radians(lon)
+    sphi, cphi = np.sin(phi), np.cos(phi)
+    slam, clam = np.sin(lam), np.cos(lam)
+    gx, gy, gz = g_e[..., 0], g_e[..., 1], g_e[..., 2]
+    horiz = clam * gx + slam * gy
+    g_enu = np.empty(g_e.shape)
+    g_enu[..., 0] = clam * gy - slam * gx
+    g_enu[..., 1] = cphi * gz - sphi * horiz
+    g_enu[..., 2] = cphi * horiz + sphi * gz
+    return g_enu
 
 
 def normal_gravity_magnitude(lat, h, ellipsoid: Ellipsoid | str) -> np.ndarray:

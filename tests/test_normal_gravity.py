@@ -359,3 +359,16 @@ def test_fixture_gravity_hand_values():
     lat = np.linspace(-90, 90, 181)
     diff = fixture_gravity(lat, 0.0) - normal_gravity_magnitude(lat, 0.0, "GRS80")
     assert np.abs(diff).max() < 4.1e-5
+
+
+def test_shapes_broadcast(rng):
+    ell = get_ellipsoid("WGS84")
+    r_e = _points(rng, ell, 8).reshape(2, 4, 3)
+    g = normal_gravity_ecef(r_e, ell)
+    hess = normal_gravity_gradient_ecef(r_e, ell)
+    assert g.shape == (2, 4, 3)
+    assert hess.shape == (2, 4, 3, 3)
+    np.testing.assert_array_equal(g[1, 2], normal_gravity_ecef(r_e[1, 2], ell))
+    np.testing.assert_array_equal(hess[1, 2], normal_gravity_gradient_ecef(r_e[1, 2], ell))
+    assert normal_gravity_enu(np.zeros((3, 1)), np.zeros(5), 0.0, ell).shape == (3, 5, 3)
+    assert normal_gravity_magnitude(45.0, 0.0, ell).shape == ()
