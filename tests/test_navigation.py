@@ -497,3 +497,31 @@ def test_inputs_not_modified():
     euler_from_rot_be(rot, 10.0, 20.0)
     for original, copy in zip([pos, vel, rot], copies, strict=True):
         np.testing.assert_array_equal(original, copy)
+
+
+def test_consistent_with_project_geodesy():
+    # The project's exact conversion and ENU rotation (vgrav.factors.geodesy) as a second
+    # reference: the same first-order errors as against Karney, identical local velocity.
+    from vgrav.factors.ellipsoids import get_ellipsoid
+    from vgrav.factors.geodesy import ecef_to_enu, ecef_to_geodetic, enu_to_ecef_matrix
+
+    ell = get_ellipsoid("PZ-90.11")
+    rng = np.random.default_rng(34)
+    n = 500
+    lat = rng.uniform(-90, 90, n)
+    lon = rng.uniform(-180, 180, n)
+    pos = _ecef(lat, lon, rng.uniform(-6000, 10000, n))
+    lat_x, lon_x, h_x = ecef_to_geodetic(pos, ell)
+    lat_s, lon_s, h_s = geodetic_from_ecef_source(pos, a=ell.a, f=ell.f)
+    assert np.abs(np.radians(lat_s - lat_x)).max() < 3.0 / 8.0 * ell.e2**2
+    assert np.abs(h_s - h_x).max() < ell.a * ell.e2**2 / 8.0 + 0.5
+    assert np.abs(_angle_diff(lon_s, lon_x)).max() < 1e-12
+    vel_e = rng.normal(size=(n, 3))
+    np.testing.assert_allclose(
+        vel_enu_from_ecef(vel_e, lat, lon), ecef_to_enu(vel_e, lat, lon), atol=1e-14
+    )
+    rot_en = enu_to_ecef_matrix(lat, lon)
+    rot = rot_e_ned(lat, lon)
+    np.testing.assert_allclose(rot[..., :, 0], rot_en[..., :, 1], atol=1e-15)
+    np.testing.assert_allclose(rot[..., :, 1], rot_en[..., :, 0], atol=1e-15)
+    np.testing.assert_allclose(rot[..., :, 2], -rot_en[..., :, 2], atol=1e-15)
