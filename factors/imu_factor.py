@@ -1,0 +1,89 @@
+"""Preintegrated IMU factors in ECEF with Earth rotation and the gravitation as a variable.
+
+GTSAM's ``ImuFactorWithGravityVector`` predicts keyframe k+1 from keyframe k with exact
+constant-rate rotating-frame dynamics when ``omegaCoriolis`` is the Earth rate in the navigation
+frame (ECEF: ``[0, 0, omega]``); the centrifugal term comes from the position itself, so the
+gravity the factor needs is *gravitation* (normal gravitation + disturbance + tide), taken from
+the interval's variable ``g k`` rather than from the parameters.
+
+Inputs are resampled increments (about 10 Hz) whose velocity increment is referred to the body
+frame at the start of each sample interval (see ``vgrav.pipeline.imu_resample``): GTSAM applies
+each sample's specific force with the attitude at the sample start, which is then exact for
+constant body rates (measured: a body fixed to the rotating Earth stays put to 3e-9 m over 100 s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from vgrav.factors.state import B, G, V, X
+
+__all__ = ["ImuNoise", "imu_factors", "preintegration_params"]
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """White-noise densities of the IMU.
+
+    Parameters
+    ----------
+    gyro_arw : float
+        Angle random walk, rad/sqrt(s).
+    accel_vrw : float
+        Velocity random walk, (m/s)/sqrt(s) = (m/s^2)/sqrt(Hz).
+    integration_sigma : float
+        Position integration noise density (m/sqrt(s)^3... as in GTSAM), covering the
+        discretisation of the resampled increments.
+    """
+
+    gyro_arw: float
+    accel_vrw: float
+    integration_sigma: float = 1e-7
+
+
+def preintegration_params(omega: float, noise: ImuNoise) -> gtsam.PreintegrationParams:
+    """GTSAM preintegration parameters for the ECEF navigation frame."""
+    # n_gravity is a placeholder: the WithGravityVector factors use the g variable instead.
+    params = gtsam.PreintegrationParams(np.array([0.0, 0.0, -9.8]))
+    params.setOmegaCoriolis(np.array([0.0, 0.0, omega]))
+    params.setGyroscopeCovariance(np.eye(3) * noise.gyro_arw**2)
+    params.setAccelerometerCovariance(np.eye(3) * noise.accel_vrw**2)
+    params.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
+    return params
+
+
+def imu_factors(params: gtsam.PreintegrationParams, sample_dt: np.ndarray,
+                dtheta_b: np.ndarray, dvel_b: np.ndarray, sample_interval: np.ndarray,
+                intervals: np.ndarray, bias_hat: np.ndarray | None = None
+                ) -> list[gtsam.ImuFactorWithGravityVector]:
+    """One preintegrated factor per keyframe interval.
+
+    Parameters
+    ----------
+    sample_dt : array (n,)
+        Duration of each resampled sample (s).
+    dtheta_b, dvel_b : arrays (n, 3)
+        Resampled increments (rad, m/s), velocity referred to the sample's start frame.
+    sample_interval : int array (n,)
+        Keyframe interval each sample belongs to (samples sorted by time).
+    intervals : int array (m,)
+        The intervals that get a factor (those with complete IMU data).
+    bias_hat : array (K, 6), optional
+        Bias linearisation point [accel, gyro] per keyframe (zero if None).
+    """
+    acc = dvel_b / sample_dt[:, None]
+    omega = dtheta_b / sample_dt[:, None]
+    bounds = np.searchsorted(sample_interval, np.stack([intervals, intervals + 1]), side="left")
+    factors = []
+    for k, lo, hi in zip(intervals, bounds[0], bounds[1], strict=True):
+        b = np.zeros(6) if bias_hat is None else bias_hat[k]
+        pim = gtsam.PreintegratedImuMeasurements(
+            params, gtsam.imuBias.ConstantBias(b[:3], b[3:]))
+        for i in range(lo, hi):
+            pim.integrateMeasurement(acc[i], omega[i], sample_dt[i])
+        factors.append(gtsam.ImuFactorWithGravityVector(X(k), V(k), X(k + 1), V(k + 1), B(k),
+                                                        G(k), pim))
+    return factors

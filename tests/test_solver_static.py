@@ -1,0 +1,100 @@
+"""End-to-end check of the graph machinery on an analytic case: a vehicle at rest.
+
+A body fixed to the rotating Earth at 300 m depth senses exactly f_b = -R_be g(p) and
+w_b = R_be Omega, with g the normal gravity plus a known disturbance. With the biases known
+(tight priors) and the attitude pinned (a near-perfect gyro: a static tilt is otherwise
+indistinguishable from a deflection) the solve must recover the disturbance on the map nodes
+and keep the vehicle still: this couples the ECEF preintegration, the gravitation variables,
+the field factor and the map prior through the Python-driven Gauss-Newton loop.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pyproj
+
+from vgrav.factors.ellipsoids import MGAL, get_ellipsoid
+from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
+from vgrav.factors.map_prior import curl_family, smoothness_family
+from vgrav.factors.normal_gravity import normal_gravity_ecef
+from vgrav.factors.state import B, C, Estimate, G, M, V, X
+from vgrav.pipeline.grid import MapGrid
+from vgrav.pipeline.solver import solve
+
+ELL = get_ellipsoid("WGS84")
+
+
+def test_static_vehicle_recovers_disturbance():
+    lat, lon, h = 60.2, 27.4, -300.0
+    dist_enu_mgal = np.array([-12.0, 7.0, 25.0])  # east, north, up
+    p = geodetic_to_ecef(np.array([lat]), np.array([lon]), np.array([h]), ELL)[0]
+    rot_en = enu_to_ecef_matrix(np.array([lat]), np.array([lon]))[0]
+    omega_e = np.array([0.0, 0.0, ELL.omega])
+    grav_true = normal_gravity_ecef(p[None], ELL, centrifugal=False)[0] + rot_en @ (
+        dist_enu_mgal * MGAL)
+    gravity_true = grav_true + np.cross(omega_e, np.cross(omega_e, p)) * -1.0
+    rot_eb = gtsam.Rot3.Ypr(0.8, 0.02, -0.01)
+    r_be = rot_eb.matrix().T
+    f_b = -r_be @ gravity_true
+    w_b = r_be @ omega_e
+
+    dt, n_per, n_key = 0.1, 20, 41
+    n_samples = n_per * (n_key - 1)
+    sample_dt = np.full(n_samples, dt)
+    dtheta = np.tile(w_b * dt, (n_samples, 1))
+    dvel = np.tile(f_b * dt + 0.5 * np.cross(w_b * dt, f_b * dt), (n_samples, 1))
+    sample_interval = np.repeat(np.arange(n_key - 1), n_per)
+    intervals = np.arange(n_key - 1)
+
+    params = preintegration_params(ELL.omega, ImuNoise(gyro_arw=1e-9, accel_vrw=1e-5))
+    builtin = gtsam.NonlinearFactorGraph()
+    for f in imu_factors(params, sample_dt, dtheta, dvel, sample_interval, intervals):
+        builtin.add(f)
+
+    crs = pyproj.CRS.from_epsg(32635)
+    tr = pyproj.Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True)
+    x, y = tr.transform(lon, lat)
+    grid = MapGrid(crs, x0=x - 100.0, y0=y - 150.0, spacing=250.0, nx=2, ny=2)
+
+    values = gtsam.Values()
+    rng = np.random.default_rng(3)
+    for k in range(n_key):
+        values.insert(X(k), gtsam.Pose3(rot_eb, p + rng.normal(size=3) * 0.5))
+        values.insert(V(k), rng.normal(size=3) * 0.01)
+        values.insert(B(k), gtsam.imuBias.ConstantBias())
+        builtin.add(gtsam.PriorFactorConstantBias(
+            B(k), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-9)))
+        builtin.add(gtsam.PriorFactorVector(V(k), np.zeros(3),
+                                            gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
+    builtin.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(rot_eb, p),
+                                       gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    gam = normal_gravity_ecef(np.tile(p, (n_key - 1, 1)), ELL, centrifugal=False)
+    for k in intervals:
+        values.insert(G(k), gam[k])
+    for j in range(grid.n_nodes):
+        values.insert(M(j), np.zeros(3))
+        builtin.add(gtsam.PriorFactorVector(M(j), np.zeros(3),
+                                            gtsam.noiseModel.Isotropic.Sigma(3, 100.0)))
+    values.insert(C(0), np.zeros(12))
+    builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12),
+                                        gtsam.noiseModel.Isotropic.Sigma(12, 1e-9)))
+
+    def to_est(vals):
+        return Estimate.from_values(vals, n_key=n_key, n_nodes=grid.n_nodes,
+                                    grav_index=intervals)
+
+    est0 = to_est(values)
+    model = FieldModel(ELL, grid, h_ref=h, water_gradient=-8.6e-7,
+                       sigma_enu=np.array([1e-6, 1e-6, 1e-6]))
+    families = [field_family(model, intervals, np.zeros(intervals.size), est0.pos_e),
+                smoothness_family(grid, np.array([0.01, 0.01, 0.01])),
+                curl_family(grid, 0.01)]
+    result = solve(builtin, families, values, to_est)
+    assert result.converged, result.message
+    est = to_est(result.values)
+    np.testing.assert_allclose(est.map_enu, np.tile(dist_enu_mgal, (4, 1)), atol=0.02)
+    assert np.max(np.linalg.norm(est.pos_e - p, axis=1)) < 1e-3
+    assert np.max(np.abs(est.vel_e)) < 1e-5
