@@ -1,0 +1,758 @@
+"""The products of ``vgrav run``: writer and reader (SURVEY_FORMAT.md, "Products").
+
+Files written by :func:`write_products` (see docs/products.md for every column, band and tag):
+
+- ``map.tif``: GeoTIFF, float32, NaN nodata, six bands ``dg, xi, eta, dg_sigma, xi_sigma,
+  eta_sigma`` (band descriptions and a ``units`` tag each), dataset tags ``reference_depth_m``,
+  ``ellipsoid``, ``time_origin``. North up: raster row 0 holds the northernmost grid nodes.
+  Pixel-is-area with the grid nodes at the pixel *centres*: the affine transform's origin is
+  half a spacing west and north of the north-west node, so ``rasterio.transform.xy(transform,
+  row, col)`` (centre offset, the default) returns exactly the node's ``x, y``.
+- ``map.csv``: one row per constrained node (``MAP`` columns), in flat node order
+  (``iy * nx + ix``: west to east, then south to north), full float64 precision.
+- ``track.csv``, ``sensors.csv``, ``summary.json`` (with a ``software`` block), and
+  ``residuals.csv`` when residuals are given, plus any caller-supplied extra files.
+
+Atomicity: everything is written into a hidden temporary folder beside the products folder
+(same file system) and the set replaces the products folder as a whole only once every file is
+complete; see :func:`write_products`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyproj
+
+from vgrav.pipeline.grid import MapGrid
+from vgrav.surveys.atomic import atomic_dir
+from vgrav.surveys.columns import MAP, MAP_BAND_UNITS, MAP_BANDS, TRACK
+from vgrav.surveys.errors import ErrorCollector, InputError
+
+__all__ = [
+    "FORMAT_VERSION",
+    "MAP_CSV",
+    "MAP_TIF",
+    "MapProduct",
+    "Products",
+    "RESIDUALS",
+    "RESIDUALS_CSV",
+    "SENSORS_CSV",
+    "SUMMARY_JSON",
+    "TRACK_CSV",
+    "read_products",
+    "write_products",
+]
+
+#: Version of the products contract written into summary.json (``format_version``).
+FORMAT_VERSION = 1
+
+MAP_TIF = "map.tif"
+MAP_CSV = "map.csv"
+TRACK_CSV = "track.csv"
+SENSORS_CSV = "sensors.csv"
+SUMMARY_JSON = "summary.json"
+RESIDUALS_CSV = "residuals.csv"
+STANDARD_FILES = (MAP_TIF, MAP_CSV, TRACK_CSV, SENSORS_CSV, SUMMARY_JSON, RESIDUALS_CSV)
+
+#: Columns of residuals.csv.
+RESIDUALS = ("t", "sensor", "line_id", "residual", "normalized", "rejected")
+
+DATASET_TAGS = ("reference_depth_m", "ellipsoid", "time_origin")
+
+# printf formats per column: fixed decimals chosen well below each quantity's accuracy
+# (1e-10 deg of latitude is 11 micrometres; 1e-5 mGal and 1e-5 arcsec are far below any survey).
+_FMT_T = "%.9f"
+_FMT_LATLON = "%.10f"
+_FMT_XY = "%.4f"
+_FMT_M = "%.4f"
+_FMT_MS = "%.6f"
+_FMT_DEG = "%.8f"
+_FMT_FIELD = "%.5f"
+_FMT_GENERIC = "%.12g"
+
+_MAP_FORMATS = {"x": _FMT_XY, "y": _FMT_XY, "lon": _FMT_LATLON, "lat": _FMT_LATLON,
+                **{name: _FMT_FIELD for name in MAP_BANDS}}
+_TRACK_FORMATS = {
+    "t": _FMT_T, "lat": _FMT_LATLON, "lon": _FMT_LATLON, "h": _FMT_M, "depth": _FMT_M,
+    "v_east": _FMT_MS, "v_north": _FMT_MS, "v_up": _FMT_MS,
+    "roll": _FMT_DEG, "pitch": _FMT_DEG, "heading": _FMT_DEG,
+    "dg": _FMT_FIELD, "xi": _FMT_FIELD, "eta": _FMT_FIELD,
+    "sigma_east": _FMT_M, "sigma_north": _FMT_M, "sigma_up": _FMT_M,
+    "dg_sigma": _FMT_FIELD, "xi_sigma": _FMT_FIELD, "eta_sigma": _FMT_FIELD,
+}
+_RESIDUAL_FORMATS = {"t": _FMT_T, "residual": _FMT_GENERIC, "normalized": _FMT_GENERIC}
+
+_KNOWN_ELLIPSOIDS = ("PZ-90.11", "WGS84", "GRS80")
+
+
+# --------------------------------------------------------------------------------------------
+# The map product
+
+
+@dataclass(frozen=True, eq=False)
+class MapProduct:
+    """The gridded disturbance map with its 1-sigma uncertainty.
+
+    All arrays have shape ``(grid.ny, grid.nx)`` and are indexed ``[iy, ix]`` like
+    :class:`~vgrav.pipeline.grid.MapGrid`: row ``iy = 0`` is the *southernmost* row of nodes
+    (the GeoTIFF writer flips it to north-up).
+
+    Parameters
+    ----------
+    grid : MapGrid
+        Node layout and CRS.
+    dg : ndarray
+        Gravity disturbance |g| - |gamma| at the reference depth, mGal.
+    xi, eta : ndarray
+        North-south and east-west deflection of the vertical, arcsec (positive when the zenith
+        lies north / east of the ellipsoid normal).
+    dg_sigma, xi_sigma, eta_sigma : ndarray
+        1-sigma uncertainties, mGal / arcsec; NaN where not computed, never negative.
+    constrained : ndarray of bool
+        True where the data constrain the node. Values there must be finite; values elsewhere
+        are ignored (written as NaN).
+    reference_depth_m : float
+        Depth of the map surface, m below the sea surface (positive down).
+    """
+
+    grid: MapGrid
+    dg: np.ndarray
+    xi: np.ndarray
+    eta: np.ndarray
+    dg_sigma: np.ndarray
+    xi_sigma: np.ndarray
+    eta_sigma: np.ndarray
+    constrained: np.ndarray
+    reference_depth_m: float
+
+    def __post_init__(self) -> None:
+        shape = (self.grid.ny, self.grid.nx)
+        problems = []
+        for name in (*MAP_BANDS, "constrained"):
+            arr = np.asarray(getattr(self, name))
+            if arr.shape != shape:
+                problems.append(f"{name} has shape {arr.shape}, the grid needs {shape}")
+                continue
+            object.__setattr__(self, name, arr.astype(bool if name == "constrained" else float))
+        if problems:
+            raise ValueError("MapProduct: " + "; ".join(problems))
+        mask = self.constrained
+        for name in MAP_BANDS:
+            arr = getattr(self, name)
+            if name.endswith("_sigma"):
+                bad = mask & (arr < 0)
+                what = "negative"
+            else:
+                bad = mask & ~np.isfinite(arr)
+                what = "not finite"
+            if bad.any():
+                iy, ix = np.argwhere(bad)[0]
+                problems.append(f"{name} is {what} at {int(bad.sum())} constrained node(s), "
+                                f"first (iy={iy}, ix={ix}): {arr[iy, ix]!r}")
+        if not math.isfinite(float(self.reference_depth_m)):
+            problems.append(f"reference_depth_m must be finite, got {self.reference_depth_m!r}")
+        if problems:
+            raise ValueError("MapProduct: " + "; ".join(problems))
+        object.__setattr__(self, "reference_depth_m", float(self.reference_depth_m))
+
+    def band(self, name: str) -> np.ndarray:
+        """One band (a name from ``MAP_BANDS``) with NaN at unconstrained nodes, shape (ny, nx)."""
+        if name not in MAP_BANDS:
+            raise KeyError(f"unknown map band {name!r}; bands: {', '.join(MAP_BANDS)}")
+        return np.where(self.constrained, getattr(self, name), np.nan)
+
+    def to_frame(self) -> pd.DataFrame:
+        """The map.csv table: one row per constrained node in flat node order, ``MAP`` columns.
+
+        ``lon, lat`` are on the geodetic CRS of the grid's projection (degrees).
+        """
+        flat = np.flatnonzero(self.constrained.ravel())
+        x_all, y_all = self.grid.node_xy()
+        x, y = x_all[flat], y_all[flat]
+        lon, lat = self.grid.to_lonlat(x, y)
+        data = {"x": x, "y": y, "lon": np.asarray(lon), "lat": np.asarray(lat)}
+        for name in MAP_BANDS:
+            data[name] = getattr(self, name).ravel()[flat]
+        return pd.DataFrame(data, columns=list(MAP))
+
+
+@dataclass(frozen=True, eq=False)
+class Products:
+    """A products folder read back by :func:`read_products`.
+
+    Attributes
+    ----------
+    directory : Path
+    map : MapProduct
+        Reconstructed from map.tif (float32 values; map.csv holds the float64 ones).
+    track, sensors : DataFrame
+        track.csv (``TRACK`` columns first, ``line_id`` as text) and sensors.csv.
+    summary : dict
+        summary.json.
+    ellipsoid, time_origin : str
+        From map.tif's dataset tags.
+    residuals : DataFrame or None
+        residuals.csv when present.
+    """
+
+    directory: Path
+    map: MapProduct
+    track: pd.DataFrame
+    sensors: pd.DataFrame
+    summary: dict
+    ellipsoid: str
+    time_origin: str
+    residuals: pd.DataFrame | None = None
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+
+
+ExtraContent = str | bytes | pd.DataFrame | Callable[[Path], Any]
+
+
+def write_products(
+    out_dir: str | os.PathLike,
+    *,
+    map_product: MapProduct,
+    track: pd.DataFrame,
+    sensors: pd.DataFrame,
+    summary: Mapping[str, Any],
+    ellipsoid: str,
+    time_origin: str,
+    residuals: pd.DataFrame | None = None,
+    extra_files: Mapping[str, ExtraContent] | None = None,
+) -> dict[str, Path]:
+    """Write a complete products folder, atomically as a set.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        The products folder (e.g. ``SURVEY/products``). It may not exist yet; if it exists it
+        must be empty or a previous products folder (it holds ``summary.json``), and it is then
+        replaced as a whole: files in it that this call does not write (an old report.html or
+        evaluation.json) disappear with it, since they describe the old products.
+    map_product : MapProduct
+    track : DataFrame
+        One row per solved state with every ``TRACK`` column (``t`` strictly increasing; sigmas
+        in m, mGal, arcsec). Extra columns are written after the contract's, in given order.
+    sensors : DataFrame
+        ``t`` plus, for every estimated bias or scale factor ``<name>``, the columns ``<name>``
+        and ``<name>_sigma``.
+    summary : mapping
+        JSON-serialisable summary (numpy scalars/arrays accepted; NaN and inf become null).
+        ``software`` (versions, :func:`~vgrav.pipeline.versions.software_versions`) and
+        ``format_version`` are added.
+    ellipsoid : str
+        The survey's ellipsoid name (``PZ-90.11``, ``WGS84`` or ``GRS80``).
+    time_origin : str
+        ``survey.time_origin``, ISO 8601 UTC.
+    residuals : DataFrame, optional
+        Columns ``t, sensor, line_id, residual, normalized, rejected``; written as residuals.csv
+        sorted by ``t`` (stable).
+    extra_files : mapping of str to content, optional
+        Further files of the set, by plain file name: ``str`` (written as UTF-8), ``bytes``, a
+        ``DataFrame`` (CSV, ``%.12g``) or a callable ``f(path)`` that writes the file at
+        ``path``. Standard product names are not allowed.
+
+    Returns
+    -------
+    dict of str to Path
+        Final path of every file written, by file name.
+
+    Raises
+    ------
+    InputError
+        If ``out_dir`` exists and is not a folder, or is a non-empty folder without
+        summary.json (not a products folder: it is never deleted).
+    ValueError
+        If an argument breaks the contract (missing columns, bad values); nothing is written.
+
+    Notes
+    -----
+    Every file is written into a hidden temporary folder ``.<name>.*.part`` beside ``out_dir``.
+    If anything fails, the temporary folder is removed and ``out_dir`` is untouched. Only when all
+    files are complete is the old folder renamed aside (``.<name>.*.old``), the new one renamed
+    to ``out_dir`` and the old one deleted. A process killed between those two renames leaves
+    no ``out_dir`` but the previous products intact in ``.<name>.*.old/<name>``.
+    """
+    out_dir = Path(out_dir)
+    _check_replaceable(out_dir)
+    ellipsoid, time_origin = _check_metadata(ellipsoid, time_origin)
+    if not isinstance(map_product, MapProduct):
+        raise ValueError(f"map_product must be a MapProduct, got {type(map_product).__name__}")
+    track_out = _prepare_track(track)
+    sensors_out = _prepare_sensors(sensors)
+    residuals_out = None if residuals is None else _prepare_residuals(residuals)
+    extras = _check_extra_files(extra_files or {})
+    summary_text = _summary_text(summary)
+    mode = _folder_mode(out_dir)
+
+    names: list[str] = []
+    with atomic_dir(out_dir, replace=True) as tmp:
+        os.chmod(tmp, mode)
+        _write_map_tif(tmp / MAP_TIF, map_product, ellipsoid=ellipsoid, time_origin=time_origin)
+        _write_csv(tmp / MAP_CSV, map_product.to_frame(), _MAP_FORMATS)
+        _write_csv(tmp / TRACK_CSV, track_out, _TRACK_FORMATS)
+        _write_csv(tmp / SENSORS_CSV, sensors_out, {"t": _FMT_T})
+        names += [MAP_TIF, MAP_CSV, TRACK_CSV, SENSORS_CSV]
+        if residuals_out is not None:
+            _write_csv(tmp / RESIDUALS_CSV, residuals_out, _RESIDUAL_FORMATS)
+            names.append(RESIDUALS_CSV)
+        for name, content in extras.items():
+            _write_extra(tmp / name, content)
+            if not (tmp / name).is_file():
+                raise ValueError(f"extra file {name!r}: its writer did not create the file")
+            names.append(name)
+        (tmp / SUMMARY_JSON).write_text(summary_text, encoding="utf-8")
+        names.append(SUMMARY_JSON)
+    return {name: out_dir / name for name in names}
+
+
+def _check_replaceable(out_dir: Path) -> None:
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder; the products need a folder")
+    if any(out_dir.iterdir()) and not (out_dir / SUMMARY_JSON).is_file():
+        raise InputError(
+            f"{out_dir}: folder is not empty and has no {SUMMARY_JSON}, so it is not a vgrav "
+            "products folder; refusing to replace it (choose a new or empty output folder)")
+
+
+def _folder_mode(out_dir: Path) -> int:
+    # mkdtemp creates 0700 folders; give the products the usual permissions instead.
+    if out_dir.is_dir():
+        return out_dir.stat().st_mode & 0o7777
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o777 & ~umask
+
+
+def _check_metadata(ellipsoid: str, time_origin: str) -> tuple[str, str]:
+    problems = []
+    if ellipsoid not in _KNOWN_ELLIPSOIDS:
+        problems.append(f"ellipsoid must be one of {', '.join(_KNOWN_ELLIPSOIDS)}, "
+                        f"got {ellipsoid!r}")
+    try:
+        parsed = _dt.datetime.fromisoformat(str(time_origin))
+        if parsed.tzinfo is None or parsed.utcoffset() != _dt.timedelta(0):
+            problems.append(f"time_origin must be a UTC instant (Z or +00:00), got {time_origin!r}")
+    except ValueError:
+        problems.append(f"time_origin is not an ISO 8601 instant: {time_origin!r}")
+    if problems:
+        raise ValueError("; ".join(problems))
+    return str(ellipsoid), str(time_origin)
+
+
+def _check_time(t: np.ndarray, what: str, *, strict: bool = True) -> list[str]:
+    problems = []
+    if t.size == 0:
+        return [f"{what} has no rows"]
+    if not np.all(np.isfinite(t)):
+        i = int(np.flatnonzero(~np.isfinite(t))[0])
+        problems.append(f"{what}: t is not finite at row {i}: {t[i]!r}")
+    dt = np.diff(t)
+    bad = (dt <= 0) if strict else (dt < 0)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        order = "strictly increasing" if strict else "sorted"
+        problems.append(f"{what}: t must be {order}; row {i + 1} has t={t[i + 1]!r} after "
+                        f"t={t[i]!r}")
+    return problems
+
+
+def _text(col: pd.Series) -> np.ndarray:
+    """A text column as an object array of str, missing values as empty strings."""
+    values = col.to_numpy(dtype=object)
+    missing = pd.isna(col).to_numpy()
+    return np.array(["" if m else str(v) for v, m in zip(values, missing, strict=True)],
+                    dtype=object)
+
+
+def _numeric(df: pd.DataFrame, name: str, what: str, problems: list[str]) -> np.ndarray | None:
+    col = df[name]
+    if pd.api.types.is_bool_dtype(col) or not pd.api.types.is_numeric_dtype(col):
+        problems.append(f"{what}: column {name!r} is not numeric (dtype {col.dtype})")
+        return None
+    return col.to_numpy(dtype=float, na_value=np.nan)
+
+
+def _prepare_track(track: pd.DataFrame) -> pd.DataFrame:
+    if not isinstance(track, pd.DataFrame):
+        raise ValueError(f"track must be a DataFrame, got {type(track).__name__}")
+    missing = [c for c in TRACK if c not in track.columns]
+    if missing:
+        raise ValueError(f"track is missing column(s) {', '.join(missing)}")
+    problems: list[str] = []
+    out = {}
+    for name in TRACK:
+        if name == "line_id":
+            out[name] = _text(track[name])
+            continue
+        values = _numeric(track, name, "track", problems)
+        out[name] = values
+    if problems:
+        raise ValueError("; ".join(problems))
+    problems += _check_time(out["t"], "track")
+    lat = out["lat"]
+    if np.any(np.abs(lat[np.isfinite(lat)]) > 90.0):
+        problems.append("track: lat outside [-90, 90]")
+    for name in ("sigma_east", "sigma_north", "sigma_up", "dg_sigma", "xi_sigma", "eta_sigma"):
+        sig = out[name]
+        if np.any(sig[np.isfinite(sig)] < 0):
+            problems.append(f"track: {name} has negative values")
+    if problems:
+        raise ValueError("; ".join(problems))
+    # Heading in [0, 360) as the contract says, also after rounding to the written digits.
+    heading = np.mod(out["heading"], 360.0)
+    out["heading"] = np.where(np.round(heading, 8) >= 360.0, 0.0, heading)
+    frame = pd.DataFrame(out, columns=list(TRACK))
+    extra = [c for c in track.columns if c not in TRACK]
+    for name in extra:
+        frame[name] = track[name].to_numpy()
+    return frame
+
+
+def _prepare_sensors(sensors: pd.DataFrame) -> pd.DataFrame:
+    if not isinstance(sensors, pd.DataFrame):
+        raise ValueError(f"sensors must be a DataFrame, got {type(sensors).__name__}")
+    columns = [str(c) for c in sensors.columns]
+    if "t" not in columns:
+        raise ValueError("sensors is missing column 't'")
+    problems: list[str] = []
+    names = [c for c in columns if c != "t" and not c.endswith("_sigma")]
+    sigmas = {c for c in columns if c.endswith("_sigma")}
+    for name in names:
+        if f"{name}_sigma" not in sigmas:
+            problems.append(f"sensors: column {name!r} has no {name + '_sigma'!r}")
+    for sig in sigmas:
+        if sig[: -len("_sigma")] not in names:
+            problems.append(f"sensors: column {sig!r} has no estimate column "
+                            f"{sig[: -len('_sigma')]!r}")
+    out = {c: _numeric(sensors, c, "sensors", problems) for c in columns}
+    if problems:
+        raise ValueError("; ".join(problems))
+    problems += _check_time(out["t"], "sensors")
+    for sig in sigmas:
+        s = out[sig]
+        if np.any(s[np.isfinite(s)] < 0):
+            problems.append(f"sensors: {sig} has negative values")
+    if problems:
+        raise ValueError("; ".join(problems))
+    order = ["t"]
+    for name in names:
+        order += [name, f"{name}_sigma"]
+    return pd.DataFrame({c: out[c] for c in order}, columns=order)
+
+
+def _prepare_residuals(residuals: pd.DataFrame) -> pd.DataFrame:
+    if not isinstance(residuals, pd.DataFrame):
+        raise ValueError(f"residuals must be a DataFrame, got {type(residuals).__name__}")
+    missing = [c for c in RESIDUALS if c not in residuals.columns]
+    if missing:
+        raise ValueError(f"residuals is missing column(s) {', '.join(missing)}")
+    problems: list[str] = []
+    t = _numeric(residuals, "t", "residuals", problems)
+    res = _numeric(residuals, "residual", "residuals", problems)
+    norm = _numeric(residuals, "normalized", "residuals", problems)
+    rejected = residuals["rejected"]
+    if not (pd.api.types.is_bool_dtype(rejected) or pd.api.types.is_integer_dtype(rejected)):
+        problems.append(f"residuals: column 'rejected' must be boolean or 0/1 "
+                        f"(dtype {rejected.dtype})")
+    elif not rejected.isin([0, 1]).all():
+        problems.append("residuals: column 'rejected' must hold only 0/1 or False/True")
+    if problems:
+        raise ValueError("; ".join(problems))
+    if t.size and not np.all(np.isfinite(t)):
+        raise ValueError("residuals: t is not finite everywhere")
+    order = np.argsort(t, kind="stable")
+    return pd.DataFrame({
+        "t": t[order],
+        "sensor": _text(residuals["sensor"])[order],
+        "line_id": _text(residuals["line_id"])[order],
+        "residual": res[order],
+        "normalized": norm[order],
+        "rejected": rejected.to_numpy().astype(int)[order],
+    }, columns=list(RESIDUALS))
+
+
+def _check_extra_files(extra: Mapping[str, ExtraContent]) -> dict[str, ExtraContent]:
+    problems = []
+    for name, content in extra.items():
+        if (not isinstance(name, str) or not name or name in (".", "..") or "/" in name
+                or os.sep in name or name.startswith(".")):
+            problems.append(f"extra file name {name!r} must be a plain, visible file name")
+        elif name in STANDARD_FILES:
+            problems.append(f"extra file {name!r} would replace a standard product")
+        if not (isinstance(content, str | bytes | pd.DataFrame) or callable(content)):
+            problems.append(f"extra file {name!r}: content of type {type(content).__name__} "
+                            "(need str, bytes, DataFrame or a callable writing the path)")
+    if problems:
+        raise ValueError("; ".join(problems))
+    return dict(extra)
+
+
+def _write_extra(path: Path, content: ExtraContent) -> None:
+    if isinstance(content, str):
+        path.write_text(content, encoding="utf-8")
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    elif isinstance(content, pd.DataFrame):
+        _write_csv(path, content, {})
+    else:
+        content(path)
+
+
+def _format_column(values: np.ndarray, fmt: str) -> np.ndarray:
+    values = np.asarray(values, dtype=float)
+    text = np.char.mod(fmt, values).astype(object)
+    text[np.isnan(values)] = ""  # missing values are empty fields (SURVEY_FORMAT.md)
+    return text
+
+
+def _write_csv(path: Path, frame: pd.DataFrame, formats: Mapping[str, str]) -> None:
+    """Write ``frame`` with a printf format per float column (``%.12g`` by default)."""
+    cells = {}
+    for name in frame.columns:
+        col = frame[name]
+        if pd.api.types.is_float_dtype(col):
+            cells[name] = _format_column(col.to_numpy(), formats.get(name, _FMT_GENERIC))
+        elif pd.api.types.is_bool_dtype(col):
+            cells[name] = col.astype(int).to_numpy()
+        else:
+            cells[name] = col.to_numpy()
+    pd.DataFrame(cells, columns=list(frame.columns)).to_csv(
+        path, index=False, lineterminator="\n", encoding="utf-8")
+
+
+def _to_rasterio_crs(crs: pyproj.CRS):
+    from rasterio.crs import CRS as RioCRS
+
+    epsg = crs.to_epsg(min_confidence=100)
+    if epsg is not None and pyproj.CRS.from_epsg(epsg) == crs:
+        return RioCRS.from_epsg(epsg)
+    return RioCRS.from_wkt(crs.to_wkt())
+
+
+def _write_map_tif(path: Path, product: MapProduct, *, ellipsoid: str, time_origin: str) -> None:
+    import rasterio
+    from rasterio.transform import Affine
+
+    grid = product.grid
+    s = grid.spacing
+    y_north = grid.y0 + (grid.ny - 1) * s
+    # Pixel-is-area, node at the pixel centre: the raster's outer edge lies half a spacing
+    # beyond the outermost nodes.
+    transform = Affine(s, 0.0, grid.x0 - 0.5 * s, 0.0, -s, y_north + 0.5 * s)
+    data = np.stack([product.band(name)[::-1] for name in MAP_BANDS]).astype(np.float32)
+    profile = {
+        "driver": "GTiff", "width": grid.nx, "height": grid.ny, "count": len(MAP_BANDS),
+        "dtype": "float32", "nodata": np.nan, "crs": _to_rasterio_crs(grid.crs),
+        "transform": transform, "compress": "deflate", "predictor": 3,
+    }
+    with rasterio.open(path, "w", **profile) as ds:
+        ds.write(data)
+        for i, name in enumerate(MAP_BANDS, start=1):
+            ds.set_band_description(i, name)
+            ds.update_tags(i, units=MAP_BAND_UNITS[name])
+        ds.units = tuple(MAP_BAND_UNITS[name] for name in MAP_BANDS)
+        ds.update_tags(reference_depth_m=repr(product.reference_depth_m), ellipsoid=ellipsoid,
+                       time_origin=time_origin, AREA_OR_POINT="Area")
+
+
+def _json_safe(value: Any, where: str) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist(), where)
+    if isinstance(value, np.generic):
+        return _json_safe(value.item(), where)
+    if isinstance(value, bool | int | str) or value is None:
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, _dt.datetime | _dt.date):
+        return value.isoformat()
+    raise ValueError(f"summary{where}: value of type {type(value).__name__} is not JSON "
+                     f"serialisable: {value!r}")
+
+
+def _summary_text(summary: Mapping[str, Any]) -> str:
+    from vgrav.pipeline.versions import software_versions
+
+    if not isinstance(summary, Mapping):
+        raise ValueError(f"summary must be a mapping, got {type(summary).__name__}")
+    out = _json_safe(summary, "")
+    software = out.get("software")
+    out["software"] = {**(software if isinstance(software, dict) else {}), **software_versions()}
+    out.setdefault("format_version", FORMAT_VERSION)
+    return json.dumps(out, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+
+
+def read_products(products_dir: str | os.PathLike) -> Products:
+    """Read and validate a products folder written by :func:`write_products`.
+
+    Raises
+    ------
+    InputError
+        One message per problem: the folder or a required file (map.tif, track.csv,
+        sensors.csv, summary.json) missing, an unreadable file, a missing band, tag or column,
+        a non-numeric cell (with its line number), times not strictly increasing.
+    """
+    directory = Path(products_dir)
+    if not directory.is_dir():
+        raise InputError(f"{directory}: products folder not found")
+    errors = ErrorCollector()
+    for name in (MAP_TIF, TRACK_CSV, SENSORS_CSV, SUMMARY_JSON):
+        if not (directory / name).is_file():
+            errors.add(f"{directory / name}: missing (not a complete products folder)")
+    errors.raise_if_any()
+
+    map_product, ellipsoid, time_origin = _read_map_tif(directory / MAP_TIF, errors)
+    track = _read_csv(directory / TRACK_CSV, TRACK, errors, text_columns=("line_id",))
+    sensors = _read_csv(directory / SENSORS_CSV, ("t",), errors)
+    summary = _read_summary(directory / SUMMARY_JSON, errors)
+    residuals = None
+    if (directory / RESIDUALS_CSV).is_file():
+        residuals = _read_csv(directory / RESIDUALS_CSV, RESIDUALS, errors,
+                              text_columns=("sensor", "line_id"), strict_time=False)
+    errors.raise_if_any()
+    return Products(directory=directory, map=map_product, track=track, sensors=sensors,
+                    summary=summary, ellipsoid=ellipsoid, time_origin=time_origin,
+                    residuals=residuals)
+
+
+def _from_rasterio_crs(rio_crs) -> pyproj.CRS:
+    crs = pyproj.CRS.from_wkt(rio_crs.to_wkt())
+    epsg = crs.to_epsg(min_confidence=100)
+    return pyproj.CRS.from_epsg(epsg) if epsg is not None else crs
+
+
+def _read_map_tif(path: Path, errors: ErrorCollector):
+    import rasterio
+    from rasterio.errors import RasterioIOError
+
+    try:
+        ds = rasterio.open(path)
+    except RasterioIOError as exc:
+        errors.add(f"{path}: not a readable GeoTIFF ({exc})")
+        return None, None, None
+    with ds:
+        n_before = len(errors.messages)
+        if ds.count != len(MAP_BANDS):
+            errors.add(f"{path}: {ds.count} band(s), expected {len(MAP_BANDS)} "
+                       f"({', '.join(MAP_BANDS)})")
+        else:
+            for i, name in enumerate(MAP_BANDS, start=1):
+                if ds.descriptions[i - 1] != name:
+                    errors.add(f"{path}: band {i} description is {ds.descriptions[i - 1]!r}, "
+                               f"expected {name!r}")
+                units = ds.tags(i).get("units")
+                if units != MAP_BAND_UNITS[name]:
+                    errors.add(f"{path}: band {i} ({name}) units tag is {units!r}, expected "
+                               f"{MAP_BAND_UNITS[name]!r}")
+        tags = ds.tags()
+        for key in DATASET_TAGS:
+            if key not in tags:
+                errors.add(f"{path}: dataset tag {key!r} missing")
+        depth = math.nan
+        if "reference_depth_m" in tags:
+            try:
+                depth = float(tags["reference_depth_m"])
+            except ValueError:
+                errors.add(f"{path}: dataset tag reference_depth_m is not a number: "
+                           f"{tags['reference_depth_m']!r}")
+        if ds.crs is None:
+            errors.add(f"{path}: no CRS")
+        tr = ds.transform
+        if not (tr.b == 0 and tr.d == 0 and tr.a > 0 and math.isclose(tr.e, -tr.a,
+                                                                     rel_tol=1e-12)):
+            errors.add(f"{path}: transform {tuple(tr)[:6]} is not north-up with square pixels")
+        if len(errors.messages) > n_before:
+            return None, None, None
+        data = ds.read().astype(float)[:, ::-1, :]  # north-up rows -> iy = 0 south
+        s = tr.a
+        grid = MapGrid(crs=_from_rasterio_crs(ds.crs), x0=tr.c + 0.5 * s,
+                       y0=tr.f - 0.5 * s - (ds.height - 1) * s, spacing=s, nx=ds.width,
+                       ny=ds.height)
+        bands = {name: np.ascontiguousarray(data[i]) for i, name in enumerate(MAP_BANDS)}
+        constrained = np.isfinite(bands["dg"])
+        try:
+            product = MapProduct(grid=grid, constrained=constrained, reference_depth_m=depth,
+                                 **bands)
+        except ValueError as exc:
+            errors.add(f"{path}: {exc}")
+            return None, None, None
+        return product, tags.get("ellipsoid"), tags.get("time_origin")
+
+
+def _read_csv(path: Path, required: tuple[str, ...], errors: ErrorCollector, *,
+              text_columns: tuple[str, ...] = (), strict_time: bool = True) -> pd.DataFrame | None:
+    try:
+        frame = pd.read_csv(path, dtype={c: str for c in text_columns}, keep_default_na=False,
+                            na_values={c: [""] for c in required if c not in text_columns})
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError,
+            ValueError) as exc:
+        errors.add(f"{path}: cannot be read as CSV ({exc})")
+        return None
+    n_before = len(errors.messages)
+    missing = [c for c in required if c not in frame.columns]
+    if missing:
+        errors.add(f"{path}: missing column(s) {', '.join(missing)}")
+        return None
+    for name in frame.columns:
+        if name in text_columns:
+            frame[name] = frame[name].fillna("").astype(str)
+            continue
+        col = frame[name]
+        if pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col):
+            continue
+        as_num = pd.to_numeric(col.replace("", np.nan), errors="coerce")
+        bad = as_num.isna() & col.notna() & (col.astype(str) != "")
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            errors.add(f"{path} line {i + 2}, column {name}: {col.iloc[i]!r} is not a number")
+        else:
+            frame[name] = as_num.astype(float)
+    if len(errors.messages) > n_before:
+        return None
+    t = frame["t"].to_numpy(dtype=float)
+    for problem in _check_time(t, "", strict=strict_time) if len(t) else []:
+        errors.add(f"{path}{problem}")
+    return frame
+
+
+def _read_summary(path: Path, errors: ErrorCollector) -> dict | None:
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        errors.add(f"{path} line {exc.lineno}, column {exc.colno}: invalid JSON ({exc.msg})")
+        return None
+    except UnicodeDecodeError as exc:
+        errors.add(f"{path}: not UTF-8 text ({exc})")
+        return None
+    if not isinstance(summary, dict):
+        errors.add(f"{path}: top level must be a JSON object, got {type(summary).__name__}")
+        return None
+    return summary
+

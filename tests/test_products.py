@@ -1,0 +1,326 @@
+"""Products writer and reader: GeoTIFF layout, CSV tables, summary, atomic replacement."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pyproj
+import pytest
+import rasterio
+from rasterio.transform import rowcol, xy
+
+from vgrav.pipeline import products as products_mod
+from vgrav.pipeline.grid import MapGrid
+from vgrav.pipeline.products import MapProduct, read_products, write_products
+from vgrav.surveys.columns import MAP, MAP_BAND_UNITS, MAP_BANDS, TRACK
+from vgrav.surveys.errors import InputError
+
+CRS = pyproj.CRS.from_epsg(32636)
+NX, NY = 7, 5
+
+
+def make_map(rng, *, offset: float = 0.0) -> MapProduct:
+    grid = MapGrid(CRS, x0=300000.0, y0=6650000.0, spacing=250.0, nx=NX, ny=NY)
+    iy, ix = np.mgrid[0:NY, 0:NX]
+    # Values exactly representable in float32 that encode the node: a transposed or flipped
+    # raster cannot reproduce them.
+    bands = {"dg": 100.0 * iy + ix + 0.25 + offset, "xi": -(10.0 * iy + ix) - 0.5,
+             "eta": 0.125 * (ix - iy)}
+    for name in ("dg", "xi", "eta"):
+        bands[f"{name}_sigma"] = rng.uniform(0.1, 2.0, (NY, NX))
+    constrained = np.ones((NY, NX), bool)
+    constrained[0, 0] = constrained[4, 6] = constrained[2, 3] = False
+    return MapProduct(grid=grid, constrained=constrained, reference_depth_m=812.5, **bands)
+
+
+def make_track(rng, n: int = 40) -> pd.DataFrame:
+    frame = pd.DataFrame({name: rng.normal(size=n) for name in TRACK if name != "line_id"})
+    frame["t"] = 1000.0 + 0.5 * np.arange(n) + 1e-7  # sub-microsecond part must survive
+    frame["lat"] = 60.0 + rng.uniform(-0.01, 0.01, n)
+    frame["lon"] = 33.0 + rng.uniform(-0.01, 0.01, n)
+    frame["heading"] = rng.uniform(0.0, 360.0, n)
+    for name in ("sigma_east", "sigma_north", "sigma_up", "dg_sigma", "xi_sigma", "eta_sigma"):
+        frame[name] = rng.uniform(0.1, 3.0, n)
+    frame["line_id"] = ["007"] * (n // 2) + ["T2"] * (n - n // 2)
+    frame.loc[3, "dg"] = np.nan  # a missing value: written as an empty field
+    return frame[list(TRACK)]
+
+
+def make_sensors() -> pd.DataFrame:
+    t = np.array([0.0, 600.0, 1200.0])
+    return pd.DataFrame({"t": t, "accel_bias_z": [1.25e-4, 1.5e-4, 1.75e-4],
+                         "accel_bias_z_sigma": [1e-6, 2e-6, 3e-6],
+                         "dvl_scale": [1.000123456789, 1.000123456789, 1.0001],
+                         "dvl_scale_sigma": [1e-5, 1e-5, 1e-5]})
+
+
+def write(out, rng, **kwargs):
+    args = {"map_product": make_map(rng), "track": make_track(rng), "sensors": make_sensors(),
+            "summary": {"survey": {"name": "unit"}, "rms": np.float64(0.5), "bad": math.nan,
+                        "iterations": np.int64(7), "stages": {"solve": 1.5}},
+            "ellipsoid": "PZ-90.11", "time_origin": "2026-06-01T00:00:00Z"}
+    args.update(kwargs)
+    return write_products(out, **args), args
+
+
+def snapshot(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_map_tif_layout(tmp_path, rng):
+    paths, args = write(tmp_path / "products", rng)
+    mp = args["map_product"]
+    with rasterio.open(paths["map.tif"]) as ds:
+        assert ds.crs.to_epsg() == 32636
+        assert (ds.width, ds.height, ds.count) == (NX, NY, 6)
+        assert ds.dtypes == ("float32",) * 6
+        assert math.isnan(ds.nodata)
+        assert ds.descriptions == MAP_BANDS
+        for i, name in enumerate(MAP_BANDS, start=1):
+            assert ds.tags(i)["units"] == MAP_BAND_UNITS[name]
+        assert ds.units == tuple(MAP_BAND_UNITS[n] for n in MAP_BANDS)
+        tags = ds.tags()
+        assert float(tags["reference_depth_m"]) == 812.5
+        assert tags["ellipsoid"] == "PZ-90.11"
+        assert tags["time_origin"] == "2026-06-01T00:00:00Z"
+        assert tags["AREA_OR_POINT"] == "Area"
+        data = ds.read()
+        xn, yn = mp.grid.node_xy()
+        iy, ix = np.divmod(np.arange(mp.grid.n_nodes), NX)
+        # Each node lands in the pixel whose centre is the node: row 0 is the north row.
+        rows, cols = rowcol(ds.transform, xn, yn)
+        np.testing.assert_array_equal(rows, NY - 1 - iy)
+        np.testing.assert_array_equal(cols, ix)
+        cx, cy = xy(ds.transform, rows, cols)
+        np.testing.assert_allclose(cx, xn, atol=1e-6)
+        np.testing.assert_allclose(cy, yn, atol=1e-6)
+        # GDAL's own point sampling at the node coordinates returns the node's values.
+        sampled = np.array(list(ds.sample(zip(xn, yn, strict=True))))
+    for b, name in enumerate(MAP_BANDS):
+        expected = mp.band(name).ravel().astype(np.float32)
+        np.testing.assert_array_equal(sampled[:, b], expected)
+        np.testing.assert_array_equal(data[b][::-1].ravel(), expected)
+    assert np.isnan(sampled[0, 0])  # node (0, 0) is not constrained
+
+
+def test_map_csv(tmp_path, rng):
+    paths, args = write(tmp_path / "products", rng)
+    mp = args["map_product"]
+    text = paths["map.csv"].read_text()
+    frame = pd.read_csv(paths["map.csv"])
+    assert tuple(frame.columns) == MAP
+    assert len(frame) == int(mp.constrained.sum()) == NX * NY - 3
+    assert all(pd.api.types.is_float_dtype(frame[c]) for c in MAP)  # no units in the cells
+    assert "mGal" not in text and "arcsec" not in text
+    flat = np.flatnonzero(mp.constrained.ravel())
+    xn, yn = mp.grid.node_xy()
+    np.testing.assert_array_equal(frame["x"], xn[flat])
+    np.testing.assert_array_equal(frame["y"], yn[flat])
+    lon, lat = pyproj.Transformer.from_crs(32636, 4326, always_xy=True).transform(xn[flat],
+                                                                                   yn[flat])
+    np.testing.assert_allclose(frame["lon"], lon, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(frame["lat"], lat, atol=1e-9, rtol=0)
+    for name in MAP_BANDS:
+        np.testing.assert_allclose(frame[name], getattr(mp, name).ravel()[flat], atol=6e-6,
+                                   rtol=0)
+
+
+def test_round_trip_through_reader(tmp_path, rng):
+    paths, args = write(tmp_path / "products", rng)
+    got = read_products(tmp_path / "products")
+    mp = args["map_product"]
+    g, h = got.map.grid, mp.grid
+    assert (g.x0, g.y0, g.spacing, g.nx, g.ny) == (h.x0, h.y0, h.spacing, h.nx, h.ny)
+    assert g.crs == h.crs
+    np.testing.assert_array_equal(got.map.constrained, mp.constrained)
+    for name in MAP_BANDS:
+        np.testing.assert_array_equal(got.map.band(name),
+                                      mp.band(name).astype(np.float32).astype(float))
+    assert got.map.reference_depth_m == 812.5
+    assert (got.ellipsoid, got.time_origin) == ("PZ-90.11", "2026-06-01T00:00:00Z")
+
+    track = args["track"]
+    assert tuple(got.track.columns) == TRACK
+    assert list(got.track["line_id"]) == list(track["line_id"])  # "007" stays text
+    for name, tol in (("t", 1e-9), ("lat", 1e-10), ("lon", 1e-10), ("h", 1e-4),
+                      ("roll", 1e-8), ("heading", 1e-8), ("dg", 1e-5), ("sigma_east", 1e-4)):
+        np.testing.assert_allclose(got.track[name], track[name], atol=tol / 2 * 1.0001, rtol=0)
+    assert np.isnan(got.track.loc[3, "dg"])
+    assert "1000.000000100" in paths["track.csv"].read_text()
+
+    pd.testing.assert_frame_equal(got.sensors, make_sensors(), rtol=1e-12)
+    summary = got.summary
+    assert summary["survey"] == {"name": "unit"}
+    assert summary["rms"] == 0.5 and summary["bad"] is None and summary["iterations"] == 7
+    assert summary["format_version"] == 1
+    for key in ("vgrav", "gtsam", "numpy", "pandas", "pyproj", "rasterio", "pygeodesy", "gsw",
+                "python", "proj", "gdal"):
+        assert summary["software"][key]
+    assert summary["software"]["numpy"] == np.__version__
+    assert got.residuals is None
+
+
+def test_residuals_and_extra_files(tmp_path, rng):
+    residuals = pd.DataFrame({"t": [5.0, 1.0, 5.0], "sensor": ["dvl", "gnss", "depth"],
+                              "line_id": ["L1", None, "L1"], "residual": [0.01, -2.5, 1e-3],
+                              "normalized": [3.3, -0.5, 0.1], "rejected": [True, False, False]})
+    paths, _ = write(tmp_path / "p", rng, residuals=residuals,
+                     extra_files={"notes.txt": "hello\n", "blob.bin": b"\x00\x01",
+                                  "table.csv": pd.DataFrame({"a": [0.1]}),
+                                  "made.txt": lambda p: p.write_text("by callable")})
+    text = paths["residuals.csv"].read_text().splitlines()
+    assert text[0] == "t,sensor,line_id,residual,normalized,rejected"
+    assert text[1].startswith("1.000000000,gnss,,-2.5,-0.5,0")  # sorted by t (stable)
+    assert text[2].startswith("5.000000000,dvl,L1,0.01,3.3,1")
+    assert (tmp_path / "p" / "notes.txt").read_text() == "hello\n"
+    assert (tmp_path / "p" / "blob.bin").read_bytes() == b"\x00\x01"
+    assert (tmp_path / "p" / "made.txt").read_text() == "by callable"
+    got = read_products(tmp_path / "p")
+    assert list(got.residuals["sensor"]) == ["gnss", "dvl", "depth"]
+    with pytest.raises(ValueError, match="standard product"):
+        write(tmp_path / "q", rng, extra_files={"map.csv": "x"})
+    assert not (tmp_path / "q").exists()
+
+
+def _hidden(parent):
+    return [p.name for p in parent.iterdir() if p.name.startswith(".")]
+
+
+def test_failure_mid_write_keeps_previous_products(tmp_path, rng, monkeypatch):
+    out = tmp_path / "products"
+    write(out, rng)
+    (out / "report.html").write_text("old report")
+    before = snapshot(out)
+
+    real = products_mod._write_csv
+
+    def failing(path, frame, formats):
+        if path.name == "track.csv":  # map.tif and map.csv of the new set already exist
+            raise OSError("disk full (simulated)")
+        real(path, frame, formats)
+
+    monkeypatch.setattr(products_mod, "_write_csv", failing)
+    new_map = make_map(rng, offset=5.0)
+    with pytest.raises(OSError, match="simulated"):
+        write(out, rng, map_product=new_map)
+    assert snapshot(out) == before
+    assert _hidden(tmp_path) == []
+
+    # A first run that fails leaves nothing at all.
+    with pytest.raises(OSError, match="simulated"):
+        write(tmp_path / "fresh", rng)
+    assert not (tmp_path / "fresh").exists()
+    assert _hidden(tmp_path) == []
+
+    # A complete run replaces the whole set: the old report goes with the old products.
+    monkeypatch.setattr(products_mod, "_write_csv", real)
+    write(out, rng, map_product=new_map)
+    assert not (out / "report.html").exists()
+    assert read_products(out).map.dg[1, 1] == new_map.dg[1, 1]
+    assert _hidden(tmp_path) == []
+
+
+def test_refuses_to_replace_a_foreign_folder(tmp_path, rng):
+    foreign = tmp_path / "home"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("precious")
+    with pytest.raises(InputError, match="not a vgrav products folder"):
+        write(foreign, rng)
+    assert snapshot(foreign) == {"thesis.tex": b"precious"}
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        write(a_file, rng)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    write(empty, rng)
+    assert (empty / "summary.json").is_file()
+
+
+def test_contract_violations_write_nothing(tmp_path, rng):
+    out = tmp_path / "p"
+    with pytest.raises(ValueError, match="missing column"):
+        write(out, rng, track=make_track(rng).drop(columns=["sigma_up"]))
+    bad_t = make_track(rng)
+    bad_t.loc[5, "t"] = bad_t.loc[4, "t"]
+    with pytest.raises(ValueError, match="strictly increasing"):
+        write(out, rng, track=bad_t)
+    with pytest.raises(ValueError, match="no 'gyro_sigma'"):
+        write(out, rng, sensors=make_sensors().assign(gyro=1.0))
+    with pytest.raises(ValueError, match="ellipsoid"):
+        write(out, rng, ellipsoid="Krassowsky")
+    with pytest.raises(ValueError, match="time_origin"):
+        write(out, rng, time_origin="yesterday")
+    with pytest.raises(ValueError, match="not JSON serialisable"):
+        write(out, rng, summary={"x": object()})
+    assert not out.exists()
+    grid = make_map(rng).grid
+    with pytest.raises(ValueError, match="not finite at 1 constrained"):
+        dg = np.zeros((NY, NX))
+        dg[1, 2] = np.nan
+        MapProduct(grid=grid, dg=dg, xi=dg * 0, eta=dg * 0, dg_sigma=dg * 0 + 1,
+                   xi_sigma=np.ones((NY, NX)), eta_sigma=np.ones((NY, NX)),
+                   constrained=np.ones((NY, NX), bool), reference_depth_m=0.0)
+    with pytest.raises(ValueError, match="shape"):
+        MapProduct(grid=grid, dg=np.zeros((NX, NY)), xi=np.zeros((NY, NX)),
+                   eta=np.zeros((NY, NX)), dg_sigma=np.zeros((NY, NX)),
+                   xi_sigma=np.zeros((NY, NX)), eta_sigma=np.zeros((NY, NX)),
+                   constrained=np.ones((NY, NX), bool), reference_depth_m=0.0)
+
+
+def test_heading_written_in_range(tmp_path, rng):
+    track = make_track(rng)
+    track.loc[0, "heading"] = 360.0 - 1e-10
+    track.loc[1, "heading"] = -90.0
+    write(tmp_path / "p", rng, track=track)
+    got = read_products(tmp_path / "p").track["heading"]
+    assert got[0] == 0.0 and got[1] == 270.0
+    assert ((got >= 0) & (got < 360)).all()
+
+
+def test_reader_reports_bad_folders(tmp_path, rng):
+    with pytest.raises(InputError, match="products folder not found"):
+        read_products(tmp_path / "nothing")
+    out = tmp_path / "p"
+    write(out, rng)
+    (out / "map.tif").unlink()
+    (out / "sensors.csv").unlink()
+    with pytest.raises(InputError) as info:
+        read_products(out)
+    assert len(info.value.messages) == 2
+    assert "map.tif: missing" in info.value.messages[0]
+    assert "sensors.csv: missing" in info.value.messages[1]
+
+    out2 = tmp_path / "p2"
+    write(out2, rng)
+    lines = (out2 / "track.csv").read_text().splitlines()
+    cells = lines[4].split(",")
+    cells[TRACK.index("depth")] = "12 m"
+    lines[4] = ",".join(cells)
+    (out2 / "track.csv").write_text("\n".join(lines) + "\n")
+    (out2 / "summary.json").write_text("{bad json")
+    with pytest.raises(InputError) as info:
+        read_products(out2)
+    text = "\n".join(info.value.messages)
+    assert "track.csv line 5, column depth: '12 m' is not a number" in text
+    assert "summary.json line 1" in text
+
+    out3 = tmp_path / "p3"
+    write(out3, rng)
+    with rasterio.open(out3 / "map.tif", "r+") as ds:
+        ds.set_band_description(2, "north")
+        ds.update_tags(3, units="mGal")
+    with pytest.raises(InputError) as info:
+        read_products(out3)
+    text = "\n".join(info.value.messages)
+    assert "band 2 description is 'north'" in text and "band 3 (eta) units tag" in text
+
+
+def test_summary_json_is_strict_json(tmp_path, rng):
+    paths, _ = write(tmp_path / "p", rng, summary={"values": np.array([1.0, np.inf])})
+    data = json.loads(paths["summary.json"].read_text(),
+                      parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert data["values"] == [1.0, None]
