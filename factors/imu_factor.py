@@ -18,10 +18,11 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vgrav.factors.state import B, G, V, X
 
-__all__ = ["ImuNoise", "imu_factors", "preintegration_params"]
+__all__ = ["ImuNoise", "imu_factors", "preintegration_params", "split_samples"]
 
 
 @dataclass(frozen=True)
@@ -55,9 +56,43 @@ def preintegration_params(omega: float, noise: ImuNoise) -> gtsam.Preintegration
     return params
 
 
+def split_samples(sample_dt: np.ndarray, dtheta_b: np.ndarray, dvel_b: np.ndarray,
+                  dpos_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two GTSAM half-steps per sample that reproduce its velocity *and* position increment.
+
+    GTSAM integrates a constant specific force per step, so one step per sample matches the
+    start-referred velocity increment but not the double integral ``dpos_b`` (error of order
+    ``omega dt^3 f / 12``: 0.03 mGal of apparent horizontal gravity at 10 Hz for a body turning
+    with the Earth). With halves of constant (start-frame) specific force a1 and a2::
+
+        dvel = (a1 + a2) T / 2,   dpos = T^2 (3 a1 + a2) / 8
+        a1 = 4 dpos / T^2 - dvel / T,   a2 = 3 dvel / T - 4 dpos / T^2
+
+    and a2 is handed to GTSAM in the body frame at mid-sample (rotated by half the sample's
+    rotation), the frame GTSAM applies it in.
+
+    Returns
+    -------
+    acc_b, omega_b : arrays (2n, 3)
+        Specific force and rate of each half-step.
+    dt : array (2n,)
+    """
+    t = sample_dt[:, None]
+    a1 = 4.0 * dpos_b / t**2 - dvel_b / t
+    a2 = 3.0 * dvel_b / t - 4.0 * dpos_b / t**2
+    half = Rotation.from_rotvec(0.5 * dtheta_b)
+    a2_mid = half.inv().apply(a2)
+    n = sample_dt.size
+    acc = np.empty((2 * n, 3))
+    acc[0::2], acc[1::2] = a1, a2_mid
+    omega = np.repeat(dtheta_b / t, 2, axis=0)
+    return acc, omega, np.repeat(0.5 * sample_dt, 2)
+
+
 def imu_factors(params: gtsam.PreintegrationParams, sample_dt: np.ndarray,
                 dtheta_b: np.ndarray, dvel_b: np.ndarray, sample_interval: np.ndarray,
-                intervals: np.ndarray, bias_hat: np.ndarray | None = None
+                intervals: np.ndarray, bias_hat: np.ndarray | None = None,
+                dpos_b: np.ndarray | None = None
                 ) -> list[gtsam.ImuFactorWithGravityVector]:
     """One preintegrated factor per keyframe interval.
 
@@ -73,9 +108,16 @@ def imu_factors(params: gtsam.PreintegrationParams, sample_dt: np.ndarray,
         The intervals that get a factor (those with complete IMU data).
     bias_hat : array (K, 6), optional
         Bias linearisation point [accel, gyro] per keyframe (zero if None).
+    dpos_b : arrays (n, 3), optional
+        Start-referred double integral of specific force per sample (m); when given, each sample
+        is integrated as two half-steps that reproduce it (:func:`split_samples`).
     """
-    acc = dvel_b / sample_dt[:, None]
-    omega = dtheta_b / sample_dt[:, None]
+    if dpos_b is not None:
+        acc, omega, sample_dt = split_samples(sample_dt, dtheta_b, dvel_b, dpos_b)
+        sample_interval = np.repeat(sample_interval, 2)
+    else:
+        acc = dvel_b / sample_dt[:, None]
+        omega = dtheta_b / sample_dt[:, None]
     bounds = np.searchsorted(sample_interval, np.stack([intervals, intervals + 1]), side="left")
     factors = []
     for k, lo, hi in zip(intervals, bounds[0], bounds[1], strict=True):
