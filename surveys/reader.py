@@ -1,0 +1,222 @@
+"""Load a survey folder (SURVEY_FORMAT.md, version 1) into typed in-memory objects.
+
+:func:`load_survey` reads survey.toml, every table and the optional calibration.toml, checks them
+all in one pass, and raises one :class:`~vgrav.surveys.errors.InputError` listing every problem
+(one line each, naming the file, the row or key, and the value). The folder is only read, never
+written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from vgrav.surveys import tables as T
+from vgrav.surveys import validate as V
+from vgrav.surveys.calibration_file import Calibration, load_calibration
+from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.schema import SurveyConfig, load_toml, parse_config
+from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, LinesTable
+from vgrav.surveys.validate import CheckOptions, Finding
+
+__all__ = ["Survey", "load_survey"]
+
+TOML_NAME = "survey.toml"
+LINES_NAME = "lines.csv"
+CALIBRATION_NAME = "calibration.toml"
+
+
+@dataclass(frozen=True, eq=False)
+class Survey:
+    """A loaded, validated survey folder.
+
+    Attributes
+    ----------
+    path : Path
+        The survey folder.
+    config : SurveyConfig
+        survey.toml, one frozen dataclass per section; ``config.survey.sea_surface_height`` is
+        a float or a loaded :class:`~vgrav.surveys.tables.SeaSurfaceTable`.
+    imu : ImuIncrements | ImuRates | ImuRedundant
+    depth, dvl, gnss : the sensor tables.
+    lines : LinesTable or None
+        None when lines.csv is absent (lines are then detected automatically).
+    calibration : Calibration or None
+    findings : tuple of Finding
+        Gaps (with their times), coverage warnings, and, when loaded with ``strict=False``, the
+        plausibility problems.
+    """
+
+    path: Path
+    config: SurveyConfig
+    imu: ImuTable
+    depth: DepthTable
+    dvl: DvlTable
+    gnss: GnssTable
+    lines: LinesTable | None
+    calibration: Calibration | None
+    findings: tuple[Finding, ...] = ()
+
+    @property
+    def warnings(self) -> tuple[Finding, ...]:
+        return tuple(f for f in self.findings if f.level == "warning")
+
+
+def load_survey(path: str | os.PathLike, *, strict: bool = True,
+                options: CheckOptions | None = None) -> Survey:
+    """Read and validate a survey folder.
+
+    Parameters
+    ----------
+    path : path-like
+        The survey folder (or its survey.toml).
+    strict : bool
+        If True (default) plausibility problems (values that look like a unit mistake, see
+        :class:`~vgrav.surveys.validate.CheckOptions`) are errors; if False they become
+        warnings in ``Survey.findings``. Structural problems are always errors.
+    options : CheckOptions, optional
+        Thresholds of the plausibility and gap checks.
+
+    Returns
+    -------
+    Survey
+
+    Raises
+    ------
+    InputError
+        Every problem found, one line each.
+    """
+    folder = Path(path)
+    if folder.name == TOML_NAME and folder.is_file():
+        folder = folder.parent
+    if not folder.exists():
+        raise InputError(f"{path}: no such survey folder")
+    if not folder.is_dir():
+        raise InputError(f"{path}: not a folder (give the survey folder that holds "
+                         f"{TOML_NAME})")
+    try:
+        return _load(folder, strict, options or CheckOptions())
+    except OSError as exc:  # unreadable file (permissions, I/O error)
+        raise InputError(f"{exc.filename or folder}: cannot read ({exc.strerror or exc})") \
+            from None
+
+
+def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
+    errors = ErrorCollector()
+    doubts: list[str] = []
+    findings: list[Finding] = []
+    mr = opts.max_reported
+
+    toml_path = folder / TOML_NAME
+    doc = None
+    if not toml_path.is_file():
+        errors.add(f"{TOML_NAME}: missing file (every survey folder has one)")
+    else:
+        doc = load_toml(toml_path, TOML_NAME, errors)
+    if doc is not None:
+        config, part = parse_config(doc, errors=errors, doubts=doubts, options=opts)
+    else:
+        config, part = None, parse_config({}, errors=ErrorCollector())[1]
+        for section in ("imu", "depth", "dvl", "gnss"):
+            part[section]["kind"] = part[section]["quantity"] = None  # unknown: only existence
+
+    def wanted(section: str, key: str = "file"):
+        return part[section].get(key)
+
+    imu = depth = dvl = gnss = None
+    if wanted("imu") and wanted("imu", "kind"):
+        imu = T.load_imu(folder, wanted("imu"), wanted("imu", "kind"), errors, max_reported=mr)
+    elif wanted("imu"):
+        T.resolve_file(folder, wanted("imu"), errors)
+    if wanted("depth") and wanted("depth", "quantity"):
+        depth = T.load_depth(folder, wanted("depth"), wanted("depth", "quantity"), errors,
+                             max_reported=mr)
+    elif wanted("depth"):
+        T.resolve_file(folder, wanted("depth"), errors)
+    if wanted("dvl"):
+        dvl = T.load_dvl(folder, wanted("dvl"), errors, max_reported=mr)
+    if wanted("gnss"):
+        gnss = T.load_gnss(folder, wanted("gnss"), errors, max_reported=mr)
+    lines = T.load_lines(folder, LINES_NAME, errors, max_reported=mr)
+
+    ssh = None
+    ssh_name = wanted("survey", "sea_surface_height")
+    if isinstance(ssh_name, Path):
+        ssh = T.load_sea_surface(folder, ssh_name.as_posix(), errors, max_reported=mr)
+        if ssh is not None:
+            doubts += V.sea_surface_problems(ssh, opts)
+
+    calibration = None
+    if (folder / CALIBRATION_NAME).exists():
+        calibration = load_calibration(folder / CALIBRATION_NAME, errors,
+                                       display=CALIBRATION_NAME)
+    _check_calibration(wanted("imu", "kind"), imu, calibration, errors)
+
+    # plausibility and time checks of what loaded
+    for table in (imu, depth, dvl, gnss):
+        if table is not None:
+            doubts += V.time_scale_problems(table.t, table.file, opts)
+    if imu is not None:
+        doubts += V.imu_problems(imu, calibration, opts)
+    if depth is not None:
+        doubts += V.depth_problems(depth, gnss, opts)
+    if dvl is not None:
+        doubts += V.dvl_problems(dvl, opts)
+    if gnss is not None:
+        doubts += V.gnss_problems(gnss, opts)
+    if strict:
+        for d in doubts:
+            errors.add(d)
+    errors.raise_if_any()
+    assert config is not None and imu is not None and depth is not None
+    assert dvl is not None and gnss is not None
+
+    for d in doubts:
+        file, _, message = d.partition(": ")
+        findings.append(Finding("warning", "plausibility", file, message))
+    t0, t1 = float(imu.t[0]), float(imu.t[-1])
+    for table in (depth, dvl, gnss):
+        findings += V.coverage_findings(table.t, table.file, t0, t1)
+    if lines is not None and len(lines):
+        outside = (lines.t_end < t0) | (lines.t_start > t1)
+        if outside.any():
+            ids = ", ".join(lines.line_id[outside][:5])
+            findings.append(Finding("warning", "coverage", lines.file,
+                                    f"{int(outside.sum())} lines lie outside the IMU time span "
+                                    f"({t0:.6g} .. {t1:.6g} s): {ids}"))
+    for i, tie in enumerate(config.gravity_ties, start=1):
+        if tie.t_start < t0 or tie.t_end > t1:
+            findings.append(Finding("warning", "coverage", TOML_NAME,
+                                    f"[[gravity_tie]][{i}] ({tie.t_start:g} .. {tie.t_end:g} s) "
+                                    f"is not within the IMU time span ({t0:.6g} .. {t1:.6g} s)"))
+    for table in (imu, depth, dvl):
+        findings += V.gap_findings(table.t, table.file, opts)
+
+    if ssh is not None:
+        config = dataclasses.replace(
+            config, survey=dataclasses.replace(config.survey, sea_surface_height=ssh))
+    return Survey(folder, config, imu, depth, dvl, gnss, lines, calibration, tuple(findings))
+
+
+def _check_calibration(kind: str | None, imu: ImuTable | None, cal: Calibration | None,
+                       errors: ErrorCollector) -> None:
+    """The calibration must fit the IMU: one entry per sensor (3 per block for a triad)."""
+    if kind == "redundant":
+        if cal is None:
+            errors.add(f'{CALIBRATION_NAME}: missing file (required with [imu].kind = '
+                       '"redundant": it gives the sensor axes)')
+            return
+        if isinstance(imu, T.ImuRedundant):
+            for block, n in (("gyro", imu.gyro.shape[1]), ("accel", imu.accel.shape[1])):
+                m = len(getattr(cal, block))
+                if m != n:
+                    errors.add(f"{CALIBRATION_NAME}: [{block}] has {m} sensors, {imu.file} has "
+                               f"{n} {block}_k columns")
+    elif kind in ("increments", "rates") and cal is not None:
+        for block in ("gyro", "accel"):
+            m = len(getattr(cal, block))
+            if m != 3:
+                errors.add(f"{CALIBRATION_NAME}: [{block}] has {m} sensors; a triad IMU "
+                           f'([imu].kind = "{kind}") has 3')
