@@ -20,7 +20,7 @@ from vgrav.surveys.errors import InputError
 COMMANDS: list[tuple[str, str, str]] = [
     ("check", "vgrav.pipeline.check", "validate a survey folder and print its summary"),
     ("evaluate", "vgrav.pipeline.evaluate", "compare products with a simulated survey's truth"),
-    ("calibrate", "vgrav.pipeline.calibrate", "calibrate a sensor block from fixture data; plan, simulate"),
+    ("calibrate", "vgrav.pipeline.calibrate", "calibrate a sensor block from fixture data"),
 ]
 
 EXIT_INPUT = 2
