@@ -1,0 +1,241 @@
+"""Assemble the survey factor graph from preprocessed arrays.
+
+One graph over every tack: keyframe poses, velocities and biases; a gravitation variable per
+IMU interval; the map nodes; the DVL scale and the bias-model variable. Built-in GTSAM factors
+carry the IMU preintegration and simple priors (C++ speed); everything else is a vectorised
+:class:`~vgrav.factors.batch.FactorFamily`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from vgrav.factors.batch import FactorFamily, RobustLoss
+from vgrav.factors.bias_model import bias_chain_family, bias_initial_family
+from vgrav.factors.depth_factor import depth_family
+from vgrav.factors.dvl_factor import dvl_family
+from vgrav.factors.ellipsoids import Ellipsoid
+from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.gnss_factor import gnss_family
+from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
+from vgrav.factors.map_prior import curl_family, smoothness_family
+from vgrav.factors.normal_gravity import normal_gravity_ecef
+from vgrav.factors.state import B, C, Estimate, G, M, S, V, X
+from vgrav.factors.tie_factor import gravity_tie_family
+from vgrav.pipeline.grid import MapGrid
+
+__all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "build_graph"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BiasModel:
+    """Per-axis bias model [accel x, y, z, gyro x, y, z] (m/s^2, rad/s, s)."""
+
+    sigma_initial: np.ndarray
+    sigma_gm: np.ndarray
+    tau: np.ndarray
+    sigma_drift: np.ndarray  # (m/s^2)/s and (rad/s)/s
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Noise and prior settings of the graph (configuration ``[graph]``)."""
+
+    field_sigma_enu: tuple[float, float, float] = (2e-5, 2e-5, 1e-5)
+    free_field_sigma_enu: tuple[float, float, float] = (5e-4, 5e-4, 5e-4)
+    map_sigma_abs: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    map_sigma_diff: tuple[float, float, float] = (3.0, 3.0, 3.0)
+    map_sigma_curl: float = 0.5
+    dvl_scale_sigma: float = 0.002
+    zupt_sigma: float = 0.002
+    tie_position_sigma: float = 1.0
+    initial_attitude_sigma: float = 0.01
+    initial_position_sigma: float = 50.0
+    initial_velocity_sigma: float = 0.5
+    gap_velocity_sigma: float = 0.5  # m/s per sqrt(s) of gap
+    dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
+    depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
+    gnss_loss: RobustLoss = field(default_factory=lambda: RobustLoss("cauchy", 2.5, 5.0))
+
+
+@dataclass
+class AidingRows:
+    """Binned aiding measurements attached to keyframes (see the factor modules)."""
+
+    key_index: np.ndarray
+    dt: np.ndarray
+    data: dict
+    times: np.ndarray | None = None
+    labels: np.ndarray | None = None
+
+
+@dataclass
+class TieRows:
+    """One gravity tie: the intervals and keyframes inside its stationary period."""
+
+    intervals: np.ndarray
+    keyframes: np.ndarray
+    gravity: float  # m/s^2
+    sigma: float  # m/s^2
+    pos_e: np.ndarray  # (3,) IMU reference point
+
+
+@dataclass
+class GraphInputs:
+    """Everything the graph needs, as arrays on the keyframe time base.
+
+    IMU samples are resampled increments (``vgrav.pipeline.imu_resample``) with the keyframe
+    interval each belongs to; intervals listed in ``imu_intervals`` have complete data, the
+    others (gaps) get a loose constant-velocity link instead of an IMU factor.
+    """
+
+    ellipsoid: Ellipsoid
+    t_key: np.ndarray
+    rot_eb: np.ndarray
+    pos_e: np.ndarray
+    vel_e: np.ndarray
+    sample_dt: np.ndarray
+    dtheta_b: np.ndarray
+    dvel_b: np.ndarray
+    dpos_b: np.ndarray | None
+    sample_interval: np.ndarray
+    imu_intervals: np.ndarray
+    imu_noise: ImuNoise
+    bias_model: BiasModel
+    grid: MapGrid
+    h_ref: float
+    water_gradient: float
+    map_intervals: np.ndarray
+    tide_up: np.ndarray  # (K-1,) per interval, m/s^2 positive up
+    depth: AidingRows | None = None
+    dvl: AidingRows | None = None
+    gnss: AidingRows | None = None
+    ties: list[TieRows] = field(default_factory=list)
+
+
+@dataclass
+class SurveyGraph:
+    builtin: gtsam.NonlinearFactorGraph
+    families: list[FactorFamily]
+    values: gtsam.Values
+    n_key: int
+    grav_index: np.ndarray
+    grid: MapGrid
+
+    def to_estimate(self, values: gtsam.Values) -> Estimate:
+        return Estimate.from_values(values, n_key=self.n_key, n_nodes=self.grid.n_nodes,
+                                    grav_index=self.grav_index)
+
+
+def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> SurveyGraph:
+    """Build the joint graph and its initial values."""
+    ell = inp.ellipsoid
+    n_key = inp.t_key.size
+    builtin = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    families: list[FactorFamily] = []
+
+    # keyframe variables
+    for k in range(n_key):
+        values.insert(X(k), gtsam.Pose3(gtsam.Rot3(inp.rot_eb[k]), inp.pos_e[k]))
+        values.insert(V(k), inp.vel_e[k])
+        values.insert(B(k), gtsam.imuBias.ConstantBias())
+    sig = config
+    builtin.add(gtsam.PriorFactorPose3(
+        X(0), gtsam.Pose3(gtsam.Rot3(inp.rot_eb[0]), inp.pos_e[0]),
+        gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, sig.initial_attitude_sigma),
+                                               np.full(3, sig.initial_position_sigma)])))
+    vel_noise = gtsam.noiseModel.Isotropic.Sigma(3, sig.initial_velocity_sigma)
+    builtin.add(gtsam.PriorFactorVector(V(0), inp.vel_e[0], vel_noise))
+
+    # IMU factors and gravitation variables
+    params = preintegration_params(ell.omega, inp.imu_noise)
+    imu_int = np.asarray(inp.imu_intervals, int)
+    for f in imu_factors(params, inp.sample_dt, inp.dtheta_b, inp.dvel_b, inp.sample_interval,
+                         imu_int, dpos_b=inp.dpos_b):
+        builtin.add(f)
+    mid = 0.5 * (inp.pos_e[imu_int] + inp.pos_e[imu_int + 1])
+    gam = normal_gravity_ecef(mid, ell, centrifugal=False)
+    for row, k in enumerate(imu_int):
+        values.insert(G(k), gam[row])
+    gaps = np.setdiff1d(np.arange(n_key - 1), imu_int)
+    for k in gaps:  # no IMU data: a loose constant-velocity link keeps the chain connected
+        span = inp.t_key[k + 1] - inp.t_key[k]
+        sv = sig.gap_velocity_sigma * np.sqrt(span)
+        builtin.add(gtsam.BetweenFactorVector(V(k), V(k + 1), np.zeros(3),
+                                              gtsam.noiseModel.Isotropic.Sigma(3, sv)))
+    if gaps.size:
+        log.info("%d keyframe intervals without IMU data bridged by loose velocity links",
+                 gaps.size)
+
+    # bias model
+    bm = inp.bias_model
+    values.insert(C(0), np.zeros(12))
+    builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12), gtsam.noiseModel.Diagonal.Sigmas(
+        np.r_[bm.sigma_initial, bm.sigma_drift])))
+    pairs = np.column_stack([np.arange(n_key - 1), np.arange(1, n_key)])
+    families.append(bias_chain_family(inp.t_key, pairs, bm.tau, bm.sigma_gm))
+    families.append(bias_initial_family(float(inp.t_key[0]), bm.sigma_gm))
+
+    # field: map nodes and their prior
+    grid = inp.grid
+    for j in range(grid.n_nodes):
+        values.insert(M(j), np.zeros(3))
+        builtin.add(gtsam.PriorFactorVector(M(j), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(
+            np.asarray(sig.map_sigma_abs))))
+    families.append(smoothness_family(grid, np.asarray(sig.map_sigma_diff)))
+    families.append(curl_family(grid, sig.map_sigma_curl))
+    map_int = np.intersect1d(inp.map_intervals, imu_int)
+    free_int = np.setdiff1d(imu_int, map_int)
+    model = FieldModel(ell, grid, inp.h_ref, inp.water_gradient, np.asarray(sig.field_sigma_enu))
+    if map_int.size:
+        families.append(field_family(model, map_int, inp.tide_up[map_int], inp.pos_e))
+    if free_int.size:
+        free = FieldModel(ell, None, inp.h_ref, inp.water_gradient,
+                          np.asarray(sig.free_field_sigma_enu))
+        families.append(field_family(free, free_int, inp.tide_up[free_int], inp.pos_e,
+                                     name="field_free"))
+    log.info("field: %d intervals on the map, %d with a loose normal-gravity prior "
+             "(off the grid or away from the reference depth)", map_int.size, free_int.size)
+
+    # aiding
+    if inp.depth is not None and inp.depth.key_index.size:
+        d = inp.depth
+        families.append(depth_family(ell, d.key_index, d.dt, d.data["h_measured"],
+                                     d.data["sigma"], d.data["lever_arm_b"],
+                                     loss=sig.depth_loss, times=d.times, labels=d.labels))
+    values.insert(S(0), np.zeros(1))
+    builtin.add(gtsam.PriorFactorVector(S(0), np.zeros(1),
+                                        gtsam.noiseModel.Isotropic.Sigma(1, sig.dvl_scale_sigma)))
+    if inp.dvl is not None and inp.dvl.key_index.size:
+        d = inp.dvl
+        families.append(dvl_family(d.key_index, d.dt, d.data["vel_d"], d.data["sigma"],
+                                   d.data["rot_bd"], d.data["lever_arm_b"], d.data["rate_eb_b"],
+                                   rot_delta=d.data.get("rot_delta"),
+                                   accel_e=d.data.get("accel_e"), loss=sig.dvl_loss,
+                                   times=d.times, labels=d.labels))
+    if inp.gnss is not None and inp.gnss.key_index.size:
+        d = inp.gnss
+        families.append(gnss_family(d.key_index, d.dt, d.data["pos_e"], d.data["lat"],
+                                    d.data["lon"], d.data["sigma_enu"], d.data["lever_arm_b"],
+                                    loss=sig.gnss_loss, times=d.times, labels=d.labels))
+    for tie in inp.ties:
+        ints = np.intersect1d(tie.intervals, imu_int)
+        if ints.size:
+            lat_up = normal_gravity_ecef(inp.pos_e[ints], ell, centrifugal=False)
+            up = -lat_up / np.linalg.norm(lat_up, axis=1)[:, None]
+            families.append(gravity_tie_family(ints, tie.gravity, tie.sigma, ell.omega,
+                                               up * inp.tide_up[ints, None]))
+        zupt = gtsam.noiseModel.Isotropic.Sigma(3, sig.zupt_sigma)
+        for k in tie.keyframes:
+            builtin.add(gtsam.PriorFactorVector(V(k), np.zeros(3), zupt))
+            builtin.add(gtsam.GPSFactor(X(k), tie.pos_e, gtsam.noiseModel.Isotropic.Sigma(
+                3, sig.tie_position_sigma)))
+    return SurveyGraph(builtin=builtin, families=families, values=values, n_key=n_key,
+                       grav_index=imu_int, grid=grid)
