@@ -300,7 +300,8 @@ def write_products(
     mode = _folder_mode(out_dir)
 
     names: list[str] = []
-    with atomic_dir(out_dir, replace=True) as tmp:
+    # An absolute path, so that "." or "products/" have a real name and parent for the swap.
+    with atomic_dir(Path(os.path.abspath(out_dir)), replace=True) as tmp:
         os.chmod(tmp, mode)
         _write_map_tif(tmp / MAP_TIF, map_product, ellipsoid=ellipsoid, time_origin=time_origin)
         _write_csv(tmp / MAP_CSV, map_product.to_frame(), _MAP_FORMATS)
@@ -728,12 +729,16 @@ def _read_csv(path: Path, required: tuple[str, ...], errors: ErrorCollector, *,
         if pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col):
             continue
         as_num = pd.to_numeric(col.replace("", np.nan), errors="coerce")
-        bad = as_num.isna() & col.notna() & (col.astype(str) != "")
-        if bad.any():
+        # Missing values are empty fields or NaN (SURVEY_FORMAT.md conventions).
+        missing = col.isna() | col.astype(str).str.strip().str.lower().isin(["", "nan"])
+        bad = as_num.isna() & ~missing
+        if not bad.any():
+            frame[name] = as_num.astype(float)
+        elif name in required:
             i = int(np.flatnonzero(bad.to_numpy())[0])
             errors.add(f"{path} line {i + 2}, column {name}: {col.iloc[i]!r} is not a number")
-        else:
-            frame[name] = as_num.astype(float)
+        else:  # a text column beyond the contract (a compatible extension): keep it as text
+            frame[name] = col.fillna("").astype(str)
     if len(errors.messages) > n_before:
         return None
     t = frame["t"].to_numpy(dtype=float)

@@ -324,3 +324,21 @@ def test_summary_json_is_strict_json(tmp_path, rng):
     data = json.loads(paths["summary.json"].read_text(),
                       parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
     assert data["values"] == [1.0, None]
+
+
+def test_extension_columns_and_nan_text(tmp_path, rng):
+    track = make_track(rng)
+    track["kind"] = "tack"  # text beyond the contract stays text
+    track["speed"] = 1.5
+    write(tmp_path / "p", rng, track=track)
+    path = tmp_path / "p" / "track.csv"
+    lines = path.read_text().splitlines()
+    assert lines[0].endswith(",kind,speed")
+    cells = lines[2].split(",")
+    cells[TRACK.index("xi")] = "NaN"  # NaN is a missing value too (SURVEY_FORMAT.md)
+    lines[2] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    got = read_products(tmp_path / "p").track
+    assert list(got.columns) == [*TRACK, "kind", "speed"]
+    assert (got["kind"] == "tack").all() and (got["speed"] == 1.5).all()
+    assert np.isnan(got.loc[1, "xi"]) and pd.api.types.is_float_dtype(got["xi"])
