@@ -334,6 +334,7 @@ def _map_section(products: Products, truth: Truth, *, cover_distance_m: float,
 
 def _track_section(products: Products, truth: Truth) -> dict[str, Any]:
     from vgrav.factors.geodesy import ecef_to_enu, geodetic_to_ecef
+    from vgrav.surveys.columns import TRACK
 
     track = products.track
     t = track["t"].to_numpy(float)
@@ -341,7 +342,7 @@ def _track_section(products: Products, truth: Truth) -> dict[str, Any]:
     tt = traj["t"].to_numpy(float)
     use = _inside(t, tt)
     tq = t[use]
-    col = {c: track[c].to_numpy(float)[use] for c in track.columns if c != "line_id"}
+    col = {c: track[c].to_numpy(float)[use] for c in TRACK if c != "line_id"}
 
     lat_t = _interp_times(tq, tt, traj["lat"])
     lon_t = _interp_times(tq, tt, traj["lon"], lon=True)

@@ -303,6 +303,14 @@ def test_bad_inputs_exit_2(case, message, tmp_path, capsys):
     assert "Traceback" not in err
 
 
+def test_extension_columns_in_track_are_ignored(tmp_path):
+    tables = truth_tables()
+    track = product_track(tables).assign(kind="tack", speed=SPEED)
+    root = make_survey(tmp_path / "s", tables=tables, track=track)
+    res = evaluate(read_products(root / "products"), read_truth(root / "truth"))
+    assert res["track"]["position"]["east"]["mean"] == pytest.approx(D_EAST, abs=1e-4)
+
+
 def test_negative_cover_distance_is_input_error(survey):
     with pytest.raises(InputError, match="cover distance"):
         evaluate(read_products(survey / "products"), read_truth(survey / "truth"),
