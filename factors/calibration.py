@@ -370,11 +370,14 @@ class LinearSolution:
 
 
 def solve_ls(b: np.ndarray, u: np.ndarray, *, weights: np.ndarray | None = None,
-             max_condition: float = 1e10, name: str = "system", hint: str = "") -> LinearSolution:
+             max_condition: float = 1e10, name: str = "system", hint: str = "",
+             scale_columns: bool = True) -> LinearSolution:
     """Least squares (6), or weighted least squares (3) with ``P = diag(weights)``.
 
-    The columns of ``sqrt(P) B`` are scaled to unit norm before the rank and the condition number
-    of ``B^T P B`` are checked, so that the check does not depend on the units of the columns.
+    With ``scale_columns`` the columns of ``sqrt(P) B`` are scaled to unit norm before the rank
+    and the condition number of ``B^T P B`` are checked, so that the check does not depend on
+    the units of the columns; without, B must already be in natural units (the fixture systems
+    use inputs divided by |n|, so a column that vanishes physically shows as ill-conditioning).
 
     Raises
     ------
@@ -389,7 +392,7 @@ def solve_ls(b: np.ndarray, u: np.ndarray, *, weights: np.ndarray | None = None,
         raise ValueError(f"{name}: weights must be {n_rows} positive finite numbers")
     sw = np.sqrt(w)
     a = b * sw[:, None]
-    scale = np.linalg.norm(a, axis=0)
+    scale = np.linalg.norm(a, axis=0) if scale_columns else np.ones(p)
     safe = np.where(scale > 0, scale, 1.0)
     sv = np.linalg.svd(a / safe, compute_uv=False)
     sv = np.concatenate([sv, np.zeros(p - sv.size)])
@@ -410,6 +413,32 @@ def solve_ls(b: np.ndarray, u: np.ndarray, *, weights: np.ndarray | None = None,
     ninv = ninv_s / np.outer(safe, safe)
     return LinearSolution(coef=coef, operator=op, normal_inverse=ninv, residual=u - b @ coef,
                           rank=rank, condition=cond)
+
+
+def _fixture_systems(design: FixtureDesign, nonlinearity: bool, form: str = "identifiable"):
+    """The two designs in natural units and the factors that convert their coefficients.
+
+    Columns use ``nu = n / |n|``; the half-difference constant column is ``sin alpha`` so that
+    its coefficient is ``K e2 |n|`` and a vanishing tilt shows in the condition number.
+    Returns ``(b1, f1, b2, f2)`` with ``q = coef * f``.
+    """
+    g = design.magnitude
+    nu = reference_inputs(design) / g
+    sa = math.sin(design.alpha)
+    b1 = half_sum_design(nu, nonlinearity=nonlinearity, form=form)
+    b2 = half_difference_design(nu, nonlinearity=nonlinearity)
+    b2[:, 0] = sa
+    f1 = np.array([1.0, 1 / g, 1 / g, 1 / g**2, 1 / g**2][:b1.shape[1]])
+    f2 = np.array([sa, 1 / g, 1 / g, 1 / g**2][:b2.shape[1]])
+    return b1, f1, b2, f2
+
+
+def _solve_fixture(b, f, u, *, weights=None, **kw) -> LinearSolution:
+    s = solve_ls(b, u, weights=weights, scale_columns=False, **kw)
+    fc = f if s.coef.ndim == 1 else f[:, None]
+    return LinearSolution(coef=s.coef * fc, operator=s.operator * f[:, None],
+                          normal_inverse=s.normal_inverse * np.outer(f, f),
+                          residual=s.residual, rank=s.rank, condition=s.condition)
 
 
 # --------------------------------------------------------------------------------------------
@@ -537,17 +566,16 @@ def estimate_block(design: FixtureDesign, u0: np.ndarray, u180: np.ndarray, *,
         raise ValueError(f"weighting must be 'ls' or 'wls', got {weighting!r}")
     if weighting == "wls" and errors is None:
         raise ValueError("weighting='wls' needs the error statistics (errors=...)")
-    n = reference_inputs(design)
-    b1 = half_sum_design(n, nonlinearity=nonlinearity, form=form)
-    b2 = half_difference_design(n, nonlinearity=nonlinearity)
+    b1, f1, b2, f2 = _fixture_systems(design, nonlinearity, form)
     u1, u2 = 0.5 * (u0 + u180), 0.5 * (u0 - u180)
     hint = _design_hint(design)
     if form == "source" and nonlinearity:
         hint = ("the printed columns n1^2 and n3^2 of (18) are collinear with the constant "
                 "(n1^2 + n3^2 = G^2 cos^2 alpha at every turn angle); use form='identifiable'")
-    s1 = solve_ls(b1, u1, max_condition=max_condition, name="half-sum system (18)", hint=hint)
-    s2 = solve_ls(b2, u2, max_condition=max_condition, name="half-difference system (20)",
-                  hint=hint)
+    s1 = _solve_fixture(b1, f1, u1, max_condition=max_condition, name="half-sum system (18)",
+                        hint=hint)
+    s2 = _solve_fixture(b2, f2, u2, max_condition=max_condition,
+                        name="half-difference system (20)", hint=hint)
     q1, q2 = s1.coef, s2.coef
     rec = recover_parameters(q1, q2, design, nonlinearity=nonlinearity)
     _check_recovery(rec, nonlinearity)
@@ -558,10 +586,10 @@ def estimate_block(design: FixtureDesign, u0: np.ndarray, u180: np.ndarray, *,
         r1 = np.empty_like(u1)
         r2 = np.empty_like(u2)
         for i in range(u1.shape[1]):
-            a = solve_ls(b1, u1[:, i], weights=w[:, i], max_condition=max_condition,
-                         name="half-sum system (18), WLS", hint=hint)
-            c = solve_ls(b2, u2[:, i], weights=w[:, i], max_condition=max_condition,
-                         name="half-difference system (20), WLS", hint=hint)
+            a = _solve_fixture(b1, f1, u1[:, i], weights=w[:, i], max_condition=max_condition,
+                               name="half-sum system (18), WLS", hint=hint)
+            c = _solve_fixture(b2, f2, u2[:, i], weights=w[:, i], max_condition=max_condition,
+                               name="half-difference system (20), WLS", hint=hint)
             q1[:, i], q2[:, i], r1[:, i], r2[:, i] = a.coef, c.coef, a.residual, c.residual
         rec = recover_parameters(q1, q2, design, nonlinearity=nonlinearity)
         _check_recovery(rec, nonlinearity)
@@ -647,8 +675,7 @@ def predicted_covariance(design: FixtureDesign, params: BlockParameters, errors:
     axis_p = params.axes @ design.block_to_fixture.T
     n = reference_inputs(design)
     sens = _sensitivities(design, params.scale, axis_p, params.nonlinearity, errors)
-    b1 = half_sum_design(n, nonlinearity=nonlinearity)
-    b2 = half_difference_design(n, nonlinearity=nonlinearity)
+    b1, f1, b2, f2 = _fixture_systems(design, nonlinearity)
     m = params.n_sensors
     n_turns = design.n_turns
     # Noise-free readings at params give the coefficients for the recovery Jacobian.
@@ -660,10 +687,10 @@ def predicted_covariance(design: FixtureDesign, params: BlockParameters, errors:
     out = np.empty((m, 6, 6))
     for i in range(m):
         wi = None if weighting == "ls" else w[:, i]
-        s1 = solve_ls(b1, 0.5 * (u[0][:, i] + u[1][:, i]), weights=wi,
-                      max_condition=max_condition, name="half-sum system (18)")
-        s2 = solve_ls(b2, 0.5 * (u[0][:, i] - u[1][:, i]), weights=wi,
-                      max_condition=max_condition, name="half-difference system (20)")
+        s1 = _solve_fixture(b1, f1, 0.5 * (u[0][:, i] + u[1][:, i]), weights=wi,
+                            max_condition=max_condition, name="half-sum system (18)")
+        s2 = _solve_fixture(b2, f2, 0.5 * (u[0][:, i] - u[1][:, i]), weights=wi,
+                            max_condition=max_condition, name="half-difference system (20)")
         # q = G (U0; U180)
         g = np.block([[0.5 * s1.operator, 0.5 * s1.operator],
                       [0.5 * s2.operator, -0.5 * s2.operator]])
@@ -685,15 +712,25 @@ def predicted_covariance(design: FixtureDesign, params: BlockParameters, errors:
 # --------------------------------------------------------------------------------------------
 # Accuracy summaries
 # --------------------------------------------------------------------------------------------
-def _prob_norm2d_below(x, lam1, lam2, n_grid: int = 256):
-    """P(|v| <= x) for a zero-mean 2-D Gaussian with covariance eigenvalues lam1, lam2."""
-    t = (np.arange(n_grid) + 0.5) * (2 * np.pi / n_grid)
-    lam1 = np.maximum(lam1, 1e-300)[..., None]
-    lam2 = np.maximum(lam2, 1e-300)[..., None]
-    q = np.cos(t) ** 2 / lam1 + np.sin(t) ** 2 / lam2
-    x = np.asarray(x)[..., None]
-    inner = -np.expm1(-0.5 * x**2 * q) / q
-    return np.mean(inner, axis=-1) / np.sqrt(lam1[..., 0] * lam2[..., 0])
+def _prob_norm2d_below(x, lam1, lam2, n_nodes: int = 96):
+    """P(|v| <= x) for zero-mean 2-D Gaussians with covariance eigenvalues lam1 <= lam2.
+
+    ``P = int_{-pi/2}^{pi/2} phi(a sin t) erf(x cos t / sqrt(2 lam1)) a cos t dt``,
+    ``a = x / sqrt(lam2)`` (condition on the larger component; z = a sin t removes the square
+    root at the ends). Gauss-Legendre; exact limits for lam1 = 0.
+    """
+    from scipy.special import erf
+
+    lo = np.minimum(lam1, lam2)[..., None]
+    hi = np.maximum(np.maximum(lam1, lam2), 1e-300)[..., None]
+    node, weight = np.polynomial.legendre.leggauss(n_nodes)
+    t = 0.5 * np.pi * node
+    a = x / np.sqrt(hi)
+    with np.errstate(divide="ignore"):
+        arg = np.where(lo > 0, x * np.cos(t) / np.sqrt(2.0 * np.where(lo > 0, lo, 1.0)), np.inf)
+    z = a * np.sin(t)
+    f = np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi) * erf(arg) * a * np.cos(t)
+    return 0.5 * np.pi * np.sum(f * weight, axis=-1)
 
 
 def quantile_95(kind: str, var, *, p: float = 0.95) -> float:
