@@ -19,8 +19,9 @@ degrees of freedom without a fault; an alarm needs ``confirm`` consecutive windo
 threshold of the per-window false-alarm probability ``false_alarm``. The failed sensor is
 isolated by the generalized likelihood ratio: for a fault in sensor i the parity moves along
 ``v_i`` (column i of V), and the sensor with the largest ``(v_i . d)^2 / |v_i|^2`` is chosen.
-From the start of the first alarmed window the sensor is excluded, the block is re-combined with
-the others and monitoring continues (isolation needs at least five healthy sensors; with four
+From the estimated onset (walking back over windows already deviating along ``v_i``, then one
+more window) the sensor is excluded, the block is re-combined with the others and monitoring
+continues (isolation needs at least five healthy sensors; with four
 only detection is possible).
 """
 
@@ -48,9 +49,9 @@ _CHI2_1_MEDIAN = 0.45493642311957283
 class FaultEvent:
     """A detected fault.
 
-    ``t_detect`` time of the confirming window's end (s); ``t_onset`` start of the first alarmed
-    window (the sensor is excluded from here on); ``sensor`` 0-based index of the isolated sensor
-    (None when it could not be isolated); ``statistic`` the chi-square value at detection;
+    ``t_detect`` time of the confirming window's end (s); ``t_onset`` the estimated onset
+    (the sensor is excluded from here on); ``sensor`` 0-based index of the isolated sensor (None
+    when it could not be isolated); ``statistic`` the chi-square value at detection;
     ``magnitude`` the estimated fault rate at detection (input units: rad/s or m/s^2);
     ``kind`` "isolated" or "detected".
     """
@@ -132,7 +133,7 @@ def _window_edges(t: np.ndarray, start: int, window: float) -> np.ndarray:
 
 
 def _fdi_pass(t, dt, y, axes, weights, active, start, *, window, baseline_time, threshold_fn,
-              confirm, model_error, combined_rate_scale):
+              confirm, model_error, combined_rate_scale, onset_sigma):
     """Monitor samples from ``start`` with sensor set ``active``: first event or None."""
     from scipy.signal import lfilter
 
@@ -182,11 +183,18 @@ def _fdi_pass(t, dt, y, axes, weights, active, start, *, window, baseline_time, 
         run = run + 1 if (j > 0 and alarm[j - 1] and best[j] == best[j - 1]) else 1
         if run >= confirm:
             j0 = j - confirm + 1
+            # Walk back over windows where the parity already moved the same way along the
+            # isolated sensor's direction by more than onset_sigma (a ramp starts quietly).
+            col = best[j]
+            proj = (d @ vn[:, col]) * np.sign(d[j] @ vn[:, col]) / np.sqrt(var)
+            while j0 > 0 and proj[j0 - 1] > onset_sigma:
+                j0 -= 1
             sensor = int(idx[best[j]]) if dof >= 2 else None
             # Fault rate (input units) along the isolated sensor: d = f sqrt(w_i) v_i.
-            col = best[j]
             mag = float(d[j] @ v[:, col] / (np.sum(v[:, col] ** 2) * np.sqrt(w[col])))
-            ev = FaultEvent(t_detect=float(t_end[j]), t_onset=float(t[edges[j0 + 1]]),
+            # Exclude from one window before the first alarm: a fault that began inside that
+            # window may not have been strong enough there to alarm.
+            ev = FaultEvent(t_detect=float(t_end[j]), t_onset=float(t[edges[j0]]),
                             sensor=sensor, statistic=float(stat[j]), magnitude=mag,
                             kind="isolated" if sensor is not None else "detected")
             n_keep = j + 1
@@ -199,7 +207,7 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
                       noise_density: np.ndarray | float | None = None,
                       detect: bool = True, window: float = 1.0, baseline_time: float = 300.0,
                       false_alarm: float = 1e-9, confirm: int = 2,
-                      model_error: float = 0.0) -> RedundantResult:
+                      model_error: float = 0.0, onset_sigma: float = 2.0) -> RedundantResult:
     """Combine a redundant block into body-frame increments, with fault detection and isolation.
 
     Parameters
@@ -226,6 +234,9 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
         False-alarm probability of one window's chi-square test.
     confirm : int
         Consecutive alarmed windows with the same isolated sensor needed for an event.
+    onset_sigma : float
+        After an alarm, earlier windows whose parity already moved along the isolated sensor's
+        direction by more than this many sigma are counted as faulty too (onset estimate).
     model_error : float
         Relative calibration-model error (e.g. axis error in rad): adds the variance of parity
         offsets proportional to the change of the body-frame rate from its baseline.
@@ -272,7 +283,8 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
             ev, te, st, th = _fdi_pass(
                 t, dt, y, axes, weights, act, start, window=window,
                 baseline_time=baseline_time, threshold_fn=lambda k: chi2.isf(false_alarm, k),
-                confirm=int(confirm), model_error=model_error, combined_rate_scale=rate_scale)
+                confirm=int(confirm), model_error=model_error, combined_rate_scale=rate_scale,
+                onset_sigma=onset_sigma)
             wt.append(te)
             ws.append(st)
             wthr.append(th)

@@ -147,12 +147,12 @@ def _units(kind: str):
     return DEG_H, "deg/h"
 
 
-def _print_accuracy_line(label, kind, bias95, scale95, align95, file=sys.stdout):
+def _print_accuracy_line(label, kind, bias95, scale95, align95, file=None):
     from vgrav.factors.calibration import ARCSEC
 
     f, unit = _units(kind)
     print(f"  {label:<34s} bias {bias95 / f:9.4g} {unit:<6s} scale {scale95 * 100:9.3g} %"
-          f"   alignment {align95 / ARCSEC:8.3g} arcsec", file=file)
+          f"   alignment {align95 / ARCSEC:8.3g} arcsec", file=file or sys.stdout)
 
 
 # --------------------------------------------------------------------------------------------

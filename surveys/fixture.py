@@ -421,7 +421,8 @@ def _write_readings(path: Path, data: FixtureData) -> None:
         w.writerow([*FIXED_COLUMNS, *data.sensors])
         for o, u in ((0, data.u0), (180, data.u180)):
             for j in range(data.design.n_turns):
-                w.writerow([j + 1, o, repr(float(beta_deg[j])), *(repr(float(v)) for v in u[j])])
+                w.writerow([j + 1, o, format(float(beta_deg[j]), ".12g"),
+                            *(repr(float(v)) for v in u[j])])
 
 
 def write_fixture(path: str | os.PathLike, data: FixtureData, *,

@@ -1,0 +1,135 @@
+"""Redundant block: LS combination, parity residual and fault detection/isolation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vgrav.factors import calibration as cal
+from vgrav.factors import redundant as red
+
+DEG_H = math.radians(1.0) / 3600.0
+ARW = math.radians(0.002) / 60.0          # 0.002 deg/sqrt(h) in rad/sqrt(s)
+FS = 100.0
+
+
+def _gyro_hour(rng, *, seconds=3600.0, axes=None, calib=None):
+    """An hour of 6-gyro increments: slow body motion plus Earth rate, white noise (ARW)."""
+    t = np.arange(int(seconds * FS) + 1) / FS
+    axes = cal.cone_axes() if axes is None else axes
+    w_b = np.column_stack([0.01 * np.sin(2 * np.pi * t / 30.0),
+                           0.02 * np.cos(2 * np.pi * t / 47.0),
+                           7.29e-5 + 0.005 * np.sin(2 * np.pi * t / 113.0)])
+    dtheta = np.vstack([np.zeros((1, 3)), w_b[1:] / FS])
+    x = dtheta @ axes.T
+    if calib is not None:
+        k, b, a3 = calib
+        x = k * (x + b / FS + a3 * x * x * FS)
+        x[0] = 0.0
+    noise = ARW * math.sqrt(1.0 / FS) * rng.standard_normal(x.shape)
+    noise[0] = 0.0
+    return t, dtheta, x + noise
+
+
+def test_parity_matrix_is_orthonormal_null_space(rng):
+    axes = cal.cone_axes() + rng.normal(0, 1e-2, (6, 3))
+    w = rng.uniform(0.5, 2.0, 6)
+    v = red.parity_matrix(axes, w)
+    assert v.shape == (3, 6)
+    np.testing.assert_allclose(v @ v.T, np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(v @ (axes * np.sqrt(w)[:, None]), 0.0, atol=1e-14)
+    with pytest.raises(ValueError, match="M >= 4"):
+        red.parity_matrix(axes[:3])
+
+
+def test_noise_free_combination_inverts_the_calibration(rng):
+    axes = cal.cone_axes() + rng.normal(0, 1e-2, (6, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    calib = (1 + rng.normal(0, 1e-3, 6), rng.normal(0, 1e-5, 6), rng.normal(0, 1e-2, 6))
+    t, dtheta, _ = _gyro_hour(rng, seconds=20.0, axes=axes)
+    x = dtheta @ axes.T
+    k, b, a3 = calib
+    raw = k * (x + b / FS + a3 * x * x * FS)         # the model of calibration.toml, no noise
+    raw[0] = 0.0
+    r = red.combine_redundant(t, raw, axes, scale=k, bias=b, nonlinearity=a3, detect=False,
+                              noise_density=ARW)
+    # The fixed-point inversion of a3 leaves O(a3^3 x^3) terms: rates here are 0.02 rad/s.
+    np.testing.assert_allclose(r.combined[1:], dtheta[1:], rtol=0, atol=1e-15)
+    assert np.max(np.abs(r.parity[1:])) < 1e-6
+    assert r.events == []
+
+
+def test_clean_hour_has_no_false_alarm(rng):
+    t, _, inc = _gyro_hour(rng)
+    for density in (ARW, None):                 # given, and estimated from the parity
+        r = red.combine_redundant(t, inc, cal.cone_axes(), noise_density=density)
+        assert r.events == []
+        assert r.window_statistic.size > 3500
+        assert np.max(r.window_statistic) < r.threshold[0]
+        # The statistic is chi-square with 3 degrees of freedom.
+        assert np.mean(r.window_statistic) == pytest.approx(3.0, rel=0.1)
+    assert r.noise_density[0] == pytest.approx(ARW, rel=0.02)
+    # The parity residual is standard normal per component.
+    assert np.std(r.parity[1:]) == pytest.approx(1.0, rel=0.02)
+
+
+@pytest.mark.parametrize(("kind", "size", "latency", "onset_late"), [
+    ("step", 2.0 * DEG_H, 3.0, 0.0),   # a 2 deg/h bias step: ~12 sigma of a 1 s window
+    ("ramp", 0.5 * DEG_H, 6.0, 1.0),   # drifting at 0.5 deg/h per second
+])
+def test_faults_detected_isolated_and_excluded(kind, size, latency, onset_late, rng):
+    t, dtheta, inc = _gyro_hour(rng, seconds=600.0)
+    t0 = 300.37
+    for sensor in (0, 4):
+        bad = red.inject_fault(t, inc, sensor, kind=kind, t0=t0, size=size)
+        r = red.combine_redundant(t, bad, cal.cone_axes(), noise_density=ARW)
+        assert len(r.events) == 1, r.events
+        ev = r.events[0]
+        assert ev.sensor == sensor and ev.kind == "isolated"
+        assert t0 < ev.t_detect < t0 + latency
+        assert t0 - 2.0 <= ev.t_onset <= t0 + onset_late
+        assert not r.active[-1, sensor] and r.active[-1].sum() == 5
+        # After the onset the remaining five give the body increment without the fault.
+        after = t > ev.t_onset
+        err = r.combined[after] - dtheta[after]
+        assert np.sqrt(np.mean(err**2)) < 1.2 * ARW * math.sqrt(1 / FS)
+        # Before the onset nothing changed.
+        before = (t <= ev.t_onset) & (t > 0)
+        assert before.sum() > 100
+        ref = red.combine_redundant(t, inc, cal.cone_axes(), noise_density=ARW, detect=False)
+        np.testing.assert_allclose(r.combined[before], ref.combined[before], atol=1e-18)
+
+
+def test_injected_fault_integrates_per_interval():
+    t = np.array([0.0, 0.5, 1.5, 2.0])
+    inc = np.zeros((4, 2))
+    step = red.inject_fault(t, inc, 1, kind="step", t0=1.0, size=2.0)
+    np.testing.assert_allclose(step[:, 1], [0.0, 0.0, 1.0, 1.0])
+    ramp = red.inject_fault(t, inc, 0, kind="ramp", t0=1.0, size=2.0)
+    np.testing.assert_allclose(ramp[:, 0], [0.0, 0.0, 0.25, 1.0 - 0.25])
+    assert np.all(inc == 0)                       # input not modified
+    with pytest.raises(ValueError, match="step"):
+        red.inject_fault(t, inc, 0, kind="spike", t0=1.0, size=1.0)
+
+
+def test_four_sensors_detect_but_cannot_isolate(rng):
+    axes = cal.cone_axes(4, half_angle=math.radians(60.0))
+    t, _, inc = _gyro_hour(rng, seconds=300.0, axes=axes)
+    bad = red.inject_fault(t, inc, 2, kind="step", t0=150.0, size=3.0 * DEG_H)
+    r = red.combine_redundant(t, bad, axes, noise_density=ARW)
+    assert len(r.events) == 1 and r.events[0].sensor is None
+    assert r.events[0].kind == "detected"
+    assert r.active.all()
+
+
+def test_bad_arguments():
+    t = np.arange(10.0)
+    inc = np.zeros((10, 6))
+    with pytest.raises(ValueError, match="axes"):
+        red.combine_redundant(t, inc, np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="increasing"):
+        red.combine_redundant(t[::-1], inc, cal.cone_axes())
+    with pytest.raises(ValueError, match="window"):
+        red.combine_redundant(t, inc, cal.cone_axes(), window=0.0, noise_density=1.0)
