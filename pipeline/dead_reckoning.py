@@ -1,0 +1,499 @@
+"""Initial trajectory for the graph: attitude from the gyros, velocity from the DVL, position fixes.
+
+Mechanisation in ECEF (Earth-centred, Earth-fixed; source eqs. (30)-(31)):
+
+- attitude: ``rot_eb(k+1) = Exp(-[w_ie] dt_k) rot_eb(k) Exp(phi_k)`` over the resampled IMU
+  intervals (``phi_k`` their rotation vectors). The Earth rotates about a fixed axis, so this is
+  ``rot_eb(t_k) = Rz(-W (t_k - t_a)) rot_eb(t_a) P_a^T P_k`` with ``P_k`` the cumulative body
+  rotation, computed for all k at once by a parallel prefix product (log2 n vectorised steps).
+- velocity: from the DVL where it has bottom lock, ``v_e = rot_eb (rot_bd v_d / (1 + s) -
+  w_eb_b x l_dvl)``, interpolated between pings; zero in declared stationary periods; bridged
+  across DVL dropouts by integrating the IMU, ``dv_e = Rz(-W dt/2) rot_eb dvel_b + (g_e -
+  2 w_ie x v_e) dt`` (``g_e`` normal gravity including centrifugal acceleration), with the
+  mismatch at the far end of a bridged dropout removed linearly in time (the velocity error of
+  free inertial navigation grows about linearly over minutes).
+- position: trapezoidal integration of the velocity from an anchor fix, the horizontal position
+  pulled to the GNSS fixes by a piecewise-linear correction through the mean offset of each
+  surfacing (constant before the first and after the last), and the height taken from the depth
+  sensor: ``h = ssh - depth - up . (rot_eb l_depth)``.
+
+Everything is computed on the boundaries of the resampled IMU intervals (about 10 Hz) and
+interpolated to the keyframe times at the end (attitude by slerp).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from vgrav.factors.ellipsoids import Ellipsoid
+from vgrav.factors.geodesy import (
+    ecef_to_geodetic,
+    enu_to_ecef_matrix,
+    geodetic_to_ecef,
+    resolve_ellipsoid,
+)
+from vgrav.factors.normal_gravity import normal_gravity_ecef
+
+__all__ = [
+    "DeadReckoningOptions",
+    "DepthInput",
+    "DvlInput",
+    "FixInput",
+    "Trajectory",
+    "dead_reckon",
+    "propagate_attitude",
+    "rotation_rates",
+]
+
+
+@dataclass(frozen=True)
+class DeadReckoningOptions:
+    """Options of :func:`dead_reckon`.
+
+    Attributes
+    ----------
+    dvl_max_gap : float
+        Pings further apart than this (s) are not interpolated: the gap is bridged by the IMU
+        (default 3.0).
+    depth_max_gap : float
+        Depth samples further apart than this (s) leave the dead-reckoned height in place
+        (default 5.0).
+    cluster_gap : float
+        GNSS fixes closer than this (s) form one surfacing (default 60).
+    dvl_smooth : float
+        Width of the centred moving average applied to the DVL velocities in ECEF, s (default
+        2.0; 0 for none). It lowers the ping noise that the bridges of dropouts start from.
+    """
+
+    dvl_max_gap: float = 3.0
+    dvl_smooth: float = 2.0
+    depth_max_gap: float = 5.0
+    cluster_gap: float = 60.0
+
+
+@dataclass(frozen=True, eq=False)
+class DvlInput:
+    """DVL samples for dead reckoning.
+
+    ``t`` (n,) s; ``vel_d`` (n, 3) m/s in the DVL frame; ``usable`` (n,) bool (bottom lock, finite,
+    not a spike); ``rot_bd`` (3, 3) DVL to body; ``lever_arm_b`` (3,) m; ``scale`` the DVL scale
+    factor s (measured = (1 + s) true), default 0.
+    """
+
+    t: np.ndarray
+    vel_d: np.ndarray
+    usable: np.ndarray
+    rot_bd: np.ndarray
+    lever_arm_b: np.ndarray
+    scale: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class DepthInput:
+    """Depth samples: ``t`` (n,) s, ``depth`` (n,) m positive down (NaN: unusable), the pressure
+    port ``lever_arm_b`` (3,) m, and ``ssh`` the sea-surface height above the ellipsoid (m): a
+    number or a function ``ssh(lat, lon)`` of degrees."""
+
+    t: np.ndarray
+    depth: np.ndarray
+    lever_arm_b: np.ndarray
+    ssh: float | Callable[[np.ndarray, np.ndarray], np.ndarray] = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class FixInput:
+    """GNSS antenna fixes to pull the position to: ``t`` (n,) s, ``lat``, ``lon`` degrees, ``h``
+    m, ``lever_arm_b`` (3,) m (IMU to antenna) and ``weight`` (n,) optional relative weights
+    (e.g. 1 / sigma^2 of the horizontal position)."""
+
+    t: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    lever_arm_b: np.ndarray
+    weight: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Dead-reckoned trajectory at keyframe times.
+
+    Attributes
+    ----------
+    t : (n,) s
+    pos_e : (n, 3) ECEF position of the IMU reference point, m
+    vel_e : (n, 3) ECEF velocity, m/s
+    rot_eb : (n, 3, 3) body-to-ECEF rotation
+    vel_source : (n,) str: "dvl", "imu" (bridged dropout) or "static"
+    dropouts : (m, 2) s: the (start, end) of every bridged DVL dropout
+    fix_offsets : (c, 4): per surfacing ``t_mean, east, north, up`` offset (m) of the fixes from
+        the unaided track (what the pull removed; the horizontal part only is applied)
+    """
+
+    t: np.ndarray
+    pos_e: np.ndarray
+    vel_e: np.ndarray
+    rot_eb: np.ndarray
+    vel_source: np.ndarray
+    dropouts: np.ndarray
+    fix_offsets: np.ndarray
+
+    def geodetic(self, ellipsoid: Ellipsoid | str):
+        """(lat, lon, h) of ``pos_e``."""
+        return ecef_to_geodetic(self.pos_e, ellipsoid)
+
+
+def _earth_rotation(angle: np.ndarray) -> Rotation:
+    """Rotations about the ECEF z axis by ``angle`` (rad)."""
+    return Rotation.from_rotvec(np.outer(angle, [0.0, 0.0, 1.0]))
+
+
+def _prefix_product(rot: Rotation) -> Rotation:
+    """Inclusive prefix products ``r_0, r_0 r_1, r_0 r_1 r_2, ...`` (Hillis-Steele scan)."""
+    q = rot
+    n = len(q)
+    shift = 1
+    while shift < n:
+        head = q[:shift]
+        tail = q[: n - shift] * q[shift:]
+        q = Rotation.concatenate([head, tail])
+        shift *= 2
+    return q
+
+
+def _bridged_rotvecs(t_start, t_end, dtheta_b, valid):
+    """Rotation vectors per interval; gaps get the mean rate of the nearest valid neighbours."""
+    phi = np.array(dtheta_b, dtype=float)
+    valid = np.asarray(valid, dtype=bool)
+    if valid.all():
+        return phi
+    if not valid.any():
+        return np.zeros_like(phi)
+    dt = t_end - t_start
+    idx = np.arange(len(phi))
+    prev = np.maximum.accumulate(np.where(valid, idx, -1))
+    nxt = np.minimum.accumulate(np.where(valid, idx, len(phi))[::-1])[::-1]
+    prev_rate = np.where((prev >= 0)[:, None], phi[np.clip(prev, 0, None)]
+                         / dt[np.clip(prev, 0, None), None], np.nan)
+    next_rate = np.where((nxt < len(phi))[:, None], phi[np.clip(nxt, None, len(phi) - 1)]
+                         / dt[np.clip(nxt, None, len(phi) - 1), None], np.nan)
+    rate = np.nanmean(np.stack([prev_rate, next_rate]), axis=0)
+    bad = ~valid
+    phi[bad] = rate[bad] * dt[bad, None]
+    return phi
+
+
+def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: float,
+                       omega: float) -> tuple[np.ndarray, np.ndarray]:
+    """Body-to-ECEF attitude at every interval boundary, forwards and backwards from a reference.
+
+    Parameters
+    ----------
+    t_start, t_end : array_like, shape (n,)
+        Tiling IMU intervals (:class:`~vgrav.pipeline.imu_resample.Resampled`), s.
+    dtheta_b : array_like, shape (n, 3)
+        Rotation vector of each interval (body at start to body at end), rad.
+    valid : array_like of bool, shape (n,)
+        Gap intervals are bridged with the mean rate of their valid neighbours.
+    rot_eb_ref : array_like, shape (3, 3)
+        Attitude at ``t_ref`` (e.g. from :func:`~vgrav.pipeline.alignment.static_alignment`).
+    t_ref : float, keyword-only
+        Must lie within [t_start[0], t_end[-1]]; the attitude there is taken from the nearest
+        boundary's propagation (exact when t_ref is a boundary).
+    omega : float, keyword-only
+        Earth rotation rate, rad/s.
+
+    Returns
+    -------
+    t_b : ndarray, shape (n + 1,)
+        Boundaries ``[t_start[0], t_end...]``, s.
+    rot_eb : ndarray, shape (n + 1, 3, 3)
+    """
+    t_start = np.asarray(t_start, dtype=float)
+    t_end = np.asarray(t_end, dtype=float)
+    t_b = np.concatenate([t_start[:1], t_end])
+    if not (t_b[0] <= t_ref <= t_b[-1]):
+        raise ValueError(f"t_ref = {t_ref} lies outside the IMU data [{t_b[0]}, {t_b[-1]}]")
+    phi = _bridged_rotvecs(t_start, t_end, dtheta_b, valid)
+    steps = Rotation.from_rotvec(phi)
+    cum = Rotation.concatenate([Rotation.identity(1), _prefix_product(steps)])  # P_k: b_k -> b_0
+    a = int(np.argmin(np.abs(t_b - t_ref)))
+    rel = cum[a].inv() * cum  # b_k -> b_a
+    ref = Rotation.from_matrix(np.asarray(rot_eb_ref, dtype=float))
+    rot = _earth_rotation(-omega * (t_b - t_b[a])) * ref * rel
+    return t_b, rot.as_matrix()
+
+
+def rotation_rates(t_start, t_end, dtheta_b, valid, t_query, rot_eb_query, *,
+                   omega: float) -> np.ndarray:
+    """Body rate relative to the Earth, ``w_eb_b = phi/dt - rot_eb^T w_ie_e``, at query times.
+
+    The rate of the interval containing each query time is used (gaps: NaN).
+    """
+    t_start = np.asarray(t_start, dtype=float)
+    t_end = np.asarray(t_end, dtype=float)
+    i = np.clip(np.searchsorted(t_end, t_query, side="left"), 0, len(t_end) - 1)
+    dt = t_end - t_start
+    w_ib = np.asarray(dtheta_b, dtype=float)[i] / dt[i, None]
+    w_ib[~np.asarray(valid, dtype=bool)[i]] = np.nan
+    w_ie_b = np.einsum("nji,j->ni", rot_eb_query, np.array([0.0, 0.0, omega]))
+    return w_ib - w_ie_b
+
+
+def _segments_between(t_anchor: np.ndarray, t: np.ndarray, max_gap: float):
+    """For grid times t: index j of the next anchor and whether (t_anchor[j-1], t_anchor[j]] is
+    a short (interpolated) gap."""
+    j = np.searchsorted(t_anchor, t, side="left")
+    exact = (j < len(t_anchor)) & (t_anchor[np.clip(j, 0, len(t_anchor) - 1)] == t)
+    inner = (j > 0) & (j < len(t_anchor))
+    gap = np.full(len(t), np.inf)
+    jj = np.clip(j, 1, len(t_anchor) - 1)
+    gap[inner] = t_anchor[jj[inner]] - t_anchor[jj[inner] - 1]
+    # Before the first and after the last anchor: held constant for up to half a gap.
+    ends = ((j == 0) & (t_anchor[0] - t <= 0.5 * max_gap)) | (
+        (j == len(t_anchor)) & (t - t_anchor[-1] <= 0.5 * max_gap))
+    return j, exact | ends | (inner & (gap <= max_gap))
+
+
+def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t_ref: float,
+                r_anchor_e, t_anchor: float, ellipsoid: Ellipsoid | str,
+                dvl: DvlInput | None = None, depth: DepthInput | None = None,
+                fixes: FixInput | None = None, static_periods=None,
+                options: DeadReckoningOptions | None = None) -> Trajectory:
+    """Dead-reckoned trajectory (position, velocity, attitude) at keyframe times.
+
+    Parameters
+    ----------
+    t_key : array_like, shape (p,)
+        Keyframe times, s, within the IMU span.
+    t_start, t_end, dtheta_b, dvel_b, valid
+        Resampled IMU intervals (:class:`~vgrav.pipeline.imu_resample.Resampled`), with
+        ``dvel_b`` referred to the interval start.
+    rot_eb_ref, t_ref : keyword-only
+        Attitude (3, 3) at time ``t_ref`` (static alignment).
+    r_anchor_e, t_anchor : keyword-only
+        ECEF position (3,) of the IMU reference point at ``t_anchor`` (a tie point or the first
+        surfacing's fixes).
+    ellipsoid : Ellipsoid or str, keyword-only
+    dvl, depth, fixes : optional, keyword-only
+        See :class:`DvlInput`, :class:`DepthInput`, :class:`FixInput`. Without DVL the velocity
+        is the free inertial solution from zero velocity at ``t_anchor``.
+    static_periods : array_like (m, 2), optional, keyword-only
+        Periods (s) in which the vehicle is known to be at rest (zero velocity).
+    options : DeadReckoningOptions, optional
+
+    Returns
+    -------
+    Trajectory
+    """
+    opt = options or DeadReckoningOptions()
+    ell = resolve_ellipsoid(ellipsoid)
+    w_ie = np.array([0.0, 0.0, ell.omega])
+    t_key = np.asarray(t_key, dtype=float)
+    t_start = np.asarray(t_start, dtype=float)
+    t_end = np.asarray(t_end, dtype=float)
+    valid = np.asarray(valid, dtype=bool)
+    dvel_b = np.asarray(dvel_b, dtype=float)
+    t_b, rot_b = propagate_attitude(t_start, t_end, dtheta_b, valid, rot_eb_ref=rot_eb_ref,
+                                    t_ref=t_ref, omega=ell.omega)
+    slerp = Slerp(t_b, Rotation.from_matrix(rot_b))
+    n_b = len(t_b)
+    dt = np.diff(t_b)
+
+    # --- velocity anchors: DVL pings and stationary periods ---------------------------------
+    anc_t: list[np.ndarray] = []
+    anc_v: list[np.ndarray] = []
+    anc_src: list[np.ndarray] = []
+    if dvl is not None:
+        use = np.asarray(dvl.usable, dtype=bool) & np.all(np.isfinite(dvl.vel_d), axis=1)
+        td = np.asarray(dvl.t, dtype=float)[use]
+        inside = (td >= t_b[0]) & (td <= t_b[-1])
+        td = td[inside]
+        vd = np.asarray(dvl.vel_d, dtype=float)[use][inside]
+        if len(td):
+            rot_d = slerp(td).as_matrix()
+            rate = rotation_rates(t_start, t_end, dtheta_b, valid, td, rot_d, omega=ell.omega)
+            rate = np.nan_to_num(rate)
+            v_b = vd @ np.asarray(dvl.rot_bd, dtype=float).T / (1.0 + dvl.scale)
+            v_b -= np.cross(rate, np.asarray(dvl.lever_arm_b, dtype=float))
+            anc_t.append(td)
+            anc_v.append(_moving_average(td, np.einsum("nij,nj->ni", rot_d, v_b),
+                                         opt.dvl_smooth))
+            anc_src.append(np.full(len(td), 0))
+    if static_periods is not None:
+        for a, b in np.asarray(static_periods, dtype=float).reshape(-1, 2):
+            ts = t_b[(t_b >= a) & (t_b <= b)]
+            anc_t.append(ts)
+            anc_v.append(np.zeros((len(ts), 3)))
+            anc_src.append(np.full(len(ts), 1))
+    if anc_t:
+        at = np.concatenate(anc_t)
+        order = np.argsort(at, kind="stable")
+        at = at[order]
+        av = np.concatenate(anc_v)[order]
+        asrc = np.concatenate(anc_src)[order]
+        # One anchor per time (a ping that falls on a static-period boundary wins).
+        at, first = np.unique(at, return_index=True)
+        av, asrc = av[first], asrc[first]
+    else:
+        at = np.array([t_anchor])
+        av = np.zeros((1, 3))
+        asrc = np.array([1])
+
+    j, covered = _segments_between(at, t_b, opt.dvl_max_gap)
+    vel = np.column_stack([np.interp(t_b, at, av[:, c]) for c in range(3)])
+    src = np.where(covered, np.where(np.interp(t_b, at, asrc.astype(float)) > 0.5, 2, 0), 1)
+
+    # --- IMU bridging of the uncovered stretches -----------------------------------------------
+    pos = _integrate_position(t_b, vel, r_anchor_e, t_anchor)
+    if not covered.all():
+        for _ in range(2):  # gravity and Coriolis from the previous pass's position, velocity
+            g_e = normal_gravity_ecef(0.5 * (pos[1:] + pos[:-1]), ell, centrifugal=True)
+            rot_mid = (_earth_rotation(-0.5 * ell.omega * dt) * Rotation.from_matrix(rot_b[:-1]))
+            sf = rot_mid.apply(np.where(valid[:, None], dvel_b, 0.0))
+            # In a gap the specific force is unknown: assume no kinematic acceleration.
+            sf[~valid] = -g_e[~valid] * dt[~valid, None]
+            vmid = 0.5 * (vel[1:] + vel[:-1])
+            inc = sf + (g_e - 2.0 * np.cross(w_ie, vmid)) * dt[:, None]
+            cum = np.concatenate([np.zeros((1, 3)), np.cumsum(inc, axis=0)])
+            vel = _bridge(t_b, cum, at, av, j, covered, vel)
+            pos = _integrate_position(t_b, vel, r_anchor_e, t_anchor)
+    dropouts = _runs(t_b, ~covered)
+
+    # --- height from the depth sensor ---------------------------------------------------------
+    lat, lon, h = ecef_to_geodetic(pos, ell)
+    if depth is not None:
+        tdp = np.asarray(depth.t, dtype=float)
+        zd = np.asarray(depth.depth, dtype=float)
+        ok = np.isfinite(zd) & np.isfinite(tdp)
+        tdp, zd = tdp[ok], zd[ok]
+        if len(tdp):
+            _, dcov = _segments_between(tdp, t_b, opt.depth_max_gap)
+            dcov &= (t_b >= tdp[0]) & (t_b <= tdp[-1])
+            z_b = np.interp(t_b, tdp, zd)
+            ssh = depth.ssh(lat, lon) if callable(depth.ssh) else float(depth.ssh)
+            up_e = enu_to_ecef_matrix(lat, lon)[..., :, 2]
+            lever_up = np.einsum("ni,nij,j->n", up_e, rot_b,
+                                 np.asarray(depth.lever_arm_b, dtype=float))
+            h = np.where(dcov, ssh - z_b - lever_up, h)
+
+    # --- pull the horizontal position to the GNSS fixes ---------------------------------------
+    offsets = np.empty((0, 4))
+    if fixes is not None and len(fixes.t):
+        lat, lon, offsets = _pull_to_fixes(t_b, lat, lon, h, rot_b, slerp, fixes, ell,
+                                           opt.cluster_gap)
+    pos = geodetic_to_ecef(lat, lon, h, ell)
+    # Velocity consistent with the corrected position where the pull changed it (slopes).
+    if len(offsets) >= 2:
+        vel = vel + _pull_velocity(t_b, lat, lon, offsets)
+
+    # --- keyframes ------------------------------------------------------------------------------
+    if np.any(t_key < t_b[0]) or np.any(t_key > t_b[-1]):
+        raise ValueError(f"keyframes must lie within the IMU data [{t_b[0]}, {t_b[-1]}] s")
+    pos_k = np.column_stack([np.interp(t_key, t_b, pos[:, c]) for c in range(3)])
+    vel_k = np.column_stack([np.interp(t_key, t_b, vel[:, c]) for c in range(3)])
+    rot_k = slerp(t_key).as_matrix()
+    near = np.clip(np.searchsorted(t_b, t_key), 0, n_b - 1)
+    names = np.array(["dvl", "imu", "static"])
+    return Trajectory(t=t_key, pos_e=pos_k, vel_e=vel_k, rot_eb=rot_k,
+                      vel_source=names[src[near]], dropouts=dropouts, fix_offsets=offsets)
+
+
+def _moving_average(t, x, width):
+    """Centred moving average of x (n, k) over samples within +-width/2 of each time."""
+    if width <= 0 or len(t) < 2:
+        return x
+    lo = np.searchsorted(t, t - 0.5 * width, side="left")
+    hi = np.searchsorted(t, t + 0.5 * width, side="right")
+    cum = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    return (cum[hi] - cum[lo]) / (hi - lo)[:, None]
+
+
+def _integrate_position(t_b, vel, r_anchor_e, t_anchor):
+    dt = np.diff(t_b)
+    steps = 0.5 * (vel[1:] + vel[:-1]) * dt[:, None]
+    cum = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+    at = np.column_stack([np.interp(t_anchor, t_b, cum[:, c]) for c in range(3)])[0]
+    return np.asarray(r_anchor_e, dtype=float) + cum - at
+
+
+def _bridge(t_b, cum, at, av, j, covered, vel):
+    """Inertial velocity across uncovered stretches between anchors (linear end correction)."""
+    out = vel.copy()
+    c_at = np.column_stack([np.interp(at, t_b, cum[:, c]) for c in range(3)])
+    unc = ~covered
+    jj = j[unc]
+    has_prev = jj > 0
+    has_next = jj < len(at)
+    ip = np.clip(jj - 1, 0, len(at) - 1)
+    inx = np.clip(jj, 0, len(at) - 1)
+    tt = t_b[unc]
+    fwd = av[ip] + cum[unc] - c_at[ip]
+    bwd = av[inx] + cum[unc] - c_at[inx]
+    both = has_prev & has_next
+    # Mismatch at the far end, spread linearly over the dropout.
+    span = np.where(both, at[inx] - at[ip], 1.0)
+    mis = av[ip] + c_at[inx] - c_at[ip] - av[inx]
+    frac = np.where(both, (tt - at[ip]) / span, 0.0)
+    v = np.where(has_prev[:, None], fwd - mis * frac[:, None] * both[:, None], bwd)
+    out[unc] = v
+    return out
+
+
+def _runs(t_b, mask):
+    edges = np.diff(np.concatenate([[0], mask.view(np.int8), [0]]))
+    first = np.flatnonzero(edges == 1)
+    last = np.flatnonzero(edges == -1) - 1
+    return np.column_stack([t_b[np.maximum(first - 1, 0)], t_b[np.minimum(last + 1,
+                                                                             len(t_b) - 1)]])
+
+
+def _pull_to_fixes(t_b, lat, lon, h, rot_b, slerp, fixes: FixInput, ell: Ellipsoid,
+                   cluster_gap: float):
+    tf = np.asarray(fixes.t, dtype=float)
+    inside = (tf >= t_b[0]) & (tf <= t_b[-1])
+    if not inside.any():
+        return lat, lon, np.empty((0, 4))
+    tf = tf[inside]
+    r_ant = geodetic_to_ecef(np.asarray(fixes.lat)[inside], np.asarray(fixes.lon)[inside],
+                             np.asarray(fixes.h)[inside], ell)
+    r_imu = r_ant - slerp(tf).apply(np.asarray(fixes.lever_arm_b, dtype=float))
+    w = (np.ones(len(tf)) if fixes.weight is None
+         else np.asarray(fixes.weight, dtype=float)[inside])
+    track = geodetic_to_ecef(np.interp(tf, t_b, lat), np.interp(tf, t_b, lon),
+                             np.interp(tf, t_b, h), ell)
+    rot_en = enu_to_ecef_matrix(np.interp(tf, t_b, lat), np.interp(tf, t_b, lon))
+    d_enu = np.einsum("nji,nj->ni", rot_en, r_imu - track)
+    cluster = np.concatenate([[0], np.cumsum(np.diff(tf) > cluster_gap)])
+    n_cl = int(cluster[-1]) + 1
+    sw = np.bincount(cluster, weights=w, minlength=n_cl)
+    t_c = np.bincount(cluster, weights=w * tf, minlength=n_cl) / sw
+    off = np.column_stack([np.bincount(cluster, weights=w * d_enu[:, c], minlength=n_cl) / sw
+                           for c in range(3)])
+    de = np.interp(t_b, t_c, off[:, 0])
+    dn = np.interp(t_b, t_c, off[:, 1])
+    phi = np.radians(lat)
+    s = np.sin(phi)
+    w2 = 1.0 - ell.e2 * s * s
+    n_rad = ell.a / np.sqrt(w2)
+    m_rad = n_rad * (1.0 - ell.e2) / w2
+    lat = lat + np.degrees(dn / (m_rad + h))
+    lon = lon + np.degrees(de / ((n_rad + h) * np.cos(phi)))
+    return lat, lon, np.column_stack([t_c, off])
+
+
+def _pull_velocity(t_b, lat, lon, offsets):
+    """Velocity (ECEF) of the piecewise-linear horizontal correction."""
+    t_c = offsets[:, 0]
+    slope_e = np.diff(offsets[:, 1]) / np.diff(t_c)
+    slope_n = np.diff(offsets[:, 2]) / np.diff(t_c)
+    seg = np.searchsorted(t_c, t_b, side="right") - 1
+    inside = (seg >= 0) & (seg < len(t_c) - 1)
+    segc = np.clip(seg, 0, len(t_c) - 2)
+    v_enu = np.column_stack([np.where(inside, slope_e[segc], 0.0),
+                             np.where(inside, slope_n[segc], 0.0), np.zeros(len(t_b))])
+    return np.einsum("nij,nj->ni", enu_to_ecef_matrix(lat, lon), v_enu)
