@@ -279,7 +279,8 @@ def longman_tide(
     Returns
     -------
     a_up : ndarray
-        m/s^2, positive up (away from the Earth). Peak values about 2.9e-6 (0.29 mGal).
+        m/s^2, positive up (away from the Earth). Up to about 2.2e-6 (0.22 mGal), 0.33 mGal
+        peak to peak.
         The observed gravity magnitude is *reduced* by this amount: add it to an observed
         magnitude (or dg) to remove the tide.
     """
