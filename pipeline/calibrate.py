@@ -2,7 +2,8 @@
 
 Usage::
 
-    vgrav calibrate FIXTURE_DIR --out calibration.toml [--weighting ls|wls] [--no-nonlinearity]
+    vgrav calibrate FIXTURE_DIR --out calibration.toml [--weighting ls|wls]
+                    [--nonlinearity auto|estimate|fix]
     vgrav calibrate plan [--kind accel|gyro] [--alpha DEG] [--n 12 24 36] [--monte-carlo 500]
     vgrav calibrate simulate OUT_DIR [--kind accel|gyro] [--n N] [--alpha DEG] [--seed S]
 
@@ -80,8 +81,9 @@ def _calibrate_parser() -> argparse.ArgumentParser:
                    help="calibration.toml to write; an existing file keeps its other block")
     p.add_argument("--weighting", choices=("ls", "wls"), default="ls",
                    help="least squares (6) or weighted least squares (3) (needs [errors])")
-    p.add_argument("--no-nonlinearity", action="store_true",
-                   help="fix a3 = 0 instead of estimating it (smaller bias error)")
+    p.add_argument("--nonlinearity", choices=("auto", "estimate", "fix"), default="auto",
+                   help="estimate a3, or fix it at 0 (smaller bias error); auto: estimate for "
+                   "accelerometers, fix for gyros (a3 is not observable at Earth rate)")
     p.add_argument("--max-condition", type=float, default=1e10,
                    help="largest accepted condition number of the column-scaled B^T B")
     return p
@@ -171,7 +173,7 @@ def _run_calibrate(argv: list[str]) -> int:
     if args.weighting == "wls" and data.errors is None:
         raise InputError(f"{Path(args.fixture) / 'fixture.toml'}: --weighting wls needs the "
                          "error statistics: add an [errors] table")
-    nonlin = not args.no_nonlinearity
+    nonlin = {"estimate": True, "fix": False, "auto": data.kind == "accel"}[args.nonlinearity]
     try:
         est = cal.estimate_block(data.design, data.u0, data.u180, nonlinearity=nonlin,
                                  weighting=args.weighting, errors=data.errors,

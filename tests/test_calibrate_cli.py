@@ -34,8 +34,7 @@ def test_simulate_calibrate_round_trip_and_merge(tmp_path, capsys):
     rc, _, _ = _run(capsys, "calibrate", "simulate", str(gyr), "--kind", "gyro", "--n", "24",
                     "--seed", "5")
     assert rc == 0
-    rc, text, _ = _run(capsys, "calibrate", str(gyr), "--out", str(out), "--weighting", "wls",
-                       "--no-nonlinearity")
+    rc, text, _ = _run(capsys, "calibrate", str(gyr), "--out", str(out), "--weighting", "wls")
     assert rc == 0 and "kept the [accel] block" in text
     assert "predicted accuracy" in text and "vs truth.toml" in text
     both = read_calibration(out)
@@ -43,7 +42,8 @@ def test_simulate_calibrate_round_trip_and_merge(tmp_path, capsys):
     gt = read_truth(gyr)
     ang = np.arccos(np.clip(np.sum(both.gyro.axes * gt.axes, axis=1), -1, 1))
     assert np.max(ang) < np.radians(0.1)             # noisy gyro session: arc-minutes at most
-    assert np.all(both.gyro.nonlinearity == 0.0)
+    assert np.all(both.gyro.nonlinearity == 0.0)        # auto: a3 fixed for gyros
+    assert "a3 fixed at 0" in text
 
 
 def test_bad_inputs_exit_2_with_messages(tmp_path, capsys):
