@@ -1,0 +1,419 @@
+"""Figures of the QA report (matplotlib, Agg backend; no pyplot state).
+
+Every function returns a :class:`matplotlib.figure.Figure`; :func:`to_png` renders it. One style
+throughout: the same colour map for the same quantity in every figure (:data:`QUANTITIES`), the
+unit on every colour bar and axis, the same colour for a processing stage (:data:`STAGE_COLOURS`,
+colour-blind safe), projected coordinates in km with the CRS named.
+
+The 3D view (:func:`render_3d`) uses pyvista off-screen in a child process, so that a broken
+OpenGL stack can only cost the figure, never the report.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib as mpl
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import Normalize, TwoSlopeNorm
+from matplotlib.figure import Figure
+
+__all__ = ["QUANTITIES", "STAGE_COLOURS", "STYLE", "to_png", "map_figure",
+           "crossover_map_figure", "coe_histogram_figure", "profile_figure", "sensors_figure",
+           "residuals_figure", "render_3d", "pyvista_available"]
+
+#: name -> (label, unit, colour map, signed)
+QUANTITIES = {
+    "dg": ("gravity disturbance δg", "mGal", "RdBu_r", True),
+    "xi": ("deflection ξ (north-south)", "arcsec", "PuOr_r", True),
+    "eta": ("deflection η (east-west)", "arcsec", "PuOr_r", True),
+    "dg_sigma": ("σ of δg", "mGal", "viridis", False),
+    "xi_sigma": ("σ of ξ", "arcsec", "viridis", False),
+    "eta_sigma": ("σ of η", "arcsec", "viridis", False),
+}
+COE_CMAP = "coolwarm"
+STAGE_COLOURS = {"raw": "#d95f02", "levelled": "#7570b3", "adjusted": "#1b9e77"}
+STAGE_LABELS = {"raw": "raw (per line)", "levelled": "raw, levelled (x2sys-style)",
+                "adjusted": "adjusted (joint solution)"}
+COMPONENT_LABELS = {"dg": ("δg", "mGal"), "xi": ("ξ", "arcsec"), "eta": ("η", "arcsec")}
+STYLE = {
+    "font.family": "DejaVu Sans", "font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9,
+    "legend.fontsize": 8, "xtick.labelsize": 8, "ytick.labelsize": 8, "axes.grid": True,
+    "grid.alpha": 0.25, "grid.linewidth": 0.5, "axes.spines.top": False,
+    "axes.spines.right": False, "axes.titleweight": "bold", "figure.dpi": 100,
+    "image.interpolation": "nearest", "axes.axisbelow": True,
+}
+_NAN_COLOUR = "#eeeeee"
+
+
+def _figure(width: float, height: float) -> Figure:
+    with mpl.rc_context(STYLE):
+        fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def to_png(fig: Figure, *, dpi: int = 110) -> bytes:
+    """Render a figure to PNG bytes."""
+    buf = io.BytesIO()
+    with mpl.rc_context(STYLE):
+        fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
+    return buf.getvalue()
+
+
+def _limits(values: np.ndarray, *, signed: bool, pct: float = 1.0) -> Normalize:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return Normalize(0.0, 1.0)
+    lo, hi = np.percentile(v, [pct, 100.0 - pct])
+    if hi <= lo:
+        lo, hi = lo - 0.5, hi + 0.5
+    if signed and lo < 0.0 < hi:
+        return TwoSlopeNorm(vcenter=0.0, vmin=lo, vmax=hi)
+    return Normalize(lo, hi)
+
+
+def _km(ax, crs_name: str) -> None:
+    ax.set_xlabel(f"easting (km){', ' + crs_name if crs_name else ''}")
+    ax.set_ylabel("northing (km)")
+    ax.set_aspect("equal")
+
+
+def _style_axes(ax) -> None:
+    ax.set_facecolor(_NAN_COLOUR)
+    ax.grid(True, color="white", alpha=0.6)
+
+
+def map_figure(grid, *, track_xy: Sequence[np.ndarray] | None = None,
+               crs_name: str = "") -> Figure:
+    """Maps of dg, xi, eta (top row) and their 1-sigma (bottom row), track overlaid.
+
+    Parameters
+    ----------
+    grid : vgrav.reports.products.MapGrid
+    track_xy : (x, y) arrays in the grid's CRS (m), optional; NaN breaks the line.
+    """
+    names = [n for n in QUANTITIES if n in grid.bands]
+    ncols = 3
+    nrows = int(np.ceil(len(names) / ncols)) or 1
+    fig = _figure(11.0, 3.9 * nrows)
+    x_km, y_km = grid.x / 1e3, grid.y / 1e3
+    dx = (x_km[1] - x_km[0]) if x_km.size > 1 else 1.0
+    dy = (y_km[1] - y_km[0]) if y_km.size > 1 else 1.0
+    extent = (x_km[0] - dx / 2, x_km[-1] + dx / 2, y_km[0] - dy / 2, y_km[-1] + dy / 2)
+    with mpl.rc_context(STYLE):
+        axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True)
+        for ax in axes.ravel()[len(names):]:
+            ax.set_visible(False)
+        for ax, name in zip(axes.ravel(), names, strict=False):
+            label, unit, cmap, signed = QUANTITIES[name]
+            unit = grid.units.get(name, unit)
+            band = grid.bands[name]
+            norm = _limits(band, signed=signed)
+            _style_axes(ax)
+            im = ax.imshow(band, origin="lower", extent=extent, cmap=cmap, norm=norm,
+                           interpolation="nearest")
+            if track_xy is not None:
+                ax.plot(np.asarray(track_xy[0]) / 1e3, np.asarray(track_xy[1]) / 1e3,
+                        color="black", lw=0.6, alpha=0.7)
+            ax.set_title(label)
+            cb = fig.colorbar(im, ax=ax, shrink=0.85, pad=0.02)
+            cb.set_label(unit)
+            _km(ax, crs_name)
+    return fig
+
+
+def crossover_map_figure(table: pd.DataFrame, *, track_xy: Sequence[np.ndarray] | None = None,
+                         stages: Sequence[str] = ("raw", "adjusted"),
+                         components: Sequence[str] = ("dg", "xi", "eta"),
+                         crs_name: str = "") -> Figure:
+    """Crossover errors at the crossing points: one row per component, one column per stage.
+
+    Both stages of a component share one symmetric colour scale, so that the improvement is
+    visible as a loss of colour.
+    """
+    stages = [s for s in stages if (table["stage"] == s).any()] or list(stages[:1])
+    fig = _figure(4.6 * len(stages) + 1.0, 3.6 * len(components))
+    with mpl.rc_context(STYLE):
+        axes = fig.subplots(len(components), len(stages), squeeze=False, sharex=True,
+                            sharey=True)
+        for r, comp in enumerate(components):
+            col = f"coe_{comp}"
+            vals = table[col].to_numpy(float) if col in table.columns else np.zeros(0)
+            finite = vals[np.isfinite(vals)]
+            vmax = float(np.percentile(np.abs(finite), 98)) if finite.size else 1.0
+            vmax = vmax if vmax > 0 else 1.0
+            norm = Normalize(-vmax, vmax)
+            sym, unit = COMPONENT_LABELS[comp]
+            sc = None
+            for c, stage in enumerate(stages):
+                ax = axes[r, c]
+                ax.set_facecolor("white")
+                if track_xy is not None:
+                    ax.plot(np.asarray(track_xy[0]) / 1e3, np.asarray(track_xy[1]) / 1e3,
+                            color="0.6", lw=0.5)
+                sub = table[table["stage"] == stage]
+                if col in sub.columns:
+                    order = np.argsort(np.abs(sub[col].to_numpy(float)))
+                    sub = sub.iloc[order]
+                    sc = ax.scatter(sub["x"] / 1e3, sub["y"] / 1e3, c=sub[col], cmap=COE_CMAP,
+                                    norm=norm, s=28, edgecolors="black", linewidths=0.4,
+                                    zorder=3)
+                ax.set_title(f"COE {sym}: {STAGE_LABELS.get(stage, stage)}")
+                _km(ax, crs_name if r == len(components) - 1 else "")
+            if sc is not None:
+                cb = fig.colorbar(sc, ax=list(axes[r]), shrink=0.9, pad=0.01)
+                cb.set_label(f"{sym}_a − {sym}_b ({unit})")
+    return fig
+
+
+def coe_histogram_figure(table: pd.DataFrame, *,
+                         stages: Sequence[str] = ("raw", "levelled", "adjusted"),
+                         components: Sequence[str] = ("dg", "xi", "eta")) -> Figure:
+    """Histograms of the crossover errors by stage, one panel per component."""
+    stages = [s for s in stages if (table["stage"] == s).any()]
+    fig = _figure(11.0, 3.3)
+    with mpl.rc_context(STYLE):
+        axes = fig.subplots(1, len(components), squeeze=False)[0]
+        for ax, comp in zip(axes, components, strict=True):
+            col = f"coe_{comp}"
+            sym, unit = COMPONENT_LABELS[comp]
+            data = {s: table.loc[table["stage"] == s, col].to_numpy(float) for s in stages
+                    if col in table.columns}
+            data = {s: v[np.isfinite(v)] for s, v in data.items()}
+            allv = np.concatenate(list(data.values())) if data else np.zeros(0)
+            if allv.size == 0:
+                ax.text(0.5, 0.5, "no crossovers", ha="center", va="center",
+                        transform=ax.transAxes)
+                ax.set_title(f"COE {sym}")
+                continue
+            lim = float(np.percentile(np.abs(allv), 99.5)) or 1.0
+            bins = np.linspace(-lim, lim, 31)
+            for s, v in data.items():
+                rms = float(np.sqrt(np.mean(v * v))) if v.size else np.nan
+                ax.hist(np.clip(v, -lim, lim), bins=bins, histtype="stepfilled",
+                        alpha=0.25, color=STAGE_COLOURS.get(s, "0.4"))
+                ax.hist(np.clip(v, -lim, lim), bins=bins, histtype="step", lw=1.4,
+                        color=STAGE_COLOURS.get(s, "0.4"),
+                        label=f"{s}: rms {rms:.3g} {unit} (n={v.size})")
+            ax.axvline(0.0, color="black", lw=0.6)
+            ax.set_xlabel(f"{sym}_a − {sym}_b ({unit})")
+            ax.set_ylabel("crossovers")
+            ax.set_title(f"COE {sym}")
+            ax.legend(loc="upper left", frameon=False)
+    return fig
+
+
+def profile_figure(line: pd.DataFrame, *, raw: pd.DataFrame | None = None,
+                   crossings: pd.DataFrame | None = None, title: str = "",
+                   components: Sequence[str] = ("dg", "xi", "eta")) -> Figure:
+    """Along-track profiles of one line: adjusted with its 1-sigma band, raw for comparison.
+
+    Parameters
+    ----------
+    line : DataFrame
+        States of the line with ``dist`` (m along the line), the components and optionally
+        ``<c>_sigma``.
+    raw : DataFrame, optional
+        Raw values of the same line with ``dist`` and the components.
+    crossings : DataFrame, optional
+        ``dist`` of the crossovers on this line (marked with ticks).
+    """
+    fig = _figure(11.0, 1.9 * len(components) + 0.5)
+    d_km = line["dist"].to_numpy(float) / 1e3
+    with mpl.rc_context(STYLE):
+        axes = fig.subplots(len(components), 1, sharex=True, squeeze=False)[:, 0]
+        for ax, comp in zip(axes, components, strict=True):
+            sym, unit = COMPONENT_LABELS[comp]
+            v = line[comp].to_numpy(float) if comp in line.columns else np.full(d_km.size, np.nan)
+            sig_col = f"{comp}_sigma"
+            if sig_col in line.columns and np.isfinite(line[sig_col]).any():
+                s = line[sig_col].to_numpy(float)
+                ax.fill_between(d_km, v - s, v + s, color=STAGE_COLOURS["adjusted"], alpha=0.2,
+                                lw=0, label="±1σ")
+            if raw is not None and comp in raw.columns:
+                ax.plot(raw["dist"].to_numpy(float) / 1e3, raw[comp].to_numpy(float),
+                        color=STAGE_COLOURS["raw"], lw=0.8, alpha=0.9, label="raw (per line)")
+            ax.plot(d_km, v, color=STAGE_COLOURS["adjusted"], lw=1.0, label="adjusted")
+            if crossings is not None and len(crossings):
+                for dd in crossings["dist"].to_numpy(float) / 1e3:
+                    ax.axvline(dd, color="0.3", lw=0.6, ls=":")
+            ax.set_ylabel(f"{sym} ({unit})")
+        axes[0].legend(loc="upper right", ncols=3, frameon=False)
+        axes[-1].set_xlabel("distance along line (km)   (dotted: crossovers)")
+        if title:
+            axes[0].set_title(title, loc="left")
+    return fig
+
+
+def _sensor_names(sensors: pd.DataFrame) -> list[str]:
+    return [c for c in sensors.columns if c != "t" and not c.endswith("_sigma")]
+
+
+def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = None,
+                   ncols: int = 3) -> Figure:
+    """Sensor error estimates over time with 1-sigma bands (``<name>_sigma`` columns)."""
+    names = _sensor_names(sensors)
+    units = dict(units or {})
+    nrows = max(int(np.ceil(len(names) / ncols)), 1)
+    fig = _figure(11.0, 2.1 * nrows + 0.4)
+    t_h = (sensors["t"].to_numpy(float) - float(sensors["t"].iloc[0])) / 3600.0
+    with mpl.rc_context(STYLE):
+        axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True)
+        for ax in axes.ravel()[len(names):]:
+            ax.set_visible(False)
+        for ax, name in zip(axes.ravel(), names, strict=False):
+            v = sensors[name].to_numpy(float)
+            sig = f"{name}_sigma"
+            if sig in sensors.columns:
+                s = sensors[sig].to_numpy(float)
+                ax.fill_between(t_h, v - s, v + s, color="#377eb8", alpha=0.2, lw=0)
+            ax.plot(t_h, v, color="#377eb8", lw=1.0)
+            unit = units.get(name)
+            ax.set_title(name, loc="left", fontsize=9)
+            ax.set_ylabel(unit if unit else "(unit not given)")
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
+        for ax in axes[-1]:
+            ax.set_xlabel("time since first estimate (h)")
+    return fig
+
+
+def residuals_figure(residuals: pd.DataFrame, *, limit: float = 6.0) -> Figure:
+    """Distributions of normalized residuals per sensor, accepted vs rejected, with N(0, 1)."""
+    sensors = sorted(residuals["sensor"].dropna().unique().tolist())
+    ncols = min(max(len(sensors), 1), 3)
+    nrows = max(int(np.ceil(len(sensors) / ncols)), 1)
+    fig = _figure(11.0, 2.8 * nrows)
+    bins = np.linspace(-limit, limit, 49)
+    grid = np.linspace(-limit, limit, 200)
+    pdf = np.exp(-0.5 * grid ** 2) / np.sqrt(2 * np.pi)
+    with mpl.rc_context(STYLE):
+        axes = fig.subplots(nrows, ncols, squeeze=False)
+        for ax in axes.ravel()[len(sensors):]:
+            ax.set_visible(False)
+        for ax, name in zip(axes.ravel(), sensors, strict=False):
+            sub = residuals[residuals["sensor"] == name]
+            z = sub["normalized"].to_numpy(float)
+            rej = sub["rejected"].to_numpy(bool)
+            ok = np.isfinite(z)
+            acc = z[ok & ~rej]
+            bad = z[ok & rej]
+            width = bins[1] - bins[0]
+            ax.hist(np.clip(acc, -limit, limit), bins=bins, color="#377eb8", alpha=0.7,
+                    label="accepted")
+            if bad.size:
+                ax.hist(np.clip(bad, -limit, limit), bins=bins, color="#e41a1c", alpha=0.8,
+                        label="rejected")
+            ax.plot(grid, pdf * acc.size * width, color="black", lw=1.0, label="N(0, 1)")
+            rms = float(np.sqrt(np.mean(acc ** 2))) if acc.size else np.nan
+            n = int(ok.sum())
+            ax.set_title(f"{name}: n={n}, rejected {bad.size} ({100 * bad.size / max(n, 1):.2g} %),"
+                         f" rms {rms:.2f}", loc="left", fontsize=9)
+            ax.set_xlabel(f"normalized residual (clipped at ±{limit:g})")
+            ax.set_yscale("log")
+            ax.set_ylim(0.5, None)
+            ax.set_ylabel("count")
+            ax.legend(frameon=False, loc="upper right")
+    return fig
+
+
+def pyvista_available() -> bool:
+    """True if pyvista can be imported (the 3D view is optional)."""
+    return importlib.util.find_spec("pyvista") is not None
+
+
+def render_3d(grid, track_xyz: Sequence[np.ndarray], *, band: str = "dg",
+              window: tuple[int, int] = (1200, 800), timeout: float = 90.0,
+              vertical_exaggeration: float = 5.0) -> tuple[bytes | None, str]:
+    """Off-screen pyvista view of the trajectory above the anomaly surface.
+
+    The surface lies at the map's reference depth, warped by the anomaly (its height is
+    proportional to ``band``) and coloured by it; the trajectory is drawn at the vehicle's depth.
+    Depths are exaggerated ``vertical_exaggeration`` times.
+
+    Returns
+    -------
+    png : bytes or None
+        The image, or None when it could not be made.
+    note : str
+        Why not (pyvista missing, rendering failed), or a description of the view.
+    """
+    if not pyvista_available():
+        return None, "pyvista is not installed (pip install 'vgrav[view3d]' for the 3D view)"
+    if band not in grid.bands:
+        return None, f"the map has no {band} band"
+    with tempfile.TemporaryDirectory(prefix="vgrav-3d-") as tmp:
+        npz = Path(tmp) / "scene.npz"
+        png = Path(tmp) / "view.png"
+        np.savez(npz, x=grid.x, y=grid.y, v=grid.bands[band], tx=np.asarray(track_xyz[0]),
+                 ty=np.asarray(track_xyz[1]), tz=np.asarray(track_xyz[2]),
+                 window=np.asarray(window), vex=vertical_exaggeration)
+        env = dict(os.environ)
+        env.setdefault("PYVISTA_OFF_SCREEN", "true")
+        try:
+            proc = subprocess.run([sys.executable, "-m", "vgrav.reports.figures", "--render-3d",
+                                   str(npz), str(png)], capture_output=True, text=True,
+                                  timeout=timeout, env=env, check=False)
+        except subprocess.TimeoutExpired:
+            return None, f"the 3D rendering did not finish in {timeout:g} s"
+        if proc.returncode != 0 or not png.exists() or png.stat().st_size == 0:
+            last = (proc.stderr or "").strip().splitlines()[-1:] or ["no message"]
+            return None, f"the 3D rendering failed (exit {proc.returncode}): {last[0][:200]}"
+        return png.read_bytes(), "pyvista off-screen rendering"
+
+
+def _render_3d_main(npz: str, png: str) -> int:
+    import pyvista as pv
+
+    d = np.load(npz)
+    x, y, v = d["x"], d["y"], d["v"]
+    tx, ty, tz = d["tx"], d["ty"], d["tz"]
+    vex = float(d["vex"])
+    window = tuple(int(w) for w in d["window"])
+    x0, y0 = float(np.nanmean(x)), float(np.nanmean(y))
+    # scene in km; depths exaggerated
+    X, Y = np.meshgrid((x - x0) / 1e3, (y - y0) / 1e3)
+    depth_ref = float(np.nanmedian(tz)) if np.isfinite(tz).any() else 0.0
+    finite = v[np.isfinite(v)]
+    span = float(np.ptp(finite)) if finite.size else 1.0
+    extent = max(float(np.ptp(X)), float(np.ptp(Y)), 1e-3)
+    warp = 0.08 * extent / (span if span > 0 else 1.0)
+    base = -(depth_ref * vex / 1e3) - 0.15 * extent
+    Z = base + warp * np.nan_to_num(v - (np.nanmedian(finite) if finite.size else 0.0))
+    surf = pv.StructuredGrid(X, Y, Z)
+    # VTK's bundled font has no Greek letters: plain names in the 3D scene
+    surf["dg (mGal)"] = v.ravel(order="F")
+    ok = np.isfinite(tx) & np.isfinite(ty) & np.isfinite(tz)
+    pts = np.column_stack([(tx[ok] - x0) / 1e3, (ty[ok] - y0) / 1e3, -tz[ok] * vex / 1e3])
+    pl = pv.Plotter(off_screen=True, window_size=window)
+    pl.set_background("white")
+    pl.add_mesh(surf, scalars="dg (mGal)", cmap="RdBu_r", nan_opacity=0.0, smooth_shading=True,
+                scalar_bar_args={"title": "dg (mGal)", "color": "black", "vertical": True,
+                                 "position_x": 0.88, "position_y": 0.15})
+    if pts.shape[0] >= 2:
+        line = pv.lines_from_points(pts[:: max(pts.shape[0] // 20000, 1)])
+        pl.add_mesh(line, color="black", line_width=2.5)
+    pl.show_bounds(xtitle="east (km)", ytitle="north (km)", ztitle=f"depth ×{vex:g} (km)",
+                   color="black", grid=False, location="outer", font_size=10)
+    pl.view_isometric()
+    pl.camera.zoom(1.15)
+    pl.screenshot(png)
+    pl.close()
+    return 0
+
+
+if __name__ == "__main__":  # child process of render_3d
+    if len(sys.argv) == 4 and sys.argv[1] == "--render-3d":
+        sys.exit(_render_3d_main(sys.argv[2], sys.argv[3]))
+    print("usage: python -m vgrav.reports.figures --render-3d SCENE.npz OUT.png", file=sys.stderr)
+    sys.exit(2)

@@ -1,0 +1,158 @@
+"""Figures of the QA report: they render, carry units, and survive gaps in the data."""
+
+from __future__ import annotations
+
+import io
+import sys
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import numpy as np
+import pandas as pd
+import pytest
+
+from vgrav.reports import figures as F
+from vgrav.reports.products import MapGrid
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+def _png_ok(png: bytes) -> np.ndarray:
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    img = mpimg.imread(io.BytesIO(png))
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    # not a blank canvas
+    assert img[..., :3].std() > 0.02
+    return img
+
+
+def _grid(rng):
+    x = 500_000.0 + 100.0 * np.arange(40)
+    y = 4_800_000.0 + 100.0 * np.arange(30)
+    X, Y = np.meshgrid(x, y)
+    dg = 3.0 * np.exp(-((X - 502_000) ** 2 + (Y - 4_801_500) ** 2) / 8e5) - 1.0
+    bands = {"dg": dg, "xi": 0.01 * (Y - Y.mean()) / 100, "eta": 0.01 * (X - X.mean()) / 100,
+             "dg_sigma": 0.1 + rng.uniform(0, 0.1, X.shape), "xi_sigma": np.full(X.shape, 0.4),
+             "eta_sigma": np.full(X.shape, 0.4)}
+    for b in bands.values():
+        b[:5, :5] = np.nan
+    return MapGrid(x=x, y=y, bands=bands, crs=None,
+                   units={"dg": "mGal", "xi": "arcsec", "eta": "arcsec"})
+
+
+def _texts(fig) -> str:
+    out = []
+    for ax in fig.axes:
+        out += [ax.get_title(), ax.get_title(loc="left"), ax.get_xlabel(), ax.get_ylabel()]
+    return " | ".join(out)
+
+
+def test_map_figure_panels_units_and_colour_scales(rng):
+    grid = _grid(rng)
+    fig = F.map_figure(grid, track_xy=(grid.x[5:30], np.full(25, grid.y[15])), crs_name="EPSG:1")
+    text = _texts(fig)
+    for unit in ("mGal", "arcsec"):
+        assert unit in text        # colour bar labels are axes labels of the colour bar axes
+    assert "EPSG:1" in text
+    images = [im for ax in fig.axes for im in ax.get_images()]
+    assert len(images) == 6
+    cmaps = [im.get_cmap().name for im in images]
+    assert cmaps == ["RdBu_r", "PuOr_r", "PuOr_r", "viridis", "viridis", "viridis"]
+    # signed quantities straddling zero are centred on zero
+    assert images[0].norm.vcenter == 0.0
+    _png_ok(F.to_png(fig))
+
+
+def test_map_figure_with_missing_bands(rng):
+    grid = _grid(rng)
+    grid.bands = {"dg": grid.bands["dg"]}
+    fig = F.map_figure(grid)
+    assert len([im for ax in fig.axes for im in ax.get_images()]) == 1
+    _png_ok(F.to_png(fig))
+
+
+def _coe_table(rng, n=40):
+    rows = []
+    for stage, scale in (("raw", 2.0), ("levelled", 0.5), ("adjusted", 0.1)):
+        for k in range(n):
+            rows.append({"stage": stage, "crossing_id": k, "x": 500_000 + 100 * k,
+                         "y": 4_800_000 + 50 * (k % 7), "coe_dg": rng.normal(0, scale),
+                         "coe_xi": rng.normal(0, scale), "coe_eta": rng.normal(0, scale)})
+    return pd.DataFrame(rows)
+
+
+def test_crossover_map_shares_one_scale_per_component(rng):
+    tab = _coe_table(rng)
+    fig = F.crossover_map_figure(tab)
+    from matplotlib.collections import PathCollection
+
+    scatters = [c for ax in fig.axes for c in ax.collections if isinstance(c, PathCollection)]
+    assert len(scatters) == 6
+    lims = {(round(s.norm.vmin, 9), round(s.norm.vmax, 9)) for s in scatters[:2]}
+    assert len(lims) == 1                                       # raw and adjusted dg alike
+    vmin, vmax = next(iter(lims))
+    assert vmin == -vmax > 0 or vmin == -vmax
+    _png_ok(F.to_png(fig))
+
+
+def test_histogram_stages_and_empty_component(rng):
+    tab = _coe_table(rng)
+    tab["coe_eta"] = np.nan
+    fig = F.coe_histogram_figure(tab)
+    legends = [t.get_text() for ax in fig.axes if ax.get_legend()
+               for t in ax.get_legend().get_texts()]
+    assert any(t.startswith("raw: rms") for t in legends)
+    assert any(t.startswith("adjusted: rms") for t in legends)
+    assert "no crossovers" in " ".join(t.get_text() for ax in fig.axes for t in ax.texts)
+    _png_ok(F.to_png(fig))
+
+
+def test_profile_sensors_residuals(rng):
+    n = 500
+    line = pd.DataFrame({"dist": np.linspace(0, 3000, n), "dg": rng.normal(0, 1, n),
+                         "xi": rng.normal(0, 1, n), "eta": rng.normal(0, 1, n),
+                         "dg_sigma": np.full(n, 0.2)})
+    raw = line.assign(dg=line.dg + 1.0)
+    fig = F.profile_figure(line, raw=raw, crossings=pd.DataFrame({"dist": [500.0, 2200.0]}),
+                           title="line T01 (tack)")
+    assert "mGal" in _texts(fig) and "arcsec" in _texts(fig)
+    _png_ok(F.to_png(fig, dpi=80))
+
+    t = np.arange(0, 7200, 10.0)
+    sensors = pd.DataFrame({"t": t, "accel_bias_x": 5 + t / 3600, "accel_bias_x_sigma": 1.0,
+                            "dvl_scale": 1e-3 + 0 * t})
+    fig = F.sensors_figure(sensors, units={"accel_bias_x": "mGal"})
+    text = _texts(fig)
+    assert "mGal" in text and "(unit not given)" in text and "dvl_scale" in text
+    assert len([a for a in fig.axes if a.get_visible()]) == 2
+    _png_ok(F.to_png(fig))
+
+    z = rng.normal(0, 1, 2000)
+    rej = np.zeros(2000, bool)
+    rej[0:20:2] = True          # even rows are depth
+    z[0:20:2] = 9.0
+    res = pd.DataFrame({"sensor": np.where(np.arange(2000) % 2, "dvl", "depth"),
+                        "normalized": z, "rejected": rej})
+    fig = F.residuals_figure(res)
+    titles = [ax.get_title(loc="left") for ax in fig.axes]
+    assert any(t.startswith("depth: n=1000, rejected 10") for t in titles)
+    _png_ok(F.to_png(fig))
+
+
+def test_3d_view_without_pyvista_is_a_note(monkeypatch, rng):
+    monkeypatch.setattr(F, "pyvista_available", lambda: False)
+    png, note = F.render_3d(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)))
+    assert png is None and "pyvista is not installed" in note
+
+
+@pytest.mark.skipif(not F.pyvista_available(), reason="pyvista not installed (optional extra)")
+def test_3d_view_renders_off_screen(rng):
+    grid = _grid(rng)
+    n = 300
+    track = (np.linspace(grid.x[2], grid.x[-3], n), np.full(n, grid.y[12]), np.full(n, 300.0))
+    png, note = F.render_3d(grid, track, window=(600, 400))
+    if png is None and "failed" in note:
+        pytest.skip(f"pyvista installed but no working off-screen OpenGL here: {note}")
+    assert png is not None, note
+    img = _png_ok(png)
+    assert img.shape[:2] == (400, 600)
