@@ -25,6 +25,10 @@ exact (to rounding) at any point outside the focal disc, above or below the elli
 GeographicLib). q and its derivatives are summed as power series in E/u where E/u < 0.5 (the
 closed forms lose digits by cancellation there), and from the closed forms otherwise.
 
+The per-point arithmetic runs in one loop compiled by numba on first use (cached on disk;
+numba comes with harmonica/choclo): 5.8 million points take about 0.6 s for the vector and
+1 s for the gradient, against 1.5 s and 5 s for the same formulas as numpy array expressions.
+
 Sign convention: gravity g = grad U points down (towards the Earth); ``normal_gravity_enu``
 therefore has a negative up component, about -9.8 m/s^2.
 """
@@ -53,166 +57,159 @@ _SERIES_MAX_X = 0.5
 _SERIES_TOL = 1e-18
 
 
-def _q_series(x: np.ndarray, x2_max: float, *, second: bool):
-    """q, dq/dx (and d2q/dx2) at x = E/u < 0.5 by the power series of q.
+def _q_scalar(x: float, second: bool) -> tuple[float, float, float]:
+    """q, dq/dx and d2q/dx2 at x = E/u > 0.
 
     q(x) = ((1 + 3/x^2) atan x - 3/x)/2 = sum_{k>=1} (-1)^(k+1) 2k / ((2k+1)(2k+3)) x^(2k+1).
+    The series (Horner in x^2, truncated where x^(2K) < 1e-18) serves below x = 0.5, where the
+    closed forms cancel; the closed forms serve above.
     """
-    n_terms = 2
-    if x2_max > 0.0:
-        n_terms = max(2, math.ceil(math.log(_SERIES_TOL) / math.log(x2_max)))
-    x2 = x * x
-    # Horner in x^2 from the highest term down (k = n_terms .. 1).
-    s_q = np.zeros_like(x)
-    s_qx = np.zeros_like(x)
-    s_qxx = np.zeros_like(x) if second else None
-    for k in range(n_terms, 0, -1):
-        sign = 1.0 if k % 2 == 1 else -1.0
-        c_qx = sign * 2.0 * k / (2.0 * k + 3.0)
-        s_q *= x2
-        s_q += c_qx / (2.0 * k + 1.0)
-        s_qx *= x2
-        s_qx += c_qx
-        if second:
-            s_qxx *= x2
-            s_qxx += c_qx * 2.0 * k
-    # q = x^3 s_q(x^2), q_x = x^2 s_qx(x^2), q_xx = x s_qxx(x^2)
-    s_qx *= x2
-    s_q *= x2
-    s_q *= x
-    if second:
-        s_qxx *= x
-    return s_q, s_qx, s_qxx
-
-
-def _q_closed(x: np.ndarray, *, second: bool):
-    """q, dq/dx (and d2q/dx2) at x = E/u from the closed forms (used for x >= 0.5)."""
-    at = np.arctan(x)
+    if x < _SERIES_MAX_X:
+        x2 = x * x
+        n_terms = 2
+        if x2 > 0.0:
+            n_terms = max(2, 1 + int(math.log(_SERIES_TOL) / math.log(x2)))  # ceil
+        s_q = 0.0
+        s_qx = 0.0
+        s_qxx = 0.0
+        for k in range(n_terms, 0, -1):
+            sign = 1.0 if k % 2 == 1 else -1.0
+            c_qx = sign * 2.0 * k / (2.0 * k + 3.0)
+            s_q = s_q * x2 + c_qx / (2.0 * k + 1.0)
+            s_qx = s_qx * x2 + c_qx
+            if second:
+                s_qxx = s_qxx * x2 + c_qx * 2.0 * k
+        # q = x^3 s_q(x^2), q_x = x^2 s_qx(x^2), q_xx = x s_qxx(x^2)
+        return x * x2 * s_q, x2 * s_qx, x * s_qxx
+    at = math.atan(x)
     inv = 1.0 / x
     inv2 = inv * inv
     one_x2 = 1.0 + x * x
     q = 0.5 * ((1.0 + 3.0 * inv2) * at - 3.0 * inv)
     q_x = 0.5 * (-6.0 * inv2 * inv * at + (1.0 + 3.0 * inv2) / one_x2 + 3.0 * inv2)
-    q_xx = None
+    q_xx = 0.0
     if second:
         q_xx = 0.5 * (
             18.0 * inv2 * inv2 * at
             - 12.0 * inv2 * inv / one_x2
-            - 2.0 * x * (1.0 + 3.0 * inv2) / one_x2**2
+            - 2.0 * x * (1.0 + 3.0 * inv2) / (one_x2 * one_x2)
             - 6.0 * inv2 * inv
         )
     return q, q_x, q_xx
 
 
-def _q_functions(x: np.ndarray, *, second: bool = True):
-    """q, dq/dx and d2q/dx2 at x = E/u > 0: series below 0.5, closed forms above."""
-    small = x < _SERIES_MAX_X
-    if np.all(small):
-        return _q_series(x, float(np.max(x, initial=0.0)) ** 2, second=second)
-    if not np.any(small):
-        return _q_closed(x, second=second)
-    out = [np.empty_like(x), np.empty_like(x), np.empty_like(x) if second else None]
-    xs = x[small]
-    parts_small = _q_series(xs, float(np.max(xs)) ** 2, second=second)
-    parts_big = _q_closed(x[~small], second=second)
-    for o, a, b in zip(out, parts_small, parts_big, strict=True):
-        if o is not None:
-            o[small] = a
-            o[~small] = b
-    return tuple(out)
+def _field_kernel(r_e, e_sq, gm, k, w2, g_out, h_out, second):
+    """Gravity (g_out, (n, 3)) and, if ``second``, its gradient (h_out, (n, 3, 3)) at r_e (n, 3).
 
-
-class _Field:
-    """Intermediate quantities of the normal field at ECEF points (shared by value/gradient).
-
-    Works on the three coordinate arrays separately (component-wise arithmetic is several
-    times faster in numpy than (..., 3, 3) broadcasting for millions of points).
+    V = A(u) + B(u) z^2 with A = GM/E atan(E/u) - k q/3, B = k q/u^2, k = omega^2 a^2/(2 q0),
+    u^2 = s = (t + sqrt(t^2 + 4 E^2 z^2))/2, t = |r|^2 - E^2; the centrifugal part
+    w2 (x, y, 0) and w2 diag(1, 1, 0) is added with weight w2 (0 for gravitation).
+    Returns the number of points on the focal disc (u = 0), where the field is undefined.
     """
-
-    def __init__(self, r_e: np.ndarray, ell: Ellipsoid, *, hessian: bool) -> None:
-        x = r_e[..., 0]
-        y = r_e[..., 1]
-        z = r_e[..., 2]
-        big_e = ell.linear_eccentricity
-        e_sq = big_e * big_e
+    big_e = math.sqrt(e_sq)
+    n_bad = 0
+    for n in range(r_e.shape[0]):
+        x = r_e[n, 0]
+        y = r_e[n, 1]
+        z = r_e[n, 2]
         zz = z * z
         t = x * x + y * y + zz - e_sq
-        d = np.sqrt(t * t + 4.0 * e_sq * zz)
-        s = 0.5 * (t + d)
-        neg = t < 0.0
-        if np.any(neg):
-            # s = u^2 without cancellation when t < 0 (points within E of the centre).
-            s[neg] = 2.0 * e_sq * zz[neg] / (d[neg] - t[neg])
-        if np.any(~(s > 0.0) & np.isfinite(s)):
-            raise ValueError(
-                "normal gravity is undefined on the focal disc (u = 0) of the ellipsoid; "
-                "a point passed is within the focal disc, near the Earth's centre"
-            )
-        u = np.sqrt(s)
+        d = math.sqrt(t * t + 4.0 * e_sq * zz)
+        # s = u^2 without cancellation on either side of t = 0
+        s = 0.5 * (t + d) if t >= 0.0 else 2.0 * e_sq * zz / (d - t)
+        if not s > 0.0:
+            n_bad += 1
+            for i in range(3):
+                g_out[n, i] = math.nan
+            continue
+        u = math.sqrt(s)
         xq = big_e / u
-        q, q_x, q_xx = _q_functions(xq, second=hessian)
-        # Derivatives with respect to u: dx/du = -x^2/E.
+        q, q_x, q_xx = _q_scalar(xq, second)
         xq2 = xq * xq
-        dq = -q_x * xq2 / big_e
-        k = ell.omega**2 * ell.a**2 / (2.0 * ell.q0)
-        gm = ell.gm
-        # V = A(u) + B(u) z^2 with A = GM/E atan(E/u) - k q / 3, B = k q / u^2.
+        dq = -q_x * xq2 / big_e  # dq/du, since dx/du = -x^2/E
         s_e = s + e_sq
         inv_s = 1.0 / s
         a1 = -gm / s_e - (k / 3.0) * dq
         b0 = k * q * inv_s
         b1 = k * inv_s * (dq - 2.0 * q / u)
-        # grad s = r + M / D with M = t r + 2 E^2 z e_z, i.e. grad s = (1 + t/D) r + 2E^2 z/D e_z
+        # grad u = grad s / (2u), grad s = (1 + t/D) r + (2 E^2 z / D) e_z
         inv_d = 1.0 / d
         f_r = 1.0 + t * inv_d
-        f_z = 2.0 * e_sq * z * inv_d
         inv_2u = 0.5 / u
-        gu_x = f_r * x * inv_2u
-        gu_y = f_r * y * inv_2u
-        gu_z = (f_r * z + f_z) * inv_2u
+        gu0 = f_r * x * inv_2u
+        gu1 = f_r * y * inv_2u
+        gu2 = (f_r * z + 2.0 * e_sq * z * inv_d) * inv_2u
         c1 = a1 + b1 * zz
-        grav = np.empty(r_e.shape)
-        grav[..., 0] = c1 * gu_x
-        grav[..., 1] = c1 * gu_y
-        grav[..., 2] = c1 * gu_z + 2.0 * b0 * z
-        self.gravitation = grav
-        if not hessian:
-            return
-        ddq = (q_xx * xq2 * xq2 + 2.0 * q_x * xq2 * xq) / e_sq
+        g_out[n, 0] = c1 * gu0 + w2 * x
+        g_out[n, 1] = c1 * gu1 + w2 * y
+        g_out[n, 2] = c1 * gu2 + 2.0 * b0 * z
+        if not second:
+            continue
+        ddq = (q_xx * xq2 * xq2 + 2.0 * q_x * xq2 * xq) / e_sq  # d2q/du2
         a2 = 2.0 * gm * u / (s_e * s_e) - (k / 3.0) * ddq
         b2 = k * inv_s * (ddq - 4.0 * dq / u + 6.0 * q * inv_s)
         c2 = a2 + b2 * zz
         coupling = 2.0 * b1 * z
-        # d2s/dxi dxj = delta_ij + (2 x_i x_j + t delta_ij + 2 E^2 dz_i dz_j)/D - 2 M_i M_j / D^3
-        # d2u/dxi dxj = d2s/(2u) - ds_i ds_j / (4 u s);  ds_i = 2 u gu_i
-        m_x = t * x
-        m_y = t * y
-        m_z = t * z + 2.0 * e_sq * z
         inv_d3 = inv_d * inv_d * inv_d
-        diag = 1.0 + t * inv_d
-        comps = {"x": (x, m_x, gu_x), "y": (y, m_y, gu_y), "z": (z, m_z, gu_z)}
-        hess = np.empty((*r_e.shape, 3))
-        names = "xyz"
+        pos = (x, y, z)
+        m_vec = (t * x, t * y, t * z + 2.0 * e_sq * z)
+        g_u = (gu0, gu1, gu2)
         for i in range(3):
-            xi, mi, gi = comps[names[i]]
             for j in range(i, 3):
-                xj, mj, gj = comps[names[j]]
-                hs = 2.0 * xi * xj * inv_d - 2.0 * mi * mj * inv_d3
+                # d2s/dxi dxj = delta_ij (1 + t/D) + 2 x_i x_j / D + 2 E^2 dz_i dz_j / D
+                #               - 2 M_i M_j / D^3,  M = t r + 2 E^2 z e_z
+                hs = 2.0 * pos[i] * pos[j] * inv_d - 2.0 * m_vec[i] * m_vec[j] * inv_d3
                 if i == j:
-                    hs += diag
-                if i == 2 and j == 2:
-                    hs += 2.0 * e_sq * inv_d
-                # hess_u = hs/(2u) - gu_i gu_j / u   (since ds_i ds_j/(4us) = gu_i gu_j u / s)
-                h_ij = c2 * gi * gj + c1 * (hs * inv_2u - gi * gj / u)
+                    hs += f_r
+                    if i == 2:
+                        hs += 2.0 * e_sq * inv_d
+                # d2u = d2s/(2u) - grad_u grad_u^T / u
+                h_ij = c2 * g_u[i] * g_u[j] + c1 * (hs * inv_2u - g_u[i] * g_u[j] / u)
+                # + 2 B' z (e_z grad_u^T + grad_u e_z^T) + 2 B e_z e_z^T
                 if j == 2:
-                    h_ij += coupling * gi
+                    h_ij += coupling * g_u[i]
                 if i == 2:
-                    h_ij += coupling * gj
-                if i == 2 and j == 2:
+                    h_ij += coupling * g_u[j]
                     h_ij += 2.0 * b0
-                hess[..., i, j] = h_ij
-                hess[..., j, i] = h_ij
-        self.gravitation_gradient = hess
+                if i == j and i < 2:
+                    h_ij += w2
+                h_out[n, i, j] = h_ij
+                h_out[n, j, i] = h_ij
+    return n_bad
+
+
+_KERNEL = None
+
+
+def _kernel():
+    """The field kernel, compiled by numba on first use (cached on disk), else plain Python."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba comes with harmonica/choclo
+            _KERNEL = _field_kernel
+        else:
+            jit = numba.njit(cache=True, error_model="numpy")
+            global _q_scalar
+            _q_scalar = jit(_q_scalar)
+            _KERNEL = jit(_field_kernel)
+    return _KERNEL
+
+
+def _evaluate(r_e: np.ndarray, ell: Ellipsoid, *, centrifugal: bool, second: bool):
+    flat = np.ascontiguousarray(r_e.reshape(-1, 3), dtype=float)
+    g_out = np.empty_like(flat)
+    h_out = np.empty((flat.shape[0], 3, 3)) if second else np.empty((0, 3, 3))
+    k = ell.omega**2 * ell.a**2 / (2.0 * ell.q0)
+    w2 = ell.omega**2 if centrifugal else 0.0
+    n_bad = _kernel()(flat, ell.linear_eccentricity**2, ell.gm, k, w2, g_out, h_out, second)
+    if n_bad:
+        raise ValueError(
+            "normal gravity is undefined on the focal disc (u = 0) of the ellipsoid; "
+            f"{n_bad} point(s) passed lie within it, near the Earth's centre"
+        )
+    return g_out, h_out
 
 
 def _as_points(r_e) -> np.ndarray:
@@ -242,12 +239,7 @@ def normal_gravity_ecef(r_e, ellipsoid: Ellipsoid | str, *, centrifugal: bool = 
     """
     ell = resolve_ellipsoid(ellipsoid)
     r_e = _as_points(r_e)
-    flat = r_e.reshape(-1, 3)
-    g_e = _Field(flat, ell, hessian=False).gravitation
-    if centrifugal:
-        w2 = ell.omega**2
-        g_e[:, 0] += w2 * flat[:, 0]
-        g_e[:, 1] += w2 * flat[:, 1]
+    g_e, _ = _evaluate(r_e, ell, centrifugal=centrifugal, second=False)
     return g_e.reshape(r_e.shape)
 
 
@@ -272,11 +264,7 @@ def normal_gravity_gradient_ecef(
     """
     ell = resolve_ellipsoid(ellipsoid)
     r_e = _as_points(r_e)
-    hess = _Field(r_e.reshape(-1, 3), ell, hessian=True).gravitation_gradient
-    if centrifugal:
-        w2 = ell.omega**2
-        hess[:, 0, 0] += w2
-        hess[:, 1, 1] += w2
+    _, hess = _evaluate(r_e, ell, centrifugal=centrifugal, second=True)
     return hess.reshape((*r_e.shape, 3))
 
 
