@@ -269,8 +269,8 @@ def _run_plan(argv: list[str]) -> int:
         acc = cal.accuracy_summary(cov, truth, design)
         _print_accuracy_line("full first-order covariance, 95 %", kind, acc["bias_95"],
                              acc["scale_95"], acc["align_95"])
-        for label, fn in (("our closed form (26)-(28), 95 %", cal.closed_form_accuracy),
-                          ("source's (26)-(28) as read, 95 %", cal.source_accuracy)):
+        for label, fn in (("our closed form (26)-(28), a3=0, 95%", cal.closed_form_accuracy),
+                          ("source's (26)-(28) read, a3=0, 95%", cal.source_accuracy)):
             v = fn(design, errors, axis_p)
             _print_accuracy_line(label, kind, cal.quantile_95("scalar", v["bias"]),
                                  cal.quantile_95("scalar", v["scale"]),
