@@ -207,7 +207,8 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
                       noise_density: np.ndarray | float | None = None,
                       detect: bool = True, window: float = 1.0, baseline_time: float = 300.0,
                       false_alarm: float = 1e-9, confirm: int = 2,
-                      model_error: float = 0.0, onset_sigma: float = 2.0) -> RedundantResult:
+                      model_error: float = 0.0, onset_sigma: float = 2.0,
+                      gap_factor: float = 1.5) -> RedundantResult:
     """Combine a redundant block into body-frame increments, with fault detection and isolation.
 
     Parameters
@@ -237,6 +238,10 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
     onset_sigma : float
         After an alarm, earlier windows whose parity already moved along the isolated sensor's
         direction by more than this many sigma are counted as faulty too (onset estimate).
+    gap_factor : float
+        A row whose interval exceeds ``gap_factor`` times the median interval follows a gap;
+        per SURVEY_FORMAT.md it holds only its own nominal interval's increment, so the median
+        interval is used for its bias correction and its weight in the tests.
     model_error : float
         Relative calibration-model error (e.g. axis error in rad): adds the variance of parity
         offsets proportional to the change of the body-frame rate from its baseline.
@@ -257,6 +262,8 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
     if not 0 < false_alarm < 1 or int(confirm) != confirm or confirm < 1:
         raise ValueError("false_alarm must be in (0, 1) and confirm a positive integer")
     dt = np.concatenate([[np.nan], np.diff(t)])
+    nominal = float(np.median(dt[1:]))
+    dt[1:] = np.where(dt[1:] > gap_factor * nominal, nominal, dt[1:])
     y = np.zeros_like(inc)
     y[1:] = correct_sensors(inc[1:], dt[1:], scale, bias, nonlinearity)
     if noise_density is None:

@@ -102,6 +102,19 @@ def test_faults_detected_isolated_and_excluded(kind, size, latency, onset_late, 
         np.testing.assert_allclose(r.combined[before], ref.combined[before], atol=1e-18)
 
 
+def test_gap_rows_hold_one_nominal_interval(rng):
+    """After a gap the row has only its nominal interval: the bias is removed for that only."""
+    bias = np.array([1e-5, -2e-5, 3e-5, 0.0, 5e-6, -1e-5])
+    t, dtheta, _ = _gyro_hour(rng, seconds=120.0)
+    x = dtheta @ cal.cone_axes().T + bias / FS
+    x[0] = 0.0
+    keep = (t < 50.0) | (t > 60.0)              # 10 s lost; the row after it: 0.01 s of data
+    r = red.combine_redundant(t[keep], x[keep], cal.cone_axes(), bias=bias, detect=True,
+                              noise_density=ARW)
+    np.testing.assert_allclose(r.combined[1:], dtheta[keep][1:], atol=1e-16)
+    assert r.events == []
+
+
 def test_injected_fault_integrates_per_interval():
     t = np.array([0.0, 0.5, 1.5, 2.0])
     inc = np.zeros((4, 2))
