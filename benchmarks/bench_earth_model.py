@@ -24,11 +24,28 @@ N_POINTS = 5_800_000
 ELLIPSOID = "PZ-90.11"
 
 
+REPEAT = 3
+
+
 def _timed(label: str, func, *args, **kwargs):
-    start = time.perf_counter()
-    out = func(*args, **kwargs)
-    print(f"{label:<44s} {time.perf_counter() - start:7.2f} s")
+    """Best of REPEAT wall times (the machine is shared: the minimum is the least disturbed)."""
+    best = float("inf")
+    for _ in range(REPEAT):
+        start = time.perf_counter()
+        out = func(*args, **kwargs)
+        best = min(best, time.perf_counter() - start)
+    print(f"{label:<44s} {best:7.2f} s")
     return out
+
+
+def _warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels once, and say how long that took."""
+    start = time.perf_counter()
+    r_e = geodetic_to_ecef(10.0, 20.0, 0.0, ELLIPSOID)
+    normal_gravity_gradient_ecef(r_e, ELLIPSOID)
+    longman_tide(np.datetime64("2026-06-01"), 10.0, 20.0, 0.0)
+    print(f"{'first calls (numba compile or cache load)':<44s} "
+          f"{time.perf_counter() - start:7.2f} s")
 
 
 def main() -> None:
@@ -36,7 +53,8 @@ def main() -> None:
     lat = rng.uniform(-90.0, 90.0, N_POINTS)
     lon = rng.uniform(-180.0, 180.0, N_POINTS)
     h = rng.uniform(-6000.0, 10000.0, N_POINTS)
-    print(f"{N_POINTS} points, ellipsoid {ELLIPSOID}")
+    print(f"{N_POINTS} points, ellipsoid {ELLIPSOID}, best of {REPEAT}")
+    _warm_up()
     r_e = _timed("geodetic_to_ecef", geodetic_to_ecef, lat, lon, h, ELLIPSOID)
     lat2, lon2, h2 = _timed("ecef_to_geodetic", ecef_to_geodetic, r_e, ELLIPSOID)
     r2_e = geodetic_to_ecef(lat2, lon2, h2, ELLIPSOID)

@@ -80,7 +80,7 @@ _EPOCH = np.datetime64("1899-12-31T12:00:00", "ns")
 _NS_PER_DAY = 86400 * 10**9
 
 
-def _poly(coef: tuple[float, float, float, float], t: np.ndarray) -> np.ndarray:
+def _poly(coef, t):
     return coef[0] + t * (coef[1] + t * (coef[2] + t * coef[3]))
 
 
@@ -120,6 +120,110 @@ def _as_datetime64(time_utc) -> np.ndarray:
             "utc_from_survey_time(time_origin, t)"
         )
     return arr.astype("datetime64[ns]")
+
+
+def _longman_point(days_whole, day_frac, lat, lon, h):
+    """Longman's formulas at one epoch and place (floats); see :func:`longman_parts`."""
+    t_cent = (days_whole + day_frac) / 36525.0
+    s = _poly(_S_COEF, t_cent)
+    p = _poly(_P_COEF, t_cent)
+    h_sun = _poly(_H_COEF, t_cent)
+    n_node = _poly(_N_COEF, t_cent)
+    p1 = _poly(_P1_COEF, t_cent)
+    e1 = _poly(_E1_COEF, t_cent)
+
+    # Lunar orbit relative to the equator (Longman eqs. 12-17).
+    cos_n, sin_n = math.cos(n_node), math.sin(n_node)
+    cos_w, sin_w = math.cos(_OMEGA_ECL), math.sin(_OMEGA_ECL)
+    cos_i, sin_i = math.cos(_I_MOON), math.sin(_I_MOON)
+    cos_incl = cos_w * cos_i - sin_w * sin_i * cos_n
+    sin_incl = math.sqrt(1.0 - cos_incl * cos_incl)  # I lies in (18, 29) degrees
+    sin_nu = sin_i * sin_n / sin_incl
+    nu = math.asin(sin_nu)
+    cos_alpha = cos_n * math.sqrt(1.0 - sin_nu * sin_nu) + sin_n * sin_nu * cos_w
+    sin_alpha = sin_w * sin_n / sin_incl
+    alpha = math.atan2(sin_alpha, cos_alpha)
+    xi = n_node - alpha
+    sigma = s - xi
+    e = _E_MOON
+    m = _M_RATIO
+    sin_sp, cos_sp = math.sin(s - p), math.cos(s - p)
+    arg_evec = s - 2.0 * h_sun + p  # evection
+    arg_var = 2.0 * (s - h_sun)  # variation
+    sin_ev, cos_ev = math.sin(arg_evec), math.cos(arg_evec)
+    sin_var, cos_var = math.sin(arg_var), math.cos(arg_var)
+    # Longitude of the Moon in its orbit from its ascending intersection with the equator.
+    l_moon = (
+        sigma
+        + 2.0 * e * sin_sp
+        + 2.5 * e * e * sin_sp * cos_sp
+        + 3.75 * m * e * sin_ev
+        + 1.375 * m * m * sin_var
+    )
+    # Longitude of the Sun in the ecliptic.
+    l_sun = h_sun + 2.0 * e1 * math.sin(h_sun - p1)
+
+    # Hour angle of the mean Sun west of the station: 0 at local mean noon.
+    t_hour = 2.0 * math.pi * day_frac + math.radians(lon)
+    chi = t_hour + h_sun - nu  # right ascension of the meridian from A
+    chi1 = t_hour + h_sun  # right ascension of the meridian from the equinox
+
+    phi = math.radians(lat)
+    sin_phi, cos_phi = math.sin(phi), math.cos(phi)
+    cos_theta = sin_phi * sin_incl * math.sin(l_moon) + cos_phi * (
+        0.5 * (1.0 + cos_incl) * math.cos(l_moon - chi)
+        + 0.5 * (1.0 - cos_incl) * math.cos(l_moon + chi)
+    )
+    cos_psi = sin_phi * sin_w * math.sin(l_sun) + cos_phi * (
+        0.5 * (1.0 + cos_w) * math.cos(l_sun - chi1)
+        + 0.5 * (1.0 - cos_w) * math.cos(l_sun + chi1)
+    )
+
+    # Distances (Longman eqs. 29-34).
+    a_prime = 1.0 / (_C_MOON * (1.0 - e * e))
+    inv_d = (
+        1.0 / _C_MOON
+        + a_prime * e * cos_sp
+        + a_prime * e * e * (2.0 * cos_sp * cos_sp - 1.0)
+        + 1.875 * a_prime * m * e * cos_ev
+        + a_prime * m * m * cos_var
+    )
+    a1_prime = 1.0 / (_C_SUN * (1.0 - e1 * e1))
+    inv_big_d = 1.0 / _C_SUN + a1_prime * e1 * math.cos(h_sun - p1)
+    r = _A_EARTH / math.sqrt(1.0 + _EP2 * sin_phi * sin_phi) + h
+
+    gm_moon = _MU * _MASS_MOON
+    lunar2 = gm_moon * r * inv_d**3 * (3.0 * cos_theta * cos_theta - 1.0)
+    lunar3 = 1.5 * gm_moon * r * r * inv_d**4 * (5.0 * cos_theta**3 - 3.0 * cos_theta)
+    solar = _MU * _MASS_SUN * r * inv_big_d**3 * (3.0 * cos_psi * cos_psi - 1.0)
+    return lunar2, lunar3, solar, 1.0 / inv_d, 1.0 / inv_big_d, cos_theta, cos_psi, r
+
+
+def _longman_kernel(days_whole, day_frac, lat, lon, h, out):
+    for n in range(days_whole.shape[0]):
+        vals = _longman_point(days_whole[n], day_frac[n], lat[n], lon[n], h[n])
+        for k in range(8):
+            out[k, n] = vals[k]
+
+
+_KERNEL = None
+
+
+def _kernel():
+    """The loop, compiled by numba on first use (cached on disk), else plain Python."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba comes with harmonica/choclo
+            _KERNEL = _longman_kernel
+        else:
+            global _longman_point, _poly
+            jit = numba.njit(cache=True, error_model="numpy")
+            _poly = jit(_poly)
+            _longman_point = jit(_longman_point)
+            _KERNEL = jit(_longman_kernel)
+    return _KERNEL
 
 
 class LongmanParts(NamedTuple):
@@ -164,100 +268,18 @@ def longman_parts(time_utc, lat, lon, h) -> LongmanParts:
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
     h = np.asarray(h, dtype=float)
+    shape = np.broadcast_shapes(time.shape, lat.shape, lon.shape, h.shape)
     delta_ns = (time - _EPOCH).astype(np.int64)
     # Whole days and the fraction of the day since noon, kept apart for precision.
     days_whole, ns_rest = np.divmod(delta_ns, _NS_PER_DAY)
     day_frac = ns_rest / _NS_PER_DAY
-    t_cent = (days_whole + day_frac) / 36525.0
 
-    s = _poly(_S_COEF, t_cent)
-    p = _poly(_P_COEF, t_cent)
-    h_sun = _poly(_H_COEF, t_cent)
-    n_node = _poly(_N_COEF, t_cent)
-    p1 = _poly(_P1_COEF, t_cent)
-    e1 = _poly(_E1_COEF, t_cent)
+    def flat(a):
+        return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=float).ravel()
 
-    # Lunar orbit relative to the equator (Longman eqs. 12-17).
-    cos_n, sin_n = np.cos(n_node), np.sin(n_node)
-    cos_w, sin_w = math.cos(_OMEGA_ECL), math.sin(_OMEGA_ECL)
-    cos_i, sin_i = math.cos(_I_MOON), math.sin(_I_MOON)
-    cos_incl = cos_w * cos_i - sin_w * sin_i * cos_n
-    sin_incl = np.sqrt(1.0 - cos_incl * cos_incl)  # I lies in (18, 29) degrees
-    sin_nu = sin_i * sin_n / sin_incl
-    nu = np.arcsin(sin_nu)
-    cos_alpha = cos_n * np.sqrt(1.0 - sin_nu * sin_nu) + sin_n * sin_nu * cos_w
-    sin_alpha = sin_w * sin_n / sin_incl
-    alpha = np.arctan2(sin_alpha, cos_alpha)
-    xi = n_node - alpha
-    sigma = s - xi
-    e = _E_MOON
-    m = _M_RATIO
-    # Arguments shared by the longitude and the parallax series (double angles by identity).
-    sin_sp, cos_sp = np.sin(s - p), np.cos(s - p)
-    arg_evec = s - 2.0 * h_sun + p  # evection
-    arg_var = 2.0 * (s - h_sun)  # variation
-    sin_ev, cos_ev = np.sin(arg_evec), np.cos(arg_evec)
-    sin_var, cos_var = np.sin(arg_var), np.cos(arg_var)
-    # Longitude of the Moon in its orbit from its ascending intersection with the equator.
-    l_moon = (
-        sigma
-        + 2.0 * e * sin_sp
-        + 2.5 * e * e * sin_sp * cos_sp
-        + 3.75 * m * e * sin_ev
-        + 1.375 * m * m * sin_var
-    )
-    # Longitude of the Sun in the ecliptic.
-    l_sun = h_sun + 2.0 * e1 * np.sin(h_sun - p1)
-
-    # Hour angle of the mean Sun west of the station: 0 at local mean noon.
-    t_hour = 2.0 * np.pi * day_frac + np.radians(lon)
-    chi = t_hour + h_sun - nu  # right ascension of the meridian from A
-    chi1 = t_hour + h_sun  # right ascension of the meridian from the equinox
-
-    phi = np.radians(lat)
-    sin_phi, cos_phi = np.sin(phi), np.cos(phi)
-    cos_half_i2 = 0.5 * (1.0 + cos_incl)
-    sin_half_i2 = 0.5 * (1.0 - cos_incl)
-    cos_theta = sin_phi * sin_incl * np.sin(l_moon) + cos_phi * (
-        cos_half_i2 * np.cos(l_moon - chi) + sin_half_i2 * np.cos(l_moon + chi)
-    )
-    cos_psi = sin_phi * sin_w * np.sin(l_sun) + cos_phi * (
-        math.cos(0.5 * _OMEGA_ECL) ** 2 * np.cos(l_sun - chi1)
-        + math.sin(0.5 * _OMEGA_ECL) ** 2 * np.cos(l_sun + chi1)
-    )
-
-    # Distances (Longman eqs. 29-34).
-    a_prime = 1.0 / (_C_MOON * (1.0 - e * e))
-    inv_d = (
-        1.0 / _C_MOON
-        + a_prime * e * cos_sp
-        + a_prime * e * e * (2.0 * cos_sp * cos_sp - 1.0)
-        + 1.875 * a_prime * m * e * cos_ev
-        + a_prime * m * m * cos_var
-    )
-    a1_prime = 1.0 / (_C_SUN * (1.0 - e1 * e1))
-    inv_big_d = 1.0 / _C_SUN + a1_prime * e1 * np.cos(h_sun - p1)
-    r = _A_EARTH / np.sqrt(1.0 + _EP2 * sin_phi**2) + h
-
-    gm_moon = _MU * _MASS_MOON
-    lunar2 = gm_moon * r * inv_d**3 * (3.0 * cos_theta**2 - 1.0)
-    lunar3 = 1.5 * gm_moon * r**2 * inv_d**4 * (5.0 * cos_theta**3 - 3.0 * cos_theta)
-    solar = _MU * _MASS_SUN * r * inv_big_d**3 * (3.0 * cos_psi**2 - 1.0)
-    shape = np.broadcast_shapes(time.shape, lat.shape, lon.shape, h.shape)
-
-    def full(a):
-        return np.broadcast_to(a, shape)
-
-    return LongmanParts(
-        lunar_deg2=full(lunar2),
-        lunar_deg3=full(lunar3),
-        solar=full(solar),
-        moon_distance=full(1.0 / inv_d),
-        sun_distance=full(1.0 / inv_big_d),
-        cos_zenith_moon=full(cos_theta),
-        cos_zenith_sun=full(cos_psi),
-        station_radius=full(r),
-    )
+    out = np.empty((8, math.prod(shape)))
+    _kernel()(flat(days_whole), flat(day_frac), flat(lat), flat(lon), flat(h), out)
+    return LongmanParts(*(row.reshape(shape) for row in out))
 
 
 def longman_tide(
