@@ -21,6 +21,7 @@ from __future__ import annotations
 import datetime as _dt
 import difflib
 import itertools
+import json
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -179,7 +180,7 @@ _MISSING = object()
 def _show(value: Any) -> str:
     """The value as the user wrote it in TOML (strings quoted)."""
     if isinstance(value, str):
-        return '"' + value.replace('"', '\\"') + '"'
+        return json.dumps(value, ensure_ascii=False)  # escapes quotes and newlines
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, _dt.datetime | _dt.date | _dt.time):
@@ -194,7 +195,10 @@ def _show(value: Any) -> str:
 def _number(value: Any, unit: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _Bad(f"expected a number ({unit})" if unit else "expected a number")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # a TOML integer beyond the float range
+        x = math.inf
     if not math.isfinite(x):
         raise _Bad("must be finite")
     return x
@@ -303,6 +307,8 @@ def _crs(value: Any) -> str | int:
 def _epsg(code: int) -> int:
     import pyproj  # heavy: only when a CRS is actually given
 
+    if not 0 < code < 2**31:
+        raise _Bad("unknown EPSG code")
     try:
         crs = pyproj.CRS.from_epsg(code)
     except pyproj.exceptions.CRSError as exc:

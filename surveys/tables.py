@@ -41,13 +41,15 @@ MAX_PARSE_ERRORS = 20
 
 _NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*(?:[eE][+-]?[0-9]+)?|\.[0-9]+(?:[eE][+-]?[0-9]+)?"
                      r"|nan|inf|infinity)", re.IGNORECASE)
+#: The same grammar for pyarrow's RE2 (a cell may also be empty: a missing value).
+_NUMBER_RE2 = (r"^\s*([+-]?([0-9]+\.?[0-9]*([eE][+-]?[0-9]+)?|\.[0-9]+([eE][+-]?[0-9]+)?"
+               r"|(?i:nan|inf|infinity)))?\s*$")
 _HAS_UNIT = re.compile(r"[+-]?[0-9.]+(?:[eE][+-]?[0-9]+)?\s*[A-Za-z/%°]+")
 
 
 def _frozen(a: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """``a`` as a read-only array (no copy when it already has the dtype)."""
     a = np.array(a, dtype=dtype, copy=None)
-    if a.flags.writeable and a.base is not None:
-        a = a.copy()  # own the memory so that nobody else can change it
     a.flags.writeable = False
     return a
 
@@ -234,7 +236,7 @@ class RawTable:
 
     def _line(self, i: int) -> int:
         if self._no_blank_lines is None:
-            self._no_blank_lines = not _has_blank_lines(self.path)
+            self._no_blank_lines = not _has_blank_lines(self.path, self.n_rows)
         if self._no_blank_lines:
             return i + 2
         if self._line_of_row is None:
@@ -242,23 +244,17 @@ class RawTable:
         return int(self._line_of_row[i + 1]) if i + 1 < len(self._line_of_row) else i + 2
 
 
-def _has_blank_lines(path: Path, chunk: int = 1 << 24) -> bool:
-    """True if the file has an empty line with data after it (memchr-speed scan)."""
-    tail = b""
-    pending = False  # a blank line was seen: does any data follow it?
+def _has_blank_lines(path: Path, n_rows: int, chunk: int = 1 << 24) -> bool:
+    """True unless the file has exactly one physical line per data row plus the header
+    (counting newlines runs at memory speed)."""
+    lines, last = 0, b"\n"
     with open(path, "rb") as f:
         while block := f.read(chunk):
-            data = tail + block
-            if pending and data.strip(b"\r\n"):
-                return True
-            for pattern in (b"\n\n", b"\n\r\n"):
-                k = data.find(pattern)
-                if k >= 0:
-                    if data[k:].strip(b"\r\n"):
-                        return True
-                    pending = True
-            tail = data[-2:]
-    return False
+            lines += block.count(b"\n")
+            last = block[-1:]
+    if last != b"\n":
+        lines += 1  # a last line without its newline
+    return lines != n_rows + 1
 
 
 def _nonblank_lines(path: Path) -> np.ndarray:
@@ -453,8 +449,10 @@ def _read_csv(path: Path, display: str, names: list[str], present: list[Column],
                                                  quoted_strings_can_be_null=True),
         )
     except (pa.ArrowException, OSError, ValueError):
-        # locate every bad cell with its row and line (slow, only on the error path)
-        return _read_csv_python(path, display, names, present, errors)
+        # the error path: find every bad cell with its row and line
+        if not _diagnose_csv(path, display, names, present, errors):
+            return _read_csv_python(path, display, names, present, errors)  # slow, exact
+        return None
     out: dict[str, np.ndarray] = {}
     for c in present:
         col = table.column(c.name)
@@ -463,6 +461,72 @@ def _read_csv(path: Path, display: str, names: list[str], present: list[Column],
         else:
             out[c.name] = col.to_numpy()
     return out
+
+
+def _diagnose_csv(path: Path, display: str, names: list[str], present: list[Column],
+                  errors: ErrorCollector, max_reported: int = MAX_REPORTED) -> bool:
+    """Locate the cells pyarrow could not convert, still in C++ (rows of wrong length, text in
+    number columns, undecodable bytes there). Returns False when it cannot tell (then the
+    pure-Python parser takes over)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.csv as pacsv
+
+    bad_rows: list[tuple[int | None, int, str]] = []
+
+    def invalid_row(row) -> str:
+        bad_rows.append((row.number, row.actual_columns, row.text))
+        return "skip"
+
+    def read(threads: bool):
+        return pacsv.read_csv(
+            path,
+            read_options=pacsv.ReadOptions(column_names=names, skip_rows=1, use_threads=threads,
+                                           block_size=1 << 24),
+            parse_options=pacsv.ParseOptions(delimiter=",", invalid_row_handler=invalid_row),
+            convert_options=pacsv.ConvertOptions(
+                column_types={n: pa.binary() for n in names}, strings_can_be_null=False),
+        )
+
+    try:
+        table = read(True)
+        if bad_rows:  # again single-threaded: the handler then knows the line numbers
+            bad_rows.clear()
+            table = read(False)
+    except (pa.ArrowException, OSError, ValueError):
+        return False
+    if bad_rows:
+        plain = not _has_blank_lines(path, table.num_rows + len(bad_rows))
+        for number, actual, text in bad_rows[:max_reported]:
+            where = ("" if number is None else
+                     f" row {number - 1} (line {number})" if plain else f" line {number}")
+            errors.add(f"{display}{where}: expected {len(names)} fields ({', '.join(names)}), "
+                       f"found {actual}: {_cell(text)}")
+        if len(bad_rows) > max_reported:
+            errors.add(f"{display}: ... and {len(bad_rows) - max_reported} more lines with a "
+                       "wrong number of fields")
+        return True
+    raw = RawTable(display, path, "csv", table.num_rows, {})
+    found = False
+    for c in present:
+        if c.text:
+            continue
+        col = table.column(c.name)
+        ok = pc.match_substring_regex(col, _NUMBER_RE2).to_numpy(zero_copy_only=False)
+        bad = np.flatnonzero(~ok)
+        for i in bad[:max_reported]:
+            cell = col[int(i)].as_py()
+            try:
+                errors.add(_not_a_number(display, raw.where(int(i)), c.name,
+                                         cell.decode("utf-8")))
+            except UnicodeDecodeError as exc:
+                errors.add(f"{display} {raw.where(int(i))}: {c.name} is not UTF-8 text (byte "
+                           f"0x{cell[exc.start]:02x})")
+        if len(bad) > max_reported:
+            errors.add(f"{display}: ... and {len(bad) - max_reported} more rows where {c.name} "
+                       "is not a number")
+        found = found or len(bad) > 0
+    return found
 
 
 def _decoded_lines(path: Path, display: str, problems: list[str],

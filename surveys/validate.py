@@ -39,9 +39,10 @@ class CheckOptions:
     gnss_span_gap : float
         s: GNSS fixes further apart than this belong to separate spans (surfacings). Default 30.
     increment_ratio : float
-        IMU units check: the median |specific force| (rates) or |dvel| / (g dt) (increments)
-        must be within a factor ``increment_ratio`` of g = 9.80665 m/s^2. Default 10: rates
-        given as increments (or the reverse) are off by 1/dt, i.e. 10 to 1000.
+        IMU units check: the median |specific force| (rates) or |dvel| / dt (increments)
+        must be within a factor ``increment_ratio`` of g = 9.80665 m/s^2. Default 3: a vehicle
+        in water cannot sustain 2 g; rates given as increments (or the reverse) are off by a
+        factor 1/dt (10 to 1000 for 10 to 1000 Hz).
     max_median_turn_rate : float
         rad/s: a larger median |angular rate| is not an AUV (degrees instead of radians?).
         Default 1.0.
@@ -79,11 +80,14 @@ class CheckOptions:
         Default (970000, 990000).
     max_reported : int
         Rows listed per file and problem before the rest are counted. Default 5.
+    units_sample_rows : int
+        The IMU units checks use medians over an evenly strided sample of about this many
+        rows (a median does not need every row). Default 200000.
     """
 
     gap_factor: float = 1.5
     gnss_span_gap: float = 30.0
-    increment_ratio: float = 10.0
+    increment_ratio: float = 3.0
     max_median_turn_rate: float = 1.0
     depth_negative_tolerance: float = 1.0
     depth_negative_fraction: float = 0.5
@@ -98,6 +102,7 @@ class CheckOptions:
     max_abs_ssh: float = 200.0
     gravity_range_mgal: tuple[float, float] = (970000.0, 990000.0)
     max_reported: int = 5
+    units_sample_rows: int = 200_000
 
 
 @dataclass(frozen=True)
@@ -169,17 +174,24 @@ def coverage_findings(t: np.ndarray, file: str, t0: float, t1: float) -> list[Fi
 # plausibility of values
 
 
+def _median_norm(v: np.ndarray) -> float:
+    """Median of the row norms of an (N, 3) array."""
+    return float(np.median(np.sqrt(np.einsum("ij,ij->i", v, v))))
+
+
 def imu_problems(imu: ImuTable, calibration: Calibration | None,
                  opts: CheckOptions) -> list[str]:
     """Increments that look like rates (or the reverse), angles that look like degrees."""
     if len(imu.t) < 3:
         return []
-    dt = nominal_interval(imu.t)
+    # medians of an evenly strided sample: the same verdict at a fraction of the cost
+    rows = np.arange(1, len(imu.t), max(1, len(imu.t) // opts.units_sample_rows))
+    dt = float(np.median(imu.t[rows] - imu.t[rows - 1]))
     r = opts.increment_ratio
     out: list[str] = []
     if imu.kind == "rates":
-        f_mag = float(np.median(np.linalg.norm(imu.accel_b[1:], axis=1)))
-        w_mag = float(np.median(np.linalg.norm(imu.gyro_b[1:], axis=1)))
+        f_mag = _median_norm(imu.accel_b[rows])
+        w_mag = _median_norm(imu.gyro_b[rows])
         if f_mag < G0 / r:
             out.append(f"{imu.file}: median |accel| = {f_mag:.4g} m/s^2, expected about "
                        f"{G0:g} m/s^2 for specific force: these look like velocity increments "
@@ -189,15 +201,15 @@ def imu_problems(imu: ImuTable, calibration: Calibration | None,
                        f"{G0:g} m/s^2: wrong units (cm/s^2, mGal?)")
     else:
         if imu.kind == "increments":
-            dvel, dtheta = imu.dvel_b[1:], imu.dtheta_b[1:]
+            dvel, dtheta = imu.dvel_b[rows], imu.dtheta_b[rows]
         else:
             if calibration is None:
                 return out
             # sensor outputs along their own axes -> body vector by least squares
-            dvel = imu.accel[1:] @ np.linalg.pinv(calibration.accel.axes).T
-            dtheta = imu.gyro[1:] @ np.linalg.pinv(calibration.gyro.axes).T
-        dv_mag = float(np.median(np.linalg.norm(dvel, axis=1)))
-        w_mag = float(np.median(np.linalg.norm(dtheta, axis=1))) / dt
+            dvel = imu.accel[rows] @ np.linalg.pinv(calibration.accel.axes).T
+            dtheta = imu.gyro[rows] @ np.linalg.pinv(calibration.gyro.axes).T
+        dv_mag = _median_norm(dvel)
+        w_mag = _median_norm(dtheta) / dt
         expected = G0 * dt
         if dv_mag > expected * r:
             out.append(f"{imu.file}: median |dvel| = {dv_mag:.4g} m/s per row, expected about "
@@ -288,7 +300,10 @@ def sea_surface_problems(ssh: SeaSurfaceTable, opts: CheckOptions) -> list[str]:
 def _iso(survey: Survey, t: float) -> str:
     from datetime import timedelta
 
-    when = survey.config.survey.time_origin + timedelta(seconds=float(t))
+    try:
+        when = survey.config.survey.time_origin + timedelta(seconds=float(t))
+    except (OverflowError, ValueError):  # beyond year 9999 (lenient load of absurd stamps)
+        return "out of the calendar range"
     return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 

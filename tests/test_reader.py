@@ -327,7 +327,7 @@ CASES = [
      ["imu.csv line 1: not UTF-8 text (byte 0xff at position 1)"]),
     ("depth encoding", lambda f: (f / "depth.csv").write_bytes(
         (f / "depth.csv").read_bytes().replace(b"0.50,", b"0.5\xe9,", 1)),
-     ["depth.csv line 3: not UTF-8", "0xe9"]),
+     ["depth.csv row 2 (line 3): t is not UTF-8 text (byte 0xe9)"]),
     ("nul byte", lambda f: (f / "dvl.csv").write_bytes(
         (f / "dvl.csv").read_bytes().replace(b"1.25,", b"1.2\x005,", 1)), ["dvl.csv", "line 3"]),
     ("text in number", _cell("imu.csv", 7, "dvel_z", "fast"),
