@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 
 import numpy as np
 import pyproj
@@ -243,9 +244,9 @@ def product_crs(spec: str | int, lon: float, lat: float) -> pyproj.CRS:
     """
     if isinstance(spec, str) and spec.strip().lower() == "auto":
         return pyproj.CRS.from_epsg(utm_epsg(lon, lat))
-    if isinstance(spec, bool) or not isinstance(spec, int | str):
+    if isinstance(spec, bool) or not isinstance(spec, numbers.Integral | str):
         raise ValueError(f"products.crs must be 'auto' or an EPSG code, got {spec!r}")
-    text = str(spec).strip()
+    text = str(spec).strip() if isinstance(spec, str) else str(int(spec))
     code = text[5:] if text.upper().startswith("EPSG:") else text
     if not code.isdigit():
         raise ValueError(f"products.crs must be 'auto' or an EPSG code, got {spec!r}")

@@ -162,6 +162,7 @@ def test_product_crs():
     assert product_crs("auto", 30.2, 59.9).to_epsg() == 32636
     assert product_crs("AUTO", 30.2, -59.9).to_epsg() == 32736
     assert product_crs(3857, 0, 0).to_epsg() == 3857
+    assert product_crs(np.int64(32636), 0, 0).to_epsg() == 32636
     assert product_crs("EPSG:32636", 0, 0).to_epsg() == 32636
     assert product_crs("32636", 0, 0).to_epsg() == 32636
 
