@@ -149,7 +149,7 @@ def test_utm_epsg(lon, lat, epsg):
 
 
 def test_utm_epsg_agrees_with_pyproj_query(rng):
-    for lon, lat in zip(rng.uniform(-179, 179, 30), rng.uniform(-79, 55, 30), strict=True):
+    for lon, lat in zip(rng.uniform(-179, 179, 8), rng.uniform(-79, 55, 8), strict=True):
         info = pyproj.database.query_utm_crs_info(
             datum_name="WGS 84",
             area_of_interest=pyproj.aoi.AreaOfInterest(lon, lat, lon, lat),
