@@ -117,7 +117,7 @@ def _field_kernel(r_e, e_sq, gm, k, w2, g_out, h_out, second):
         d = math.sqrt(t * t + 4.0 * e_sq * zz)
         # s = u^2 without cancellation on either side of t = 0
         s = 0.5 * (t + d) if t >= 0.0 else 2.0 * e_sq * zz / (d - t)
-        if not s > 0.0:
+        if s <= 0.0:  # (NaN input propagates to NaN output instead)
             n_bad += 1
             for i in range(3):
                 g_out[n, i] = math.nan

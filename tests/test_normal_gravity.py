@@ -372,3 +372,11 @@ def test_shapes_broadcast(rng):
     np.testing.assert_array_equal(hess[1, 2], normal_gravity_gradient_ecef(r_e[1, 2], ell))
     assert normal_gravity_enu(np.zeros((3, 1)), np.zeros(5), 0.0, ell).shape == (3, 5, 3)
     assert normal_gravity_magnitude(45.0, 0.0, ell).shape == ()
+
+
+def test_nan_propagates():
+    r_e = np.array([[np.nan, 0.0, 0.0], [6.4e6, 0.0, 0.0]])
+    g = normal_gravity_ecef(r_e, "WGS84")
+    hess = normal_gravity_gradient_ecef(r_e, "WGS84")
+    assert np.all(np.isnan(g[0])) and np.all(np.isnan(hess[0]))
+    assert np.all(np.isfinite(g[1])) and np.all(np.isfinite(hess[1]))
