@@ -273,6 +273,7 @@ def longman_parts(time_utc, lat, lon, h) -> LongmanParts:
     # Whole days and the fraction of the day since noon, kept apart for precision.
     days_whole, ns_rest = np.divmod(delta_ns, _NS_PER_DAY)
     day_frac = ns_rest / _NS_PER_DAY
+    days_whole = np.where(np.isnat(time), np.nan, days_whole)  # NaT gives NaN
 
     def flat(a):
         return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=float).ravel()

@@ -180,3 +180,10 @@ def test_time_api():
     a = longman_tide(np.array(["2026-06-01T00:00"], dtype="datetime64[m]"), 0.0, 0.0, 0.0)
     b = longman_tide(np.array(["2026-06-01T00:00:00"]), 0.0, 0.0, 0.0)
     np.testing.assert_array_equal(a, b)
+
+
+def test_missing_values_give_nan():
+    times = np.array(["2026-06-01T00:00", "NaT"], dtype="datetime64[ns]")
+    a = longman_tide(times, [10.0, 10.0], 0.0, 0.0)
+    assert np.isfinite(a[0]) and np.isnan(a[1])
+    assert np.isnan(longman_tide(times[0], np.nan, 0.0, 0.0))
