@@ -92,7 +92,7 @@ def split_samples(sample_dt: np.ndarray, dtheta_b: np.ndarray, dvel_b: np.ndarra
 def imu_factors(params: gtsam.PreintegrationParams, sample_dt: np.ndarray,
                 dtheta_b: np.ndarray, dvel_b: np.ndarray, sample_interval: np.ndarray,
                 intervals: np.ndarray, bias_hat: np.ndarray | None = None,
-                dpos_b: np.ndarray | None = None
+                dpos_b: np.ndarray | None = None, bias_index: np.ndarray | None = None
                 ) -> list[gtsam.ImuFactorWithGravityVector]:
     """One preintegrated factor per keyframe interval.
 
@@ -106,11 +106,14 @@ def imu_factors(params: gtsam.PreintegrationParams, sample_dt: np.ndarray,
         Keyframe interval each sample belongs to (samples sorted by time).
     intervals : int array (m,)
         The intervals that get a factor (those with complete IMU data).
-    bias_hat : array (K, 6), optional
-        Bias linearisation point [accel, gyro] per keyframe (zero if None).
+    bias_hat : array (n_bias, 6), optional
+        Bias linearisation point [accel, gyro] per bias variable (zero if None).
     dpos_b : arrays (n, 3), optional
         Start-referred double integral of specific force per sample (m); when given, each sample
         is integrated as two half-steps that reproduce it (:func:`split_samples`).
+    bias_index : int array (m,), optional
+        Bias variable ``b j`` used by each interval (default: ``b k`` for interval k). Bias
+        *epochs* longer than a keyframe interval keep the bias chain well conditioned.
     """
     if dpos_b is not None:
         acc, omega, sample_dt = split_samples(sample_dt, dtheta_b, dvel_b, dpos_b)
@@ -120,12 +123,13 @@ def imu_factors(params: gtsam.PreintegrationParams, sample_dt: np.ndarray,
         omega = dtheta_b / sample_dt[:, None]
     bounds = np.searchsorted(sample_interval, np.stack([intervals, intervals + 1]), side="left")
     factors = []
-    for k, lo, hi in zip(intervals, bounds[0], bounds[1], strict=True):
-        b = np.zeros(6) if bias_hat is None else bias_hat[k]
+    bias_index = intervals if bias_index is None else np.asarray(bias_index, int)
+    for k, j, lo, hi in zip(intervals, bias_index, bounds[0], bounds[1], strict=True):
+        b = np.zeros(6) if bias_hat is None else bias_hat[j]
         pim = gtsam.PreintegratedImuMeasurements(
             params, gtsam.imuBias.ConstantBias(b[:3], b[3:]))
         for i in range(lo, hi):
             pim.integrateMeasurement(acc[i], omega[i], sample_dt[i])
-        factors.append(gtsam.ImuFactorWithGravityVector(X(k), V(k), X(k + 1), V(k + 1), B(k),
+        factors.append(gtsam.ImuFactorWithGravityVector(X(k), V(k), X(k + 1), V(k + 1), B(j),
                                                         G(k), pim))
     return factors

@@ -7,7 +7,7 @@ symbol    variable                        type / units
 ========  ==============================  ==========================================
 ``x k``   pose of keyframe k              ``Pose3``: R_eb (body FRD -> ECEF), p_e (m)
 ``v k``   velocity of keyframe k          vel_e (m/s, ECEF)
-``b k``   IMU bias at keyframe k          ``imuBias.ConstantBias``: [accel m/s^2, gyro rad/s]
+``b j``   IMU bias of bias epoch j        ``imuBias.ConstantBias``: [accel m/s^2, gyro rad/s]
 ``g k``   gravitation over interval k     grav_e (m/s^2, ECEF), interval k -> k+1
 ``m j``   disturbance at map node j       delta_g (east, north, up) in mGal, reference depth
 ``s 0``   DVL scale error                 relative (dimensionless), 1-vector
@@ -58,7 +58,7 @@ class Estimate:
     ----------
     rot_eb : (K, 3, 3)
     pos_e, vel_e : (K, 3)
-    bias : (K, 6)  [accel (m/s^2), gyro (rad/s)]
+    bias : (n_bias, 6)  [accel (m/s^2), gyro (rad/s)] per bias epoch
     grav_e : (K-1, 3)  gravitation per interval (NaN where the interval has no variable)
     map_enu : (n_nodes, 3)  mGal
     dvl_scale : float
@@ -76,10 +76,11 @@ class Estimate:
 
     @classmethod
     def from_values(cls, values: gtsam.Values, *, n_key: int, n_nodes: int,
-                    grav_index: np.ndarray) -> Estimate:
+                    grav_index: np.ndarray, n_bias: int | None = None) -> Estimate:
         """Extract the numpy view from GTSAM ``values``.
 
-        ``grav_index`` lists the intervals that have a gravitation variable.
+        ``grav_index`` lists the intervals that have a gravitation variable; ``n_bias`` is the
+        number of bias variables (default one per keyframe).
         """
         poses = gtsam.utilities.extractPose3(values)
         if poses.shape[0] != n_key:
@@ -90,7 +91,8 @@ class Estimate:
         grav = np.full((max(n_key - 1, 0), 3), np.nan)
         if len(grav_index):
             grav[grav_index] = gtsam.utilities.extractVectors(values, "g")
-        bias = np.array([values.atConstantBias(B(k)).vector() for k in range(n_key)])
+        n_bias = n_key if n_bias is None else n_bias
+        bias = np.array([values.atConstantBias(B(j)).vector() for j in range(n_bias)])
         map_enu = (gtsam.utilities.extractVectors(values, "m") if n_nodes
                    else np.zeros((0, 3)))
         dvl_scale = float(values.atVector(S(0))[0]) if values.exists(S(0)) else 0.0

@@ -28,7 +28,8 @@ from vgrav.factors.state import B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import gravity_tie_family
 from vgrav.pipeline.grid import MapGrid
 
-__all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "build_graph"]
+__all__ = ["AidingRows", "BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows",
+           "bias_epochs", "build_graph"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,7 @@ class GraphConfig:
     initial_position_sigma: float = 50.0
     initial_velocity_sigma: float = 0.5
     gap_velocity_sigma: float = 0.5  # m/s per sqrt(s) of gap
+    bias_epoch: float = 60.0  # s: one bias variable per epoch (conditioning of the GM chain)
     dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     gnss_loss: RobustLoss = field(default_factory=lambda: RobustLoss("cauchy", 2.5, 5.0))
@@ -127,10 +129,28 @@ class SurveyGraph:
     n_key: int
     grav_index: np.ndarray
     grid: MapGrid
+    bias_index: np.ndarray  # (K-1,) bias variable of each interval
+    t_bias: np.ndarray  # (n_bias,) centre time of each bias epoch
 
     def to_estimate(self, values: gtsam.Values) -> Estimate:
         return Estimate.from_values(values, n_key=self.n_key, n_nodes=self.grid.n_nodes,
-                                    grav_index=self.grav_index)
+                                    grav_index=self.grav_index, n_bias=self.t_bias.size)
+
+
+def bias_epochs(t_key: np.ndarray, epoch: float) -> tuple[np.ndarray, np.ndarray]:
+    """Bias variable of every keyframe interval and the centre time of every epoch.
+
+    A Gauss-Markov chain between per-keyframe biases of a navigation-grade gyro has steps of
+    1e-10 rad/s against an information of the IMU data many orders smaller: the chain makes the
+    linear system numerically indeterminate. Epochs of ``epoch`` seconds (empty ones dropped)
+    keep the steps physically meaningful and the system well conditioned; within an epoch the
+    bias is constant (its Gauss-Markov variation over 60 s is a fraction of its noise).
+    """
+    t_mid = 0.5 * (t_key[:-1] + t_key[1:])
+    raw = np.floor((t_mid - t_key[0]) / epoch).astype(int)
+    used, index = np.unique(raw, return_inverse=True)
+    t_bias = np.array([t_mid[index == j].mean() for j in range(used.size)])
+    return index, t_bias
 
 
 def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> SurveyGraph:
@@ -145,7 +165,9 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     for k in range(n_key):
         values.insert(X(k), gtsam.Pose3(gtsam.Rot3(inp.rot_eb[k]), inp.pos_e[k]))
         values.insert(V(k), inp.vel_e[k])
-        values.insert(B(k), gtsam.imuBias.ConstantBias())
+    bias_index, t_bias = bias_epochs(inp.t_key, config.bias_epoch)
+    for j in range(t_bias.size):
+        values.insert(B(j), gtsam.imuBias.ConstantBias())
     sig = config
     builtin.add(gtsam.PriorFactorPose3(
         X(0), gtsam.Pose3(gtsam.Rot3(inp.rot_eb[0]), inp.pos_e[0]),
@@ -158,7 +180,7 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     params = preintegration_params(ell.omega, inp.imu_noise)
     imu_int = np.asarray(inp.imu_intervals, int)
     for f in imu_factors(params, inp.sample_dt, inp.dtheta_b, inp.dvel_b, inp.sample_interval,
-                         imu_int, dpos_b=inp.dpos_b):
+                         imu_int, dpos_b=inp.dpos_b, bias_index=bias_index[imu_int]):
         builtin.add(f)
     mid = 0.5 * (inp.pos_e[imu_int] + inp.pos_e[imu_int + 1])
     gam = normal_gravity_ecef(mid, ell, centrifugal=False)
@@ -179,9 +201,10 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     values.insert(C(0), np.zeros(12))
     builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12), gtsam.noiseModel.Diagonal.Sigmas(
         np.r_[bm.sigma_initial, bm.sigma_drift])))
-    pairs = np.column_stack([np.arange(n_key - 1), np.arange(1, n_key)])
-    families.append(bias_chain_family(inp.t_key, pairs, bm.tau, bm.sigma_gm))
-    families.append(bias_initial_family(float(inp.t_key[0]), bm.sigma_gm))
+    if t_bias.size > 1:
+        pairs = np.column_stack([np.arange(t_bias.size - 1), np.arange(1, t_bias.size)])
+        families.append(bias_chain_family(t_bias, pairs, bm.tau, bm.sigma_gm))
+    families.append(bias_initial_family(float(t_bias[0]), bm.sigma_gm))
 
     # field: map nodes and their prior
     grid = inp.grid
@@ -238,4 +261,4 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
             builtin.add(gtsam.GPSFactor(X(k), tie.pos_e, gtsam.noiseModel.Isotropic.Sigma(
                 3, sig.tie_position_sigma)))
     return SurveyGraph(builtin=builtin, families=families, values=values, n_key=n_key,
-                       grav_index=imu_int, grid=grid)
+                       grav_index=imu_int, grid=grid, bias_index=bias_index, t_bias=t_bias)

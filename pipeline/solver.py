@@ -36,12 +36,15 @@ class SolverConfig:
         Stop when the cost decreases by less than this amount.
     max_step_halvings : int
         Step halvings tried before an iteration is declared failed.
+    linear_solver : {"auto", "cholesky", "qr"}
+        Elimination of the linearised system (multifrontal, COLAMD ordering).
     """
 
     max_iterations: int = 20
     relative_tolerance: float = 1e-6
     absolute_tolerance: float = 1e-3
     max_step_halvings: int = 8
+    linear_solver: str = "auto"  # cholesky | qr | auto (Cholesky, QR when it fails)
 
 
 @dataclass
@@ -53,6 +56,24 @@ class SolveResult:
     final_cost: float
     history: list[dict] = field(default_factory=list)
     message: str = ""
+
+
+def _solve_linear(gfg: gtsam.GaussianFactorGraph, method: str) -> gtsam.VectorValues:
+    """Multifrontal elimination (COLAMD); QR when Cholesky meets a near-singular pivot.
+
+    GTSAM's Cholesky works on the information matrix, squaring the condition number of the
+    whitened Jacobian; QR works on the Jacobian itself and survives the scale spread of a
+    navigation-grade IMU (relative rotations known to 1e-7 rad, absolute heading to 1e-3).
+    """
+    if method == "qr":
+        return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize()
+    try:
+        return gfg.optimize()
+    except RuntimeError as exc:
+        if "Indeterminate" not in str(exc) or method != "auto":
+            raise
+        log.info("Cholesky met a near-singular pivot; eliminating with QR instead")
+        return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize()
 
 
 def _cost(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily], values, est):
@@ -90,7 +111,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         gfg = builtin.linearize(values)
         gfg.push_back(custom.linearize(values))
         t_lin = time.perf_counter() - t0
-        delta = gfg.optimize()
+        delta = _solve_linear(gfg, config.linear_solver)
         t_solve = time.perf_counter() - t0 - t_lin
         step = 1.0
         for _ in range(config.max_step_halvings + 1):

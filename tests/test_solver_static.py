@@ -98,3 +98,49 @@ def test_static_vehicle_recovers_disturbance():
     np.testing.assert_allclose(est.map_enu, np.tile(dist_enu_mgal, (4, 1)), atol=0.02)
     assert np.max(np.linalg.norm(est.pos_e - p, axis=1)) < 1e-3
     assert np.max(np.abs(est.vel_e)) < 1e-5
+
+
+def test_build_graph_static_tie_recovers_vertical_disturbance():
+    """The same static case through build_graph: a gravity tie fixes the accelerometer level."""
+    from vgrav.pipeline.graph import BiasModel, GraphConfig, GraphInputs, TieRows, build_graph
+
+    lat, lon, h = 60.2, 27.4, -300.0
+    dist = np.array([0.0, 0.0, 25.0])
+    p = geodetic_to_ecef(np.array([lat]), np.array([lon]), np.array([h]), ELL)[0]
+    rot_en = enu_to_ecef_matrix(np.array([lat]), np.array([lon]))[0]
+    om = np.array([0.0, 0.0, ELL.omega])
+    grav = normal_gravity_ecef(p[None], ELL, centrifugal=False)[0] + rot_en @ (dist * MGAL)
+    gravity = grav - np.cross(om, np.cross(om, p))
+    rot = gtsam.Rot3.Ypr(0.3, -0.01, 0.02)
+    r_be = rot.matrix().T
+    f_b, w_b = -r_be @ gravity, r_be @ om
+    dt, n_per, n_key = 0.1, 20, 31
+    n = n_per * (n_key - 1)
+    crs = pyproj.CRS.from_epsg(32635)
+    x, y = pyproj.Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True).transform(lon, lat)
+    grid = MapGrid(crs, x0=x - 100.0, y0=y - 150.0, spacing=250.0, nx=2, ny=2)
+    deg_h = np.radians(1.0) / 3600.0
+    # the tsl-reference figures: 10 mGal / 0.01 deg/h initial, 1 mGal / 0.003 deg/h per hour
+    bias = BiasModel(sigma_initial=np.r_[np.full(3, 1e-4), np.full(3, 0.01 * deg_h)],
+                     sigma_gm=np.r_[np.full(3, 1e-5), np.full(3, 0.003 * deg_h)],
+                     tau=np.full(6, 3600.0),
+                     sigma_drift=np.r_[np.full(3, 1e-4 / 3600.0**2), np.full(3, 1e-12)])
+    inp = GraphInputs(
+        ellipsoid=ELL, t_key=np.arange(n_key) * n_per * dt,
+        rot_eb=np.tile(rot.matrix(), (n_key, 1, 1)), pos_e=np.tile(p, (n_key, 1)),
+        vel_e=np.zeros((n_key, 3)), sample_dt=np.full(n, dt),
+        dtheta_b=np.tile(w_b * dt, (n, 1)),
+        dvel_b=np.tile(f_b * dt + 0.5 * np.cross(w_b * dt, f_b * dt), (n, 1)), dpos_b=None,
+        sample_interval=np.repeat(np.arange(n_key - 1), n_per),
+        imu_intervals=np.arange(n_key - 1), imu_noise=ImuNoise(1e-7, 1e-5), bias_model=bias,
+        grid=grid, h_ref=h, water_gradient=-8.6e-7, map_intervals=np.arange(n_key - 1),
+        tide_up=np.zeros(n_key - 1),
+        ties=[TieRows(intervals=np.arange(n_key - 1), keyframes=np.arange(n_key),
+                      gravity=float(np.linalg.norm(gravity)), sigma=5e-8, pos_e=p)])
+    graph = build_graph(inp, GraphConfig(bias_epoch=20.0))
+    result = solve(graph.builtin, graph.families, graph.values, graph.to_estimate)
+    assert result.converged, result.message
+    est = graph.to_estimate(result.values)
+    # the tie (0.005 mGal) pins the level: the up component is recovered through the
+    # accelerometer, the 100 mGal initial bias uncertainty notwithstanding
+    np.testing.assert_allclose(est.map_enu[:, 2], dist[2], atol=0.05)
