@@ -14,7 +14,8 @@ explains: noise and faults.
 Fault detection and isolation (FDI) on a sliding window: per window of ``window`` seconds the
 parity rate mean ``m_w`` is compared with a slowly adapting baseline (exponential moving average
 with time constant ``baseline_time``, which absorbs constant or slowly varying parity offsets
-from calibration errors). The statistic ``|m_w - b_(w-1)|^2 / var`` is chi-square with M - 3
+from calibration errors; with ``model_error`` a regression on the body rate, which also absorbs
+offsets that follow the motion). The statistic ``|m_w - b_(w-1)|^2 / var`` is chi-square with M - 3
 degrees of freedom without a fault; an alarm needs ``confirm`` consecutive windows above the
 threshold of the per-window false-alarm probability ``false_alarm``. The failed sensor is
 isolated by the generalized likelihood ratio: for a fault in sensor i the parity moves along
@@ -162,14 +163,30 @@ def _fdi_pass(t, dt, y, axes, weights, active, start, *, window, baseline_time, 
     d = m[1:] - base[:-1]
     var = 1.0 / np.where(ok[1:], tsum[1:], np.inf) + var_base[:-1]
     if model_error > 0:
-        # Calibration-model error: parity offsets that follow the input (conservative bound).
+        # Parity offsets that follow the body rate (axis and scale errors of the calibration):
+        # model each window's parity mean as b + C x (x the window's body rate) and fit (b, C)
+        # by exponentially weighted least squares over the earlier windows, with a prior sigma
+        # on C from model_error. Faults do not follow x, so they stay in the residual.
         hw = h * np.sqrt(w)[:, None]
         xs = np.linalg.lstsq(hw, yw.T, rcond=None)[0].T
         cx = np.vstack([np.zeros((1, 3)), np.cumsum(xs, axis=0)])
         xm = np.diff(cx[rel], axis=0) / np.where(ok, tsum, 1.0)[:, None]
-        xb = lfilter([1.0 - lam], [1.0, -lam], xm, axis=0, zi=lam * xm[:1])[0]
-        dx = np.linalg.norm(xm[1:] - xb[:-1], axis=1)
-        var = var + (model_error * dx * combined_rate_scale) ** 2
+        sx = np.std(xm, axis=0)
+        sx = np.where(sx > 0, sx, 1.0)
+        n_w = m.shape[0]
+        u = np.column_stack([np.ones(n_w), xm / sx])
+        tw = np.where(ok, tsum, 0.0)
+        uu = (tw[:, None, None] * u[:, :, None] * u[:, None, :]).reshape(n_w, 16)
+        um = (tw[:, None, None] * u[:, :, None] * m[:, None, :]).reshape(n_w, 4 * dof)
+        a_sum = lfilter([1.0], [1.0, -lam], uu, axis=0).reshape(n_w, 4, 4)
+        b_sum = lfilter([1.0], [1.0, -lam], um, axis=0).reshape(n_w, 4, dof)
+        sig_c = model_error * combined_rate_scale * sx
+        prior = np.diag(np.concatenate([[0.0], 1.0 / sig_c**2]))
+        a_inv = np.linalg.inv(a_sum + prior)
+        theta = a_inv @ b_sum
+        d = m[1:] - np.einsum("wi,wij->wj", u[1:], theta[:-1])
+        var = (1.0 / np.where(ok[1:], tsum[1:], np.inf)
+               + np.einsum("wi,wij,wj->w", u[1:], a_inv[:-1], u[1:]))
     stat = np.sum(d * d, axis=1) / var
     stat[~ok[1:]] = 0.0
     thr = threshold_fn(dof)
@@ -207,7 +224,7 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
                       noise_density: np.ndarray | float | None = None,
                       detect: bool = True, window: float = 1.0, baseline_time: float = 300.0,
                       false_alarm: float = 1e-9, confirm: int = 2,
-                      model_error: float = 0.0, onset_sigma: float = 2.0,
+                      model_error: float = 1e-3, onset_sigma: float = 2.0,
                       gap_factor: float = 1.5) -> RedundantResult:
     """Combine a redundant block into body-frame increments, with fault detection and isolation.
 
@@ -243,8 +260,10 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
         per SURVEY_FORMAT.md it holds only its own nominal interval's increment, so the median
         interval is used for its bias correction and its weight in the tests.
     model_error : float
-        Relative calibration-model error (e.g. axis error in rad): adds the variance of parity
-        offsets proportional to the change of the body-frame rate from its baseline.
+        Prior sigma (rad, relative) of the calibration's axis and scale errors. With
+        ``model_error > 0`` the baseline is a regression of the parity on the body rate, so
+        parity offsets that follow the motion (a miscalibrated axis in a turn) are learned
+        instead of raising alarms; 0 uses a constant baseline (only for perfect calibrations).
     """
     from scipy.stats import chi2
 

@@ -146,3 +146,24 @@ def test_bad_arguments():
         red.combine_redundant(t[::-1], inc, cal.cone_axes())
     with pytest.raises(ValueError, match="window"):
         red.combine_redundant(t, inc, cal.cone_axes(), window=0.0, noise_density=1.0)
+
+
+def test_miscalibrated_axes_in_turns_are_learned_not_alarmed(rng):
+    """Parity offsets that follow the motion (axis errors in a turn) are not faults."""
+    t = np.arange(int(1200 * FS) + 1) / FS
+    w_z = np.where((t % 600.0) > 540.0, math.pi / 60.0, 0.0)          # 180 deg turns in 60 s
+    w_b = np.column_stack([0.002 * np.sin(2 * np.pi * t / 8.0),
+                           0.002 * np.cos(2 * np.pi * t / 11.0), 6e-5 + w_z])
+    dtheta = np.vstack([np.zeros((1, 3)), w_b[1:] / FS])
+    axes_true = cal.cone_axes()
+    axes_cal = axes_true + rng.normal(0.0, 100 * cal.ARCSEC, axes_true.shape)
+    axes_cal /= np.linalg.norm(axes_cal, axis=1, keepdims=True)
+    x = dtheta @ axes_true.T + ARW * math.sqrt(1 / FS) * rng.standard_normal((t.size, 6))
+    x[0] = 0.0
+    assert red.combine_redundant(t, x, axes_cal, noise_density=ARW).events == []
+    # A constant baseline cannot follow the turns: it alarms (the test above can fail).
+    assert red.combine_redundant(t, x, axes_cal, noise_density=ARW, model_error=0.0).events
+    # And a fault inside a turn is still caught.
+    bad = red.inject_fault(t, x, 1, kind="step", t0=560.3, size=2.0 * DEG_H)
+    ev = red.combine_redundant(t, bad, axes_cal, noise_density=ARW).events
+    assert len(ev) == 1 and ev[0].sensor == 1 and ev[0].t_detect < 560.3 + 3.0
