@@ -146,12 +146,13 @@ def _fdi_pass(t, dt, y, axes, weights, active, start, *, window, baseline_time, 
     edges = _window_edges(t, start, window)
     if edges.size < 3 or dof < 1:
         return None, np.empty(0), np.empty(0), np.empty(0)
-    yw = y[start + 1:, idx] * np.sqrt(w)
-    p = yw @ v.T                                          # (n', dof), whitened
-    cp = np.vstack([np.zeros((1, dof)), np.cumsum(p, axis=0)])
+    yw = y[start + 1:, idx] * np.sqrt(w)                 # whitened sensor increments
+    # Window sums of the whitened increments; parity and body rate are linear in them.
+    cy = np.vstack([np.zeros((1, idx.size)), np.cumsum(yw, axis=0)])
     ct = np.concatenate([[0.0], np.cumsum(dt[start + 1:])])
     rel = edges - start
-    psum = np.diff(cp[rel], axis=0)
+    ysum = np.diff(cy[rel], axis=0)
+    psum = ysum @ v.T
     tsum = np.diff(ct[rel])
     ok = tsum > 0
     m = np.where(ok[:, None], psum / np.where(ok, tsum, 1.0)[:, None], 0.0)
@@ -168,9 +169,7 @@ def _fdi_pass(t, dt, y, axes, weights, active, start, *, window, baseline_time, 
         # by exponentially weighted least squares over the earlier windows, with a prior sigma
         # on C from model_error. Faults do not follow x, so they stay in the residual.
         hw = h * np.sqrt(w)[:, None]
-        xs = np.linalg.lstsq(hw, yw.T, rcond=None)[0].T
-        cx = np.vstack([np.zeros((1, 3)), np.cumsum(xs, axis=0)])
-        xm = np.diff(cx[rel], axis=0) / np.where(ok, tsum, 1.0)[:, None]
+        xm = ysum @ np.linalg.pinv(hw).T / np.where(ok, tsum, 1.0)[:, None]
         sx = np.std(xm, axis=0)
         sx = np.where(sx > 0, sx, 1.0)
         n_w = m.shape[0]
