@@ -253,7 +253,14 @@ def _run_plan(argv: list[str]) -> int:
         if n < 5:
             from vgrav.surveys.errors import InputError
             raise InputError(f"--n {n}: the method needs at least 5 turn angles")
-        a_opt = cal.optimal_alpha(errors, n, kind=kind, latitude=math.radians(lat))
+        try:
+            a_opt = cal.optimal_alpha(errors, n, kind=kind, latitude=math.radians(lat))
+        except ValueError:
+            a_opt = None
+        if args.alpha is None and a_opt is None:
+            from vgrav.surveys.errors import InputError
+            raise InputError("(7) needs non-zero fixture angle errors (--theta-x, --theta-y, "
+                             "--delta-alpha, --delta-beta): give them or --alpha")
         alpha = math.radians(args.alpha) if args.alpha is not None else a_opt
         if not 0.0 < alpha < math.pi / 2:
             from vgrav.surveys.errors import InputError
@@ -261,7 +268,8 @@ def _run_plan(argv: list[str]) -> int:
         design = cal.FixtureDesign.uniform(kind, alpha, n, mag, latitude=math.radians(lat),
                                            duration=duration)
         a_num = cal.optimal_alpha_numeric(design, errors, truth, nonlinearity=nonlin)
-        print(f"N = {n}: optimal alpha (7) {math.degrees(a_opt):.2f} deg; minimum mean "
+        a7 = f"{math.degrees(a_opt):.2f} deg" if a_opt is not None else "undefined"
+        print(f"N = {n}: optimal alpha (7) {a7}; minimum mean "
               f"alignment variance of the full covariance at {math.degrees(a_num):.2f} deg; "
               f"using alpha = {math.degrees(alpha):.2f} deg")
         axis_p = truth.axes @ design.block_to_fixture.T
