@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
+from vgrav.pipeline.imu_resample import so3_left_jacobian_coefficients
 
 __all__ = [
     "Alignment",
@@ -167,7 +168,7 @@ def static_alignment(f_b, w_b, lat: float, *, duration: float = np.inf,
 
 
 def align_increments(t_start, t_end, dtheta_b, dvel_b, lat: float, *, period: tuple[float, float],
-                     valid=None, **sigmas) -> Alignment:
+                     valid=None, start_referred: bool = False, **sigmas) -> Alignment:
     """Static alignment over ``period`` from IMU increments (summed, then divided by time).
 
     Parameters
@@ -184,6 +185,13 @@ def align_increments(t_start, t_end, dtheta_b, dvel_b, lat: float, *, period: tu
         Stationary period (start, end), s; intervals lying wholly inside it are used.
     valid : array_like of bool, optional
         Intervals to use (e.g. ``Resampled.valid``); invalid ones are skipped.
+    start_referred : bool, keyword-only
+        True when ``dvel_b`` is referred to the start of each interval (the output of
+        :func:`~vgrav.pipeline.imu_resample.resample_increments`). Even at rest the body turns
+        with the Earth (7.3e-5 rad/s) relative to inertial space, so a start-referred increment
+        is ``J(dtheta) f_b dt`` rather than ``f_b dt``; the rotation compensation is undone
+        (exactly, for the constant rate of a vehicle at rest) before summing. Ignoring it would
+        tilt the solution by about ``0.5 Omega dt`` (3.6e-6 rad for 0.1 s intervals).
     **sigmas
         ``accel_bias_sigma``, ``gyro_bias_sigma``, ``accel_vrw``, ``gyro_arw``, ``omega`` as for
         :func:`static_alignment`.
@@ -196,7 +204,16 @@ def align_increments(t_start, t_end, dtheta_b, dvel_b, lat: float, *, period: tu
     if not use.any():
         raise ValueError(f"no valid IMU interval lies inside the period {period}")
     total = float(np.sum(t_end[use] - t_start[use]))
-    f_b = np.sum(np.asarray(dvel_b)[use], axis=0) / total
+    dv = np.asarray(dvel_b, dtype=float)[use]
+    th = np.asarray(dtheta_b, dtype=float)[use]
+    if start_referred:
+        c1, c2, _, _ = so3_left_jacobian_coefficients(np.linalg.norm(th, axis=1))
+        k = np.zeros((len(th), 3, 3))
+        k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -th[:, 2], th[:, 1], -th[:, 0]
+        k -= np.transpose(k, (0, 2, 1))
+        jac = np.eye(3) + c1[:, None, None] * k + c2[:, None, None] * (k @ k)
+        dv = np.linalg.solve(jac, dv[..., None])[..., 0]
+    f_b = np.sum(dv, axis=0) / total
     w_b = np.sum(np.asarray(dtheta_b)[use], axis=0) / total
     return static_alignment(f_b, w_b, lat, duration=total, **sigmas)
 

@@ -37,6 +37,7 @@ from vgrav.factors.geodesy import (
     resolve_ellipsoid,
 )
 from vgrav.factors.normal_gravity import normal_gravity_ecef
+from vgrav.pipeline.imu_resample import quat_from_rotvec, quat_mul
 
 __all__ = [
     "DeadReckoningOptions",
@@ -147,22 +148,22 @@ class Trajectory:
         return ecef_to_geodetic(self.pos_e, ellipsoid)
 
 
-def _earth_rotation(angle: np.ndarray) -> Rotation:
-    """Rotations about the ECEF z axis by ``angle`` (rad)."""
-    return Rotation.from_rotvec(np.outer(angle, [0.0, 0.0, 1.0]))
+def _rotate_z(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotate ECEF vectors (n, 3) about the z axis by ``angle`` (n,) rad."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]])
 
 
-def _prefix_product(rot: Rotation) -> Rotation:
-    """Inclusive prefix products ``r_0, r_0 r_1, r_0 r_1 r_2, ...`` (Hillis-Steele scan)."""
-    q = rot
+def _prefix_product(q: np.ndarray) -> np.ndarray:
+    """Inclusive prefix products ``q_0, q_0 q_1, q_0 q_1 q_2, ...`` of quaternions (n, 4),
+    by the Hillis-Steele scan: log2(n) vectorised steps."""
+    q = np.array(q, dtype=float)
     n = len(q)
     shift = 1
     while shift < n:
-        head = q[:shift]
-        tail = q[: n - shift] * q[shift:]
-        q = Rotation.concatenate([head, tail])
+        q[shift:] = quat_mul(q[: n - shift], q[shift:])
         shift *= 2
-    return q
+    return q / np.linalg.norm(q, axis=1)[:, None]
 
 
 def _bridged_rotvecs(t_start, t_end, dtheta_b, valid):
@@ -219,13 +220,15 @@ def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: fl
     if not (t_b[0] <= t_ref <= t_b[-1]):
         raise ValueError(f"t_ref = {t_ref} lies outside the IMU data [{t_b[0]}, {t_b[-1]}]")
     phi = _bridged_rotvecs(t_start, t_end, dtheta_b, valid)
-    steps = Rotation.from_rotvec(phi)
-    cum = Rotation.concatenate([Rotation.identity(1), _prefix_product(steps)])  # P_k: b_k -> b_0
+    steps = np.vstack([[0.0, 0.0, 0.0, 1.0], quat_from_rotvec(phi)])
+    cum = _prefix_product(steps)  # P_k: b_k -> b_0
     a = int(np.argmin(np.abs(t_b - t_ref)))
-    rel = cum[a].inv() * cum  # b_k -> b_a
-    ref = Rotation.from_matrix(np.asarray(rot_eb_ref, dtype=float))
-    rot = _earth_rotation(-omega * (t_b - t_b[a])) * ref * rel
-    return t_b, rot.as_matrix()
+    inv_a = cum[a] * np.array([-1.0, -1.0, -1.0, 1.0])
+    rel = quat_mul(np.broadcast_to(inv_a, cum.shape), cum)  # b_k -> b_a
+    ref = Rotation.from_matrix(np.asarray(rot_eb_ref, dtype=float)).as_quat()
+    earth = quat_from_rotvec(np.outer(-omega * (t_b - t_b[a]), [0.0, 0.0, 1.0]))
+    rot = quat_mul(earth, quat_mul(np.broadcast_to(ref, rel.shape), rel))
+    return t_b, Rotation.from_quat(rot).as_matrix()
 
 
 def rotation_rates(t_start, t_end, dtheta_b, valid, t_query, rot_eb_query, *,
@@ -308,10 +311,19 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
     anc_t: list[np.ndarray] = []
     anc_v: list[np.ndarray] = []
     anc_src: list[np.ndarray] = []
+    periods = (np.empty((0, 2)) if static_periods is None
+               else np.asarray(static_periods, dtype=float).reshape(-1, 2))
+    for a, b in periods:  # zero velocity is known better than any ping: static first
+        ts = t_b[(t_b >= a) & (t_b <= b)]
+        anc_t.append(ts)
+        anc_v.append(np.zeros((len(ts), 3)))
+        anc_src.append(np.full(len(ts), 1))
     if dvl is not None:
         use = np.asarray(dvl.usable, dtype=bool) & np.all(np.isfinite(dvl.vel_d), axis=1)
         td = np.asarray(dvl.t, dtype=float)[use]
         inside = (td >= t_b[0]) & (td <= t_b[-1])
+        for a, b in periods:
+            inside &= ~((td >= a) & (td <= b))
         td = td[inside]
         vd = np.asarray(dvl.vel_d, dtype=float)[use][inside]
         if len(td):
@@ -324,19 +336,13 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
             anc_v.append(_moving_average(td, np.einsum("nij,nj->ni", rot_d, v_b),
                                          opt.dvl_smooth))
             anc_src.append(np.full(len(td), 0))
-    if static_periods is not None:
-        for a, b in np.asarray(static_periods, dtype=float).reshape(-1, 2):
-            ts = t_b[(t_b >= a) & (t_b <= b)]
-            anc_t.append(ts)
-            anc_v.append(np.zeros((len(ts), 3)))
-            anc_src.append(np.full(len(ts), 1))
     if anc_t:
         at = np.concatenate(anc_t)
         order = np.argsort(at, kind="stable")
         at = at[order]
         av = np.concatenate(anc_v)[order]
         asrc = np.concatenate(anc_src)[order]
-        # One anchor per time (a ping that falls on a static-period boundary wins).
+        # One anchor per time (static periods come first and win).
         at, first = np.unique(at, return_index=True)
         av, asrc = av[first], asrc[first]
     else:
@@ -353,8 +359,9 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
     if not covered.all():
         for _ in range(2):  # gravity and Coriolis from the previous pass's position, velocity
             g_e = normal_gravity_ecef(0.5 * (pos[1:] + pos[:-1]), ell, centrifugal=True)
-            rot_mid = (_earth_rotation(-0.5 * ell.omega * dt) * Rotation.from_matrix(rot_b[:-1]))
-            sf = rot_mid.apply(np.where(valid[:, None], dvel_b, 0.0))
+            sf = _rotate_z(np.einsum("nij,nj->ni", rot_b[:-1],
+                                     np.where(valid[:, None], dvel_b, 0.0)),
+                           -0.5 * ell.omega * dt)
             # In a gap the specific force is unknown: assume no kinematic acceleration.
             sf[~valid] = -g_e[~valid] * dt[~valid, None]
             vmid = 0.5 * (vel[1:] + vel[:-1])

@@ -48,12 +48,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "Resampled",
     "increments_to_gtsam_rates",
     "nominal_interval",
+    "quat_from_rotvec",
+    "quat_mul",
+    "quat_rotate",
+    "quat_to_rotvec",
     "rates_to_increments",
     "resample_increments",
     "so3_left_jacobian_coefficients",
@@ -158,6 +161,42 @@ def _apply_kernel(x: np.ndarray, v: np.ndarray, k0: float, k1: np.ndarray, k2: n
     """``(k0 I + k1 [x]x + k2 [x]x^2) v`` for stacked vectors (n, 3)."""
     xv = np.cross(x, v)
     return k0 * v + k1[:, None] * xv + k2[:, None] * np.cross(x, xv)
+
+
+def quat_from_rotvec(phi: np.ndarray) -> np.ndarray:
+    """Unit quaternions (x, y, z, w; scipy's scalar-last order) of rotation vectors (n, 3)."""
+    phi = np.asarray(phi, dtype=float)
+    half = 0.5 * np.linalg.norm(phi, axis=-1)
+    # sin(half) / (2 half) without 0/0: numpy's sinc is sin(pi x) / (pi x).
+    k = 0.5 * np.sinc(half / np.pi)
+    return np.concatenate([phi * k[..., None], np.cos(half)[..., None]], axis=-1)
+
+
+def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+    """Rotation vectors (n, 3), angle in [0, pi], of quaternions (x, y, z, w)."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., 3:] < 0, -q, q)
+    v = q[..., :3]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 3])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(s > 1e-300, angle / s, 2.0 / q[..., 3])
+    return v * k[..., None]
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products ``a b`` (x, y, z, w): the rotation ``b`` followed by ``a``."""
+    av, aw = a[..., :3], a[..., 3:]
+    bv, bw = b[..., :3], b[..., 3:]
+    return np.concatenate([aw * bv + bw * av + np.cross(av, bv),
+                           aw * bw - np.sum(av * bv, axis=-1, keepdims=True)], axis=-1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (n, 3) by unit quaternions q (n, 4)."""
+    u, w = q[..., :3], q[..., 3:]
+    uv = np.cross(u, v)
+    return v + 2.0 * (w * uv + np.cross(u, uv))
 
 
 def nominal_interval(t: np.ndarray) -> float:
@@ -349,14 +388,18 @@ def resample_increments(t, dtheta_b, dvel_b, *, factor: int, nominal_dt: float |
     slot_w[out[good], sub[good]] = w[good]
     slot_h[out[good], sub[good]] = h[good]
 
-    rot = Rotation.identity(n_out)
+    # Quaternion arithmetic in numpy: scipy's Rotation composition costs ~2 us per element.
+    rot = np.zeros((n_out, 4))
+    rot[:, 3] = 1.0
     vel = np.zeros((n_out, 3))
     pos_acc = np.zeros((n_out, 3))
     for k in range(factor):
-        pos_acc += vel * slot_h[:, k, None] + rot.apply(slot_w[:, k])
-        vel += rot.apply(slot_u[:, k])
-        rot = rot * Rotation.from_rotvec(slot_phi[:, k])
-    dtheta_out = rot.as_rotvec()
+        pos_acc += vel * slot_h[:, k, None] + quat_rotate(rot, slot_w[:, k])
+        vel += quat_rotate(rot, slot_u[:, k])
+        rot = quat_mul(rot, quat_from_rotvec(slot_phi[:, k]))
+        if k % 8 == 7:  # keep unit length against rounding drift
+            rot /= np.linalg.norm(rot, axis=1)[:, None]
+    dtheta_out = quat_to_rotvec(rot)
     dtheta_out[~valid] = np.nan
     vel[~valid] = np.nan
     pos_acc[~valid] = np.nan

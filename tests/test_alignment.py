@@ -139,3 +139,22 @@ def test_detect_stationary_uses_speed():
     periods = detect_stationary(t[:-1], t[1:], dth, dvel, t_speed=t_speed, speed=speed,
                                 options=StationaryOptions(min_duration=10.0))
     np.testing.assert_allclose(periods, [[0.0, 200.0], [500.0, 520.0]])
+
+
+def test_start_referred_increments_are_undone():
+    """Resampled (start-referred) increments at rest: the Earth-rate rotation compensation
+    would tilt a naive sum by 0.5 Omega dt; with ``start_referred`` the result is exact."""
+    from vgrav.pipeline.imu_resample import resample_increments
+
+    rot_nb, f_b, w_b = _static_measurements(2.0, -1.0, 75.0, 20.0)
+    t = np.arange(0.0, 300.0 + 1e-9, 0.005)
+    dth = np.tile(w_b * 0.005, (len(t), 1))
+    dv = np.tile(f_b * 0.005, (len(t), 1))
+    r = resample_increments(t, dth, dv, factor=20)
+    period = (0.0, 300.0)
+    good = align_increments(r.t_start, r.t_end, r.dtheta_b, r.dvel_b, 20.0, period=period,
+                            start_referred=True)
+    naive = align_increments(r.t_start, r.t_end, r.dtheta_b, r.dvel_b, 20.0, period=period)
+    assert np.abs(good.rot_nb - rot_nb).max() < 1e-12
+    tilt = np.radians(np.hypot(naive.roll - 2.0, naive.pitch + 1.0))
+    assert tilt == pytest.approx(0.5 * EARTH_RATE * 0.1, rel=0.2)

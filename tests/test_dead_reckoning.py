@@ -57,18 +57,19 @@ class Truth:
         return Rotation.from_rotvec(np.outer(ELL.omega * t, [0, 0, 1.0])) * Rotation.from_matrix(
             self.rot_eb(t))
 
-    def specific_force_b(self, t):
+    def specific_force_b(self, t, rot=None):
         # a_e = 0: f_e = 2 w x v - g (gravity incl. centrifugal).
         f_e = 2 * np.cross(W_IE, self.v_e) - normal_gravity_ecef(self.pos(t), ELL)
-        return np.einsum("nji,nj->ni", self.rot_eb(t), f_e)
+        return np.einsum("nji,nj->ni", self.rot_eb(t) if rot is None else rot, f_e)
 
     def imu(self, t):
         """Increments over (t[i-1], t[i]]: rotation vectors and Simpson-integrated dv."""
-        r = self.rot_ib(t)
+        rot = self.rot_eb(t)
+        r = Rotation.from_rotvec(np.outer(ELL.omega * t, [0, 0, 1.0])) * Rotation.from_matrix(rot)
         dth = (r[:-1].inv() * r[1:]).as_rotvec()
-        tm = 0.5 * (t[1:] + t[:-1])
-        f0, fm, f1 = (self.specific_force_b(x) for x in (t[:-1], tm, t[1:]))
-        dv = (f0 + 4 * fm + f1) * (np.diff(t) / 6)[:, None]
+        f = self.specific_force_b(t, rot)
+        fm = self.specific_force_b(0.5 * (t[1:] + t[:-1]))
+        dv = (f[:-1] + 4 * fm + f[1:]) * (np.diff(t) / 6)[:, None]
         return np.vstack([np.zeros(3), dth]), np.vstack([np.zeros(3), dv])
 
     def rate_eb_b(self, t, d=0.01):
@@ -87,7 +88,7 @@ def _dvl(truth, t, rot_bd, lever, rng, sigma=0.003):
 def test_prefix_product_matches_sequential_composition():
     rng = np.random.default_rng(1)
     steps = Rotation.from_rotvec(rng.normal(0, 0.3, (37, 3)))
-    scan = _prefix_product(steps)
+    scan = Rotation.from_quat(_prefix_product(steps.as_quat()))
     acc = Rotation.identity()
     for k in range(37):
         acc = acc * steps[k]

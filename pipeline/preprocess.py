@@ -1,0 +1,621 @@
+"""The preprocessing stage of ``vgrav run``: from a loaded survey to arrays on keyframes.
+
+:func:`prepare` wires the small modules of this stage together:
+
+1. IMU to body-frame increments (``kind`` increments, rates or redundant), the calibration of
+   calibration.toml applied (scale, bias, non-linearity, axes; a redundant block combined by
+   least squares with fault detection, :mod:`vgrav.factors.redundant`), then resampled to about
+   ``resample_rate`` Hz (:mod:`~vgrav.pipeline.imu_resample`), gaps kept apart;
+2. keyframes every ``keyframe_interval`` s on the resampled interval boundaries;
+3. stationary periods (``[[gravity_tie]]`` periods and the IMU's own quiet periods with the DVL
+   at rest) and the static alignment on the first one (:mod:`~vgrav.pipeline.alignment`);
+4. depth (pressure converted with TEOS-10 at the survey latitude) and DVL binned onto the
+   keyframes with spike rejection, DVL dropouts found (:mod:`~vgrav.pipeline.aiding`);
+5. dead reckoning (:mod:`~vgrav.pipeline.dead_reckoning`), once without GNSS to screen the
+   fixes for gross outliers, and again pulled to the accepted fixes;
+6. lines from lines.csv or detected (:mod:`~vgrav.pipeline.segmentation`);
+7. the Longman tide at every keyframe and interval (:mod:`vgrav.factors.tides`).
+
+Every decision is logged (logger ``vgrav.pipeline.preprocess``) and kept in ``Prepared.log``.
+All times stay on the survey scale (s since ``[survey].time_origin``); aiding samples outside
+the IMU span are dropped (and counted).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from vgrav.factors.ellipsoids import MGAL, Ellipsoid, get_ellipsoid
+from vgrav.factors.geodesy import ecef_to_geodetic, geodetic_to_ecef
+from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
+from vgrav.pipeline.aiding import (
+    DEFAULT_THRESHOLD,
+    GnssScreen,
+    bin_measurements,
+    dropout_intervals,
+    screen_gnss,
+)
+from vgrav.pipeline.alignment import (
+    Alignment,
+    StationaryOptions,
+    align_increments,
+    detect_stationary,
+)
+from vgrav.pipeline.dead_reckoning import (
+    DeadReckoningOptions,
+    DepthInput,
+    DvlInput,
+    FixInput,
+    Trajectory,
+    dead_reckon,
+    rotation_rates,
+)
+from vgrav.pipeline.imu_resample import (
+    DEFAULT_GAP_FACTOR,
+    Resampled,
+    nominal_interval,
+    rates_to_increments,
+    resample_increments,
+)
+from vgrav.pipeline.segmentation import SegmentationOptions, detect_lines
+from vgrav.surveys import columns as C
+from vgrav.surveys.errors import InputError
+
+__all__ = ["AidingRows", "PreprocessConfig", "Prepared", "prepare"]
+
+log = logging.getLogger(__name__)
+
+_DEG_PER_H = np.pi / 180.0 / 3600.0  # deg/h -> rad/s
+_DEG_PER_SQRT_H = np.pi / 180.0 / 60.0  # deg/sqrt(h) -> rad/sqrt(s)
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Options of the preprocessing stage (defaults in brackets).
+
+    Attributes
+    ----------
+    keyframe_interval : float
+        s between graph keyframes [2.0].
+    resample_rate : float
+        Target rate of the combined IMU intervals, Hz [10.0]; the combination factor is the
+        nearest integer to ``imu_rate / resample_rate`` (20 for a 200 Hz IMU).
+    gap_factor : float
+        An IMU step longer than this many nominal intervals is a gap [1.5].
+    spike_threshold : float
+        Spike rejection threshold of the depth and DVL bins, robust sigmas [5.0].
+    dvl_max_gap : float
+        s without usable DVL pings that count as a dropout (bridged by the IMU) [3.0].
+    gnss_threshold : float
+        Gross-outlier threshold of the GNSS screening, robust sigmas [5.0].
+    gnss_cluster_gap : float
+        s between fixes that start a new surfacing [60.0].
+    gnss_track_sigma : float
+        m: uncertainty of the unaided dead-reckoned track at its anchor, for screening fixes of
+        small surfacings [50.0] ...
+    gnss_track_drift : float
+        ... growing by this many m per s away from the anchor [0.05].
+    redundant_detect : bool
+        Run the fault detection of a redundant IMU [True].
+    tide : bool
+        Compute the Longman tide [True].
+    stationary, segmentation, dead_reckoning
+        Options of those steps (:class:`~vgrav.pipeline.alignment.StationaryOptions`,
+        :class:`~vgrav.pipeline.segmentation.SegmentationOptions`,
+        :class:`~vgrav.pipeline.dead_reckoning.DeadReckoningOptions`).
+    """
+
+    keyframe_interval: float = 2.0
+    resample_rate: float = 10.0
+    gap_factor: float = DEFAULT_GAP_FACTOR
+    spike_threshold: float = DEFAULT_THRESHOLD
+    dvl_max_gap: float = 3.0
+    gnss_threshold: float = DEFAULT_THRESHOLD
+    gnss_cluster_gap: float = 60.0
+    gnss_track_sigma: float = 50.0
+    gnss_track_drift: float = 0.05
+    redundant_detect: bool = True
+    tide: bool = True
+    stationary: StationaryOptions = field(default_factory=StationaryOptions)
+    segmentation: SegmentationOptions = field(default_factory=SegmentationOptions)
+    dead_reckoning: DeadReckoningOptions = field(default_factory=DeadReckoningOptions)
+
+
+@dataclass(frozen=True, eq=False)
+class AidingRows:
+    """Binned or screened aiding measurements attached to keyframes.
+
+    ``key_index`` (m,) keyframe of each row; ``dt`` (m,) s, the measurement time minus the
+    keyframe time; ``t`` (m,) the measurement (mean) time; ``data`` the per-row arrays (names
+    documented where :func:`prepare` fills them); ``n_rejected`` samples rejected in screening.
+    """
+
+    key_index: np.ndarray
+    dt: np.ndarray
+    t: np.ndarray
+    data: dict
+    n_rejected: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """Everything the graph needs, on the survey time scale.
+
+    Attributes
+    ----------
+    ellipsoid : Ellipsoid
+    time_origin : datetime.datetime
+    imu : Resampled
+        Calibrated, combined body-frame increments at about ``resample_rate`` Hz (``dvel_b`` and
+        ``dpos_b`` referred to each interval's start).
+    imu_factor : int
+        Input samples per resampled interval.
+    imu_gaps : ndarray (g, 2)
+        IMU gaps, s.
+    t_key : ndarray (n,)
+        Keyframe times (resampled interval boundaries), s.
+    sample_interval : ndarray (len(imu),) int
+        Keyframe interval ``k`` (``t_key[k] <= t_start < t_key[k+1]``) of each resampled
+        interval.
+    trajectory : Trajectory
+        Dead-reckoned initial values at ``t_key`` (pos_e, vel_e, rot_eb).
+    alignment : Alignment
+        Static alignment used for the initial attitude; ``alignment_period`` (start, end) s.
+    stationary : pandas.DataFrame
+        ``t_start, t_end, source`` ("gravity_tie" or "imu") of every stationary period.
+    depth : AidingRows
+        ``data``: ``depth`` (m), ``h_measured`` (ssh - depth, m: the pressure port's
+        ellipsoidal height), ``sigma`` (m), ``n_used``, ``lever_arm_b`` (3,).
+    dvl : AidingRows
+        ``data``: ``vel_d`` (m, 3) m/s, ``sigma`` (m, 3), ``rate_eb_b`` (m, 3) rad/s at the row
+        time, ``n_used``, ``rot_bd`` (3, 3), ``lever_arm_b`` (3,); ``dvl_dropouts`` (d, 2) s.
+    gnss : AidingRows
+        Accepted fixes, nearest keyframe each: ``pos_e`` (antenna, ECEF m), ``lat``, ``lon``,
+        ``h``, ``sigma_enu`` (m, 3), ``lever_arm_b``; ``gnss_screen`` the screening of all fixes.
+    lines : pandas.DataFrame
+        ``line_id, t_start, t_end, kind``; ``lines_source`` "lines.csv" or "detected".
+    key_line : ndarray (n,) of str
+        line_id of each keyframe ("" outside every line).
+    tide_up_key, tide_up_interval : ndarray (n,), (n-1,)
+        Longman vertical tidal acceleration, m/s^2 positive up, at the keyframes and at the
+        keyframe-interval midpoints (zeros when disabled).
+    redundant : dict or None
+        For kind redundant: ``{"gyro": RedundantResult, "accel": RedundantResult}``.
+    log : list of str
+        One line per decision.
+    """
+
+    ellipsoid: Ellipsoid
+    time_origin: _dt.datetime
+    imu: Resampled
+    imu_factor: int
+    imu_gaps: np.ndarray
+    t_key: np.ndarray
+    sample_interval: np.ndarray
+    trajectory: Trajectory
+    alignment: Alignment
+    alignment_period: tuple[float, float]
+    stationary: pd.DataFrame
+    depth: AidingRows
+    dvl: AidingRows
+    dvl_dropouts: np.ndarray
+    gnss: AidingRows
+    gnss_screen: GnssScreen
+    lines: pd.DataFrame
+    lines_source: str
+    key_line: np.ndarray
+    tide_up_key: np.ndarray
+    tide_up_interval: np.ndarray
+    redundant: dict | None
+    log: list[str]
+
+
+class _Log(list):
+    def __call__(self, message: str, *args, level: int = logging.INFO) -> None:
+        text = message % args if args else message
+        self.append(text)
+        log.log(level, "%s", text)
+
+
+# ------------------------------------------------------------------------------------------
+# IMU
+
+
+def _apply_triad_calibration(t, dx, block, dt):
+    """Invert the triad's sensor model: body-frame increments from raw sensor increments."""
+    from vgrav.factors.redundant import correct_sensors
+
+    y = correct_sensors(dx, dt, block.scale, block.bias, block.nonlinearity)
+    return y @ np.linalg.inv(np.asarray(block.axes)).T
+
+
+def imu_body_increments(survey, config: PreprocessConfig, note) -> tuple:
+    """Body-frame (t, dtheta_b, dvel_b) from any IMU kind, calibration applied."""
+    imu = survey.imu
+    cal = survey.calibration
+    t = np.asarray(imu.t, dtype=float)
+    dt = np.concatenate([[0.0], np.diff(t)])
+    redundant = None
+    if imu.kind == "increments":
+        dth = np.array(imu.dtheta_b, dtype=float)
+        dv = np.array(imu.dvel_b, dtype=float)
+    elif imu.kind == "rates":
+        dth, dv = rates_to_increments(t, imu.gyro_b, imu.accel_b)
+    else:
+        from vgrav.factors.redundant import combine_redundant
+
+        redundant = {}
+        out = {}
+        for block, data in (("gyro", imu.gyro), ("accel", imu.accel)):
+            b = getattr(cal, block)
+            res = combine_redundant(t, np.asarray(data, dtype=float), np.asarray(b.axes),
+                                    scale=b.scale, bias=b.bias, nonlinearity=b.nonlinearity,
+                                    detect=config.redundant_detect)
+            redundant[block] = res
+            out[block] = np.array(res.combined, dtype=float)
+            note("IMU: %d %s sensors combined by least squares; %d fault event(s)%s",
+                 data.shape[1], block, len(res.events),
+                 "".join(f"; sensor {e.sensor + 1 if e.sensor is not None else '?'} "
+                         f"{e.kind} at t = {e.t_detect:.1f} s (excluded from "
+                         f"{e.t_onset:.1f} s)" for e in res.events))
+        dth, dv = out["gyro"], out["accel"]
+        return t, dth, dv, redundant
+    if cal is not None:
+        dth[1:] = _apply_triad_calibration(t, dth, cal.gyro, dt)[1:]
+        dv[1:] = _apply_triad_calibration(t, dv, cal.accel, dt)[1:]
+        note("IMU: calibration.toml applied to the %s triad (scale, bias, non-linearity, axes)",
+             imu.kind)
+    dth[0] = 0.0
+    dv[0] = 0.0
+    return t, dth, dv, redundant
+
+
+def choose_keyframes(t_b: np.ndarray, interval: float) -> np.ndarray:
+    """Keyframe times: the boundaries nearest to t_b[0] + j * interval (unique, both ends)."""
+    targets = np.arange(t_b[0], t_b[-1] + 0.5 * interval, interval)
+    j = np.clip(np.searchsorted(t_b, targets), 1, len(t_b) - 1)
+    pick = np.where(np.abs(t_b[j - 1] - targets) <= np.abs(t_b[j] - targets), j - 1, j)
+    idx = np.unique(np.concatenate([[0], pick, [len(t_b) - 1]]))
+    return t_b[idx]
+
+
+# ------------------------------------------------------------------------------------------
+# helpers
+
+
+def _ssh_function(ssh):
+    """Sea-surface height as a function of (lat, lon) degrees (number or SeaSurfaceTable)."""
+    if isinstance(ssh, int | float):
+        value = float(ssh)
+        return lambda lat, lon: np.full(np.shape(lat), value)
+    from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+
+    pts = np.column_stack([np.asarray(ssh.lon, float), np.asarray(ssh.lat, float)])
+    vals = np.asarray(ssh.ssh, float)
+    near = NearestNDInterpolator(pts, vals)
+    try:
+        lin = LinearNDInterpolator(pts, vals)
+    except Exception:  # fewer than 3 points or collinear: nearest only
+        lin = None
+
+    def f(lat, lon):
+        q = np.column_stack([np.ravel(lon), np.ravel(lat)])
+        out = lin(q) if lin is not None else np.full(len(q), np.nan)
+        out = np.where(np.isfinite(out), out, near(q))
+        return out.reshape(np.shape(lat))
+
+    return f
+
+
+def _utc(time_origin: _dt.datetime) -> np.datetime64:
+    if time_origin.tzinfo is not None:
+        time_origin = time_origin.astimezone(_dt.UTC).replace(tzinfo=None)
+    return np.datetime64(time_origin, "ns")
+
+
+def _clusters(t, gap):
+    return np.concatenate([[0], np.cumsum(np.diff(t) > gap)]) if len(t) else np.zeros(0, int)
+
+
+def _sigma_column(table_sigma, default, n):
+    if table_sigma is None:
+        return np.full(n, float(default))
+    s = np.asarray(table_sigma, dtype=float)
+    return np.where(np.isfinite(s), s, float(default))
+
+
+# ------------------------------------------------------------------------------------------
+# the stage
+
+
+def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
+    """Preprocess a loaded survey (:func:`vgrav.surveys.reader.load_survey`) for the graph.
+
+    Raises
+    ------
+    InputError
+        When the survey lacks what the stage needs: an absolute position (a gravity tie or a
+        GNSS fix) or a period quiet enough for the initial alignment.
+    """
+    cfg = config or PreprocessConfig()
+    note = _Log()
+    sc = survey.config
+    ell = get_ellipsoid(sc.survey.ellipsoid)
+    toml = "survey.toml"
+
+    # --- IMU -------------------------------------------------------------------------------------
+    t_imu, dth, dv, redundant = imu_body_increments(survey, cfg, note)
+    dt_nom = nominal_interval(t_imu)
+    factor = max(1, round(1.0 / (dt_nom * cfg.resample_rate)))
+    imu = resample_increments(t_imu, dth, dv, factor=factor, nominal_dt=dt_nom,
+                              gap_factor=cfg.gap_factor)
+    gaps = imu.gaps
+    note("IMU: %d samples at %.6g Hz combined %d to 1 into %d intervals of %.4g s; %d gap(s)%s",
+         len(t_imu), 1.0 / dt_nom, factor, len(imu), factor * dt_nom, len(gaps),
+         "".join(f"; {a:.3f}..{b:.3f} s" for a, b in gaps[:10]) + (" ..." if len(gaps) > 10
+                                                                    else ""))
+    t_b = np.concatenate([imu.t_start[:1], imu.t_end])
+    t0, t1 = float(t_b[0]), float(t_b[-1])
+    t_key = choose_keyframes(t_b, cfg.keyframe_interval)
+    sample_interval = np.clip(np.searchsorted(t_key, imu.t_start, side="right") - 1, 0,
+                              len(t_key) - 2)
+    note("keyframes: %d every %.3g s from %.3f to %.3f s", len(t_key), cfg.keyframe_interval,
+         t0, t1)
+
+    # --- absolute position anchor and site latitude ----------------------------------------------
+    gnss = survey.gnss
+    ties = [tie for tie in sc.gravity_ties if tie.t_end > t0 and tie.t_start < t1]
+    g_t = np.asarray(gnss.t, dtype=float)
+    in_span = (g_t >= t0) & (g_t <= t1)
+    if len(g_t) - in_span.sum():
+        note("GNSS: %d fix(es) outside the IMU span dropped", len(g_t) - int(in_span.sum()))
+    g_idx = np.flatnonzero(in_span)
+    g_cluster = _clusters(g_t[g_idx], cfg.gnss_cluster_gap)
+    if ties:
+        tie0 = min(ties, key=lambda x: x.t_start)
+        anchor_llh = (tie0.lat, tie0.lon, tie0.h)
+        t_anchor = float(np.clip(tie0.t_start, t0, t1))
+        anchor_is_antenna = False
+        note("position anchor: gravity tie at %.6f, %.6f, %.2f m (t = %.1f s)", *anchor_llh,
+             t_anchor)
+    elif len(g_idx):
+        first = g_idx[g_cluster == 0]
+        anchor_llh = (float(np.median(gnss.lat[first])), float(np.median(gnss.lon[first])),
+                      float(np.median(gnss.h[first])))
+        t_anchor = float(np.median(g_t[first]))
+        anchor_is_antenna = True
+        note("position anchor: median of the first surfacing's %d GNSS fixes (t = %.1f s)",
+             len(first), t_anchor)
+    else:
+        raise InputError(f"{gnss.file}: no GNSS fix within the IMU span and {toml} has no "
+                         "[[gravity_tie]]: the survey has no absolute position")
+    lat0, lon0 = anchor_llh[0], anchor_llh[1]
+
+    # --- depth -----------------------------------------------------------------------------------
+    dep = survey.depth
+    d_t = np.asarray(dep.t, dtype=float)
+    if dep.quantity == "pressure":
+        from vgrav.factors.water import pressure_to_depth
+
+        depth_m = pressure_to_depth(dep.pressure, lat0)
+        note("depth: sea pressure converted with TEOS-10 (gsw) at latitude %.4f", lat0)
+        # dbar -> m: the local slope of the conversion (about 0.99 m/dbar).
+        ratio = np.gradient(pressure_to_depth(np.array([100.0, 101.0]), lat0))[0]
+        d_sigma = _sigma_column(dep.sigma, sc.depth.sigma / ratio, len(d_t)) * ratio
+    else:
+        depth_m = np.asarray(dep.depth, dtype=float)
+        d_sigma = _sigma_column(dep.sigma, sc.depth.sigma, len(d_t))
+    half = 0.5 * cfg.keyframe_interval
+    d_bin = bin_measurements(d_t, depth_m, t_key, half_window=half,
+                             threshold=cfg.spike_threshold, scale_floor=sc.depth.sigma,
+                             sigma=d_sigma)
+    note("depth: %d samples into %d keyframe bins; %d spike(s) rejected; %d outside the "
+         "keyframe windows", int(d_bin.assigned.sum()), len(d_bin), d_bin.total_rejected,
+         int((~d_bin.assigned).sum()))
+    depth_ok = np.where(d_bin.rejected_mask, np.nan, depth_m)
+
+    # --- DVL -------------------------------------------------------------------------------------
+    dvl = survey.dvl
+    v_t = np.asarray(dvl.t, dtype=float)
+    usable = np.asarray(dvl.valid, bool) & np.all(np.isfinite(dvl.vel_d), axis=1)
+    note("DVL: %d of %d pings with bottom lock", int(usable.sum()), len(v_t))
+    v_sigma = _sigma_column(dvl.sigma, sc.dvl.sigma, len(v_t))
+    vel = np.where(usable[:, None], np.asarray(dvl.vel_d, dtype=float), np.nan)
+    v_bin = bin_measurements(v_t, vel, t_key, half_window=half, threshold=cfg.spike_threshold,
+                             scale_floor=sc.dvl.sigma, sigma=v_sigma)
+    usable_ok = usable & ~v_bin.rejected_mask
+    dropouts = dropout_intervals(v_t, usable_ok, max_gap=cfg.dvl_max_gap, t_range=(t0, t1))
+    note("DVL: %d spike(s) rejected; %d dropout(s) longer than %.3g s (%.0f s in total)",
+         v_bin.total_rejected, len(dropouts), cfg.dvl_max_gap,
+         float(np.sum(dropouts[:, 1] - dropouts[:, 0])) if len(dropouts) else 0.0)
+    rot_bd = rot_nb_from_euler(*sc.dvl.rotation)
+
+    # --- stationary periods and alignment --------------------------------------------------------
+    speed = np.linalg.norm(vel, axis=1)
+    rows = [(float(tie.t_start), float(tie.t_end), "gravity_tie") for tie in ties]
+    for a, b in detect_stationary(imu.t_start, imu.t_end, imu.dtheta_b, imu.dvel_b,
+                                  valid=imu.valid, t_speed=v_t, speed=speed,
+                                  options=cfg.stationary):
+        # The detection resolves a window: a gentle start or stop can hide in the window at
+        # each end, so one window is given up on both sides (except at the data's ends).
+        w = cfg.stationary.window
+        a2 = a if a <= t0 else a + w
+        b2 = b if b >= t1 else b - w
+        if b2 - a2 <= 0:
+            continue
+        rows.append((float(a2), float(b2), "imu"))
+        note("stationary: %.1f..%.1f s from the IMU (std |f| <= %.3g m/s^2, |w| <= %.3g rad/s "
+             "in %.3g s windows, DVL speed <= %.3g m/s; %.1f..%.1f s detected, one window "
+             "given up at each inner end)", a2, b2, cfg.stationary.accel_std_max,
+             cfg.stationary.gyro_mean_max, w, cfg.stationary.speed_max, a, b)
+    for tie in ties:
+        note("stationary: %.1f..%.1f s declared by a [[gravity_tie]]", tie.t_start, tie.t_end)
+    stationary = pd.DataFrame(rows, columns=["t_start", "t_end", "source"]).sort_values(
+        ["t_start", "source"], ignore_index=True)
+    sig = {"accel_bias_sigma": sc.imu.accel_bias_sigma * MGAL,
+           "gyro_bias_sigma": sc.imu.gyro_bias_sigma * _DEG_PER_H,
+           "accel_vrw": sc.imu.accel_vrw * MGAL,
+           "gyro_arw": sc.imu.gyro_arw * _DEG_PER_SQRT_H, "omega": ell.omega}
+    if len(stationary):
+        first = stationary.iloc[0]
+        period = (max(float(first.t_start), t0), min(float(first.t_end), t1))
+        why = f"the first stationary period ({first.source})"
+    else:
+        quiet = detect_stationary(imu.t_start, imu.t_end, imu.dtheta_b, imu.dvel_b,
+                                  valid=imu.valid, options=cfg.stationary)
+        if not len(quiet):
+            raise InputError(f"{survey.imu.file}: no stationary or quiet period for the initial "
+                             f"alignment (add a [[gravity_tie]] period to {toml}, or relax the "
+                             "stationary thresholds)")
+        period = (float(quiet[0, 0]), float(quiet[0, 1]))
+        why = ("a quiet period of steady motion (no period at rest found: the alignment "
+               "ignores the transport rate and any acceleration)")
+    try:
+        align = align_increments(imu.t_start, imu.t_end, imu.dtheta_b, imu.dvel_b, lat0,
+                                 period=period, valid=imu.valid, start_referred=True,
+                                 **sig)
+    except ValueError as exc:
+        raise InputError(f"{survey.imu.file}: static alignment on {period[0]:.1f}..{period[1]:.1f}"
+                         f" s failed: {exc}") from None
+    res = align.earth_rate_residual(lat0, omega=ell.omega)
+    note("alignment on %.1f..%.1f s, %s: roll %.4f, pitch %.4f, heading %.4f deg (1 sigma "
+         "%.2g, %.2g, %.2g deg); |f| = %.6f m/s^2; Earth-rate residual north %.2e, down %.2e "
+         "rad/s", period[0], period[1], why, align.roll, align.pitch, align.heading,
+         align.sigma_roll, align.sigma_pitch, align.sigma_heading, align.gravity, res[0], res[1])
+    rot_eb_ref = align.rot_eb(lat0, lon0)
+    t_ref = period[1]
+    static_periods = stationary[["t_start", "t_end"]].to_numpy(dtype=float)
+
+    # --- dead reckoning: unaided pass, GNSS screening, aided pass --------------------------------
+    lever_gnss = np.asarray(sc.gnss.lever_arm, dtype=float)
+    r_anchor = geodetic_to_ecef(*anchor_llh, ell)
+    if anchor_is_antenna:
+        r_anchor = r_anchor - rot_eb_ref @ lever_gnss
+    ssh_f = _ssh_function(sc.survey.sea_surface_height)
+    dvl_in = DvlInput(v_t, np.nan_to_num(vel), usable_ok, rot_bd,
+                      np.asarray(sc.dvl.lever_arm, dtype=float))
+    depth_in = DepthInput(d_t, depth_ok, np.asarray(sc.depth.lever_arm, dtype=float),
+                          ssh=ssh_f)
+    common = {"rot_eb_ref": rot_eb_ref, "t_ref": t_ref, "r_anchor_e": r_anchor,
+              "t_anchor": t_anchor, "ellipsoid": ell, "dvl": dvl_in, "depth": depth_in,
+              "static_periods": static_periods, "options": cfg.dead_reckoning}
+    args = (t_key, imu.t_start, imu.t_end, imu.dtheta_b, imu.dvel_b, imu.valid)
+    free = dead_reckon(*args, **common)
+
+    g_sig = np.asarray(gnss.sigma_enu, dtype=float)[g_idx]
+    ant_e = geodetic_to_ecef(gnss.lat[g_idx], gnss.lon[g_idx], gnss.h[g_idx], ell)
+    track_ant = free.pos_e + np.einsum("nij,j->ni", free.rot_eb, lever_gnss)
+    anchor_times = np.array([t_anchor] + [tie.t_start for tie in ties])
+    since = np.min(np.abs(g_t[g_idx][:, None] - anchor_times[None, :]), axis=1)
+    screen = screen_gnss(g_t[g_idx], ant_e, g_sig, gnss.lat[g_idx], gnss.lon[g_idx], t_key,
+                         track_ant, track_sigma=cfg.gnss_track_sigma
+                         + cfg.gnss_track_drift * since, cluster_gap=cfg.gnss_cluster_gap,
+                         threshold=cfg.gnss_threshold)
+    acc = screen.accepted
+    note("GNSS: %d fix(es) in %d surfacing(s); %d gross outlier(s) rejected (%d against their "
+         "surfacing, %d against the dead-reckoned track)", len(g_idx),
+         int(g_cluster[-1]) + 1 if len(g_cluster) else 0, screen.n_rejected,
+         int((screen.reason == "cluster").sum()), int((screen.reason == "track").sum()))
+    fixes = None
+    if acc.any():
+        ia = g_idx[acc]
+        fixes = FixInput(g_t[ia], gnss.lat[ia], gnss.lon[ia], gnss.h[ia], lever_gnss,
+                         weight=1.0 / np.maximum(g_sig[acc, 0] ** 2 + g_sig[acc, 1] ** 2,
+                                                 1e-6))
+    traj = dead_reckon(*args, fixes=fixes, **common)
+    for t_c, de, dn, du in traj.fix_offsets:
+        note("dead reckoning: surfacing at %.1f s: fixes minus unaided track east %.2f, north "
+             "%.2f, up %.2f m (horizontal part applied)", t_c, de, dn, du)
+    note("dead reckoning: %d DVL dropout(s) bridged by the IMU", len(traj.dropouts))
+
+    # --- rows for the graph ----------------------------------------------------------------------
+    lat_k, lon_k, _h_k = ecef_to_geodetic(traj.pos_e, ell)
+    kd = d_bin.index_key
+    ssh_rows = ssh_f(np.interp(d_bin.t_mean, t_key, lat_k), np.interp(d_bin.t_mean, t_key,
+                                                                        lon_k))
+    depth_rows = AidingRows(
+        key_index=kd, dt=d_bin.t_mean - t_key[kd], t=d_bin.t_mean,
+        data={"depth": d_bin.mean[:, 0], "h_measured": ssh_rows - d_bin.mean[:, 0],
+              "sigma": d_bin.sigma_of_mean[:, 0], "n_used": d_bin.n_used,
+              "lever_arm_b": np.asarray(sc.depth.lever_arm, dtype=float)},
+        n_rejected=d_bin.total_rejected)
+    kv = v_bin.index_key
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rot_at = Slerp(t_key, Rotation.from_matrix(traj.rot_eb))(v_bin.t_mean).as_matrix() if len(
+        kv) else np.zeros((0, 3, 3))
+    rate = rotation_rates(imu.t_start, imu.t_end, imu.dtheta_b, imu.valid, v_bin.t_mean, rot_at,
+                          omega=ell.omega) if len(kv) else np.zeros((0, 3))
+    dvl_rows = AidingRows(
+        key_index=kv, dt=v_bin.t_mean - t_key[kv], t=v_bin.t_mean,
+        data={"vel_d": v_bin.mean, "sigma": v_bin.sigma_of_mean, "rate_eb_b": rate,
+              "n_used": v_bin.n_used, "rot_bd": rot_bd,
+              "lever_arm_b": np.asarray(sc.dvl.lever_arm, dtype=float)},
+        n_rejected=v_bin.total_rejected)
+    ia = g_idx[acc]
+    tg = g_t[ia]
+    kg = np.clip(np.searchsorted(t_key, tg), 1, len(t_key) - 1)
+    kg = np.where(np.abs(t_key[kg - 1] - tg) <= np.abs(t_key[kg] - tg), kg - 1, kg)
+    gnss_rows = AidingRows(
+        key_index=kg, dt=tg - t_key[kg], t=tg,
+        data={"pos_e": ant_e[acc], "lat": np.asarray(gnss.lat)[ia],
+              "lon": np.asarray(gnss.lon)[ia], "h": np.asarray(gnss.h)[ia],
+              "sigma_enu": g_sig[acc], "lever_arm_b": lever_gnss},
+        n_rejected=screen.n_rejected)
+
+    # --- lines -----------------------------------------------------------------------------------
+    if survey.lines is not None and len(survey.lines):
+        lt = survey.lines
+        lines = pd.DataFrame({"line_id": np.asarray(lt.line_id, dtype=str),
+                              "t_start": np.asarray(lt.t_start, float),
+                              "t_end": np.asarray(lt.t_end, float),
+                              "kind": np.asarray(lt.kind, dtype=str)}, columns=list(C.LINES))
+        source = "lines.csv"
+        note("lines: %d from lines.csv", len(lines))
+    else:
+        heading = euler_from_rot_nb(np.einsum("nji,njk->nik", rot_e_ned(lat_k, lon_k),
+                                              traj.rot_eb))[2]
+        depth_k = np.interp(t_key, d_bin.t_mean, d_bin.mean[:, 0]) if len(d_bin) else np.full(
+            len(t_key), np.nan)
+        lines = detect_lines(t_key, heading, depth_k, options=cfg.segmentation)
+        source = "detected"
+        counts = lines.kind.value_counts()
+        note("lines: lines.csv absent; detected %s (straight runs >= %.0f s within %.0f deg and "
+             "%.1f m)", ", ".join(f"{counts.get(k, 0)} {k}" for k in C.LINE_KINDS),
+             cfg.segmentation.min_duration, cfg.segmentation.heading_tol,
+             cfg.segmentation.depth_tol)
+    key_line = np.full(len(t_key), "", dtype=object)
+    for row in lines.itertuples():
+        key_line[(t_key >= row.t_start) & (t_key <= row.t_end)] = row.line_id
+
+    # --- tide ------------------------------------------------------------------------------------
+    tide_key = np.zeros(len(t_key))
+    tide_int = np.zeros(len(t_key) - 1)
+    if cfg.tide:
+        from vgrav.factors.tides import longman_tide
+
+        origin = _utc(sc.survey.time_origin)
+        t_mid = 0.5 * (t_key[1:] + t_key[:-1])
+        tt = np.concatenate([t_key, t_mid])
+        lat_all = np.interp(tt, t_key, lat_k)
+        lon_all = np.interp(tt, t_key, np.unwrap(lon_k, period=360.0))
+        h_all = np.interp(tt, t_key, _h_k)
+        utc = origin + np.round(tt * 1e9).astype("timedelta64[ns]")
+        tide = longman_tide(utc, lat_all, lon_all, h_all)
+        tide_key, tide_int = tide[:len(t_key)], tide[len(t_key):]
+        note("tide: Longman vertical tide %.4f..%.4f mGal along the track", tide.min() / MGAL,
+             tide.max() / MGAL)
+
+    return Prepared(ellipsoid=ell, time_origin=sc.survey.time_origin, imu=imu,
+                    imu_factor=factor, imu_gaps=gaps, t_key=t_key,
+                    sample_interval=sample_interval, trajectory=traj, alignment=align,
+                    alignment_period=period, stationary=stationary, depth=depth_rows,
+                    dvl=dvl_rows, dvl_dropouts=dropouts, gnss=gnss_rows, gnss_screen=screen,
+                    lines=lines, lines_source=source, key_line=key_line.astype(str),
+                    tide_up_key=tide_key, tide_up_interval=tide_int, redundant=redundant,
+                    log=list(note))
