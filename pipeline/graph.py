@@ -28,7 +28,7 @@ from vgrav.factors.state import B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import gravity_tie_family
 from vgrav.pipeline.grid import MapGrid
 
-__all__ = ["AidingRows", "BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows",
+__all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows",
            "bias_epochs", "build_graph"]
 
 log = logging.getLogger(__name__)
@@ -64,17 +64,6 @@ class GraphConfig:
     dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     gnss_loss: RobustLoss = field(default_factory=lambda: RobustLoss("cauchy", 2.5, 5.0))
-
-
-@dataclass
-class AidingRows:
-    """Binned aiding measurements attached to keyframes (see the factor modules)."""
-
-    key_index: np.ndarray
-    dt: np.ndarray
-    data: dict
-    times: np.ndarray | None = None
-    labels: np.ndarray | None = None
 
 
 @dataclass
@@ -115,9 +104,9 @@ class GraphInputs:
     water_gradient: float
     map_intervals: np.ndarray
     tide_up: np.ndarray  # (K-1,) per interval, m/s^2 positive up
-    depth: AidingRows | None = None
-    dvl: AidingRows | None = None
-    gnss: AidingRows | None = None
+    depth: object | None = None  # rows with key_index, dt, t, data (preprocess.AidingRows)
+    dvl: object | None = None
+    gnss: object | None = None
     ties: list[TieRows] = field(default_factory=list)
 
 
@@ -232,7 +221,7 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
         d = inp.depth
         families.append(depth_family(ell, d.key_index, d.dt, d.data["h_measured"],
                                      d.data["sigma"], d.data["lever_arm_b"],
-                                     loss=sig.depth_loss, times=d.times, labels=d.labels))
+                                     loss=sig.depth_loss, times=d.t))
     values.insert(S(0), np.zeros(1))
     builtin.add(gtsam.PriorFactorVector(S(0), np.zeros(1),
                                         gtsam.noiseModel.Isotropic.Sigma(1, sig.dvl_scale_sigma)))
@@ -242,12 +231,12 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
                                    d.data["rot_bd"], d.data["lever_arm_b"], d.data["rate_eb_b"],
                                    rot_delta=d.data.get("rot_delta"),
                                    accel_e=d.data.get("accel_e"), loss=sig.dvl_loss,
-                                   times=d.times, labels=d.labels))
+                                   times=d.t))
     if inp.gnss is not None and inp.gnss.key_index.size:
         d = inp.gnss
         families.append(gnss_family(d.key_index, d.dt, d.data["pos_e"], d.data["lat"],
                                     d.data["lon"], d.data["sigma_enu"], d.data["lever_arm_b"],
-                                    loss=sig.gnss_loss, times=d.times, labels=d.labels))
+                                    loss=sig.gnss_loss, times=d.t))
     for tie in inp.ties:
         ints = np.intersect1d(tie.intervals, imu_int)
         if ints.size:

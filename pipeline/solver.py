@@ -58,22 +58,25 @@ class SolveResult:
     message: str = ""
 
 
-def _solve_linear(gfg: gtsam.GaussianFactorGraph, method: str) -> gtsam.VectorValues:
+def _solve_linear(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.VectorValues, str]:
     """Multifrontal elimination (COLAMD); QR when Cholesky meets a near-singular pivot.
 
     GTSAM's Cholesky works on the information matrix, squaring the condition number of the
     whitened Jacobian; QR works on the Jacobian itself and survives the scale spread of a
     navigation-grade IMU (relative rotations known to 1e-7 rad, absolute heading to 1e-3).
+
+    Returns the solution and the method to use from now on (``auto`` turns into ``qr`` after
+    the first failure, so that later iterations do not try Cholesky again).
     """
     if method == "qr":
-        return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize()
+        return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize(), method
     try:
-        return gfg.optimize()
+        return gfg.optimize(), method
     except RuntimeError as exc:
         if "Indeterminate" not in str(exc) or method != "auto":
             raise
-        log.info("Cholesky met a near-singular pivot; eliminating with QR instead")
-        return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize()
+        log.info("Cholesky met a near-singular pivot; eliminating with QR from now on")
+        return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize(), "qr"
 
 
 def _cost(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily], values, est):
@@ -100,6 +103,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         for factor in fam.gtsam_factors():
             custom.add(factor)
     cost = _cost(builtin, families, values, est)
+    linear_solver = config.linear_solver
     result = SolveResult(values=values, converged=False, iterations=0, initial_cost=cost,
                          final_cost=cost)
     log.info("solve: %d built-in factors, %d vectorised rows in %d families, cost %.6g",
@@ -111,7 +115,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         gfg = builtin.linearize(values)
         gfg.push_back(custom.linearize(values))
         t_lin = time.perf_counter() - t0
-        delta = _solve_linear(gfg, config.linear_solver)
+        delta, linear_solver = _solve_linear(gfg, linear_solver)
         t_solve = time.perf_counter() - t0 - t_lin
         step = 1.0
         for _ in range(config.max_step_halvings + 1):

@@ -1,0 +1,312 @@
+"""The joint method: one factor graph over every tack, from preprocessed data to products.
+
+Stages: graph inputs from the preprocessed survey -> graph -> Gauss-Newton -> covariance ->
+product tables. :func:`run_joint` returns everything :mod:`vgrav.pipeline.products` writes.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+import pandas as pd
+
+from vgrav.factors.disturbance import disturbance_to_components
+from vgrav.factors.ellipsoids import ARCSEC, MGAL
+from vgrav.factors.geodesy import (
+    ecef_to_geodetic,
+    enu_to_ecef_matrix,
+    geodetic_to_ecef,
+    product_crs,
+)
+from vgrav.factors.normal_gravity import normal_gravity_enu
+from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned
+from vgrav.factors.state import B, M, S, X
+from vgrav.factors.water import water_layer_gradient
+from vgrav.pipeline.config import RunConfig
+from vgrav.pipeline.covariance import selected_covariance
+from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
+from vgrav.pipeline.grid import MapGrid
+from vgrav.pipeline.preprocess import Prepared
+from vgrav.pipeline.products import MapProduct
+from vgrav.pipeline.solver import SolveResult, solve
+
+__all__ = ["JointSolution", "SolveFailed", "graph_inputs", "run_joint"]
+
+log = logging.getLogger(__name__)
+
+_DEG_H = np.radians(1.0) / 3600.0  # rad/s per deg/h
+_DEG_SQRT_H = np.radians(1.0) / 60.0  # rad/sqrt(s) per deg/sqrt(h)
+
+
+class SolveFailed(RuntimeError):
+    """The solve did not converge: no products are written."""
+
+
+@dataclass
+class JointSolution:
+    map_product: MapProduct
+    track: pd.DataFrame
+    sensors: pd.DataFrame
+    residuals: pd.DataFrame
+    solver: dict
+    rejected: dict
+    stage_seconds: dict = field(default_factory=dict)
+
+
+def _reference_height(prep: Prepared, survey, lat_k, lon_k, h_k, tack_mask):
+    ref = survey.config.survey.reference_depth
+    depth_k = -h_k  # depth below the ellipsoid; corrected by ssh below
+    ssh = survey.config.survey.sea_surface_height
+    ssh0 = float(ssh) if isinstance(ssh, (int, float)) else 0.0
+    if ref == "mean":
+        ref_depth = float(np.mean(ssh0 + depth_k[tack_mask]))
+    else:
+        ref_depth = float(ref)
+    return ref_depth, ssh0 - ref_depth
+
+
+def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs, dict]:
+    """Arrange the preprocessed survey for :func:`~vgrav.pipeline.graph.build_graph`."""
+    ell = prep.ellipsoid
+    sc = survey.config
+    traj = prep.trajectory
+    t_key = prep.t_key
+    n_key = t_key.size
+    lat_k, lon_k, h_k = ecef_to_geodetic(traj.pos_e, ell)
+    line_kind = dict(zip(prep.lines.line_id, prep.lines.kind, strict=False))
+    kinds = np.array([line_kind.get(lid, "") for lid in prep.key_line])
+    tack_mask = np.isin(kinds, ("tack", "tie"))
+    if not tack_mask.any():
+        tack_mask = np.ones(n_key, bool)
+        log.warning("no tack or tie lines: the map covers the whole track")
+    ref_depth, h_ref = _reference_height(prep, survey, lat_k, lon_k, h_k, tack_mask)
+    lat_c, lon_c = float(np.mean(lat_k[tack_mask])), float(np.mean(lon_k[tack_mask]))
+    crs = product_crs(sc.products.crs, lon_c, lat_c)
+    grid0 = MapGrid(crs, 0.0, 0.0, 1.0, 2, 2)
+    x_k, y_k = grid0.to_xy(lon_k, lat_k)
+    grid = MapGrid.covering(crs, x_k[tack_mask], y_k[tack_mask],
+                            spacing=sc.products.grid_spacing, margin=config.map.margin)
+    log.info("map grid: %d x %d nodes at %.0f m in %s; reference depth %.1f m",
+             grid.nx, grid.ny, grid.spacing, crs.name, ref_depth)
+
+    imu = prep.imu
+    valid_by_interval = np.ones(n_key - 1, bool)
+    np.logical_and.at(valid_by_interval, prep.sample_interval, imu.valid)
+    has_samples = np.bincount(prep.sample_interval, minlength=n_key - 1) > 0
+    imu_int = np.flatnonzero(valid_by_interval & has_samples)
+    keep = imu.valid
+    # on the map: tack/tie intervals near the reference depth, inside the grid, not stationary
+    mid_h = 0.5 * (h_k[:-1] + h_k[1:])
+    mid_x, mid_y = 0.5 * (x_k[:-1] + x_k[1:]), 0.5 * (y_k[:-1] + y_k[1:])
+    inside = grid.bilinear(mid_x, mid_y).inside
+    on_line = tack_mask[:-1] & tack_mask[1:]
+    near_ref = np.abs(mid_h - h_ref) <= config.map.depth_tolerance
+    stationary = np.zeros(n_key - 1, bool)
+    t_mid = 0.5 * (t_key[:-1] + t_key[1:])
+    for row in prep.stationary.itertuples():
+        stationary |= (t_mid >= row.t_start) & (t_mid <= row.t_end)
+    map_int = np.flatnonzero(inside & on_line & near_ref & ~stationary)
+
+    imu_cfg = sc.imu
+    bias = BiasModel(
+        sigma_initial=np.r_[np.full(3, imu_cfg.accel_bias_sigma * MGAL),
+                            np.full(3, imu_cfg.gyro_bias_sigma * _DEG_H)],
+        sigma_gm=np.r_[np.full(3, imu_cfg.accel_bias_instability * MGAL),
+                       np.full(3, imu_cfg.gyro_bias_instability * _DEG_H)],
+        tau=np.r_[np.full(3, imu_cfg.accel_bias_time), np.full(3, imu_cfg.gyro_bias_time)],
+        sigma_drift=np.r_[np.full(3, config.map.accel_drift_sigma / 3600.0),
+                          np.full(3, config.map.gyro_drift_sigma * _DEG_H / 3600.0)])
+    from vgrav.factors.imu_factor import ImuNoise
+
+    noise = ImuNoise(gyro_arw=imu_cfg.gyro_arw * _DEG_SQRT_H, accel_vrw=imu_cfg.accel_vrw * MGAL)
+
+    ties = []
+    for tie in sc.gravity_ties:
+        ints = np.flatnonzero((t_key[:-1] >= tie.t_start) & (t_key[1:] <= tie.t_end))
+        keys = np.flatnonzero((t_key >= tie.t_start) & (t_key <= tie.t_end))
+        if keys.size == 0:
+            continue
+        pos = geodetic_to_ecef(np.array([tie.lat]), np.array([tie.lon]), np.array([tie.h]),
+                               ell)[0]
+        ties.append(TieRows(intervals=ints, keyframes=keys, gravity=tie.gravity * MGAL,
+                            sigma=tie.sigma * MGAL, pos_e=pos))
+
+    dvl = prep.dvl
+    if dvl.key_index.size:
+        # body rotation from the keyframe to the ping time (dead-reckoned attitude)
+        from scipy.spatial.transform import Rotation, Slerp
+
+        rot_at = Slerp(t_key, Rotation.from_matrix(traj.rot_eb))(dvl.t).as_matrix()
+        dvl.data["rot_delta"] = np.einsum("nji,njk->nik", traj.rot_eb[dvl.key_index], rot_at)
+    inputs = GraphInputs(
+        ellipsoid=ell, t_key=t_key, rot_eb=traj.rot_eb, pos_e=traj.pos_e, vel_e=traj.vel_e,
+        sample_dt=np.where(keep, imu.dt, 1.0)[keep], dtheta_b=imu.dtheta_b[keep],
+        dvel_b=imu.dvel_b[keep], dpos_b=imu.dpos_b[keep],
+        sample_interval=prep.sample_interval[keep], imu_intervals=imu_int, imu_noise=noise,
+        bias_model=bias, grid=grid, h_ref=h_ref,
+        water_gradient=water_layer_gradient(sc.survey.water_density), map_intervals=map_int,
+        tide_up=prep.tide_up_interval, depth=prep.depth, dvl=dvl, gnss=prep.gnss, ties=ties)
+    info = {"reference_depth_m": ref_depth, "h_ref": h_ref, "lat_k": lat_k, "lon_k": lon_k,
+            "x_k": x_k, "y_k": y_k, "n_map_intervals": int(map_int.size),
+            "n_imu_intervals": int(imu_int.size)}
+    return inputs, info
+
+
+def _covariances(graph, result: SolveResult, grid: MapGrid):
+    """Map joint covariance and per-keyframe position / per-epoch bias marginals.
+
+    One factorisation of the information matrix at the solution and batched solves
+    (:mod:`vgrav.pipeline.covariance`).
+    """
+    custom = gtsam.NonlinearFactorGraph()
+    for fam in graph.families:
+        for f in fam.gtsam_factors():
+            custom.add(f)
+    gfg = graph.builtin.linearize(result.values)
+    gfg.push_back(custom.linearize(result.values))
+    map_keys = [int(M(j)) for j in range(grid.n_nodes)]
+    pose_keys = [int(X(k)) for k in range(graph.n_key)]
+    bias_keys = [int(B(j)) for j in range(graph.t_bias.size)]
+    sel = selected_covariance(gfg, result.values, map_keys, [*pose_keys, *bias_keys, int(S(0))])
+    cov_map = sel.joint
+    # Pose3 tangent: [rotation (body), translation (body)]; the position covariance in ECEF is
+    # R C_t R^T with R the body-to-ECEF rotation of the solution
+    est = graph.to_estimate(result.values)
+    pos_cov = np.array([est.rot_eb[k] @ sel.blocks[key][3:, 3:] @ est.rot_eb[k].T
+                        for k, key in enumerate(pose_keys)])
+    bias_cov = np.array([sel.blocks[key] for key in bias_keys])
+    scale_sigma = float(np.sqrt(sel.blocks[int(S(0))][0, 0]))
+    return cov_map, pos_cov, bias_cov, scale_sigma
+
+
+def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> JointSolution:
+    """Solve the survey jointly and assemble the product tables."""
+    stage = {}
+    t0 = time.perf_counter()
+    inputs, info = graph_inputs(prep, survey, config)
+    graph = build_graph(inputs, config.graph)
+    stage["build_graph"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    result = solve(graph.builtin, graph.families, graph.values, graph.to_estimate,
+                   config=config.solver, progress=progress)
+    stage["solve"] = time.perf_counter() - t1
+    if not result.converged:
+        raise SolveFailed(f"the solve did not converge: {result.message}")
+    t2 = time.perf_counter()
+    cov_map, pos_cov, bias_cov, scale_sigma = _covariances(graph, result, inputs.grid)
+    stage["covariance"] = time.perf_counter() - t2
+    est = graph.to_estimate(result.values)
+    sol = _tables(prep, survey, inputs, info, graph, est, cov_map, pos_cov, bias_cov,
+                  scale_sigma, config)
+    sol.solver = {"converged": result.converged, "iterations": result.iterations,
+                  "initial_cost": result.initial_cost, "final_cost": result.final_cost,
+                  "history": result.history, "message": result.message,
+                  "n_keyframes": graph.n_key, "n_bias_epochs": int(graph.t_bias.size),
+                  "n_map_nodes": inputs.grid.n_nodes,
+                  "n_map_intervals": info["n_map_intervals"],
+                  "n_imu_intervals": info["n_imu_intervals"],
+                  "n_builtin_factors": int(graph.builtin.size()),
+                  "families": {f.name: f.size for f in graph.families}}
+    sol.stage_seconds = stage
+    return sol
+
+
+def _components(dist_enu_mgal, lat, lon, h, ell):
+    gamma = normal_gravity_enu(lat, lon, h, ell)
+    return disturbance_to_components(dist_enu_mgal * MGAL, gamma), np.linalg.norm(gamma, axis=-1)
+
+
+def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_cov, bias_cov,
+            scale_sigma, config: RunConfig) -> JointSolution:
+    ell = inputs.ellipsoid
+    grid = inputs.grid
+    n_nodes = grid.n_nodes
+    # --- map -----------------------------------------------------------------------------
+    xn, yn = grid.node_xy()
+    lon_n, lat_n = grid.to_lonlat(xn, yn)
+    (dg, xi, eta), gmag = _components(est.map_enu, lat_n, lon_n, np.full(n_nodes, inputs.h_ref),
+                                      ell)
+    var = np.diagonal(cov_map).reshape(n_nodes, 3)
+    sig_e, sig_n, sig_u = np.sqrt(var).T
+    to_arcsec = MGAL / gmag / ARCSEC
+    dg_sigma, xi_sigma, eta_sigma = sig_u, sig_n * to_arcsec, sig_e * to_arcsec
+    prior_up = config.graph.map_sigma_abs[2]
+    constrained = dg_sigma < config.map.constrained_fraction * prior_up
+    shape = (grid.ny, grid.nx)
+    map_product = MapProduct(
+        grid=grid, dg=dg.reshape(shape), xi=xi.reshape(shape), eta=eta.reshape(shape),
+        dg_sigma=dg_sigma.reshape(shape), xi_sigma=xi_sigma.reshape(shape),
+        eta_sigma=eta_sigma.reshape(shape), constrained=constrained.reshape(shape),
+        reference_depth_m=info["reference_depth_m"])
+
+    # --- track -----------------------------------------------------------------------------
+    lat, lon, h = ecef_to_geodetic(est.pos_e, ell)
+    rot_en = enu_to_ecef_matrix(lat, lon)
+    vel_enu = np.einsum("nji,nj->ni", rot_en, est.vel_e)
+    rot_nb = np.einsum("nji,njk->nik", rot_e_ned(lat, lon), est.rot_eb)
+    roll, pitch, heading = euler_from_rot_nb(rot_nb)
+    pos_cov_enu = np.einsum("nji,njk,nkl->nil", rot_en, pos_cov, rot_en)
+    ssh = survey.config.survey.sea_surface_height
+    ssh0 = float(ssh) if isinstance(ssh, (int, float)) else 0.0
+    x, y = grid.to_xy(lon, lat)
+    w = grid.bilinear(x, y)
+    dist = w.interpolate(est.map_enu)
+    dist[:, 2] += inputs.water_gradient * (h - inputs.h_ref) / MGAL
+    (dg_t, xi_t, eta_t), gmag_t = _components(dist, lat, lon, h, ell)
+    # sigma of the interpolated field: w^T C w per component from the nodes' joint covariance
+    idx = (w.nodes[:, :, None] * 3 + np.arange(3)[None, None, :])  # (n, 4, 3)
+    field_sig = np.zeros((lat.size, 3))
+    for c in range(3):
+        ii = idx[:, :, c]
+        sub = cov_map[ii[:, :, None], ii[:, None, :]]  # (n, 4, 4)
+        field_sig[:, c] = np.sqrt(np.einsum("ni,nij,nj->n", w.weights, sub, w.weights))
+    to_arcsec_t = MGAL / gmag_t / ARCSEC
+    outside = ~w.inside
+    for arr in (dg_t, xi_t, eta_t):
+        arr[outside] = np.nan
+    field_sig[outside] = np.nan
+    track = pd.DataFrame({
+        "t": prep.t_key, "line_id": prep.key_line, "lat": lat, "lon": lon, "h": h,
+        "depth": ssh0 - h, "v_east": vel_enu[:, 0], "v_north": vel_enu[:, 1],
+        "v_up": vel_enu[:, 2], "roll": roll, "pitch": pitch, "heading": heading,
+        "dg": dg_t, "xi": xi_t, "eta": eta_t,
+        "sigma_east": np.sqrt(pos_cov_enu[:, 0, 0]), "sigma_north": np.sqrt(pos_cov_enu[:, 1, 1]),
+        "sigma_up": np.sqrt(pos_cov_enu[:, 2, 2]), "dg_sigma": field_sig[:, 2],
+        "xi_sigma": field_sig[:, 1] * to_arcsec_t, "eta_sigma": field_sig[:, 0] * to_arcsec_t})
+
+    # --- sensors ---------------------------------------------------------------------------
+    bsig = np.sqrt(np.diagonal(bias_cov, axis1=1, axis2=2))
+    sensors = {"t": graph.t_bias}
+    for i, ax in enumerate("xyz"):
+        sensors[f"accel_bias_{ax}"] = est.bias[:, i] / MGAL
+        sensors[f"accel_bias_{ax}_sigma"] = bsig[:, i] / MGAL
+    for i, ax in enumerate("xyz"):
+        sensors[f"gyro_bias_{ax}"] = est.bias[:, 3 + i] / _DEG_H
+        sensors[f"gyro_bias_{ax}_sigma"] = bsig[:, 3 + i] / _DEG_H
+    sensors["dvl_scale"] = np.full(graph.t_bias.size, est.dvl_scale)
+    sensors["dvl_scale_sigma"] = np.full(graph.t_bias.size, scale_sigma)
+
+    # --- residuals and rejections --------------------------------------------------------------
+    rows, rejected = [], {}
+    for fam in graph.families:
+        if fam.name not in ("depth", "dvl", "gnss"):
+            continue
+        norms = fam.residual_norms()
+        rej = fam.rejected()
+        keys = fam.keys[:, 0]
+        k_idx = np.array([gtsam.Symbol(int(k)).index() for k in keys])
+        line = prep.key_line[k_idx]
+        times = fam.times if fam.times is not None else prep.t_key[k_idx]
+        rows.append(pd.DataFrame({"t": times, "sensor": fam.name, "line_id": line,
+                                  "residual": norms, "normalized": norms,
+                                  "rejected": rej.astype(int)}))
+        by_line = pd.Series(rej).groupby(line).sum()
+        rejected[fam.name] = {"rows": int(fam.size), "rejected": int(rej.sum()),
+                              "by_line": {str(k): int(v) for k, v in by_line.items() if v}}
+    residuals = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+    return JointSolution(map_product=map_product, track=track, sensors=pd.DataFrame(sensors),
+                         residuals=residuals, solver={}, rejected=rejected)
