@@ -134,8 +134,8 @@ def _block(name: str, body: Any, display: str, errors: ErrorCollector,
     scale = arrays.get("scale")
     if scale is not None:
         for i in np.flatnonzero(scale <= 0):
-            errors.add(f"{display}: [{name}].scale[{i + 1}] = {scale[i]!r}: must be positive "
-                       "(output per input unit)")
+            errors.add(f"{display}: [{name}].scale[{i + 1}] = {float(scale[i])!r}: must be "
+                       "positive (output per input unit)")
     if len(errors.messages) > n_before or axes is None:
         return None
     n = len(axes)

@@ -34,7 +34,7 @@ from vgrav.surveys.validate import CheckOptions
 __all__ = [
     "ELLIPSOID_NAMES", "IMU_KINDS", "DEPTH_QUANTITIES",
     "SurveySection", "ImuSection", "DepthSection", "DvlSection", "GnssSection",
-    "GravityTie", "ProductsSection", "SurveyConfig", "parse_config",
+    "GravityTie", "ProductsSection", "SurveyConfig",
 ]
 
 SOURCE = "survey.toml"

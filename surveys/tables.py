@@ -9,8 +9,10 @@ Row convention: ``row N`` is the N-th data row, counted from 1 (the header is no
 CSV file the physical line is given too (``row 5 (line 6)``; blank lines are skipped by the
 reader and counted in the line number).
 
-Fast path: pyarrow reads the CSV with explicit column types (multi-threaded C++). Only when it
-fails does a pure-Python parser re-read the file to find each bad cell with its row and line.
+Fast path: pyarrow reads the CSV with explicit column types (multi-threaded C++). When that
+fails, pyarrow re-reads the cells as bytes and an RE2 pattern locates every bad cell (rows of the
+wrong length are caught by an invalid-row handler); only when even that cannot tell (e.g. broken
+quoting) does a pure-Python parser re-read the file.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import csv
 import itertools
 import math
 import re
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,7 +70,8 @@ class ImuIncrements:
     t : (N,) s
     dtheta_b : (N, 3) rad, angle increment over (t[i-1], t[i]], body frame FRD.
     dvel_b : (N, 3) m/s, velocity increment (integrated specific force) over (t[i-1], t[i]].
-    Row 0 only marks the start time; its increments are set to 0 when the file leaves them empty.
+    Index 0 (data row 1) only marks the start time; its increments are set to 0 when the file
+    leaves them empty.
     """
 
     t: np.ndarray
@@ -488,6 +492,11 @@ def _diagnose_csv(path: Path, display: str, names: list[str], present: list[Colu
                 column_types={n: pa.binary() for n in names}, strings_can_be_null=False),
         )
 
+    # pyarrow hands a bad row's text to the handler as str: for bytes that are not UTF-8 it
+    # fails and reports that through sys.unraisablehook (a traceback on stderr), then raises.
+    # Silence the hook; the raise sends us to the exact Python parser.
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
     try:
         table = read(True)
         if bad_rows:  # again single-threaded: the handler then knows the line numbers
@@ -495,6 +504,8 @@ def _diagnose_csv(path: Path, display: str, names: list[str], present: list[Colu
             table = read(False)
     except (pa.ArrowException, OSError, ValueError):
         return False
+    finally:
+        sys.unraisablehook = hook
     if bad_rows:
         plain = not _has_blank_lines(path, table.num_rows + len(bad_rows))
         for number, actual, text in bad_rows[:max_reported]:

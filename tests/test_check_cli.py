@@ -105,12 +105,20 @@ def test_missing_folder(tmp_path, capsys):
     assert code == 2 and err.strip() == f"error: {tmp_path / 'nope'}: no such survey folder"
 
 
-def test_no_traceback_from_the_console(tmp_path):
+@pytest.mark.parametrize("corrupt, first", [
+    ({"imu.csv": bytes(range(256)) * 100, "survey.toml": b"\x00\x01garbage = = ="},
+     "error: survey.toml"),
+    # a row of the wrong length that is not UTF-8: pyarrow's row handler cannot decode it
+    ({"depth.csv": (SMALL_SURVEY / "depth.csv").read_bytes() + b"1.0,\xc0\xc0,3\n"},
+     "error: depth.csv line 120: not UTF-8 text (byte 0xc0 at position 5)"),
+])
+def test_no_traceback_from_the_console(tmp_path, corrupt, first):
     folder = copy_small(tmp_path)
-    (folder / "imu.csv").write_bytes(bytes(range(256)) * 100)
-    (folder / "survey.toml").write_bytes(b"\x00\x01garbage = = =")
+    for name, data in corrupt.items():
+        (folder / name).write_bytes(data)
     res = subprocess.run([sys.executable, "-m", "vgrav.pipeline.cli", "check", str(folder)],
                          capture_output=True, text=True, check=False)
     assert res.returncode == 2
-    assert "Traceback" not in res.stderr
-    assert res.stderr.startswith("error: survey.toml")
+    assert "Traceback" not in res.stderr and "Exception ignored" not in res.stderr
+    assert res.stderr.startswith(first)
+    assert all(line.startswith("error: ") for line in res.stderr.splitlines())
