@@ -380,13 +380,16 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
         tdp, zd = tdp[ok], zd[ok]
         if len(tdp):
             _, dcov = _segments_between(tdp, t_b, opt.depth_max_gap)
-            dcov &= (t_b >= tdp[0]) & (t_b <= tdp[-1])
             z_b = np.interp(t_b, tdp, zd)
             ssh = depth.ssh(lat, lon) if callable(depth.ssh) else float(depth.ssh)
             up_e = enu_to_ecef_matrix(lat, lon)[..., :, 2]
             lever_up = np.einsum("ni,nij,j->n", up_e, rot_b,
                                  np.asarray(depth.lever_arm_b, dtype=float))
-            h = np.where(dcov, ssh - z_b - lever_up, h)
+            # Where the depth sensor is silent the dead-reckoned height carries on from the
+            # depth-derived one: its offset is interpolated across the gap (held at the ends).
+            offset = ssh - z_b - lever_up - h
+            if dcov.any():
+                h = h + np.interp(t_b, t_b[dcov], offset[dcov])
 
     # --- pull the horizontal position to the GNSS fixes ---------------------------------------
     offsets = np.empty((0, 4))

@@ -157,8 +157,12 @@ def _sensors(seed=5, duration=1200.0):
             DepthInput(t_dep, depth, lever_depth, ssh=0.0), fixes)
 
 
-def _run_case(*, heading_error_deg=0.0, with_fixes=True, dropout=(400.0, 460.0)):
+def _run_case(*, heading_error_deg=0.0, with_fixes=True, dropout=(400.0, 460.0),
+              depth_gap=None):
     truth, r, dvl, depth, fixes = _sensors()
+    if depth_gap is not None:
+        keep = ~((depth.t > depth_gap[0]) & (depth.t < depth_gap[1]))
+        depth = DepthInput(depth.t[keep], depth.depth[keep], depth.lever_arm_b, depth.ssh)
     duration = 1200.0
     usable = ~((dvl.t > dropout[0]) & (dvl.t < dropout[1]))
     dvl = DvlInput(dvl.t, dvl.vel_d, usable, dvl.rot_bd, dvl.lever_arm_b)
@@ -207,3 +211,12 @@ def test_dead_reckoning_heading_error_is_removed_by_fixes():
     # leaves the curvature-free residual of the (linear) drift.
     assert np.abs(enu_err[:, :2]).max() < 1.5
     assert len(traj.fix_offsets) == 2
+
+
+def test_height_bridges_depth_gaps():
+    # No depth for 100 s and none in the last 100 s: the dead-reckoned height carries on from
+    # the depth-derived one (offset held), instead of jumping to the free vertical solution.
+    _, enu_err, *_ = _run_case(with_fixes=False, depth_gap=(600.0, 700.0))
+    assert np.abs(enu_err[:, 2]).max() < 0.05
+    _, enu_err, *_ = _run_case(with_fixes=False, depth_gap=(1100.0, 1300.0))
+    assert np.abs(enu_err[:, 2]).max() < 0.05
