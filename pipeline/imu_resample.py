@@ -67,7 +67,7 @@ DEFAULT_GAP_FACTOR = 1.5
 
 # Below this rotation angle (rad) the closed-form Jacobian coefficients lose digits to
 # cancellation; the Taylor series to the a^4 term is exact to ~1e-16 there.
-_SERIES_ANGLE = 0.05
+SERIES_ANGLE = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +144,7 @@ def so3_left_jacobian_coefficients(angle: np.ndarray) -> tuple[np.ndarray, ...]:
     """
     a = np.asarray(angle, dtype=float)
     a2 = a * a
-    small = a < _SERIES_ANGLE
+    small = a < SERIES_ANGLE
     safe = np.where(small, 1.0, a)
     s2 = safe * safe
     # 1 - cos a = 2 sin^2(a/2) avoids the cancellation of the direct form.
@@ -296,6 +296,111 @@ def increments_to_gtsam_rates(dtheta_b, dvel_b, dt, *, start_referred: bool = Fa
     return u / dt[..., None], dtheta_b / dt[..., None]
 
 
+def _combine_kernel(h, th, dv, bad, has_prev, out, second_order, quat, vel, pos):
+    """Compose the sub-intervals into their output intervals (see the module docstring).
+
+    Per sub-interval i (skipped when ``bad``): phi = dtheta (+ coning), u = J(dtheta) dvel
+    (+ sculling), w = h (dvel/2 + d1 [dtheta]x dvel + d2 [dtheta]x^2 dvel); then in the output
+    interval o: P += V h + R w, V += R u, R = R Exp(phi) with R a quaternion (x, y, z, w).
+    """
+    last = -1
+    qx = qy = qz = 0.0
+    qw = 1.0
+    vx = vy = vz = px = py = pz = 0.0
+    for i in range(h.shape[0]):
+        if bad[i]:
+            continue
+        o = out[i]
+        if o != last:
+            if last >= 0:
+                quat[last, 0], quat[last, 1], quat[last, 2], quat[last, 3] = qx, qy, qz, qw
+                vel[last, 0], vel[last, 1], vel[last, 2] = vx, vy, vz
+                pos[last, 0], pos[last, 1], pos[last, 2] = px, py, pz
+            qx = qy = qz = 0.0
+            qw = 1.0
+            vx = vy = vz = px = py = pz = 0.0
+            last = o
+        tx, ty, tz = th[i, 0], th[i, 1], th[i, 2]
+        ax, ay, az = dv[i, 0], dv[i, 1], dv[i, 2]
+        a2 = tx * tx + ty * ty + tz * tz
+        a = np.sqrt(a2)
+        if a < SERIES_ANGLE:
+            c1 = 0.5 - a2 / 24.0 + a2 * a2 / 720.0
+            c2 = 1.0 / 6.0 - a2 / 120.0 + a2 * a2 / 5040.0
+            d2 = 1.0 / 24.0 - a2 / 720.0 + a2 * a2 / 40320.0
+        else:
+            sh = np.sin(0.5 * a)
+            c1 = 2.0 * sh * sh / a2
+            c2 = (a - np.sin(a)) / (a2 * a)
+            d2 = (0.5 * a2 - 2.0 * sh * sh) / (a2 * a2)
+        # t x dv and t x (t x dv)
+        cx, cy, cz = ty * az - tz * ay, tz * ax - tx * az, tx * ay - ty * ax
+        ccx, ccy, ccz = ty * cz - tz * cy, tz * cx - tx * cz, tx * cy - ty * cx
+        ux, uy, uz = ax + c1 * cx + c2 * ccx, ay + c1 * cy + c2 * ccy, az + c1 * cz + c2 * ccz
+        hi = h[i]
+        wx = hi * (0.5 * ax + c2 * cx + d2 * ccx)
+        wy = hi * (0.5 * ay + c2 * cy + d2 * ccy)
+        wz = hi * (0.5 * az + c2 * cz + d2 * ccz)
+        fx, fy, fz = tx, ty, tz
+        if second_order and has_prev[i]:
+            sx, sy, sz = th[i - 1, 0], th[i - 1, 1], th[i - 1, 2]
+            bx, by, bz = dv[i - 1, 0], dv[i - 1, 1], dv[i - 1, 2]
+            fx += (sy * tz - sz * ty) / 12.0
+            fy += (sz * tx - sx * tz) / 12.0
+            fz += (sx * ty - sy * tx) / 12.0
+            ux += ((sy * az - sz * ay) + (by * tz - bz * ty)) / 12.0
+            uy += ((sz * ax - sx * az) + (bz * tx - bx * tz)) / 12.0
+            uz += ((sx * ay - sy * ax) + (bx * ty - by * tx)) / 12.0
+        # P += V h + R w ; V += R u   (R v = v + 2 qw (q x v) + 2 q x (q x v))
+        for k in range(2):
+            if k == 0:
+                ex, ey, ez = wx, wy, wz
+            else:
+                ex, ey, ez = ux, uy, uz
+            gx, gy, gz = qy * ez - qz * ey, qz * ex - qx * ez, qx * ey - qy * ex
+            rx = ex + 2.0 * (qw * gx + (qy * gz - qz * gy))
+            ry = ey + 2.0 * (qw * gy + (qz * gx - qx * gz))
+            rz = ez + 2.0 * (qw * gz + (qx * gy - qy * gx))
+            if k == 0:
+                px += vx * hi + rx
+                py += vy * hi + ry
+                pz += vz * hi + rz
+            else:
+                vx += rx
+                vy += ry
+                vz += rz
+        # R = R Exp(phi)
+        half = 0.5 * np.sqrt(fx * fx + fy * fy + fz * fz)
+        sk = 0.5 - half * half / 12.0 if half < 1e-4 else 0.5 * np.sin(half) / half
+        ex, ey, ez, ew = fx * sk, fy * sk, fz * sk, np.cos(half)
+        nx = qw * ex + ew * qx + (qy * ez - qz * ey)
+        ny = qw * ey + ew * qy + (qz * ex - qx * ez)
+        nz = qw * ez + ew * qz + (qx * ey - qy * ex)
+        nw = qw * ew - (qx * ex + qy * ey + qz * ez)
+        norm = np.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+        qx, qy, qz, qw = nx / norm, ny / norm, nz / norm, nw / norm
+    if last >= 0:
+        quat[last, 0], quat[last, 1], quat[last, 2], quat[last, 3] = qx, qy, qz, qw
+        vel[last, 0], vel[last, 1], vel[last, 2] = vx, vy, vz
+        pos[last, 0], pos[last, 1], pos[last, 2] = px, py, pz
+
+
+_KERNEL = None
+
+
+def _kernel():
+    """The combination kernel, compiled by numba on first use (cached on disk)."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _KERNEL = _combine_kernel
+        else:
+            _KERNEL = numba.njit(cache=True, error_model="numpy")(_combine_kernel)
+    return _KERNEL
+
+
 def resample_increments(t, dtheta_b, dvel_b, *, factor: int, nominal_dt: float | None = None,
                         gap_factor: float = DEFAULT_GAP_FACTOR,
                         second_order: bool = True) -> Resampled:
@@ -363,43 +468,16 @@ def resample_increments(t, dtheta_b, dvel_b, *, factor: int, nominal_dt: float |
     valid = ~bad[first]
     n_sub = np.where(valid, last - first + 1, 0)
 
-    # Previous sub-interval's increments, where it belongs to the same good run.
+    # One sequential pass over the sub-intervals (compiled by numba): a vectorised numpy
+    # version spends most of its time in temporaries (about 15 s for 8 h at 200 Hz).
     has_prev = (~bad) & (pos > 0)
-    th_prev = np.where(has_prev[:, None], np.roll(th, 1, axis=0), 0.0)
-    dv_prev = np.where(has_prev[:, None], np.roll(dv, 1, axis=0), 0.0)
-
-    angle = np.linalg.norm(th, axis=1)
-    c1, c2, d1, d2 = so3_left_jacobian_coefficients(angle)
-    u = _apply_kernel(th, dv, 1.0, c1, c2)
-    w = _apply_kernel(th, dv, 0.5, d1, d2) * h[:, None]  # in-step double integral
-    phi = th.copy()
-    if second_order:
-        phi += np.cross(th_prev, th) / 12.0
-        u += (np.cross(th_prev, dv) + np.cross(dv_prev, th)) / 12.0
-
-    # Scatter into (n_out, factor) slots; unused slots stay zero (identity, no increment).
-    good = ~bad
-    slot_phi = np.zeros((n_out, factor, 3))
-    slot_u = np.zeros((n_out, factor, 3))
-    slot_w = np.zeros((n_out, factor, 3))
-    slot_h = np.zeros((n_out, factor))
-    slot_phi[out[good], sub[good]] = phi[good]
-    slot_u[out[good], sub[good]] = u[good]
-    slot_w[out[good], sub[good]] = w[good]
-    slot_h[out[good], sub[good]] = h[good]
-
-    # Quaternion arithmetic in numpy: scipy's Rotation composition costs ~2 us per element.
-    rot = np.zeros((n_out, 4))
-    rot[:, 3] = 1.0
+    quat = np.zeros((n_out, 4))
     vel = np.zeros((n_out, 3))
     pos_acc = np.zeros((n_out, 3))
-    for k in range(factor):
-        pos_acc += vel * slot_h[:, k, None] + quat_rotate(rot, slot_w[:, k])
-        vel += quat_rotate(rot, slot_u[:, k])
-        rot = quat_mul(rot, quat_from_rotvec(slot_phi[:, k]))
-        if k % 8 == 7:  # keep unit length against rounding drift
-            rot /= np.linalg.norm(rot, axis=1)[:, None]
-    dtheta_out = quat_to_rotvec(rot)
+    _kernel()(h, np.ascontiguousarray(th), np.ascontiguousarray(dv), bad, has_prev,
+              out.astype(np.int64), bool(second_order), quat, vel, pos_acc)
+    quat[~valid] = [0.0, 0.0, 0.0, 1.0]
+    dtheta_out = quat_to_rotvec(quat)
     dtheta_out[~valid] = np.nan
     vel[~valid] = np.nan
     pos_acc[~valid] = np.nan
