@@ -165,6 +165,10 @@ def _write(folder: Path, *, kind="increments", tie=True, gnss=True, calibration=
     if kind == "increments":
         cols = {"t": t, **{f"dtheta_{a}": d["dth"][:, i] for i, a in enumerate("xyz")},
                 **{f"dvel_{a}": d["dv"][:, i] for i, a in enumerate("xyz")}}
+    elif kind == "redundant":
+        gyro, accel = calibration(d["dth"], d["dv"])
+        cols = {"t": t, **{f"gyro_{i + 1}": gyro[:, i] for i in range(gyro.shape[1])},
+                **{f"accel_{i + 1}": accel[:, i] for i in range(accel.shape[1])}}
     else:
         dt = np.r_[1.0, np.diff(t)][:, None]
         gyro, accel = d["dth"] / dt, d["dv"] / dt
@@ -347,3 +351,38 @@ def test_resampled_equals_direct(base):
     d = _data()
     r = resample_increments(d["t"], d["dth"], d["dv"], factor=10)
     np.testing.assert_allclose(base.imu.dvel_b, r.dvel_b, atol=1e-13)
+
+
+def test_redundant_block(tmp_path, base):
+    """Six gyros and six accelerometers on the 54.7 deg cone, with scale, bias and noise."""
+    from vgrav.factors.calibration import cone_axes
+
+    rng = np.random.default_rng(6)
+    blocks = {}
+    for name, bias in (("gyro", 1e-6), ("accel", 1e-3)):
+        axes = cone_axes(6)
+        blocks[name] = SensorBlockCalibration(axes=axes, scale=1 + rng.normal(0, 1e-4, 6),
+                                              bias=rng.normal(0, bias, 6),
+                                              nonlinearity=np.zeros(6))
+    noise = {"gyro": 1e-9, "accel": 1e-7}  # per 10 ms sample, rad and m/s
+
+    def sensors(dth, dv):  # u_i = K_i (e_i . x + b_i dt) + noise, row 0 only marks the start
+        dt = np.r_[0.0, np.full(len(dth) - 1, 0.01)][:, None]
+        out = []
+        for name, x in (("gyro", dth), ("accel", dv)):
+            b = blocks[name]
+            u = b.scale * (x @ b.axes.T + b.bias * dt) + rng.normal(0, noise[name], (len(x), 6))
+            u[0] = 0.0
+            out.append(u)
+        return out
+
+    folder = _write(tmp_path / "red", kind="redundant", calibration=sensors)
+    write_calibration(folder / "calibration.toml", Calibration(**blocks))
+    p = prepare(load_survey(folder))
+    assert set(p.redundant) == {"gyro", "accel"}
+    assert not p.redundant["gyro"].events and not p.redundant["accel"].events
+    # Least squares over six sensors: the 10 Hz increments agree with the exact ones to the
+    # combined noise (sqrt(10 samples) * noise / sqrt(2)).
+    assert np.abs(p.imu.dtheta_b - base.imu.dtheta_b).max() < 1e-8
+    assert np.abs(p.imu.dvel_b - base.imu.dvel_b).max() < 1e-6
+    assert "6 gyro sensors combined" in "\n".join(p.log)
