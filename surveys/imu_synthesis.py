@@ -132,7 +132,8 @@ def synthesize(trajectory, gravity: Callable, *, rate: float, n_intervals: int, 
         acc_w = np.zeros((m, 3))
         acc_f = np.zeros((m, 3))
         acc_q = None if sq is None else np.zeros((m, len(accel_axes)))
-        proj_sq = None if sq is None else (f_b @ np.asarray(accel_axes, float).T) ** 2
+        proj_sq = None if sq is None else np.einsum("ij,nj->ni", np.asarray(accel_axes, float),
+                                                    f_b) ** 2
         for off, wgt in zip(offsets, weights, strict=True):
             s = slice(off - lo, off - lo + m)
             acc_w += wgt * w_ib[s]

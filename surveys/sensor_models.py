@@ -39,8 +39,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
-from scipy.signal import lfilter
 
 from vgrav.factors.ellipsoids import MGAL
 from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
@@ -122,6 +122,15 @@ def perturbed_axes(nominal: np.ndarray, sigma: float, rng: np.random.Generator) 
     return out
 
 
+@numba.njit(cache=True)
+def _ar1(e, phi):  # pragma: no cover - compiled
+    """x_0 = e_0, x_k = phi x_(k-1) + e_k along axis 0 (in place)."""
+    for k in range(1, e.shape[0]):
+        for j in range(e.shape[1]):
+            e[k, j] += phi * e[k - 1, j]
+    return e
+
+
 def bias_process(n: int, dt: float, m: int, rng: np.random.Generator, *, initial: float = 0.0,
                  gm_sigma: float = 0.0, gm_time: float = 3600.0, random_walk: float = 0.0,
                  drift: float = 0.0) -> np.ndarray:
@@ -146,7 +155,7 @@ def bias_process(n: int, dt: float, m: int, rng: np.random.Generator, *, initial
         phi = math.exp(-dt / gm_time)
         e = rng.standard_normal((n, m)) * (gm_sigma * math.sqrt(1.0 - phi * phi))
         e[0] = rng.normal(0.0, gm_sigma, m)
-        b += lfilter([1.0], [1.0, -phi], e, axis=0)
+        b += _ar1(e, phi)
     if random_walk:
         steps = rng.standard_normal((n, m)) * (random_walk * math.sqrt(dt))
         steps[0] = 0.0
@@ -237,7 +246,7 @@ def measure_block(block: SensorBlock, true_incr: np.ndarray, true_sq: np.ndarray
     ``true_sq`` holds the integrals of (e_i . f)^2 dt along the *true* axes (N, M), needed
     only when a non-linearity is simulated.
     """
-    out = true_incr @ block.axes.T
+    out = np.einsum("ij,nj->ni", block.axes, true_incr)
     if true_sq is not None and np.any(block.nonlinearity):
         out += true_sq * block.nonlinearity
     n = len(true_incr)
@@ -284,7 +293,7 @@ def dvl_readings(sample, spec, *, ssh: float, water_depth: float, ellipsoid, rat
     scale = 1.0 + rng.normal(0.0, spec.scale_sigma)
     rot_bs = rot_nb_from_euler(*mount)
     v_b = np.einsum("nji,nj->ni", sample.rot_eb, sample.v_e) + np.cross(sample.w_eb_b, lever)
-    v_s = v_b @ rot_bs
+    v_s = np.einsum("ji,nj->ni", rot_bs, v_b)
     v_meas = scale * v_s
     if spec.sigma:
         v_meas = v_meas + rng.normal(0.0, spec.sigma, v_meas.shape)

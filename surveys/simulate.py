@@ -122,11 +122,22 @@ def _fmt_table(names, arrays) -> dict:
 
 
 def _write_csv(path: Path, table: dict) -> None:
-    """CSV with shortest round-trip float formatting (exact), NaN as empty, \\n line ends."""
-    import pandas as pd
+    """CSV with shortest round-trip float formatting (exact), NaN as empty, \\n line ends.
 
-    frame = pd.DataFrame(table)
-    frame.to_csv(path, index=False, na_rep="", lineterminator="\n")
+    Arrow's writer (C++) is ten times faster than pandas' for millions of floats; the header is
+    written here so that it is not quoted.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    arrays = []
+    for v in table.values():
+        v = np.asarray(v)
+        arrays.append(pa.array(v, from_pandas=True) if v.dtype.kind == "f" else pa.array(v))
+    with open(path, "wb") as f:
+        f.write((",".join(table) + "\n").encode())
+        pcsv.write_csv(pa.Table.from_arrays(arrays, names=list(table)), f,
+                       pcsv.WriteOptions(include_header=False, quoting_style="none"))
 
 
 def _write_parquet(path: Path, table: dict) -> None:
@@ -260,7 +271,7 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     t_truth = t_imu[::every]
     smp = traj.evaluate(t_truth)
     geo = ecef_to_geodetic(smp.r_e, fld.ellipsoid)
-    truth = traj.truth(t_truth)
+    truth = traj.truth(t_truth, smp, geo)
     dg, xi, eta = fld.components(smp.r_e, geo)
     track_field = _fmt_table(C.TRUTH_TRACK_FIELD, (t_truth, dg, xi, eta))
     on_line = np.zeros(len(t_truth), bool)

@@ -457,7 +457,7 @@ def plan_connection(pa, heading_a: float, pb, heading_b: float, kappa_max: float
     de, dn = pb[0] - pa[0], pb[1] - pa[1]
     two_pi = 2.0 * math.pi
     best = None
-    grid = heading_a + (np.arange(4096) + 0.5) * two_pi / 4096
+    grid = heading_a + (np.arange(1440) + 0.5) * two_pi / 1440
     for s1 in (1.0, -1.0):
         for s2 in (1.0, -1.0):
             def parts(hc, s1=s1, s2=s2):
@@ -658,9 +658,10 @@ class Trajectory:
         p = np.stack([e.v, n.v, up.v], axis=-1)
         v = np.stack([e.d1, n.d1, up.d1], axis=-1)
         a = np.stack([e.d2, n.d2, up.d2], axis=-1)
-        r_e = self.r0_e + p @ rot.T
-        v_e = v @ rot.T
-        a_e = a @ rot.T
+        # einsum: numpy's matmul is slow for (N, 3) x (3, 3)
+        r_e = self.r0_e + np.einsum("ij,nj->ni", rot, p)
+        v_e = np.einsum("ij,nj->ni", rot, v)
+        a_e = np.einsum("ij,nj->ni", rot, a)
         rot_nb = rot_nb_from_euler(roll.v, pitch.v, heading.v)
         rot_eb = np.matmul(self.rot_e_ned0, rot_nb)
         d2r = math.pi / 180.0
@@ -672,11 +673,14 @@ class Trajectory:
                       -dth * sphi + dpsi * cphi * cth], axis=-1)
         return TrajectorySample(t, r_e, v_e, a_e, rot_eb, w, heave, surface)
 
-    def truth(self, t) -> dict[str, np.ndarray]:
+    def truth(self, t, sample: TrajectorySample | None = None,
+              geodetic=None) -> dict[str, np.ndarray]:
         """truth/trajectory.csv columns at ``t``: lat, lon, h, v_east, v_north, v_up (local
-        geodetic frame of each point), roll, pitch, heading (deg, relative to local NED)."""
-        smp = self.evaluate(t)
-        lat, lon, h = ecef_to_geodetic(smp.r_e, self.ellipsoid)
+        geodetic frame of each point), roll, pitch, heading (deg, relative to local NED).
+        ``sample`` (and its ``geodetic`` lat, lon, h) may be passed if already evaluated."""
+        smp = self.evaluate(t) if sample is None else sample
+        lat, lon, h = (ecef_to_geodetic(smp.r_e, self.ellipsoid) if geodetic is None
+                       else geodetic)
         rot_en = enu_to_ecef_matrix(lat, lon)
         v_enu = np.einsum("nji,nj->ni", rot_en, smp.v_e)
         rot_nb = np.einsum("nji,njk->nik", rot_e_ned(lat, lon), smp.rot_eb)
@@ -697,7 +701,8 @@ class Trajectory:
                                              np.asarray(h, float))
         up = h - east ** 2 * (0.5 / self.radius_n0) - north ** 2 * (0.5 / self.radius_m0)
         p = np.stack([east, north, up], axis=-1)
-        lat, lon, _ = ecef_to_geodetic(self.r0_e + p @ self.rot_e_enu0.T, self.ellipsoid)
+        lat, lon, _ = ecef_to_geodetic(self.r0_e + np.einsum("ij,...j->...i", self.rot_e_enu0, p),
+                                     self.ellipsoid)
         return lat, lon
 
 

@@ -231,7 +231,7 @@ class TruthField:
     def tangent(self, r_e) -> np.ndarray:
         """ECEF points (..., 3) in the tangent frame of O: (east, north, up), m."""
         r_e = np.asarray(r_e, float)
-        return (r_e - self.r0_e) @ self.rot_e_enu0
+        return np.einsum("ji,...j->...i", self.rot_e_enu0, r_e - self.r0_e)
 
     def bodies_tangent(self, p) -> np.ndarray:
         """Attraction of the bodies plus the background at tangent-frame points (..., 3)."""
@@ -246,7 +246,7 @@ class TruthField:
 
     def bodies_ecef(self, r_e) -> np.ndarray:
         """Bodies + background disturbance at ECEF points, ECEF axes, m/s^2."""
-        return self.bodies_tangent(self.tangent(r_e)) @ self.rot_e_enu0.T
+        return np.einsum("ij,...j->...i", self.rot_e_enu0, self.bodies_tangent(self.tangent(r_e)))
 
     def water_ecef(self, r_e, geodetic=None) -> np.ndarray:
         """The water-layer term at ECEF points (ECEF axes, m/s^2); ``geodetic`` = (lat, lon, h)
