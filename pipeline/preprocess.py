@@ -473,8 +473,10 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
                              f"alignment (add a [[gravity_tie]] period to {toml}, or relax the "
                              "stationary thresholds)")
         period = (float(quiet[0, 0]), float(quiet[0, 1]))
-        why = ("a quiet period of steady motion (no period at rest found: the alignment "
-               "ignores the transport rate and any acceleration)")
+        why = "a quiet period of steady motion"
+        note("alignment: no period at rest found; aligning on the quiet period %.1f..%.1f s "
+             "of steady motion (the transport rate and any acceleration are ignored)",
+             *period, level=logging.WARNING)
     try:
         align = align_increments(imu.t_start, imu.t_end, imu.dtheta_b, imu.dvel_b, lat0,
                                  period=period, valid=imu.valid, start_referred=True,

@@ -174,8 +174,9 @@ def test_sculling_motion():
     err2 = np.abs(accumulate(resample_increments(t, th, dv, factor=20)) - truth).max()
     err1 = np.abs(accumulate(resample_increments(t, th, dv, factor=20, second_order=False))
                   - truth).max()
-    assert err2 < 2e-7  # m/s after 5 s, against a rectified 0.087 m/s
-    assert err2 < err1 / 20
+    # Measured: 1.0e-7 m/s with the corrections, 5.7e-5 without, after 5 s (rectified 0.087).
+    assert err2 < 2e-7
+    assert err2 < err1 / 100
 
 
 def test_gap_is_never_combined():
