@@ -386,3 +386,22 @@ def test_redundant_block(tmp_path, base):
     assert np.abs(p.imu.dtheta_b - base.imu.dtheta_b).max() < 1e-8
     assert np.abs(p.imu.dvel_b - base.imu.dvel_b).max() < 1e-6
     assert "6 gyro sensors combined" in "\n".join(p.log)
+
+
+def test_alignment_falls_back_to_a_quiet_period(tmp_path, caplog):
+    # A DVL speed limit no window meets: no period counts as "at rest"; the quiet period found
+    # by the IMU alone is used, with a warning.
+    from vgrav.pipeline.alignment import StationaryOptions
+
+    folder = _write(tmp_path / "quiet", tie=False)
+    cfg = PreprocessConfig(stationary=StationaryOptions(speed_max=-1.0))
+    with caplog.at_level("WARNING", logger="vgrav.pipeline.preprocess"):
+        p = prepare(load_survey(folder), cfg)
+    assert len(p.stationary) == 0
+    assert p.alignment_period[0] == 0.0
+    # The quiet period runs on into the (gently accelerating) motion: a coarser heading.
+    assert p.alignment.heading == pytest.approx(COURSE, abs=0.5)
+    assert any("no period at rest found" in r.message for r in caplog.records)
+    cfg = PreprocessConfig(stationary=StationaryOptions(speed_max=-1.0, accel_std_max=1e-9))
+    with pytest.raises(InputError, match="no stationary or quiet period"):
+        prepare(load_survey(folder), cfg)
