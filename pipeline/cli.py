@@ -22,6 +22,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("run", "vgrav.pipeline.run", "process a survey with the joint factor graph"),
     ("evaluate", "vgrav.pipeline.evaluate", "compare products with a simulated survey's truth"),
     ("calibrate", "vgrav.pipeline.calibrate", "calibrate a sensor block from fixture data"),
+    ("report", "vgrav.pipeline.report", "re-render the QA report (crossovers, report.html)"),
 ]
 
 EXIT_INPUT = 2

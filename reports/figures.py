@@ -17,6 +17,8 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -26,10 +28,13 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
 
 __all__ = ["QUANTITIES", "STAGE_COLOURS", "STYLE", "to_png", "map_figure",
-           "crossover_map_figure", "coe_histogram_figure", "profile_figure", "sensors_figure",
-           "residuals_figure", "render_3d", "pyvista_available"]
+           "crossover_map_figure", "coe_histogram_figure", "profile_figure",
+           "stacked_profiles_figure", "sensors_figure",
+           "residuals_figure", "render_3d", "Render3D", "pyvista_available", "sensor_display",
+           "SENSOR_DISPLAY"]
 
 #: name -> (label, unit, colour map, signed)
 QUANTITIES = {
@@ -214,6 +219,89 @@ def coe_histogram_figure(table: pd.DataFrame, *,
     return fig
 
 
+def stacked_profiles_figure(lines: Sequence[tuple[str, pd.DataFrame]], *,
+                            raw: Mapping[str, pd.DataFrame] | None = None,
+                            crossings: Mapping[str, np.ndarray] | None = None, title: str = "",
+                            components: Sequence[str] = ("dg", "xi", "eta")) -> Figure:
+    """Profiles of many lines in one figure: one panel per component, lines stacked.
+
+    Each line is drawn relative to the median of its adjusted values and offset upwards in time
+    order, against its position along the group's common direction (so that anomalies of
+    parallel lines line up); the raw values (thin) use the same reference, so a raw line's offset
+    and drift show as its separation from the adjusted one. A scale bar gives the unit.
+
+    Parameters
+    ----------
+    lines : sequence of (line_id, DataFrame)
+        States with ``x, y`` (m) and the components, in time order.
+    raw : mapping of line_id to DataFrame, optional
+        Raw values at the same states (same row order), with the components.
+    crossings : mapping of line_id to ndarray, optional
+        Row positions (fractional) of the crossovers on each line, marked with dots.
+    """
+    fig = _figure(11.0, 1.2 + 0.42 * max(len(lines), 3))
+    if not lines:
+        return fig
+    # common direction: the longest line's end-to-end vector
+    longest = max(lines, key=lambda kv: np.hypot(np.ptp(kv[1]["x"]), np.ptp(kv[1]["y"])))[1]
+    u = np.array([longest["x"].iloc[-1] - longest["x"].iloc[0],
+                  longest["y"].iloc[-1] - longest["y"].iloc[0]], dtype=float)
+    u = u / (np.hypot(*u) or 1.0)
+    if u[0] < -1e-9 or (abs(u[0]) <= 1e-9 and u[1] < 0):
+        u = -u          # run west to east (or south to north)
+    along = {name: (df["x"].to_numpy(float) * u[0] + df["y"].to_numpy(float) * u[1])
+             for name, df in lines}
+    a0 = min(float(np.nanmin(a)) for a in along.values())
+    with mpl.rc_context(STYLE):
+        axes = fig.subplots(1, len(components), squeeze=False, sharey=False)[0]
+        for ax, comp in zip(axes, components, strict=True):
+            sym, unit = COMPONENT_LABELS[comp]
+            devs = []
+            ref = {}
+            for name, df in lines:
+                v = df[comp].to_numpy(float) if comp in df.columns else np.full(len(df), np.nan)
+                ref[name] = float(np.nanmedian(v)) if np.isfinite(v).any() else 0.0
+                devs.append(v - ref[name])
+                if raw is not None and name in raw and comp in raw[name].columns:
+                    devs.append(raw[name][comp].to_numpy(float) - ref[name])
+            allv = np.concatenate(devs)
+            allv = allv[np.isfinite(allv)]
+            step = float(np.percentile(allv, 99) - np.percentile(allv, 1)) if allv.size else 1.0
+            step = step if step > 0 else 1.0
+            for k, (name, df) in enumerate(lines):
+                off = k * step
+                xa = (along[name] - a0) / 1e3
+                v = df[comp].to_numpy(float) - ref[name] + off if comp in df.columns else None
+                if raw is not None and name in raw and comp in raw[name].columns:
+                    ax.plot(xa, raw[name][comp].to_numpy(float) - ref[name] + off,
+                            color=STAGE_COLOURS["raw"], lw=0.6, alpha=0.9)
+                if v is not None:
+                    ax.plot(xa, v, color=STAGE_COLOURS["adjusted"], lw=0.9)
+                    if crossings is not None and name in crossings and len(crossings[name]):
+                        pos = np.asarray(crossings[name], float)
+                        ax.plot(np.interp(pos, np.arange(xa.size), xa),
+                                np.interp(pos, np.arange(v.size), v), "o", ms=3,
+                                color="black", zorder=4)
+            ax.set_yticks([k * step for k in range(len(lines))])
+            ax.set_yticklabels([name for name, _ in lines])
+            ax.grid(True, axis="x")
+            ax.grid(False, axis="y")
+            # scale bar: a round number of units about half the step
+            bar = float(10 ** np.floor(np.log10(step / 2)))
+            bar = bar * 5 if bar * 5 <= step / 1.5 else (bar * 2 if bar * 2 <= step / 1.5 else bar)
+            top = (len(lines) - 0.5) * step
+            xs = float(np.nanmax([np.nanmax((along[n] - a0) / 1e3) for n, _ in lines]))
+            x_bar = xs * 1.02
+            ax.plot([x_bar, x_bar], [top - bar, top], color="black", lw=2, clip_on=False)
+            ax.text(x_bar, top - bar / 2, f" {bar:g} {unit}", va="center", ha="left",
+                    fontsize=7, clip_on=False)
+            ax.set_xlabel("distance along the lines' direction (km)")
+            ax.set_title(f"{sym} (each line relative to its median)", fontsize=9)
+        if title:
+            fig.suptitle(title, x=0.01, ha="left", fontsize=10, fontweight="bold")
+    return fig
+
+
 def profile_figure(line: pd.DataFrame, *, raw: pd.DataFrame | None = None,
                    crossings: pd.DataFrame | None = None, title: str = "",
                    components: Sequence[str] = ("dg", "xi", "eta")) -> Figure:
@@ -260,11 +348,35 @@ def _sensor_names(sensors: pd.DataFrame) -> list[str]:
     return [c for c in sensors.columns if c != "t" and not c.endswith("_sigma")]
 
 
+#: display conversions of sensors.csv columns (SI by the products contract), by name pattern
+SENSOR_DISPLAY = (("accel", 1e5, "mGal"), ("gyro", 180.0 / np.pi * 3600.0, "deg/h"),
+                  ("scale", 1e6, "ppm"))
+
+
+def sensor_display(name: str, units: Mapping[str, str] | None = None) -> tuple[float, str]:
+    """Factor and unit to show a sensors.csv column in.
+
+    An explicit unit (``units[name]``, e.g. from summary.json) is shown as is (factor 1).
+    Otherwise the column is in SI units (the products contract) and a name containing
+    ``accel`` is shown in mGal (m/s^2 x 1e5), ``gyro`` in deg/h (rad/s x 206264.8), ``scale`` in
+    ppm (x 1e6); anything else as the SI value with the unit "SI".
+    """
+    if units and units.get(name):
+        return 1.0, str(units[name])
+    low = name.lower()
+    for pattern, factor, unit in SENSOR_DISPLAY:
+        if pattern in low:
+            return factor, unit
+    return 1.0, "SI"
+
+
 def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = None,
                    ncols: int = 3) -> Figure:
-    """Sensor error estimates over time with 1-sigma bands (``<name>_sigma`` columns)."""
+    """Sensor error estimates over time with 1-sigma bands (``<name>_sigma`` columns).
+
+    Values are shown in the units of :func:`sensor_display`.
+    """
     names = _sensor_names(sensors)
-    units = dict(units or {})
     nrows = max(int(np.ceil(len(names) / ncols)), 1)
     fig = _figure(11.0, 2.1 * nrows + 0.4)
     t_h = (sensors["t"].to_numpy(float) - float(sensors["t"].iloc[0])) / 3600.0
@@ -273,15 +385,15 @@ def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = N
         for ax in axes.ravel()[len(names):]:
             ax.set_visible(False)
         for ax, name in zip(axes.ravel(), names, strict=False):
-            v = sensors[name].to_numpy(float)
+            factor, unit = sensor_display(name, units)
+            v = sensors[name].to_numpy(float) * factor
             sig = f"{name}_sigma"
             if sig in sensors.columns:
-                s = sensors[sig].to_numpy(float)
+                s = sensors[sig].to_numpy(float) * factor
                 ax.fill_between(t_h, v - s, v + s, color="#377eb8", alpha=0.2, lw=0)
             ax.plot(t_h, v, color="#377eb8", lw=1.0)
-            unit = units.get(name)
             ax.set_title(name, loc="left", fontsize=9)
-            ax.set_ylabel(unit if unit else "(unit not given)")
+            ax.set_ylabel(unit)
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
         for ax in axes[-1]:
             ax.set_xlabel("time since first estimate (h)")
@@ -321,6 +433,7 @@ def residuals_figure(residuals: pd.DataFrame, *, limit: float = 6.0) -> Figure:
                          f" rms {rms:.2f}", loc="left", fontsize=9)
             ax.set_xlabel(f"normalized residual (clipped at ±{limit:g})")
             ax.set_yscale("log")
+            ax.yaxis.set_minor_locator(NullLocator())   # labelled decades suffice (and are fast)
             ax.set_ylim(0.5, None)
             ax.set_ylabel("count")
             ax.legend(frameon=False, loc="upper right")
@@ -332,14 +445,78 @@ def pyvista_available() -> bool:
     return importlib.util.find_spec("pyvista") is not None
 
 
-def render_3d(grid, track_xyz: Sequence[np.ndarray], *, band: str = "dg",
-              window: tuple[int, int] = (1200, 800), timeout: float = 90.0,
-              vertical_exaggeration: float = 5.0) -> tuple[bytes | None, str]:
+class Render3D:
+    """A 3D rendering running in a child process (start it early, collect it with
+    :meth:`result`; the matplotlib figures are drawn meanwhile)."""
+
+    def __init__(self, grid, track_xyz: Sequence[np.ndarray], *, band: str = "dg",
+                 window: tuple[int, int] = (1200, 800), timeout: float = 90.0,
+                 vertical_exaggeration: float = 5.0) -> None:
+        self.timeout = timeout
+        self._proc: subprocess.Popen | None = None
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self._note = ""
+        self._start = time.monotonic()
+        if not pyvista_available():
+            self._note = ("pyvista is not installed (pip install 'vgrav[view3d]' for the 3D "
+                          "view)")
+            return
+        if band not in grid.bands:
+            self._note = f"the map has no {band} band"
+            return
+        self._tmp = tempfile.TemporaryDirectory(prefix="vgrav-3d-")
+        npz = Path(self._tmp.name) / "scene.npz"
+        self._png = Path(self._tmp.name) / "view.png"
+        np.savez(npz, x=grid.x, y=grid.y, v=grid.bands[band], tx=np.asarray(track_xyz[0]),
+                 ty=np.asarray(track_xyz[1]), tz=np.asarray(track_xyz[2]),
+                 window=np.asarray(window), vex=vertical_exaggeration)
+        env = dict(os.environ)
+        env.setdefault("PYVISTA_OFF_SCREEN", "true")
+        self._proc = subprocess.Popen([sys.executable, "-m", "vgrav.reports.figures",
+                                       "--render-3d", str(npz), str(self._png)],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                      text=True, env=env)
+        # if the report fails before collecting the view, the child does not outlive it
+        weakref.finalize(self, _kill, self._proc)
+
+    def result(self) -> tuple[bytes | None, str]:
+        """Wait for the child (at most the rest of ``timeout``); (png or None, note)."""
+        if self._proc is None:
+            return None, self._note
+        try:
+            left = max(self.timeout - (time.monotonic() - self._start), 0.1)
+            try:
+                _, err = self._proc.communicate(timeout=left)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.communicate()
+                return None, f"the 3D rendering did not finish in {self.timeout:g} s"
+            png = self._png
+            if self._proc.returncode != 0 or not png.exists() or png.stat().st_size == 0:
+                last = (err or "").strip().splitlines()[-1:] or ["no message"]
+                return None, (f"the 3D rendering failed (exit {self._proc.returncode}): "
+                              f"{last[0][:200]}")
+            return png.read_bytes(), "pyvista off-screen rendering"
+        finally:
+            if self._tmp is not None:
+                self._tmp.cleanup()
+                self._tmp = None
+            self._proc = None
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def render_3d(grid, track_xyz: Sequence[np.ndarray], **kwargs) -> tuple[bytes | None, str]:
     """Off-screen pyvista view of the trajectory above the anomaly surface.
 
     The surface lies at the map's reference depth, warped by the anomaly (its height is
     proportional to ``band``) and coloured by it; the trajectory is drawn at the vehicle's depth.
-    Depths are exaggerated ``vertical_exaggeration`` times.
+    Depths are exaggerated ``vertical_exaggeration`` times. Keyword arguments as
+    :class:`Render3D` (``band``, ``window``, ``timeout``, ``vertical_exaggeration``).
 
     Returns
     -------
@@ -348,28 +525,7 @@ def render_3d(grid, track_xyz: Sequence[np.ndarray], *, band: str = "dg",
     note : str
         Why not (pyvista missing, rendering failed), or a description of the view.
     """
-    if not pyvista_available():
-        return None, "pyvista is not installed (pip install 'vgrav[view3d]' for the 3D view)"
-    if band not in grid.bands:
-        return None, f"the map has no {band} band"
-    with tempfile.TemporaryDirectory(prefix="vgrav-3d-") as tmp:
-        npz = Path(tmp) / "scene.npz"
-        png = Path(tmp) / "view.png"
-        np.savez(npz, x=grid.x, y=grid.y, v=grid.bands[band], tx=np.asarray(track_xyz[0]),
-                 ty=np.asarray(track_xyz[1]), tz=np.asarray(track_xyz[2]),
-                 window=np.asarray(window), vex=vertical_exaggeration)
-        env = dict(os.environ)
-        env.setdefault("PYVISTA_OFF_SCREEN", "true")
-        try:
-            proc = subprocess.run([sys.executable, "-m", "vgrav.reports.figures", "--render-3d",
-                                   str(npz), str(png)], capture_output=True, text=True,
-                                  timeout=timeout, env=env, check=False)
-        except subprocess.TimeoutExpired:
-            return None, f"the 3D rendering did not finish in {timeout:g} s"
-        if proc.returncode != 0 or not png.exists() or png.stat().st_size == 0:
-            last = (proc.stderr or "").strip().splitlines()[-1:] or ["no message"]
-            return None, f"the 3D rendering failed (exit {proc.returncode}): {last[0][:200]}"
-        return png.read_bytes(), "pyvista off-screen rendering"
+    return Render3D(grid, track_xyz, **kwargs).result()
 
 
 def _render_3d_main(npz: str, png: str) -> int:

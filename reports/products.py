@@ -95,7 +95,13 @@ def read_table(path: Path, *, required: tuple[str, ...] = (),
             raw = pd.read_parquet(path)
             raw = raw.astype({c: "string" for c in raw.columns if c in text})
         else:
-            raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+            # numbers through the C parser (fast); empty and NaN cells are missing values, text
+            # columns keep every other spelling ("NA", "007") as text
+            header = pd.read_csv(path, nrows=0).columns
+            raw = pd.read_csv(path, dtype={c: str for c in header if c in text},
+                              keep_default_na=False,
+                              na_values={c: ([""] if c in text else ["", "NaN", "nan"])
+                                         for c in header})
     except pd.errors.EmptyDataError:
         raise InputError(f"{path}: empty file (no header)") from None
     except Exception as exc:  # any reader failure is bad input here, never a traceback

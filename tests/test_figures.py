@@ -119,12 +119,20 @@ def test_profile_sensors_residuals(rng):
     _png_ok(F.to_png(fig, dpi=80))
 
     t = np.arange(0, 7200, 10.0)
-    sensors = pd.DataFrame({"t": t, "accel_bias_x": 5 + t / 3600, "accel_bias_x_sigma": 1.0,
-                            "dvl_scale": 1e-3 + 0 * t})
-    fig = F.sensors_figure(sensors, units={"accel_bias_x": "mGal"})
+    sensors = pd.DataFrame({"t": t, "accel_bias_x": 5e-5 + t / 3.6e8,
+                            "accel_bias_x_sigma": 1e-5, "dvl_scale": 1e-3 + 0 * t,
+                            "gyro_bias_z": np.full(t.size, 4.8e-8), "depth_offset": 0.01,
+                            "tilt": 0.1})
+    fig = F.sensors_figure(sensors, units={"tilt": "deg"})
     text = _texts(fig)
-    assert "mGal" in text and "(unit not given)" in text and "dvl_scale" in text
-    assert len([a for a in fig.axes if a.get_visible()]) == 2
+    for unit in ("mGal", "ppm", "deg/h", "SI", "deg"):
+        assert f"| {unit} |" in text
+    assert "dvl_scale" in text
+    assert len([a for a in fig.axes if a.get_visible()]) == 5
+    # SI accelerometer bias shown in mGal: 5e-5 m/s^2 is 5 mGal at t = 0
+    ax = next(a for a in fig.axes if a.get_title(loc="left") == "accel_bias_x")
+    assert ax.lines[0].get_ydata()[0] == pytest.approx(5.0)
+    assert F.sensor_display("gyro_bias_x") == pytest.approx((206264.80624709636, "deg/h"))
     _png_ok(F.to_png(fig))
 
     z = rng.normal(0, 1, 2000)

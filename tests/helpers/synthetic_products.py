@@ -192,15 +192,17 @@ def make_products(directory, *, n_tacks: int = 3, n_ties: int = 1, tack_length: 
         ts = np.arange(t[0], t[-1], 10.0)
         hours = (ts - ts[0]) / 3600.0
         sensors = pd.DataFrame({"t": ts})
+        # SI units, as the products contract says (m/s^2, rad/s, dimensionless)
         for ax, b0 in zip("xyz", (8.0, -5.0, 12.0), strict=True):
-            sensors[f"accel_bias_{ax}"] = b0 + 3.0 * hours
-            sensors[f"accel_bias_{ax}_sigma"] = 10.0 / np.sqrt(1.0 + 20.0 * hours) + 0.5
+            sensors[f"accel_bias_{ax}"] = (b0 + 3.0 * hours) * 1e-5
+            sensors[f"accel_bias_{ax}_sigma"] = (10.0 / np.sqrt(1.0 + 20.0 * hours) + 0.5) * 1e-5
+        deg_h = np.pi / 180.0 / 3600.0
         for ax, b0 in zip("xyz", (0.004, -0.002, 0.006), strict=True):
-            sensors[f"gyro_bias_{ax}"] = b0 + 0.0005 * np.sin(hours)
-            sensors[f"gyro_bias_{ax}_sigma"] = np.full(ts.size, 0.001)
+            sensors[f"gyro_bias_{ax}"] = (b0 + 0.0005 * np.sin(hours)) * deg_h
+            sensors[f"gyro_bias_{ax}_sigma"] = np.full(ts.size, 0.001 * deg_h)
         sensors["dvl_scale"] = 1e-3 + 0.0 * hours
         sensors["dvl_scale_sigma"] = np.full(ts.size, 1e-4)
-        sensors.to_csv(directory / "sensors.csv", index=False, float_format="%.8g")
+        sensors.to_csv(directory / "sensors.csv", index=False, float_format="%.12g")
     if write_residuals:
         rows = []
         for sensor, rate, scale in (("dvl", 1.0, 0.003), ("depth", 1.0, 0.01), ("gnss", 0.1, 3.0)):
@@ -230,10 +232,6 @@ def make_products(directory, *, n_tacks: int = 3, n_ties: int = 1, tack_length: 
                        "rejected": {"dvl": 12, "depth": 3, "gnss": 1}},
             "stages": {"load": 0.8, "preprocess": 2.1, "solve": 31.0, "covariance": 5.5,
                        "products": 1.2},
-            "sensors": {"units": {"accel_bias_x": "mGal", "accel_bias_y": "mGal",
-                                  "accel_bias_z": "mGal", "gyro_bias_x": "deg/h",
-                                  "gyro_bias_y": "deg/h", "gyro_bias_z": "deg/h",
-                                  "dvl_scale": "1"}},
         }
         (directory / "summary.json").write_text(json.dumps(summary, indent=2))
     return SyntheticSurvey(directory=directory, crs=f"EPSG:{epsg}", track=track, lines=lines,
@@ -283,3 +281,21 @@ def _write_map(directory, x, y, spacing, epsg, linear, rng, write_tif):
             dst.update_tags(i, units=units[name])
         dst.update_tags(reference_depth_m="300.0", ellipsoid="PZ-90.11",
                         time_origin="2026-06-01T00:00:00Z")
+
+
+SMALL = {"n_tacks": 4, "n_ties": 2, "tack_length": 1500.0, "spacing": 400.0, "dt": 2.0}
+_SHARED: dict = {}
+
+
+def shared_full_report(tmp_path_factory):
+    """One full report (figures, the 3D view when pyvista works) per test session.
+
+    test_report.py and test_report_browser.py read it; neither modifies it.
+    """
+    if "result" not in _SHARED:
+        from vgrav.reports.report import build_report
+
+        d = tmp_path_factory.mktemp("full-report")
+        survey = make_products(d, **SMALL)
+        _SHARED["result"] = (survey, build_report(d, max_profiles=2))
+    return _SHARED["result"]
