@@ -402,6 +402,7 @@ def test_alignment_falls_back_to_a_quiet_period(tmp_path, caplog):
     # The quiet period runs on into the (gently accelerating) motion: a coarser heading.
     assert p.alignment.heading == pytest.approx(COURSE, abs=0.5)
     assert any("no period at rest found" in r.message for r in caplog.records)
-    cfg = PreprocessConfig(stationary=StationaryOptions(speed_max=-1.0, accel_std_max=1e-9))
+    # Below the Earth rate nothing is quiet.
+    cfg = PreprocessConfig(stationary=StationaryOptions(speed_max=-1.0, gyro_mean_max=1e-6))
     with pytest.raises(InputError, match="no stationary or quiet period"):
         prepare(load_survey(folder), cfg)
