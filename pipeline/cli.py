@@ -19,6 +19,7 @@ from vgrav.surveys.errors import InputError
 #: (name, module, one-line help), in the order shown by ``vgrav --help``.
 COMMANDS: list[tuple[str, str, str]] = [
     ("check", "vgrav.pipeline.check", "validate a survey folder and print its summary"),
+    ("simulate", "vgrav.pipeline.simulate", "simulate a survey folder with exact truth"),
     ("run", "vgrav.pipeline.run", "process a survey with the joint factor graph"),
     ("evaluate", "vgrav.pipeline.evaluate", "compare products with a simulated survey's truth"),
     ("calibrate", "vgrav.pipeline.calibrate", "calibrate a sensor block from fixture data"),

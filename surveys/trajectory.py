@@ -910,6 +910,10 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
         t += dur
 
     duration = t
+    # one clock, but sums of durations round differently: make the phases exactly contiguous
+    for i in range(1, len(phases)):
+        p = phases[i]
+        phases[i] = Phase(p.line_id, p.kind, phases[i - 1].t_end, p.t_end)
     rng_osc = rng
     def osc(amp: float, period: float) -> tuple:
         return (float(amp), (period, period * _PERIOD_RATIO),
