@@ -213,6 +213,9 @@ class StepProfile:
     def jet(self, t) -> Jet:
         """Value, first and second time derivatives at ``t``."""
         t = np.asarray(t, dtype=float)
+        if t.ndim == 0:
+            j = self.jet(t[None])
+            return Jet(j.v[0], j.d1[0], j.d2[0])
         k, active, tau, kk = self._active(t)
         v = self.base + self._cum_delta[k] + 0.0 * t
         d1 = np.zeros(t.shape)
@@ -238,6 +241,9 @@ class StepProfile:
     def integral_jet(self, t) -> Jet:
         """F(t) = integral of f from 0 to t (t >= 0, no step before 0), with F' = f, F'' = f'."""
         t = np.asarray(t, dtype=float)
+        if t.ndim == 0:
+            j = self.integral_jet(t[None])
+            return Jet(j.v[0], j.d1[0], j.d2[0])
         f = self.jet(t)
         k, active, tau, kk = self._active(t)
         val = self.base * t + self._cum_delta[k] * t - self._cum_moment[k]
@@ -456,6 +462,12 @@ def plan_connection(pa, heading_a: float, pb, heading_b: float, kappa_max: float
     """
     de, dn = pb[0] - pa[0], pb[1] - pa[1]
     two_pi = 2.0 * math.pi
+    # straight ahead (the turn-straight-turn roots sit on the wrap points of the search)
+    ahead = de * math.sin(heading_a) + dn * math.cos(heading_a)
+    across = de * math.cos(heading_a) - dn * math.sin(heading_a)
+    if (abs(math.remainder(heading_b - heading_a, two_pi)) < 1e-12 and ahead > 0
+            and abs(across) < 1e-9 * max(1.0, ahead)):
+        return 0.0, ahead, 0.0
     best = None
     grid = heading_a + (np.arange(1440) + 0.5) * two_pi / 1440
     for s1 in (1.0, -1.0):
