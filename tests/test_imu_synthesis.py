@@ -25,6 +25,7 @@ from vgrav.factors.geodesy import geodetic_to_ecef
 from vgrav.factors.normal_gravity import normal_gravity_gradient_ecef
 from vgrav.factors.rotations import rot_e_ned, rot_nb_from_euler
 from vgrav.surveys.imu_synthesis import stencil_weights
+from vgrav.surveys.reader import load_survey
 from vgrav.surveys.scenario import parse_scenario
 from vgrav.surveys.simulate import simulate
 from vgrav.surveys.truth_field import TruthField
@@ -173,6 +174,7 @@ def ideal_survey(tmp_path_factory):
 def test_reintegration_reproduces_truth(ideal_survey):
     sc, out, res = ideal_survey
     assert res.duration > 3600.0  # one hour at least
+    load_survey(out)              # an error-free survey (declared floors) passes the reader
     imu = pd.read_parquet(out / "imu.parquet")
     truth = pd.read_csv(out / "truth" / "trajectory.csv")
     t = imu["t"].to_numpy()

@@ -206,3 +206,15 @@ def test_cli(tmp_path, capsys):
     assert cli.main(["simulate", "no-such", str(tmp_path / "d")]) == 2
     assert cli.main(["simulate", "demo", str(out)]) == 2       # exists
     assert cli.main(["simulate", "demo", str(tmp_path / "e"), "--seed", "-1"]) == 2
+
+
+def test_rates_kind_is_increments_over_dt(demo, tmp_path):
+    out, _ = demo
+    rates = tmp_path / "rates"
+    sc = resolve_scenario("demo").scaled(SCALE)
+    simulate(sc.replace(imu={"kind": "rates"}), rates)
+    load_survey(rates)
+    a = pd.read_parquet(out / "imu.parquet").to_numpy()[1:]
+    b = pd.read_parquet(rates / "imu.parquet").to_numpy()[1:]
+    assert np.array_equal(a[:, 0], b[:, 0])
+    assert np.allclose(b[:, 1:] * 0.01, a[:, 1:], rtol=1e-14, atol=1e-18)
