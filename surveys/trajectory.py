@@ -57,7 +57,7 @@ from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_eu
 from vgrav.surveys.errors import InputError
 
 __all__ = ["Jet", "StepProfile", "Path", "Phase", "Line", "TrajectorySample", "Trajectory",
-           "build_trajectory", "s7", "s7_integral"]
+           "build_trajectory", "plan_connection", "s7", "s7_integral"]
 
 #: Heading change per Chebyshev piece of a turn (rad) and the series degree: sin/cos over 45
 #: degrees are resolved to rounding by degree 24 (the coefficients fall below 1e-17).
@@ -74,7 +74,6 @@ _WAVE_FADE = 20.0
 _S7 = np.array([0, 0, 0, 0, 35.0, -84.0, 70.0, -20.0])
 _S7_D1 = P.polyder(_S7)
 _S7_D2 = P.polyder(_S7, 2)
-_S7_D3 = P.polyder(_S7, 3)
 _S7_INT = P.polyint(_S7)
 
 
@@ -229,14 +228,6 @@ class StepProfile:
                 d1[i] = dl * P.polyval(x, _S7_D1) / dur
                 d2[i] = dl * P.polyval(x, _S7_D2) / (dur * dur)
         return Jet(v, d1, d2)
-
-    def third_derivative(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=float)
-        if len(self.start) == 0:
-            return np.zeros_like(t)
-        _, active, tau, kk = self._active(t)
-        dl = np.where(active, self.delta[kk], 0.0)
-        return dl * P.polyval(tau, _S7_D3) / self.duration[kk] ** 3
 
     def integral_jet(self, t) -> Jet:
         """F(t) = integral of f from 0 to t (t >= 0, no step before 0), with F' = f, F'' = f'."""
