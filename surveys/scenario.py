@@ -396,13 +396,15 @@ class Scenario:
     source: str = "<scenario>"
 
     def replace(self, **sections: Any) -> Scenario:
-        """A copy with some sections replaced; ``section={key: value}`` updates keys of one."""
-        changes = {}
-        for name, value in sections.items():
-            if isinstance(value, dict):
-                value = dataclasses.replace(getattr(self, name), **value)
-            changes[name] = value
-        return dataclasses.replace(self, **changes)
+        """A copy with some sections replaced; ``section={key: value}`` updates keys of one
+        (nested tables such as ``field={"random": {"count": 3}}`` likewise)."""
+        def update(obj: Any, value: Any) -> Any:
+            if isinstance(value, dict) and dataclasses.is_dataclass(obj):
+                return dataclasses.replace(obj, **{k: update(getattr(obj, k), v)
+                                                   for k, v in value.items()})
+            return value
+        return dataclasses.replace(self, **{name: update(getattr(self, name), value)
+                                            for name, value in sections.items()})
 
     def ideal(self) -> Scenario:
         """The same survey with perfect sensors: every noise, bias, scale and mounting error,

@@ -124,6 +124,9 @@ def test_ideal_and_scaled():
     assert half.gravity_ties.duration == sc.gravity_ties.duration / 2
     assert half.lines.tack_spacing == sc.lines.tack_spacing
     assert sc.scaled(1.0) is sc
+    nested = sc.replace(field={"random": {"count": 3}}, imu={"rate": 100.0})
+    assert nested.field.random.count == 3 and nested.field.prism == sc.field.prism
+    assert nested.imu.rate == 100.0 and nested.imu.gyro_arw == sc.imu.gyro_arw
     with pytest.raises(InputError):
         sc.scaled(0.0)
 

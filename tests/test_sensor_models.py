@@ -210,3 +210,22 @@ def test_gnss_fixes_only_out_of_the_water(rng):
     la, lo, ha = ecef_to_geodetic(r_a, "PZ-90.11")
     assert np.allclose(lat2, la, atol=1e-12) and np.allclose(lon2, lo, atol=1e-12)
     assert np.allclose(h2, ha, atol=1e-6)
+
+
+def test_depth_spikes_and_gnss_outliers(rng):
+    spec = parse_scenario({"depth": {"spike_probability": 0.1, "spike_size": 1.0}}).depth
+    smp = _static_sample(43.5, 39.5, -300.0, n=20000)
+    true_d, meas, _ = depth_readings(smp, spec, ssh=0.0, ellipsoid="PZ-90.11", rng=rng)
+    big = np.abs(meas - true_d) > 5 * spec.sigma
+    # a spike of N(0, 1 m) exceeds 5 cm with probability 0.96
+    assert big.mean() == pytest.approx(0.1 * 0.96, abs=0.01)
+    gspec = parse_scenario({"gnss": {"outlier_probability": 0.05, "outlier_size": 50.0,
+                                     "acquisition_time": 0.0}}).gnss
+    g = _static_sample(43.5, 39.5, -0.3, n=20000, v_enu=(0, 0, 0), w_b=(0, 0, 0),
+                       surface=-0.5)
+    idx, _, _, h, _ = gnss_readings(g, gspec, ssh=0.0, ellipsoid="PZ-90.11", rate=1.0, rng=rng)
+    assert len(idx) == 20000
+    r_a = g.r_e[0] + g.rot_eb[0] @ np.array(gspec.lever_arm)
+    dh = h - ecef_to_geodetic(r_a, "PZ-90.11")[2]
+    # an outlier N(0, 50 m) on top of the 5 m noise exceeds 30 m with probability 0.55
+    assert np.mean(np.abs(dh) > 6 * gspec.sigma_vertical) == pytest.approx(0.05 * 0.55, abs=0.006)
