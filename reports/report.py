@@ -55,7 +55,8 @@ _SUMMARY_KEYS = {
     "software": ("software", "versions", "dependencies", "version"),
     "settings": ("settings", "processing", "config", "configuration", "options"),
     "solver": ("solver", "solve", "optimizer", "solution"),
-    "timing": ("wall_time", "wall_times", "timing", "timings", "stage_times", "stages"),
+    "timing": ("stage_seconds", "wall_time", "wall_times", "timing", "timings", "stage_times",
+               "stages"),
     "rejected": ("rejected", "rejections", "outliers"),
 }
 
@@ -626,11 +627,14 @@ def _header(prod: Products, n_crossings: int) -> tuple[str, str, list[str]]:
         name = survey
     name = name or prod.summary.get("name") or prod.directory.resolve().parent.name
     meta = []
-    if isinstance(survey, Mapping):
-        bits = [f"{k.replace('_', ' ')}: {survey[k]}" for k in ("time_origin", "ellipsoid")
-                if k in survey]
-        if bits:
-            meta.append(" · ".join(bits))
+    info = dict(survey) if isinstance(survey, Mapping) else {}
+    for key in ("time_origin", "ellipsoid", "method"):
+        if key not in info and isinstance(prod.summary.get(key), str):
+            info[key] = prod.summary[key]
+    bits = [f"{k.replace('_', ' ')}: {info[k]}" for k in ("time_origin", "ellipsoid", "method")
+            if k in info]
+    if bits:
+        meta.append(" · ".join(bits))
     if prod.track is not None:
         t = prod.track["t"]
         meta.append(f"{(t.iloc[-1] - t.iloc[0]) / 3600:.2f} h of solved track, {len(t)} states, "
@@ -648,6 +652,10 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
     _, survey = _pick(summary, "survey")
     if isinstance(survey, Mapping):
         body.append(H.kv_table(survey, caption="Survey"))
+    elif isinstance(survey, str):
+        body.append(H.kv_table({"name": survey, **{k: summary[k] for k in (
+            "time_origin", "ellipsoid", "method", "lines_source", "format_version")
+            if k in summary and not isinstance(summary[k], Mapping | list)}}, caption="Survey"))
     else:
         body.append(H.not_available("Survey description (summary.json 'survey')"))
     if prod.track is not None and sel_info is not None:
@@ -718,7 +726,13 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
             f"{c} {v:.3g} {UNITS[c]}" + ("" if c in thresholds else f" ({n_sigma:g} robust σ)")
             for c, v in used_thr.items() if math.isfinite(v)) or "none",
     }, caption="Crossover analysis settings (this report)"))
-    known = {k for g in _SUMMARY_KEYS.values() for k in g} | {"crossovers", "name", "sensors"}
+    log_lines = summary.get("preprocess_log")
+    if isinstance(log_lines, list) and log_lines:
+        body.append("<p class=\"tcap\">Preprocessing log (summary.json 'preprocess_log')</p><ul>"
+                    + "".join(f"<li>{H.esc(x)}</li>" for x in log_lines) + "</ul>")
+    known = ({k for g in _SUMMARY_KEYS.values() for k in g}
+             | {"crossovers", "name", "sensors", "preprocess_log", "time_origin", "ellipsoid",
+                "method", "lines_source", "format_version"})
     other = {k: v for k, v in summary.items() if k not in known}
     if other:
         body.append("<details><summary>Other summary.json entries</summary>"

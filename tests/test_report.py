@@ -209,3 +209,52 @@ def test_cli_report(tmp_path, capsys):
     rc = cli_main(["report", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert rc == 2 and "not a directory" in err
+
+
+def test_reads_what_the_pipeline_products_writer_writes(tmp_path):
+    """The report on a folder written by vgrav.pipeline.products.write_products (the run's own
+    writer), with the run's summary keys: raw columns as a track extension, lines.csv extra."""
+    import pyproj
+
+    from vgrav.pipeline.grid import MapGrid as PipelineGrid
+    from vgrav.pipeline.products import MapProduct, write_products
+
+    src = tmp_path / "src"
+    survey = make_products(src, **SMALL)
+    grid_tab = pd.read_csv(src / "map.csv")
+    xs, ys = np.unique(grid_tab.x), np.unique(grid_tab.y)
+    spacing = float(xs[1] - xs[0])
+    grid = PipelineGrid(crs=pyproj.CRS.from_epsg(32636), x0=float(xs[0]), y0=float(ys[0]),
+                        spacing=spacing, nx=xs.size, ny=ys.size)
+    ix = np.rint((grid_tab.x - xs[0]) / spacing).astype(int)
+    iy = np.rint((grid_tab.y - ys[0]) / spacing).astype(int)
+    bands = {}
+    for name in ("dg", "xi", "eta", "dg_sigma", "xi_sigma", "eta_sigma"):
+        b = np.zeros((ys.size, xs.size))
+        b[iy, ix] = grid_tab[name]
+        bands[name] = b
+    constrained = np.zeros((ys.size, xs.size), bool)
+    constrained[iy, ix] = True
+    mp = MapProduct(grid=grid, constrained=constrained, reference_depth_m=300.0, **bands)
+    out = tmp_path / "products"
+    summary = {"survey": "pipeline-writer", "method": "joint",
+               "time_origin": "2026-06-01T00:00:00Z",
+               "solver": {"iterations": 5, "converged": True}, "rejected": {"dvl": 3},
+               "preprocess_log": ["lines from lines.csv"], "lines_source": "lines.csv",
+               "settings": {"keyframe_interval": 2.0}, "stage_seconds": {"solve": 12.5}}
+    write_products(out, map_product=mp, track=survey.track,
+                   sensors=pd.read_csv(src / "sensors.csv"), summary=summary,
+                   ellipsoid="PZ-90.11", time_origin="2026-06-01T00:00:00Z",
+                   residuals=pd.read_csv(src / "residuals.csv"),
+                   extra_files={"lines.csv": survey.lines})
+    result = build_report(out, view3d=False, max_profiles=1)
+    assert result.crossovers_section["n_crossings"] == 10
+    assert set(result.table.stage) == {"raw", "levelled", "adjusted"}
+    html = result.html_path.read_text()
+    assert "Survey pipeline-writer: quality report" in html
+    assert "Wall time per stage (summary.json &#x27;stage_seconds&#x27;)" in html
+    assert "lines from lines.csv" in html
+    # every section before the figures has its data
+    assert "not available" not in html.split("Figures</h2>")[0]
+    summary_back = json.loads((out / "summary.json").read_text())
+    assert summary_back["format_version"] == 1 and "crossovers" in summary_back
