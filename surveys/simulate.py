@@ -464,11 +464,3 @@ def _write_calibration(path: Path, sc: Scenario, gyro, accel) -> None:
         return SensorBlockCalibration(b.nominal_axes, np.ones(m), np.zeros(m), np.zeros(m))
 
     write_calibration(path, Calibration(accel=block(accel), gyro=block(gyro)))
-
-
-# Kept for the docs: the unit of every truth/sensors.csv column.
-SENSOR_COLUMN_UNITS = {
-    "gyro_bias_*": "rad/s", "accel_bias_*": "m/s^2", "gyro_scale_*": "output per input",
-    "accel_scale_*": "output per input", "accel_nonlinearity_*": "s^2/m (a3)",
-    "dvl_scale": "output per input", "dvl_roll": "deg", "dvl_pitch": "deg", "dvl_yaw": "deg",
-}
