@@ -28,7 +28,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
-from matplotlib.ticker import NullLocator
+from matplotlib.ticker import MaxNLocator, NullLocator
 
 __all__ = ["QUANTITIES", "STAGE_COLOURS", "STYLE", "to_png", "map_figure",
            "crossover_map_figure", "coe_histogram_figure", "profile_figure",
@@ -92,6 +92,9 @@ def _km(ax, crs_name: str) -> None:
     ax.set_xlabel(f"easting (km){', ' + crs_name if crs_name else ''}")
     ax.set_ylabel("northing (km)")
     ax.set_aspect("equal")
+    # few, round ticks: map panels are narrow and easting labels are long
+    ax.xaxis.set_major_locator(MaxNLocator(4))
+    ax.yaxis.set_major_locator(MaxNLocator(5))
 
 
 def _style_axes(ax) -> None:

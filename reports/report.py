@@ -843,6 +843,12 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
             main_stage = "adjusted" if "adjusted" in per_line else stage_name
             if stage_name == main_stage and comp == "dg":
                 body.append(tab)
+                if len(lt) and not lt["drift_determined"].any():
+                    body.append(H.note(
+                        "No line drift is determined on its own: on straight lines at constant "
+                        "speed a planar trend over the area is indistinguishable from line "
+                        "drifts (docs/reports.md, levelling); the drifts shown are the "
+                        "minimum-norm solution, the biases are determined."))
             else:
                 body.append(f"<details><summary>Per line: {H.esc(stage_name)}, "
                             f"{H.esc(comp)}</summary>{tab}</details>")
@@ -880,11 +886,16 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
         rp = repeats.set_index(["line_a", "line_b"])
         body.append(H.table(rp, caption="Repeated lines (same nominal path)",
                             formats={"overlap_m": ".0f", "overlap_fraction": ".2f",
-                                     "separation_rms": ".1f"}))
+                                     "separation_rms": ".1f"},
+                            headers={"overlap_m": "common stretch (m)",
+                                     "overlap_fraction": "of the shorter line",
+                                     "separation_rms": "separation rms (m)"}))
         if len(repeat_stats):
             rs = repeat_stats.set_index(["line_a", "line_b", "stage", "component"])
             body.append(H.table(rs, caption="Repeat-line differences (earlier minus later line, "
-                                            "at every state of the common stretch)"))
+                                            "at every state of the common stretch)",
+                                headers={"median_abs": "median |diff|",
+                                         "internal_accuracy": "rms/√2"}))
     else:
         body.append("<p>No repeated lines (no two lines follow the same path within "
                     f"{H.esc('the repeat tolerance')}).</p>")
