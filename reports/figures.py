@@ -459,6 +459,7 @@ class Render3D:
         self._proc: subprocess.Popen | None = None
         self._tmp: tempfile.TemporaryDirectory | None = None
         self._note = ""
+        self.returncode: int | None = None
         self._start = time.monotonic()
         if not pyvista_available():
             self._note = ("pyvista is not installed (pip install 'vgrav[view3d]' for the 3D "
@@ -495,6 +496,7 @@ class Render3D:
                 self._proc.communicate()
                 return None, f"the 3D rendering did not finish in {self.timeout:g} s"
             png = self._png
+            self.returncode = self._proc.returncode
             if self._proc.returncode != 0 or not png.exists() or png.stat().st_size == 0:
                 last = (err or "").strip().splitlines()[-1:] or ["no message"]
                 return None, (f"the 3D rendering failed (exit {self._proc.returncode}): "
@@ -531,14 +533,18 @@ def render_3d(grid, track_xyz: Sequence[np.ndarray], **kwargs) -> tuple[bytes | 
     return Render3D(grid, track_xyz, **kwargs).result()
 
 
-def _render_3d_main(npz: str, png: str) -> int:
+#: exit status of the 3D child: the scene could not be built (a bug) / not rendered (graphics)
+EXIT_SCENE, EXIT_RENDER = 3, 4
+
+
+def _scene_3d(npz: str):
+    """The pyvista meshes of the 3D view (no rendering yet)."""
     import pyvista as pv
 
     d = np.load(npz)
     x, y, v = d["x"], d["y"], d["v"]
     tx, ty, tz = d["tx"], d["ty"], d["tz"]
     vex = float(d["vex"])
-    window = tuple(int(w) for w in d["window"])
     x0, y0 = float(np.nanmean(x)), float(np.nanmean(y))
     # scene in km; depths exaggerated
     X, Y = np.meshgrid((x - x0) / 1e3, (y - y0) / 1e3)
@@ -554,20 +560,39 @@ def _render_3d_main(npz: str, png: str) -> int:
     surf["dg (mGal)"] = v.ravel(order="F")
     ok = np.isfinite(tx) & np.isfinite(ty) & np.isfinite(tz)
     pts = np.column_stack([(tx[ok] - x0) / 1e3, (ty[ok] - y0) / 1e3, -tz[ok] * vex / 1e3])
-    pl = pv.Plotter(off_screen=True, window_size=window)
-    pl.set_background("white")
-    pl.add_mesh(surf, scalars="dg (mGal)", cmap="RdBu_r", nan_opacity=0.0, smooth_shading=True,
-                scalar_bar_args={"title": "dg (mGal)", "color": "black", "vertical": True,
-                                 "position_x": 0.88, "position_y": 0.15})
-    if pts.shape[0] >= 2:
-        line = pv.lines_from_points(pts[:: max(pts.shape[0] // 20000, 1)])
-        pl.add_mesh(line, color="black", line_width=2.5)
-    pl.show_bounds(xtitle="east (km)", ytitle="north (km)", ztitle=f"depth ×{vex:g} (km)",
-                   color="black", grid=False, location="outer", font_size=10)
-    pl.view_isometric()
-    pl.camera.zoom(1.15)
-    pl.screenshot(png)
-    pl.close()
+    line = pv.lines_from_points(pts[:: max(pts.shape[0] // 20000, 1)]) if len(pts) >= 2 else None
+    return surf, line, vex, tuple(int(w) for w in d["window"])
+
+
+def _render_3d_main(npz: str, png: str) -> int:
+    import traceback
+
+    try:
+        surf, line, vex, window = _scene_3d(npz)
+    except Exception:
+        traceback.print_exc()
+        return EXIT_SCENE
+    try:
+        import pyvista as pv
+
+        pl = pv.Plotter(off_screen=True, window_size=window)
+        pl.set_background("white")
+        pl.add_mesh(surf, scalars="dg (mGal)", cmap="RdBu_r", nan_opacity=0.0,
+                    smooth_shading=True,
+                    scalar_bar_args={"title": "dg (mGal)", "color": "black", "vertical": True,
+                                     "position_x": 0.88, "position_y": 0.15})
+        if line is not None:
+            pl.add_mesh(line, color="black", line_width=2.5)
+        pl.show_bounds(xtitle="east (km)", ytitle="north (km)",
+                       ztitle=f"depth x{vex:g} (km)", color="black", grid=False,
+                       location="outer", font_size=10)
+        pl.view_isometric()
+        pl.camera.zoom(1.15)
+        pl.screenshot(png)
+        pl.close()
+    except Exception:
+        traceback.print_exc()
+        return EXIT_RENDER
     return 0
 
 

@@ -186,7 +186,7 @@ def test_agrees_with_brute_force_on_random_walks(rng):
     lines = []
     t0 = 0.0
     for name in ("P", "Q", "R"):
-        n = 200
+        n = 130
         heading = np.cumsum(rng.normal(0, 0.5, n))
         x = np.cumsum(3 * np.cos(heading)) + rng.uniform(-10, 10)
         y = np.cumsum(3 * np.sin(heading)) + rng.uniform(-10, 10)

@@ -158,9 +158,12 @@ def test_3d_view_renders_off_screen(rng):
     grid = _grid(rng)
     n = 300
     track = (np.linspace(grid.x[2], grid.x[-3], n), np.full(n, grid.y[12]), np.full(n, 300.0))
-    png, note = F.render_3d(grid, track, window=(600, 400))
-    if png is None and "failed" in note:
+    job = F.Render3D(grid, track, window=(600, 400))
+    png, note = job.result()
+    # a scene that cannot be built is our bug; a graphics stack that cannot render (no
+    # off-screen OpenGL: an error, a crash by signal or a hang) is the machine's
+    assert job.returncode != F.EXIT_SCENE, note
+    if png is None:
         pytest.skip(f"pyvista installed but no working off-screen OpenGL here: {note}")
-    assert png is not None, note
     img = _png_ok(png)
     assert img.shape[:2] == (400, 600)

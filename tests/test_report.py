@@ -247,7 +247,7 @@ def test_reads_what_the_pipeline_products_writer_writes(tmp_path):
                    ellipsoid="PZ-90.11", time_origin="2026-06-01T00:00:00Z",
                    residuals=pd.read_csv(src / "residuals.csv"),
                    extra_files={"lines.csv": survey.lines})
-    result = build_report(out, view3d=False, max_profiles=1)
+    result = build_report(out, figures=False)
     assert result.crossovers_section["n_crossings"] == 10
     assert set(result.table.stage) == {"raw", "levelled", "adjusted"}
     html = result.html_path.read_text()
