@@ -50,6 +50,7 @@ class GraphConfig:
 
     field_sigma_enu: tuple[float, float, float] = (2e-5, 2e-5, 1e-5)
     free_field_sigma_enu: tuple[float, float, float] = (5e-4, 5e-4, 5e-4)
+    offdepth_field_sigma_enu: tuple[float, float, float] = (3e-5, 3e-5, 5e-4)
     map_sigma_abs: tuple[float, float, float] = (100.0, 100.0, 100.0)
     map_sigma_diff: tuple[float, float, float] = (3.0, 3.0, 3.0)
     map_sigma_curl: float = 0.5
@@ -104,6 +105,7 @@ class GraphInputs:
     water_gradient: float
     map_intervals: np.ndarray
     tide_up: np.ndarray  # (K-1,) per interval, m/s^2 positive up
+    horizontal_intervals: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     depth: object | None = None  # rows with key_index, dt, t, data (preprocess.AidingRows)
     dvl: object | None = None
     gnss: object | None = None
@@ -204,17 +206,24 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     families.append(smoothness_family(grid, np.asarray(sig.map_sigma_diff)))
     families.append(curl_family(grid, sig.map_sigma_curl))
     map_int = np.intersect1d(inp.map_intervals, imu_int)
-    free_int = np.setdiff1d(imu_int, map_int)
+    horiz_int = np.setdiff1d(np.intersect1d(inp.horizontal_intervals, imu_int), map_int)
+    free_int = np.setdiff1d(imu_int, np.union1d(map_int, horiz_int))
     model = FieldModel(ell, grid, inp.h_ref, inp.water_gradient, np.asarray(sig.field_sigma_enu))
     if map_int.size:
         families.append(field_family(model, map_int, inp.tide_up[map_int], inp.pos_e))
+    if horiz_int.size:
+        off = FieldModel(ell, grid, inp.h_ref, inp.water_gradient,
+                         np.asarray(sig.offdepth_field_sigma_enu))
+        families.append(field_family(off, horiz_int, inp.tide_up[horiz_int], inp.pos_e,
+                                     name="field_horizontal"))
     if free_int.size:
         free = FieldModel(ell, None, inp.h_ref, inp.water_gradient,
                           np.asarray(sig.free_field_sigma_enu))
         families.append(field_family(free, free_int, inp.tide_up[free_int], inp.pos_e,
                                      name="field_free"))
-    log.info("field: %d intervals on the map, %d with a loose normal-gravity prior "
-             "(off the grid or away from the reference depth)", map_int.size, free_int.size)
+    log.info("field: %d intervals on the map, %d on its horizontal components only (away from "
+             "the reference depth), %d with a loose normal-gravity prior (off the grid)",
+             map_int.size, horiz_int.size, free_int.size)
 
     # aiding
     if inp.depth is not None and inp.depth.key_index.size:

@@ -99,17 +99,16 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
     has_samples = np.bincount(prep.sample_interval, minlength=n_key - 1) > 0
     imu_int = np.flatnonzero(valid_by_interval & has_samples)
     keep = imu.valid
-    # on the map: tack/tie intervals near the reference depth, inside the grid, not stationary
+    # Intervals inside the grid observe the map: near the reference depth with all three
+    # components; away from it (surfacings, gravity ties, dives) only horizontally, since the
+    # map has no model of the vertical continuation of the anomaly (the deflections change
+    # little over tens of metres of height, the vertical component does).
     mid_h = 0.5 * (h_k[:-1] + h_k[1:])
     mid_x, mid_y = 0.5 * (x_k[:-1] + x_k[1:]), 0.5 * (y_k[:-1] + y_k[1:])
     inside = grid.bilinear(mid_x, mid_y).inside
-    on_line = tack_mask[:-1] & tack_mask[1:]
     near_ref = np.abs(mid_h - h_ref) <= config.map.depth_tolerance
-    stationary = np.zeros(n_key - 1, bool)
-    t_mid = 0.5 * (t_key[:-1] + t_key[1:])
-    for row in prep.stationary.itertuples():
-        stationary |= (t_mid >= row.t_start) & (t_mid <= row.t_end)
-    map_int = np.flatnonzero(inside & on_line & near_ref & ~stationary)
+    map_int = np.flatnonzero(inside & near_ref)
+    horizontal_int = np.flatnonzero(inside & ~near_ref)
 
     imu_cfg = sc.imu
     bias = BiasModel(
@@ -149,10 +148,12 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
         sample_interval=prep.sample_interval[keep], imu_intervals=imu_int, imu_noise=noise,
         bias_model=bias, grid=grid, h_ref=h_ref,
         water_gradient=water_layer_gradient(sc.survey.water_density), map_intervals=map_int,
+        horizontal_intervals=horizontal_int,
         tide_up=prep.tide_up_interval, depth=prep.depth, dvl=dvl, gnss=prep.gnss, ties=ties)
     info = {"reference_depth_m": ref_depth, "h_ref": h_ref, "lat_k": lat_k, "lon_k": lon_k,
             "x_k": x_k, "y_k": y_k, "n_map_intervals": int(map_int.size),
-            "n_imu_intervals": int(imu_int.size)}
+            "n_imu_intervals": int(imu_int.size),
+            "n_horizontal_intervals": int(horizontal_int.size)}
     return inputs, info
 
 
@@ -281,13 +282,14 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
     # --- sensors ---------------------------------------------------------------------------
     bsig = np.sqrt(np.diagonal(bias_cov, axis1=1, axis2=2))
     sensors = {"t": graph.t_bias}
+    # SI units, as truth/sensors.csv: m/s^2, rad/s; the DVL scale as a factor (1 + error)
     for i, ax in enumerate("xyz"):
-        sensors[f"accel_bias_{ax}"] = est.bias[:, i] / MGAL
-        sensors[f"accel_bias_{ax}_sigma"] = bsig[:, i] / MGAL
+        sensors[f"accel_bias_{ax}"] = est.bias[:, i]
+        sensors[f"accel_bias_{ax}_sigma"] = bsig[:, i]
     for i, ax in enumerate("xyz"):
-        sensors[f"gyro_bias_{ax}"] = est.bias[:, 3 + i] / _DEG_H
-        sensors[f"gyro_bias_{ax}_sigma"] = bsig[:, 3 + i] / _DEG_H
-    sensors["dvl_scale"] = np.full(graph.t_bias.size, est.dvl_scale)
+        sensors[f"gyro_bias_{ax}"] = est.bias[:, 3 + i]
+        sensors[f"gyro_bias_{ax}_sigma"] = bsig[:, 3 + i]
+    sensors["dvl_scale"] = np.full(graph.t_bias.size, 1.0 + est.dvl_scale)
     sensors["dvl_scale_sigma"] = np.full(graph.t_bias.size, scale_sigma)
 
     # --- residuals and rejections --------------------------------------------------------------

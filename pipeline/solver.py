@@ -41,7 +41,7 @@ class SolverConfig:
     """
 
     max_iterations: int = 20
-    relative_tolerance: float = 1e-6
+    relative_tolerance: float = 1e-5
     absolute_tolerance: float = 1e-3
     max_step_halvings: int = 8
     linear_solver: str = "auto"  # cholesky | qr | auto (Cholesky, QR when it fails)
