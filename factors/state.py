@@ -11,6 +11,7 @@ symbol    variable                        type / units
 ``g k``   gravitation over interval k     grav_e (m/s^2, ECEF), interval k -> k+1
 ``m j``   disturbance at map node j       delta_g (east, north, up) in mGal, reference depth
 ``s 0``   DVL scale error                 relative (dimensionless), 1-vector
+``a 0``   DVL mounting misalignment       rotation vector (rad) of the DVL frame, 3-vector
 ``c 0``   bias model                      [accel const (3), gyro const (3),
                                           accel drift (3, m/s^2/s), gyro drift (3, rad/s^2)]
 ========  ==============================  ==========================================
@@ -18,12 +19,12 @@ symbol    variable                        type / units
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 
-__all__ = ["Estimate", "X", "V", "B", "G", "M", "S", "C", "keys"]
+__all__ = ["A", "B", "C", "G", "M", "S", "V", "X", "Estimate", "keys"]
 
 
 def _symbol_fn(char: str):
@@ -43,6 +44,7 @@ G = _symbol_fn("g")
 M = _symbol_fn("m")
 S = _symbol_fn("s")
 C = _symbol_fn("c")
+A = _symbol_fn("a")
 
 
 def keys(char: str, index) -> np.ndarray:
@@ -63,6 +65,7 @@ class Estimate:
     map_enu : (n_nodes, 3)  mGal
     dvl_scale : float
     bias_model : (12,)
+    dvl_misalignment : (3,)  rad
     """
 
     rot_eb: np.ndarray
@@ -73,6 +76,7 @@ class Estimate:
     map_enu: np.ndarray
     dvl_scale: float
     bias_model: np.ndarray
+    dvl_misalignment: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
     def from_values(cls, values: gtsam.Values, *, n_key: int, n_nodes: int,
@@ -97,5 +101,7 @@ class Estimate:
                    else np.zeros((0, 3)))
         dvl_scale = float(values.atVector(S(0))[0]) if values.exists(S(0)) else 0.0
         bias_model = values.atVector(C(0)) if values.exists(C(0)) else np.zeros(12)
+        mis = values.atVector(A(0)) if values.exists(A(0)) else np.zeros(3)
         return cls(rot_eb=rot_eb, pos_e=pos_e, vel_e=vel_e, bias=bias, grav_e=grav,
-                   map_enu=map_enu, dvl_scale=dvl_scale, bias_model=np.asarray(bias_model))
+                   map_enu=map_enu, dvl_scale=dvl_scale, bias_model=np.asarray(bias_model),
+                   dvl_misalignment=np.asarray(mis))

@@ -24,7 +24,7 @@ from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.map_prior import curl_family, smoothness_family
 from vgrav.factors.normal_gravity import normal_gravity_ecef
-from vgrav.factors.state import B, C, Estimate, G, M, S, V, X
+from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import gravity_tie_family
 from vgrav.pipeline.grid import MapGrid
 
@@ -55,6 +55,7 @@ class GraphConfig:
     map_sigma_diff: tuple[float, float, float] = (3.0, 3.0, 3.0)
     map_sigma_curl: float = 0.5
     dvl_scale_sigma: float = 0.002
+    dvl_misalignment_sigma: float = 1.0  # deg, per axis, on top of the nominal mounting
     zupt_sigma: float = 0.002
     tie_position_sigma: float = 1.0
     initial_attitude_sigma: float = 0.01
@@ -231,6 +232,9 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
         families.append(depth_family(ell, d.key_index, d.dt, d.data["h_measured"],
                                      d.data["sigma"], d.data["lever_arm_b"],
                                      loss=sig.depth_loss, times=d.t))
+    values.insert(A(0), np.zeros(3))
+    builtin.add(gtsam.PriorFactorVector(A(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
+        3, np.radians(sig.dvl_misalignment_sigma))))
     values.insert(S(0), np.zeros(1))
     builtin.add(gtsam.PriorFactorVector(S(0), np.zeros(1),
                                         gtsam.noiseModel.Isotropic.Sigma(1, sig.dvl_scale_sigma)))

@@ -6,6 +6,7 @@ product tables. :func:`run_joint` returns everything :mod:`vgrav.pipeline.produc
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ from vgrav.factors.geodesy import (
 )
 from vgrav.factors.normal_gravity import normal_gravity_enu
 from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned
-from vgrav.factors.state import B, M, S, X
+from vgrav.factors.state import A, B, M, S, X
 from vgrav.factors.water import water_layer_gradient
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.covariance import selected_covariance
@@ -172,7 +173,8 @@ def _covariances(graph, result: SolveResult, grid: MapGrid):
     map_keys = [int(M(j)) for j in range(grid.n_nodes)]
     pose_keys = [int(X(k)) for k in range(graph.n_key)]
     bias_keys = [int(B(j)) for j in range(graph.t_bias.size)]
-    sel = selected_covariance(gfg, result.values, map_keys, [*pose_keys, *bias_keys, int(S(0))])
+    sel = selected_covariance(gfg, result.values, map_keys,
+                              [*pose_keys, *bias_keys, int(S(0)), int(A(0))])
     cov_map = sel.joint
     # Pose3 tangent: [rotation (body), translation (body)]; the position covariance in ECEF is
     # R C_t R^T with R the body-to-ECEF rotation of the solution
@@ -181,7 +183,8 @@ def _covariances(graph, result: SolveResult, grid: MapGrid):
                         for k, key in enumerate(pose_keys)])
     bias_cov = np.array([sel.blocks[key] for key in bias_keys])
     scale_sigma = float(np.sqrt(sel.blocks[int(S(0))][0, 0]))
-    return cov_map, pos_cov, bias_cov, scale_sigma
+    mis_sigma = np.sqrt(np.diag(sel.blocks[int(A(0))]))
+    return cov_map, pos_cov, bias_cov, (scale_sigma, mis_sigma)
 
 
 def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> JointSolution:
@@ -189,7 +192,10 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Jo
     stage = {}
     t0 = time.perf_counter()
     inputs, info = graph_inputs(prep, survey, config)
-    graph = build_graph(inputs, config.graph)
+    # the DVL scale prior is the survey's own figure
+    graph_cfg = dataclasses.replace(config.graph,
+                                    dvl_scale_sigma=survey.config.dvl.scale_sigma)
+    graph = build_graph(inputs, graph_cfg)
     stage["build_graph"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     result = solve(graph.builtin, graph.families, graph.values, graph.to_estimate,
@@ -290,7 +296,10 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
         sensors[f"gyro_bias_{ax}"] = est.bias[:, 3 + i]
         sensors[f"gyro_bias_{ax}_sigma"] = bsig[:, 3 + i]
     sensors["dvl_scale"] = np.full(graph.t_bias.size, 1.0 + est.dvl_scale)
-    sensors["dvl_scale_sigma"] = np.full(graph.t_bias.size, scale_sigma)
+    sensors["dvl_scale_sigma"] = np.full(graph.t_bias.size, scale_sigma[0])
+    for i, ax in enumerate("xyz"):  # small rotation of the DVL frame, rad
+        sensors[f"dvl_misalignment_{ax}"] = np.full(graph.t_bias.size, est.dvl_misalignment[i])
+        sensors[f"dvl_misalignment_{ax}_sigma"] = np.full(graph.t_bias.size, scale_sigma[1][i])
 
     # --- residuals and rejections --------------------------------------------------------------
     rows, rejected = [], {}

@@ -22,7 +22,7 @@ from vgrav.factors.geodesy import geodetic_to_ecef
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.map_prior import curl_family, smoothness_family
 from vgrav.factors.normal_gravity import normal_gravity_ecef
-from vgrav.factors.state import B, C, Estimate, G, M, S, V, X
+from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import gravity_tie_family
 from vgrav.pipeline.grid import MapGrid
 
@@ -59,6 +59,7 @@ def problem():
     for j in range(grid.n_nodes):
         values.insert(M(j), rng.normal(size=3) * 20.0)
     values.insert(S(0), np.array([0.003]))
+    values.insert(A(0), np.array([0.004, -0.006, 0.009]))
     values.insert(C(0), rng.normal(size=12) * 1e-4)
     return grid, values, rng
 
@@ -95,7 +96,8 @@ def _dim_of(values, key):
 def _step(key, dim):
     char = chr(gtsam.Symbol(key).chr())
     # ECEF coordinates are ~6.4e6 m: steps must be large enough for the rounding of p + dp
-    return {"x": 1e-3, "v": 1e-3, "b": 1e-6, "g": 1e-6, "m": 1e-2, "s": 1e-5, "c": 1e-6}[char]
+    return {"x": 1e-3, "v": 1e-3, "b": 1e-6, "g": 1e-6, "m": 1e-2, "s": 1e-5, "c": 1e-6,
+            "a": 1e-5}[char]
 
 
 def _residual_at(family, values, grid, key, d):
