@@ -54,8 +54,11 @@ def _layout(values: gtsam.Values) -> tuple[dict[int, int], dict[int, int], int]:
 
 def selected_covariance(gfg: gtsam.GaussianFactorGraph, values: gtsam.Values,
                         joint_keys: Sequence[int], block_keys: Sequence[int], *,
-                        batch: int = 512) -> SelectedCovariance:
+                        batch: int = 1024) -> SelectedCovariance:
     """Joint covariance of ``joint_keys`` and marginal blocks of ``block_keys``.
+
+    ``block_keys`` entries are keys or ``(key, slice)`` pairs selecting some of the key's
+    tangent dimensions (e.g. the translation of a pose: ``slice(3, 6)``).
 
     Parameters
     ----------
@@ -77,15 +80,19 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph, values: gtsam.Values,
         raise RuntimeError("a variable has no information: the system is indeterminate")
     scale = 1.0 / np.sqrt(diag)
     scaled = sp.diags(scale) @ info @ sp.diags(scale)
-    lu = spla.splu(scaled.tocsc(), permc_spec="COLAMD")
+    # symmetric matrix: a minimum-degree ordering on A^T + A keeps the fill low
+    lu = spla.splu(scaled.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
 
     def idx(key):
         return np.arange(offset[key], offset[key] + dims[key])
 
     joint_idx = np.concatenate([idx(int(k)) for k in joint_keys]) if len(joint_keys) else (
         np.zeros(0, int))
-    block_list = [int(k) for k in block_keys]
-    block_idx = np.concatenate([idx(k) for k in block_list]) if block_list else np.zeros(0, int)
+    block_list = [(int(b[0]), b[1]) if isinstance(b, tuple) else (int(b), slice(None))
+                  for b in block_keys]
+    block_sel = [idx(k)[sl] for k, sl in block_list]
+    block_idx = np.concatenate(block_sel) if block_list else np.zeros(0, int)
     wanted = np.concatenate([joint_idx, block_idx])
     joint = np.zeros((joint_idx.size, joint_idx.size))
     diag_cols = {}
@@ -101,8 +108,7 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph, values: gtsam.Values,
         for c in range(n_joint, cols_b.size):
             diag_cols[int(cols_b[c])] = sol[:, c]
     blocks = {}
-    for k in block_list:
-        ii = idx(k)
+    for (k, _), ii in zip(block_list, block_sel, strict=True):
         blocks[k] = np.stack([diag_cols[i][ii] for i in ii], axis=1)
     joint = 0.5 * (joint + joint.T)
     log.info("covariance: %d variables, %d queried columns, factor nnz %d", n, wanted.size,

@@ -174,12 +174,13 @@ def _covariances(graph, result: SolveResult, grid: MapGrid):
     pose_keys = [int(X(k)) for k in range(graph.n_key)]
     bias_keys = [int(B(j)) for j in range(graph.t_bias.size)]
     sel = selected_covariance(gfg, result.values, map_keys,
-                              [*pose_keys, *bias_keys, int(S(0)), int(A(0))])
+                              [*((k, slice(3, 6)) for k in pose_keys), *bias_keys, int(S(0)),
+                               int(A(0))])
     cov_map = sel.joint
     # Pose3 tangent: [rotation (body), translation (body)]; the position covariance in ECEF is
     # R C_t R^T with R the body-to-ECEF rotation of the solution
     est = graph.to_estimate(result.values)
-    pos_cov = np.array([est.rot_eb[k] @ sel.blocks[key][3:, 3:] @ est.rot_eb[k].T
+    pos_cov = np.array([est.rot_eb[k] @ sel.blocks[key] @ est.rot_eb[k].T
                         for k, key in enumerate(pose_keys)])
     bias_cov = np.array([sel.blocks[key] for key in bias_keys])
     scale_sigma = float(np.sqrt(sel.blocks[int(S(0))][0, 0]))

@@ -1,0 +1,60 @@
+"""Simulate the bundled demo survey, process it, evaluate it against its truth, report it.
+
+vgrav demo [--workdir DIR] [--seed N]
+
+The whole product in one command: ``vgrav simulate demo``, ``vgrav run`` (with the QA report)
+and ``vgrav evaluate``, in a work folder (default ``./vgrav-work``), then a list of where
+everything is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+__all__ = ["add_arguments", "main"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--workdir", type=Path, default=Path("vgrav-work"),
+                        help="work folder (default: ./vgrav-work)")
+    parser.add_argument("--seed", type=int, default=None, help="simulation seed")
+    parser.add_argument("--scenario", default="demo",
+                        help="bundled scenario name or scenario file (default: demo)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from vgrav.pipeline import evaluate as evaluate_cmd
+    from vgrav.pipeline.joint import SolveFailed
+    from vgrav.pipeline.run import EXIT_NOT_CONVERGED, run_survey
+    from vgrav.surveys.simulate import simulate
+
+    t0 = time.perf_counter()
+    survey_dir = args.workdir / Path(str(args.scenario)).stem
+    print(f"[1/3] simulating {args.scenario} into {survey_dir} ...", flush=True)
+    res = simulate(args.scenario, survey_dir, seed=args.seed, overwrite=True)
+    print(f"      {res.duration / 60:.1f} min of survey, {res.imu_rows} IMU rows", flush=True)
+    print("[2/3] processing with the joint factor graph ...", flush=True)
+    try:
+        products = run_survey(survey_dir)
+    except SolveFailed as exc:
+        print(f"error: {exc}; no products written")
+        return EXIT_NOT_CONVERGED
+    print("[3/3] evaluating against the simulation's truth ...", flush=True)
+    evaluate_cmd.main(argparse.Namespace(target=str(products), truth=None, json_path=None,
+                                         cover_distance=None))
+    summary = json.loads((products / "summary.json").read_text())
+    print()
+    print(f"survey:      {survey_dir}")
+    print(f"products:    {products}")
+    for name in ("map.tif", "map.csv", "track.csv", "sensors.csv", "crossovers.csv",
+                 "summary.json", "evaluation.json", "report.html"):
+        if (products / name).exists():
+            print(f"  {name:<15} {products / name}")
+    xo = summary.get("crossovers") or {}
+    if isinstance(xo, dict) and xo.get("statement"):
+        print(f"quality:     {xo['statement']}")
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+    return 0
