@@ -1,0 +1,64 @@
+"""End to end: simulate the demo survey, process it with the joint graph, check against truth.
+
+The thresholds are set so that a broken field coupling fails: the recovered dg map must be far
+better than no map at all (the demo field has a 12 mGal regional level plus local bodies), and
+the run must produce every product of the contract. The issue's full accuracy and consistency
+targets are tracked in docs/processing.md, not asserted here yet.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vgrav.pipeline.evaluate import evaluate, read_truth
+from vgrav.pipeline.products import read_products
+from vgrav.pipeline.run import run_survey
+from vgrav.surveys.simulate import simulate
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def demo_products(tmp_path_factory):
+    base = tmp_path_factory.mktemp("demo")
+    simulate("demo", base / "survey")
+    out = run_survey(base / "survey", report=False)
+    return base / "survey", out
+
+
+def test_products_complete(demo_products):
+    _, out = demo_products
+    for name in ("map.tif", "map.csv", "track.csv", "sensors.csv", "summary.json"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["solver"]["converged"]
+    assert set(summary["stage_seconds"]) >= {"load", "preprocess", "solve", "covariance"}
+
+
+def test_map_recovers_gravity_disturbance(demo_products):
+    survey, out = demo_products
+    products = read_products(out)
+    truth = read_truth(survey / "truth")
+    result = evaluate(products, truth)
+    dg = result["map"]["constrained"]["dg"]
+    # the truth's own rms about zero over the same nodes: what a map of zeros would score
+    mp = products.map
+    xn, yn = mp.grid.node_xy()
+    constrained = np.isfinite(mp.band("dg").ravel())
+    true_dg = truth.map.interpolate(xn[constrained], yn[constrained])["dg"]
+    zero_rms = float(np.sqrt(np.nanmean(true_dg**2)))
+    assert dg["n"] >= 10
+    assert dg["rms"] < 0.25 * zero_rms, (dg, zero_rms)
+    assert dg["rms"] < 3.0
+    assert dg["rms_normalized"] < 3.0
+
+
+def test_track_position_bounded(demo_products):
+    survey, out = demo_products
+    result = evaluate(read_products(out), read_truth(survey / "truth"))
+    pos = result["track"]["position"]
+    assert pos["horizontal"]["rms"] < 5.0
+    assert pos["up"]["rms"] < 0.05
