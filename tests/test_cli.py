@@ -16,3 +16,17 @@ def test_console_script_version():
                          capture_output=True, text=True, check=False)
     assert res.returncode == 0
     assert res.stdout.startswith("vgrav ")
+
+
+def test_atomic_path_gives_ordinary_permissions(tmp_path):
+    import os
+
+    from vgrav.surveys.atomic import atomic_path
+
+    target = tmp_path / "x.txt"
+    with atomic_path(target) as tmp:
+        tmp.write_text("ok")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.read_text() == "ok"
+    assert (target.stat().st_mode & 0o777) == (0o666 & ~umask)
