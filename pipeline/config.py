@@ -41,6 +41,9 @@ class MapConfig:
         quartz pendulous accelerometers: 1e-4).
     gyro_drift_sigma : float
         Prior sigma of a linear gyro bias drift, (deg/h)/h.
+    dvl_min_depth : float
+        DVL rows shallower than this (m) are not used: wave orbital motion there is faster than
+        the keyframes can follow.
     """
 
     margin: float = 250.0
@@ -48,6 +51,7 @@ class MapConfig:
     constrained_fraction: float = 0.5
     accel_drift_sigma: float = 1e-4
     gyro_drift_sigma: float = 1e-3
+    dvl_min_depth: float = 5.0
 
 
 @dataclass(frozen=True)

@@ -53,8 +53,13 @@ def main(args: argparse.Namespace) -> int:
                  "summary.json", "evaluation.json", "report.html"):
         if (products / name).exists():
             print(f"  {name:<15} {products / name}")
-    xo = summary.get("crossovers") or {}
-    if isinstance(xo, dict) and xo.get("statement"):
-        print(f"quality:     {xo['statement']}")
+    ev = json.loads((products / "evaluation.json").read_text())
+    cov = ev.get("map", {}).get("covered", {})
+    if cov.get("dg"):
+        print(f"map error over the tacks: dg {cov['dg']['rms']:.2f} mGal rms, "
+              f"xi {cov['xi']['rms']:.2f}, eta {cov['eta']['rms']:.2f} arcsec rms "
+              f"({cov['n_nodes']} nodes)")
+    print(f"solver: {summary['solver']['iterations']} iterations; stage times "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in summary.get("stage_seconds", {}).items()))
     print(f"done in {time.perf_counter() - t0:.0f} s")
     return 0

@@ -58,6 +58,15 @@ class JointSolution:
     stage_seconds: dict = field(default_factory=dict)
 
 
+def ssh0_of(survey) -> float:
+    """Sea-surface height (m) as a number (a gridded ssh is reduced to its mean)."""
+    ssh = survey.config.survey.sea_surface_height
+    if isinstance(ssh, (int, float)):
+        return float(ssh)
+    values = getattr(ssh, "ssh", None)
+    return float(np.nanmean(values)) if values is not None else 0.0
+
+
 def _reference_height(prep: Prepared, survey, lat_k, lon_k, h_k, tack_mask):
     ref = survey.config.survey.reference_depth
     depth_k = -h_k  # depth below the ellipsoid; corrected by ssh below
@@ -136,12 +145,29 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
                             sigma=tie.sigma * MGAL, pos_e=pos))
 
     dvl = prep.dvl
+    # DVL rows near the surface see wave orbital motion that 2 s keyframes cannot follow
+    # (accelerations of ~1 m/s^2 within a bin): they would bias the DVL scale and alignment
+    near_surface = (ssh0_of(survey) - h_k) < config.map.dvl_min_depth
+    if dvl.key_index.size and near_surface[dvl.key_index].any():
+        keep_rows = ~near_surface[dvl.key_index]
+        log.info("DVL: %d of %d rows near the surface (depth < %.1f m) not used",
+                 int((~keep_rows).sum()), keep_rows.size, config.map.dvl_min_depth)
+        dvl = type(dvl)(key_index=dvl.key_index[keep_rows], dt=dvl.dt[keep_rows],
+                        t=dvl.t[keep_rows],
+                        data={k: (v[keep_rows] if np.ndim(v) and len(v) == keep_rows.size
+                                  and k not in ("rot_bd", "lever_arm_b") else v)
+                              for k, v in dvl.data.items()},
+                        n_rejected=dvl.n_rejected)
     if dvl.key_index.size:
         # body rotation from the keyframe to the ping time (dead-reckoned attitude)
         from scipy.spatial.transform import Rotation, Slerp
 
         rot_at = Slerp(t_key, Rotation.from_matrix(traj.rot_eb))(dvl.t).as_matrix()
         dvl.data["rot_delta"] = np.einsum("nji,njk->nik", traj.rot_eb[dvl.key_index], rot_at)
+        # kinematic acceleration (dead reckoning) moves the keyframe velocity to the ping time:
+        # in a turn, 0.06 m/s^2 over half a keyframe interval is ten times the DVL noise
+        accel_key = np.gradient(traj.vel_e, t_key, axis=0)
+        dvl.data["accel_e"] = accel_key[dvl.key_index]
     inputs = GraphInputs(
         ellipsoid=ell, t_key=t_key, rot_eb=traj.rot_eb, pos_e=traj.pos_e, vel_e=traj.vel_e,
         sample_dt=np.where(keep, imu.dt, 1.0)[keep], dtheta_b=imu.dtheta_b[keep],
