@@ -81,7 +81,10 @@ class PreprocessConfig:
     Attributes
     ----------
     keyframe_interval : float
-        s between graph keyframes [2.0].
+        s between graph keyframes [1.0]. Measured on the demo: with 2 s the velocity inside a
+        keyframe interval is represented too coarsely for 3 mm/s DVL data (DVL scale 0.16 %
+        off at 5.5 sigma, horizontal position 0.66 m at 2.3 sigma); with 1 s both are
+        consistent (scale 0.016 %, 0.6 sigma; position 0.16 m, 0.7 sigma).
     resample_rate : float
         Target rate of the combined IMU intervals, Hz [10.0]; the combination factor is the
         nearest integer to ``imu_rate / resample_rate`` (20 for a 200 Hz IMU).
@@ -110,7 +113,7 @@ class PreprocessConfig:
         :class:`~vgrav.pipeline.dead_reckoning.DeadReckoningOptions`).
     """
 
-    keyframe_interval: float = 2.0
+    keyframe_interval: float = 1.0
     resample_rate: float = 10.0
     gap_factor: float = DEFAULT_GAP_FACTOR
     spike_threshold: float = DEFAULT_THRESHOLD

@@ -214,7 +214,7 @@ def _errors(p):
 def test_imu_stage(base):
     p = base
     assert p.imu_factor == 10 and len(p.imu_gaps) == 0
-    np.testing.assert_allclose(np.diff(p.t_key), 2.0, atol=1e-9)
+    np.testing.assert_allclose(np.diff(p.t_key), PreprocessConfig().keyframe_interval, atol=1e-9)
     assert p.t_key[0] == 0.0 and p.t_key[-1] == pytest.approx(T_END)
     # Each resampled interval lies in its keyframe interval.
     k = p.sample_interval

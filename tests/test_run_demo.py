@@ -56,9 +56,11 @@ def test_map_recovers_gravity_disturbance(demo_products):
     assert dg["rms_normalized"] < 3.0
 
 
-def test_track_position_bounded(demo_products):
+def test_track_position_accurate_and_consistent(demo_products):
     survey, out = demo_products
     result = evaluate(read_products(out), read_truth(survey / "truth"))
     pos = result["track"]["position"]
-    assert pos["horizontal"]["rms"] < 5.0
-    assert pos["up"]["rms"] < 0.05
+    # measured on seed 1: 0.16 m rms, rms(error/sigma) 0.71; the up channel 3 mm
+    assert pos["horizontal"]["rms"] < 0.5
+    assert 0.4 < pos["horizontal"]["rms_normalized"] < 1.6
+    assert pos["up"]["rms"] < 0.02
