@@ -1,0 +1,55 @@
+"""Selected inverse and batched covariance against a dense inverse."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from vgrav.pipeline.covariance import selected_covariance, selected_inverse
+
+
+def test_selected_inverse_matches_dense_inverse():
+    n = 120
+    a = sp.random(n, n, density=0.03, random_state=5)
+    spd = (a @ a.T + sp.eye(n) * 0.2).tocsc()
+    lu = spla.splu(spd, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    low = sp.tril(lu.L, -1).tocsc()
+    low.sort_indices()
+    zval, zdiag = selected_inverse(n, low.indptr.astype(np.int64),
+                                   low.indices.astype(np.int64), low.data, lu.U.diagonal())
+    inv = np.linalg.inv(spd.toarray())
+    perm = lu.perm_c
+    np.testing.assert_allclose(zdiag[perm], np.diag(inv), rtol=1e-10, atol=1e-12)
+    rows = low.indices
+    cols = np.repeat(np.arange(n), np.diff(low.indptr))
+    inv_perm = np.argsort(perm)  # factor position -> original index
+    np.testing.assert_allclose(zval, inv[inv_perm[rows], inv_perm[cols]], rtol=1e-9, atol=1e-12)
+
+
+def test_selected_covariance_of_a_small_graph(rng):
+    # a chain of 3-vectors with relative measurements and a prior on the first; the variables'
+    # units differ by 1e4 (what the Jacobi scaling is for), the scaled system is well posed
+    n = 40
+    graph = gtsam.GaussianFactorGraph()
+    values = gtsam.Values()
+    for k in range(n):
+        values.insert(k, np.zeros(3))
+    graph.add(gtsam.JacobianFactor(0, np.eye(3) * 1e3, np.zeros(3),
+                                   gtsam.noiseModel.Unit.Create(3)))
+    for k in range(n - 1):
+        unit_k, unit_k1 = (1e2 if k % 2 else 1e-2), (1e-2 if k % 2 else 1e2)
+        a1 = (np.eye(3) + 0.3 * rng.normal(size=(3, 3))) * unit_k
+        graph.add(gtsam.JacobianFactor(k, a1, k + 1, -np.eye(3) * unit_k1, np.zeros(3),
+                                       gtsam.noiseModel.Unit.Create(3)))
+    jac, _ = graph.jacobian()
+    info = jac.T @ jac
+    d = 1.0 / np.sqrt(np.diag(info))
+    dense = d[:, None] * np.linalg.inv(d[:, None] * info * d[None, :]) * d[None, :]
+    sel = selected_covariance(graph, values, [3, 4], [7, (12, slice(1, 3)), 39])
+    np.testing.assert_allclose(sel.joint, dense[9:15, 9:15], rtol=1e-6)
+    np.testing.assert_allclose(sel.blocks[7], dense[21:24, 21:24], rtol=1e-6)
+    np.testing.assert_allclose(sel.blocks[12], dense[37:39, 37:39], rtol=1e-6)
+    np.testing.assert_allclose(sel.blocks[39], dense[117:120, 117:120], rtol=1e-6)
