@@ -20,6 +20,7 @@ from vgrav.factors.depth_factor import depth_family
 from vgrav.factors.dvl_factor import dvl_family
 from vgrav.factors.ellipsoids import Ellipsoid
 from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.map_prior import curl_family, smoothness_family
@@ -253,8 +254,8 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     for tie in inp.ties:
         ints = np.intersect1d(tie.intervals, imu_int)
         if ints.size:
-            lat_up = normal_gravity_ecef(inp.pos_e[ints], ell, centrifugal=False)
-            up = -lat_up / np.linalg.norm(lat_up, axis=1)[:, None]
+            lat, lon, _ = ecef_to_geodetic(inp.pos_e[ints], ell)
+            up = enu_to_ecef_matrix(lat, lon)[:, :, 2]  # the ellipsoid normal, as the field factor
             families.append(gravity_tie_family(ints, tie.gravity, tie.sigma, ell.omega,
                                                up * inp.tide_up[ints, None]))
         zupt = gtsam.noiseModel.Isotropic.Sigma(3, sig.zupt_sigma)

@@ -23,6 +23,7 @@ from vgrav.factors.geodesy import (
     geodetic_to_ecef,
     product_crs,
 )
+from vgrav.factors.imu_factor import ImuNoise
 from vgrav.factors.normal_gravity import normal_gravity_enu
 from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.factors.state import A, B, M, S, X
@@ -31,7 +32,7 @@ from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.covariance import selected_covariance
 from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
 from vgrav.pipeline.grid import MapGrid
-from vgrav.pipeline.preprocess import Prepared
+from vgrav.pipeline.preprocess import Prepared, sea_surface_function
 from vgrav.pipeline.products import MapProduct
 from vgrav.pipeline.solver import SolveResult, solve
 
@@ -58,25 +59,16 @@ class JointSolution:
     stage_seconds: dict = field(default_factory=dict)
 
 
-def ssh0_of(survey) -> float:
-    """Sea-surface height (m) as a number (a gridded ssh is reduced to its mean)."""
-    ssh = survey.config.survey.sea_surface_height
-    if isinstance(ssh, (int, float)):
-        return float(ssh)
-    values = getattr(ssh, "ssh", None)
-    return float(np.nanmean(values)) if values is not None else 0.0
+def _reference(survey, depth_k: np.ndarray, ssh_k: np.ndarray, tack_mask: np.ndarray):
+    """Reference depth of the map (m, positive down) and its ellipsoidal height h_ref (m).
 
-
-def _reference_height(prep: Prepared, survey, lat_k, lon_k, h_k, tack_mask):
+    ``reference_depth = "mean"`` is the mean depth of the tack and tie keyframes; h_ref uses the
+    mean sea-surface height there (the map surface is one height: a sea surface that varies by
+    decimetres over the area moves it by less than the depth tolerance).
+    """
     ref = survey.config.survey.reference_depth
-    depth_k = -h_k  # depth below the ellipsoid; corrected by ssh below
-    ssh = survey.config.survey.sea_surface_height
-    ssh0 = float(ssh) if isinstance(ssh, (int, float)) else 0.0
-    if ref == "mean":
-        ref_depth = float(np.mean(ssh0 + depth_k[tack_mask]))
-    else:
-        ref_depth = float(ref)
-    return ref_depth, ssh0 - ref_depth
+    ref_depth = float(np.mean(depth_k[tack_mask])) if ref == "mean" else float(ref)
+    return ref_depth, float(np.mean(ssh_k[tack_mask])) - ref_depth
 
 
 def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs, dict]:
@@ -93,7 +85,9 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
     if not tack_mask.any():
         tack_mask = np.ones(n_key, bool)
         log.warning("no tack or tie lines: the map covers the whole track")
-    ref_depth, h_ref = _reference_height(prep, survey, lat_k, lon_k, h_k, tack_mask)
+    ssh_at = sea_surface_function(sc.survey.sea_surface_height)
+    depth_k = ssh_at(lat_k, lon_k) - h_k  # of the IMU reference point
+    ref_depth, h_ref = _reference(survey, depth_k, depth_k + h_k, tack_mask)
     lat_c, lon_c = float(np.mean(lat_k[tack_mask])), float(np.mean(lon_k[tack_mask]))
     crs = product_crs(sc.products.crs, lon_c, lat_c)
     grid0 = MapGrid(crs, 0.0, 0.0, 1.0, 2, 2)
@@ -129,8 +123,6 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
         tau=np.r_[np.full(3, imu_cfg.accel_bias_time), np.full(3, imu_cfg.gyro_bias_time)],
         sigma_drift=np.r_[np.full(3, config.map.accel_drift_sigma / 3600.0),
                           np.full(3, config.map.gyro_drift_sigma * _DEG_H / 3600.0)])
-    from vgrav.factors.imu_factor import ImuNoise
-
     noise = ImuNoise(gyro_arw=imu_cfg.gyro_arw * _DEG_SQRT_H, accel_vrw=imu_cfg.accel_vrw * MGAL)
 
     ties = []
@@ -147,7 +139,7 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
     dvl = prep.dvl
     # DVL rows near the surface see wave orbital motion that 2 s keyframes cannot follow
     # (accelerations of ~1 m/s^2 within a bin): they would bias the DVL scale and alignment
-    near_surface = (ssh0_of(survey) - h_k) < config.map.dvl_min_depth
+    near_surface = depth_k < config.map.dvl_min_depth
     if dvl.key_index.size and near_surface[dvl.key_index].any():
         keep_rows = ~near_surface[dvl.key_index]
         log.info("DVL: %d of %d rows near the surface (depth < %.1f m) not used",
@@ -284,8 +276,7 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
     rot_nb = np.einsum("nji,njk->nik", rot_e_ned(lat, lon), est.rot_eb)
     roll, pitch, heading = euler_from_rot_nb(rot_nb)
     pos_cov_enu = np.einsum("nji,njk,nkl->nil", rot_en, pos_cov, rot_en)
-    ssh = survey.config.survey.sea_surface_height
-    ssh0 = float(ssh) if isinstance(ssh, (int, float)) else 0.0
+    depth = sea_surface_function(survey.config.survey.sea_surface_height)(lat, lon) - h
     x, y = grid.to_xy(lon, lat)
     w = grid.bilinear(x, y)
     dist = w.interpolate(est.map_enu)
@@ -305,7 +296,7 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
     field_sig[outside] = np.nan
     track = pd.DataFrame({
         "t": prep.t_key, "line_id": prep.key_line, "lat": lat, "lon": lon, "h": h,
-        "depth": ssh0 - h, "v_east": vel_enu[:, 0], "v_north": vel_enu[:, 1],
+        "depth": depth, "v_east": vel_enu[:, 0], "v_north": vel_enu[:, 1],
         "v_up": vel_enu[:, 2], "roll": roll, "pitch": pitch, "heading": heading,
         "dg": dg_t, "xi": xi_t, "eta": eta_t,
         "sigma_east": np.sqrt(pos_cov_enu[:, 0, 0]), "sigma_north": np.sqrt(pos_cov_enu[:, 1, 1]),

@@ -291,7 +291,7 @@ def choose_keyframes(t_b: np.ndarray, interval: float) -> np.ndarray:
 # helpers
 
 
-def _ssh_function(ssh):
+def sea_surface_function(ssh):
     """Sea-surface height as a function of (lat, lon) degrees (number or SeaSurfaceTable)."""
     if isinstance(ssh, int | float):
         value = float(ssh)
@@ -501,7 +501,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     r_anchor = geodetic_to_ecef(*anchor_llh, ell)
     if anchor_is_antenna:
         r_anchor = r_anchor - rot_eb_ref @ lever_gnss
-    ssh_f = _ssh_function(sc.survey.sea_surface_height)
+    ssh_f = sea_surface_function(sc.survey.sea_surface_height)
     dvl_in = DvlInput(v_t, np.nan_to_num(vel), usable_ok, rot_bd,
                       np.asarray(sc.dvl.lever_arm, dtype=float))
     depth_in = DepthInput(d_t, depth_ok, np.asarray(sc.depth.lever_arm, dtype=float),
