@@ -182,12 +182,7 @@ def _covariances(graph, result: SolveResult, grid: MapGrid):
     One factorisation of the information matrix at the solution and batched solves
     (:mod:`vgrav.pipeline.covariance`).
     """
-    custom = gtsam.NonlinearFactorGraph()
-    for fam in graph.families:
-        for f in fam.gtsam_factors():
-            custom.add(f)
-    gfg = graph.builtin.linearize(result.values)
-    gfg.push_back(custom.linearize(result.values))
+    gfg = result.linearize(graph.builtin)
     map_keys = [int(M(j)) for j in range(grid.n_nodes)]
     pose_keys = [int(X(k)) for k in range(graph.n_key)]
     bias_keys = [int(B(j)) for j in range(graph.t_bias.size)]

@@ -56,6 +56,14 @@ class SolveResult:
     final_cost: float
     history: list[dict] = field(default_factory=list)
     message: str = ""
+    #: the families' CustomFactor rows (cached linearisation at ``values``), for covariances
+    custom: gtsam.NonlinearFactorGraph | None = None
+
+    def linearize(self, builtin: gtsam.NonlinearFactorGraph) -> gtsam.GaussianFactorGraph:
+        """The whole system linearised at the solution (built-in plus vectorised rows)."""
+        gfg = builtin.linearize(self.values)
+        gfg.push_back(self.custom.linearize(self.values))
+        return gfg
 
 
 def _solve_linear(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.VectorValues, str]:
@@ -147,6 +155,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     for fam in families:
         fam.update(est)
     result.values = values
+    result.custom = custom
     result.final_cost = cost
     if not result.converged and not result.message:
         result.message = f"not converged after {result.iterations} iterations"
