@@ -26,7 +26,7 @@ from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_param
 from vgrav.factors.map_prior import curl_family, smoothness_family
 from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
-from vgrav.factors.tie_factor import gravity_tie_family
+from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 from vgrav.pipeline.grid import MapGrid
 
 __all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows",
@@ -43,6 +43,7 @@ class BiasModel:
     sigma_gm: np.ndarray
     tau: np.ndarray
     sigma_drift: np.ndarray  # (m/s^2)/s and (rad/s)/s
+    random_walk: np.ndarray | None = None  # (m/s^2)/sqrt(s) and (rad/s)/sqrt(s)
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class TieRows:
     gravity: float  # m/s^2
     sigma: float  # m/s^2
     pos_e: np.ndarray  # (3,) IMU reference point
+    deflection: tuple[float, float, float] | None = None  # xi, eta, sigma (rad)
 
 
 @dataclass
@@ -196,8 +198,12 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
         np.r_[bm.sigma_initial, bm.sigma_drift])))
     if t_bias.size > 1:
         pairs = np.column_stack([np.arange(t_bias.size - 1), np.arange(1, t_bias.size)])
-        families.append(bias_chain_family(t_bias, pairs, bm.tau, bm.sigma_gm))
-    families.append(bias_initial_family(float(t_bias[0]), bm.sigma_gm))
+        families.append(bias_chain_family(t_bias, pairs, bm.tau, bm.sigma_gm, bm.random_walk))
+    # the split of the first epoch's bias between c and m is arbitrary; a Gauss-Markov sigma
+    # far below one epoch's random-walk step would only make the system stiff
+    rw = np.zeros(6) if bm.random_walk is None else bm.random_walk
+    sigma_m0 = np.maximum(bm.sigma_gm, rw * np.sqrt(sig.bias_epoch))
+    families.append(bias_initial_family(float(t_bias[0]), sigma_m0))
 
     # field: map nodes and their prior
     grid = inp.grid
@@ -258,6 +264,10 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
             up = enu_to_ecef_matrix(lat, lon)[:, :, 2]  # the ellipsoid normal, as the field factor
             families.append(gravity_tie_family(ints, tie.gravity, tie.sigma, ell.omega,
                                                up * inp.tide_up[ints, None]))
+            if tie.deflection is not None:
+                xi, eta, sigma = tie.deflection
+                families.append(deflection_tie_family(ints, xi, eta, sigma, ell,
+                                                      up * inp.tide_up[ints, None]))
         zupt = gtsam.noiseModel.Isotropic.Sigma(3, sig.zupt_sigma)
         for k in tie.keyframes:
             builtin.add(gtsam.PriorFactorVector(V(k), np.zeros(3), zupt))

@@ -115,14 +115,22 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
     horizontal_int = np.flatnonzero(inside & ~near_ref)
 
     imu_cfg = sc.imu
+    # drift: the survey's declared 1-sigma rate, else the configuration's
+    accel_drift = (imu_cfg.accel_bias_drift * MGAL if imu_cfg.accel_bias_drift is not None
+                   else config.map.accel_drift_sigma)
+    gyro_drift = (imu_cfg.gyro_bias_drift if imu_cfg.gyro_bias_drift is not None
+                  else config.map.gyro_drift_sigma)
     bias = BiasModel(
         sigma_initial=np.r_[np.full(3, imu_cfg.accel_bias_sigma * MGAL),
                             np.full(3, imu_cfg.gyro_bias_sigma * _DEG_H)],
         sigma_gm=np.r_[np.full(3, imu_cfg.accel_bias_instability * MGAL),
                        np.full(3, imu_cfg.gyro_bias_instability * _DEG_H)],
         tau=np.r_[np.full(3, imu_cfg.accel_bias_time), np.full(3, imu_cfg.gyro_bias_time)],
-        sigma_drift=np.r_[np.full(3, config.map.accel_drift_sigma / 3600.0),
-                          np.full(3, config.map.gyro_drift_sigma * _DEG_H / 3600.0)])
+        sigma_drift=np.r_[np.full(3, accel_drift / 3600.0),
+                          np.full(3, gyro_drift * _DEG_H / 3600.0)],
+        # per sqrt(h) -> per sqrt(s)
+        random_walk=np.r_[np.full(3, imu_cfg.accel_bias_random_walk * MGAL / 60.0),
+                          np.full(3, imu_cfg.gyro_bias_random_walk * _DEG_H / 60.0)])
     noise = ImuNoise(gyro_arw=imu_cfg.gyro_arw * _DEG_SQRT_H, accel_vrw=imu_cfg.accel_vrw * MGAL)
 
     ties = []
@@ -133,8 +141,11 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
             continue
         pos = geodetic_to_ecef(np.array([tie.lat]), np.array([tie.lon]), np.array([tie.h]),
                                ell)[0]
+        defl = None
+        if tie.deflection_sigma is not None:
+            defl = (tie.xi * ARCSEC, tie.eta * ARCSEC, tie.deflection_sigma * ARCSEC)
         ties.append(TieRows(intervals=ints, keyframes=keys, gravity=tie.gravity * MGAL,
-                            sigma=tie.sigma * MGAL, pos_e=pos))
+                            sigma=tie.sigma * MGAL, pos_e=pos, deflection=defl))
 
     dvl = prep.dvl
     # DVL rows near the surface see wave orbital motion that 2 s keyframes cannot follow

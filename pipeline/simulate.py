@@ -19,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="random seed (default: the scenario's [scenario] seed)")
     parser.add_argument("--duration-scale", type=float, default=1.0, metavar="X",
                         help="scale line lengths and stationary times by X (default 1)")
+    parser.add_argument("--noise-only", action="store_true",
+                        help="switch every systematic sensor error off, keep the white noise "
+                             "(the noise-only floor of a method)")
     parser.add_argument("--force", action="store_true",
                         help="replace OUT_DIR if it exists and is not empty")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -57,7 +60,7 @@ def main(args: argparse.Namespace) -> int:
 
         res = simulate(args.scenario, args.out_dir, seed=args.seed,
                        duration_scale=args.duration_scale, progress=progress,
-                       overwrite=args.force)
+                       overwrite=args.force, noise_only=args.noise_only)
     print(f"wrote {res.path}: {res.duration / 3600:.2f} h, {res.imu_rows} IMU rows, "
           f"seed {res.seed}, reference depth {res.reference_depth:.2f} m, "
           f"{time.perf_counter() - t0:.1f} s")

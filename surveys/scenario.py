@@ -180,6 +180,10 @@ class GravityTies:
     duration: float = _key(600.0, "s", "length of each stationary tie", positive=True)
     sigma: float = _key(0.05, "mGal", "1-sigma error of the tie value (drawn and added)",
                         minimum=0.0)
+    deflection_sigma: float = _key(1.0, "arcsec", "1-sigma error of the deflection of the "
+                                   "vertical given at each tie point (drawn and added; the "
+                                   "accuracy of a global geoid model such as EGM2008); 0: the "
+                                   "ties give no deflection", minimum=0.0)
     depth: float | None = _key(None, "m", "IMU depth during the ties (default: "
                                "motion.float_depth); the vehicle is at rest, waves calm",
                                minimum=0.0)
@@ -371,8 +375,10 @@ _LISTS: dict[tuple[str, str], type] = {
 _TABLES: dict[tuple[str, str], type] = {("field", "random"): RandomBodies}
 #: survey.toml [imu] keys that may be overridden by [imu.declared].
 DECLARED_IMU_KEYS = ("gyro_arw", "gyro_bias_sigma", "gyro_bias_instability", "gyro_bias_time",
+                     "gyro_bias_random_walk", "gyro_bias_drift",
                      "accel_vrw", "accel_bias_sigma", "accel_bias_instability",
-                     "accel_bias_time", "accel_scale_sigma")
+                     "accel_bias_time", "accel_bias_random_walk", "accel_bias_drift",
+                     "accel_scale_sigma")
 
 
 @dataclass(frozen=True)
@@ -419,6 +425,22 @@ class Scenario:
             gnss={"sigma_horizontal": 0.0, "sigma_vertical": 0.0, "sigma_velocity": 0.0,
                   "outlier_probability": 0.0},
             gravity_ties={"sigma": 0.0},
+        )
+
+    def noise_only(self) -> Scenario:
+        """The same survey with every systematic sensor error switched off and the white noise
+        kept: IMU biases (initial, Gauss-Markov, random walk, drift), scale factors,
+        misalignments, nonlinearity and faults, DVL scale and mounting errors, depth spikes and
+        GNSS outliers are zero; ARW, VRW and the depth, DVL and GNSS noise are unchanged. This
+        is the survey whose result is the noise-only floor of a method."""
+        imu = {f.name: 0.0 for f in fields(ImuSpec)
+               if f.name.startswith(("gyro_", "accel_")) and not f.name.endswith("_time")
+               and f.name not in ("gyro_arw", "accel_vrw")}
+        return self.replace(
+            imu={**imu, "fault": ()},
+            depth={"spike_probability": 0.0},
+            dvl={"scale_sigma": 0.0, "misalignment_sigma": 0.0},
+            gnss={"outlier_probability": 0.0},
         )
 
     def scaled(self, duration_scale: float) -> Scenario:

@@ -13,7 +13,7 @@ source of wrong results. Keys with an obvious default are optional: the table fi
 place of any of them), ``[survey].water_density`` (1027 kg/m^3), ``[survey].sea_surface_height``
 (0 m), ``[survey].reference_depth`` ("mean"), ``[depth].quantity`` ("depth") and the whole
 ``[products]`` section (250 m grid, CRS "auto"). ``[[gravity_tie]]`` is optional and repeatable;
-within a tie every key is required.
+within a tie every key is required except the optional deflection (xi, eta, deflection_sigma).
 """
 
 from __future__ import annotations
@@ -84,6 +84,12 @@ class ImuSection:
     Units: ``gyro_arw`` deg/sqrt(h); ``gyro_bias_sigma`` and ``gyro_bias_instability`` deg/h;
     ``accel_vrw`` mGal/sqrt(Hz); ``accel_bias_sigma`` and ``accel_bias_instability`` mGal;
     ``*_time`` s; ``accel_scale_sigma`` ppm. All 1 sigma, all positive.
+
+    Optional (an extension of SURVEY_FORMAT.md version 1, see docs/survey_folder.md): the bias
+    random walk ``gyro_bias_random_walk`` deg/h/sqrt(h), ``accel_bias_random_walk``
+    mGal/sqrt(h) (default 0), and the 1-sigma linear bias drift rate ``gyro_bias_drift`` deg/h/h,
+    ``accel_bias_drift`` mGal/h (default None: the processing configuration's figure). Zero or
+    positive.
     """
 
     file: str
@@ -97,6 +103,10 @@ class ImuSection:
     accel_bias_instability: float
     accel_bias_time: float
     accel_scale_sigma: float
+    gyro_bias_random_walk: float = 0.0
+    gyro_bias_drift: float | None = None
+    accel_bias_random_walk: float = 0.0
+    accel_bias_drift: float | None = None
 
 
 @dataclass(frozen=True)
@@ -133,7 +143,11 @@ class GnssSection:
 @dataclass(frozen=True)
 class GravityTie:
     """One ``[[gravity_tie]]``: the vehicle at rest from ``t_start`` to ``t_end`` (s) at a point
-    (``lat``, ``lon`` deg, ``h`` m) of known absolute ``gravity`` (mGal, 1 sigma ``sigma``)."""
+    (``lat``, ``lon`` deg, ``h`` m) of known absolute ``gravity`` (mGal, 1 sigma ``sigma``).
+
+    Optional (an extension of SURVEY_FORMAT.md version 1, docs/survey_folder.md): the deflection
+    of the vertical at the point, ``xi`` and ``eta`` (arcsec, SURVEY_FORMAT.md's signs) with
+    ``deflection_sigma`` (arcsec, 1 sigma per component), all three or none."""
 
     t_start: float
     t_end: float
@@ -142,6 +156,9 @@ class GravityTie:
     lat: float
     lon: float
     h: float
+    xi: float | None = None
+    eta: float | None = None
+    deflection_sigma: float | None = None
 
 
 @dataclass(frozen=True)
@@ -209,6 +226,15 @@ def _positive(unit: str) -> Callable[[Any], float]:
         x = _number(value, unit)
         if x <= 0.0:
             raise _Bad(f"must be positive ({unit})")
+        return x
+    return parse
+
+
+def _non_negative(unit: str) -> Callable[[Any], float]:
+    def parse(value: Any) -> float:
+        x = _number(value, unit)
+        if x < 0.0:
+            raise _Bad(f"must be zero or positive ({unit})")
         return x
     return parse
 
@@ -327,6 +353,7 @@ class _Key:
 
 def _section_keys() -> dict[str, tuple[_Key, ...]]:
     pos = _positive
+    nonneg = _non_negative
     return {
         "survey": (
             _Key("name", _text),
@@ -348,6 +375,10 @@ def _section_keys() -> dict[str, tuple[_Key, ...]]:
             _Key("accel_bias_instability", pos("mGal")),
             _Key("accel_bias_time", pos("s")),
             _Key("accel_scale_sigma", pos("ppm")),
+            _Key("gyro_bias_random_walk", nonneg("deg/h/sqrt(h)"), 0.0),
+            _Key("gyro_bias_drift", nonneg("deg/h/h"), None),
+            _Key("accel_bias_random_walk", nonneg("mGal/sqrt(h)"), 0.0),
+            _Key("accel_bias_drift", nonneg("mGal/h"), None),
         ),
         "depth": (
             _Key("file", _table_file, "depth.csv"),
@@ -374,6 +405,9 @@ def _section_keys() -> dict[str, tuple[_Key, ...]]:
             _Key("lat", _any_number("deg")),
             _Key("lon", _any_number("deg")),
             _Key("h", _any_number("m")),
+            _Key("xi", _any_number("arcsec"), None),
+            _Key("eta", _any_number("arcsec"), None),
+            _Key("deflection_sigma", pos("arcsec"), None),
         ),
         "products": (
             _Key("grid_spacing", pos("m"), 250.0),
@@ -450,6 +484,12 @@ def _check_ties(ties: list[dict[str, Any]], errors: ErrorCollector) -> None:
         t0, t1 = tie.get("t_start"), tie.get("t_end")
         if t0 is not None and t1 is not None and t1 <= t0:
             errors.add(f"{SOURCE}: {label}.t_end = {t1!r}: must be after t_start = {t0!r}")
+        given = [key for key in ("xi", "eta", "deflection_sigma") if tie.get(key) is not None]
+        if given and len(given) < 3:
+            missing = [k for k in ("xi", "eta", "deflection_sigma") if k not in given]
+            errors.add(f"{SOURCE}: {label}.{given[0]} = {tie[given[0]]!r}: a tie's deflection "
+                       f"needs xi, eta and deflection_sigma together (missing "
+                       f"{', '.join(missing)})")
         lat, lon = tie.get("lat"), tie.get("lon")
         if lat is not None and not -90.0 <= lat <= 90.0:
             errors.add(f"{SOURCE}: {label}.lat = {lat!r}: must be in [-90, 90] deg")

@@ -58,6 +58,7 @@ STREAMS = ("motion", "field", "gyro", "accel", "depth", "dvl", "gnss", "ties")
 DECLARED_FLOORS = {
     "gyro_arw": 1e-5, "gyro_bias_sigma": 1e-5, "gyro_bias_instability": 1e-5,
     "accel_vrw": 1e-3, "accel_bias_sigma": 1e-3, "accel_bias_instability": 1e-3,
+    "gyro_bias_drift": 1e-6, "accel_bias_drift": 1e-3,
     "accel_scale_sigma": 1e-3, "depth_sigma": 1e-4, "dvl_sigma": 1e-5, "dvl_scale_sigma": 1e-6,
     "tie_sigma": 1e-4, "gnss_sigma": 1e-3, "gnss_sigma_v": 1e-4,
 }
@@ -77,37 +78,29 @@ class SimulationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _equivalent_gm(sigma_gm: float, tau: float, random_walk_per_sqrt_s: float,
-                   drift_per_s: float) -> float:
-    """sigma of the Gauss-Markov process (time tau) whose change over tau has the same
-    variance as that of GM + random walk + linear drift (drift as 1 sigma of the rate)."""
-    var = (2.0 * sigma_gm ** 2 * (1.0 - math.exp(-1.0)) + random_walk_per_sqrt_s ** 2 * tau
-           + (drift_per_s * tau) ** 2)
-    return math.sqrt(var / (2.0 * (1.0 - math.exp(-1.0))))
-
-
 def declared_imu(sc: Scenario) -> dict[str, float]:
     """The survey.toml ``[imu]`` noise figures for a scenario.
 
-    The simulator's bias models have more terms than survey.toml's (initial + Gauss-Markov):
-    the random walk and the linear drift are folded into ``*_bias_instability`` as the
-    Gauss-Markov sigma whose change over ``*_bias_time`` has the same variance. ``[imu.declared]``
-    overrides any value; every value is at least its :data:`DECLARED_FLOORS` entry.
+    The simulator's bias model (initial + Gauss-Markov + random walk + linear drift) is declared
+    term by term: ``*_bias_instability`` / ``*_bias_time`` the Gauss-Markov part,
+    ``*_bias_random_walk`` and ``*_bias_drift`` the optional keys docs/survey_folder.md adds to
+    SURVEY_FORMAT.md. ``[imu.declared]`` overrides any value; every value is at least its
+    :data:`DECLARED_FLOORS` entry.
     """
     s = sc.imu
     out = {
         "gyro_arw": s.gyro_arw,
         "gyro_bias_sigma": s.gyro_bias_sigma,
-        "gyro_bias_instability": _equivalent_gm(
-            s.gyro_bias_instability, s.gyro_bias_time, s.gyro_bias_random_walk / 60.0,
-            s.gyro_bias_drift / 3600.0),
+        "gyro_bias_instability": s.gyro_bias_instability,
         "gyro_bias_time": s.gyro_bias_time,
+        "gyro_bias_random_walk": s.gyro_bias_random_walk,
+        "gyro_bias_drift": s.gyro_bias_drift,
         "accel_vrw": s.accel_vrw,
         "accel_bias_sigma": s.accel_bias_sigma,
-        "accel_bias_instability": _equivalent_gm(
-            s.accel_bias_instability, s.accel_bias_time, s.accel_bias_random_walk / 60.0,
-            s.accel_bias_drift / 3600.0),
+        "accel_bias_instability": s.accel_bias_instability,
         "accel_bias_time": s.accel_bias_time,
+        "accel_bias_random_walk": s.accel_bias_random_walk,
+        "accel_bias_drift": s.accel_bias_drift,
         "accel_scale_sigma": s.accel_scale_sigma,
     }
     out.update(s.declared)
@@ -198,7 +191,7 @@ def _gravity_function(traj: Trajectory, fld: TruthField, step: float, duration: 
 
 def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int | None = None,
              duration_scale: float = 1.0, progress: Progress | None = None,
-             overwrite: bool = False) -> SimulationResult:
+             overwrite: bool = False, noise_only: bool = False) -> SimulationResult:
     """Simulate the survey of ``scenario`` and write the survey folder ``out_dir``.
 
     Parameters
@@ -211,6 +204,8 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
         Overrides ``[scenario] seed``.
     duration_scale : float
         Scales line lengths and stationary durations (:meth:`Scenario.scaled`).
+    noise_only : bool
+        Switch the systematic sensor errors off (:meth:`Scenario.noise_only`).
     progress : callable, optional
         ``progress(stage, fraction)`` as the stages advance.
 
@@ -220,6 +215,8 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     """
     sc = scenario if isinstance(scenario, Scenario) else resolve_scenario(scenario)
     sc = sc.scaled(duration_scale)
+    if noise_only:
+        sc = sc.noise_only()
     if seed is not None:
         if not (isinstance(seed, int) and seed >= 0):
             raise InputError(f"seed = {seed!r}: expected a non-negative integer")
@@ -343,6 +340,18 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
                      "gravity": g_mag / MGAL + err,
                      "sigma": max(sc.gravity_ties.sigma, DECLARED_FLOORS["tie_sigma"]),
                      "lat": lat, "lon": lon, "h": h})
+    # the deflection at each tie point, as a user takes it from a geoid model or an
+    # astrogeodetic station: the truth plus an error of the declared sigma (drawn after every
+    # tie's gravity error, so that those do not depend on this option)
+    sig_defl = sc.gravity_ties.deflection_sigma
+    if sig_defl > 0.0:
+        for tie in ties:
+            r_e = geodetic_to_ecef(np.array([tie["lat"]]), np.array([tie["lon"]]),
+                                   np.array([tie["h"]]), ell)
+            _, xi, eta = fld.components(r_e)
+            err_xi, err_eta = rng["ties"].normal(0.0, sig_defl, 2)
+            tie.update(xi=float(xi[0]) + err_xi, eta=float(eta[0]) + err_eta,
+                       deflection_sigma=sig_defl)
 
     stages.start("map")
     map_table = _truth_map(sc, traj, fld, ref_depth)

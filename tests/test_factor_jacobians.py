@@ -23,7 +23,7 @@ from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.map_prior import curl_family, smoothness_family
 from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
-from vgrav.factors.tie_factor import gravity_tie_family
+from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 from vgrav.pipeline.grid import MapGrid
 
 ELL = get_ellipsoid("PZ-90.11")
@@ -161,6 +161,37 @@ def test_gravity_tie_factor(problem):
     tide = rng.normal(size=(2, 3)) * 1e-6
     fam = gravity_tie_family(np.array([0, 1]), 9.8185, 5e-7, ELL.omega, tide)
     _check(fam, values, grid, rtol=1e-4, atol=1e-4)
+
+
+def test_deflection_tie_factor(problem):
+    grid, values, rng = problem
+    tide = rng.normal(size=(2, 3)) * 1e-6
+    fam = deflection_tie_family(np.array([0, 1]), 2.1e-5, -1.4e-5, 2.4e-6, ELL, tide)
+    _check(fam, values, grid, rtol=1e-4, atol=1e-4)
+
+
+def test_deflection_tie_residual_is_zero_for_the_tie_deflection():
+    """Independent check of the sign convention: a gravitation vector built from (dg, xi, eta)
+    by components_to_disturbance gives a zero residual."""
+    from vgrav.factors.disturbance import components_to_disturbance
+    from vgrav.factors.geodesy import enu_to_ecef_matrix
+    from vgrav.factors.normal_gravity import normal_gravity_enu
+
+    pos = geodetic_to_ecef(np.array([LAT0]), np.array([LON0]), np.array([-1.0]), ELL)
+    xi, eta = 3.0e-5, -2.0e-5  # rad
+    gam_enu = normal_gravity_enu(np.array([LAT0]), np.array([LON0]), np.array([-1.0]), ELL)
+    dgv = components_to_disturbance(np.array([12.0]), np.array([xi / 4.84813681109536e-06]),
+                                    np.array([eta / 4.84813681109536e-06]), gam_enu)
+    rot_en = enu_to_ecef_matrix(np.array([LAT0]), np.array([LON0]))
+    grav = normal_gravity_ecef(pos, ELL, centrifugal=False) + np.einsum("nij,nj->ni", rot_en, dgv)
+    est = Estimate(rot_eb=np.eye(3)[None], pos_e=pos, vel_e=np.zeros((1, 3)),
+                   bias=np.zeros((1, 6)), grav_e=grav, map_enu=np.zeros((1, 3)), dvl_scale=0.0,
+                   bias_model=np.zeros(12))
+    fam = deflection_tie_family(np.array([0]), xi, eta, 1e-6, ELL, np.zeros((1, 3)))
+    lin = fam.evaluate(est)
+    np.testing.assert_allclose(lin.residual, 0.0, atol=1e-6)
+    bad = deflection_tie_family(np.array([0]), xi + 1e-6, eta, 1e-6, ELL, np.zeros((1, 3)))
+    assert abs(bad.evaluate(est).residual[0, 1] - 1.0) < 1e-3  # one sigma off in xi
 
 
 def test_bias_model_factors(problem):

@@ -106,8 +106,21 @@ def test_redundant_fault_sensor_names():
 def test_declared_overrides_only_survey_keys():
     sc = parse_scenario({"imu": {"declared": {"accel_bias_instability": 5.0}}})
     assert sc.imu.declared == {"accel_bias_instability": 5.0}
-    assert any("[imu.declared] unknown key 'accel_bias_drift'" in m
-               for m in _messages({"imu": {"declared": {"accel_bias_drift": 1.0}}}))
+    assert any("[imu.declared] unknown key 'accel_nonlinearity_sigma'" in m
+               for m in _messages({"imu": {"declared": {"accel_nonlinearity_sigma": 1.0}}}))
+
+
+def test_noise_only_keeps_the_white_noise():
+    sc = resolve_scenario("tsl-reference")
+    floor = sc.noise_only()
+    assert floor.imu.gyro_arw == sc.imu.gyro_arw and floor.imu.accel_vrw == sc.imu.accel_vrw
+    assert floor.depth.sigma == sc.depth.sigma and floor.dvl.sigma == sc.dvl.sigma
+    assert floor.gnss.sigma_horizontal == sc.gnss.sigma_horizontal
+    for key in ("gyro_bias_sigma", "gyro_bias_instability", "accel_bias_sigma",
+                "accel_bias_random_walk", "accel_bias_drift", "accel_scale_sigma"):
+        assert getattr(floor.imu, key) == 0.0, key
+    assert floor.dvl.scale_sigma == 0.0 and floor.dvl.misalignment_sigma == 0.0
+    assert sc.imu.accel_bias_drift > 0.0  # the original is unchanged
 
 
 def test_ideal_and_scaled():

@@ -194,9 +194,14 @@ ERRORS = [
     ("gravity_tie", "lon", -190.0, 0,
      "survey.toml: [[gravity_tie]][1].lon = -190.0: must be in [-180, 360] deg"),
     ("gravity_tie", "h", ..., 0, "survey.toml: missing required key [[gravity_tie]][1].h"),
+    ("gravity_tie", "xi", 2.0, 0,
+     "survey.toml: [[gravity_tie]][1].xi = 2.0: a tie's deflection needs xi, eta and "
+     "deflection_sigma together (missing eta, deflection_sigma)"),
+    ("gravity_tie", "deflection_sigma", 0.0, 0,
+     "survey.toml: [[gravity_tie]][1].deflection_sigma = 0.0: must be positive (arcsec)"),
     ("gravity_tie", "g", 1.0, 0,
-     "survey.toml: unknown key [[gravity_tie]][1].g (allowed: gravity, h, lat, lon, sigma, "
-     "t_end, t_start)"),
+     "survey.toml: unknown key [[gravity_tie]][1].g (allowed: deflection_sigma, eta, gravity, h, "
+     "lat, lon, sigma, t_end, t_start, xi)"),
     ("products", "grid_spacing", -250.0, None,
      "survey.toml: [products].grid_spacing = -250.0: must be positive (m)"),
     ("products", "crs", "utm", None,

@@ -91,11 +91,12 @@ def test_truth_is_consistent(demo):
         r = geodetic_to_ecef(tie["lat"], tie["lon"], tie["h"], sc.scenario.ellipsoid)
         g = np.linalg.norm(fld.gravity_ecef(r[None])) / MGAL
         assert abs(tie["gravity"] - g) < 5 * sc.gravity_ties.sigma
-    # declared figures: the accelerometer random walk + drift folded into the instability
+    # declared figures: the bias model term by term (Gauss-Markov, random walk, drift)
     decl = declared_imu(sc)
-    assert doc["imu"]["accel_bias_instability"] == pytest.approx(decl["accel_bias_instability"])
-    assert decl["accel_bias_instability"] == pytest.approx(
-        math.sqrt((4.0 + 100.0) / (2 * (1 - math.exp(-1)))), rel=1e-9)
+    for key in ("accel_bias_instability", "accel_bias_random_walk", "accel_bias_drift"):
+        assert doc["imu"][key] == pytest.approx(decl[key])
+    assert decl["accel_bias_random_walk"] == sc.imu.accel_bias_random_walk == 2.0
+    assert decl["accel_bias_drift"] == sc.imu.accel_bias_drift == 10.0
 
 
 def test_field_spline_accuracy():
