@@ -1,0 +1,866 @@
+"""Error-state extended Kalman filter and Rauch-Tung-Striebel smoother in ECEF (staged method).
+
+The conventional navigation stage of strapdown gravimetry: an inertial mechanisation driven by
+the resampled IMU increments (about 10 Hz, :class:`~vgrav.pipeline.imu_resample.Resampled`), an
+error-state Kalman filter with closed-loop feedback at every keyframe, and a Rauch-Tung-Striebel
+(RTS) smoother backwards over the keyframes. Everything runs in numba; 8 h of data
+(290 k IMU steps, 29 k keyframes, 22 states) take seconds.
+
+Nominal mechanisation (ECEF, per IMU step of length dt, source eqs. (30)-(32))::
+
+    C(t+dt) = Rz(-W dt) C Exp(dtheta_b - b_g dt)
+    v(t+dt) = v + Rz(-W dt/2) C (dvel_b - b_a dt) + (g(r_mid) - 2 W x v_mid) dt
+    r(t+dt) = r + v dt + C (dpos_b - b_a dt^2/2) + (g - 2 W x v) dt^2/2
+
+with ``g = gamma(r) + R_en (dg_enu + water) + u_up tide``: normal gravity including the
+centrifugal acceleration (exact Somigliana-Pizzetti field, linearised about the dead-reckoned
+keyframe position with its gradient tensor), the Longman tide, the filter's own estimate of the
+gravity disturbance ``dg_enu`` and the known water-layer term that refers it to the map's
+reference depth (so that it is continuous when the vehicle dives).
+
+Error state (22): ``dr`` (3, ECEF m), ``dv`` (3, ECEF m/s), ``phi`` (3, ECEF rad; the true
+attitude is ``(I + [phi x]) C``), accelerometer bias ``db_a`` (3, body m/s^2), gyro bias ``db_g``
+(3, body rad/s), DVL scale ``ds`` (1), DVL mounting misalignment ``da`` (3, rad, a small rotation
+of the DVL frame) and the gravity disturbance ``ddg`` (3, ENU m/s^2 at the reference depth)::
+
+    dr'   = dv
+    dv'   = Gamma dr - 2 [W x] dv - [f_e x] phi - C db_a + R_en ddg + C n_a
+    phi'  = -[W x] phi - C db_g - C n_g
+    db'   = w_b                                  (random constant + random walk)
+    ddg'  = -(|v| / L) ddg + w_g                 (Gauss-Markov in travelled distance)
+
+The transition matrix of a keyframe interval is the third-order Taylor series of ``exp(F dt)``
+with ``F`` from the interval's mean specific force and attitude; the process noise the matching
+second-order series (Van Loan). The biases are a random constant (survey.toml ``*_bias_sigma``)
+plus a random walk whose rate ``2 sigma^2 / tau`` is the short-term rate of the survey's
+Gauss-Markov instability (plus any declared random walk): a single Gauss-Markov state would
+pull the large constant part of the bias back to zero over ``tau``.
+
+Measurements are processed at the first keyframe at or after their time (the nominal state is
+interpolated to the measurement time; the error state at the measurement time is the
+keyframe's, with the velocity term ``dr(t) = dr_k - dv_k (t_k - t)``):
+
+- depth: pressure-port ellipsoidal height ``h(r + C l) = ssh - depth``;
+- DVL: ``v_d = (1 + s) Exp(a)^T R_db (C^T v + w_eb x l)`` (body rate at the ping time);
+- GNSS: antenna position ``r + C l``, per east/north/up component;
+- zero velocity in every stationary period (ZUPT), at each keyframe;
+- gravity tie: the tie position and ``-dg_up = g_tie - |gamma|`` once per tie (middle keyframe).
+
+Rows whose normalised innovation exceeds ``gate`` are rejected (innovation gating). The smoother
+uses the standard closed-loop form: with ``u_k`` the correction applied at keyframe k,
+``x_s(k) = C_k (x_s(k+1) + u_(k+1))`` relative to the filtered nominal, ``C_k = P_k|k Phi^T
+P_(k+1|k)^-1``, ``P_s(k) = P_k|k + C_k (P_s(k+1) - P_(k+1|k)) C_k^T``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from vgrav.factors.ellipsoids import ARCSEC, MGAL
+from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
+from vgrav.factors.water import water_layer_gradient
+
+__all__ = [
+    "EkfConfig",
+    "N_STATES",
+    "NavigationSolution",
+    "STATE_SLICES",
+    "ekf_noise",
+    "reference_depth",
+    "run_ekf",
+]
+
+log = logging.getLogger(__name__)
+
+_DEG_H = math.radians(1.0) / 3600.0  # rad/s per deg/h
+_DEG_SQRT_H = math.radians(1.0) / 60.0  # rad/sqrt(s) per deg/sqrt(h)
+
+# error-state layout
+POS, VEL, ATT, BA, BG, SCALE, MIS, GRAV = 0, 3, 6, 9, 12, 15, 16, 19
+N_STATES = 22
+#: Slices of the error state by name.
+STATE_SLICES = {"position": slice(POS, POS + 3), "velocity": slice(VEL, VEL + 3),
+                "attitude": slice(ATT, ATT + 3), "accel_bias": slice(BA, BA + 3),
+                "gyro_bias": slice(BG, BG + 3), "dvl_scale": slice(SCALE, SCALE + 1),
+                "dvl_misalignment": slice(MIS, MIS + 3), "gravity": slice(GRAV, GRAV + 3)}
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """Filter settings of the staged method (configuration ``[staged.ekf]``).
+
+    The sensor noise figures (IMU random walks and bias models, DVL, depth and GNSS sigmas, DVL
+    scale prior) come from survey.toml; these are the filter's own choices.
+
+    Attributes
+    ----------
+    initial_position_sigma : float
+        m, per axis, at the first keyframe [10.0].
+    initial_velocity_sigma : float
+        m/s, per axis [0.5].
+    initial_tilt_sigma : float
+        arcsec, roll and pitch of the static alignment [30.0]: the alignment levels the
+        accelerometers, so its tilt carries the horizontal bias and deflection (10 mGal is 2").
+    initial_heading_sigma : float
+        deg, the floor of the heading sigma; the alignment's own sigma times three is used when
+        larger [0.2].
+    dvl_misalignment_sigma : float
+        deg per axis, prior of the DVL mounting misalignment on top of survey.toml's rotation [1.0].
+    zupt_sigma : float
+        m/s per axis, zero-velocity updates in the stationary periods [0.002].
+    tie_position_sigma : float
+        m per axis, the gravity tie's position [1.0].
+    gravity_states : bool
+        Estimate the gravity disturbance as Gauss-Markov states [True]. Without them the
+        disturbance is left to the accelerometer bias states and to the along-track stage.
+    gravity_sigma_dg : float
+        mGal, prior sigma of the vertical disturbance state [30.0].
+    gravity_sigma_deflection : float
+        arcsec, prior sigma of each horizontal component (times |gamma|) [10.0].
+    gravity_correlation_length : float
+        m of travelled distance, correlation length of the Gauss-Markov disturbance [2000.0].
+    gap_velocity_sigma : float
+        m/s per sqrt(s): velocity random walk while the IMU has a gap [0.5].
+    gap_attitude_sigma : float
+        rad per sqrt(s): attitude random walk while the IMU has a gap [1e-3].
+    gate : float
+        Innovation gate in sigmas for depth, DVL and GNSS rows (0: off) [5.0].
+    gate_max_run : int
+        After this many consecutive rejected rows of one sensor the next row is used whatever
+        its innovation, so that a filter that has drifted cannot lock itself out [10].
+    depth_wave_sigma : float
+        m, rms vertical wave motion at the surface that the pressure sensor does not see (the
+        vehicle rides the wave particles, whose pressure is that of their mean depth); added to
+        the depth noise with the decay below [0.15].
+    depth_wave_decay : float
+        1/m, decay rate of the wave motion with depth (deep-water wave number, 0.08 for 7 s
+        waves) [0.08].
+    dvl_min_depth : float
+        m: DVL rows shallower than this are not used (wave orbital motion) [5.0].
+    """
+
+    initial_position_sigma: float = 10.0
+    initial_velocity_sigma: float = 0.5
+    initial_tilt_sigma: float = 30.0
+    initial_heading_sigma: float = 0.2
+    dvl_misalignment_sigma: float = 1.0
+    zupt_sigma: float = 0.002
+    tie_position_sigma: float = 1.0
+    gravity_states: bool = True
+    gravity_sigma_dg: float = 30.0
+    gravity_sigma_deflection: float = 10.0
+    gravity_correlation_length: float = 2000.0
+    gap_velocity_sigma: float = 0.5
+    gap_attitude_sigma: float = 1e-3
+    gate: float = 5.0
+    gate_max_run: int = 10
+    depth_wave_sigma: float = 0.15
+    depth_wave_decay: float = 0.08
+    dvl_min_depth: float = 5.0
+
+
+@dataclass(frozen=True, eq=False)
+class NavigationSolution:
+    """Smoothed (and filtered) navigation at the keyframes.
+
+    Attributes
+    ----------
+    t : (K,) s
+    pos_e, vel_e : (K, 3) smoothed ECEF position (m) and velocity (m/s)
+    rot_eb : (K, 3, 3) smoothed body-to-ECEF attitude
+    accel_bias, gyro_bias : (K, 3) m/s^2, rad/s (body)
+    dvl_scale : (K,) relative scale error s (measured = (1 + s) true)
+    dvl_misalignment : (K, 3) rad
+    gravity_enu : (K, 3) m/s^2, the disturbance state at the reference depth
+    cov : (K, 22, 22) smoothed error covariance (layout :data:`STATE_SLICES`)
+    var_filtered : (K, 22) diagonal of the filtered covariance
+    filtered : dict
+        The filtered (forward-only) ``pos_e, vel_e, rot_eb, accel_bias, gravity_enu``.
+    innovations : dict of str to dict
+        Per sensor (``depth``, ``dvl``, ``gnss``): ``t``, ``key``, ``innovation`` (sensor units:
+        m, m/s, m), ``sigma`` (sqrt of the innovation variance) and ``rejected``.
+    reference_depth_m, h_ref : float
+        Depth of the map surface (m, positive down) that ``gravity_enu`` refers to, and its
+        ellipsoidal height.
+    seconds : dict
+        Wall time of the filter and the smoother.
+    """
+
+    t: np.ndarray
+    pos_e: np.ndarray
+    vel_e: np.ndarray
+    rot_eb: np.ndarray
+    accel_bias: np.ndarray
+    gyro_bias: np.ndarray
+    dvl_scale: np.ndarray
+    dvl_misalignment: np.ndarray
+    gravity_enu: np.ndarray
+    cov: np.ndarray
+    var_filtered: np.ndarray
+    filtered: dict
+    innovations: dict
+    reference_depth_m: float
+    h_ref: float
+    seconds: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------------------
+# small numba helpers
+
+
+@numba.njit(cache=True)
+def _skew(v):
+    m = np.zeros((3, 3))
+    m[0, 1] = -v[2]
+    m[0, 2] = v[1]
+    m[1, 0] = v[2]
+    m[1, 2] = -v[0]
+    m[2, 0] = -v[1]
+    m[2, 1] = v[0]
+    return m
+
+
+@numba.njit(cache=True)
+def _cross(a, b):
+    out = np.empty(3)
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out
+
+
+@numba.njit(cache=True)
+def _exp_so3(phi):
+    a = math.sqrt(phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2)
+    k = _skew(phi)
+    if a < 1e-8:
+        return np.eye(3) + k + 0.5 * (k @ k)
+    return np.eye(3) + (math.sin(a) / a) * k + ((1.0 - math.cos(a)) / (a * a)) * (k @ k)
+
+
+@numba.njit(cache=True)
+def _rot_z(angle):
+    c, s = math.cos(angle), math.sin(angle)
+    m = np.eye(3)
+    m[0, 0] = c
+    m[0, 1] = -s
+    m[1, 0] = s
+    m[1, 1] = c
+    return m
+
+
+@numba.njit(cache=True)
+def _geodetic(r, a, e2):
+    """(lat rad, lon rad, h m) of an ECEF point (iterated, sub-micrometre near the surface)."""
+    p = math.hypot(r[0], r[1])
+    lat = math.atan2(r[2], p * (1.0 - e2))
+    for _ in range(6):
+        s = math.sin(lat)
+        n = a / math.sqrt(1.0 - e2 * s * s)
+        h = p * math.cos(lat) + r[2] * s - a * math.sqrt(1.0 - e2 * s * s)
+        lat = math.atan2(r[2], p * (1.0 - e2 * n / (n + h)))
+    s = math.sin(lat)
+    h = p * math.cos(lat) + r[2] * s - a * math.sqrt(1.0 - e2 * s * s)
+    return lat, math.atan2(r[1], r[0]), h
+
+
+@numba.njit(cache=True)
+def _up(lat, lon):
+    u = np.empty(3)
+    u[0] = math.cos(lat) * math.cos(lon)
+    u[1] = math.cos(lat) * math.sin(lon)
+    u[2] = math.sin(lat)
+    return u
+
+
+@numba.njit(cache=True)
+def _scalar_update(P, dx, h, innov, r_var):
+    """Sequential scalar update of the error state ``dx`` and covariance ``P`` (in place)."""
+    ph = P @ h
+    s = h @ ph + r_var
+    k = ph / s
+    dx += k * innov
+    P -= np.outer(k, ph)
+    return s
+
+
+@numba.njit(cache=True)
+def _interp_buffer(tb, pb, vb, m, t):
+    """Nominal position and velocity at time t from the interval's boundary buffer."""
+    if m == 1 or t >= tb[m - 1]:
+        return pb[m - 1].copy(), vb[m - 1].copy()
+    if t <= tb[0]:
+        return pb[0].copy(), vb[0].copy()
+    j = 0
+    while tb[j + 1] < t:
+        j += 1
+    w = (t - tb[j]) / (tb[j + 1] - tb[j])
+    return (1 - w) * pb[j] + w * pb[j + 1], (1 - w) * vb[j] + w * vb[j + 1]
+
+
+@numba.njit(cache=True)
+def _taylor_phi_q(F, qc, dt):
+    """Transition matrix (third-order series of exp(F dt)) and discrete process noise."""
+    n = F.shape[0]
+    Fd = F * dt
+    F2 = Fd @ Fd
+    phi = np.eye(n) + Fd + 0.5 * F2 + (F2 @ Fd) / 6.0
+    Qc = np.diag(qc)
+    FQ = F @ Qc
+    q = Qc * dt + 0.5 * (FQ + FQ.T) * dt * dt + (FQ @ F.T) * (dt ** 3 / 3.0)
+    return phi, q
+
+
+# ------------------------------------------------------------------------------------------
+# the filter
+
+
+@numba.njit(cache=True)
+def _filter_kernel(
+        t_key, s_dt, s_dth, s_dv, s_dp, s_valid, s_key,
+        gam0, grad, r_ref, rot_en, extra_up,
+        x_pos, x_vel, x_rot, P0, par,
+        d_key, d_t, d_z, d_var, lever_d,
+        v_key, v_t, v_z, v_var, v_rate, rot_db, lever_v,
+        g_key, g_t, g_z, g_ren, g_var, lever_g,
+        zupt, tie_key, tie_pos, tie_dgup, tie_var_g, tie_var_pos):
+    """Forward pass. ``par``: omega, a, e2, vrw^2, arw^2, tau_a, sig_a^2, rw_a^2, tau_g, sig_g^2,
+    rw_g^2, L_h, L_up, sig_dg_h^2, sig_dg_up^2, gap_v^2, gap_att^2, gate, zupt_var."""
+    n_key = t_key.size
+    n = N_STATES
+    omega, a_ell, e2 = par[0], par[1], par[2]
+    q_vrw, q_arw = par[3], par[4]
+    tau_a, var_a, rw_a = par[5], par[6], par[7]
+    tau_g, var_g, rw_g = par[8], par[9], par[10]
+    len_h, len_up, var_dgh, var_dgup = par[11], par[12], par[13], par[14]
+    gap_v, gap_att, gate, zupt_var = par[15], par[16], par[17], par[18]
+    max_run = par[19]
+    run_d, run_v, run_g = 0, 0, 0
+    w_ie = np.array([0.0, 0.0, omega])
+    skew_w = _skew(w_ie)
+
+    pos = np.empty((n_key, 3))
+    vel = np.empty((n_key, 3))
+    rot = np.empty((n_key, 3, 3))
+    bias_a = np.zeros((n_key, 3))
+    bias_g = np.zeros((n_key, 3))
+    scale = np.zeros(n_key)
+    mis = np.zeros((n_key, 3))
+    grav = np.zeros((n_key, 3))
+    P_f = np.empty((n_key, n, n))
+    P_p = np.empty((n_key, n, n))
+    Phi = np.empty((n_key, n, n))
+    U = np.zeros((n_key, n))
+
+    d_innov = np.full(d_key.size, np.nan)
+    d_s = np.full(d_key.size, np.nan)
+    d_rej = np.zeros(d_key.size, np.bool_)
+    v_innov = np.full((v_key.size, 3), np.nan)
+    v_s = np.full((v_key.size, 3), np.nan)
+    v_rej = np.zeros(v_key.size, np.bool_)
+    g_innov = np.full((g_key.size, 3), np.nan)
+    g_s = np.full((g_key.size, 3), np.nan)
+    g_rej = np.zeros(g_key.size, np.bool_)
+
+    r = x_pos.copy()
+    v = x_vel.copy()
+    C = x_rot.copy()
+    ba = np.zeros(3)
+    bg = np.zeros(3)
+    s_dvl = 0.0
+    a_mis = np.zeros(3)
+    dg = np.zeros(3)
+    P = P0.copy()
+
+    max_sub = 2
+    cnt = 0
+    for i in range(1, s_key.size):
+        if s_key[i] == s_key[i - 1]:
+            cnt += 1
+            if cnt + 2 > max_sub:
+                max_sub = cnt + 2
+        else:
+            cnt = 0
+    tb = np.empty(max_sub + 1)
+    pb = np.empty((max_sub + 1, 3))
+    vb = np.empty((max_sub + 1, 3))
+
+    i = 0  # sample cursor
+    id_, iv, ig, it = 0, 0, 0, 0
+    for k in range(n_key):
+        # ---- propagation over interval k-1 -> k --------------------------------------------
+        m = 1
+        tb[0] = t_key[k - 1] if k > 0 else t_key[0]
+        pb[0] = r
+        vb[0] = v
+        if k > 0:
+            kk = k - 1
+            f_sum = np.zeros(3)
+            dist = 0.0
+            gap_time = 0.0
+            C_start = C.copy()
+            t_now = t_key[kk]
+            dg_e = rot_en[kk] @ dg
+            up_k = rot_en[kk][:, 2]
+            while i < s_key.size and s_key[i] == kk:
+                dt = s_dt[i]
+                if s_valid[i]:
+                    dth = s_dth[i] - bg * dt
+                    dvb = s_dv[i] - ba * dt
+                    dpb = s_dp[i] - ba * (0.5 * dt * dt)
+                    sf = _rot_z(-0.5 * omega * dt) @ (C @ dvb)
+                    r_mid = r + 0.5 * v * dt
+                    g = gam0[kk] + grad[kk] @ (r_mid - r_ref[kk]) + dg_e + up_k * extra_up[kk]
+                    cor = _cross(w_ie, v)
+                    v_mid = v + 0.5 * (sf + (g - 2.0 * cor) * dt)
+                    v_new = v + sf + (g - 2.0 * _cross(w_ie, v_mid)) * dt
+                    r = r + v * dt + C @ dpb + 0.5 * (g - 2.0 * cor) * dt * dt
+                    C = _rot_z(-omega * dt) @ C @ _exp_so3(dth)
+                    dist += 0.5 * (math.sqrt(v @ v) + math.sqrt(v_new @ v_new)) * dt
+                    v = v_new
+                    f_sum += sf
+                else:  # unknown motion: hold velocity and attitude, inflate below
+                    g = gam0[kk] + grad[kk] @ (r - r_ref[kk])
+                    r = r + v * dt
+                    dist += math.sqrt(v @ v) * dt
+                    f_sum -= g * dt
+                    gap_time += dt
+                t_now += dt
+                tb[m] = t_now
+                pb[m] = r
+                vb[m] = v
+                m += 1
+                i += 1
+            dT = t_key[k] - t_key[kk]
+            # ---- covariance propagation over the interval ----------------------------------
+            F = np.zeros((n, n))
+            C_avg = 0.5 * (C_start + C)
+            f_e = f_sum / dT
+            for a in range(3):
+                F[POS + a, VEL + a] = 1.0
+            F[VEL:VEL + 3, POS:POS + 3] = grad[kk]
+            F[VEL:VEL + 3, VEL:VEL + 3] = -2.0 * skew_w
+            F[VEL:VEL + 3, ATT:ATT + 3] = -_skew(f_e)
+            F[VEL:VEL + 3, BA:BA + 3] = -C_avg
+            F[VEL:VEL + 3, GRAV:GRAV + 3] = rot_en[kk]
+            F[ATT:ATT + 3, ATT:ATT + 3] = -skew_w
+            F[ATT:ATT + 3, BG:BG + 3] = -C_avg
+            speed = dist / dT
+            qc = np.zeros(n)
+            for a in range(3):
+                qc[VEL + a] = q_vrw + gap_v * gap_time / dT
+                qc[ATT + a] = q_arw + gap_att * gap_time / dT
+                qc[BA + a] = 2.0 * var_a / tau_a + rw_a
+                qc[BG + a] = 2.0 * var_g / tau_g + rw_g
+            for a in range(3):
+                ell = len_up if a == 2 else len_h
+                var = var_dgup if a == 2 else var_dgh
+                F[GRAV + a, GRAV + a] = -speed / ell
+                qc[GRAV + a] = 2.0 * var * speed / ell
+            phi, q = _taylor_phi_q(F, qc, dT)
+            P = phi @ P @ phi.T + q
+            P = 0.5 * (P + P.T)
+            Phi[k] = phi
+            # the mean of the Gauss-Markov gravity state decays like its transition
+            for a in range(3):
+                ell = len_up if a == 2 else len_h
+                dg[a] = dg[a] * math.exp(-dist / ell)
+        else:
+            Phi[k] = np.eye(n)
+        P_p[k] = P
+
+        # ---- measurement updates at keyframe k ---------------------------------------------
+        dx = np.zeros(n)
+        h = np.zeros(n)
+        if zupt[k]:
+            for a in range(3):
+                h[:] = 0.0
+                h[VEL + a] = 1.0
+                _scalar_update(P, dx, h, -v[a] - dx[VEL + a], zupt_var)
+        while it < tie_key.size and tie_key[it] == k:
+            for a in range(3):
+                h[:] = 0.0
+                h[POS + a] = 1.0
+                _scalar_update(P, dx, h, tie_pos[it, a] - r[a] - dx[POS + a], tie_var_pos)
+            h[:] = 0.0
+            h[GRAV + 2] = 1.0
+            _scalar_update(P, dx, h, tie_dgup[it] - dg[2] - dx[GRAV + 2], tie_var_g)
+            it += 1
+        # depth: pressure-port height
+        while id_ < d_key.size and d_key[id_] == k:
+            tau = t_key[k] - d_t[id_]
+            rp, vp = _interp_buffer(tb, pb, vb, m, d_t[id_])
+            cl = C @ lever_d
+            port = rp + cl
+            lat, lon, hp = _geodetic(port, a_ell, e2)
+            up = _up(lat, lon)
+            h[:] = 0.0
+            h[POS:POS + 3] = up
+            h[VEL:VEL + 3] = -tau * up
+            h[ATT:ATT + 3] = -(up @ _skew(cl))
+            innov = d_z[id_] - hp - h @ dx
+            s = h @ P @ h + d_var[id_]
+            d_innov[id_] = innov
+            d_s[id_] = math.sqrt(s)
+            if gate > 0 and abs(innov) > gate * math.sqrt(s) and run_d < max_run:
+                d_rej[id_] = True
+                run_d += 1
+            else:
+                run_d = 0
+                _scalar_update(P, dx, h, innov, d_var[id_])
+            id_ += 1
+        # DVL: velocity over the ground in the DVL frame
+        while iv < v_key.size and v_key[iv] == k:
+            tau = t_key[k] - v_t[iv]
+            rp, vp = _interp_buffer(tb, pb, vb, m, v_t[iv])
+            w_eb = v_rate[iv]
+            c_p = C @ _exp_so3(-tau * w_eb)
+            M = _exp_so3(a_mis).T
+            body = c_p.T @ vp + _cross(w_eb, lever_v)
+            u = rot_db @ body
+            mu = M @ u
+            pred = (1.0 + s_dvl) * mu
+            Hv = (1.0 + s_dvl) * (M @ rot_db @ c_p.T)
+            Hphi = Hv @ _skew(vp)
+            Ha = (1.0 + s_dvl) * _skew(mu)
+            rows = np.zeros((3, n))
+            rows[:, VEL:VEL + 3] = Hv
+            rows[:, ATT:ATT + 3] = Hphi
+            rows[:, SCALE] = mu
+            rows[:, MIS:MIS + 3] = Ha
+            bad = False
+            for a in range(3):
+                innov = v_z[iv, a] - pred[a] - rows[a] @ dx
+                s = rows[a] @ P @ rows[a] + v_var[iv, a]
+                v_innov[iv, a] = innov
+                v_s[iv, a] = math.sqrt(s)
+                if gate > 0 and abs(innov) > gate * math.sqrt(s):
+                    bad = True
+            if bad and run_v < max_run:
+                v_rej[iv] = True
+                run_v += 1
+            else:
+                run_v = 0
+                for a in range(3):
+                    innov = v_z[iv, a] - pred[a] - rows[a] @ dx
+                    _scalar_update(P, dx, rows[a].copy(), innov, v_var[iv, a])
+            iv += 1
+        # GNSS: antenna position, east/north/up
+        while ig < g_key.size and g_key[ig] == k:
+            tau = t_key[k] - g_t[ig]
+            rp, vp = _interp_buffer(tb, pb, vb, m, g_t[ig])
+            cl = C @ lever_g
+            res_e = g_z[ig] - (rp + cl)
+            ren = g_ren[ig]
+            base = np.zeros((3, n))
+            for a in range(3):
+                base[a, POS + a] = 1.0
+                base[a, VEL + a] = -tau
+            base[:, ATT:ATT + 3] = -_skew(cl)
+            rows = ren.T @ base
+            res = ren.T @ res_e
+            bad = False
+            for a in range(3):
+                innov = res[a] - rows[a] @ dx
+                s = rows[a] @ P @ rows[a] + g_var[ig, a]
+                g_innov[ig, a] = innov
+                g_s[ig, a] = math.sqrt(s)
+                if gate > 0 and abs(innov) > gate * math.sqrt(s):
+                    bad = True
+            if bad and run_g < max_run:
+                g_rej[ig] = True
+                run_g += 1
+            else:
+                run_g = 0
+                for a in range(3):
+                    innov = res[a] - rows[a] @ dx
+                    _scalar_update(P, dx, rows[a].copy(), innov, g_var[ig, a])
+            ig += 1
+        P = 0.5 * (P + P.T)
+        # ---- closed-loop feedback --------------------------------------------------------------
+        r = r + dx[POS:POS + 3]
+        v = v + dx[VEL:VEL + 3]
+        C = _exp_so3(dx[ATT:ATT + 3]) @ C
+        ba = ba + dx[BA:BA + 3]
+        bg = bg + dx[BG:BG + 3]
+        s_dvl += dx[SCALE]
+        a_mis = a_mis + dx[MIS:MIS + 3]
+        dg = dg + dx[GRAV:GRAV + 3]
+        U[k] = dx
+        pos[k] = r
+        vel[k] = v
+        rot[k] = C
+        bias_a[k] = ba
+        bias_g[k] = bg
+        scale[k] = s_dvl
+        mis[k] = a_mis
+        grav[k] = dg
+        P_f[k] = P
+    return (pos, vel, rot, bias_a, bias_g, scale, mis, grav, P_f, P_p, Phi, U,
+            d_innov, d_s, d_rej, v_innov, v_s, v_rej, g_innov, g_s, g_rej)
+
+
+@numba.njit(cache=True)
+def _smoother_kernel(P_f, P_p, Phi, U):
+    """RTS smoother in place: returns the smoothed error corrections; P_f becomes P_s."""
+    n_key, n = U.shape
+    xs = np.zeros((n_key, n))
+    for k in range(n_key - 2, -1, -1):
+        Pp = P_p[k + 1]
+        d = np.sqrt(np.diag(Pp))
+        Pn = Pp / np.outer(d, d)
+        A = P_f[k] @ Phi[k + 1].T
+        B = A / d.reshape(1, n)
+        Ct = np.linalg.solve(Pn, np.ascontiguousarray(B.T)) / d.reshape(n, 1)
+        G = Ct.T
+        xs[k] = G @ (xs[k + 1] + U[k + 1])
+        Ps = P_f[k] + G @ (P_f[k + 1] - Pp) @ G.T
+        P_f[k] = 0.5 * (Ps + Ps.T)
+    return xs
+
+
+# ------------------------------------------------------------------------------------------
+# inputs from the preprocessed survey
+
+
+def ekf_noise(survey) -> dict:
+    """The survey's sensor figures in SI units (as the joint method converts them)."""
+    imu = survey.config.imu
+    return {
+        "accel_vrw": imu.accel_vrw * MGAL,  # m/s^2/sqrt(Hz) = m/s/sqrt(s)
+        "gyro_arw": imu.gyro_arw * _DEG_SQRT_H,  # rad/sqrt(s)
+        "accel_bias_sigma": imu.accel_bias_sigma * MGAL,
+        "accel_bias_instability": imu.accel_bias_instability * MGAL,
+        "accel_bias_time": imu.accel_bias_time,
+        "accel_bias_random_walk": imu.accel_bias_random_walk * MGAL / 60.0,  # per sqrt(s)
+        "gyro_bias_sigma": imu.gyro_bias_sigma * _DEG_H,
+        "gyro_bias_instability": imu.gyro_bias_instability * _DEG_H,
+        "gyro_bias_time": imu.gyro_bias_time,
+        "gyro_bias_random_walk": imu.gyro_bias_random_walk * _DEG_H / 60.0,
+        "dvl_scale_sigma": survey.config.dvl.scale_sigma,
+    }
+
+
+def reference_depth(prep, survey, depth_k: np.ndarray) -> float:
+    """Depth of the map surface: survey.toml's number, or the mean over tack and tie keyframes."""
+    ref = survey.config.survey.reference_depth
+    if ref != "mean":
+        return float(ref)
+    kinds = dict(zip(prep.lines.line_id, prep.lines.kind, strict=False))
+    mask = np.isin(np.array([kinds.get(lid, "") for lid in prep.key_line]), ("tack", "tie"))
+    if not mask.any():
+        mask = np.ones(depth_k.size, bool)
+    return float(np.mean(depth_k[mask]))
+
+
+def _process_keys(t_key: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The first keyframe at or after each time (measurements are processed there)."""
+    return np.clip(np.searchsorted(t_key, t - 1e-9, side="left"), 0, t_key.size - 1)
+
+
+def _sorted_rows(keys: np.ndarray, *arrays):
+    order = np.argsort(keys, kind="stable")
+    return (keys[order], *(np.ascontiguousarray(a[order]) for a in arrays), order)
+
+
+def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution:
+    """Filter and smooth the preprocessed survey (:func:`vgrav.pipeline.preprocess.prepare`).
+
+    Parameters
+    ----------
+    prep : Prepared
+    survey : Survey
+        The loaded survey (:func:`vgrav.surveys.reader.load_survey`): sensor figures, ties.
+    config : EkfConfig, optional
+
+    Returns
+    -------
+    NavigationSolution
+    """
+    from vgrav.pipeline.preprocess import sea_surface_function
+
+    cfg = config or EkfConfig()
+    ell = prep.ellipsoid
+    sc = survey.config
+    noise = ekf_noise(survey)
+    t_key = np.asarray(prep.t_key, float)
+    n_key = t_key.size
+    traj = prep.trajectory
+    imu = prep.imu
+
+    lat_k, lon_k, h_k = ecef_to_geodetic(traj.pos_e, ell)
+    ssh_at = sea_surface_function(sc.survey.sea_surface_height)
+    depth_k = ssh_at(lat_k, lon_k) - h_k
+    ref_depth = reference_depth(prep, survey, depth_k)
+    h_ref = float(np.mean(ssh_at(lat_k, lon_k))) - ref_depth
+    rot_en = np.ascontiguousarray(enu_to_ecef_matrix(lat_k, lon_k))
+    gam0 = normal_gravity_ecef(traj.pos_e, ell, centrifugal=True)
+    grad = normal_gravity_gradient_ecef(traj.pos_e, ell, centrifugal=True)
+    # known vertical terms per interval: tide (positive up) and the water layer between the
+    # vehicle and the reference depth; dg(depth) = dg(ref) + W (depth - ref), delta_g_up = -dg
+    wg = water_layer_gradient(sc.survey.water_density)
+    depth_mid = 0.5 * (depth_k[:-1] + depth_k[1:])
+    water_up = -wg * (depth_mid - ref_depth)
+    if not cfg.gravity_states:
+        water_up = np.zeros_like(water_up)
+    extra_up = np.asarray(prep.tide_up_interval, float) + water_up
+
+    # attitude prior: tilt and heading in the local level frame, rotated to ECEF
+    al = prep.alignment
+    sig_h = max(3.0 * math.radians(al.sigma_heading), math.radians(cfg.initial_heading_sigma))
+    sig_t = cfg.initial_tilt_sigma * ARCSEC
+    att_enu = np.diag([sig_t ** 2, sig_t ** 2, sig_h ** 2])
+    P0 = np.zeros((N_STATES, N_STATES))
+    P0[POS:POS + 3, POS:POS + 3] = np.eye(3) * cfg.initial_position_sigma ** 2
+    P0[VEL:VEL + 3, VEL:VEL + 3] = np.eye(3) * cfg.initial_velocity_sigma ** 2
+    P0[ATT:ATT + 3, ATT:ATT + 3] = rot_en[0] @ att_enu @ rot_en[0].T
+    P0[BA:BA + 3, BA:BA + 3] = np.eye(3) * noise["accel_bias_sigma"] ** 2
+    P0[BG:BG + 3, BG:BG + 3] = np.eye(3) * noise["gyro_bias_sigma"] ** 2
+    P0[SCALE, SCALE] = noise["dvl_scale_sigma"] ** 2
+    P0[MIS:MIS + 3, MIS:MIS + 3] = np.eye(3) * math.radians(cfg.dvl_misalignment_sigma) ** 2
+    gamma_mag = float(np.linalg.norm(gam0[0]))
+    if cfg.gravity_states:
+        sig_gh = cfg.gravity_sigma_deflection * ARCSEC * gamma_mag
+        sig_gu = cfg.gravity_sigma_dg * MGAL
+    else:  # frozen at zero: a tiny prior and no process noise
+        sig_gh = sig_gu = 1e-12
+    P0[GRAV:GRAV + 3, GRAV:GRAV + 3] = np.diag([sig_gh ** 2, sig_gh ** 2, sig_gu ** 2])
+    big = 1e12
+    par = np.array([
+        ell.omega, ell.a, ell.e2, noise["accel_vrw"] ** 2, noise["gyro_arw"] ** 2,
+        noise["accel_bias_time"], noise["accel_bias_instability"] ** 2,
+        noise["accel_bias_random_walk"] ** 2, noise["gyro_bias_time"],
+        noise["gyro_bias_instability"] ** 2, noise["gyro_bias_random_walk"] ** 2,
+        cfg.gravity_correlation_length if cfg.gravity_states else big,
+        cfg.gravity_correlation_length if cfg.gravity_states else big,
+        sig_gh ** 2 if cfg.gravity_states else 0.0, sig_gu ** 2 if cfg.gravity_states else 0.0,
+        cfg.gap_velocity_sigma ** 2, cfg.gap_attitude_sigma ** 2, cfg.gate,
+        cfg.zupt_sigma ** 2, float(cfg.gate_max_run)])
+
+    # measurement rows, each at the first keyframe at or after its time
+    dep = prep.depth
+    d_t = np.asarray(dep.t, float)
+    # the pressure sensor does not see the wave motion that the vehicle follows near the surface
+    wave = cfg.depth_wave_sigma * np.exp(-cfg.depth_wave_decay
+                                         * np.clip(np.asarray(dep.data["depth"], float), 0, None))
+    d_key, d_t, d_z, d_sig, d_order = _sorted_rows(
+        _process_keys(t_key, d_t), d_t, np.asarray(dep.data["h_measured"], float),
+        np.hypot(np.asarray(dep.data["sigma"], float), wave))
+    dvl = prep.dvl
+    v_t_all = np.asarray(dvl.t, float)
+    lat_v = np.interp(v_t_all, t_key, lat_k)
+    lon_v = np.interp(v_t_all, t_key, lon_k)
+    depth_v = ssh_at(lat_v, lon_v) - np.interp(v_t_all, t_key, h_k)
+    use_v = (depth_v >= cfg.dvl_min_depth) & np.all(np.isfinite(dvl.data["vel_d"]), axis=1) & \
+        np.all(np.isfinite(dvl.data["rate_eb_b"]), axis=1)
+    v_idx = np.flatnonzero(use_v)
+    v_sig = np.asarray(dvl.data["sigma"], float)
+    v_sig = np.broadcast_to(v_sig.reshape(len(v_t_all), 1) if v_sig.ndim == 1 else v_sig,
+                            (len(v_t_all), 3))
+    v_key, v_t, v_z, v_sg, v_rate, v_order = _sorted_rows(
+        _process_keys(t_key, v_t_all[v_idx]), v_t_all[v_idx],
+        np.asarray(dvl.data["vel_d"], float)[v_idx], v_sig[v_idx],
+        np.asarray(dvl.data["rate_eb_b"], float)[v_idx])
+    v_order = v_idx[v_order]
+    gn = prep.gnss
+    g_t_all = np.asarray(gn.t, float)
+    g_ren_all = enu_to_ecef_matrix(np.asarray(gn.data["lat"], float),
+                                   np.asarray(gn.data["lon"], float)).reshape(-1, 3, 3)
+    g_key, g_t, g_z, g_ren, g_sig, g_order = _sorted_rows(
+        _process_keys(t_key, g_t_all), g_t_all,
+        np.asarray(gn.data["pos_e"], float).reshape(-1, 3), g_ren_all,
+        np.asarray(gn.data["sigma_enu"], float).reshape(-1, 3))
+
+    zupt = np.zeros(n_key, bool)
+    for row in prep.stationary.itertuples():
+        zupt |= (t_key >= row.t_start) & (t_key <= row.t_end)
+    tie_key, tie_pos, tie_dgup = [], [], []
+    tie_sig_g = []
+    for tie in sc.gravity_ties:
+        inside = np.flatnonzero((t_key >= tie.t_start) & (t_key <= tie.t_end))
+        if inside.size == 0:
+            continue
+        p = geodetic_to_ecef(np.array([tie.lat]), np.array([tie.lon]), np.array([tie.h]),
+                             ell)[0]
+        tie_key.append(int(inside[inside.size // 2]))
+        tie_pos.append(p)
+        gmag = float(np.linalg.norm(normal_gravity_ecef(p, ell, centrifugal=True)))
+        # the state refers to the reference depth: remove the water layer's part at the tie
+        depth_tie = float(ssh_at(np.array([tie.lat]), np.array([tie.lon]))[0]) - tie.h
+        dg_ref = (tie.gravity * MGAL - gmag) - (wg * (depth_tie - ref_depth)
+                                                 if cfg.gravity_states else 0.0)
+        tie_dgup.append(-dg_ref)
+        tie_sig_g.append(tie.sigma * MGAL)
+    order = np.argsort(tie_key, kind="stable")
+    tie_key = np.asarray(tie_key, np.int64)[order]
+    tie_pos = np.asarray(tie_pos, float).reshape(-1, 3)[order]
+    tie_dgup = np.asarray(tie_dgup, float)[order]
+    tie_var_g = float(np.mean(tie_sig_g)) ** 2 if tie_sig_g else 1.0
+    if not cfg.gravity_states:
+        tie_var_g = 1.0  # no gravity state to inform (h row is on a frozen state)
+
+    valid = np.asarray(imu.valid, bool)
+    s_dt = np.asarray(imu.dt, float)
+    zero = np.zeros((len(imu), 3))
+    s_dth = np.where(valid[:, None], np.asarray(imu.dtheta_b, float), zero)
+    s_dv = np.where(valid[:, None], np.asarray(imu.dvel_b, float), zero)
+    s_dp = np.where(valid[:, None], np.nan_to_num(np.asarray(imu.dpos_b, float)), zero)
+    s_key = np.asarray(prep.sample_interval, np.int64)
+
+    rot_bd = np.asarray(dvl.data["rot_bd"], float)
+    t0 = time.perf_counter()
+    out = _filter_kernel(
+        t_key, s_dt, s_dth, s_dv, s_dp, valid, s_key,
+        gam0, grad, np.ascontiguousarray(traj.pos_e, dtype=float), rot_en, extra_up,
+        np.asarray(traj.pos_e[0], float), np.asarray(traj.vel_e[0], float),
+        np.ascontiguousarray(traj.rot_eb[0], dtype=float), P0, par,
+        d_key.astype(np.int64), d_t, d_z, d_sig ** 2,
+        np.asarray(dep.data["lever_arm_b"], float),
+        v_key.astype(np.int64), v_t, v_z, v_sg ** 2, v_rate,
+        np.ascontiguousarray(rot_bd.T), np.asarray(dvl.data["lever_arm_b"], float),
+        g_key.astype(np.int64), g_t, g_z, g_ren, g_sig ** 2,
+        np.asarray(gn.data["lever_arm_b"], float),
+        zupt, tie_key, tie_pos, tie_dgup, tie_var_g, cfg.tie_position_sigma ** 2)
+    t_filter = time.perf_counter() - t0
+    (pos, vel, rot, ba, bg, scale, mis, grav, P_f, P_p, Phi, U,
+     d_in, d_s, d_rej, v_in, v_s, v_rej, g_in, g_s, g_rej) = out
+    filtered = {"pos_e": pos.copy(), "vel_e": vel.copy(), "rot_eb": rot.copy(),
+                "accel_bias": ba.copy(), "gravity_enu": grav.copy()}
+    var_f = np.diagonal(P_f, axis1=1, axis2=2).copy()
+    t1 = time.perf_counter()
+    xs = _smoother_kernel(P_f, P_p, Phi, U)
+    t_smooth = time.perf_counter() - t1
+    del P_p, Phi
+    rot_s = np.einsum("nij,njk->nik", _exp_batch(xs[:, ATT:ATT + 3]), rot)
+    innovations = {
+        "depth": {"t": d_t, "key": d_key, "row": d_order, "innovation": d_in, "sigma": d_s,
+                  "rejected": d_rej},
+        "dvl": {"t": v_t, "key": v_key, "row": v_order, "innovation": v_in, "sigma": v_s,
+                "rejected": v_rej},
+        "gnss": {"t": g_t, "key": g_key, "row": g_order, "innovation": g_in, "sigma": g_s,
+                 "rejected": g_rej},
+    }
+    log.info("EKF: %d keyframes, %d IMU steps; filter %.2f s, smoother %.2f s; rejected %d "
+             "depth, %d DVL, %d GNSS rows", n_key, len(imu), t_filter, t_smooth,
+             int(d_rej.sum()), int(v_rej.sum()), int(g_rej.sum()))
+    return NavigationSolution(
+        t=t_key, pos_e=pos + xs[:, POS:POS + 3], vel_e=vel + xs[:, VEL:VEL + 3], rot_eb=rot_s,
+        accel_bias=ba + xs[:, BA:BA + 3], gyro_bias=bg + xs[:, BG:BG + 3],
+        dvl_scale=scale + xs[:, SCALE], dvl_misalignment=mis + xs[:, MIS:MIS + 3],
+        gravity_enu=grav + xs[:, GRAV:GRAV + 3], cov=P_f, var_filtered=var_f,
+        filtered=filtered, innovations=innovations, reference_depth_m=ref_depth, h_ref=h_ref,
+        seconds={"filter": t_filter, "smoother": t_smooth})
+
+
+def _exp_batch(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula for many rotation vectors (n, 3) -> (n, 3, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(phi).as_matrix()
