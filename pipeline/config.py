@@ -3,8 +3,10 @@
 Sections map one to one to the stage option dataclasses: ``[preprocess]`` ->
 :class:`~vgrav.pipeline.preprocess.PreprocessConfig`, ``[graph]`` ->
 :class:`~vgrav.pipeline.graph.GraphConfig`, ``[solver]`` ->
-:class:`~vgrav.pipeline.solver.SolverConfig`, ``[map]`` -> :class:`MapConfig`. Unknown keys and
-values of the wrong type are errors naming the key (a typo must not be silently ignored).
+:class:`~vgrav.pipeline.solver.SolverConfig`, ``[map]`` -> :class:`MapConfig`, ``[staged]`` ->
+:class:`~vgrav.pipeline.staged.StagedConfig` (the staged method, ``vgrav run --method staged``).
+Unknown keys and values of the wrong type are errors naming the key (a typo must not be silently
+ignored).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 from vgrav.pipeline.graph import GraphConfig
 from vgrav.pipeline.preprocess import PreprocessConfig
 from vgrav.pipeline.solver import SolverConfig
+from vgrav.pipeline.staged import StagedConfig
 from vgrav.surveys.errors import ErrorCollector, InputError
 
 __all__ = ["MapConfig", "RunConfig", "load_run_config"]
@@ -60,6 +63,7 @@ class RunConfig:
     graph: GraphConfig = field(default_factory=GraphConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
     map: MapConfig = field(default_factory=MapConfig)
+    staged: StagedConfig = field(default_factory=StagedConfig)
 
 
 def _override(obj, table: dict, label: str, errors: ErrorCollector):

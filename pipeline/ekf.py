@@ -4,7 +4,7 @@ The conventional navigation stage of strapdown gravimetry: an inertial mechanisa
 the resampled IMU increments (about 10 Hz, :class:`~vgrav.pipeline.imu_resample.Resampled`), an
 error-state Kalman filter with closed-loop feedback at every keyframe, and a Rauch-Tung-Striebel
 (RTS) smoother backwards over the keyframes. Everything runs in numba; 8 h of data
-(290 k IMU steps, 29 k keyframes, 22 states) take seconds.
+(290 k IMU steps, 29 k keyframes, 25 states) take seconds.
 
 Nominal mechanisation (ECEF, per IMU step of length dt, source eqs. (30)-(32))::
 
@@ -18,16 +18,19 @@ keyframe position with its gradient tensor), the Longman tide, the filter's own 
 gravity disturbance ``dg_enu`` and the known water-layer term that refers it to the map's
 reference depth (so that it is continuous when the vehicle dives).
 
-Error state (22): ``dr`` (3, ECEF m), ``dv`` (3, ECEF m/s), ``phi`` (3, ECEF rad; the true
+Error state (25): ``dr`` (3, ECEF m), ``dv`` (3, ECEF m/s), ``phi`` (3, ECEF rad; the true
 attitude is ``(I + [phi x]) C``), accelerometer bias ``db_a`` (3, body m/s^2), gyro bias ``db_g``
 (3, body rad/s), DVL scale ``ds`` (1), DVL mounting misalignment ``da`` (3, rad, a small rotation
-of the DVL frame) and the gravity disturbance ``ddg`` (3, ENU m/s^2 at the reference depth)::
+of the DVL frame), the gravity disturbance ``ddg`` (3, ENU m/s^2 at the reference depth) and the
+accelerometer bias drift rate ``dd_a`` (3, body m/s^3)::
 
     dr'   = dv
     dv'   = Gamma dr - 2 [W x] dv - [f_e x] phi - C db_a + R_en ddg + C n_a
     phi'  = -[W x] phi - C db_g - C n_g
-    db'   = w_b                                  (random constant + random walk)
-    ddg'  = -(|v| / L) ddg + w_g                 (Gauss-Markov in travelled distance)
+    db_a' = dd_a + w_a                           (random constant + random walk + drift)
+    db_g' = w_g                                  (random constant + random walk)
+    dd_a' = 0                                    (random constant drift rate)
+    ddg'  = -(|v| / L) ddg + w_dg                (Gauss-Markov in travelled distance)
 
 The transition matrix of a keyframe interval is the third-order Taylor series of ``exp(F dt)``
 with ``F`` from the interval's mean specific force and attitude; the process noise the matching
@@ -44,7 +47,8 @@ keyframe's, with the velocity term ``dr(t) = dr_k - dv_k (t_k - t)``):
 - DVL: ``v_d = (1 + s) Exp(a)^T R_db (C^T v + w_eb x l)`` (body rate at the ping time);
 - GNSS: antenna position ``r + C l``, per east/north/up component;
 - zero velocity in every stationary period (ZUPT), at each keyframe;
-- gravity tie: the tie position and ``-dg_up = g_tie - |gamma|`` once per tie (middle keyframe).
+- gravity tie: the tie position and ``-dg_up = g_tie - |gamma|`` once per tie (middle keyframe),
+  and ``dg_north = -|gamma| xi``, ``dg_east = -|gamma| eta`` when the tie gives the deflection.
 
 Rows whose normalised innovation exceeds ``gate`` are rejected (innovation gating). The smoother
 uses the standard closed-loop form: with ``u_k`` the correction applied at keyframe k,
@@ -83,13 +87,14 @@ _DEG_H = math.radians(1.0) / 3600.0  # rad/s per deg/h
 _DEG_SQRT_H = math.radians(1.0) / 60.0  # rad/sqrt(s) per deg/sqrt(h)
 
 # error-state layout
-POS, VEL, ATT, BA, BG, SCALE, MIS, GRAV = 0, 3, 6, 9, 12, 15, 16, 19
-N_STATES = 22
+POS, VEL, ATT, BA, BG, SCALE, MIS, GRAV, DRIFT = 0, 3, 6, 9, 12, 15, 16, 19, 22
+N_STATES = 25
 #: Slices of the error state by name.
 STATE_SLICES = {"position": slice(POS, POS + 3), "velocity": slice(VEL, VEL + 3),
                 "attitude": slice(ATT, ATT + 3), "accel_bias": slice(BA, BA + 3),
                 "gyro_bias": slice(BG, BG + 3), "dvl_scale": slice(SCALE, SCALE + 1),
-                "dvl_misalignment": slice(MIS, MIS + 3), "gravity": slice(GRAV, GRAV + 3)}
+                "dvl_misalignment": slice(MIS, MIS + 3), "gravity": slice(GRAV, GRAV + 3),
+                "accel_drift": slice(DRIFT, DRIFT + 3)}
 
 
 @dataclass(frozen=True)
@@ -139,6 +144,10 @@ class EkfConfig:
         m, rms vertical wave motion at the surface that the pressure sensor does not see (the
         vehicle rides the wave particles, whose pressure is that of their mean depth); added to
         the depth noise with the decay below [0.15].
+    accel_drift_sigma : float
+        mGal/h, prior of the linear accelerometer bias drift rate when survey.toml does not
+        declare ``accel_bias_drift`` (the source's 1e-4 m/s^2 per hour) [10.0]. The gyro drift
+        rate is not a state (navigation-grade gyros: its effect is below the random walk).
     depth_wave_decay : float
         1/m, decay rate of the wave motion with depth (deep-water wave number, 0.08 for 7 s
         waves) [0.08].
@@ -163,6 +172,7 @@ class EkfConfig:
     gate_max_run: int = 10
     depth_wave_sigma: float = 0.15
     depth_wave_decay: float = 0.08
+    accel_drift_sigma: float = 10.0
     dvl_min_depth: float = 5.0
 
 
@@ -179,7 +189,8 @@ class NavigationSolution:
     dvl_scale : (K,) relative scale error s (measured = (1 + s) true)
     dvl_misalignment : (K, 3) rad
     gravity_enu : (K, 3) m/s^2, the disturbance state at the reference depth
-    cov : (K, 22, 22) smoothed error covariance (layout :data:`STATE_SLICES`)
+    accel_drift : (K, 3) m/s^3, accelerometer bias drift rate (body)
+    cov : (K, 25, 25) smoothed error covariance (layout :data:`STATE_SLICES`)
     var_filtered : (K, 22) diagonal of the filtered covariance
     filtered : dict
         The filtered (forward-only) ``pos_e, vel_e, rot_eb, accel_bias, gravity_enu``.
@@ -202,6 +213,7 @@ class NavigationSolution:
     dvl_scale: np.ndarray
     dvl_misalignment: np.ndarray
     gravity_enu: np.ndarray
+    accel_drift: np.ndarray
     cov: np.ndarray
     var_filtered: np.ndarray
     filtered: dict
@@ -330,7 +342,7 @@ def _filter_kernel(
         d_key, d_t, d_z, d_var, lever_d,
         v_key, v_t, v_z, v_var, v_rate, rot_db, lever_v,
         g_key, g_t, g_z, g_ren, g_var, lever_g,
-        zupt, tie_key, tie_pos, tie_dgup, tie_var_g, tie_var_pos):
+        zupt, tie_key, tie_pos, tie_dgup, tie_var_g, tie_var_pos, tie_defl, tie_var_defl):
     """Forward pass. ``par``: omega, a, e2, vrw^2, arw^2, tau_a, sig_a^2, rw_a^2, tau_g, sig_g^2,
     rw_g^2, L_h, L_up, sig_dg_h^2, sig_dg_up^2, gap_v^2, gap_att^2, gate, zupt_var."""
     n_key = t_key.size
@@ -354,6 +366,7 @@ def _filter_kernel(
     scale = np.zeros(n_key)
     mis = np.zeros((n_key, 3))
     grav = np.zeros((n_key, 3))
+    drift = np.zeros((n_key, 3))
     P_f = np.empty((n_key, n, n))
     P_p = np.empty((n_key, n, n))
     Phi = np.empty((n_key, n, n))
@@ -377,6 +390,7 @@ def _filter_kernel(
     s_dvl = 0.0
     a_mis = np.zeros(3)
     dg = np.zeros(3)
+    da = np.zeros(3)
     P = P0.copy()
 
     max_sub = 2
@@ -452,6 +466,8 @@ def _filter_kernel(
             F[VEL:VEL + 3, GRAV:GRAV + 3] = rot_en[kk]
             F[ATT:ATT + 3, ATT:ATT + 3] = -skew_w
             F[ATT:ATT + 3, BG:BG + 3] = -C_avg
+            for a in range(3):
+                F[BA + a, DRIFT + a] = 1.0
             speed = dist / dT
             qc = np.zeros(n)
             for a in range(3):
@@ -468,6 +484,7 @@ def _filter_kernel(
             P = phi @ P @ phi.T + q
             P = 0.5 * (P + P.T)
             Phi[k] = phi
+            ba = ba + da * dT
             # the mean of the Gauss-Markov gravity state decays like its transition
             for a in range(3):
                 ell = len_up if a == 2 else len_h
@@ -492,6 +509,12 @@ def _filter_kernel(
             h[:] = 0.0
             h[GRAV + 2] = 1.0
             _scalar_update(P, dx, h, tie_dgup[it] - dg[2] - dx[GRAV + 2], tie_var_g)
+            if tie_var_defl[it] > 0:  # the tie's deflection: east, north disturbance
+                for a in range(2):
+                    h[:] = 0.0
+                    h[GRAV + a] = 1.0
+                    _scalar_update(P, dx, h, tie_defl[it, a] - dg[a] - dx[GRAV + a],
+                                   tie_var_defl[it])
             it += 1
         # depth: pressure-port height
         while id_ < d_key.size and d_key[id_] == k:
@@ -593,6 +616,7 @@ def _filter_kernel(
         s_dvl += dx[SCALE]
         a_mis = a_mis + dx[MIS:MIS + 3]
         dg = dg + dx[GRAV:GRAV + 3]
+        da = da + dx[DRIFT:DRIFT + 3]
         U[k] = dx
         pos[k] = r
         vel[k] = v
@@ -602,8 +626,9 @@ def _filter_kernel(
         scale[k] = s_dvl
         mis[k] = a_mis
         grav[k] = dg
+        drift[k] = da
         P_f[k] = P
-    return (pos, vel, rot, bias_a, bias_g, scale, mis, grav, P_f, P_p, Phi, U,
+    return (pos, vel, rot, bias_a, bias_g, scale, mis, grav, drift, P_f, P_p, Phi, U,
             d_innov, d_s, d_rej, v_innov, v_s, v_rej, g_innov, g_s, g_rej)
 
 
@@ -645,6 +670,9 @@ def ekf_noise(survey) -> dict:
         "gyro_bias_time": imu.gyro_bias_time,
         "gyro_bias_random_walk": imu.gyro_bias_random_walk * _DEG_H / 60.0,
         "dvl_scale_sigma": survey.config.dvl.scale_sigma,
+        # (m/s^2)/s; None: not declared (the filter setting is used)
+        "accel_bias_drift": (None if getattr(imu, "accel_bias_drift", None) is None
+                             else imu.accel_bias_drift * MGAL / 3600.0),
     }
 
 
@@ -732,6 +760,10 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
     else:  # frozen at zero: a tiny prior and no process noise
         sig_gh = sig_gu = 1e-12
     P0[GRAV:GRAV + 3, GRAV:GRAV + 3] = np.diag([sig_gh ** 2, sig_gh ** 2, sig_gu ** 2])
+    drift = noise["accel_bias_drift"]
+    if drift is None:
+        drift = cfg.accel_drift_sigma * MGAL / 3600.0
+    P0[DRIFT:DRIFT + 3, DRIFT:DRIFT + 3] = np.eye(3) * max(drift, 1e-15) ** 2
     big = 1e12
     par = np.array([
         ell.omega, ell.a, ell.e2, noise["accel_vrw"] ** 2, noise["gyro_arw"] ** 2,
@@ -783,6 +815,7 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
         zupt |= (t_key >= row.t_start) & (t_key <= row.t_end)
     tie_key, tie_pos, tie_dgup = [], [], []
     tie_sig_g = []
+    tie_defl, tie_var_defl = [], []
     for tie in sc.gravity_ties:
         inside = np.flatnonzero((t_key >= tie.t_start) & (t_key <= tie.t_end))
         if inside.size == 0:
@@ -798,10 +831,20 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
                                                  if cfg.gravity_states else 0.0)
         tie_dgup.append(-dg_ref)
         tie_sig_g.append(tie.sigma * MGAL)
+        xi, eta = getattr(tie, "xi", None), getattr(tie, "eta", None)
+        dsig = getattr(tie, "deflection_sigma", None)
+        if xi is not None and eta is not None and dsig and cfg.gravity_states:
+            tie_defl.append([-gmag * eta * ARCSEC, -gmag * xi * ARCSEC])  # east, north
+            tie_var_defl.append((gmag * dsig * ARCSEC) ** 2)
+        else:
+            tie_defl.append([0.0, 0.0])
+            tie_var_defl.append(0.0)
     order = np.argsort(tie_key, kind="stable")
     tie_key = np.asarray(tie_key, np.int64)[order]
     tie_pos = np.asarray(tie_pos, float).reshape(-1, 3)[order]
     tie_dgup = np.asarray(tie_dgup, float)[order]
+    tie_defl = np.asarray(tie_defl, float).reshape(-1, 2)[order]
+    tie_var_defl = np.asarray(tie_var_defl, float)[order]
     tie_var_g = float(np.mean(tie_sig_g)) ** 2 if tie_sig_g else 1.0
     if not cfg.gravity_states:
         tie_var_g = 1.0  # no gravity state to inform (h row is on a frozen state)
@@ -827,9 +870,10 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
         np.ascontiguousarray(rot_bd.T), np.asarray(dvl.data["lever_arm_b"], float),
         g_key.astype(np.int64), g_t, g_z, g_ren, g_sig ** 2,
         np.asarray(gn.data["lever_arm_b"], float),
-        zupt, tie_key, tie_pos, tie_dgup, tie_var_g, cfg.tie_position_sigma ** 2)
+        zupt, tie_key, tie_pos, tie_dgup, tie_var_g, cfg.tie_position_sigma ** 2, tie_defl,
+        tie_var_defl)
     t_filter = time.perf_counter() - t0
-    (pos, vel, rot, ba, bg, scale, mis, grav, P_f, P_p, Phi, U,
+    (pos, vel, rot, ba, bg, scale, mis, grav, drift, P_f, P_p, Phi, U,
      d_in, d_s, d_rej, v_in, v_s, v_rej, g_in, g_s, g_rej) = out
     filtered = {"pos_e": pos.copy(), "vel_e": vel.copy(), "rot_eb": rot.copy(),
                 "accel_bias": ba.copy(), "gravity_enu": grav.copy()}
@@ -854,7 +898,8 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
         t=t_key, pos_e=pos + xs[:, POS:POS + 3], vel_e=vel + xs[:, VEL:VEL + 3], rot_eb=rot_s,
         accel_bias=ba + xs[:, BA:BA + 3], gyro_bias=bg + xs[:, BG:BG + 3],
         dvl_scale=scale + xs[:, SCALE], dvl_misalignment=mis + xs[:, MIS:MIS + 3],
-        gravity_enu=grav + xs[:, GRAV:GRAV + 3], cov=P_f, var_filtered=var_f,
+        gravity_enu=grav + xs[:, GRAV:GRAV + 3], accel_drift=drift + xs[:, DRIFT:DRIFT + 3],
+        cov=P_f, var_filtered=var_f,
         filtered=filtered, innovations=innovations, reference_depth_m=ref_depth, h_ref=h_ref,
         seconds={"filter": t_filter, "smoother": t_smooth})
 

@@ -1,11 +1,13 @@
 """Process a survey folder with the joint factor graph and write the products.
 
-vgrav run SURVEY [--out DIR] [--config FILE]
+vgrav run SURVEY [--out DIR] [--config FILE] [--method {joint,staged}]
 
 Loads and validates the survey (exactly the checks of ``vgrav check``, before any work),
 preprocesses it, solves every tack in one graph, computes the uncertainties and writes the
 products of SURVEY_FORMAT.md atomically into SURVEY/products (or DIR). A solve that does not
-converge exits with status 1 and writes no products.
+converge exits with status 1 and writes no products. ``--method staged`` runs the conventional
+staged chain instead (EKF + RTS smoother, along-track gravity, crossover levelling, gridding;
+:mod:`vgrav.pipeline.staged`, docs/staged.md) and writes the same products.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ __all__ = ["add_arguments", "main", "run_survey"]
 log = logging.getLogger(__name__)
 
 EXIT_NOT_CONVERGED = 1
+METHODS = ("joint", "staged")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
                         help="processing configuration (TOML; see docs/processing.md)")
     parser.add_argument("--no-report", action="store_true", help="do not write report.html")
+    parser.add_argument("--method", choices=METHODS, default="joint",
+                        help="joint: one factor graph (default); staged: EKF + RTS, along-track, "
+                             "crossover levelling, gridding (docs/staged.md)")
 
 
 def _jsonable(obj):
@@ -47,14 +53,16 @@ def _jsonable(obj):
 
 
 def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path | None = None,
-               report: bool = True, progress=None) -> Path:
-    """Run the joint method on ``survey_dir``; return the products folder."""
+               report: bool = True, progress=None, method: str = "joint") -> Path:
+    """Run the joint (or staged) method on ``survey_dir``; return the products folder."""
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.joint import run_joint
     from vgrav.pipeline.preprocess import prepare
     from vgrav.pipeline.products import write_products
     from vgrav.surveys.reader import load_survey
 
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     wall = time.perf_counter()
     config = load_run_config(config_path)
     t0 = time.perf_counter()
@@ -66,12 +74,17 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     t_prep = time.perf_counter() - t0
     for line in prep.log:
         log.info("preprocess: %s", line)
-    sol = run_joint(prep, survey, config, progress=progress)
+    if method == "staged":
+        from vgrav.pipeline.staged import run_staged
+
+        sol = run_staged(prep, survey, config, progress=progress)
+    else:
+        sol = run_joint(prep, survey, config, progress=progress)
     out = Path(out) if out is not None else Path(survey_dir) / "products"
     stage = {"load": t_load, "preprocess": t_prep, **sol.stage_seconds}
     summary = {
         "survey": survey.config.survey.name,
-        "method": "joint",
+        "method": method,
         "time_origin": survey.config.survey.time_origin.isoformat(),
         "solver": sol.solver,
         "rejected": sol.rejected,
@@ -116,7 +129,7 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         out = run_survey(args.survey, out=args.out, config_path=args.config,
-                         report=not args.no_report)
+                         report=not args.no_report, method=args.method)
     except SolveFailed as exc:
         print(f"error: {exc}; no products written", file=sys.stderr)
         return EXIT_NOT_CONVERGED

@@ -248,7 +248,8 @@ def test_covariance_consistent_on_simulated_survey(short_survey):
     assert np.sqrt(np.mean(d_enu[:, 2] ** 2)) < 0.05
     # DVL scale within 3 sigma of the truth
     ts = pd.read_csv(folder / "truth" / "sensors.csv")
-    s_sig = math.sqrt(nav.cov[-1][STATE_SLICES["dvl_scale"]][0, 0 + 15])
+    i_s = STATE_SLICES["dvl_scale"].start
+    s_sig = math.sqrt(nav.cov[-1, i_s, i_s])
     assert abs(1.0 + nav.dvl_scale[-1] - ts.dvl_scale.iloc[0]) < 3.0 * s_sig
     # innovations are white-ish at their predicted level
     for name in ("dvl", "gnss"):
