@@ -109,6 +109,9 @@ class FactorFamily:
         Per-row label (e.g. line id) for the rejection report.
     times : ndarray, optional
         Per-row time (s) for residual reports.
+    sigma : ndarray (n, m), optional
+        Per-row 1-sigma of each residual component in the sensor's unit (the whitening is
+        diagonal): residuals in sensor units are the whitened ones times this.
     """
 
     name: str
@@ -117,6 +120,7 @@ class FactorFamily:
     loss: RobustLoss = field(default_factory=RobustLoss)
     labels: np.ndarray | None = None
     times: np.ndarray | None = None
+    sigma: np.ndarray | None = None
     _lin: Linearization | None = field(default=None, init=False, repr=False)
     _sqrt_w: np.ndarray | None = field(default=None, init=False, repr=False)
 
@@ -139,6 +143,11 @@ class FactorFamily:
     def error(self, estimate) -> float:
         """Total robust cost of the family at ``estimate``."""
         return float(np.sum(self.loss.rho(self.residual_norms(estimate))))
+
+    def residuals(self, estimate=None) -> np.ndarray:
+        """Whitened residual components of each row, (n, m) (at ``estimate`` or the last update)."""
+        lin = self.evaluate(estimate) if estimate is not None else self._lin
+        return lin.residual
 
     def rejected(self, estimate=None) -> np.ndarray:
         """Mask of rows whose whitened residual exceeds the loss's reject threshold."""

@@ -57,4 +57,5 @@ def depth_family(ellipsoid: Ellipsoid, key_index: np.ndarray, dt: np.ndarray,
         return Linearization(residual=r, jacobians=[s * j_pose, s * j_vel])
 
     return FactorFamily(name="depth", keys=stack_keys(X(k), V(k)), evaluate=evaluate,
-                        loss=loss or RobustLoss("huber"), times=times, labels=labels)
+                        loss=loss or RobustLoss("huber"), times=times, labels=labels,
+                        sigma=(1.0 / inv_sigma)[:, None])

@@ -97,4 +97,5 @@ def dvl_family(key_index: np.ndarray, dt: np.ndarray, vel_measured_d: np.ndarray
     keys = stack_keys(X(k), V(k), np.full(n, S(0), dtype=np.uint64),
                       np.full(n, A(0), dtype=np.uint64))
     return FactorFamily(name="dvl", keys=keys, evaluate=evaluate,
-                        loss=loss or RobustLoss("huber"), times=times, labels=labels)
+                        loss=loss or RobustLoss("huber"), times=times, labels=labels,
+                        sigma=1.0 / inv_sigma)

@@ -53,4 +53,4 @@ def gnss_family(key_index: np.ndarray, dt: np.ndarray, pos_fix_e: np.ndarray,
 
     return FactorFamily(name="gnss", keys=stack_keys(X(k), V(k)), evaluate=evaluate,
                         loss=loss or RobustLoss("cauchy", k=2.5, reject=5.0), times=times,
-                        labels=labels)
+                        labels=labels, sigma=np.asarray(sigma_enu, float))

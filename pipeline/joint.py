@@ -44,6 +44,10 @@ _DEG_H = np.radians(1.0) / 3600.0  # rad/s per deg/h
 _DEG_SQRT_H = np.radians(1.0) / 60.0  # rad/sqrt(s) per deg/sqrt(h)
 
 
+#: residuals.csv rows per factor family: the components' names (sensor column ``family_axis``)
+_RESIDUAL_AXES = {"depth": ("",), "dvl": ("x", "y", "z"), "gnss": ("east", "north", "up")}
+
+
 class SolveFailed(RuntimeError):
     """The solve did not converge: no products are written."""
 
@@ -328,17 +332,22 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
     # --- residuals and rejections --------------------------------------------------------------
     rows, rejected = [], {}
     for fam in graph.families:
-        if fam.name not in ("depth", "dvl", "gnss"):
+        if fam.name not in _RESIDUAL_AXES:
             continue
-        norms = fam.residual_norms()
         rej = fam.rejected()
         keys = fam.keys[:, 0]
         k_idx = np.array([gtsam.Symbol(int(k)).index() for k in keys])
         line = prep.key_line[k_idx]
         times = fam.times if fam.times is not None else prep.t_key[k_idx]
-        rows.append(pd.DataFrame({"t": times, "sensor": fam.name, "line_id": line,
-                                  "residual": norms, "normalized": norms,
-                                  "rejected": rej.astype(int)}))
+        # one row per component, signed: the factors whiten prediction minus measurement, the
+        # product is measurement minus prediction in the sensor's unit
+        white = -fam.residuals()
+        sigma = fam.sigma if fam.sigma is not None else np.ones_like(white)
+        for c, axis in enumerate(_RESIDUAL_AXES[fam.name]):
+            name = fam.name if axis == "" else f"{fam.name}_{axis}"
+            rows.append(pd.DataFrame({"t": times, "sensor": name, "line_id": line,
+                                      "residual": white[:, c] * sigma[:, c],
+                                      "normalized": white[:, c], "rejected": rej.astype(int)}))
         by_line = pd.Series(rej).groupby(line).sum()
         rejected[fam.name] = {"rows": int(fam.size), "rejected": int(rej.sum()),
                               "by_line": {str(k): int(v) for k, v in by_line.items() if v}}

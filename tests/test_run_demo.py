@@ -64,3 +64,24 @@ def test_track_position_accurate_and_consistent(demo_products):
     assert pos["horizontal"]["rms"] < 0.5
     assert 0.4 < pos["horizontal"]["rms_normalized"] < 1.6
     assert pos["up"]["rms"] < 0.02
+
+
+def test_residuals_in_sensor_units(demo_products):
+    """residuals.csv: signed, one row per component; residual = normalized x sigma of the
+    declared sensor noise (depth 1 cm), so accepted depth residuals scatter by about 1 cm."""
+    import pandas as pd
+
+    _, out = demo_products
+    res = pd.read_csv(out / "residuals.csv")
+    assert {"depth", "dvl_x", "dvl_y", "dvl_z", "gnss_east", "gnss_north", "gnss_up"} <= set(
+        res["sensor"])
+    depth = res[(res["sensor"] == "depth") & (res["rejected"] == 0)]
+    ratio = depth["residual"] / depth["normalized"]
+    ratio = ratio[np.abs(depth["normalized"]) > 1e-3]
+    np.testing.assert_allclose(ratio, 0.01, rtol=1e-6)  # survey.toml [depth].sigma, m
+    # on the tacks the residuals are of the declared noise's order (measured: rms 1.9 sigma at
+    # the demo's 30 m, see docs/processing.md)
+    on_tack = depth[depth["line_id"].astype(str).str.match(r"T\d")]
+    assert len(on_tack) > 100
+    assert 0.3 < np.sqrt(np.mean(on_tack["normalized"] ** 2)) < 3.0
+    assert (depth["residual"] < 0).any() and (depth["residual"] > 0).any()  # signed
