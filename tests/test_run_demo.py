@@ -2,8 +2,8 @@
 
 The thresholds are set so that a broken field coupling fails: the recovered dg map must be far
 better than no map at all (the demo field has a 12 mGal regional level plus local bodies), and
-the run must produce every product of the contract. The issue's full accuracy and consistency
-targets are tracked in docs/processing.md, not asserted here yet.
+the run must produce every product of the contract, and the map's errors must agree with its
+own sigmas (statistical consistency, the simulator's fixed seed).
 """
 
 from __future__ import annotations
@@ -52,8 +52,14 @@ def test_map_recovers_gravity_disturbance(demo_products):
     zero_rms = float(np.sqrt(np.nanmean(true_dg**2)))
     assert dg["n"] >= 10
     assert dg["rms"] < 0.25 * zero_rms, (dg, zero_rms)
-    assert dg["rms"] < 3.0
-    assert dg["rms_normalized"] < 3.0
+    # measured on seed 1 over the covered nodes: dg 0.62 mGal (rms error/sigma 0.74), xi 0.63
+    # and eta 0.83 arcsec (0.85, 1.09); the deflection level comes from the ties' deflection
+    covered = result["map"]["covered"]
+    assert covered["dg"]["rms"] < 1.5, covered["dg"]
+    for comp in ("xi", "eta"):
+        assert covered[comp]["rms"] < 1.6, (comp, covered[comp])
+    for comp in ("dg", "xi", "eta"):
+        assert 0.4 < covered[comp]["rms_normalized"] < 1.6, (comp, covered[comp])
 
 
 def test_track_position_accurate_and_consistent(demo_products):
