@@ -1,16 +1,20 @@
-"""Marginal covariances of selected variables from the linearised system, in batches.
+"""Marginal covariances of selected variables from the linearised system.
 
-The whitened Jacobian of the solution's linearisation is taken from GTSAM as a sparse matrix;
-the information matrix is Jacobi-scaled (``D H D`` with ``D = diag(H)^-1/2``: the variables
-span many orders of magnitude, from rotations known to 1e-7 rad to map nodes known to 1 mGal)
-and factorised once with SuperLU (minimum degree on A^T + A, symmetric mode, so that
-``A = L D L^T``). Two queries use that one factorisation:
+The information matrix ``H = J^T J`` of the whitened Jacobian at the solution is factorised
+once, Jacobi-scaled, by the sparse ``L D L^T`` of :mod:`vgrav.pipeline.sparse_ldl` on the
+solve's fill-reducing order (METIS on the variables). Two queries use that factorisation:
 
-- the joint covariance of the map nodes: batched solves for blocks of unit vectors;
+- the joint covariance of the map nodes ``C = E^T H^-1 E = W^T D^-1 W`` with ``W = L^-1 E``:
+  a column of W is non-zero only on the elimination-tree path from its variable to the root
+  (Gilbert 1994), and the map nodes sit near the root of a nested-dissection order, so W is
+  computed densely on the union of those paths only;
 - the marginal blocks of every other requested variable (keyframe positions, bias epochs...):
   the selected inverse on the sparsity pattern of L (Takahashi et al. 1973; Erisman & Tinney
   1975), computed backwards column by column in a compiled loop, which costs about
   sum(column count^2) instead of one solve per variable.
+
+On tsl-reference this replaced SuperLU (minimum degree) with 630 dense right-hand sides
+(440 s of solves and 8 GB of right-hand-side arrays) by a few seconds.
 """
 
 from __future__ import annotations
@@ -21,8 +25,9 @@ from collections.abc import Sequence
 import gtsam
 import numba
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+from vgrav.pipeline.linear_system import ColumnLayout, LinearSystem, elimination_order
+from vgrav.pipeline.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
 
 __all__ = ["SelectedCovariance", "selected_covariance"]
 
@@ -74,22 +79,48 @@ def selected_inverse(n, indptr, indices, lval, d):
     """Entries of A^-1 on the pattern of L, for A = L D L^T (L unit lower, CSC, sorted).
 
     Returns the values on L's strict lower pattern (same layout as ``lval``) and the diagonal.
-    The pattern of a Cholesky factor is chordal, so every entry the recursion needs is on it.
+    The pattern of a Cholesky factor is chordal: for rows r_u < r_t of column i, Z[r_t, r_u]
+    is on the pattern of column r_u, so every entry the recursion needs is there. Column i
+    needs ``y = Z[P, P] l`` (P its pattern, l its values); each column r_u of Z is walked once
+    against the sorted tail of P (a merge: in a supernode the two lists are the same), with a
+    binary search instead when column r_u is much longer than that tail.
     """
     zval = np.zeros(lval.size)
     zdiag = np.zeros(n)
+    y = np.zeros(n)
     for i in range(n - 1, -1, -1):
         s, e = indptr[i], indptr[i + 1]
-        for a in range(s, e):
-            j = indices[a]
-            acc = 0.0
-            for b in range(s, e):
-                acc += lval[b] * _entry(indptr, indices, zval, zdiag, indices[b], j)
-            zval[a] = -acc
+        c = e - s
+        for t in range(c):
+            y[t] = 0.0
+        for u in range(c):
+            ru = indices[s + u]
+            lu = lval[s + u]
+            y[u] += zdiag[ru] * lu
+            cs, ce = indptr[ru], indptr[ru + 1]
+            tail = c - u - 1
+            if tail == 0:
+                continue
+            if ce - cs > 8 * tail:
+                for t in range(u + 1, c):
+                    p = _find(indices, cs, ce, indices[s + t])
+                    z = zval[p]
+                    y[t] += z * lu
+                    y[u] += z * lval[s + t]
+            else:
+                p = cs
+                for t in range(u + 1, c):
+                    rt = indices[s + t]
+                    while p < ce and indices[p] < rt:
+                        p += 1
+                    z = zval[p] if p < ce and indices[p] == rt else np.nan
+                    y[t] += z * lu
+                    y[u] += z * lval[s + t]
         acc = 0.0
-        for b in range(s, e):
-            acc += lval[b] * zval[b]
-        zdiag[i] = 1.0 / d[i] - acc
+        for t in range(c):
+            zval[s + t] = -y[t]
+            acc += lval[s + t] * y[t]
+        zdiag[i] = 1.0 / d[i] + acc
     return zval, zdiag
 
 
@@ -101,20 +132,49 @@ def _gather(indptr, indices, zval, zdiag, pa, pb):
     return out
 
 
-def _layout(values: gtsam.Values) -> tuple[dict[int, int], dict[int, int], int]:
-    zero = values.zeroVectors()
-    keys = sorted(int(k) for k in values.keys())
-    offset, dims, col = {}, {}, 0
-    for k in keys:
-        d = zero.at(k).size
-        offset[k], dims[k] = col, d
-        col += d
-    return offset, dims, col
+@numba.njit(cache=True)
+def _path_columns(n, lp, li, lx, parent, starts):
+    """``W = L^-1 E`` on the union of the elimination-tree paths of ``starts``.
+
+    ``starts`` are positions (elimination order) of the unit vectors E. Returns the sorted
+    union of the paths ``rows`` and W restricted to them, shape (rows.size, starts.size).
+    """
+    on = np.zeros(n, np.bool_)
+    for s in starts:
+        i = s
+        while i != -1 and not on[i]:
+            on[i] = True
+            i = parent[i]
+    rows = np.flatnonzero(on)
+    where = np.full(n, -1, np.int64)
+    for t in range(rows.size):
+        where[rows[t]] = t
+    k = starts.size
+    w = np.zeros((rows.size, k))
+    for c in range(k):
+        w[where[starts[c]], c] = 1.0
+    for t in range(rows.size):
+        i = rows[t]
+        for p in range(lp[i], lp[i + 1]):
+            r = where[li[p]]
+            v = lx[p]
+            for c in range(k):
+                w[r, c] -= v * w[t, c]
+    return rows, w
 
 
-def selected_covariance(gfg: gtsam.GaussianFactorGraph, values: gtsam.Values,
-                        joint_keys: Sequence[int], block_keys: Sequence[int], *,
-                        batch: int = 1024) -> SelectedCovariance:
+def _as_system(gfg, values: gtsam.Values) -> LinearSystem:
+    if isinstance(gfg, LinearSystem):
+        return gfg
+    layout = ColumnLayout.from_values(values)
+    system = LinearSystem.from_gaussian_graph(gfg, layout)
+    system.order = elimination_order(gfg, [], layout)
+    return system
+
+
+def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: gtsam.Values,
+                        joint_keys: Sequence[int], block_keys: Sequence[int]
+                        ) -> SelectedCovariance:
     """Joint covariance of ``joint_keys`` and marginal blocks of ``block_keys``.
 
     ``block_keys`` entries are keys or ``(key, slice)`` pairs selecting some of the key's
@@ -122,57 +182,56 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph, values: gtsam.Values,
 
     Parameters
     ----------
-    gfg : GaussianFactorGraph
-        Linearisation at the solution (whitened, so ``A^T A`` is the information matrix).
+    gfg : GaussianFactorGraph or LinearSystem
+        Linearisation at the solution (whitened, so ``J^T J`` is the information matrix), as
+        a GTSAM graph or as the solver's :class:`~vgrav.pipeline.linear_system.LinearSystem`
+        (which brings its elimination order).
     values : Values
         The solution (for the variables' dimensions).
+
+    Raises
+    ------
+    RuntimeError
+        If the information matrix is not positive definite.
     """
-    offset, dims, n = _layout(values)
-    trip = gfg.sparseJacobian_()
-    rows = trip[0].astype(np.int64) - 1
-    cols = trip[1].astype(np.int64) - 1
-    keep = cols < n  # the last column holds the right-hand side b
-    jac = sp.csc_matrix((trip[2][keep], (rows[keep], cols[keep])),
-                        shape=(int(rows.max()) + 1, n))
-    info = (jac.T @ jac).tocsc()
-    diag = info.diagonal()
-    if np.any(diag <= 0):
-        raise RuntimeError("a variable has no information: the system is indeterminate")
-    scale = 1.0 / np.sqrt(diag)
-    scaled = sp.diags(scale) @ info @ sp.diags(scale)
-    # symmetric matrix: a minimum-degree ordering on A^T + A keeps the fill low
-    lu = spla.splu(scaled.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                   options={"SymmetricMode": True})
+    system = _as_system(gfg, values)
+    layout = system.layout
+    n = layout.n
+    order = system.order
+    if order is None:
+        raise ValueError("the linear system has no elimination order")
+    inv = inverse_permutation(order)
+    info, _ = system.normal_equations(inv)
+    try:
+        fac = ldl_factor(info, order, permuted=True)
+    except NotPositiveDefinite as exc:
+        raise RuntimeError(f"the information matrix is not positive definite: {exc}; "
+                           "the system is indeterminate") from exc
+    scale = fac.scale
 
     def idx(key):
-        return np.arange(offset[key], offset[key] + dims[key])
+        return layout.columns([key])
 
-    joint_idx = np.concatenate([idx(int(k)) for k in joint_keys]) if len(joint_keys) else (
-        np.zeros(0, int))
+    joint_idx = layout.columns(joint_keys) if len(joint_keys) else np.zeros(0, np.int64)
     joint = np.zeros((joint_idx.size, joint_idx.size))
-    for start in range(0, joint_idx.size, batch):
-        cols_b = joint_idx[start:start + batch]
-        rhs = np.zeros((n, cols_b.size))
-        rhs[cols_b, np.arange(cols_b.size)] = 1.0
-        # Sigma[:, j] = D (DHD)^-1 D e_j
-        sol = lu.solve(rhs * scale[:, None]) * scale[:, None]
-        joint[:, start:start + cols_b.size] = sol[joint_idx]
+    if joint_idx.size:
+        # Sigma = S (L D L^T)^-1 S with S the scale: W^T D^-1 W on the union of the paths
+        path_rows, w = _path_columns(n, fac.lp, fac.li, fac.lx, fac.parent, inv[joint_idx])
+        joint = (w.T / fac.d[path_rows]) @ w
+        joint *= scale[joint_idx][:, None] * scale[joint_idx][None, :]
+        log.info("covariance: joint block of %d columns from %d elimination-tree rows",
+                 joint_idx.size, path_rows.size)
 
     block_list = [(int(b[0]), b[1]) if isinstance(b, tuple) else (int(b), slice(None))
                   for b in block_keys]
     blocks = {}
     if block_list:
-        low = sp.tril(lu.L, -1).tocsc()
-        low.sort_indices()
-        indptr = low.indptr.astype(np.int64)
-        indices = low.indices.astype(np.int64)
-        zval, zdiag = selected_inverse(n, indptr, indices, low.data, lu.U.diagonal())
-        perm = lu.perm_c  # original index q sits at position perm[q] of the factor
+        zval, zdiag = selected_inverse(n, fac.lp, fac.li, fac.lx, fac.d)
         sel = [idx(k)[sl] for k, sl in block_list]
         rows = np.concatenate([np.repeat(ii, ii.size) for ii in sel])
         cols = np.concatenate([np.tile(ii, ii.size) for ii in sel])
-        vals = _gather(indptr, indices, zval, zdiag, perm[rows].astype(np.int64),
-                       perm[cols].astype(np.int64)) * scale[rows] * scale[cols]
+        vals = _gather(fac.lp, fac.li, zval, zdiag, inv[rows], inv[cols]) * (
+            scale[rows] * scale[cols])
         pos = 0
         off_pattern = []
         for (k, _), ii in zip(block_list, sel, strict=True):
@@ -182,16 +241,13 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph, values: gtsam.Values,
             if np.isnan(blocks[k]).any():
                 off_pattern.append((k, ii))
         # Entries outside the factor's pattern (a variable whose information block is not
-        # dense, e.g. diagonal): their columns by solves, usually a handful.
+        # dense, e.g. diagonal): their columns by the path method, usually a handful.
         for k, ii in off_pattern:
-            rhs = np.zeros((n, ii.size))
-            rhs[ii, np.arange(ii.size)] = 1.0
-            sol = lu.solve(rhs * scale[:, None]) * scale[:, None]
-            blocks[k] = 0.5 * (sol[ii] + sol[ii].T)
+            path_rows, w = _path_columns(n, fac.lp, fac.li, fac.lx, fac.parent, inv[ii])
+            blocks[k] = ((w.T / fac.d[path_rows]) @ w) * (scale[ii][:, None] * scale[ii])
         if off_pattern:
-            log.debug("covariance: %d blocks off the factor pattern solved directly",
-                      len(off_pattern))
+            log.debug("covariance: %d blocks off the factor pattern by paths", len(off_pattern))
     joint = 0.5 * (joint + joint.T)
     log.info("covariance: %d variables; joint block of %d, %d marginal blocks; factor nnz %d",
-             n, joint_idx.size, len(block_list), lu.L.nnz + lu.U.nnz)
+             n, joint_idx.size, len(block_list), fac.nnz)
     return SelectedCovariance(joint=joint, blocks=blocks)

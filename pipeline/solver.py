@@ -1,10 +1,21 @@
-"""Gauss-Newton with step control, driven from Python over GTSAM's linear algebra.
+"""Gauss-Newton with step control, driven from Python.
 
-Each iteration re-linearises the vectorised factor families in numpy (their GTSAM
-``CustomFactor`` rows only return cached blocks), linearises the built-in factors (IMU
-preintegration, priors) in C++, and solves the joint linear system with GTSAM's multifrontal
-Cholesky on a COLAMD ordering. A step that does not lower the total robust cost is halved until
-it does (a damped Gauss-Newton); robust weights are refreshed at every linearisation (IRLS).
+Each iteration re-linearises the vectorised factor families in numpy, linearises the built-in
+factors (IMU preintegration, priors) in C++, and solves the joint linear system. A step that
+does not lower the total robust cost is halved until it does (a damped Gauss-Newton); robust
+weights are refreshed at every linearisation (IRLS).
+
+Linear solvers (``[solver] linear_solver``):
+
+- ``"ldl"`` (default): the whitened Jacobian is assembled as a scipy sparse matrix
+  (:mod:`vgrav.pipeline.linear_system`, no Python callback per row) and the Jacobi-scaled
+  normal equations are factorised by the compiled sparse L D L^T of
+  :mod:`vgrav.pipeline.sparse_ldl` on a METIS order computed once per solve. If a pivot is not
+  positive the iteration falls back to GTSAM's QR.
+- ``"cholesky"``, ``"qr"``, ``"auto"``: GTSAM's multifrontal elimination (COLAMD) of the graph
+  with one ``CustomFactor`` per family row (``"auto"``: Cholesky, QR from the first failure on).
+
+On tsl-reference one ``ldl`` iteration costs about 4 s against 10-13 s for GTSAM's QR.
 """
 
 from __future__ import annotations
@@ -15,8 +26,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import gtsam
+import numpy as np
 
 from vgrav.factors.batch import FactorFamily
+from vgrav.pipeline.linear_system import (
+    ColumnLayout,
+    LinearSystem,
+    assemble,
+    elimination_order,
+    to_vector_values,
+)
+from vgrav.pipeline.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
 
 __all__ = ["SolveResult", "SolverConfig", "solve"]
 
@@ -36,15 +56,15 @@ class SolverConfig:
         Stop when the cost decreases by less than this amount.
     max_step_halvings : int
         Step halvings tried before an iteration is declared failed.
-    linear_solver : {"auto", "cholesky", "qr"}
-        Elimination of the linearised system (multifrontal, COLAMD ordering).
+    linear_solver : {"ldl", "auto", "cholesky", "qr"}
+        Factorisation of the linearised system (see the module docstring).
     """
 
     max_iterations: int = 20
     relative_tolerance: float = 1e-5
     absolute_tolerance: float = 1e-3
     max_step_halvings: int = 8
-    linear_solver: str = "auto"  # cholesky | qr | auto (Cholesky, QR when it fails)
+    linear_solver: str = "ldl"  # ldl | cholesky | qr | auto (GTSAM Cholesky, QR when it fails)
 
 
 @dataclass
@@ -56,17 +76,32 @@ class SolveResult:
     final_cost: float
     history: list[dict] = field(default_factory=list)
     message: str = ""
-    #: the families' CustomFactor rows (cached linearisation at ``values``), for covariances
-    custom: gtsam.NonlinearFactorGraph | None = None
+    #: the factor families, updated (linearised) at ``values``
+    families: list[FactorFamily] = field(default_factory=list)
+    #: the fill-reducing elimination order of the scalar columns used by the solve
+    order: np.ndarray | None = None
 
-    def linearize(self, builtin: gtsam.NonlinearFactorGraph) -> gtsam.GaussianFactorGraph:
-        """The whole system linearised at the solution (built-in plus vectorised rows)."""
-        gfg = builtin.linearize(self.values)
-        gfg.push_back(self.custom.linearize(self.values))
-        return gfg
+    def linearize(self, builtin: gtsam.NonlinearFactorGraph) -> LinearSystem:
+        """The whole system (built-in plus vectorised rows) linearised at the solution.
+
+        The result carries the solve's elimination order for the covariances
+        (:func:`vgrav.pipeline.covariance.selected_covariance`).
+        """
+        layout = ColumnLayout.from_values(self.values)
+        system = assemble(builtin, self.families, self.values, layout)
+        system.order = self.order
+        return system
 
 
-def _solve_linear(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.VectorValues, str]:
+def _custom_graph(families: list[FactorFamily]) -> gtsam.NonlinearFactorGraph:
+    custom = gtsam.NonlinearFactorGraph()
+    for fam in families:
+        for factor in fam.gtsam_factors():
+            custom.add(factor)
+    return custom
+
+
+def _solve_gtsam(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.VectorValues, str]:
     """Multifrontal elimination (COLAMD); QR when Cholesky meets a near-singular pivot.
 
     GTSAM's Cholesky works on the information matrix, squaring the condition number of the
@@ -87,6 +122,27 @@ def _solve_linear(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.Ve
         return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize(), "qr"
 
 
+class _LdlStepper:
+    """Gauss-Newton steps by the sparse L D L^T of the Jacobi-scaled normal equations."""
+
+    def __init__(self, builtin, families, values):
+        self.builtin = builtin
+        self.families = families
+        self.layout = ColumnLayout.from_values(values)
+        t0 = time.perf_counter()
+        self.order = elimination_order(builtin, families, self.layout)
+        self.inv = inverse_permutation(self.order)
+        log.info("solve: METIS order of %d columns in %.2f s", self.layout.n,
+                 time.perf_counter() - t0)
+
+    def step(self, values) -> gtsam.VectorValues:
+        system = assemble(self.builtin, self.families, values, self.layout)
+        hess, grad = system.normal_equations(self.inv)
+        factor = ldl_factor(hess, self.order, permuted=True)
+        x = factor.solve(grad[self.inv])
+        return to_vector_values(x, self.layout)
+
+
 def _cost(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily], values, est):
     return builtin.error(values) + sum(f.error(est) for f in families)
 
@@ -104,26 +160,38 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     progress : callable, optional
         Called as ``progress(iteration, cost)`` after every iteration.
     """
-    custom = gtsam.NonlinearFactorGraph()
+    if config.linear_solver not in ("ldl", "auto", "cholesky", "qr"):
+        raise ValueError(f"unknown linear solver {config.linear_solver!r}")
     est = to_estimate(values)
     for fam in families:
         fam.update(est)
-        for factor in fam.gtsam_factors():
-            custom.add(factor)
     cost = _cost(builtin, families, values, est)
     linear_solver = config.linear_solver
+    ldl = _LdlStepper(builtin, families, values) if linear_solver == "ldl" else None
+    custom = None
     result = SolveResult(values=values, converged=False, iterations=0, initial_cost=cost,
-                         final_cost=cost)
+                         final_cost=cost, families=families)
     log.info("solve: %d built-in factors, %d vectorised rows in %d families, cost %.6g",
-             builtin.size(), custom.size(), len(families), cost)
+             builtin.size(), sum(f.size for f in families), len(families), cost)
     for it in range(1, config.max_iterations + 1):
         t0 = time.perf_counter()
         for fam in families:
             fam.update(est)
-        gfg = builtin.linearize(values)
-        gfg.push_back(custom.linearize(values))
         t_lin = time.perf_counter() - t0
-        delta, linear_solver = _solve_linear(gfg, linear_solver)
+        delta = None
+        if linear_solver == "ldl":
+            try:
+                delta = ldl.step(values)
+            except NotPositiveDefinite as exc:
+                log.warning("sparse L D L^T failed (%s); eliminating with GTSAM's QR from now "
+                            "on", exc)
+                linear_solver = "qr"
+        if delta is None:
+            if custom is None:
+                custom = _custom_graph(families)
+            gfg = builtin.linearize(values)
+            gfg.push_back(custom.linearize(values))
+            delta, linear_solver = _solve_gtsam(gfg, linear_solver)
         t_solve = time.perf_counter() - t0 - t_lin
         step = 1.0
         for _ in range(config.max_step_halvings + 1):
@@ -155,7 +223,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     for fam in families:
         fam.update(est)
     result.values = values
-    result.custom = custom
+    result.order = ldl.order if ldl is not None else None
     result.final_cost = cost
     if not result.converged and not result.message:
         result.message = f"not converged after {result.iterations} iterations"

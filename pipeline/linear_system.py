@@ -1,0 +1,226 @@
+"""The whitened linear system of the survey graph as a scipy sparse matrix.
+
+GTSAM linearises the built-in factors (IMU preintegration, priors) in C++; the vectorised
+factor families (:class:`~vgrav.factors.batch.FactorFamily`) hold their own whitened, robustly
+weighted rows. Both are assembled here into one sparse Jacobian ``J`` and right-hand side ``b``
+(GTSAM's convention: the linearised cost is ``||J dx - b||^2``, ``b = -whitened error``) over a
+fixed column layout (the variables' keys in increasing order, each key's tangent dimensions
+consecutive, as GTSAM's ``sparseJacobian_``), without a Python callback per row.
+
+:func:`elimination_order` gives a fill-reducing order of the scalar columns from GTSAM's METIS
+on the variables (the pattern of ``J^T J`` does not change between Gauss-Newton iterations, so
+one order serves the whole solve and the covariances).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+import scipy.sparse as sp
+
+from vgrav.factors.batch import FactorFamily
+
+__all__ = ["ColumnLayout", "LinearSystem", "assemble", "elimination_order", "to_vector_values"]
+
+
+@dataclass(frozen=True)
+class ColumnLayout:
+    """Columns of every variable: keys in increasing order, tangent dimensions consecutive."""
+
+    keys: np.ndarray  # uint64, sorted
+    dims: np.ndarray  # int
+    offsets: np.ndarray  # int, first column of each key
+
+    @property
+    def n(self) -> int:
+        return int(self.offsets[-1] + self.dims[-1]) if self.keys.size else 0
+
+    @classmethod
+    def from_values(cls, values: gtsam.Values) -> ColumnLayout:
+        zero = values.zeroVectors()
+        keys = np.array(sorted(int(k) for k in values.keys()), dtype=np.uint64)
+        dims = np.array([zero.at(int(k)).size for k in keys], dtype=np.int64)
+        offsets = np.zeros(keys.size, np.int64)
+        np.cumsum(dims[:-1], out=offsets[1:])
+        return cls(keys=keys, dims=dims, offsets=offsets)
+
+    def index(self, keys: np.ndarray) -> np.ndarray:
+        """Position of each key in the layout (KeyError-like ValueError if missing)."""
+        keys = np.asarray(keys, dtype=np.uint64)
+        pos = np.searchsorted(self.keys, keys)
+        pos = np.minimum(pos, self.keys.size - 1)
+        if not np.all(self.keys[pos] == keys):
+            missing = keys[self.keys[pos] != keys][0]
+            raise ValueError(f"key {gtsam.DefaultKeyFormatter(int(missing))} has no value")
+        return pos
+
+    def columns(self, keys: Sequence[int]) -> np.ndarray:
+        """Scalar columns of ``keys`` (each key's dimensions consecutive)."""
+        pos = self.index(np.asarray(keys, dtype=np.uint64))
+        dims = self.dims[pos]
+        start = np.repeat(self.offsets[pos], dims)
+        within = np.arange(dims.sum()) - np.repeat(np.cumsum(dims) - dims, dims)
+        return start + within
+
+
+@dataclass
+class LinearSystem:
+    """Whitened Jacobian (COO triplets over a :class:`ColumnLayout`) and right-hand side."""
+
+    layout: ColumnLayout
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    b: np.ndarray
+    #: a fill-reducing elimination order of the columns, if one is known (``perm[i]`` = column)
+    order: np.ndarray | None = None
+
+    @classmethod
+    def from_gaussian_graph(cls, gfg: gtsam.GaussianFactorGraph,
+                            layout: ColumnLayout) -> LinearSystem:
+        """The triplets of an already linearised GTSAM graph over ``layout``."""
+        rows, cols, vals, b = _gfg_triplets(gfg, layout)
+        return cls(layout=layout, rows=rows, cols=cols, vals=vals, b=b)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.b.size), self.layout.n)
+
+    def jacobian(self, col_perm_inv: np.ndarray | None = None) -> sp.csc_matrix:
+        """``J`` as CSC; with ``col_perm_inv`` its columns relabelled (column q -> inv[q])."""
+        cols = self.cols if col_perm_inv is None else col_perm_inv[self.cols]
+        return sp.csc_matrix((self.vals, (self.rows, cols)), shape=self.shape)
+
+    def normal_equations(self, col_perm_inv: np.ndarray | None = None
+                         ) -> tuple[sp.csc_matrix, np.ndarray]:
+        """``H = J^T J`` and ``g = J^T b`` (in the relabelled order if given)."""
+        jac = self.jacobian(col_perm_inv)
+        jt = jac.T.tocsr()
+        return (jt @ jac).tocsc(), jt @ self.b
+
+
+def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):
+    trip = gfg.sparseJacobian_()
+    rows = trip[0].astype(np.int64) - 1
+    cols = trip[1].astype(np.int64) - 1
+    vals = trip[2]
+    # sparseJacobian_ numbers the columns over the graph's own keys in increasing order
+    local_keys = np.array(sorted(int(k) for k in gfg.keyVector()), dtype=np.uint64)
+    colmap = layout.columns(local_keys)
+    n_local = colmap.size
+    is_b = cols >= n_local
+    n_rows = int(rows.max()) + 1 if rows.size else 0
+    b = np.zeros(n_rows)
+    np.add.at(b, rows[is_b], vals[is_b])
+    keep = ~is_b
+    return rows[keep], colmap[cols[keep]], vals[keep], b
+
+
+def _family_triplets(fam: FactorFamily, layout: ColumnLayout, row0: int):
+    lin = fam._lin
+    if lin is None:
+        raise RuntimeError(f"family {fam.name}: update() before assembling")
+    sw = fam._sqrt_w
+    n, m = lin.residual.shape
+    row_ids = row0 + np.arange(n * m).reshape(n, m)
+    rows, cols, vals = [], [], []
+    for slot, jac in enumerate(lin.jacobians):
+        pos = layout.index(fam.keys[:, slot])
+        d = jac.shape[2]
+        if not np.all(layout.dims[pos] == d):
+            raise ValueError(f"family {fam.name}: slot {slot} has {d} columns, the variable "
+                             f"{layout.dims[pos][layout.dims[pos] != d][0]}")
+        c = layout.offsets[pos][:, None, None] + np.arange(d)[None, None, :]
+        rows.append(np.broadcast_to(row_ids[:, :, None], (n, m, d)).ravel())
+        cols.append(np.broadcast_to(c, (n, m, d)).ravel())
+        vals.append((jac * sw[:, None, None]).ravel())
+    b = -(lin.residual * sw[:, None]).ravel()
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), b
+
+
+def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamily],
+             values: gtsam.Values, layout: ColumnLayout) -> LinearSystem:
+    """The whole system linearised at ``values``.
+
+    The families must have been updated (:meth:`FactorFamily.update`) at the same estimate;
+    their cached, robustly weighted rows are used as they are.
+    """
+    rows, cols, vals, b = _gfg_triplets(builtin.linearize(values), layout)
+    parts_r, parts_c, parts_v, parts_b = [rows], [cols], [vals], [b]
+    row0 = b.size
+    for fam in families:
+        if fam.size == 0:
+            continue
+        r, c, v, bb = _family_triplets(fam, layout, row0)
+        parts_r.append(r)
+        parts_c.append(c)
+        parts_v.append(v)
+        parts_b.append(bb)
+        row0 += bb.size
+    vals = np.concatenate(parts_v)
+    rows = np.concatenate(parts_r)
+    cols = np.concatenate(parts_c)
+    nz = vals != 0.0  # structural zeros of the families' blocks (e.g. absent components)
+    return LinearSystem(layout=layout, rows=rows[nz], cols=cols[nz], vals=vals[nz],
+                        b=np.concatenate(parts_b))
+
+
+def _key_rows(builtin: gtsam.NonlinearFactorGraph | gtsam.GaussianFactorGraph,
+              families: Sequence[FactorFamily]):
+    for i in range(builtin.size()):
+        f = builtin.at(i)
+        if f is not None:
+            yield [int(k) for k in f.keys()]
+    for fam in families:
+        if fam.size:
+            yield from np.unique(fam.keys, axis=0).tolist()
+
+
+def elimination_order(builtin: gtsam.NonlinearFactorGraph | gtsam.GaussianFactorGraph,
+                      families: Sequence[FactorFamily], layout: ColumnLayout, *,
+                      method: str = "metis") -> np.ndarray:
+    """Fill-reducing elimination order of the scalar columns (``perm[i]`` = column).
+
+    GTSAM's METIS (nested dissection; or COLAMD) on the variables' factor graph; a variable's
+    dimensions stay together, in their own order. Variables that share no factor with another
+    are eliminated first (they create no fill; GTSAM 4.3's METIS wrapper crashes on them).
+    """
+    sfg = gtsam.SymbolicFactorGraph()
+    linked = set()
+    for row in _key_rows(builtin, families):
+        keys = list(dict.fromkeys(row))  # a repeated key adds nothing to the pattern
+        if len(keys) > 1:
+            sfg.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(keys)))
+            linked.update(keys)
+    isolated = [int(k) for k in layout.keys if int(k) not in linked]
+    key_order = np.array(isolated, dtype=np.uint64)
+    if linked:
+        if method == "metis":
+            ordering = gtsam.Ordering.MetisSymbolicFactorGraph(sfg)
+        elif method == "colamd":
+            ordering = gtsam.Ordering.ColamdSymbolicFactorGraph(sfg)
+        else:
+            raise ValueError(f"unknown ordering {method!r}")
+        ordered = np.array([ordering.at(i) for i in range(ordering.size())], dtype=np.uint64)
+        if ordered.size != len(linked) and method == "metis":
+            # seen on tiny graphs: METIS returns an incomplete order
+            ordering = gtsam.Ordering.ColamdSymbolicFactorGraph(sfg)
+            ordered = np.array([ordering.at(i) for i in range(ordering.size())],
+                               dtype=np.uint64)
+        key_order = np.r_[key_order, ordered]
+    if key_order.size != layout.keys.size:
+        raise ValueError(f"the factors name {key_order.size} variables, the values "
+                         f"{layout.keys.size}")
+    return layout.columns(key_order)
+
+
+def to_vector_values(x: np.ndarray, layout: ColumnLayout) -> gtsam.VectorValues:
+    """A tangent vector over ``layout`` as GTSAM ``VectorValues``."""
+    out = gtsam.VectorValues()
+    for k, o, d in zip(layout.keys.tolist(), layout.offsets.tolist(), layout.dims.tolist(),
+                       strict=True):
+        out.insert(k, x[o:o + d])
+    return out

@@ -1,0 +1,171 @@
+"""Sparse L D L^T, the assembled linear system and the covariance paths against dense algebra."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, stack_keys
+from vgrav.pipeline.covariance import _path_columns, selected_covariance, selected_inverse
+from vgrav.pipeline.linear_system import (
+    ColumnLayout,
+    LinearSystem,
+    assemble,
+    elimination_order,
+    to_vector_values,
+)
+from vgrav.pipeline.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
+
+
+def _spd(rng, n=150, density=0.03, spread=1e6):
+    a = sp.random(n, n, density=density, random_state=np.random.RandomState(7))
+    units = np.exp(rng.uniform(-1, 1, n) * np.log(spread))  # badly scaled variables
+    m = (a @ a.T + sp.eye(n) * 0.3).tocsc()
+    return (sp.diags(units) @ m @ sp.diags(units)).tocsc()
+
+
+def test_ldl_solves_like_dense(rng):
+    h = _spd(rng)
+    n = h.shape[0]
+    perm = rng.permutation(n)
+    fac = ldl_factor(h, perm)
+    rhs = rng.normal(size=(n, 3))
+    expect = np.linalg.solve(h.toarray(), rhs)
+    np.testing.assert_allclose(fac.solve(rhs), expect, rtol=1e-8,
+                               atol=1e-10 * np.abs(expect).max())
+    np.testing.assert_allclose(fac.solve(rhs[:, 0]), expect[:, 0], rtol=1e-8,
+                               atol=1e-10 * np.abs(expect).max())
+    # the factor reproduces the scaled, permuted matrix
+    low = sp.csc_matrix((fac.lx, fac.li, fac.lp), shape=(n, n)) + sp.eye(n)
+    rebuilt = (low @ sp.diags(fac.d) @ low.T).toarray()
+    s = fac.scale[perm]
+    scaled = s[:, None] * h.toarray()[np.ix_(perm, perm)] * s[None, :]
+    np.testing.assert_allclose(rebuilt, scaled, atol=1e-12)
+    # rows sorted within every column (the selected inverse relies on it)
+    for j in range(n):
+        col = fac.li[fac.lp[j]:fac.lp[j + 1]]
+        assert np.all(np.diff(col) > 0)
+
+
+def test_ldl_permuted_input_is_the_same(rng):
+    h = _spd(rng)
+    perm = rng.permutation(h.shape[0])
+    inv = inverse_permutation(perm)
+    hp = h[perm][:, perm]
+    a = ldl_factor(h, perm)
+    b = ldl_factor(hp, perm, permuted=True)
+    np.testing.assert_array_equal(a.lp, b.lp)
+    np.testing.assert_allclose(a.lx, b.lx, rtol=1e-12, atol=1e-14)
+    assert np.all(inv[perm] == np.arange(perm.size))
+
+
+def test_ldl_rejects_indefinite_and_empty():
+    h = sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))
+    with pytest.raises(NotPositiveDefinite, match="pivot 1"):
+        ldl_factor(h, np.arange(2))
+    with pytest.raises(NotPositiveDefinite, match="without information"):
+        ldl_factor(sp.csc_matrix(np.diag([1.0, 0.0])), np.arange(2))
+    with pytest.raises(ValueError, match="permutation"):
+        ldl_factor(sp.eye(3, format="csc"), np.array([0, 0, 1]))
+
+
+def test_selected_inverse_and_paths_on_ldl_factor(rng):
+    h = _spd(rng)
+    n = h.shape[0]
+    perm = rng.permutation(n)
+    fac = ldl_factor(h, perm)
+    inv_dense = np.linalg.inv(h.toarray())
+    s = fac.scale
+    zval, zdiag = selected_inverse(n, fac.lp, fac.li, fac.lx, fac.d)
+    # diagonal and the pattern of L, unscaled and mapped back to the original indices
+    np.testing.assert_allclose(zdiag * s[perm] ** 2, np.diag(inv_dense)[perm], rtol=1e-8)
+    cols = np.repeat(np.arange(n), np.diff(fac.lp))
+    got = zval * s[perm[fac.li]] * s[perm[cols]]
+    np.testing.assert_allclose(got, inv_dense[perm[fac.li], perm[cols]], rtol=1e-7,
+                               atol=1e-9 * np.abs(inv_dense).max())
+    # W^T D^-1 W on the elimination-tree paths gives a full joint block
+    pick = rng.choice(n, 12, replace=False)
+    inv = inverse_permutation(perm)
+    rows, w = _path_columns(n, fac.lp, fac.li, fac.lx, fac.parent, inv[pick])
+    joint = ((w.T / fac.d[rows]) @ w) * s[pick][:, None] * s[pick][None, :]
+    np.testing.assert_allclose(joint, inv_dense[np.ix_(pick, pick)], rtol=1e-7,
+                               atol=1e-9 * np.abs(inv_dense).max())
+
+
+def _family(keys, jac_slots, residual, loss: RobustLoss):
+    lin = Linearization(residual=residual, jacobians=jac_slots)
+    fam = FactorFamily("test", keys, lambda _est: lin, loss=loss)
+    fam.update(None)
+    return fam
+
+
+def test_assembled_system_matches_gtsam_linearization(rng):
+    """Built-in factors plus a robust family: the same J and b as GTSAM's own linearisation
+    with one CustomFactor per row, and the GN step equals GTSAM's QR step."""
+    n_var = 12
+    values = gtsam.Values()
+    builtin = gtsam.NonlinearFactorGraph()
+    for k in range(n_var):
+        values.insert(k, rng.normal(size=3))
+    values.insert(100, gtsam.Pose3(gtsam.Rot3.Ypr(0.3, -0.2, 0.1), rng.normal(size=3)))
+    builtin.add(gtsam.PriorFactorVector(0, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 2.0)))
+    builtin.add(gtsam.PriorFactorPose3(100, gtsam.Pose3(),
+                                       gtsam.noiseModel.Isotropic.Sigma(6, 0.5)))
+    for k in range(n_var - 1):
+        builtin.add(gtsam.BetweenFactorVector(k, k + 1, rng.normal(size=3),
+                                              gtsam.noiseModel.Isotropic.Sigma(3, 0.1)))
+    rows = 20
+    keys = stack_keys(rng.integers(0, n_var, rows), np.full(rows, 100))
+    fam = _family(keys, [rng.normal(size=(rows, 2, 3)), rng.normal(size=(rows, 2, 6))],
+                  rng.normal(size=(rows, 2)) * 3, loss=RobustLoss("huber", 1.0, 5.0))
+    layout = ColumnLayout.from_values(values)
+    system = assemble(builtin, [fam], values, layout)
+    custom = gtsam.NonlinearFactorGraph()
+    for f in fam.gtsam_factors():
+        custom.add(f)
+    gfg = builtin.linearize(values)
+    gfg.push_back(custom.linearize(values))
+    ref = LinearSystem.from_gaussian_graph(gfg, layout)
+    np.testing.assert_allclose(system.jacobian().toarray(), ref.jacobian().toarray(), atol=1e-12)
+    np.testing.assert_allclose(system.b, ref.b, atol=1e-12)
+    order = elimination_order(builtin, [fam], layout)
+    assert np.array_equal(np.sort(order), np.arange(layout.n))
+    hess, grad = system.normal_equations()
+    x = ldl_factor(hess, order).solve(grad)
+    qr = gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize()
+    mine = to_vector_values(x, layout)
+    for k in layout.keys.tolist():
+        np.testing.assert_allclose(mine.at(k), qr.at(k), rtol=1e-8, atol=1e-10)
+    # covariances through the GTSAM graph and through the solver's system agree
+    system.order = order
+    a = selected_covariance(system, values, [3, 4], [7, (100, slice(3, 6))])
+    b = selected_covariance(gfg, values, [3, 4], [7, (100, slice(3, 6))])
+    jac = ref.jacobian().toarray()
+    dense = np.linalg.inv(jac.T @ jac)
+    c3 = layout.columns([3, 4])
+    c7 = layout.columns([7])
+    ct = layout.columns([100])[3:6]
+    for sel in (a, b):
+        np.testing.assert_allclose(sel.joint, dense[np.ix_(c3, c3)], rtol=1e-8)
+        np.testing.assert_allclose(sel.blocks[7], dense[np.ix_(c7, c7)], rtol=1e-8)
+        np.testing.assert_allclose(sel.blocks[100], dense[np.ix_(ct, ct)], rtol=1e-8)
+
+
+def test_elimination_order_with_isolated_variables():
+    """GTSAM 4.3's METIS wrapper crashes on variables that share no factor: they go first."""
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for k in range(30):
+        values.insert(k, np.zeros(2))
+    for k in range(29):
+        graph.add(gtsam.BetweenFactorVector(k, k + 1, np.zeros(2), gtsam.noiseModel.Unit.Create(2)))
+    values.insert(500, np.zeros(1))
+    graph.add(gtsam.PriorFactorVector(500, np.zeros(1), gtsam.noiseModel.Unit.Create(1)))
+    layout = ColumnLayout.from_values(values)
+    order = elimination_order(graph, [], layout)
+    assert np.array_equal(np.sort(order), np.arange(layout.n))
+    assert order[0] == layout.columns([500])[0]
+    colamd = elimination_order(graph, [], layout, method="colamd")
+    assert np.array_equal(np.sort(colamd), np.arange(layout.n))
