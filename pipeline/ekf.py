@@ -120,6 +120,10 @@ class EkfConfig:
         deg per axis, prior of the DVL mounting misalignment on top of survey.toml's rotation [1.0].
     zupt_sigma : float
         m/s per axis, zero-velocity updates in the stationary periods [0.002].
+    zupt_max_depth_rate : float
+        m/s: a stationary period found from the IMU alone (not a gravity tie) is used for
+        zero-velocity updates only if the depth sensor's rate over it is below this [0.02]. A
+        steady descent without bottom lock is as quiet to the IMU as rest.
     tie_position_sigma : float
         m per axis, the gravity tie's position [1.0].
     gravity_states : bool
@@ -161,6 +165,7 @@ class EkfConfig:
     initial_heading_sigma: float = 0.2
     dvl_misalignment_sigma: float = 1.0
     zupt_sigma: float = 0.002
+    zupt_max_depth_rate: float = 0.02
     tie_position_sigma: float = 1.0
     gravity_states: bool = True
     gravity_sigma_dg: float = 30.0
@@ -330,6 +335,122 @@ def _taylor_phi_q(F, qc, dt):
     return phi, q
 
 
+@numba.njit(cache=True)
+def _mech_step(r, v, C, dth, dvb, dpb, dt, g, omega):
+    """One ECEF mechanisation step; returns the new r, v, C and the rotated dvel."""
+    w_ie = np.array([0.0, 0.0, omega])
+    sf = _rot_z(-0.5 * omega * dt) @ (C @ dvb)
+    cor = _cross(w_ie, v)
+    v_mid = v + 0.5 * (sf + (g - 2.0 * cor) * dt)
+    v_new = v + sf + (g - 2.0 * _cross(w_ie, v_mid)) * dt
+    r_new = r + v * dt + C @ dpb + 0.5 * (g - 2.0 * cor) * dt * dt
+    C_new = _rot_z(-omega * dt) @ C @ _exp_so3(dth)
+    return r_new, v_new, C_new, sf
+
+
+@numba.njit(cache=True)
+def _transition(grad_k, omega, f_e, C_avg, rot_en_k, speed, gap_frac, dT, par):
+    """Transition matrix and process noise of one keyframe interval."""
+    n = N_STATES
+    q_vrw, q_arw = par[3], par[4]
+    tau_a, var_a, rw_a = par[5], par[6], par[7]
+    tau_g, var_g, rw_g = par[8], par[9], par[10]
+    len_h, len_up, var_dgh, var_dgup = par[11], par[12], par[13], par[14]
+    gap_v, gap_att = par[15], par[16]
+    skew_w = _skew(np.array([0.0, 0.0, omega]))
+    F = np.zeros((n, n))
+    for a in range(3):
+        F[POS + a, VEL + a] = 1.0
+        F[BA + a, DRIFT + a] = 1.0
+    F[VEL:VEL + 3, POS:POS + 3] = grad_k
+    F[VEL:VEL + 3, VEL:VEL + 3] = -2.0 * skew_w
+    F[VEL:VEL + 3, ATT:ATT + 3] = -_skew(f_e)
+    F[VEL:VEL + 3, BA:BA + 3] = -C_avg
+    F[VEL:VEL + 3, GRAV:GRAV + 3] = rot_en_k
+    F[ATT:ATT + 3, ATT:ATT + 3] = -skew_w
+    F[ATT:ATT + 3, BG:BG + 3] = -C_avg
+    qc = np.zeros(n)
+    for a in range(3):
+        qc[VEL + a] = q_vrw + gap_v * gap_frac
+        qc[ATT + a] = q_arw + gap_att * gap_frac
+        qc[BA + a] = 2.0 * var_a / tau_a + rw_a
+        qc[BG + a] = 2.0 * var_g / tau_g + rw_g
+        ell = len_up if a == 2 else len_h
+        var = var_dgup if a == 2 else var_dgh
+        F[GRAV + a, GRAV + a] = -speed / ell
+        qc[GRAV + a] = 2.0 * var * speed / ell
+    return _taylor_phi_q(F, qc, dT)
+
+
+@numba.njit(cache=True)
+def _depth_row(P, dx, C, rp, lever, tau, z, var, a_ell, e2, gate, force):
+    """Depth row: pressure-port height. Returns innovation, its sigma, rejected."""
+    n = N_STATES
+    cl = C @ lever
+    lat, lon, hp = _geodetic(rp + cl, a_ell, e2)
+    up = _up(lat, lon)
+    h = np.zeros(n)
+    h[POS:POS + 3] = up
+    h[VEL:VEL + 3] = -tau * up
+    h[ATT:ATT + 3] = -(up @ _skew(cl))
+    innov = z - hp - h @ dx
+    s = h @ P @ h + var
+    if gate > 0 and abs(innov) > gate * math.sqrt(s) and not force:
+        return innov, math.sqrt(s), True
+    _scalar_update(P, dx, h, innov, var)
+    return innov, math.sqrt(s), False
+
+
+@numba.njit(cache=True)
+def _dvl_row(P, dx, C, vp, w_eb, tau, a_mis, s_dvl, rot_db, lever, z, var, gate, force):
+    """DVL row: velocity in the DVL frame. Returns innovations, sigmas, rejected."""
+    n = N_STATES
+    c_p = C @ _exp_so3(-tau * w_eb)
+    M = _exp_so3(a_mis).T
+    u = rot_db @ (c_p.T @ vp + _cross(w_eb, lever))
+    mu = M @ u
+    pred = (1.0 + s_dvl) * mu
+    Hv = (1.0 + s_dvl) * (M @ rot_db @ c_p.T)
+    rows = np.zeros((3, n))
+    rows[:, VEL:VEL + 3] = Hv
+    rows[:, ATT:ATT + 3] = Hv @ _skew(vp)
+    rows[:, SCALE] = mu
+    rows[:, MIS:MIS + 3] = (1.0 + s_dvl) * _skew(mu)
+    return _vector_rows(P, dx, rows, z - pred, var, gate, force)
+
+
+@numba.njit(cache=True)
+def _gnss_row(P, dx, C, rp, lever, tau, z, ren, var, gate, force):
+    """GNSS row: antenna position, east/north/up. Returns innovations, sigmas, rejected."""
+    n = N_STATES
+    cl = C @ lever
+    base = np.zeros((3, n))
+    for a in range(3):
+        base[a, POS + a] = 1.0
+        base[a, VEL + a] = -tau
+    base[:, ATT:ATT + 3] = -_skew(cl)
+    return _vector_rows(P, dx, ren.T @ base, ren.T @ (z - (rp + cl)), var, gate, force)
+
+
+@numba.njit(cache=True)
+def _vector_rows(P, dx, rows, res, var, gate, force):
+    """Gate a 3-row measurement on its per-axis innovations, then update axis by axis."""
+    innov = np.empty(3)
+    sig = np.empty(3)
+    bad = False
+    for a in range(3):
+        innov[a] = res[a] - rows[a] @ dx
+        sig[a] = math.sqrt(rows[a] @ P @ rows[a] + var[a])
+        if gate > 0 and abs(innov[a]) > gate * sig[a]:
+            bad = True
+    if bad and not force:
+        return innov, sig, True
+    for a in range(3):
+        h = rows[a].copy()
+        _scalar_update(P, dx, h, res[a] - h @ dx, var[a])
+    return innov, sig, False
+
+
 # ------------------------------------------------------------------------------------------
 # the filter
 
@@ -348,16 +469,9 @@ def _filter_kernel(
     n_key = t_key.size
     n = N_STATES
     omega, a_ell, e2 = par[0], par[1], par[2]
-    q_vrw, q_arw = par[3], par[4]
-    tau_a, var_a, rw_a = par[5], par[6], par[7]
-    tau_g, var_g, rw_g = par[8], par[9], par[10]
-    len_h, len_up, var_dgh, var_dgup = par[11], par[12], par[13], par[14]
-    gap_v, gap_att, gate, zupt_var = par[15], par[16], par[17], par[18]
-    max_run = par[19]
+    len_h, len_up = par[11], par[12]
+    gate, zupt_var, max_run = par[17], par[18], par[19]
     run_d, run_v, run_g = 0, 0, 0
-    w_ie = np.array([0.0, 0.0, omega])
-    skew_w = _skew(w_ie)
-
     pos = np.empty((n_key, 3))
     vel = np.empty((n_key, 3))
     rot = np.empty((n_key, 3, 3))
@@ -426,19 +540,12 @@ def _filter_kernel(
             while i < s_key.size and s_key[i] == kk:
                 dt = s_dt[i]
                 if s_valid[i]:
-                    dth = s_dth[i] - bg * dt
-                    dvb = s_dv[i] - ba * dt
-                    dpb = s_dp[i] - ba * (0.5 * dt * dt)
-                    sf = _rot_z(-0.5 * omega * dt) @ (C @ dvb)
                     r_mid = r + 0.5 * v * dt
                     g = gam0[kk] + grad[kk] @ (r_mid - r_ref[kk]) + dg_e + up_k * extra_up[kk]
-                    cor = _cross(w_ie, v)
-                    v_mid = v + 0.5 * (sf + (g - 2.0 * cor) * dt)
-                    v_new = v + sf + (g - 2.0 * _cross(w_ie, v_mid)) * dt
-                    r = r + v * dt + C @ dpb + 0.5 * (g - 2.0 * cor) * dt * dt
-                    C = _rot_z(-omega * dt) @ C @ _exp_so3(dth)
-                    dist += 0.5 * (math.sqrt(v @ v) + math.sqrt(v_new @ v_new)) * dt
-                    v = v_new
+                    v_old = v
+                    r, v, C, sf = _mech_step(r, v, C, s_dth[i] - bg * dt, s_dv[i] - ba * dt,
+                                             s_dp[i] - ba * (0.5 * dt * dt), dt, g, omega)
+                    dist += 0.5 * (math.sqrt(v_old @ v_old) + math.sqrt(v @ v)) * dt
                     f_sum += sf
                 else:  # unknown motion: hold velocity and attitude, inflate below
                     g = gam0[kk] + grad[kk] @ (r - r_ref[kk])
@@ -454,33 +561,8 @@ def _filter_kernel(
                 i += 1
             dT = t_key[k] - t_key[kk]
             # ---- covariance propagation over the interval ----------------------------------
-            F = np.zeros((n, n))
-            C_avg = 0.5 * (C_start + C)
-            f_e = f_sum / dT
-            for a in range(3):
-                F[POS + a, VEL + a] = 1.0
-            F[VEL:VEL + 3, POS:POS + 3] = grad[kk]
-            F[VEL:VEL + 3, VEL:VEL + 3] = -2.0 * skew_w
-            F[VEL:VEL + 3, ATT:ATT + 3] = -_skew(f_e)
-            F[VEL:VEL + 3, BA:BA + 3] = -C_avg
-            F[VEL:VEL + 3, GRAV:GRAV + 3] = rot_en[kk]
-            F[ATT:ATT + 3, ATT:ATT + 3] = -skew_w
-            F[ATT:ATT + 3, BG:BG + 3] = -C_avg
-            for a in range(3):
-                F[BA + a, DRIFT + a] = 1.0
-            speed = dist / dT
-            qc = np.zeros(n)
-            for a in range(3):
-                qc[VEL + a] = q_vrw + gap_v * gap_time / dT
-                qc[ATT + a] = q_arw + gap_att * gap_time / dT
-                qc[BA + a] = 2.0 * var_a / tau_a + rw_a
-                qc[BG + a] = 2.0 * var_g / tau_g + rw_g
-            for a in range(3):
-                ell = len_up if a == 2 else len_h
-                var = var_dgup if a == 2 else var_dgh
-                F[GRAV + a, GRAV + a] = -speed / ell
-                qc[GRAV + a] = 2.0 * var * speed / ell
-            phi, q = _taylor_phi_q(F, qc, dT)
+            phi, q = _transition(grad[kk], omega, f_sum / dT, 0.5 * (C_start + C), rot_en[kk],
+                                 dist / dT, gap_time / dT, dT, par)
             P = phi @ P @ phi.T + q
             P = 0.5 * (P + P.T)
             Phi[k] = phi
@@ -518,93 +600,27 @@ def _filter_kernel(
             it += 1
         # depth: pressure-port height
         while id_ < d_key.size and d_key[id_] == k:
-            tau = t_key[k] - d_t[id_]
             rp, vp = _interp_buffer(tb, pb, vb, m, d_t[id_])
-            cl = C @ lever_d
-            port = rp + cl
-            lat, lon, hp = _geodetic(port, a_ell, e2)
-            up = _up(lat, lon)
-            h[:] = 0.0
-            h[POS:POS + 3] = up
-            h[VEL:VEL + 3] = -tau * up
-            h[ATT:ATT + 3] = -(up @ _skew(cl))
-            innov = d_z[id_] - hp - h @ dx
-            s = h @ P @ h + d_var[id_]
-            d_innov[id_] = innov
-            d_s[id_] = math.sqrt(s)
-            if gate > 0 and abs(innov) > gate * math.sqrt(s) and run_d < max_run:
-                d_rej[id_] = True
-                run_d += 1
-            else:
-                run_d = 0
-                _scalar_update(P, dx, h, innov, d_var[id_])
+            d_innov[id_], d_s[id_], d_rej[id_] = _depth_row(
+                P, dx, C, rp, lever_d, t_key[k] - d_t[id_], d_z[id_], d_var[id_], a_ell, e2,
+                gate, run_d >= max_run)
+            run_d = run_d + 1 if d_rej[id_] else 0
             id_ += 1
         # DVL: velocity over the ground in the DVL frame
         while iv < v_key.size and v_key[iv] == k:
-            tau = t_key[k] - v_t[iv]
             rp, vp = _interp_buffer(tb, pb, vb, m, v_t[iv])
-            w_eb = v_rate[iv]
-            c_p = C @ _exp_so3(-tau * w_eb)
-            M = _exp_so3(a_mis).T
-            body = c_p.T @ vp + _cross(w_eb, lever_v)
-            u = rot_db @ body
-            mu = M @ u
-            pred = (1.0 + s_dvl) * mu
-            Hv = (1.0 + s_dvl) * (M @ rot_db @ c_p.T)
-            Hphi = Hv @ _skew(vp)
-            Ha = (1.0 + s_dvl) * _skew(mu)
-            rows = np.zeros((3, n))
-            rows[:, VEL:VEL + 3] = Hv
-            rows[:, ATT:ATT + 3] = Hphi
-            rows[:, SCALE] = mu
-            rows[:, MIS:MIS + 3] = Ha
-            bad = False
-            for a in range(3):
-                innov = v_z[iv, a] - pred[a] - rows[a] @ dx
-                s = rows[a] @ P @ rows[a] + v_var[iv, a]
-                v_innov[iv, a] = innov
-                v_s[iv, a] = math.sqrt(s)
-                if gate > 0 and abs(innov) > gate * math.sqrt(s):
-                    bad = True
-            if bad and run_v < max_run:
-                v_rej[iv] = True
-                run_v += 1
-            else:
-                run_v = 0
-                for a in range(3):
-                    innov = v_z[iv, a] - pred[a] - rows[a] @ dx
-                    _scalar_update(P, dx, rows[a].copy(), innov, v_var[iv, a])
+            v_innov[iv], v_s[iv], v_rej[iv] = _dvl_row(
+                P, dx, C, vp, v_rate[iv], t_key[k] - v_t[iv], a_mis, s_dvl, rot_db, lever_v,
+                v_z[iv], v_var[iv], gate, run_v >= max_run)
+            run_v = run_v + 1 if v_rej[iv] else 0
             iv += 1
         # GNSS: antenna position, east/north/up
         while ig < g_key.size and g_key[ig] == k:
-            tau = t_key[k] - g_t[ig]
             rp, vp = _interp_buffer(tb, pb, vb, m, g_t[ig])
-            cl = C @ lever_g
-            res_e = g_z[ig] - (rp + cl)
-            ren = g_ren[ig]
-            base = np.zeros((3, n))
-            for a in range(3):
-                base[a, POS + a] = 1.0
-                base[a, VEL + a] = -tau
-            base[:, ATT:ATT + 3] = -_skew(cl)
-            rows = ren.T @ base
-            res = ren.T @ res_e
-            bad = False
-            for a in range(3):
-                innov = res[a] - rows[a] @ dx
-                s = rows[a] @ P @ rows[a] + g_var[ig, a]
-                g_innov[ig, a] = innov
-                g_s[ig, a] = math.sqrt(s)
-                if gate > 0 and abs(innov) > gate * math.sqrt(s):
-                    bad = True
-            if bad and run_g < max_run:
-                g_rej[ig] = True
-                run_g += 1
-            else:
-                run_g = 0
-                for a in range(3):
-                    innov = res[a] - rows[a] @ dx
-                    _scalar_update(P, dx, rows[a].copy(), innov, g_var[ig, a])
+            g_innov[ig], g_s[ig], g_rej[ig] = _gnss_row(
+                P, dx, C, rp, lever_g, t_key[k] - g_t[ig], g_z[ig], g_ren[ig], g_var[ig], gate,
+                run_g >= max_run)
+            run_g = run_g + 1 if g_rej[ig] else 0
             ig += 1
         P = 0.5 * (P + P.T)
         # ---- closed-loop feedback --------------------------------------------------------------
@@ -812,6 +828,14 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
 
     zupt = np.zeros(n_key, bool)
     for row in prep.stationary.itertuples():
+        if row.source != "gravity_tie":
+            inside = (d_t >= row.t_start) & (d_t <= row.t_end)
+            if inside.sum() >= 2:
+                rate = np.polyfit(d_t[inside], d_z[inside], 1)[0]
+                if abs(rate) > cfg.zupt_max_depth_rate:
+                    log.info("EKF: no ZUPT on the quiet period %.1f..%.1f s: the depth changes "
+                             "by %.3f m/s", row.t_start, row.t_end, rate)
+                    continue
         zupt |= (t_key >= row.t_start) & (t_key <= row.t_end)
     tie_key, tie_pos, tie_dgup = [], [], []
     tie_sig_g = []
