@@ -47,6 +47,10 @@ class MapConfig:
     dvl_min_depth : float
         DVL rows shallower than this (m) are not used: wave orbital motion there is faster than
         the keyframes can follow.
+    line_values : bool
+        Also write each line's own along-track values to track.csv (``dg_raw``... from the
+        staged method's navigation, ``dg_line``... with the joint solution's biases;
+        :mod:`vgrav.pipeline.line_values`) for the crossover QA.
     """
 
     margin: float = 250.0
@@ -55,6 +59,7 @@ class MapConfig:
     accel_drift_sigma: float = 1e-4
     gyro_drift_sigma: float = 1e-3
     dvl_min_depth: float = 5.0
+    line_values: bool = True
 
 
 @dataclass(frozen=True)

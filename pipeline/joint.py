@@ -32,6 +32,7 @@ from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.covariance import selected_covariance
 from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
 from vgrav.pipeline.grid import MapGrid
+from vgrav.pipeline.line_values import line_values
 from vgrav.pipeline.preprocess import Prepared, sea_surface_function
 from vgrav.pipeline.products import MapProduct
 from vgrav.pipeline.solver import SolveResult, solve
@@ -238,6 +239,11 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Jo
     est = graph.to_estimate(result.values)
     sol = _tables(prep, survey, inputs, info, graph, est, cov_map, pos_cov, bias_cov,
                   scale_sigma, config)
+    if config.map.line_values:
+        t3 = time.perf_counter()
+        lines = line_values(prep, survey, config, bias_e=est.bias, bias_index=graph.bias_index)
+        sol.track = pd.concat([sol.track, lines], axis=1)
+        stage["line_values"] = time.perf_counter() - t3
     sol.solver = {"converged": result.converged, "iterations": result.iterations,
                   "initial_cost": result.initial_cost, "final_cost": result.final_cost,
                   "history": result.history, "message": result.message,

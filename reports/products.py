@@ -9,6 +9,10 @@ Compatible extensions read here (documented in docs/reports.md):
 * raw (per-line) along-track values: columns ``dg_raw, xi_raw, eta_raw`` (and their ``_sigma``)
   in ``track.csv``, or a separate ``track_raw.csv`` with the track columns ``t, line_id, dg, xi,
   eta`` (positions optional: the raw stage is evaluated at the adjusted crossings, by time);
+* the adjusted stage's per-line values: columns ``dg_line, xi_line, eta_line`` in ``track.csv``
+  (the joint method: each line's along-track values with the joint solution's sensor
+  calibration, :mod:`vgrav.pipeline.line_values`); without them the adjusted stage uses the
+  track's ``dg, xi, eta``;
 * ``lines.csv`` (the segmentation the run used, columns of the survey's lines.csv) in the products
   folder, else beside it in the survey folder;
 * ``residuals.csv``: ``t, sensor, line_id, residual, normalized, rejected``;
@@ -59,6 +63,8 @@ class Products:
     track: pd.DataFrame | None = None
     track_raw: pd.DataFrame | None = None
     raw_source: str = ""
+    track_adjusted: pd.DataFrame | None = None
+    adjusted_source: str = ""
     map: MapGrid | None = None
     sensors: pd.DataFrame | None = None
     residuals: pd.DataFrame | None = None
@@ -316,6 +322,12 @@ def read_products(directory: str | os.PathLike, *, lines: str | os.PathLike | pd
                     raw[f"{c.removesuffix('_raw')}_sigma"] = prod.track[sig]
             prod.track_raw = raw
             prod.raw_source = f"{path.name} columns {', '.join(raw_cols)}"
+        line_cols = [c for c in ("dg_line", "xi_line", "eta_line") if c in prod.track.columns]
+        if line_cols:
+            adj = prod.track.drop(columns=[c.removesuffix("_line") for c in line_cols])
+            adj = adj.rename(columns={c: c.removesuffix("_line") for c in line_cols})
+            prod.track_adjusted = adj
+            prod.adjusted_source = f"{path.name} columns {', '.join(line_cols)}"
     raw_path = _find(directory, "track_raw")
     if raw_path is not None:
         if prod.track_raw is not None:

@@ -204,7 +204,12 @@ def _read_or_find(prod: Products, *, recompute: bool, kinds: Sequence[str] | Non
         stages = {}
         if prod.track_raw is not None:
             stages["raw"] = prod.track_raw
-        stages["adjusted"] = track
+        if prod.track_adjusted is not None:
+            # each line's own values (the joint solution's calibration), not the one map, which
+            # agrees with itself at every crossing
+            stages["adjusted"] = prod.track_adjusted
+        else:
+            stages["adjusted"] = track
         table = crossover_errors(cross, stages)
         computed = True
     return table, computed, rejected, (row_kind, selected)
@@ -945,7 +950,11 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
         "xi and eta in arcseconds (positive when the plumb-line zenith lies north / east of the "
         "ellipsoid normal).",
         "raw: each line processed on its own; levelled: raw after least-squares offset (+ drift) "
-        "per line; adjusted: the joint factor-graph solution. All stages at the same crossings.",
+        "per line; adjusted: the joint factor-graph solution"
+        + (f" — each line's own along-track values with the joint solution's sensor "
+           f"calibration ({prod.adjusted_source}), since the joint map agrees with itself at "
+           f"every crossing" if prod.track_adjusted is not None else "")
+        + ". All stages at the same crossings.",
         "std is the sample standard deviation (n − 1); rms = √(mean of squares); internal "
         "accuracy = rms/√2 assumes both passes have independent errors of equal size, so errors "
         "common to both passes (a map-wide offset, a smooth field error) do not show in it.",
