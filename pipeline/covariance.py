@@ -209,9 +209,6 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
                            "the system is indeterminate") from exc
     scale = fac.scale
 
-    def idx(key):
-        return layout.columns([key])
-
     joint_idx = layout.columns(joint_keys) if len(joint_keys) else np.zeros(0, np.int64)
     joint = np.zeros((joint_idx.size, joint_idx.size))
     if joint_idx.size:
@@ -227,7 +224,12 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
     blocks = {}
     if block_list:
         zval, zdiag = selected_inverse(n, fac.lp, fac.li, fac.lx, fac.d)
-        sel = [idx(k)[sl] for k, sl in block_list]
+        # columns of every block key at once (one vectorised look-up for 30 k keys)
+        block_cols = layout.columns([k for k, _ in block_list])
+        dims = layout.dims[layout.index(np.array([k for k, _ in block_list], np.uint64))]
+        starts = np.r_[0, np.cumsum(dims)[:-1]]
+        sel = [block_cols[s0:s0 + d][sl] for (_, sl), s0, d in
+               zip(block_list, starts.tolist(), dims.tolist(), strict=True)]
         rows = np.concatenate([np.repeat(ii, ii.size) for ii in sel])
         cols = np.concatenate([np.tile(ii, ii.size) for ii in sel])
         vals = _gather(fac.lp, fac.li, zval, zdiag, inv[rows], inv[cols]) * (

@@ -99,7 +99,9 @@ class LinearSystem:
         """``H = J^T J`` and ``g = J^T b`` (in the relabelled order if given)."""
         jac = self.jacobian(col_perm_inv)
         jt = jac.T.tocsr()
-        return (jt @ jac).tocsc(), jt @ self.b
+        hess = jt @ jac  # CSR of a symmetric matrix: the same arrays are its CSC
+        hess = sp.csc_matrix((hess.data, hess.indices, hess.indptr), shape=hess.shape)
+        return hess, jt @ self.b
 
 
 def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):
@@ -119,34 +121,47 @@ def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):
     return rows[keep], colmap[cols[keep]], vals[keep], b
 
 
-def _family_triplets(fam: FactorFamily, layout: ColumnLayout, row0: int):
-    lin = fam._lin
-    if lin is None:
-        raise RuntimeError(f"family {fam.name}: update() before assembling")
-    sw = fam._sqrt_w
-    n, m = lin.residual.shape
-    row_ids = row0 + np.arange(n * m).reshape(n, m)
-    rows, cols, vals = [], [], []
-    for slot, jac in enumerate(lin.jacobians):
+def _family_indices(fam: FactorFamily, layout: ColumnLayout, shapes):
+    """Row (from 0) and column index of every Jacobian entry of a family, slot by slot."""
+    n, m = fam.size, shapes[0][1]
+    row_ids = np.arange(n * m).reshape(n, m)
+    rows, cols = [], []
+    for slot, (_, _, d) in enumerate(shapes):
         pos = layout.index(fam.keys[:, slot])
-        d = jac.shape[2]
         if not np.all(layout.dims[pos] == d):
             raise ValueError(f"family {fam.name}: slot {slot} has {d} columns, the variable "
                              f"{layout.dims[pos][layout.dims[pos] != d][0]}")
         c = layout.offsets[pos][:, None, None] + np.arange(d)[None, None, :]
         rows.append(np.broadcast_to(row_ids[:, :, None], (n, m, d)).ravel())
         cols.append(np.broadcast_to(c, (n, m, d)).ravel())
-        vals.append((jac * sw[:, None, None]).ravel())
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+def _family_triplets(fam: FactorFamily, layout: ColumnLayout, row0: int, cache: dict | None):
+    lin = fam._lin
+    if lin is None:
+        raise RuntimeError(f"family {fam.name}: update() before assembling")
+    sw = fam._sqrt_w
+    shapes = tuple(j.shape for j in lin.jacobians)
+    hit = cache.get(id(fam)) if cache is not None else None
+    if hit is None or hit[0] is not fam or hit[1] != shapes:
+        hit = (fam, shapes, *_family_indices(fam, layout, shapes))
+        if cache is not None:
+            cache[id(fam)] = hit
+    rows, cols = hit[2], hit[3]
+    vals = np.concatenate([(jac * sw[:, None, None]).ravel() for jac in lin.jacobians])
     b = -(lin.residual * sw[:, None]).ravel()
-    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), b
+    return rows + row0, cols, vals, b
 
 
 def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamily],
-             values: gtsam.Values, layout: ColumnLayout) -> LinearSystem:
+             values: gtsam.Values, layout: ColumnLayout, *,
+             cache: dict | None = None) -> LinearSystem:
     """The whole system linearised at ``values``.
 
     The families must have been updated (:meth:`FactorFamily.update`) at the same estimate;
-    their cached, robustly weighted rows are used as they are.
+    their cached, robustly weighted rows are used as they are. ``cache`` (a dict kept by the
+    caller between iterations) keeps the families' row and column indices.
     """
     rows, cols, vals, b = _gfg_triplets(builtin.linearize(values), layout)
     parts_r, parts_c, parts_v, parts_b = [rows], [cols], [vals], [b]
@@ -154,7 +169,7 @@ def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamil
     for fam in families:
         if fam.size == 0:
             continue
-        r, c, v, bb = _family_triplets(fam, layout, row0)
+        r, c, v, bb = _family_triplets(fam, layout, row0, cache)
         parts_r.append(r)
         parts_c.append(c)
         parts_v.append(v)

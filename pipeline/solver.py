@@ -132,11 +132,12 @@ class _LdlStepper:
         t0 = time.perf_counter()
         self.order = elimination_order(builtin, families, self.layout)
         self.inv = inverse_permutation(self.order)
+        self.cache: dict = {}
         log.info("solve: METIS order of %d columns in %.2f s", self.layout.n,
                  time.perf_counter() - t0)
 
     def step(self, values) -> gtsam.VectorValues:
-        system = assemble(self.builtin, self.families, values, self.layout)
+        system = assemble(self.builtin, self.families, values, self.layout, cache=self.cache)
         hess, grad = system.normal_equations(self.inv)
         factor = ldl_factor(hess, self.order, permuted=True)
         x = factor.solve(grad[self.inv])

@@ -210,7 +210,7 @@ def ldl_factor(matrix: sp.spmatrix, perm: np.ndarray, *, permuted: bool = False)
     """
     perm = np.asarray(perm, np.int64)
     n = matrix.shape[0]
-    if perm.size != n or np.unique(perm).size != n:
+    if perm.size != n or not np.all(np.bincount(perm, minlength=n) == 1):
         raise ValueError(f"perm is not a permutation of {n} indices")
     if permuted:
         a = matrix.tocsc()
