@@ -683,6 +683,8 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
                 "projection of the figures": crs_name or "not available",
                 "line segmentation": prod.lines_source or "not available (no lines.csv)",
                 "raw (per-line) values": prod.raw_source or "not available",
+                "adjusted (per-line) values": prod.adjusted_source
+                or "track.csv dg, xi, eta (the solution itself)",
             }, caption="Track"))
             body.append("<details><summary>All lines</summary>"
                         + H.table(lt, formats={"t_start": ".1f", "t_end": ".1f",
@@ -704,7 +706,18 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
     body = []
     key, settings = _pick(summary, "settings")
     if isinstance(settings, Mapping):
-        body.append(H.kv_table(settings, caption=f"Processing settings (summary.json '{key}')"))
+        # one collapsible table per configuration section: a hundred rows at once hide the
+        # rest of the report
+        flat = {k: v for k, v in settings.items() if not isinstance(v, Mapping)}
+        if flat:
+            body.append(H.kv_table(flat, caption=f"Processing settings (summary.json '{key}')"))
+        else:
+            body.append(f"<p>Processing settings (summary.json '{H.esc(key)}'), by "
+                        "configuration section:</p>")
+        for name, section in settings.items():
+            if isinstance(section, Mapping):
+                body.append(f"<details><summary>[{H.esc(name)}]</summary>"
+                            + H.kv_table(section, caption=f"[{name}]") + "</details>")
     else:
         body.append(H.not_available("Processing settings (summary.json)"))
     _, software = _pick(summary, "software")
