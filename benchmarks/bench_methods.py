@@ -73,11 +73,13 @@ use = tr["line_id"].astype(str).map(kinds).isin(["tack", "tie"]).to_numpy() & \
     np.isfinite(tr[col].to_numpy(float))
 cross = find_crossings(tr["t"][use], x[use], y[use], tr["line_id"][use], lat=tr["lat"][use],
                        lon=tr["lon"][use])
-table = crossover_errors(cross, {"s": tr.assign(dg=tr[col])}, components=("dg",))
-coe = table["coe_dg"].to_numpy(float)
-coe = coe[np.isfinite(coe)]
-res["n_coe"] = int(coe.size)
-res["xover_dg"] = float(np.sqrt(np.mean(coe**2)) / math.sqrt(2)) if coe.size else None
+def internal(column):
+    table = crossover_errors(cross, {"s": tr.assign(dg=tr[column])}, components=("dg",))
+    coe = table["coe_dg"].to_numpy(float)
+    coe = coe[np.isfinite(coe)]
+    return (float(np.sqrt(np.mean(coe**2)) / math.sqrt(2)) if coe.size else None), int(coe.size)
+res["xover_dg"], res["n_coe"] = internal(col)
+res["xover_raw"] = internal("dg_raw")[0] if "dg_raw" in tr.columns else None
 res["xover_column"] = col
 print(json.dumps(res))
 """
@@ -92,7 +94,8 @@ simulate(sys.argv[1], sys.argv[2], overwrite=True, **kw)
 COLUMNS = (("dg_rms", "dg", "{:.2f}"), ("xi_rms", "xi", "{:.2f}"), ("eta_rms", "eta", "{:.2f}"),
            ("pos_rms", "pos", "{:.2f}"), ("dg_z", "z dg", "{:.2f}"), ("xi_z", "z xi", "{:.2f}"),
            ("eta_z", "z eta", "{:.2f}"), ("pos_z", "z pos", "{:.2f}"),
-           ("xover_dg", "xover dg", "{:.2f}"), ("wall", "wall", "{:.0f}"),
+           ("xover_dg", "xover dg", "{:.2f}"), ("xover_raw", "xover raw", "{:.2f}"),
+           ("wall", "wall", "{:.0f}"),
            ("peak_mb", "peak", "{:.0f}"))
 
 
@@ -152,12 +155,20 @@ def main() -> int:
                         help="also run the noise-only surveys (systematic errors off)")
     parser.add_argument("--keep", type=Path, help="keep the surveys and products here")
     parser.add_argument("--no-write", action="store_true", help="do not touch docs/benchmarks.md")
+    parser.add_argument("--no-warmup", action="store_true",
+                        help="skip the untimed run on a tiny survey that compiles the numba "
+                             "kernels (else the first timed run of each method includes it)")
     args = parser.parse_args()
     scale = args.duration_scale or (QUICK_SCALE if args.quick else 1.0)
     variants = [False, True] if args.noise_only else [False]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
+        if not args.no_warmup:
+            warm = root / "warmup"
+            simulate("demo", warm, seed=1, scale=0.1, noise_only=False)
+            for method in args.methods:
+                run_method(warm, method)
         for scenario in args.scenarios:
             for noise in variants:
                 results = {m: [] for m in args.methods}
@@ -194,7 +205,10 @@ def main() -> int:
                 "crossover internal accuracy rms(COE)/sqrt(2) of track.csv's dg (mGal; the "
                 "joint method's track dg is interpolated from its map, so its value measures "
                 "the map's self-consistency, not independent passes, until track.csv carries "
-                "dg_obs); wall: `run` from load to products, s; peak: MB.\n\n" + table)
+                "dg_obs; the staged track dg is levelled, zero by construction when the "
+                "levelling has no degrees of freedom); xover raw: the same for dg_raw (the "
+                "per-line along-track values before any crossover coupling); wall: `run` from "
+                "load to products, s; peak: MB.\n\n" + table)
         write_section(text)
         print(f"written to {DOC} ({SECTION})")
     return 0

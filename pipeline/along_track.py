@@ -186,11 +186,13 @@ def _gauss_kernel(s_data, y, ok, s_out, sigma, truncate):
     n_out = s_out.size
     out = np.full((n_out, y.shape[1]), np.nan)
     wsq = np.full(n_out, np.nan)
+    n_c = y.shape[1]
+    acc = np.zeros(n_c)
     lo = 0
     for k in range(n_out):
         while lo < s_data.size and s_data[lo] < s_out[k] - truncate * sigma:
             lo += 1
-        acc = np.zeros(y.shape[1])
+        acc[:] = 0.0
         wsum = 0.0
         w2 = 0.0
         j = lo
@@ -198,12 +200,14 @@ def _gauss_kernel(s_data, y, ok, s_out, sigma, truncate):
             if ok[j]:
                 z = (s_data[j] - s_out[k]) / sigma
                 w = math.exp(-0.5 * z * z)
-                acc += w * y[j]
+                for c in range(n_c):
+                    acc[c] += w * y[j, c]
                 wsum += w
                 w2 += w * w
             j += 1
         if wsum > 0:
-            out[k] = acc / wsum
+            for c in range(n_c):
+                out[k, c] = acc[c] / wsum
             wsq[k] = math.sqrt(w2) / wsum
     return out, wsq
 
@@ -270,16 +274,17 @@ def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
     d_e = raw["delta_g_e"]
     # error of the slowly varying part: -[f_e x] phi - C db_a - Gamma dr (smoothed covariance)
     n_int = d_e.shape[0]
-    g = np.zeros((n_int, 3, nav.cov.shape[1]))
     f = raw["f_e"]
     fx = np.zeros((n_int, 3, 3))
     fx[:, 0, 1], fx[:, 0, 2], fx[:, 1, 2] = -f[:, 2], f[:, 1], -f[:, 0]
     fx -= np.transpose(fx, (0, 2, 1))
-    g[:, :, ATT:ATT + 3] = -fx
-    g[:, :, BA:BA + 3] = -raw["rot_eb"]
-    g[:, :, POS:POS + 3] = -normal_gravity_gradient_ecef(raw["pos_e"], ell, centrifugal=True)
-    cov_mid = 0.5 * (nav.cov[1:] + nav.cov[:-1])
-    cov_e = np.einsum("nij,njk,nlk->nil", g, cov_mid, g)
+    # only the position, attitude and accelerometer-bias columns of g are non-zero
+    cols = np.r_[POS:POS + 3, ATT:ATT + 3, BA:BA + 3]
+    g = np.concatenate([-normal_gravity_gradient_ecef(raw["pos_e"], ell, centrifugal=True),
+                        -fx, -raw["rot_eb"]], axis=2)
+    sub = nav.cov[:, cols[:, None], cols[None, :]]
+    cov_mid = 0.5 * (sub[1:] + sub[:-1])
+    cov_e = np.einsum("nij,njk,nlk->nil", g, cov_mid, g, optimize=True)
 
     lat, lon, h = ecef_to_geodetic(raw["pos_e"], ell)
     rot_en = enu_to_ecef_matrix(lat, lon)
