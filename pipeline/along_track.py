@@ -23,9 +23,9 @@ Uncertainty. The error of one interval's value is, to first order,
 ``(dv(k+1) - dv(k)) / dt - [f_e x] phi - C db_a - Gamma dr`` with the navigation errors of the
 smoother. The first term is the velocity noise that the low-pass removes; the slowly varying
 rest (tilt, accelerometer bias, position) it does not, so its variance ``g P_s g^T`` from the
-smoothed covariance is kept whole. The fast part is estimated from the data: the robust spread
-of the raw values about their low-passed curve, per line, scaled by the window's
-``sqrt(sum w^2)`` (white-noise reduction; conservative for the differenced, blue noise).
+smoothed covariance is kept whole. The fast part is the smoothed velocity errors of the
+keyframes passed through the low-pass of their differences (taken as independent between
+keyframes): small inside a line, large where the window is cut at a line's end.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from vgrav.factors.normal_gravity import (
     normal_gravity_enu,
     normal_gravity_gradient_ecef,
 )
-from vgrav.pipeline.ekf import ATT, BA, POS, NavigationSolution, run_ekf
+from vgrav.pipeline.ekf import ATT, BA, POS, VEL, NavigationSolution, run_ekf
 
 if TYPE_CHECKING:
     from vgrav.pipeline.config import RunConfig
@@ -212,6 +212,42 @@ def _gauss_kernel(s_data, y, ok, s_out, sigma, truncate):
     return out, wsq
 
 
+@numba.njit(cache=True)
+def _velocity_term_kernel(s_data, dt, ok, s_out, sigma, truncate, var_v):
+    """Variance of the low-passed velocity differences: interval j's value holds
+    (v_(j+1) - v_j) / dt_j, so keyframe i enters with (w_(i-1)/dt_(i-1) - w_i/dt_i) / sum w;
+    keyframe velocity errors taken as independent (var_v (n + 1, c))."""
+    n_out = s_out.size
+    n = s_data.size
+    n_c = var_v.shape[1]
+    out = np.full((n_out, n_c), np.nan)
+    w = np.zeros(n)
+    lo = 0
+    for k in range(n_out):
+        while lo < n and s_data[lo] < s_out[k] - truncate * sigma:
+            lo += 1
+        hi = lo
+        wsum = 0.0
+        while hi < n and s_data[hi] <= s_out[k] + truncate * sigma:
+            w[hi] = 0.0
+            if ok[hi]:
+                z = (s_data[hi] - s_out[k]) / sigma
+                w[hi] = math.exp(-0.5 * z * z)
+                wsum += w[hi]
+            hi += 1
+        if wsum <= 0:
+            continue
+        for c in range(n_c):
+            acc = 0.0
+            for i in range(lo, hi + 1):  # keyframes lo .. hi bound intervals lo .. hi-1
+                prev = w[i - 1] / dt[i - 1] if i - 1 >= lo else 0.0
+                cur = w[i] / dt[i] if i < hi else 0.0
+                coef = (prev - cur) / wsum
+                acc += coef * coef * var_v[i, c]
+            out[k, c] = acc
+    return out
+
+
 def gaussian_lowpass(s_data, y, s_out, *, sigma: float, truncate: float = 3.0):
     """Zero-phase Gaussian low-pass of samples ``y`` (n, c) at coordinates ``s_data`` (sorted).
 
@@ -300,6 +336,17 @@ def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
                                   np.sqrt(cov_enu[:, 0, 0]) / MGAL * to_arcsec])
 
     t_key = np.asarray(prep.t_key, float)
+    dt_int = np.diff(t_key)
+    # smoothed velocity variances at the keyframes in (dg, xi, eta) order: up, north, east
+    lat_k, lon_k, h_k = ecef_to_geodetic(nav.pos_e, ell)
+    rot_k = enu_to_ecef_matrix(lat_k, lon_k)
+    vsl = slice(VEL, VEL + 3)
+    cov_v = np.einsum("nji,njk,nkl->nil", rot_k, nav.cov[:, vsl, vsl], rot_k)
+    var_v = np.ascontiguousarray(np.diagonal(cov_v, axis1=1, axis2=2)[:, ::-1])
+    g_k = np.linalg.norm(normal_gravity_enu(lat_k, lon_k, h_k, ell), axis=1)
+    to_as_k = MGAL / g_k / ARCSEC
+    vel_scale = np.column_stack([np.full(t_key.size, 1.0 / MGAL ** 2),
+                                 (to_as_k / MGAL) ** 2, (to_as_k / MGAL) ** 2])
     key_line = np.asarray(prep.key_line).astype(str)
     kinds = dict(zip(prep.lines.line_id.astype(str), prep.lines.kind.astype(str), strict=False))
     s_key = _distance(nav.pos_e, ell)
@@ -317,17 +364,18 @@ def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
         if b - a < 2:
             continue
         ints = np.arange(a, b - 1)  # intervals with both ends on the line
-        lp, wsq = gaussian_lowpass(s_mid[ints], vals[ints], s_key[a:b], sigma=sigma_s,
+        lp, _ = gaussian_lowpass(s_mid[ints], vals[ints], s_key[a:b], sigma=sigma_s,
                                    truncate=cfg.truncate)
-        # fast noise: robust spread about the low-passed curve, reduced by the window
-        at_mid, _ = gaussian_lowpass(s_mid[ints], vals[ints], s_mid[ints], sigma=sigma_s,
-                                     truncate=cfg.truncate)
-        resid = vals[ints] - at_mid
-        spread = 1.4826 * np.nanmedian(np.abs(resid - np.nanmedian(resid, axis=0)), axis=0)
+        # fast part: the smoothed velocity errors at the keyframes through the low-pass of
+        # their differences (the window's ends weigh most)
+        ok = np.all(np.isfinite(vals[ints]), axis=1)
+        fast_var = _velocity_term_kernel(s_mid[ints], dt_int[ints], ok, s_key[a:b],
+                                         float(sigma_s), float(cfg.truncate),
+                                         np.ascontiguousarray(var_v[a:b]))
         slow = np.column_stack([np.interp(t_key[a:b], raw["t"][ints], slow_sigma[ints, c])
                                 for c in range(3)])
         out[a:b] = lp
-        out_sig[a:b] = np.sqrt(slow ** 2 + (wsq[:, None] * spread[None, :]) ** 2)
+        out_sig[a:b] = np.sqrt(slow ** 2 + fast_var * vel_scale[a:b])
         out_sig[a:b][~np.isfinite(lp)] = np.nan
     frame = pd.DataFrame({"t": t_key, "line_id": key_line, "dg": out[:, 0], "xi": out[:, 1],
                           "eta": out[:, 2], "dg_sigma": out_sig[:, 0],

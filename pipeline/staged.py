@@ -75,6 +75,9 @@ class StagedConfig:
     max_distance : float
         m, grid nodes farther than this from every data block are not constrained (NaN in
         map.tif, absent from map.csv); 0 chooses one grid spacing [0.0].
+    cv_splits : int
+        Folds of the spline's block cross-validation whose rms residual enters the node sigma
+        (0: none) [5].
     sensors_interval : float
         s between the rows of sensors.csv [10.0].
     """
@@ -88,6 +91,7 @@ class StagedConfig:
     block_spacing: float = 0.0
     spline_damping: float = 1e-4
     max_distance: float = 0.0
+    cv_splits: int = 5
     sensors_interval: float = 10.0
 
 
@@ -171,8 +175,14 @@ def level_along_track(table: pd.DataFrame, x: np.ndarray, y: np.ndarray, lat: np
     return out, pd.concat([raw, levelled], ignore_index=True), results
 
 
-def _grid_component(x, y, values, weights, grid: MapGrid, *, block: float, damping: float):
-    """Block means then a damped biharmonic spline (verde), predicted at the grid nodes."""
+def _grid_component(x, y, values, weights, grid: MapGrid, *, block: float, damping: float,
+                    cv_splits: int = 5):
+    """Block means then a damped biharmonic spline (verde), predicted at the grid nodes.
+
+    Returns the node values, the block coordinates and the rms of the spline's block
+    cross-validation residuals (folds of grid-spacing blocks; NaN with too few blocks): the
+    gridder's own interpolation error away from the data.
+    """
     import verde as vd
 
     reducer = vd.BlockMean(spacing=block, uncertainty=True)
@@ -180,7 +190,26 @@ def _grid_component(x, y, values, weights, grid: MapGrid, *, block: float, dampi
     spline = vd.Spline(damping=damping or None)
     spline.fit(coords, data, weights=w)
     xn, yn = grid.node_xy()
-    return spline.predict((xn, yn)), coords
+    cv = np.nan
+    if cv_splits >= 2 and data.size >= 4 * cv_splits:
+        folds = vd.BlockKFold(spacing=grid.spacing, n_splits=cv_splits, shuffle=True,
+                              random_state=0, balance=False)
+        resid = []
+        xy = np.column_stack(coords)
+        try:
+            splits = list(folds.split(xy))
+        except ValueError:  # fewer spacing blocks than folds: no cross-validation
+            splits = []
+        for train, test in splits:
+            if train.size < 3 or test.size == 0:
+                continue
+            fold = vd.Spline(damping=damping or None)
+            fold.fit((coords[0][train], coords[1][train]), data[train], weights=w[train])
+            resid.append(fold.predict((coords[0][test], coords[1][test])) - data[test])
+        if resid:
+            r = np.concatenate(resid)
+            cv = float(np.sqrt(np.mean(r ** 2)))
+    return spline.predict((xn, yn)), coords, cv
 
 
 def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSolution:
@@ -246,11 +275,12 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSoluti
     bands = {}
     block_xy = None
     internal = {}
+    cv = {}
     for comp in _COMPONENTS:
         sig = data[f"{comp}_sigma"].to_numpy(float)[use]
-        pred, block_xy = _grid_component(x[use], y[use], data[comp].to_numpy(float)[use],
-                                         1.0 / np.maximum(sig, 1e-6) ** 2, grid, block=block,
-                                         damping=cfg.spline_damping)
+        pred, block_xy, cv[comp] = _grid_component(
+            x[use], y[use], data[comp].to_numpy(float)[use], 1.0 / np.maximum(sig, 1e-6) ** 2,
+            grid, block=block, damping=cfg.spline_damping, cv_splits=cfg.cv_splits)
         bands[comp] = pred.reshape(shape)
         # levelled crossovers, unless the levelling left no degrees of freedom (then they are
         # zero by construction): the raw ones
@@ -261,8 +291,8 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSoluti
         coe = coe[np.isfinite(coe)]
         internal[comp] = float(np.sqrt(np.mean(coe ** 2)) / np.sqrt(2.0)) if coe.size else 0.0
     # node sigma: the along-track sigma of the data near the node (inverse-distance mean of the
-    # nearest values within max_distance) and the levelled crossovers' internal accuracy, in
-    # quadrature (see docs/staged.md)
+    # nearest values within max_distance), the levelled crossovers' internal accuracy and the
+    # spline's cross-validation rms, in quadrature (see docs/staged.md)
     xn, yn = grid.node_xy()
     tree = cKDTree(np.column_stack([x[use], y[use]]))
     k_near = min(16, int(use.sum()))
@@ -274,7 +304,9 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSoluti
     for comp in _COMPONENTS:
         sig = data[f"{comp}_sigma"].to_numpy(float)[use][idx]
         s_node = np.sum(wts * sig, axis=1) / np.sum(wts, axis=1)
-        bands[f"{comp}_sigma"] = np.sqrt(s_node ** 2 + internal[comp] ** 2).reshape(shape)
+        cv_c = cv[comp] if np.isfinite(cv[comp]) else 0.0
+        bands[f"{comp}_sigma"] = np.sqrt(s_node ** 2 + internal[comp] ** 2
+                                         + cv_c ** 2).reshape(shape)
     map_product = MapProduct(grid=grid, constrained=constrained, reference_depth_m=ref_depth,
                              **bands)
     stage["gridding"] = time.perf_counter() - t3
@@ -291,6 +323,7 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSoluti
                           "dof": r.dof, "rank_deficiency": r.rank_deficiency,
                           "notes": list(r.notes)} for c, r in lev.items()},
         "internal_accuracy": internal,
+        "cross_validation_rms": cv,
         "gridding": {"block_spacing_m": block, "spline_damping": cfg.spline_damping,
                      "max_distance_m": max_dist, "n_blocks": len(block_xy[0]),
                      "n_data": int(use.sum())},
