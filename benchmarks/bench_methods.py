@@ -195,7 +195,17 @@ def main() -> int:
     table = table_markdown(rows)
     print(table)
     if not args.no_write:
-        cmd = "python benchmarks/bench_methods.py " + " ".join(sys.argv[1:])
+        shown, skip = [], False
+        for arg in sys.argv[1:]:  # the regenerating command, without local folders
+            if skip:
+                skip = False
+                continue
+            if arg == "--keep":
+                skip = True
+                continue
+            if not arg.startswith("--keep="):
+                shown.append(arg)
+        cmd = "python benchmarks/bench_methods.py " + " ".join(shown)
         when = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
         text = (f"Regenerate with `{cmd.strip()}` (duration scale {scale:g}, seeds "
                 f"{' '.join(map(str, args.seeds))}; {when}, {platform.machine()}, shared "
@@ -208,7 +218,10 @@ def main() -> int:
                 "dg_obs; the staged track dg is levelled, zero by construction when the "
                 "levelling has no degrees of freedom); xover raw: the same for dg_raw (the "
                 "per-line along-track values before any crossover coupling); wall: `run` from "
-                "load to products, s; peak: MB.\n\n" + table)
+                "load to products, s; peak: MB; '-': no crossings. In quick mode the lines are a "
+                "quarter long (the demo's tie line then crosses one tack only), so the figures "
+                "are a smoke test; `python benchmarks/bench_methods.py` is the full table.\n\n"
+                + table)
         write_section(text)
         print(f"written to {DOC} ({SECTION})")
     return 0
