@@ -58,7 +58,7 @@ class GraphConfig:
     map_sigma_curl: float = 0.5
     dvl_scale_sigma: float = 0.002
     dvl_misalignment_sigma: float = 1.0  # deg, per axis, on top of the nominal mounting
-    zupt_sigma: float = 0.002
+    zupt_sigma: float = 1e-4  # m/s: a tie rests on a fixed support (quay, deck at a pier)
     tie_position_sigma: float = 1.0
     initial_attitude_sigma: float = 0.01
     initial_position_sigma: float = 50.0
