@@ -120,6 +120,9 @@ class EkfConfig:
         deg per axis, prior of the DVL mounting misalignment on top of survey.toml's rotation [1.0].
     zupt_sigma : float
         m/s per axis, zero-velocity updates in the stationary periods [0.002].
+    tie_zupt_sigma : float
+        m/s per axis, zero-velocity updates during a gravity tie, where the vehicle rests on a
+        fixed support (as the joint method's tie rows) [1e-4].
     zupt_max_depth_rate : float
         m/s: a stationary period found from the IMU alone (not a gravity tie) is used for
         zero-velocity updates only if the depth sensor's rate over it is below this [0.02]. A
@@ -165,6 +168,7 @@ class EkfConfig:
     initial_heading_sigma: float = 0.2
     dvl_misalignment_sigma: float = 1.0
     zupt_sigma: float = 0.002
+    tie_zupt_sigma: float = 1e-4
     zupt_max_depth_rate: float = 0.02
     tie_position_sigma: float = 1.0
     gravity_states: bool = True
@@ -470,7 +474,7 @@ def _filter_kernel(
     n = N_STATES
     omega, a_ell, e2 = par[0], par[1], par[2]
     len_h, len_up = par[11], par[12]
-    gate, zupt_var, max_run = par[17], par[18], par[19]
+    gate, max_run = par[17], par[19]
     run_d, run_v, run_g = 0, 0, 0
     pos = np.empty((n_key, 3))
     vel = np.empty((n_key, 3))
@@ -578,11 +582,11 @@ def _filter_kernel(
         # ---- measurement updates at keyframe k ---------------------------------------------
         dx = np.zeros(n)
         h = np.zeros(n)
-        if zupt[k]:
+        if zupt[k] > 0:
             for a in range(3):
                 h[:] = 0.0
                 h[VEL + a] = 1.0
-                _scalar_update(P, dx, h, -v[a] - dx[VEL + a], zupt_var)
+                _scalar_update(P, dx, h, -v[a] - dx[VEL + a], zupt[k])
         while it < tie_key.size and tie_key[it] == k:
             for a in range(3):
                 h[:] = 0.0
@@ -826,9 +830,14 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
         np.asarray(gn.data["pos_e"], float).reshape(-1, 3), g_ren_all,
         np.asarray(gn.data["sigma_enu"], float).reshape(-1, 3))
 
-    zupt = np.zeros(n_key, bool)
+    # zero-velocity variance per keyframe (0: none); a tie's support is firmer than a quiet
+    # period's, and wins where both hold
+    zupt = np.zeros(n_key)
     for row in prep.stationary.itertuples():
-        if row.source != "gravity_tie":
+        var = cfg.zupt_sigma ** 2
+        if row.source == "gravity_tie":
+            var = cfg.tie_zupt_sigma ** 2
+        else:
             inside = (d_t >= row.t_start) & (d_t <= row.t_end)
             if inside.sum() >= 2:
                 rate = np.polyfit(d_t[inside], d_z[inside], 1)[0]
@@ -836,7 +845,8 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
                     log.info("EKF: no ZUPT on the quiet period %.1f..%.1f s: the depth changes "
                              "by %.3f m/s", row.t_start, row.t_end, rate)
                     continue
-        zupt |= (t_key >= row.t_start) & (t_key <= row.t_end)
+        inside = (t_key >= row.t_start) & (t_key <= row.t_end)
+        zupt[inside] = np.where(zupt[inside] > 0, np.minimum(zupt[inside], var), var)
     tie_key, tie_pos, tie_dgup = [], [], []
     tie_sig_g = []
     tie_defl, tie_var_defl = [], []
