@@ -248,6 +248,7 @@ class StationaryOptions:
 
 
 def detect_stationary(t_start, t_end, dtheta_b, dvel_b, *, valid=None, t_speed=None, speed=None,
+                      t_depth=None, depth=None,
                       options: StationaryOptions | None = None) -> np.ndarray:
     """Find periods in which the vehicle is at rest, from the IMU (and optionally the speed).
 
@@ -263,6 +264,10 @@ def detect_stationary(t_start, t_end, dtheta_b, dvel_b, *, valid=None, t_speed=N
         Times (s) and speeds (m/s) of an independent velocity sensor (DVL); a window whose
         median speed exceeds ``options.speed_max`` is not stationary. Windows without speed
         samples are judged by the IMU alone.
+    t_depth, depth : array_like, optional
+        Times (s) and depths (m) of the depth sensor; a window whose depth rate exceeds
+        ``options.speed_max`` is not stationary (least-squares slope per window): a steady dive
+        without DVL bottom lock is as quiet to the IMU as rest.
     options : StationaryOptions, optional
 
     Returns
@@ -304,13 +309,14 @@ def detect_stationary(t_start, t_end, dtheta_b, dvel_b, *, valid=None, t_speed=N
     w_mean, w_std = mean_std(w_abs)
     quiet = ((bad_count == 0) & (count >= 2) & (f_std <= opt.accel_std_max)
              & (w_std <= opt.gyro_std_max) & (w_mean <= opt.gyro_mean_max))
-    if t_speed is not None and speed is not None:
-        t_speed = np.asarray(t_speed, dtype=float)
-        speed = np.asarray(speed, dtype=float)
-        finite = np.isfinite(speed)
-        sw = ((t_speed[finite] - t0) // opt.window).astype(int)
+    def window_median(t, x):
+        """Median of ``x`` per window (NaN where a window has no finite sample)."""
+        t = np.asarray(t, dtype=float)
+        x = np.asarray(x, dtype=float)
+        finite = np.isfinite(x) & np.isfinite(t)
+        sw = ((t[finite] - t0) // opt.window).astype(int)
         inside = (sw >= 0) & (sw < n_win)
-        sw, sv = sw[inside], speed[finite][inside]
+        sw, sv = sw[inside], x[finite][inside]
         order = np.lexsort((sv, sw))
         sw, sv = sw[order], sv[order]
         first = np.searchsorted(sw, np.arange(n_win), side="left")
@@ -321,7 +327,36 @@ def detect_stationary(t_start, t_end, dtheta_b, dvel_b, *, valid=None, t_speed=N
         lo = first[has] + (n_s[has] - 1) // 2
         hi = first[has] + n_s[has] // 2
         med[has] = 0.5 * (sv[lo] + sv[hi])
-        quiet &= ~(has & (med > opt.speed_max))
+        return med
+
+    def window_slope(t, x):
+        """Least-squares slope of ``x`` against ``t`` per window (NaN with < 3 samples): a
+        pointwise difference of a 10 Hz depth with 1 cm noise scatters by 0.07 m/s."""
+        t = np.asarray(t, dtype=float)
+        x = np.asarray(x, dtype=float)
+        finite = np.isfinite(x) & np.isfinite(t)
+        sw = ((t[finite] - t0) // opt.window).astype(int)
+        inside = (sw >= 0) & (sw < n_win)
+        sw = sw[inside]
+        tl = (t[finite][inside] - t0) - sw * opt.window  # time within the window
+        xv = x[finite][inside]
+        n = np.bincount(sw, minlength=n_win).astype(float)
+        s_t = np.bincount(sw, weights=tl, minlength=n_win)
+        s_x = np.bincount(sw, weights=xv, minlength=n_win)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t_mean, x_mean = s_t / n, s_x / n
+            dt_ = tl - t_mean[sw]
+            s_tt = np.bincount(sw, weights=dt_ * dt_, minlength=n_win)
+            s_tx = np.bincount(sw, weights=dt_ * (xv - x_mean[sw]), minlength=n_win)
+            slope = s_tx / s_tt
+        slope[n < 3] = np.nan
+        return slope
+
+    with np.errstate(invalid="ignore"):
+        if t_speed is not None and speed is not None:
+            quiet &= ~(window_median(t_speed, speed) > opt.speed_max)
+        if t_depth is not None and depth is not None and len(t_depth) >= 2:
+            quiet &= ~(np.abs(window_slope(t_depth, depth)) > opt.speed_max)
     edges = np.diff(np.concatenate([[0], quiet.view(np.int8), [0]]))
     first_w = np.flatnonzero(edges == 1)
     last_w = np.flatnonzero(edges == -1) - 1

@@ -443,7 +443,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     rows = [(float(tie.t_start), float(tie.t_end), "gravity_tie") for tie in ties]
     for a, b in detect_stationary(imu.t_start, imu.t_end, imu.dtheta_b, imu.dvel_b,
                                   valid=imu.valid, t_speed=v_t, speed=speed,
-                                  options=cfg.stationary):
+                                  t_depth=d_t, depth=depth_m, options=cfg.stationary):
         # The detection resolves a window: a gentle start or stop can hide in the window at
         # each end, so one window is given up on both sides (except at the data's ends).
         w = cfg.stationary.window
@@ -453,8 +453,8 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
             continue
         rows.append((float(a2), float(b2), "imu"))
         note("stationary: %.1f..%.1f s from the IMU (std |f| <= %.3g m/s^2, |w| <= %.3g rad/s "
-             "in %.3g s windows, DVL speed <= %.3g m/s; %.1f..%.1f s detected, one window "
-             "given up at each inner end)", a2, b2, cfg.stationary.accel_std_max,
+             "in %.3g s windows, DVL speed and depth rate <= %.3g m/s; %.1f..%.1f s detected, "
+             "one window given up at each inner end)", a2, b2, cfg.stationary.accel_std_max,
              cfg.stationary.gyro_mean_max, w, cfg.stationary.speed_max, a, b)
     for tie in ties:
         note("stationary: %.1f..%.1f s declared by a [[gravity_tie]]", tie.t_start, tie.t_end)

@@ -141,6 +141,21 @@ def test_detect_stationary_uses_speed():
     np.testing.assert_allclose(periods, [[0.0, 200.0], [500.0, 520.0]])
 
 
+def test_detect_stationary_uses_the_depth_rate():
+    """A steady 0.5 m/s dive without DVL bottom lock is quiet to the IMU and to the (missing)
+    DVL: the depth sensor's rate must rule it out."""
+    rng = np.random.default_rng(9)
+    t = np.round(np.arange(0.0, 800.0 + 1e-9, 0.1), 10)
+    dvel, dth = _activity(rng, t)
+    t_depth = np.arange(0.0, 800.0, 1.0)
+    # at rest until 120 s, then descending at 0.5 m/s; 1 cm white noise
+    depth = np.where(t_depth < 120.0, 0.3, 0.3 + 0.5 * (t_depth - 120.0))
+    depth = depth + rng.normal(0.0, 0.01, t_depth.size)
+    periods = detect_stationary(t[:-1], t[1:], dth, dvel, t_depth=t_depth, depth=depth,
+                                options=StationaryOptions(min_duration=10.0))
+    np.testing.assert_allclose(periods, [[0.0, 120.0]])
+
+
 def test_start_referred_increments_are_undone():
     """Resampled (start-referred) increments at rest: the Earth-rate rotation compensation
     would tilt a naive sum by 0.5 Omega dt; with ``start_referred`` the result is exact."""
