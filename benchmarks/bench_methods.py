@@ -66,7 +66,9 @@ for c in ("dg", "xi", "eta"):
 from vgrav.reports.coe import crossover_errors
 from vgrav.reports.crossovers import find_crossings
 tr = prod.track
-col = "dg_obs" if "dg_obs" in tr.columns else "dg"
+# the joint method's track dg is its map at the vehicle (self-consistent at every crossing):
+# its lines' own values are dg_line (vgrav.pipeline.line_values)
+col = "dg_line" if "dg_line" in tr.columns else "dg"
 x, y = prod.map.grid.to_xy(tr["lon"].to_numpy(float), tr["lat"].to_numpy(float))
 kinds = dict(zip(lines.line_id.astype(str), lines.kind.astype(str))) if lines is not None else {}
 use = tr["line_id"].astype(str).map(kinds).isin(["tack", "tie"]).to_numpy() & \
@@ -212,10 +214,9 @@ def main() -> int:
                 "2-core machine: wall times are noisy). Mean over the seeds. Map errors over "
                 "the covered nodes (within one grid spacing of a tack state): dg mGal, xi/eta "
                 "arcsec; pos: horizontal position rms, m; z: rms(error/sigma); xover dg: "
-                "crossover internal accuracy rms(COE)/sqrt(2) of track.csv's dg (mGal; the "
-                "joint method's track dg is interpolated from its map, so its value measures "
-                "the map's self-consistency, not independent passes, until track.csv carries "
-                "dg_obs; the staged track dg is levelled, zero by construction when the "
+                "crossover internal accuracy rms(COE)/sqrt(2) of the adjusted per-line values "
+                "(mGal; joint: track.csv dg_line, each line's along-track values with the joint "
+                "solution's biases; staged: the levelled track dg, zero by construction when the "
                 "levelling has no degrees of freedom); xover raw: the same for dg_raw (the "
                 "per-line along-track values before any crossover coupling); wall: `run` from "
                 "load to products, s; peak: MB; '-': no crossings. In quick mode the lines are a "
