@@ -51,7 +51,12 @@ class SolverConfig:
     ----------
     max_iterations : int
     relative_tolerance : float
-        Stop when the cost decreases by less than this fraction.
+        Stop when the cost decreases by less than this fraction. The default 1e-4 stops when
+        an iteration lowers the cost (half chi-square) of an 8 h survey, about 7e4, by less
+        than 7: a step of Mahalanobis length about 4 over 3.5e5 unknowns, far inside every
+        variable's sigma; the robust reweighting makes the last iterations converge linearly
+        (the decrease halves each time), and on tsl-reference 1e-5 cost three more iterations
+        for map changes below 0.03 mGal.
     absolute_tolerance : float
         Stop when the cost decreases by less than this amount.
     max_step_halvings : int
@@ -61,7 +66,7 @@ class SolverConfig:
     """
 
     max_iterations: int = 20
-    relative_tolerance: float = 1e-5
+    relative_tolerance: float = 1e-4
     absolute_tolerance: float = 1e-3
     max_step_halvings: int = 8
     linear_solver: str = "ldl"  # ldl | cholesky | qr | auto (GTSAM Cholesky, QR when it fails)
