@@ -73,8 +73,9 @@ def test_track_position_accurate_and_consistent(demo_products):
 
 
 def test_residuals_in_sensor_units(demo_products):
-    """residuals.csv: signed, one row per component; residual = normalized x sigma of the
-    declared sensor noise (depth 1 cm), so accepted depth residuals scatter by about 1 cm."""
+    """residuals.csv: signed, one row per component; residual = normalized x sigma, the
+    declared sensor noise (depth 1 cm) plus the wave motion the pressure sensor does not see
+    (0.15 m x exp(-0.08 depth): 1.4 cm at the demo's 30 m)."""
     import pandas as pd
 
     _, out = demo_products
@@ -84,12 +85,13 @@ def test_residuals_in_sensor_units(demo_products):
     depth = res[(res["sensor"] == "depth") & (res["rejected"] == 0)]
     ratio = depth["residual"] / depth["normalized"]
     ratio = ratio[np.abs(depth["normalized"]) > 1e-3]
-    np.testing.assert_allclose(ratio, 0.01, rtol=1e-6)  # survey.toml [depth].sigma, m
-    # on the tacks the residuals are of the declared noise's order (measured: rms 1.9 sigma at
-    # the demo's 30 m, see docs/processing.md)
+    assert (ratio >= 0.01 - 1e-9).all()  # never below survey.toml [depth].sigma, m
+    # on the tacks the residuals match their sigmas (measured: rms 1.16; 1.9 without the wave
+    # term, whose 7-9 s period shows in the residuals)
     on_tack = depth[depth["line_id"].astype(str).str.match(r"T\d")]
     assert len(on_tack) > 100
-    assert 0.3 < np.sqrt(np.mean(on_tack["normalized"] ** 2)) < 3.0
+    np.testing.assert_allclose(ratio[on_tack.index.intersection(ratio.index)], 0.0168, rtol=0.05)
+    assert 0.6 < np.sqrt(np.mean(on_tack["normalized"] ** 2)) < 1.5
     assert (depth["residual"] < 0).any() and (depth["residual"] > 0).any()  # signed
 
 
