@@ -55,7 +55,7 @@ class MapConfig:
         1/m, decay of the wave motion with depth (deep-water wave number; 0.08 for 7 s waves).
     line_values : bool
         Also write each line's own along-track values to track.csv (``dg_raw``... from the
-        staged method's navigation, ``dg_line``... with the joint solution's biases;
+        staged method's navigation, ``dg_line``... with the joint solution's biases and attitude;
         :mod:`vgrav.pipeline.line_values`) for the crossover QA.
     """
 

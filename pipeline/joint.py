@@ -253,7 +253,8 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Jo
                   scale_sigma, config)
     if config.map.line_values:
         t3 = time.perf_counter()
-        lines = line_values(prep, survey, config, bias_e=est.bias, bias_index=graph.bias_index)
+        lines = line_values(prep, survey, config, bias_e=est.bias, bias_index=graph.bias_index,
+                            rot_eb=est.rot_eb)
         sol.track = pd.concat([sol.track, lines], axis=1)
         stage["line_values"] = time.perf_counter() - t3
     sol.solver = {"converged": result.converged, "iterations": result.iterations,

@@ -10,11 +10,13 @@ each *line* measured. Two such values are written next to the map values in trac
     kinematic acceleration minus specific force, low-passed along each line. No crossover
     coupling: the crossover errors of these values are the survey's raw misclosures.
 ``dg_line, xi_line, eta_line``
-    The same along-track computation with the joint solution's sensor calibration: the
-    accelerometer and gyro biases of the graph (one per bias epoch) replace the filter's. The
-    kinematics stay the filter's (aiding-driven, each line its own), so the crossover errors of
-    these values are the misclosures left once the joint graph's sensor errors are removed: the
-    "adjusted" stage of the QA report.
+    The same along-track computation with the joint solution's calibration: the graph's
+    accelerometer and gyro biases (one per bias epoch) and its attitude (the platform tilt is
+    what separates the deflections from the horizontal accelerometer errors) replace the
+    filter's. The velocities stay the filter's (aiding-driven, each line its own), so the
+    crossover errors of these values are the misclosures left once the joint graph's sensor and
+    attitude errors are removed: the "adjusted" stage of the QA report. Like levelled crossover
+    errors they measure internal consistency, not accuracy.
 """
 
 from __future__ import annotations
@@ -35,8 +37,8 @@ LINE_VALUE_COLUMNS = ("dg_raw", "xi_raw", "eta_raw", "dg_raw_sigma", "xi_raw_sig
                       "eta_raw_sigma", "dg_line", "xi_line", "eta_line")
 
 
-def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndarray
-                ) -> pd.DataFrame:
+def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndarray,
+                rot_eb: np.ndarray | None = None) -> pd.DataFrame:
     """Raw and joint-calibrated along-track values at ``prep.t_key``.
 
     Parameters
@@ -49,6 +51,9 @@ def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndar
         (GTSAM's convention: corrected = measured - bias, as the filter's).
     bias_index : int array (K-1,)
         Bias epoch of every keyframe interval.
+    rot_eb : array (K, 3, 3), optional
+        The joint solution's attitude at the keyframes; when given it replaces the filter's
+        too (the platform tilt is the deflections' share of the calibration).
 
     Returns
     -------
@@ -68,7 +73,8 @@ def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndar
     key_epoch = np.concatenate([idx, idx[-1:]]) if idx.size else np.zeros(len(prep.t_key), int)
     joint_nav = dataclasses.replace(
         nav, accel_bias=np.ascontiguousarray(bias_e[key_epoch, :3]),
-        gyro_bias=np.ascontiguousarray(bias_e[key_epoch, 3:]))
+        gyro_bias=np.ascontiguousarray(bias_e[key_epoch, 3:]),
+        rot_eb=nav.rot_eb if rot_eb is None else np.ascontiguousarray(rot_eb))
     line = along_track_gravity(prep, survey, config, navigation=joint_nav)
     out = pd.DataFrame({
         "dg_raw": raw["dg"].to_numpy(), "xi_raw": raw["xi"].to_numpy(),
