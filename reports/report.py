@@ -101,6 +101,24 @@ def quality_statement(stats: pd.DataFrame, n_crossings: int) -> tuple[str, bool]
     return "No finite crossover errors: the internal accuracy cannot be estimated.", False
 
 
+def _map_sigma_sentence(prod: Products) -> str:
+    """The map's own uncertainty: median 1-sigma of dg, xi, eta over the nodes with values."""
+    if prod.map is None:
+        return ""
+    parts = []
+    for comp, unit in (("dg", "mGal"), ("xi", "arcsec"), ("eta", "arcsec")):
+        sig = prod.map.bands.get(f"{comp}_sigma")
+        val = prod.map.bands.get(comp)
+        if sig is None or val is None:
+            continue
+        ok = np.isfinite(sig) & np.isfinite(val)
+        if ok.any():
+            parts.append(f"{comp} {np.median(sig[ok]):.2f} {unit}")
+    if not parts:
+        return ""
+    return f"Map 1σ (median over the mapped nodes): {', '.join(parts)}."
+
+
 def _pick(summary: Mapping, group: str):
     for key in _SUMMARY_KEYS[group]:
         if key in summary and summary[key] not in (None, {}, []):
@@ -494,11 +512,14 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
                          crs_name, computed)
     title, kicker, meta = _header(prod, n_crossings)
     quality_cls = "quality" if positive else "quality warn"
+    map_sigma = _map_sigma_sentence(prod)
     quality_html = (f"<div class=\"{quality_cls}\"><p class=\"statement\">{H.esc(statement)}</p>"
+                    + (f"<p class=\"statement\">{H.esc(map_sigma)}</p>" if map_sigma else "")
                     + _quality_table(stats, stage_order, levelling)
                     + "<p class=\"meta\">Internal accuracy = rms of the crossover errors / √2 "
                       "(section 5): the repeatability of the survey at its crossings, not its "
-                      "absolute accuracy.</p></div>")
+                      "absolute accuracy. The map's 1σ includes what crossovers cannot see "
+                      "(errors common to every line, such as the absolute level).</p></div>")
     versions = _versions()
     footer = (f"Generated {H.esc(section['generated'])} by vgrav {H.esc(versions['vgrav'])} "
               f"reports from <code>{H.esc(directory.resolve())}</code>. "
