@@ -52,8 +52,8 @@ def test_map_recovers_gravity_disturbance(demo_products):
     zero_rms = float(np.sqrt(np.nanmean(true_dg**2)))
     assert dg["n"] >= 10
     assert dg["rms"] < 0.25 * zero_rms, (dg, zero_rms)
-    # measured on seed 1 over the covered nodes: dg 0.62 mGal (rms error/sigma 0.74), xi 0.63
-    # and eta 0.83 arcsec (0.85, 1.09); the deflection level comes from the ties' deflection
+    # measured on seed 1 over the covered nodes: dg 0.55 mGal (rms error/sigma 0.64), xi 0.64
+    # and eta 0.82 arcsec (0.86, 1.08); the deflection level comes from the ties' deflection
     covered = result["map"]["covered"]
     assert covered["dg"]["rms"] < 1.5, covered["dg"]
     for comp in ("xi", "eta"):
@@ -66,7 +66,7 @@ def test_track_position_accurate_and_consistent(demo_products):
     survey, out = demo_products
     result = evaluate(read_products(out), read_truth(survey / "truth"))
     pos = result["track"]["position"]
-    # measured on seed 1: 0.16 m rms, rms(error/sigma) 0.71; the up channel 3 mm
+    # measured on seed 1: 0.14 m rms, rms(error/sigma) 0.65; the up channel 1.8 mm
     assert pos["horizontal"]["rms"] < 0.5
     assert 0.4 < pos["horizontal"]["rms_normalized"] < 1.6
     assert pos["up"]["rms"] < 0.02
