@@ -25,8 +25,8 @@ exact (to rounding) at any point outside the focal disc, above or below the elli
 GeographicLib). q and its derivatives are summed as power series in E/u where E/u < 0.5 (the
 closed forms lose digits by cancellation there), and from the closed forms otherwise.
 
-The per-point arithmetic runs in one loop compiled by numba on first use (cached on disk;
-numba comes with harmonica/choclo): 5.8 million points take about 0.6 s for the vector and
+The per-point arithmetic runs in one loop compiled by numba on first use (cached on disk):
+5.8 million points take about 0.6 s for the vector and
 1 s for the gradient, against 1.5 s and 5 s for the same formulas as numpy array expressions.
 
 Sign convention: gravity g = grad U points down (towards the Earth); ``normal_gravity_enu``
@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from vgrav.factors.ellipsoids import Ellipsoid
@@ -57,6 +58,7 @@ _SERIES_MAX_X = 0.5
 _SERIES_TOL = 1e-18
 
 
+@numba.njit(cache=True, error_model="numpy")
 def _q_scalar(x: float, second: bool) -> tuple[float, float, float]:
     """q, dq/dx and d2q/dx2 at x = E/u > 0.
 
@@ -98,6 +100,7 @@ def _q_scalar(x: float, second: bool) -> tuple[float, float, float]:
     return q, q_x, q_xx
 
 
+@numba.njit(cache=True, error_model="numpy")
 def _field_kernel(r_e, e_sq, gm, k, w2, g_out, h_out, second):
     """Gravity (g_out, (n, 3)) and, if ``second``, its gradient (h_out, (n, 3, 3)) at r_e (n, 3).
 
@@ -178,32 +181,13 @@ def _field_kernel(r_e, e_sq, gm, k, w2, g_out, h_out, second):
     return n_bad
 
 
-_KERNEL = None
-
-
-def _kernel():
-    """The field kernel, compiled by numba on first use (cached on disk), else plain Python."""
-    global _KERNEL
-    if _KERNEL is None:
-        try:
-            import numba
-        except ImportError:  # pragma: no cover - numba comes with harmonica/choclo
-            _KERNEL = _field_kernel
-        else:
-            jit = numba.njit(cache=True, error_model="numpy")
-            global _q_scalar
-            _q_scalar = jit(_q_scalar)
-            _KERNEL = jit(_field_kernel)
-    return _KERNEL
-
-
 def _evaluate(r_e: np.ndarray, ell: Ellipsoid, *, centrifugal: bool, second: bool):
     flat = np.ascontiguousarray(r_e.reshape(-1, 3), dtype=float)
     g_out = np.empty_like(flat)
     h_out = np.empty((flat.shape[0], 3, 3)) if second else np.empty((0, 3, 3))
     k = ell.omega**2 * ell.a**2 / (2.0 * ell.q0)
     w2 = ell.omega**2 if centrifugal else 0.0
-    n_bad = _kernel()(flat, ell.linear_eccentricity**2, ell.gm, k, w2, g_out, h_out, second)
+    n_bad = _field_kernel(flat, ell.linear_eccentricity**2, ell.gm, k, w2, g_out, h_out, second)
     if n_bad:
         raise ValueError(
             "normal gravity is undefined on the focal disc (u = 0) of the ellipsoid; "

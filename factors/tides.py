@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -80,6 +81,7 @@ _EPOCH = np.datetime64("1899-12-31T12:00:00", "ns")
 _NS_PER_DAY = 86400 * 10**9
 
 
+@numba.njit(cache=True, error_model="numpy")
 def _poly(coef, t):
     return coef[0] + t * (coef[1] + t * (coef[2] + t * coef[3]))
 
@@ -122,6 +124,7 @@ def _as_datetime64(time_utc) -> np.ndarray:
     return arr.astype("datetime64[ns]")
 
 
+@numba.njit(cache=True, error_model="numpy")
 def _longman_point(days_whole, day_frac, lat, lon, h):
     """Longman's formulas at one epoch and place (floats); see :func:`longman_parts`."""
     t_cent = (days_whole + day_frac) / 36525.0
@@ -199,31 +202,12 @@ def _longman_point(days_whole, day_frac, lat, lon, h):
     return lunar2, lunar3, solar, 1.0 / inv_d, 1.0 / inv_big_d, cos_theta, cos_psi, r
 
 
+@numba.njit(cache=True, error_model="numpy")
 def _longman_kernel(days_whole, day_frac, lat, lon, h, out):
     for n in range(days_whole.shape[0]):
         vals = _longman_point(days_whole[n], day_frac[n], lat[n], lon[n], h[n])
         for k in range(8):
             out[k, n] = vals[k]
-
-
-_KERNEL = None
-
-
-def _kernel():
-    """The loop, compiled by numba on first use (cached on disk), else plain Python."""
-    global _KERNEL
-    if _KERNEL is None:
-        try:
-            import numba
-        except ImportError:  # pragma: no cover - numba comes with harmonica/choclo
-            _KERNEL = _longman_kernel
-        else:
-            global _longman_point, _poly
-            jit = numba.njit(cache=True, error_model="numpy")
-            _poly = jit(_poly)
-            _longman_point = jit(_longman_point)
-            _KERNEL = jit(_longman_kernel)
-    return _KERNEL
 
 
 class LongmanParts(NamedTuple):
@@ -279,7 +263,7 @@ def longman_parts(time_utc, lat, lon, h) -> LongmanParts:
         return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=float).ravel()
 
     out = np.empty((8, math.prod(shape)))
-    _kernel()(flat(days_whole), flat(day_frac), flat(lat), flat(lon), flat(h), out)
+    _longman_kernel(flat(days_whole), flat(day_frac), flat(lat), flat(lon), flat(h), out)
     return LongmanParts(*(row.reshape(shape) for row in out))
 
 

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -296,6 +297,7 @@ def increments_to_gtsam_rates(dtheta_b, dvel_b, dt, *, start_referred: bool = Fa
     return u / dt[..., None], dtheta_b / dt[..., None]
 
 
+@numba.njit(cache=True, error_model="numpy")
 def _combine_kernel(h, th, dv, bad, has_prev, out, second_order, quat, vel, pos):
     """Compose the sub-intervals into their output intervals (see the module docstring).
 
@@ -385,21 +387,6 @@ def _combine_kernel(h, th, dv, bad, has_prev, out, second_order, quat, vel, pos)
         pos[last, 0], pos[last, 1], pos[last, 2] = px, py, pz
 
 
-_KERNEL = None
-
-
-def _kernel():
-    """The combination kernel, compiled by numba on first use (cached on disk)."""
-    global _KERNEL
-    if _KERNEL is None:
-        try:
-            import numba
-        except ImportError:  # pragma: no cover - numba is a dependency
-            _KERNEL = _combine_kernel
-        else:
-            _KERNEL = numba.njit(cache=True, error_model="numpy")(_combine_kernel)
-    return _KERNEL
-
 
 def resample_increments(t, dtheta_b, dvel_b, *, factor: int, nominal_dt: float | None = None,
                         gap_factor: float = DEFAULT_GAP_FACTOR,
@@ -474,7 +461,7 @@ def resample_increments(t, dtheta_b, dvel_b, *, factor: int, nominal_dt: float |
     quat = np.zeros((n_out, 4))
     vel = np.zeros((n_out, 3))
     pos_acc = np.zeros((n_out, 3))
-    _kernel()(h, np.ascontiguousarray(th), np.ascontiguousarray(dv), bad, has_prev,
+    _combine_kernel(h, np.ascontiguousarray(th), np.ascontiguousarray(dv), bad, has_prev,
               out.astype(np.int64), bool(second_order), quat, vel, pos_acc)
     quat[~valid] = [0.0, 0.0, 0.0, 1.0]
     dtheta_out = quat_to_rotvec(quat)
