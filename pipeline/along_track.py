@@ -46,7 +46,7 @@ from vgrav.factors.normal_gravity import (
     normal_gravity_enu,
     normal_gravity_gradient_ecef,
 )
-from vgrav.pipeline.ekf import ATT, BA, POS, VEL, NavigationSolution, run_ekf
+from vgrav.pipeline.ekf import ATT, BA, POS, VEL, NavigationSolution, mechanisation_step, run_ekf
 
 if TYPE_CHECKING:
     from vgrav.pipeline.config import RunConfig
@@ -80,41 +80,12 @@ class AlongTrackConfig:
 
 
 @numba.njit(cache=True)
-def _exp_so3(phi):
-    a = math.sqrt(phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2)
-    k = np.zeros((3, 3))
-    k[0, 1], k[0, 2], k[1, 0] = -phi[2], phi[1], phi[2]
-    k[1, 2], k[2, 0], k[2, 1] = -phi[0], -phi[1], phi[0]
-    if a < 1e-8:
-        return np.eye(3) + k + 0.5 * (k @ k)
-    return np.eye(3) + (math.sin(a) / a) * k + ((1.0 - math.cos(a)) / (a * a)) * (k @ k)
-
-
-@numba.njit(cache=True)
-def _rot_z(angle):
-    c, s = math.cos(angle), math.sin(angle)
-    m = np.eye(3)
-    m[0, 0], m[0, 1], m[1, 0], m[1, 1] = c, -s, s, c
-    return m
-
-
-@numba.njit(cache=True)
-def _cross(a, b):
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
-
-
-@numba.njit(cache=True)
 def _difference_kernel(t_key, pos, vel, rot, ba, bg, s_dt, s_dth, s_dv, s_dp, s_valid, s_key,
                        gam0, grad, r_ref, tide_up, up_e, omega):
     n_int = t_key.size - 1
     d = np.full((n_int, 3), np.nan)
     f_mean = np.zeros((n_int, 3))
     rot_mid = np.zeros((n_int, 3, 3))
-    w_ie = np.array([0.0, 0.0, omega])
     i = 0
     for k in range(n_int):
         r = pos[k].copy()
@@ -128,16 +99,13 @@ def _difference_kernel(t_key, pos, vel, rot, ba, bg, s_dt, s_dth, s_dv, s_dp, s_
             if not s_valid[i]:
                 ok = False
             else:
-                sf = _rot_z(-0.5 * omega * dt) @ (C @ (s_dv[i] - ba[k] * dt))
                 r_mid = r + 0.5 * v * dt
                 g = gam0[k] + grad[k] @ (r_mid - r_ref[k]) + up_e[k] * tide_up[k]
-                cor = _cross(w_ie, v)
-                v_mid = v + 0.5 * (sf + (g - 2.0 * cor) * dt)
-                v_new = v + sf + (g - 2.0 * _cross(w_ie, v_mid)) * dt
-                r = r + v * dt + C @ (s_dp[i] - ba[k] * (0.5 * dt * dt)) + 0.5 * (g - 2.0 * cor) \
-                    * dt * dt
-                C = _rot_z(-omega * dt) @ C @ _exp_so3(s_dth[i] - bg[k] * dt)
-                v = v_new
+                # the filter's own mechanisation step, with this interval's bias-corrected
+                # increments
+                r, v, C, sf = mechanisation_step(r, v, C, s_dth[i] - bg[k] * dt,
+                                                 s_dv[i] - ba[k] * dt,
+                                                 s_dp[i] - ba[k] * (0.5 * dt * dt), dt, g, omega)
                 f_sum += sf
             n_sub += 1
             i += 1

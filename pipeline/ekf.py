@@ -340,8 +340,12 @@ def _taylor_phi_q(F, qc, dt):
 
 
 @numba.njit(cache=True)
-def _mech_step(r, v, C, dth, dvb, dpb, dt, g, omega):
-    """One ECEF mechanisation step; returns the new r, v, C and the rotated dvel."""
+def mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega):
+    """One ECEF mechanisation step; returns the new r, v, C and the rotated dvel.
+
+    ``dth``, ``dvb``, ``dpb``: the bias-corrected angle, velocity and position increments of the
+    step (body, start-referred); ``g`` gravity at the step's midpoint (ECEF). Shared with
+    :mod:`vgrav.pipeline.along_track`, which re-integrates each keyframe interval."""
     w_ie = np.array([0.0, 0.0, omega])
     sf = _rot_z(-0.5 * omega * dt) @ (C @ dvb)
     cor = _cross(w_ie, v)
@@ -547,7 +551,7 @@ def _filter_kernel(
                     r_mid = r + 0.5 * v * dt
                     g = gam0[kk] + grad[kk] @ (r_mid - r_ref[kk]) + dg_e + up_k * extra_up[kk]
                     v_old = v
-                    r, v, C, sf = _mech_step(r, v, C, s_dth[i] - bg * dt, s_dv[i] - ba * dt,
+                    r, v, C, sf = mechanisation_step(r, v, C, s_dth[i] - bg * dt, s_dv[i] - ba * dt,
                                              s_dp[i] - ba * (0.5 * dt * dt), dt, g, omega)
                     dist += 0.5 * (math.sqrt(v_old @ v_old) + math.sqrt(v @ v)) * dt
                     f_sum += sf
