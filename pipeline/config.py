@@ -47,12 +47,6 @@ class MapConfig:
     dvl_min_depth : float
         DVL rows shallower than this (m) are not used: wave orbital motion there is faster than
         the keyframes can follow.
-    depth_wave_sigma : float
-        m, rms vertical wave motion at the surface that the pressure sensor does not see (the
-        vehicle rides the wave particles, whose pressure is that of their mean depth); added to
-        each depth row's noise as ``depth_wave_sigma * exp(-depth_wave_decay * depth)`` (0: off).
-    depth_wave_decay : float
-        1/m, decay of the wave motion with depth (deep-water wave number; 0.08 for 7 s waves).
     line_values : bool
         Also write each line's own along-track values to track.csv (``dg_raw``... from the
         staged method's navigation, ``dg_line``... with the joint solution's biases and attitude;
@@ -65,8 +59,6 @@ class MapConfig:
     accel_drift_sigma: float = 1e-4
     gyro_drift_sigma: float = 1e-3
     dvl_min_depth: float = 5.0
-    depth_wave_sigma: float = 0.15
-    depth_wave_decay: float = 0.08
     line_values: bool = True
 
 

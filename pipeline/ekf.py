@@ -147,17 +147,10 @@ class EkfConfig:
     gate_max_run : int
         After this many consecutive rejected rows of one sensor the next row is used whatever
         its innovation, so that a filter that has drifted cannot lock itself out [10].
-    depth_wave_sigma : float
-        m, rms vertical wave motion at the surface that the pressure sensor does not see (the
-        vehicle rides the wave particles, whose pressure is that of their mean depth); added to
-        the depth noise with the decay below [0.15].
     accel_drift_sigma : float
         mGal/h, prior of the linear accelerometer bias drift rate when survey.toml does not
         declare ``accel_bias_drift`` (the source's 1e-4 m/s^2 per hour) [10.0]. The gyro drift
         rate is not a state (navigation-grade gyros: its effect is below the random walk).
-    depth_wave_decay : float
-        1/m, decay rate of the wave motion with depth (deep-water wave number, 0.08 for 7 s
-        waves) [0.08].
     dvl_min_depth : float
         m: DVL rows shallower than this are not used (wave orbital motion) [5.0].
     """
@@ -179,8 +172,6 @@ class EkfConfig:
     gap_attitude_sigma: float = 1e-3
     gate: float = 5.0
     gate_max_run: int = 10
-    depth_wave_sigma: float = 0.15
-    depth_wave_decay: float = 0.08
     accel_drift_sigma: float = 10.0
     dvl_min_depth: float = 5.0
 
@@ -803,12 +794,10 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
     # measurement rows, each at the first keyframe at or after its time
     dep = prep.depth
     d_t = np.asarray(dep.t, float)
-    # the pressure sensor does not see the wave motion that the vehicle follows near the surface
-    wave = cfg.depth_wave_sigma * np.exp(-cfg.depth_wave_decay
-                                         * np.clip(np.asarray(dep.data["depth"], float), 0, None))
+    # the rows' sigmas include the wave motion the pressure sensor does not see (preprocessing)
     d_key, d_t, d_z, d_sig, d_order = _sorted_rows(
         _process_keys(t_key, d_t), d_t, np.asarray(dep.data["h_measured"], float),
-        np.hypot(np.asarray(dep.data["sigma"], float), wave))
+        np.asarray(dep.data["sigma"], float))
     dvl = prep.dvl
     v_t_all = np.asarray(dvl.t, float)
     lat_v = np.interp(v_t_all, t_key, lat_k)

@@ -152,18 +152,6 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
         ties.append(TieRows(intervals=ints, keyframes=keys, gravity=tie.gravity * MGAL,
                             sigma=tie.sigma * MGAL, pos_e=pos, deflection=defl))
 
-    # the pressure sensor does not see the wave motion the vehicle rides (particles keep the
-    # pressure of their mean depth) while the IMU does: near the surface the depth rows get the
-    # wave's vertical motion, decaying with depth, as extra noise (the EKF's model)
-    depth_rows = prep.depth
-    if depth_rows.key_index.size and config.map.depth_wave_sigma > 0.0:
-        wave = config.map.depth_wave_sigma * np.exp(
-            -config.map.depth_wave_decay * np.clip(np.asarray(depth_rows.data["depth"], float),
-                                                   0.0, None))
-        depth_rows = dataclasses.replace(depth_rows, data={
-            **depth_rows.data, "sigma": np.hypot(np.asarray(depth_rows.data["sigma"], float),
-                                                 wave)})
-
     dvl = prep.dvl
     # DVL rows near the surface see wave orbital motion that 2 s keyframes cannot follow
     # (accelerations of ~1 m/s^2 within a bin): they would bias the DVL scale and alignment
@@ -196,7 +184,7 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
         bias_model=bias, grid=grid, h_ref=h_ref,
         water_gradient=water_layer_gradient(sc.survey.water_density), map_intervals=map_int,
         horizontal_intervals=horizontal_int,
-        tide_up=prep.tide_up_interval, depth=depth_rows, dvl=dvl, gnss=prep.gnss, ties=ties)
+        tide_up=prep.tide_up_interval, depth=prep.depth, dvl=dvl, gnss=prep.gnss, ties=ties)
     info = {"reference_depth_m": ref_depth, "h_ref": h_ref, "lat_k": lat_k, "lon_k": lon_k,
             "x_k": x_k, "y_k": y_k, "n_map_intervals": int(map_int.size),
             "n_imu_intervals": int(imu_int.size),

@@ -92,6 +92,16 @@ class PreprocessConfig:
         An IMU step longer than this many nominal intervals is a gap [1.5].
     spike_threshold : float
         Spike rejection threshold of the depth and DVL bins, robust sigmas [5.0].
+    depth_wave_sigma : float
+        m, rms vertical wave motion at the surface that the pressure sensor does not see (the
+        vehicle rides the wave particles, whose pressure is that of their mean depth, while the
+        IMU follows the motion); added to each depth row's sigma as
+        ``depth_wave_sigma * exp(-depth_wave_decay * depth)`` (0: off) [0.15]. Measured on the
+        demo at 30 m: the depth residuals of the joint graph were 1.9 sigma rms with the 7-9 s
+        period of the waves; with the term 1.16.
+    depth_wave_decay : float
+        1/m, decay of the wave motion with depth (deep-water wave number; 0.08 for 7 s waves)
+        [0.08].
     dvl_max_gap : float
         s without usable DVL pings that count as a dropout (bridged by the IMU) [3.0].
     gnss_threshold : float
@@ -117,6 +127,8 @@ class PreprocessConfig:
     resample_rate: float = 10.0
     gap_factor: float = DEFAULT_GAP_FACTOR
     spike_threshold: float = DEFAULT_THRESHOLD
+    depth_wave_sigma: float = 0.15
+    depth_wave_decay: float = 0.08
     dvl_max_gap: float = 3.0
     gnss_threshold: float = DEFAULT_THRESHOLD
     gnss_cluster_gap: float = 60.0
@@ -543,10 +555,13 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     kd = d_bin.index_key
     ssh_rows = ssh_f(np.interp(d_bin.t_mean, t_key, lat_k), np.interp(d_bin.t_mean, t_key,
                                                                         lon_k))
+    # the wave motion is correlated over a bin (7 s waves, 1 s bins): added after the mean
+    wave = cfg.depth_wave_sigma * np.exp(-cfg.depth_wave_decay
+                                         * np.clip(d_bin.mean[:, 0], 0.0, None))
     depth_rows = AidingRows(
         key_index=kd, dt=d_bin.t_mean - t_key[kd], t=d_bin.t_mean,
         data={"depth": d_bin.mean[:, 0], "h_measured": ssh_rows - d_bin.mean[:, 0],
-              "sigma": d_bin.sigma_of_mean[:, 0], "n_used": d_bin.n_used,
+              "sigma": np.hypot(d_bin.sigma_of_mean[:, 0], wave), "n_used": d_bin.n_used,
               "lever_arm_b": np.asarray(sc.depth.lever_arm, dtype=float)},
         n_rejected=d_bin.total_rejected)
     kv = v_bin.index_key
