@@ -44,9 +44,6 @@ class MapConfig:
         quartz pendulous accelerometers: 1e-4).
     gyro_drift_sigma : float
         Prior sigma of a linear gyro bias drift, (deg/h)/h.
-    dvl_min_depth : float
-        DVL rows shallower than this (m) are not used: wave orbital motion there is faster than
-        the keyframes can follow.
     line_values : bool
         Also write each line's own along-track values to track.csv (``dg_raw``... from the
         staged method's navigation, ``dg_line``... with the joint solution's biases and attitude;
@@ -58,7 +55,6 @@ class MapConfig:
     constrained_fraction: float = 0.5
     accel_drift_sigma: float = 1e-4
     gyro_drift_sigma: float = 1e-3
-    dvl_min_depth: float = 5.0
     line_values: bool = True
 
 

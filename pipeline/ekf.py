@@ -151,8 +151,6 @@ class EkfConfig:
         mGal/h, prior of the linear accelerometer bias drift rate when survey.toml does not
         declare ``accel_bias_drift`` (the source's 1e-4 m/s^2 per hour) [10.0]. The gyro drift
         rate is not a state (navigation-grade gyros: its effect is below the random walk).
-    dvl_min_depth : float
-        m: DVL rows shallower than this are not used (wave orbital motion) [5.0].
     """
 
     initial_position_sigma: float = 10.0
@@ -173,7 +171,6 @@ class EkfConfig:
     gate: float = 5.0
     gate_max_run: int = 10
     accel_drift_sigma: float = 10.0
-    dvl_min_depth: float = 5.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -800,10 +797,8 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
         np.asarray(dep.data["sigma"], float))
     dvl = prep.dvl
     v_t_all = np.asarray(dvl.t, float)
-    lat_v = np.interp(v_t_all, t_key, lat_k)
-    lon_v = np.interp(v_t_all, t_key, lon_k)
-    depth_v = ssh_at(lat_v, lon_v) - np.interp(v_t_all, t_key, h_k)
-    use_v = (depth_v >= cfg.dvl_min_depth) & np.all(np.isfinite(dvl.data["vel_d"]), axis=1) & \
+    # rows near the surface were left out by the preprocessing ([preprocess].dvl_min_depth)
+    use_v = np.all(np.isfinite(dvl.data["vel_d"]), axis=1) & \
         np.all(np.isfinite(dvl.data["rate_eb_b"]), axis=1)
     v_idx = np.flatnonzero(use_v)
     v_sig = np.asarray(dvl.data["sigma"], float)

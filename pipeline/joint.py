@@ -153,19 +153,6 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
                             sigma=tie.sigma * MGAL, pos_e=pos, deflection=defl))
 
     dvl = prep.dvl
-    # DVL rows near the surface see wave orbital motion that 2 s keyframes cannot follow
-    # (accelerations of ~1 m/s^2 within a bin): they would bias the DVL scale and alignment
-    near_surface = depth_k < config.map.dvl_min_depth
-    if dvl.key_index.size and near_surface[dvl.key_index].any():
-        keep_rows = ~near_surface[dvl.key_index]
-        log.info("DVL: %d of %d rows near the surface (depth < %.1f m) not used",
-                 int((~keep_rows).sum()), keep_rows.size, config.map.dvl_min_depth)
-        dvl = type(dvl)(key_index=dvl.key_index[keep_rows], dt=dvl.dt[keep_rows],
-                        t=dvl.t[keep_rows],
-                        data={k: (v[keep_rows] if np.ndim(v) and len(v) == keep_rows.size
-                                  and k not in ("rot_bd", "lever_arm_b") else v)
-                              for k, v in dvl.data.items()},
-                        n_rejected=dvl.n_rejected)
     if dvl.key_index.size:
         # body rotation from the keyframe to the ping time (dead-reckoned attitude)
         from scipy.spatial.transform import Rotation, Slerp

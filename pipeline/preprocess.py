@@ -102,6 +102,11 @@ class PreprocessConfig:
     depth_wave_decay : float
         1/m, decay of the wave motion with depth (deep-water wave number; 0.08 for 7 s waves)
         [0.08].
+    dvl_min_depth : float
+        m: DVL rows shallower than this (dead-reckoned depth at the ping) are not passed on to
+        the processing: wave orbital motion there (accelerations of about 1 m/s^2) is faster
+        than the keyframes can follow and would bias the DVL scale and alignment [5.0]. The
+        dead reckoning still uses them.
     dvl_max_gap : float
         s without usable DVL pings that count as a dropout (bridged by the IMU) [3.0].
     gnss_threshold : float
@@ -129,6 +134,7 @@ class PreprocessConfig:
     spike_threshold: float = DEFAULT_THRESHOLD
     depth_wave_sigma: float = 0.15
     depth_wave_decay: float = 0.08
+    dvl_min_depth: float = 5.0
     dvl_max_gap: float = 3.0
     gnss_threshold: float = DEFAULT_THRESHOLD
     gnss_cluster_gap: float = 60.0
@@ -571,10 +577,16 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
         kv) else np.zeros((0, 3, 3))
     rate = rotation_rates(imu.t_start, imu.t_end, imu.dtheta_b, imu.valid, v_bin.t_mean, rot_at,
                           omega=ell.omega) if len(kv) else np.zeros((0, 3))
+    depth_v = (ssh_f(np.interp(v_bin.t_mean, t_key, lat_k), np.interp(v_bin.t_mean, t_key, lon_k))
+               - np.interp(v_bin.t_mean, t_key, _h_k))
+    deep = depth_v >= cfg.dvl_min_depth
+    if not deep.all():
+        note("DVL: %d of %d rows near the surface (depth < %.1f m) not used by the processing",
+             int((~deep).sum()), deep.size, cfg.dvl_min_depth)
     dvl_rows = AidingRows(
-        key_index=kv, dt=v_bin.t_mean - t_key[kv], t=v_bin.t_mean,
-        data={"vel_d": v_bin.mean, "sigma": v_bin.sigma_of_mean, "rate_eb_b": rate,
-              "n_used": v_bin.n_used, "rot_bd": rot_bd,
+        key_index=kv[deep], dt=(v_bin.t_mean - t_key[kv])[deep], t=v_bin.t_mean[deep],
+        data={"vel_d": v_bin.mean[deep], "sigma": v_bin.sigma_of_mean[deep],
+              "rate_eb_b": rate[deep], "n_used": v_bin.n_used[deep], "rot_bd": rot_bd,
               "lever_arm_b": np.asarray(sc.dvl.lever_arm, dtype=float)},
         n_rejected=v_bin.total_rejected)
     ia = g_idx[acc]
