@@ -309,14 +309,19 @@ def detect_stationary(t_start, t_end, dtheta_b, dvel_b, *, valid=None, t_speed=N
     w_mean, w_std = mean_std(w_abs)
     quiet = ((bad_count == 0) & (count >= 2) & (f_std <= opt.accel_std_max)
              & (w_std <= opt.gyro_std_max) & (w_mean <= opt.gyro_mean_max))
-    def window_median(t, x):
-        """Median of ``x`` per window (NaN where a window has no finite sample)."""
+    def in_windows(t, x):
+        """Window index, time within the window and value of the finite samples inside."""
         t = np.asarray(t, dtype=float)
         x = np.asarray(x, dtype=float)
         finite = np.isfinite(x) & np.isfinite(t)
         sw = ((t[finite] - t0) // opt.window).astype(int)
         inside = (sw >= 0) & (sw < n_win)
-        sw, sv = sw[inside], x[finite][inside]
+        sw = sw[inside]
+        return sw, (t[finite][inside] - t0) - sw * opt.window, x[finite][inside]
+
+    def window_median(t, x):
+        """Median of ``x`` per window (NaN where a window has no finite sample)."""
+        sw, _, sv = in_windows(t, x)
         order = np.lexsort((sv, sw))
         sw, sv = sw[order], sv[order]
         first = np.searchsorted(sw, np.arange(n_win), side="left")
@@ -332,14 +337,7 @@ def detect_stationary(t_start, t_end, dtheta_b, dvel_b, *, valid=None, t_speed=N
     def window_slope(t, x):
         """Least-squares slope of ``x`` against ``t`` per window (NaN with < 3 samples): a
         pointwise difference of a 10 Hz depth with 1 cm noise scatters by 0.07 m/s."""
-        t = np.asarray(t, dtype=float)
-        x = np.asarray(x, dtype=float)
-        finite = np.isfinite(x) & np.isfinite(t)
-        sw = ((t[finite] - t0) // opt.window).astype(int)
-        inside = (sw >= 0) & (sw < n_win)
-        sw = sw[inside]
-        tl = (t[finite][inside] - t0) - sw * opt.window  # time within the window
-        xv = x[finite][inside]
+        sw, tl, xv = in_windows(t, x)
         n = np.bincount(sw, minlength=n_win).astype(float)
         s_t = np.bincount(sw, weights=tl, minlength=n_win)
         s_x = np.bincount(sw, weights=xv, minlength=n_win)
