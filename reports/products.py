@@ -301,6 +301,22 @@ def project_track(track: pd.DataFrame, crs) -> pd.DataFrame:
     return out
 
 
+def _stage_track(track: pd.DataFrame, suffix: str, name: str) -> tuple[pd.DataFrame | None, str]:
+    """The per-line values of one crossover stage held in ``track.csv`` as ``dg_<suffix>``,
+    ``xi_<suffix>``, ``eta_<suffix>`` (and ``<comp>_<suffix>_sigma``), renamed to ``dg, xi, eta``
+    beside the track's ``t, line_id, lat, lon``; (None, "") when the columns are absent."""
+    cols = [c for c in (f"dg_{suffix}", f"xi_{suffix}", f"eta_{suffix}") if c in track.columns]
+    if not cols:
+        return None, ""
+    out = track[["t", "line_id", "lat", "lon"]].copy()
+    for c in cols:
+        comp = c.removesuffix(f"_{suffix}")
+        out[comp] = track[c]
+        if f"{c}_sigma" in track.columns:
+            out[f"{comp}_sigma"] = track[f"{c}_sigma"]
+    return out, f"{name} columns {', '.join(cols)}"
+
+
 def read_products(directory: str | os.PathLike, *, lines: str | os.PathLike | pd.DataFrame |
                   None = None) -> Products:
     """Read everything the report uses from a products folder."""
@@ -312,22 +328,8 @@ def read_products(directory: str | os.PathLike, *, lines: str | os.PathLike | pd
     path = _find(directory, "track")
     if path is not None:
         prod.track = read_track(path)
-        raw_cols = [c for c in ("dg_raw", "xi_raw", "eta_raw") if c in prod.track.columns]
-        if raw_cols:
-            raw = prod.track[["t", "line_id", "lat", "lon"]].copy()
-            for c in raw_cols:
-                raw[c.removesuffix("_raw")] = prod.track[c]
-                sig = f"{c}_sigma"
-                if sig in prod.track.columns:
-                    raw[f"{c.removesuffix('_raw')}_sigma"] = prod.track[sig]
-            prod.track_raw = raw
-            prod.raw_source = f"{path.name} columns {', '.join(raw_cols)}"
-        line_cols = [c for c in ("dg_line", "xi_line", "eta_line") if c in prod.track.columns]
-        if line_cols:
-            adj = prod.track.drop(columns=[c.removesuffix("_line") for c in line_cols])
-            adj = adj.rename(columns={c: c.removesuffix("_line") for c in line_cols})
-            prod.track_adjusted = adj
-            prod.adjusted_source = f"{path.name} columns {', '.join(line_cols)}"
+        prod.track_raw, prod.raw_source = _stage_track(prod.track, "raw", path.name)
+        prod.track_adjusted, prod.adjusted_source = _stage_track(prod.track, "line", path.name)
     raw_path = _find(directory, "track_raw")
     if raw_path is not None:
         if prod.track_raw is not None:
