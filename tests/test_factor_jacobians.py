@@ -16,7 +16,7 @@ from vgrav.factors.batch import RobustLoss
 from vgrav.factors.bias_model import bias_chain_family, bias_initial_family
 from vgrav.factors.depth_factor import depth_family
 from vgrav.factors.dvl_factor import dvl_family
-from vgrav.factors.ellipsoids import get_ellipsoid
+from vgrav.factors.ellipsoids import ARCSEC, get_ellipsoid
 from vgrav.factors.field_factor import FieldModel, field_family
 from vgrav.factors.geodesy import geodetic_to_ecef
 from vgrav.factors.gnss_factor import gnss_family
@@ -180,8 +180,8 @@ def test_deflection_tie_residual_is_zero_for_the_tie_deflection():
     pos = geodetic_to_ecef(np.array([LAT0]), np.array([LON0]), np.array([-1.0]), ELL)
     xi, eta = 3.0e-5, -2.0e-5  # rad
     gam_enu = normal_gravity_enu(np.array([LAT0]), np.array([LON0]), np.array([-1.0]), ELL)
-    dgv = components_to_disturbance(np.array([12.0]), np.array([xi / 4.84813681109536e-06]),
-                                    np.array([eta / 4.84813681109536e-06]), gam_enu)
+    dgv = components_to_disturbance(np.array([12.0]), np.array([xi / ARCSEC]),
+                                    np.array([eta / ARCSEC]), gam_enu)
     rot_en = enu_to_ecef_matrix(np.array([LAT0]), np.array([LON0]))
     grav = normal_gravity_ecef(pos, ELL, centrifugal=False) + np.einsum("nij,nj->ni", rot_en, dgv)
     est = Estimate(rot_eb=np.eye(3)[None], pos_e=pos, vel_e=np.zeros((1, 3)),
