@@ -400,20 +400,59 @@ def _sensors_section(products: Products, truth: Truth) -> dict[str, Any]:
     tt = ts["t"].to_numpy(float)
     if tt.size == 0:
         return {}
+    # one truth row: constant true values over the whole survey
+    use = np.ones(t.shape, bool) if tt.size == 1 else _inside(t, tt)
+
+    def true_at(column: str) -> np.ndarray:
+        values = ts[column].to_numpy(float)
+        return (np.full(int(use.sum()), values[0]) if tt.size == 1
+                else np.interp(t[use], tt, values))
+
     out = {}
     for name in names:
-        true_values = ts[name].to_numpy(float)
-        if tt.size == 1:  # one row: constant true values over the whole survey
-            use = np.ones(t.shape, bool)
-            true = np.full(t.shape, true_values[0])
-        else:
-            use = _inside(t, tt)
-            true = np.interp(t[use], tt, true_values)
+        true = true_at(name)
+        axis = _ACCEL_BIAS_AXES.get(name)
+        scale_col = f"accel_scale_{name[-1]}"
+        if axis is not None and scale_col in ts.columns:
+            true = _effective_accel_bias(true, true_at(scale_col), axis, t[use], truth,
+                                         products.ellipsoid)
         err = est[name].to_numpy(float)[use] - true
         sigma_col = f"{name}_sigma"
         sigma = est[sigma_col].to_numpy(float)[use] if sigma_col in est.columns else None
         out[name] = error_stats(err, sigma)
     return out
+
+
+_ACCEL_BIAS_AXES = {"accel_bias_x": 0, "accel_bias_y": 1, "accel_bias_z": 2}
+
+
+def _effective_accel_bias(bias, scale, axis: int, t, truth: Truth, ellipsoid) -> np.ndarray:
+    """The accelerometer bias a processor without scale-factor states estimates (m/s^2).
+
+    The simulated sensor outputs ``K (f + b)`` (docs/scenarios.md). A processor that takes
+    the output at its nominal scale 1 sees ``f + K b + (K - 1) f``: the scale error times the
+    specific force is a bias of its own. Along a gravimeter's vertical that is ``(K - 1) g``,
+    20 ppm of g = 20 mGal, and since g hardly changes over a survey (about 90 mGal between the
+    surface and 300 m) no estimator can tell the two apart. The comparison is therefore with
+    ``K b + (K - 1) f_b``, ``f_b`` the specific force at rest on the true attitude, normal
+    gravity at the true position (the vehicle's accelerations, well under 0.1 % of g on the
+    lines, change it by far less than the bias sigmas).
+    """
+    from vgrav.factors.normal_gravity import normal_gravity_magnitude
+    from vgrav.factors.rotations import rot_nb_from_euler
+
+    traj = truth.trajectory
+    tt = traj["t"].to_numpy(float)
+    lat = _interp_times(t, tt, traj["lat"])
+    h = _interp_times(t, tt, traj["h"])
+    roll = _interp_times(t, tt, traj["roll"], angle=True)
+    pitch = _interp_times(t, tt, traj["pitch"], angle=True)
+    heading = _interp_times(t, tt, traj["heading"], angle=True)
+    gamma = normal_gravity_magnitude(lat, h, ellipsoid)
+    # at rest f = -g: in NED (0, 0, -gamma); body axes through R_nb^T
+    rot_nb = rot_nb_from_euler(roll, pitch, heading)
+    f_axis = -gamma * rot_nb[:, 2, axis]
+    return scale * bias + (scale - 1.0) * f_axis
 
 
 def _cover_states(products: Products, lines: pd.DataFrame | None) -> tuple[np.ndarray, str]:
@@ -598,8 +637,24 @@ def _print_table(result: dict[str, Any]) -> None:
     for key in ("dg", "xi", "eta"):
         row(f"track {key}", UNITS["field"][key], tr["field"][key], end=key == "eta")
     for name, s in result["sensors"].items():
-        row(f"sensor {name}", "", s)
-    Console().print(table)
+        unit, factor = _sensor_display_unit(name)
+        shown = {**s, **{k: None if s[k] is None else s[k] * factor
+                         for k in ("mean", "rms", "max_abs")}}
+        row(name, unit, shown)
+    # a pipe or a narrow terminal would otherwise fold the quantity names away
+    console = Console()
+    Console(width=max(console.width, 110)).print(table)
+
+
+def _sensor_display_unit(name: str) -> tuple[str, float]:
+    """Unit and factor from SI (evaluation.json keeps SI) for the on-screen table."""
+    if name.startswith("accel_bias"):
+        return "mGal", 1e5
+    if name.startswith("gyro_bias"):
+        return "deg/h", math.degrees(1.0) * 3600.0
+    if "scale" in name:
+        return "ppm", 1e6
+    return "", 1.0
 
 
 def main(args: argparse.Namespace) -> int:

@@ -95,7 +95,7 @@ def product_track(tables, t=None, heading=None):
     return frame[list(TRACK)]
 
 
-def make_survey(root, *, tables=None, track=None, lines=None):
+def make_survey(root, *, tables=None, track=None, lines=None, sensors=None):
     tables = truth_tables() if tables is None else tables
     root.mkdir(parents=True, exist_ok=True)
     (root / "survey.toml").write_text('[survey]\nname = "synthetic"\n')
@@ -105,10 +105,11 @@ def make_survey(root, *, tables=None, track=None, lines=None):
         frame.to_csv(truth / f"{name}.csv", index=False)
     if lines is not None:
         lines.to_csv(root / "lines.csv", index=False)
-    sensors = pd.DataFrame({"t": [0.0, 200.0, 400.0],
-                            "accel_bias_z": np.array([1e-4, 2e-4, 3e-4]) + 1e-5,
-                            "accel_bias_z_sigma": 1e-5, "gyro_bias_x": 0.0,
-                            "gyro_bias_x_sigma": 1.0})
+    if sensors is None:
+        sensors = pd.DataFrame({"t": [0.0, 200.0, 400.0],
+                                "accel_bias_z": np.array([1e-4, 2e-4, 3e-4]) + 1e-5,
+                                "accel_bias_z_sigma": 1e-5, "gyro_bias_x": 0.0,
+                                "gyro_bias_x_sigma": 1.0})
     write_products(root / "products", map_product=product_map(),
                    track=product_track(tables) if track is None else track, sensors=sensors,
                    summary={"survey": {"name": "synthetic"}}, ellipsoid="WGS84",
@@ -194,6 +195,44 @@ def test_sensor_errors(result):
     assert s["accel_bias_z"]["n"] == 3
     assert s["accel_bias_z"]["mean"] == pytest.approx(1e-5, rel=1e-6)
     assert s["accel_bias_z"]["rms_normalized"] == pytest.approx(1.0, rel=1e-6)
+
+
+def _somigliana_wgs84(lat_deg, h):
+    """Normal gravity (m/s^2), closed Somigliana formula with the second-order height term."""
+    a, f, gm, w = 6378137.0, 1 / 298.257223563, 3.986004418e14, 7.292115e-5
+    ge, gp = 9.7803253359, 9.8321849379
+    b = a * (1 - f)
+    k = (b * gp - a * ge) / (a * ge)
+    e2 = f * (2 - f)
+    s2 = math.sin(math.radians(lat_deg)) ** 2
+    g0 = ge * (1 + k * s2) / math.sqrt(1 - e2 * s2)
+    m = w * w * a * a * b / gm
+    return g0 * (1 - 2 / a * (1 + f + m - 2 * f * s2) * h + 3 * h * h / (a * a))
+
+
+def test_accel_bias_truth_includes_the_scale_error_times_gravity(tmp_path):
+    # The sensor outputs K (f + b): without scale states the estimated bias is K b + (K - 1) f.
+    tables = truth_tables()
+    kx, kz = 1.0 - 3e-5, 1.0 + 2e-5
+    tables["sensors"] = pd.DataFrame({"t": [0.0, 400.0], "accel_bias_x": [2e-4, 2e-4],
+                                      "accel_bias_z": [1e-4, 3e-4], "accel_scale_x": kx,
+                                      "accel_scale_z": kz})
+    traj = tables["trajectory"]
+    gamma = _somigliana_wgs84(float(traj["lat"].iloc[0]), -100.0)
+    roll, pitch = math.radians(1.0), math.radians(-2.0)
+    f_x = gamma * math.sin(pitch)                       # FRD, at rest: f = -g
+    f_z = -gamma * math.cos(roll) * math.cos(pitch)
+    t = np.array([0.0, 200.0, 400.0])
+    true_x = kx * 2e-4 + (kx - 1) * f_x
+    true_z = kz * np.interp(t, [0, 400], [1e-4, 3e-4]) + (kz - 1) * f_z
+    est = pd.DataFrame({"t": t, "accel_bias_x": true_x + 2e-6, "accel_bias_x_sigma": 1e-6,
+                        "accel_bias_z": true_z - 1e-6, "accel_bias_z_sigma": 1e-6})
+    root = make_survey(tmp_path / "s", tables=tables, sensors=est)
+    s = evaluate(read_products(root / "products"), read_truth(root / "truth"))["sensors"]
+    # (K - 1) g is 20-30 ppm of g, 20-30 mGal: the errors would be that large without it
+    assert s["accel_bias_x"]["mean"] == pytest.approx(2e-6, abs=1e-10)
+    assert s["accel_bias_z"]["mean"] == pytest.approx(-1e-6, abs=1e-10)
+    assert s["accel_bias_z"]["rms_normalized"] == pytest.approx(1.0, abs=1e-4)
 
 
 def test_heading_wraps_through_north(tmp_path):
