@@ -75,8 +75,8 @@ def _variant(sc, changes: dict):
     return sc
 
 
-def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float = 1.0,
-             sigma_abs: float = 100.0, sigma_diff: float = 3.0) -> dict:
+def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float | None = None,
+             sigma_abs: float | None = None, sigma_diff: float | None = None) -> dict:
     """Posterior dg sigma of the reduced model (see the module docstring).
 
     Parameters
@@ -85,41 +85,47 @@ def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float = 1.0,
         The scenario (plan, sensor figures, grid spacing).
     dt : float
         Bias step and observation averaging time (s).
-    field_sigma_up : float
-        Sub-grid field noise of one 1 s interval (mGal), the graph's ``field_sigma_enu`` up.
-    sigma_abs, sigma_diff : float
-        The graph's absolute and first-difference map priors (mGal).
+    field_sigma_up : float, optional
+        Sub-grid field noise of one 1 s interval (mGal); default the graph's
+        ``[graph].field_sigma_enu`` up.
+    sigma_abs, sigma_diff : float, optional
+        Absolute and first-difference map priors (mGal); default the graph's
+        ``map_sigma_abs`` and ``map_sigma_diff`` (up).
 
     Returns
     -------
     dict
-        ``rms_sigma`` (mGal, covered nodes), ``n_covered``, ``hours``, ``line_km``.
+        ``rms_sigma`` and ``rms_sigma_on_tacks`` (mGal), ``n_covered``, ``hours``,
+        ``line_km``.
     """
     from vgrav.factors.geodesy import product_crs
     from vgrav.pipeline.config import MapConfig
+    from vgrav.pipeline.graph import GraphConfig
     from vgrav.pipeline.grid import MapGrid
     from vgrav.surveys.trajectory import build_trajectory
 
+    graph, map_cfg = GraphConfig(), MapConfig()
+    field_sigma_up = graph.field_sigma_enu[2] * 1e5 if field_sigma_up is None else field_sigma_up
+    sigma_abs = graph.map_sigma_abs[2] if sigma_abs is None else sigma_abs
+    sigma_diff = graph.map_sigma_diff[2] if sigma_diff is None else sigma_diff
     traj = build_trajectory(sc, np.random.default_rng(0))
     imu = sc.imu
+    ssh = sc.scenario.sea_surface_height
     t = np.arange(0.0, traj.duration - dt / 2, dt) + dt / 2
-    e, n, up, *_ = traj._local(t)
+    truth = traj.truth(t)
     # as the graph: every interval inside the grid within [map].depth_tolerance of the survey
     # depth observes the map (tacks, ties, turns and the transits at depth)
-    on_line = np.abs(-up.v - sc.motion.depth) <= MapConfig().depth_tolerance
+    on_line = np.abs(ssh - truth["h"] - sc.motion.depth) <= map_cfg.depth_tolerance
     # the product grid exactly as the run builds it: the CRS of the tack centre, aligned to the
     # spacing, covering the tack states (1 s keyframes) plus the run's default margin
     t_tack = np.concatenate([np.arange(p.t_start, p.t_end, 1.0) for p in traj.phases
                              if p.kind == "tack"])
-    e_t, n_t, up_t, *_ = traj._local(t_tack)
-    lat_t, lon_t = traj.tangent_to_geodetic(e_t.v, n_t.v, up_t.v)
-    crs = product_crs(sc.products.crs, float(np.mean(lon_t)), float(np.mean(lat_t)))
-    grid0 = MapGrid(crs, 0.0, 0.0, 1.0, 2, 2)
-    x_t, y_t = grid0.to_xy(lon_t, lat_t)
+    tack = traj.truth(t_tack)
+    crs = product_crs(sc.products.crs, float(np.mean(tack["lon"])), float(np.mean(tack["lat"])))
+    x_t, y_t = MapGrid(crs, 0.0, 0.0, 1.0, 2, 2).to_xy(tack["lon"], tack["lat"])
     grid = MapGrid.covering(crs, x_t, y_t, spacing=sc.products.grid_spacing,
-                            margin=MapConfig().margin)
-    lat_s, lon_s = traj.tangent_to_geodetic(e.v, n.v, up.v)
-    weights = grid.bilinear(*grid.to_xy(lon_s, lat_s))
+                            margin=map_cfg.margin)
+    weights = grid.bilinear(*grid.to_xy(truth["lon"], truth["lat"]))
     on_line &= weights.inside
     nn = grid.n_nodes
     nb = t.size
@@ -133,7 +139,7 @@ def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float = 1.0,
         vals.extend(v)
         sig.append(s)
 
-    add([0], [1.0], imu.accel_bias_sigma)
+    add([0], [1.0], max(imu.accel_bias_sigma, 1e-6))
     add([i_drift], [1.0], max(imu.accel_bias_drift, 1e-6))           # mGal/h
     for j in range(nn):
         add([i_node + j], [1.0], sigma_abs)
