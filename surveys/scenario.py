@@ -713,7 +713,9 @@ def bundled_scenarios() -> dict[str, Path]:
 def resolve_scenario(spec: str | Path) -> Scenario:
     """Load a scenario given as a path or as the name of a bundled one (``demo``)."""
     path = Path(spec)
-    if path.suffix == ".toml" or path.exists():
+    # a folder is never a scenario: ``vgrav simulate demo demo`` leaves a folder ./demo, which
+    # must not hide the bundled ``demo`` afterwards
+    if path.suffix == ".toml" or path.is_file():
         if not path.exists():
             bundled = bundled_scenarios()
             if path.stem in bundled and path.parent.name in ("surveys", "scenarios"):

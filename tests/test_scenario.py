@@ -163,6 +163,16 @@ def test_bundled_scenarios_load_and_resolve(tmp_path):
         load_scenario(tmp_path / "missing.toml")
 
 
+def test_a_folder_named_like_a_bundled_scenario_does_not_hide_it(tmp_path, monkeypatch):
+    # ``vgrav simulate demo demo`` leaves ./demo; ``vgrav demo`` afterwards must still work
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "demo").mkdir()
+    assert resolve_scenario("demo").scenario.name == "demo"
+    # a scenario file in the working folder still wins over nothing
+    (tmp_path / "mine").write_text('[scenario]\nname = "mine"\n', encoding="utf-8")
+    assert resolve_scenario("mine").scenario.name == "mine"
+
+
 def test_docs_list_every_key():
     text = DOCS.read_text(encoding="utf-8")
     table = schema_markdown()
