@@ -33,7 +33,7 @@ from vgrav.pipeline.covariance import selected_covariance
 from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
 from vgrav.pipeline.grid import MapGrid
 from vgrav.pipeline.line_values import line_values
-from vgrav.pipeline.preprocess import Prepared, sea_surface_function
+from vgrav.pipeline.preprocess import Prepared, rejection_summary, sea_surface_function
 from vgrav.pipeline.products import MapProduct
 from vgrav.pipeline.solver import SolveResult, solve
 
@@ -342,9 +342,7 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
             rows.append(pd.DataFrame({"t": times, "sensor": name, "line_id": line,
                                       "residual": white[:, c] * sigma[:, c],
                                       "normalized": white[:, c], "rejected": rej.astype(int)}))
-        by_line = pd.Series(rej).groupby(line).sum()
-        rejected[fam.name] = {"rows": int(fam.size), "rejected": int(rej.sum()),
-                              "by_line": {str(k): int(v) for k, v in by_line.items() if v}}
+        rejected[fam.name] = rejection_summary(prep, fam.name, fam.size, rej, line)
     residuals = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
     return JointSolution(map_product=map_product, track=track, sensors=pd.DataFrame(sensors),
                          residuals=residuals, solver={}, rejected=rejected)

@@ -66,7 +66,7 @@ from vgrav.pipeline.segmentation import SegmentationOptions, detect_lines
 from vgrav.surveys import columns as C
 from vgrav.surveys.errors import InputError
 
-__all__ = ["AidingRows", "PreprocessConfig", "Prepared", "prepare"]
+__all__ = ["AidingRows", "PreprocessConfig", "Prepared", "prepare", "rejection_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +153,8 @@ class AidingRows:
 
     ``key_index`` (m,) keyframe of each row; ``dt`` (m,) s, the measurement time minus the
     keyframe time; ``t`` (m,) the measurement (mean) time; ``data`` the per-row arrays (names
-    documented where :func:`prepare` fills them); ``n_rejected`` samples rejected in screening.
+    documented where :func:`prepare` fills them); ``n_rejected`` samples rejected in screening,
+    ``rejected_t`` their times (s).
     """
 
     key_index: np.ndarray
@@ -161,6 +162,7 @@ class AidingRows:
     t: np.ndarray
     data: dict
     n_rejected: int = 0
+    rejected_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -307,6 +309,33 @@ def choose_keyframes(t_b: np.ndarray, interval: float) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------
 # helpers
+
+
+def rejection_summary(prep: Prepared, sensor: str, rows: int, rejected: np.ndarray,
+                      line: np.ndarray) -> dict:
+    """summary.json's ``rejected`` entry of one aiding sensor (``depth``, ``dvl``, ``gnss``).
+
+    Two stages reject: the preprocessing's screening (spikes within a keyframe bin, gross
+    GNSS outliers against their surfacing; :attr:`AidingRows.rejected_t`) before the solve,
+    and the solve's robust loss or gate afterwards (``rejected``, one flag per solved row on
+    line ``line``).
+
+    Returns
+    -------
+    dict
+        ``rows`` (rows solved + samples screened out), ``rejected`` (both stages),
+        ``screened`` and ``robust`` (each stage), ``by_line`` (both stages, lines with any).
+    """
+    aiding = getattr(prep, sensor, None)
+    t_scr = (np.asarray(aiding.rejected_t, float) if isinstance(aiding, AidingRows)
+             else np.zeros(0))
+    k = np.clip(np.searchsorted(prep.t_key, t_scr, side="right") - 1, 0, len(prep.t_key) - 1)
+    rejected = np.asarray(rejected, bool)
+    counts = pd.Series(np.concatenate([np.asarray(line, str)[rejected],
+                                       np.asarray(prep.key_line, str)[k]])).value_counts()
+    return {"rows": int(rows) + t_scr.size, "rejected": int(rejected.sum()) + t_scr.size,
+            "screened": int(t_scr.size), "robust": int(rejected.sum()),
+            "by_line": {str(key): int(v) for key, v in sorted(counts.items())}}
 
 
 def sea_surface_function(ssh):
@@ -569,7 +598,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
         data={"depth": d_bin.mean[:, 0], "h_measured": ssh_rows - d_bin.mean[:, 0],
               "sigma": np.hypot(d_bin.sigma_of_mean[:, 0], wave), "n_used": d_bin.n_used,
               "lever_arm_b": np.asarray(sc.depth.lever_arm, dtype=float)},
-        n_rejected=d_bin.total_rejected)
+        n_rejected=d_bin.total_rejected, rejected_t=d_t[d_bin.rejected_mask])
     kv = v_bin.index_key
     from scipy.spatial.transform import Rotation, Slerp
 
@@ -588,7 +617,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
         data={"vel_d": v_bin.mean[deep], "sigma": v_bin.sigma_of_mean[deep],
               "rate_eb_b": rate[deep], "n_used": v_bin.n_used[deep], "rot_bd": rot_bd,
               "lever_arm_b": np.asarray(sc.dvl.lever_arm, dtype=float)},
-        n_rejected=v_bin.total_rejected)
+        n_rejected=v_bin.total_rejected, rejected_t=v_t[v_bin.rejected_mask])
     ia = g_idx[acc]
     tg = g_t[ia]
     kg = np.clip(np.searchsorted(t_key, tg), 1, len(t_key) - 1)
@@ -598,7 +627,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
         data={"pos_e": ant_e[acc], "lat": np.asarray(gnss.lat)[ia],
               "lon": np.asarray(gnss.lon)[ia], "h": np.asarray(gnss.h)[ia],
               "sigma_enu": g_sig[acc], "lever_arm_b": lever_gnss},
-        n_rejected=screen.n_rejected)
+        n_rejected=screen.n_rejected, rejected_t=g_t[g_idx][~acc])
 
     # --- lines -----------------------------------------------------------------------------------
     if survey.lines is not None and len(survey.lines):

@@ -32,6 +32,7 @@ from vgrav.factors.water import water_layer_gradient
 from vgrav.pipeline.along_track import AlongTrackConfig, along_track_gravity
 from vgrav.pipeline.ekf import STATE_SLICES, EkfConfig, NavigationSolution, run_ekf
 from vgrav.pipeline.grid import MapGrid
+from vgrav.pipeline.preprocess import rejection_summary
 from vgrav.pipeline.products import MapProduct
 
 if TYPE_CHECKING:
@@ -394,7 +395,5 @@ def _residuals(prep, nav: NavigationSolution):
         rows.append(pd.DataFrame({"t": inn["t"], "sensor": name, "line_id": line,
                                   "residual": norm, "normalized": normalized,
                                   "rejected": rej.astype(int)}))
-        by_line = pd.Series(rej).groupby(line).sum()
-        rejected[name] = {"rows": int(rej.size), "rejected": int(rej.sum()),
-                          "by_line": {str(k): int(v) for k, v in by_line.items() if v}}
+        rejected[name] = rejection_summary(prep, name, rej.size, rej, line)
     return (pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()), rejected
