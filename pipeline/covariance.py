@@ -29,7 +29,7 @@ import numpy as np
 from vgrav.pipeline.linear_system import ColumnLayout, LinearSystem, elimination_order
 from vgrav.pipeline.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
 
-__all__ = ["SelectedCovariance", "selected_covariance"]
+__all__ = ["IndeterminateSystem", "SelectedCovariance", "selected_covariance"]
 
 log = logging.getLogger(__name__)
 
@@ -172,6 +172,19 @@ def _as_system(gfg, values: gtsam.Values) -> LinearSystem:
     return system
 
 
+class IndeterminateSystem(RuntimeError):
+    """The information matrix is singular: some direction has no information.
+
+    ``key`` and ``component`` name the variable and tangent component at which the
+    factorisation found it (None when unknown); the direction itself may involve others.
+    """
+
+    def __init__(self, message: str, key: int | None = None, component: int | None = None):
+        super().__init__(message)
+        self.key = key
+        self.component = component
+
+
 def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: gtsam.Values,
                         joint_keys: Sequence[int], block_keys: Sequence[int]
                         ) -> SelectedCovariance:
@@ -191,7 +204,7 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
 
     Raises
     ------
-    RuntimeError
+    IndeterminateSystem
         If the information matrix is not positive definite.
     """
     system = _as_system(gfg, values)
@@ -205,8 +218,12 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
     try:
         fac = ldl_factor(info, order, permuted=True)
     except NotPositiveDefinite as exc:
-        raise RuntimeError(f"the information matrix is not positive definite: {exc}; "
-                           "the system is indeterminate") from exc
+        key, component = None, None
+        if exc.index is not None:
+            j = int(np.searchsorted(layout.offsets, exc.index, side="right") - 1)
+            key, component = int(layout.keys[j]), int(exc.index - layout.offsets[j])
+        raise IndeterminateSystem(f"the information matrix is not positive definite: {exc}; "
+                                  "the system is indeterminate", key, component) from exc
     scale = fac.scale
 
     joint_idx = layout.columns(joint_keys) if len(joint_keys) else np.zeros(0, np.int64)

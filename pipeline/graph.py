@@ -64,6 +64,7 @@ class GraphConfig:
     initial_position_sigma: float = 50.0
     initial_velocity_sigma: float = 0.5
     gap_velocity_sigma: float = 0.5  # m/s per sqrt(s) of gap
+    gap_attitude_sigma: float = 0.02  # rad per sqrt(s) of gap
     bias_epoch: float = 60.0  # s: one bias variable per epoch (conditioning of the GM chain)
     dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
@@ -88,7 +89,11 @@ class GraphInputs:
 
     IMU samples are resampled increments (``vgrav.pipeline.imu_resample``) with the keyframe
     interval each belongs to; intervals listed in ``imu_intervals`` have complete data, the
-    others (gaps) get a loose constant-velocity link instead of an IMU factor.
+    others (gaps) get loose links instead of an IMU factor: velocity (random walk,
+    ``gap_velocity_sigma``) and the pose change of the initial trajectory, which bridges the
+    gap with the DVL and its neighbours' turn rate (translation: the integrated velocity random
+    walk, rotation: ``gap_attitude_sigma``). Without the pose link a stretch after a gap with
+    no fix or tie of its own would float freely and the system would be singular.
     """
 
     ellipsoid: Ellipsoid
@@ -182,14 +187,21 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     for row, k in enumerate(imu_int):
         values.insert(G(k), gam[row])
     gaps = np.setdiff1d(np.arange(n_key - 1), imu_int)
-    for k in gaps:  # no IMU data: a loose constant-velocity link keeps the chain connected
+    for k in gaps:  # no IMU data: loose velocity and pose links keep the chain connected
         span = inp.t_key[k + 1] - inp.t_key[k]
         sv = sig.gap_velocity_sigma * np.sqrt(span)
         builtin.add(gtsam.BetweenFactorVector(V(k), V(k + 1), np.zeros(3),
                                               gtsam.noiseModel.Isotropic.Sigma(3, sv)))
+        pose_k = gtsam.Pose3(gtsam.Rot3(inp.rot_eb[k]), inp.pos_e[k])
+        pose_k1 = gtsam.Pose3(gtsam.Rot3(inp.rot_eb[k + 1]), inp.pos_e[k + 1])
+        # position: the integral of a velocity random walk over the span, sv * span / sqrt(3)
+        sigmas = np.r_[np.full(3, sig.gap_attitude_sigma * np.sqrt(span)),
+                       np.full(3, sv * span / np.sqrt(3.0))]
+        builtin.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), pose_k.between(pose_k1),
+                                             gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
     if gaps.size:
-        log.info("%d keyframe intervals without IMU data bridged by loose velocity links",
-                 gaps.size)
+        log.info("%d keyframe intervals without IMU data bridged by loose velocity and pose "
+                 "links", gaps.size)
 
     # bias model
     bm = inp.bias_model

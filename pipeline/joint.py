@@ -29,7 +29,7 @@ from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.factors.state import A, B, M, S, X
 from vgrav.factors.water import water_layer_gradient
 from vgrav.pipeline.config import RunConfig
-from vgrav.pipeline.covariance import selected_covariance
+from vgrav.pipeline.covariance import IndeterminateSystem, selected_covariance
 from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
 from vgrav.pipeline.grid import MapGrid
 from vgrav.pipeline.line_values import line_values
@@ -204,6 +204,24 @@ def _covariances(graph, result: SolveResult, grid: MapGrid):
     return cov_map, pos_cov, bias_cov, (scale_sigma, mis_sigma)
 
 
+_POSE_COMPONENTS = ("rotation x", "rotation y", "rotation z", "translation x",
+                    "translation y", "translation z")
+
+
+def _describe(exc: IndeterminateSystem, t_key: np.ndarray) -> str:
+    """The variable an :class:`IndeterminateSystem` names, in the survey's words."""
+    if exc.key is None:
+        return "a variable"
+    sym = gtsam.Symbol(exc.key)
+    name, index = chr(sym.chr()), int(sym.index())
+    if name in ("x", "v") and index < t_key.size:
+        what = "pose" if name == "x" else "velocity"
+        comp = (_POSE_COMPONENTS[exc.component] + " (body axes)" if name == "x"
+                else "ECEF " + "xyz"[exc.component])
+        return f"the {what} at t = {t_key[index]:.1f} s, {comp},"
+    return f"variable {name}{index} (component {exc.component})"
+
+
 def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> JointSolution:
     """Solve the survey jointly and assemble the product tables."""
     stage = {}
@@ -221,7 +239,13 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Jo
     if not result.converged:
         raise SolveFailed(f"the solve did not converge: {result.message}")
     t2 = time.perf_counter()
-    cov_map, pos_cov, bias_cov, scale_sigma = _covariances(graph, result, inputs.grid)
+    try:
+        cov_map, pos_cov, bias_cov, scale_sigma = _covariances(graph, result, inputs.grid)
+    except IndeterminateSystem as exc:
+        raise SolveFailed(f"the solution is indeterminate: {_describe(exc, inputs.t_key)} has "
+                          "no information in some direction, so no honest sigmas exist "
+                          "(a stretch without any absolute position or attitude: no GNSS "
+                          "fix, tie or link to the rest of the survey?)") from exc
     stage["covariance"] = time.perf_counter() - t2
     est = graph.to_estimate(result.values)
     sol = _tables(prep, survey, inputs, info, graph, est, cov_map, pos_cov, bias_cov,

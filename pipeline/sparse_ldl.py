@@ -32,7 +32,14 @@ __all__ = ["LDLFactor", "NotPositiveDefinite", "inverse_permutation", "ldl_facto
 
 
 class NotPositiveDefinite(RuntimeError):
-    """A pivot of the (scaled) factorisation was not positive."""
+    """A pivot of the (scaled) factorisation was not positive.
+
+    ``index`` is the original (unpermuted) column of the first such pivot.
+    """
+
+    def __init__(self, message: str, index: int | None = None):
+        super().__init__(message)
+        self.index = index
 
 
 @numba.njit(cache=True)
@@ -222,7 +229,8 @@ def ldl_factor(matrix: sp.spmatrix, perm: np.ndarray, *, permuted: bool = False)
     if not np.all(diag > 0):
         bad = np.flatnonzero(~(diag > 0))
         raise NotPositiveDefinite(f"{bad.size} variable(s) without information "
-                                  f"(first at original index {int(perm[bad[0]])})")
+                                  f"(first at original index {int(perm[bad[0]])})",
+                                  index=int(perm[bad[0]]))
     scale_p = 1.0 / np.sqrt(diag)
     indptr = a.indptr.astype(np.int64)
     indices = a.indices.astype(np.int64)
@@ -232,7 +240,8 @@ def ldl_factor(matrix: sp.spmatrix, perm: np.ndarray, *, permuted: bool = False)
     li, lx, d, failed = _numeric(n, indptr, indices, a.data, scale_p, parent, lp)
     if failed >= 0:
         raise NotPositiveDefinite(
-            f"pivot {failed} (original index {int(perm[failed])}) is not positive")
+            f"pivot {failed} (original index {int(perm[failed])}) is not positive",
+            index=int(perm[failed]))
     scale = np.empty(n)
     scale[perm] = scale_p
     return LDLFactor(perm=perm, parent=parent, lp=lp, li=li, lx=lx, d=d, scale=scale)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from vgrav.pipeline.covariance import selected_covariance, selected_inverse
+from vgrav.pipeline.covariance import IndeterminateSystem, selected_covariance, selected_inverse
 
 
 def test_selected_inverse_matches_dense_inverse():
@@ -53,3 +54,20 @@ def test_selected_covariance_of_a_small_graph(rng):
     np.testing.assert_allclose(sel.blocks[7], dense[21:24, 21:24], rtol=1e-6)
     np.testing.assert_allclose(sel.blocks[12], dense[37:39, 37:39], rtol=1e-6)
     np.testing.assert_allclose(sel.blocks[39], dense[117:120, 117:120], rtol=1e-6)
+
+
+def test_an_indeterminate_system_names_a_variable_of_the_free_direction():
+    # two chains of 3-vectors; the second (3, 4, 5) has relative measurements only: it
+    # floats, and the error names one of its variables
+    graph = gtsam.GaussianFactorGraph()
+    values = gtsam.Values()
+    for k in range(6):
+        values.insert(k, np.zeros(3))
+    unit = gtsam.noiseModel.Unit.Create(3)
+    graph.add(gtsam.JacobianFactor(0, np.eye(3), np.zeros(3), unit))
+    for k in (0, 1, 3, 4):
+        graph.add(gtsam.JacobianFactor(k, np.eye(3), k + 1, -np.eye(3), np.zeros(3), unit))
+    with pytest.raises(IndeterminateSystem, match="not positive definite") as info:
+        selected_covariance(graph, values, [0], [5])
+    assert info.value.key in (3, 4, 5)
+    assert info.value.component in (0, 1, 2)
