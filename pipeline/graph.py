@@ -20,6 +20,7 @@ from vgrav.factors.depth_factor import depth_family
 from vgrav.factors.dvl_factor import dvl_family
 from vgrav.factors.ellipsoids import Ellipsoid
 from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
@@ -65,6 +66,11 @@ class GraphConfig:
     initial_velocity_sigma: float = 0.5
     gap_velocity_sigma: float = 0.5  # m/s per sqrt(s) of gap
     gap_attitude_sigma: float = 0.02  # rad per sqrt(s) of gap
+    # m per s of gap: misfit of the mean-velocity position link across a gap (a few percent of
+    # the distance run); a looser link (a velocity random walk's 26 m over 20 s) leaves a
+    # stretch with no fix of its own with less absolute information than float64 resolves next
+    # to the IMU factors' (measured: the factorisation then fails)
+    gap_position_sigma: float = 0.1
     bias_epoch: float = 60.0  # s: one bias variable per epoch (conditioning of the GM chain)
     dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
@@ -90,10 +96,10 @@ class GraphInputs:
     IMU samples are resampled increments (``vgrav.pipeline.imu_resample``) with the keyframe
     interval each belongs to; intervals listed in ``imu_intervals`` have complete data, the
     others (gaps) get loose links instead of an IMU factor: velocity (random walk,
-    ``gap_velocity_sigma``) and the pose change of the initial trajectory, which bridges the
-    gap with the DVL and its neighbours' turn rate (translation: the integrated velocity random
-    walk, rotation: ``gap_attitude_sigma``). Without the pose link a stretch after a gap with
-    no fix or tie of its own would float freely and the system would be singular.
+    ``gap_velocity_sigma``), position moving with the mean velocity (``gap_position_sigma`` per
+    second, :mod:`vgrav.factors.gap_factor`) and the attitude change of the initial trajectory,
+    bridged with the neighbours' rate (``gap_attitude_sigma`` per root second). Without them a
+    stretch after a gap with no fix or tie of its own would float and the system be singular.
     """
 
     ellipsoid: Ellipsoid
@@ -192,14 +198,16 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
         sv = sig.gap_velocity_sigma * np.sqrt(span)
         builtin.add(gtsam.BetweenFactorVector(V(k), V(k + 1), np.zeros(3),
                                               gtsam.noiseModel.Isotropic.Sigma(3, sv)))
+        # attitude: the dead-reckoned change (the neighbours' mean rate across the gap);
+        # position: the mean-velocity family below, not the dead-reckoned track
         pose_k = gtsam.Pose3(gtsam.Rot3(inp.rot_eb[k]), inp.pos_e[k])
         pose_k1 = gtsam.Pose3(gtsam.Rot3(inp.rot_eb[k + 1]), inp.pos_e[k + 1])
-        # position: the integral of a velocity random walk over the span, sv * span / sqrt(3)
-        sigmas = np.r_[np.full(3, sig.gap_attitude_sigma * np.sqrt(span)),
-                       np.full(3, sv * span / np.sqrt(3.0))]
+        sigmas = np.r_[np.full(3, sig.gap_attitude_sigma * np.sqrt(span)), np.full(3, 1e3)]
         builtin.add(gtsam.BetweenFactorPose3(X(k), X(k + 1), pose_k.between(pose_k1),
                                              gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
     if gaps.size:
+        spans = inp.t_key[gaps + 1] - inp.t_key[gaps]
+        families.append(gap_position_family(gaps, spans, sig.gap_position_sigma * spans))
         log.info("%d keyframe intervals without IMU data bridged by loose velocity and pose "
                  "links", gaps.size)
 

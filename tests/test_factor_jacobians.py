@@ -18,6 +18,7 @@ from vgrav.factors.depth_factor import depth_family
 from vgrav.factors.dvl_factor import dvl_family
 from vgrav.factors.ellipsoids import ARCSEC, get_ellipsoid
 from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.geodesy import geodetic_to_ecef
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.map_prior import curl_family, smoothness_family
@@ -154,6 +155,24 @@ def test_gnss_factor(problem):
                       np.array([LON0, LON0]), np.array([[3.0, 3.0, 5.0], [2.0, 4.0, 6.0]]),
                       np.array([-0.5, 0.0, -0.6]))
     _check(fam, values, grid, rtol=1e-5, atol=1e-5)
+
+
+def test_imu_gap_factor(problem):
+    grid, values, _ = problem
+    fam = gap_position_family(np.array([0, 2]), np.array([20.0, 7.5]), np.array([2.0, 0.75]))
+    _check(fam, values, grid, rtol=1e-5, atol=1e-5)
+
+
+def test_imu_gap_factor_is_zero_for_constant_acceleration():
+    # the trapezoid is exact when the acceleration is constant across the gap
+    a, v0, p0, span = np.array([0.1, -0.2, 0.05]), np.array([1.2, 0.3, -0.1]), np.zeros(3), 20.0
+    v1 = v0 + a * span
+    p1 = p0 + v0 * span + 0.5 * a * span ** 2
+    est = Estimate(rot_eb=np.stack([np.eye(3)] * 2), pos_e=np.stack([p0, p1]),
+                   vel_e=np.stack([v0, v1]), bias=np.zeros((1, 6)), grav_e=np.zeros((1, 3)),
+                   map_enu=np.zeros((0, 3)), dvl_scale=0.0, bias_model=np.zeros(12))
+    fam = gap_position_family(np.array([0]), np.array([span]), np.array([1.0]))
+    np.testing.assert_allclose(fam.evaluate(est).residual, 0.0, atol=1e-12)
 
 
 def test_gravity_tie_factor(problem):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -158,6 +159,26 @@ def test_dvl_dropouts_are_bridged_honestly_and_the_map_survives(faulty):
     cov = ev["map"]["covered"]
     assert cov["dg"]["rms"] < 2.0
     assert 0.3 < cov["dg"]["rms_normalized"] < 2.0
+
+
+def test_a_stretch_with_only_the_gap_link_as_position_still_solves_honestly(faulty, tmp_path):
+    # no end tie and no GNSS after 1000 s: after the gap, only the gap's links carry the
+    # absolute position (a velocity-only link left it free; a link to the dead-reckoned pose,
+    # 90 m off there, dragged it)
+    survey, _ = faulty
+    cut = tmp_path / "survey"
+    shutil.copytree(survey, cut, ignore=shutil.ignore_patterns("products"))
+    gnss = pd.read_csv(cut / "gnss.csv")
+    gnss[gnss["t"] < 1000.0].to_csv(cut / "gnss.csv", index=False)
+    text = (cut / "survey.toml").read_text(encoding="utf-8")
+    ties = [i for i in range(len(text)) if text.startswith("[[gravity_tie]]", i)]
+    assert len(ties) == 2
+    end = text.find("\n[", ties[1] + 1)
+    (cut / "survey.toml").write_text(text[:ties[1]] + text[end + 1:], encoding="utf-8")
+    out = run_survey(cut, report=False)
+    err, z = _position_z(cut, out, lambda t: t > GAP[0] + GAP[1])
+    assert np.sqrt(np.mean(err ** 2)) < 2.0
+    assert np.sqrt(np.mean(z ** 2)) < 1.6
 
 
 def test_a_solve_that_does_not_converge_exits_1_and_writes_nothing(faulty, tmp_path, capsys):
