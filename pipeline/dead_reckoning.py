@@ -166,8 +166,16 @@ def _prefix_product(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1)[:, None]
 
 
-def _bridged_rotvecs(t_start, t_end, dtheta_b, valid):
-    """Rotation vectors per interval; gaps get the mean rate of the nearest valid neighbours."""
+#: s of valid data on each side of an IMU gap whose mean rate bridges the gap: several periods
+#: of the vehicle's attitude oscillations (20 s in the simulator), so that they average out
+#: while a steady turn is kept. The nearest sample's rate alone bridged a 20 s gap on the
+#: faulty demo with 1.6 deg of roll error.
+GAP_RATE_WINDOW = 60.0
+
+
+def _bridged_rotvecs(t_start, t_end, dtheta_b, valid, window: float = GAP_RATE_WINDOW):
+    """Rotation vectors per interval; each run of gap intervals gets the mean rate of the valid
+    intervals within ``window`` s before and after it."""
     phi = np.array(dtheta_b, dtype=float)
     valid = np.asarray(valid, dtype=bool)
     if valid.all():
@@ -175,16 +183,16 @@ def _bridged_rotvecs(t_start, t_end, dtheta_b, valid):
     if not valid.any():
         return np.zeros_like(phi)
     dt = t_end - t_start
-    idx = np.arange(len(phi))
-    prev = np.maximum.accumulate(np.where(valid, idx, -1))
-    nxt = np.minimum.accumulate(np.where(valid, idx, len(phi))[::-1])[::-1]
-    prev_rate = np.where((prev >= 0)[:, None], phi[np.clip(prev, 0, None)]
-                         / dt[np.clip(prev, 0, None), None], np.nan)
-    next_rate = np.where((nxt < len(phi))[:, None], phi[np.clip(nxt, None, len(phi) - 1)]
-                         / dt[np.clip(nxt, None, len(phi) - 1), None], np.nan)
-    rate = np.nanmean(np.stack([prev_rate, next_rate]), axis=0)
-    bad = ~valid
-    phi[bad] = rate[bad] * dt[bad, None]
+    good = np.where(valid[:, None], phi, 0.0)
+    cum_phi = np.concatenate([np.zeros((1, 3)), np.cumsum(good, axis=0)])
+    cum_dt = np.concatenate([[0.0], np.cumsum(np.where(valid, dt, 0.0))])
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], (~valid).astype(np.int8), [0]])))
+    for first, stop in zip(edges[::2], edges[1::2], strict=True):
+        lo = int(np.searchsorted(t_start, t_start[first] - window))
+        hi = int(np.searchsorted(t_end, t_end[stop - 1] + window, side="right"))
+        span = cum_dt[hi] - cum_dt[lo]
+        rate = (cum_phi[hi] - cum_phi[lo]) / span if span > 0 else np.zeros(3)
+        phi[first:stop] = rate * dt[first:stop, None]
     return phi
 
 
@@ -199,7 +207,8 @@ def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: fl
     dtheta_b : array_like, shape (n, 3)
         Rotation vector of each interval (body at start to body at end), rad.
     valid : array_like of bool, shape (n,)
-        Gap intervals are bridged with the mean rate of their valid neighbours.
+        Gap intervals are bridged with the mean rate of the valid intervals within
+        :data:`GAP_RATE_WINDOW` s on either side.
     rot_eb_ref : array_like, shape (3, 3)
         Attitude at ``t_ref`` (e.g. from :func:`~vgrav.pipeline.alignment.static_alignment`).
     t_ref : float, keyword-only
@@ -357,6 +366,17 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
     # --- IMU bridging of the uncovered stretches -----------------------------------------------
     pos = _integrate_position(t_b, vel, r_anchor_e, t_anchor)
     if not covered.all():
+        # Stretches that contain an IMU gap are not integrated: across the gap the attitude
+        # (and with it the tilt that turns gravity into acceleration) is only extrapolated,
+        # 0.4 deg of tilt is 0.07 m/s^2, and the faulty demo's 60 s dropout around a 20 s IMU
+        # gap came out 4.5 m/s off. The anchors' linear interpolation is kept there.
+        b_valid = np.concatenate([[True], valid]) & np.concatenate([valid, [True]])
+        keep_linear = np.zeros(n_b, bool)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], (~covered).view(np.int8), [0]])))
+        for first, stop in zip(edges[::2], edges[1::2], strict=True):
+            if not b_valid[first:stop].all():
+                keep_linear[first:stop] = True
+        vel_linear = vel.copy()
         for _ in range(2):  # gravity and Coriolis from the previous pass's position, velocity
             g_e = normal_gravity_ecef(0.5 * (pos[1:] + pos[:-1]), ell, centrifugal=True)
             sf = _rotate_z(np.einsum("nij,nj->ni", rot_b[:-1],
@@ -368,6 +388,7 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
             inc = sf + (g_e - 2.0 * np.cross(w_ie, vmid)) * dt[:, None]
             cum = np.concatenate([np.zeros((1, 3)), np.cumsum(inc, axis=0)])
             vel = _bridge(t_b, cum, at, av, j, covered, vel)
+            vel[keep_linear] = vel_linear[keep_linear]
             pos = _integrate_position(t_b, vel, r_anchor_e, t_anchor)
     dropouts = _runs(t_b, ~covered)
 

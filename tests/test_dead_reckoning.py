@@ -111,22 +111,43 @@ def test_attitude_at_rest_and_turning_in_place():
                                   t_ref=300.0, omega=ELL.omega)
     err = (Rotation.from_matrix(rot).inv() * Rotation.from_matrix(rot_eb)).magnitude()
     assert err.max() < 1e-11  # rad after 300 s each way
-    # A 2 s gap bridged with the neighbours' mean rate: exact for a constant turn.
+    # A 2 s gap bridged with the mean rate of 60 s on either side: the turn is kept exactly.
     valid[2000:2020] = False
     dth_gap = dth.copy()
     dth_gap[~valid] = np.nan
     _, rot = propagate_attitude(t[:-1], t[1:], dth_gap, valid, rot_eb_ref=rot_eb[0],
                                 t_ref=0.0, omega=ELL.omega)
     err = (Rotation.from_matrix(rot).inv() * Rotation.from_matrix(rot_eb)).magnitude()
-    # The body rate changes by ~1e-6 rad/s over the gap (the Earth rate turns with the
-    # heading): a constant bridging rate leaves a parabola of 2e-7 rad inside the gap and
-    # almost nothing after it.
+    # The Earth rate turns with the heading in body axes: over the +-60 s window (60 deg of
+    # heading) its mean differs from its value at the gap by about Omega (1 - sinc) = 3e-6
+    # rad/s, 5e-6 rad (1 arcsec) after 2 s.
     assert err[:2001].max() < 1e-13
-    assert err[2001:2020].max() < 3e-7
-    assert err[2021:].max() < 1e-8
+    assert err[2001:].max() < 1e-5
     with pytest.raises(ValueError, match="outside"):
         propagate_attitude(t[:-1], t[1:], dth, valid, rot_eb_ref=rot_eb[0], t_ref=-1.0,
                            omega=ELL.omega)
+
+
+def test_a_gap_in_oscillating_attitude_is_bridged_by_the_mean_rate():
+    # roll and pitch oscillate (0.4 deg, 20 s) on a straight line; a 20 s IMU gap starting at
+    # a peak rate. The nearest sample's rate would carry 0.13 deg/s for 20 s (2.5 deg).
+    lat, lon = 45.0, 10.0
+    t = np.arange(0.0, 400.0 + 1e-9, 0.1)
+    w = 2 * np.pi / 20.0
+    rot_eb = rot_e_ned(lat, lon) @ rot_nb_from_euler(0.4 * np.sin(w * t), 0.4 * np.cos(w * t),
+                                                     np.full(t.shape, 70.0))
+    r_ib = Rotation.from_rotvec(np.outer(ELL.omega * t, [0, 0, 1.0])) * Rotation.from_matrix(
+        rot_eb)
+    dth = (r_ib[:-1].inv() * r_ib[1:]).as_rotvec()
+    valid = np.ones(len(dth), bool)
+    valid[2000:2200] = False
+    _, rot = propagate_attitude(t[:-1], t[1:], np.where(valid[:, None], dth, np.nan), valid,
+                                rot_eb_ref=rot_eb[0], t_ref=0.0, omega=ELL.omega)
+    err = np.degrees((Rotation.from_matrix(rot).inv() * Rotation.from_matrix(rot_eb)).magnitude())
+    # after the gap: the oscillation's own excursion over the gap (it is not known), well
+    # under the peak-rate extrapolation
+    assert err[2201:].max() < 0.6
+    assert err[:2001].max() < 1e-9
 
 
 @functools.lru_cache(maxsize=1)
