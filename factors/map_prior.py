@@ -25,7 +25,7 @@ from vgrav.factors.batch import FactorFamily, Linearization, stack_keys
 from vgrav.factors.state import M
 from vgrav.pipeline.grid import MapGrid
 
-__all__ = ["curl_family", "smoothness_family"]
+__all__ = ["curl_family", "curvature_family", "smoothness_family"]
 
 
 def smoothness_family(grid: MapGrid, sigma_diff: np.ndarray) -> FactorFamily:
@@ -43,6 +43,30 @@ def smoothness_family(grid: MapGrid, sigma_diff: np.ndarray) -> FactorFamily:
         return Linearization(residual=r, jacobians=[j_a, j_b])
 
     return FactorFamily(name="map_smoothness", keys=stack_keys(M(a), M(b)), evaluate=evaluate)
+
+
+def curvature_family(grid: MapGrid, sigma_curvature: np.ndarray) -> FactorFamily:
+    """Second differences ``m_a - 2 m_b + m_c`` of all three components along x and y.
+
+    A field from sources well below the map is smooth at the grid scale: its second
+    differences are much smaller than its first, so between lines this prior interpolates
+    (nearly linearly) where the first-difference one only spreads the neighbours' values.
+    """
+    idx = np.arange(grid.n_nodes).reshape(grid.ny, grid.nx)
+    a = np.concatenate([idx[:, :-2].ravel(), idx[:-2, :].ravel()])
+    b = np.concatenate([idx[:, 1:-1].ravel(), idx[1:-1, :].ravel()])
+    c = np.concatenate([idx[:, 2:].ravel(), idx[2:, :].ravel()])
+    inv = 1.0 / np.asarray(sigma_curvature, float)
+    n = a.size
+    j_a = np.broadcast_to(np.diag(inv), (n, 3, 3))
+    j_b = -2.0 * j_a
+
+    def evaluate(est) -> Linearization:
+        r = (est.map_enu[a] - 2.0 * est.map_enu[b] + est.map_enu[c]) * inv
+        return Linearization(residual=r, jacobians=[j_a, j_b, j_a])
+
+    return FactorFamily(name="map_curvature", keys=stack_keys(M(a), M(b), M(c)),
+                        evaluate=evaluate)
 
 
 def curl_family(grid: MapGrid, sigma_curl: float) -> FactorFamily:

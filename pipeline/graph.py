@@ -24,7 +24,7 @@ from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
-from vgrav.factors.map_prior import curl_family, smoothness_family
+from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
 from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
@@ -57,6 +57,8 @@ class GraphConfig:
     map_sigma_abs: tuple[float, float, float] = (100.0, 100.0, 100.0)
     map_sigma_diff: tuple[float, float, float] = (3.0, 3.0, 3.0)
     map_sigma_curl: float = 0.5
+    # second differences, mGal per grid step squared, per component; 0: no such prior
+    map_sigma_curvature: tuple[float, float, float] = (0.0, 0.0, 0.0)
     dvl_scale_sigma: float = 0.002
     dvl_misalignment_sigma: float = 1.0  # deg, per axis, on top of the nominal mounting
     zupt_sigma: float = 1e-4  # m/s: a tie rests on a fixed support (quay, deck at a pier)
@@ -233,6 +235,8 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
             np.asarray(sig.map_sigma_abs))))
     families.append(smoothness_family(grid, np.asarray(sig.map_sigma_diff)))
     families.append(curl_family(grid, sig.map_sigma_curl))
+    if min(sig.map_sigma_curvature) > 0:
+        families.append(curvature_family(grid, np.asarray(sig.map_sigma_curvature)))
     map_int = np.intersect1d(inp.map_intervals, imu_int)
     horiz_int = np.setdiff1d(np.intersect1d(inp.horizontal_intervals, imu_int), map_int)
     free_int = np.setdiff1d(imu_int, np.union1d(map_int, horiz_int))

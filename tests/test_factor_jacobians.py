@@ -7,6 +7,8 @@ central differences taken through GTSAM's own ``retract`` of the variable.
 
 from __future__ import annotations
 
+import dataclasses
+
 import gtsam
 import numpy as np
 import pyproj
@@ -21,7 +23,7 @@ from vgrav.factors.field_factor import FieldModel, field_family
 from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.geodesy import geodetic_to_ecef
 from vgrav.factors.gnss_factor import gnss_family
-from vgrav.factors.map_prior import curl_family, smoothness_family
+from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
 from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
@@ -228,6 +230,22 @@ def test_map_prior_factors(problem):
     grid, values, _rng = problem
     _check(smoothness_family(grid, np.array([3.0, 3.0, 2.0])), values, grid)
     _check(curl_family(grid, 0.5), values, grid)
+    _check(curvature_family(grid, np.array([0.5, 0.4, 0.3])), values, grid)
+
+
+def test_curvature_prior_is_blind_to_planes():
+    # second differences vanish on a plane in every component: the prior only resists bending
+    grid = _grid()
+    iy, ix = np.divmod(np.arange(grid.n_nodes), grid.nx)
+    plane = np.stack([1.0 + 0.3 * ix - 0.2 * iy, -2.0 + 0.1 * ix, 5.0 - 0.7 * iy], axis=-1)
+    est = Estimate(rot_eb=np.zeros((0, 3, 3)), pos_e=np.zeros((0, 3)), vel_e=np.zeros((0, 3)),
+                   bias=np.zeros((0, 6)), grav_e=np.zeros((0, 3)), map_enu=plane,
+                   dvl_scale=0.0, bias_model=np.zeros(12))
+    fam = curvature_family(grid, np.array([0.5, 0.5, 0.5]))
+    np.testing.assert_allclose(fam.evaluate(est).residual, 0.0, atol=1e-12)
+    bent = plane.copy()
+    bent[7, 2] += 1.0
+    assert np.abs(fam.evaluate(dataclasses.replace(est, map_enu=bent)).residual).max() == 2.0 / 0.5
 
 
 def test_robust_weights_follow_loss_derivative():
