@@ -809,7 +809,19 @@ def _sections(prod, table, all_stages, stats, stage_order, statement, levelling,
         rej = solver["rejected"]
     if rej is None:
         _, rej = _pick(summary, "rejected")
-    if isinstance(rej, Mapping):
+    if isinstance(rej, Mapping) and rej and all(isinstance(v, Mapping) for v in rej.values()):
+        # one row per sensor: solved rows, rejected (screened before the solve + robust loss
+        # or gate), and the lines that lost any
+        tab = pd.DataFrame({
+            sensor: {"rows": v.get("rows"), "rejected": v.get("rejected"),
+                     "screened": v.get("screened"), "robust": v.get("robust"),
+                     "by line": ", ".join(f"{k} {n}" for k, n in (v.get("by_line") or {}).items())
+                     or "-"}
+            for sensor, v in rej.items()}).T
+        tab.index.name = "sensor"
+        body.append(H.table(tab, caption="Rejected measurements reported by the run "
+                                         "(summary.json 'rejected')"))
+    elif isinstance(rej, Mapping):
         body.append(H.kv_table(rej, caption="Rejected measurements reported by the run",
                                key_header="sensor", value_header="rejected"))
     res = prod.residuals
