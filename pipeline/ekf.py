@@ -222,6 +222,115 @@ class NavigationSolution:
 
 # ------------------------------------------------------------------------------------------
 # small numba helpers
+#
+# Why explicit loops: numba types and lowers every array expression, slice assignment and `@`
+# separately, and its BLAS/LAPACK-backed `@`, np.outer, np.diag and np.linalg.solve each pull in
+# a large implementation; written as loops over small dense arrays the kernels compile in a
+# fraction of the time (cold cache) and run as fast at 3x3 and 25x25. The helpers write into
+# preallocated C-contiguous float arrays so that each is compiled for one type signature.
+
+
+@numba.njit(cache=True)
+def _matmul_into(a, b, out):
+    """``out = a @ b`` (``out`` must not alias ``a`` or ``b``).
+
+    Zero entries of ``a`` are skipped: they only add exact zeros (the transition matrices are
+    sparse)."""
+    n, m = a.shape
+    p = b.shape[1]
+    for i in range(n):
+        for j in range(p):
+            out[i, j] = 0.0
+        for k in range(m):
+            aik = a[i, k]
+            if aik != 0.0:
+                for j in range(p):
+                    out[i, j] += aik * b[k, j]
+
+
+@numba.njit(cache=True)
+def _matmul_t_into(a, b, out):
+    """``out = a @ b.T`` (``out`` must not alias ``a`` or ``b``).
+
+    Zero entries of ``b`` are skipped (exact: see :func:`_matmul_into`); the sum over k runs in
+    the same order as in ``_matmul_into(a, b_transposed, out)``."""
+    n, m = a.shape
+    p = b.shape[0]
+    for i in range(n):
+        for j in range(p):
+            out[i, j] = 0.0
+    for j in range(p):
+        for k in range(m):
+            bjk = b[j, k]
+            if bjk != 0.0:
+                for i in range(n):
+                    out[i, j] += a[i, k] * bjk
+
+
+@numba.njit(cache=True)
+def _matvec_into(a, x, out):
+    """``out = a @ x`` (``out`` must not alias ``x``)."""
+    n, m = a.shape
+    for i in range(n):
+        s = 0.0
+        for j in range(m):
+            s += a[i, j] * x[j]
+        out[i] = s
+
+
+@numba.njit(cache=True)
+def _transpose_into(a, out):
+    n, m = a.shape
+    for i in range(n):
+        for j in range(m):
+            out[j, i] = a[i, j]
+
+
+@numba.njit(cache=True)
+def _copy_vec(src, dst):
+    for i in range(src.size):
+        dst[i] = src[i]
+
+
+@numba.njit(cache=True)
+def _copy_mat(src, dst):
+    n, m = src.shape
+    for i in range(n):
+        for j in range(m):
+            dst[i, j] = src[i, j]
+
+
+@numba.njit(cache=True)
+def _dot(a, b):
+    s = 0.0
+    for i in range(a.size):
+        s += a[i] * b[i]
+    return s
+
+
+@numba.njit(cache=True)
+def _quad(P, h):
+    """``h @ P @ h``; zero entries of ``h`` are skipped (exact)."""
+    n = h.size
+    s = 0.0
+    for j in range(n):
+        t = 0.0
+        for i in range(n):
+            if h[i] != 0.0:
+                t += h[i] * P[i, j]
+        s += t * h[j]
+    return s
+
+
+@numba.njit(cache=True)
+def _symmetrise(P):
+    """``P = (P + P^T) / 2`` in place."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            s = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = s
+            P[j, i] = s
 
 
 @numba.njit(cache=True)
@@ -247,21 +356,31 @@ def _cross(a, b):
 
 @numba.njit(cache=True)
 def _exp_so3(phi):
+    """Rodrigues' formula: the rotation matrix of the rotation vector ``phi`` (rad)."""
     a = math.sqrt(phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2)
     k = _skew(phi)
+    kk = np.empty((3, 3))
+    _matmul_into(k, k, kk)
     if a < 1e-8:
-        return np.eye(3) + k + 0.5 * (k @ k)
-    return np.eye(3) + (math.sin(a) / a) * k + ((1.0 - math.cos(a)) / (a * a)) * (k @ k)
+        c1, c2 = 1.0, 0.5
+    else:
+        c1, c2 = math.sin(a) / a, (1.0 - math.cos(a)) / (a * a)
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = (1.0 if i == j else 0.0) + c1 * k[i, j] + c2 * kk[i, j]
+    return out
 
 
 @numba.njit(cache=True)
 def _rot_z(angle):
     c, s = math.cos(angle), math.sin(angle)
-    m = np.eye(3)
+    m = np.zeros((3, 3))
     m[0, 0] = c
     m[0, 1] = -s
     m[1, 0] = s
     m[1, 1] = c
+    m[2, 2] = 1.0
     return m
 
 
@@ -292,38 +411,72 @@ def _up(lat, lon):
 @numba.njit(cache=True)
 def _scalar_update(P, dx, h, innov, r_var):
     """Sequential scalar update of the error state ``dx`` and covariance ``P`` (in place)."""
-    ph = P @ h
-    s = h @ ph + r_var
-    k = ph / s
-    dx += k * innov
-    P -= np.outer(k, ph)
+    n = h.size
+    ph = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            if h[j] != 0.0:  # the rows are sparse; a zero adds an exact zero
+                s += P[i, j] * h[j]
+        ph[i] = s
+    s = _dot(h, ph) + r_var
+    for i in range(n):
+        k = ph[i] / s
+        dx[i] += k * innov
+        for j in range(n):
+            P[i, j] -= k * ph[j]
     return s
 
 
 @numba.njit(cache=True)
-def _interp_buffer(tb, pb, vb, m, t):
-    """Nominal position and velocity at time t from the interval's boundary buffer."""
+def _interp_buffer(tb, pb, vb, m, t, rp, vp):
+    """Nominal position ``rp`` and velocity ``vp`` at time t from the interval's boundary
+    buffer (written in place)."""
     if m == 1 or t >= tb[m - 1]:
-        return pb[m - 1].copy(), vb[m - 1].copy()
-    if t <= tb[0]:
-        return pb[0].copy(), vb[0].copy()
-    j = 0
-    while tb[j + 1] < t:
-        j += 1
-    w = (t - tb[j]) / (tb[j + 1] - tb[j])
-    return (1 - w) * pb[j] + w * pb[j + 1], (1 - w) * vb[j] + w * vb[j + 1]
+        j, w = m - 1, 0.0
+    elif t <= tb[0]:
+        j, w = 0, 0.0
+    else:
+        j = 0
+        while tb[j + 1] < t:
+            j += 1
+        w = (t - tb[j]) / (tb[j + 1] - tb[j])
+    for a in range(3):
+        if w == 0.0:
+            rp[a] = pb[j, a]
+            vp[a] = vb[j, a]
+        else:
+            rp[a] = (1 - w) * pb[j, a] + w * pb[j + 1, a]
+            vp[a] = (1 - w) * vb[j, a] + w * vb[j + 1, a]
 
 
 @numba.njit(cache=True)
 def _taylor_phi_q(F, qc, dt):
     """Transition matrix (third-order series of exp(F dt)) and discrete process noise."""
     n = F.shape[0]
-    Fd = F * dt
-    F2 = Fd @ Fd
-    phi = np.eye(n) + Fd + 0.5 * F2 + (F2 @ Fd) / 6.0
-    Qc = np.diag(qc)
-    FQ = F @ Qc
-    q = Qc * dt + 0.5 * (FQ + FQ.T) * dt * dt + (FQ @ F.T) * (dt ** 3 / 3.0)
+    Fd = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            Fd[i, j] = F[i, j] * dt
+    F2 = np.empty((n, n))
+    F3 = np.empty((n, n))
+    _matmul_into(Fd, Fd, F2)
+    _matmul_into(F2, Fd, F3)
+    # F Qc with Qc = diag(qc), and (F Qc) F^T
+    FQ = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            FQ[i, j] = F[i, j] * qc[j]
+    FQF = np.empty((n, n))
+    _matmul_t_into(FQ, F, FQF)
+    phi = np.empty((n, n))
+    q = np.empty((n, n))
+    c3 = dt ** 3 / 3.0
+    for i in range(n):
+        for j in range(n):
+            eye = 1.0 if i == j else 0.0
+            phi[i, j] = eye + Fd[i, j] + 0.5 * F2[i, j] + F3[i, j] / 6.0
+            q[i, j] = (eye * qc[i]) * dt + 0.5 * (FQ[i, j] + FQ[j, i]) * dt * dt + FQF[i, j] * c3
     return phi, q
 
 
@@ -334,13 +487,28 @@ def mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega):
     ``dth``, ``dvb``, ``dpb``: the bias-corrected angle, velocity and position increments of the
     step (body, start-referred); ``g`` gravity at the step's midpoint (ECEF). Shared with
     :mod:`vgrav.pipeline.along_track`, which re-integrates each keyframe interval."""
-    w_ie = np.array([0.0, 0.0, omega])
-    sf = _rot_z(-0.5 * omega * dt) @ (C @ dvb)
+    w_ie = np.zeros(3)
+    w_ie[2] = omega
+    cdv = np.empty(3)
+    _matvec_into(C, dvb, cdv)
+    sf = np.empty(3)
+    _matvec_into(_rot_z(-0.5 * omega * dt), cdv, sf)
+    cdp = np.empty(3)
+    _matvec_into(C, dpb, cdp)
     cor = _cross(w_ie, v)
-    v_mid = v + 0.5 * (sf + (g - 2.0 * cor) * dt)
-    v_new = v + sf + (g - 2.0 * _cross(w_ie, v_mid)) * dt
-    r_new = r + v * dt + C @ dpb + 0.5 * (g - 2.0 * cor) * dt * dt
-    C_new = _rot_z(-omega * dt) @ C @ _exp_so3(dth)
+    v_mid = np.empty(3)
+    for a in range(3):
+        v_mid[a] = v[a] + 0.5 * (sf[a] + (g[a] - 2.0 * cor[a]) * dt)
+    cor_mid = _cross(w_ie, v_mid)
+    r_new = np.empty(3)
+    v_new = np.empty(3)
+    for a in range(3):
+        v_new[a] = v[a] + sf[a] + (g[a] - 2.0 * cor_mid[a]) * dt
+        r_new[a] = r[a] + v[a] * dt + cdp[a] + 0.5 * (g[a] - 2.0 * cor[a]) * dt * dt
+    rc = np.empty((3, 3))
+    _matmul_into(_rot_z(-omega * dt), C, rc)
+    C_new = np.empty((3, 3))
+    _matmul_into(rc, _exp_so3(dth), C_new)
     return r_new, v_new, C_new, sf
 
 
@@ -353,18 +521,22 @@ def _transition(grad_k, omega, f_e, C_avg, rot_en_k, speed, gap_frac, dT, par):
     tau_g, var_g, rw_g = par[8], par[9], par[10]
     len_h, len_up, var_dgh, var_dgup = par[11], par[12], par[13], par[14]
     gap_v, gap_att = par[15], par[16]
-    skew_w = _skew(np.array([0.0, 0.0, omega]))
+    w_ie = np.zeros(3)
+    w_ie[2] = omega
+    skew_w = _skew(w_ie)
+    skew_f = _skew(f_e)
     F = np.zeros((n, n))
     for a in range(3):
         F[POS + a, VEL + a] = 1.0
         F[BA + a, DRIFT + a] = 1.0
-    F[VEL:VEL + 3, POS:POS + 3] = grad_k
-    F[VEL:VEL + 3, VEL:VEL + 3] = -2.0 * skew_w
-    F[VEL:VEL + 3, ATT:ATT + 3] = -_skew(f_e)
-    F[VEL:VEL + 3, BA:BA + 3] = -C_avg
-    F[VEL:VEL + 3, GRAV:GRAV + 3] = rot_en_k
-    F[ATT:ATT + 3, ATT:ATT + 3] = -skew_w
-    F[ATT:ATT + 3, BG:BG + 3] = -C_avg
+        for b in range(3):
+            F[VEL + a, POS + b] = grad_k[a, b]
+            F[VEL + a, VEL + b] = -2.0 * skew_w[a, b]
+            F[VEL + a, ATT + b] = -skew_f[a, b]
+            F[VEL + a, BA + b] = -C_avg[a, b]
+            F[VEL + a, GRAV + b] = rot_en_k[a, b]
+            F[ATT + a, ATT + b] = -skew_w[a, b]
+            F[ATT + a, BG + b] = -C_avg[a, b]
     qc = np.zeros(n)
     for a in range(3):
         qc[VEL + a] = q_vrw + gap_v * gap_frac
@@ -382,15 +554,21 @@ def _transition(grad_k, omega, f_e, C_avg, rot_en_k, speed, gap_frac, dT, par):
 def _depth_row(P, dx, C, rp, lever, tau, z, var, a_ell, e2, gate, force):
     """Depth row: pressure-port height. Returns innovation, its sigma, rejected."""
     n = N_STATES
-    cl = C @ lever
-    lat, lon, hp = _geodetic(rp + cl, a_ell, e2)
+    cl = np.empty(3)
+    _matvec_into(C, lever, cl)
+    port = np.empty(3)
+    for a in range(3):
+        port[a] = rp[a] + cl[a]
+    lat, lon, hp = _geodetic(port, a_ell, e2)
     up = _up(lat, lon)
+    skew_cl = _skew(cl)
     h = np.zeros(n)
-    h[POS:POS + 3] = up
-    h[VEL:VEL + 3] = -tau * up
-    h[ATT:ATT + 3] = -(up @ _skew(cl))
-    innov = z - hp - h @ dx
-    s = h @ P @ h + var
+    for a in range(3):
+        h[POS + a] = up[a]
+        h[VEL + a] = -tau * up[a]
+        h[ATT + a] = -(up[0] * skew_cl[0, a] + up[1] * skew_cl[1, a] + up[2] * skew_cl[2, a])
+    innov = z - hp - _dot(h, dx)
+    s = _quad(P, h) + var
     if gate > 0 and abs(innov) > gate * math.sqrt(s) and not force:
         return innov, math.sqrt(s), True
     _scalar_update(P, dx, h, innov, var)
@@ -398,53 +576,97 @@ def _depth_row(P, dx, C, rp, lever, tau, z, var, a_ell, e2, gate, force):
 
 
 @numba.njit(cache=True)
-def _dvl_row(P, dx, C, vp, w_eb, tau, a_mis, s_dvl, rot_db, lever, z, var, gate, force):
-    """DVL row: velocity in the DVL frame. Returns innovations, sigmas, rejected."""
+def _dvl_row(P, dx, C, vp, w_eb, tau, a_mis, s_dvl, rot_db, lever, z, var, gate, force,
+             innov, sig):
+    """DVL row: velocity in the DVL frame. Writes the innovations and their sigmas into
+    ``innov``, ``sig``; returns rejected."""
     n = N_STATES
-    c_p = C @ _exp_so3(-tau * w_eb)
-    M = _exp_so3(a_mis).T
-    u = rot_db @ (c_p.T @ vp + _cross(w_eb, lever))
-    mu = M @ u
-    pred = (1.0 + s_dvl) * mu
-    Hv = (1.0 + s_dvl) * (M @ rot_db @ c_p.T)
+    rot_back = np.empty(3)
+    for a in range(3):
+        rot_back[a] = -tau * w_eb[a]
+    c_p = np.empty((3, 3))
+    _matmul_into(C, _exp_so3(rot_back), c_p)
+    c_pt = np.empty((3, 3))
+    _transpose_into(c_p, c_pt)
+    M = np.empty((3, 3))
+    _transpose_into(_exp_so3(a_mis), M)
+    v_b = np.empty(3)
+    _matvec_into(c_pt, vp, v_b)
+    lever_rate = _cross(w_eb, lever)
+    for a in range(3):
+        v_b[a] += lever_rate[a]
+    u = np.empty(3)
+    _matvec_into(rot_db, v_b, u)
+    mu = np.empty(3)
+    _matvec_into(M, u, mu)
+    m_db = np.empty((3, 3))
+    _matmul_into(M, rot_db, m_db)
+    Hv = np.empty((3, 3))
+    _matmul_into(m_db, c_pt, Hv)
+    for a in range(3):
+        for b in range(3):
+            Hv[a, b] *= 1.0 + s_dvl
+    h_att = np.empty((3, 3))
+    _matmul_into(Hv, _skew(vp), h_att)
+    skew_mu = _skew(mu)
     rows = np.zeros((3, n))
-    rows[:, VEL:VEL + 3] = Hv
-    rows[:, ATT:ATT + 3] = Hv @ _skew(vp)
-    rows[:, SCALE] = mu
-    rows[:, MIS:MIS + 3] = (1.0 + s_dvl) * _skew(mu)
-    return _vector_rows(P, dx, rows, z - pred, var, gate, force)
+    res = np.empty(3)
+    for a in range(3):
+        res[a] = z[a] - (1.0 + s_dvl) * mu[a]
+        rows[a, SCALE] = mu[a]
+        for b in range(3):
+            rows[a, VEL + b] = Hv[a, b]
+            rows[a, ATT + b] = h_att[a, b]
+            rows[a, MIS + b] = (1.0 + s_dvl) * skew_mu[a, b]
+    return _vector_rows(P, dx, rows, res, var, gate, force, innov, sig)
 
 
 @numba.njit(cache=True)
-def _gnss_row(P, dx, C, rp, lever, tau, z, ren, var, gate, force):
-    """GNSS row: antenna position, east/north/up. Returns innovations, sigmas, rejected."""
+def _gnss_row(P, dx, C, rp, lever, tau, z, ren, var, gate, force, innov, sig):
+    """GNSS row: antenna position, east/north/up. Writes the innovations and their sigmas into
+    ``innov``, ``sig``; returns rejected."""
     n = N_STATES
-    cl = C @ lever
+    cl = np.empty(3)
+    _matvec_into(C, lever, cl)
+    skew_cl = _skew(cl)
     base = np.zeros((3, n))
+    diff = np.empty(3)
     for a in range(3):
         base[a, POS + a] = 1.0
         base[a, VEL + a] = -tau
-    base[:, ATT:ATT + 3] = -_skew(cl)
-    return _vector_rows(P, dx, ren.T @ base, ren.T @ (z - (rp + cl)), var, gate, force)
+        for b in range(3):
+            base[a, ATT + b] = -skew_cl[a, b]
+        diff[a] = z[a] - (rp[a] + cl[a])
+    ren_t = np.empty((3, 3))
+    _transpose_into(ren, ren_t)
+    rows = np.empty((3, n))
+    _matmul_into(ren_t, base, rows)
+    res = np.empty(3)
+    _matvec_into(ren_t, diff, res)
+    return _vector_rows(P, dx, rows, res, var, gate, force, innov, sig)
 
 
 @numba.njit(cache=True)
-def _vector_rows(P, dx, rows, res, var, gate, force):
-    """Gate a 3-row measurement on its per-axis innovations, then update axis by axis."""
-    innov = np.empty(3)
-    sig = np.empty(3)
+def _vector_rows(P, dx, rows, res, var, gate, force, innov, sig):
+    """Gate a 3-row measurement on its per-axis innovations (written into ``innov``, ``sig``),
+    then update axis by axis. Returns rejected."""
+    n = rows.shape[1]
+    h = np.empty(n)
     bad = False
     for a in range(3):
-        innov[a] = res[a] - rows[a] @ dx
-        sig[a] = math.sqrt(rows[a] @ P @ rows[a] + var[a])
+        for j in range(n):
+            h[j] = rows[a, j]
+        innov[a] = res[a] - _dot(h, dx)
+        sig[a] = math.sqrt(_quad(P, h) + var[a])
         if gate > 0 and abs(innov[a]) > gate * sig[a]:
             bad = True
     if bad and not force:
-        return innov, sig, True
+        return True
     for a in range(3):
-        h = rows[a].copy()
-        _scalar_update(P, dx, h, res[a] - h @ dx, var[a])
-    return innov, sig, False
+        for j in range(n):
+            h[j] = rows[a, j]
+        _scalar_update(P, dx, h, res[a] - _dot(h, dx), var[a])
+    return False
 
 
 # ------------------------------------------------------------------------------------------
@@ -502,6 +724,22 @@ def _filter_kernel(
     dg = np.zeros(3)
     da = np.zeros(3)
     P = P0.copy()
+    # work arrays
+    P_tmp = np.empty((n, n))
+    dx = np.zeros(n)
+    h = np.zeros(n)
+    f_e = np.empty(3)
+    C_start = np.empty((3, 3))
+    C_avg = np.empty((3, 3))
+    dg_e = np.empty(3)
+    up_k = np.empty(3)
+    dr = np.empty(3)
+    g = np.empty(3)
+    dth = np.empty(3)
+    dvb = np.empty(3)
+    dpb = np.empty(3)
+    rp = np.empty(3)
+    vp = np.empty(3)
 
     max_sub = 2
     cnt = 0
@@ -522,81 +760,105 @@ def _filter_kernel(
         # ---- propagation over interval k-1 -> k --------------------------------------------
         m = 1
         tb[0] = t_key[k - 1] if k > 0 else t_key[0]
-        pb[0] = r
-        vb[0] = v
+        for a in range(3):
+            pb[0, a] = r[a]
+            vb[0, a] = v[a]
         if k > 0:
             kk = k - 1
             f_sum = np.zeros(3)
             dist = 0.0
             gap_time = 0.0
-            C_start = C.copy()
+            _copy_mat(C, C_start)
             t_now = t_key[kk]
-            dg_e = rot_en[kk] @ dg
-            up_k = rot_en[kk][:, 2]
+            _matvec_into(rot_en[kk], dg, dg_e)
+            for a in range(3):
+                up_k[a] = rot_en[kk, a, 2]
             while i < s_key.size and s_key[i] == kk:
                 dt = s_dt[i]
                 if s_valid[i]:
-                    r_mid = r + 0.5 * v * dt
-                    g = gam0[kk] + grad[kk] @ (r_mid - r_ref[kk]) + dg_e + up_k * extra_up[kk]
-                    v_old = v
-                    r, v, C, sf = mechanisation_step(r, v, C, s_dth[i] - bg * dt, s_dv[i] - ba * dt,
-                                             s_dp[i] - ba * (0.5 * dt * dt), dt, g, omega)
-                    dist += 0.5 * (math.sqrt(v_old @ v_old) + math.sqrt(v @ v)) * dt
-                    f_sum += sf
+                    for a in range(3):
+                        dr[a] = r[a] + 0.5 * v[a] * dt - r_ref[kk, a]
+                    _matvec_into(grad[kk], dr, g)
+                    for a in range(3):
+                        g[a] = gam0[kk, a] + g[a] + dg_e[a] + up_k[a] * extra_up[kk]
+                        dth[a] = s_dth[i, a] - bg[a] * dt
+                        dvb[a] = s_dv[i, a] - ba[a] * dt
+                        dpb[a] = s_dp[i, a] - ba[a] * (0.5 * dt * dt)
+                    speed_old = math.sqrt(_dot(v, v))
+                    r, v, C, sf = mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega)
+                    dist += 0.5 * (speed_old + math.sqrt(_dot(v, v))) * dt
+                    for a in range(3):
+                        f_sum[a] += sf[a]
                 else:  # unknown motion: hold velocity and attitude, inflate below
-                    g = gam0[kk] + grad[kk] @ (r - r_ref[kk])
-                    r = r + v * dt
-                    dist += math.sqrt(v @ v) * dt
-                    f_sum -= g * dt
+                    for a in range(3):
+                        dr[a] = r[a] - r_ref[kk, a]
+                    _matvec_into(grad[kk], dr, g)
+                    dist += math.sqrt(_dot(v, v)) * dt
+                    for a in range(3):
+                        g[a] = gam0[kk, a] + g[a]
+                        r[a] = r[a] + v[a] * dt
+                        f_sum[a] -= g[a] * dt
                     gap_time += dt
                 t_now += dt
                 tb[m] = t_now
-                pb[m] = r
-                vb[m] = v
+                for a in range(3):
+                    pb[m, a] = r[a]
+                    vb[m, a] = v[a]
                 m += 1
                 i += 1
             dT = t_key[k] - t_key[kk]
             # ---- covariance propagation over the interval ----------------------------------
-            phi, q = _transition(grad[kk], omega, f_sum / dT, 0.5 * (C_start + C), rot_en[kk],
-                                 dist / dT, gap_time / dT, dT, par)
-            P = phi @ P @ phi.T + q
-            P = 0.5 * (P + P.T)
-            Phi[k] = phi
-            ba = ba + da * dT
+            for a in range(3):
+                f_e[a] = f_sum[a] / dT
+                for b in range(3):
+                    C_avg[a, b] = 0.5 * (C_start[a, b] + C[a, b])
+            phi, q = _transition(grad[kk], omega, f_e, C_avg, rot_en[kk], dist / dT,
+                                 gap_time / dT, dT, par)
+            # P = phi P phi^T + q, symmetrised
+            _matmul_into(phi, P, P_tmp)
+            _matmul_t_into(P_tmp, phi, P)
+            for a in range(n):
+                for b in range(n):
+                    P[a, b] += q[a, b]
+                    Phi[k, a, b] = phi[a, b]
+            _symmetrise(P)
+            for a in range(3):
+                ba[a] = ba[a] + da[a] * dT
             # the mean of the Gauss-Markov gravity state decays like its transition
             for a in range(3):
                 ell = len_up if a == 2 else len_h
                 dg[a] = dg[a] * math.exp(-dist / ell)
         else:
-            Phi[k] = np.eye(n)
-        P_p[k] = P
+            for a in range(n):
+                for b in range(n):
+                    Phi[k, a, b] = 1.0 if a == b else 0.0
+        _copy_mat(P, P_p[k])
 
         # ---- measurement updates at keyframe k ---------------------------------------------
-        dx = np.zeros(n)
-        h = np.zeros(n)
+        dx.fill(0.0)
         if zupt[k] > 0:
             for a in range(3):
-                h[:] = 0.0
+                h.fill(0.0)
                 h[VEL + a] = 1.0
                 _scalar_update(P, dx, h, -v[a] - dx[VEL + a], zupt[k])
         while it < tie_key.size and tie_key[it] == k:
             for a in range(3):
-                h[:] = 0.0
+                h.fill(0.0)
                 h[POS + a] = 1.0
                 _scalar_update(P, dx, h, tie_pos[it, a] - r[a] - dx[POS + a], tie_var_pos)
-            h[:] = 0.0
+            h.fill(0.0)
             h[GRAV + 2] = 1.0
             _scalar_update(P, dx, h, tie_dgup[it] - dg[2] - dx[GRAV + 2], tie_var_g)
             if tie_var_defl[it] > 0:  # the tie's deflection: east, north disturbance
                 for a in range(2):
-                    h[:] = 0.0
+                    h.fill(0.0)
                     h[GRAV + a] = 1.0
                     _scalar_update(P, dx, h, tie_defl[it, a] - dg[a] - dx[GRAV + a],
                                    tie_var_defl[it])
             it += 1
         # depth: pressure-port height
         while id_ < d_key.size and d_key[id_] == k:
-            rp, vp = _interp_buffer(tb, pb, vb, m, d_t[id_])
+            _interp_buffer(tb, pb, vb, m, d_t[id_], rp, vp)
             d_innov[id_], d_s[id_], d_rej[id_] = _depth_row(
                 P, dx, C, rp, lever_d, t_key[k] - d_t[id_], d_z[id_], d_var[id_], a_ell, e2,
                 gate, run_d >= max_run)
@@ -604,44 +866,92 @@ def _filter_kernel(
             id_ += 1
         # DVL: velocity over the ground in the DVL frame
         while iv < v_key.size and v_key[iv] == k:
-            rp, vp = _interp_buffer(tb, pb, vb, m, v_t[iv])
-            v_innov[iv], v_s[iv], v_rej[iv] = _dvl_row(
+            _interp_buffer(tb, pb, vb, m, v_t[iv], rp, vp)
+            v_rej[iv] = _dvl_row(
                 P, dx, C, vp, v_rate[iv], t_key[k] - v_t[iv], a_mis, s_dvl, rot_db, lever_v,
-                v_z[iv], v_var[iv], gate, run_v >= max_run)
+                v_z[iv], v_var[iv], gate, run_v >= max_run, v_innov[iv], v_s[iv])
             run_v = run_v + 1 if v_rej[iv] else 0
             iv += 1
         # GNSS: antenna position, east/north/up
         while ig < g_key.size and g_key[ig] == k:
-            rp, vp = _interp_buffer(tb, pb, vb, m, g_t[ig])
-            g_innov[ig], g_s[ig], g_rej[ig] = _gnss_row(
+            _interp_buffer(tb, pb, vb, m, g_t[ig], rp, vp)
+            g_rej[ig] = _gnss_row(
                 P, dx, C, rp, lever_g, t_key[k] - g_t[ig], g_z[ig], g_ren[ig], g_var[ig], gate,
-                run_g >= max_run)
+                run_g >= max_run, g_innov[ig], g_s[ig])
             run_g = run_g + 1 if g_rej[ig] else 0
             ig += 1
-        P = 0.5 * (P + P.T)
+        _symmetrise(P)
         # ---- closed-loop feedback --------------------------------------------------------------
-        r = r + dx[POS:POS + 3]
-        v = v + dx[VEL:VEL + 3]
-        C = _exp_so3(dx[ATT:ATT + 3]) @ C
-        ba = ba + dx[BA:BA + 3]
-        bg = bg + dx[BG:BG + 3]
+        for a in range(3):
+            r[a] = r[a] + dx[POS + a]
+            v[a] = v[a] + dx[VEL + a]
+            ba[a] = ba[a] + dx[BA + a]
+            bg[a] = bg[a] + dx[BG + a]
+            a_mis[a] = a_mis[a] + dx[MIS + a]
+            dg[a] = dg[a] + dx[GRAV + a]
+            da[a] = da[a] + dx[DRIFT + a]
+            dth[a] = dx[ATT + a]
         s_dvl += dx[SCALE]
-        a_mis = a_mis + dx[MIS:MIS + 3]
-        dg = dg + dx[GRAV:GRAV + 3]
-        da = da + dx[DRIFT:DRIFT + 3]
-        U[k] = dx
-        pos[k] = r
-        vel[k] = v
-        rot[k] = C
-        bias_a[k] = ba
-        bias_g[k] = bg
+        C_new = np.empty((3, 3))
+        _matmul_into(_exp_so3(dth), C, C_new)
+        C = C_new
+        _copy_vec(dx, U[k])
+        _copy_vec(r, pos[k])
+        _copy_vec(v, vel[k])
+        _copy_mat(C, rot[k])
+        _copy_vec(ba, bias_a[k])
+        _copy_vec(bg, bias_g[k])
         scale[k] = s_dvl
-        mis[k] = a_mis
-        grav[k] = dg
-        drift[k] = da
-        P_f[k] = P
+        _copy_vec(a_mis, mis[k])
+        _copy_vec(dg, grav[k])
+        _copy_vec(da, drift[k])
+        _copy_mat(P, P_f[k])
     return (pos, vel, rot, bias_a, bias_g, scale, mis, grav, drift, P_f, P_p, Phi, U,
             d_innov, d_s, d_rej, v_innov, v_s, v_rej, g_innov, g_s, g_rej)
+
+
+@numba.njit(cache=True)
+def _solve_into(a, b, x):
+    """Solve ``a x = b`` (square ``a``, matrix ``b``) by LU with partial pivoting; ``a`` is
+    left untouched. Raises LinAlgError as np.linalg.solve does."""
+    n, m = b.shape
+    nonfinite = 0.0  # stays 0 unless an entry is inf or nan (0 * inf is nan)
+    for i in range(n):
+        for j in range(n):
+            nonfinite += 0.0 * a[i, j]
+        for j in range(m):
+            nonfinite += 0.0 * b[i, j]
+    if nonfinite != 0.0:
+        raise np.linalg.LinAlgError("Array must not contain infs or NaNs.")
+    lu = a.copy()
+    _copy_mat(b, x)
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(lu[r, c]) > abs(lu[p, c]):
+                p = r
+        if lu[p, c] == 0.0:
+            raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
+        if p != c:
+            for j in range(n):
+                lu[c, j], lu[p, j] = lu[p, j], lu[c, j]
+            for j in range(m):
+                x[c, j], x[p, j] = x[p, j], x[c, j]
+        for r in range(c + 1, n):
+            f = lu[r, c] / lu[c, c]
+            if f != 0.0:
+                for j in range(c + 1, n):
+                    lu[r, j] -= f * lu[c, j]
+                for j in range(m):
+                    x[r, j] -= f * x[c, j]
+    for c in range(n - 1, -1, -1):
+        for r in range(c + 1, n):
+            f = lu[c, r]
+            if f != 0.0:
+                for j in range(m):
+                    x[c, j] -= f * x[r, j]
+        for j in range(m):
+            x[c, j] /= lu[c, c]
 
 
 @numba.njit(cache=True)
@@ -649,17 +959,48 @@ def _smoother_kernel(P_f, P_p, Phi, U):
     """RTS smoother in place: returns the smoothed error corrections; P_f becomes P_s."""
     n_key, n = U.shape
     xs = np.zeros((n_key, n))
+    d = np.empty(n)
+    w = np.empty(n)
+    Pn = np.empty((n, n))
+    A = np.empty((n, n))
+    Bt = np.empty((n, n))
+    X = np.empty((n, n))
+    G = np.empty((n, n))
+    G_t = np.empty((n, n))
+    D = np.empty((n, n))
+    T = np.empty((n, n))
+    Ps = np.empty((n, n))
     for k in range(n_key - 2, -1, -1):
         Pp = P_p[k + 1]
-        d = np.sqrt(np.diag(Pp))
-        Pn = Pp / np.outer(d, d)
-        A = P_f[k] @ Phi[k + 1].T
-        B = A / d.reshape(1, n)
-        Ct = np.linalg.solve(Pn, np.ascontiguousarray(B.T)) / d.reshape(n, 1)
-        G = Ct.T
-        xs[k] = G @ (xs[k + 1] + U[k + 1])
-        Ps = P_f[k] + G @ (P_f[k + 1] - Pp) @ G.T
-        P_f[k] = 0.5 * (Ps + Ps.T)
+        # G = P_f[k] Phi^T Pp^-1, solved on the correlation matrix of Pp (its scales differ by
+        # many orders of magnitude)
+        for i in range(n):
+            d[i] = math.sqrt(Pp[i, i])
+        for i in range(n):
+            for j in range(n):
+                Pn[i, j] = Pp[i, j] / (d[i] * d[j])
+        _matmul_t_into(P_f[k], Phi[k + 1], A)
+        for i in range(n):
+            for j in range(n):
+                Bt[j, i] = A[i, j] / d[j]
+        _solve_into(Pn, Bt, X)
+        for i in range(n):
+            for j in range(n):
+                G[i, j] = X[j, i] / d[j]
+            w[i] = xs[k + 1, i] + U[k + 1, i]
+        _matvec_into(G, w, xs[k])
+        for i in range(n):
+            for j in range(n):
+                D[i, j] = P_f[k + 1, i, j] - Pp[i, j]
+        _matmul_into(G, D, T)
+        _transpose_into(G, G_t)
+        _matmul_into(T, G_t, Ps)
+        for i in range(n):
+            for j in range(n):
+                Ps[i, j] += P_f[k, i, j]
+        for i in range(n):
+            for j in range(n):
+                P_f[k, i, j] = 0.5 * (Ps[i, j] + Ps[j, i])
     return xs
 
 

@@ -19,7 +19,18 @@ from vgrav.factors.ellipsoids import MGAL, get_ellipsoid
 from vgrav.factors.geodesy import ecef_to_enu, geodetic_to_ecef
 from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.rotations import rot_e_ned, rot_nb_from_euler
-from vgrav.pipeline.ekf import STATE_SLICES, EkfConfig, _smoother_kernel, run_ekf
+from vgrav.pipeline.ekf import (
+    STATE_SLICES,
+    EkfConfig,
+    _exp_so3,
+    _matmul_into,
+    _matmul_t_into,
+    _scalar_update,
+    _smoother_kernel,
+    _solve_into,
+    _taylor_phi_q,
+    run_ekf,
+)
 from vgrav.pipeline.imu_resample import Resampled
 
 LAT, LON, H = 45.0, 10.0, -30.0
@@ -153,6 +164,55 @@ def test_smoother_reduces_variance(rng):
     sl = STATE_SLICES["accel_bias"]
     assert var_s[0, sl.start + 2] < 0.01 * var_f[0, sl.start + 2]
     assert var_s[0, sl.start + 2] < 2.0 * var_f[-1, sl.start + 2]
+
+
+def test_loop_linear_algebra_matches_numpy(rng):
+    """The explicit-loop helpers of the kernels against numpy/scipy on random sparse matrices."""
+    from scipy.spatial.transform import Rotation
+
+    n = 25
+    a = rng.normal(size=(n, n)) * (rng.random((n, n)) < 0.3)  # sparse, as the transitions
+    b = rng.normal(size=(n, n))
+    out = np.empty((n, n))
+    _matmul_into(a, b, out)
+    np.testing.assert_allclose(out, a @ b, rtol=1e-13, atol=1e-13)
+    _matmul_t_into(b, a, out)
+    np.testing.assert_allclose(out, b @ a.T, rtol=1e-13, atol=1e-13)
+    # LU with partial pivoting: a zero leading pivot must be swapped away
+    m = rng.normal(size=(n, n)) + n * np.eye(n)
+    m[0, 0] = 0.0
+    x = np.empty((n, 7))
+    rhs = rng.normal(size=(n, 7))
+    _solve_into(m, rhs, x)
+    np.testing.assert_allclose(x, np.linalg.solve(m, rhs), rtol=1e-11, atol=1e-12)
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve_into(np.zeros((n, n)), rhs, x)
+    for phi in (np.array([0.3, -1.2, 0.7]), np.array([1e-9, 2e-9, -1e-9])):
+        np.testing.assert_allclose(_exp_so3(phi), Rotation.from_rotvec(phi).as_matrix(),
+                                   rtol=0, atol=1e-15)
+    # transition series and Van Loan noise against their matrix formulas
+    F = a * 0.01
+    qc = rng.random(n)
+    dt = 0.7
+    phi, q = _taylor_phi_q(F, qc, dt)
+    Fd = F * dt
+    np.testing.assert_allclose(phi, np.eye(n) + Fd + Fd @ Fd / 2 + Fd @ Fd @ Fd / 6,
+                               rtol=1e-13, atol=1e-15)
+    FQ = F @ np.diag(qc)
+    np.testing.assert_allclose(
+        q, np.diag(qc) * dt + (FQ + FQ.T) * dt ** 2 / 2 + FQ @ F.T * dt ** 3 / 3,
+        rtol=1e-13, atol=1e-15)
+    # scalar Kalman update against the textbook gain form
+    P = b @ b.T + np.eye(n)
+    h = np.zeros(n)
+    h[[1, 4, 9]] = rng.normal(size=3)
+    dx = rng.normal(size=n)
+    P1, dx1 = P.copy(), dx.copy()
+    s = _scalar_update(P1, dx1, h, 0.3, 2.0)
+    k = P @ h / (h @ P @ h + 2.0)
+    np.testing.assert_allclose(s, h @ P @ h + 2.0, rtol=1e-13)
+    np.testing.assert_allclose(dx1, dx + 0.3 * k, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(P1, P - np.outer(k, h @ P), rtol=1e-12, atol=1e-12)
 
 
 def test_rts_smoother_matches_batch_least_squares(rng):
