@@ -82,38 +82,58 @@ class AlongTrackConfig:
 @numba.njit(cache=True)
 def _difference_kernel(t_key, pos, vel, rot, ba, bg, s_dt, s_dth, s_dv, s_dp, s_valid, s_key,
                        gam0, grad, r_ref, tide_up, up_e, omega):
+    # Written as loops over the three axes: numba compiles array expressions and slice
+    # assignments one by one, and this kernel took 8.6 s to compile that way (cold cache).
     n_int = t_key.size - 1
     d = np.full((n_int, 3), np.nan)
     f_mean = np.zeros((n_int, 3))
     rot_mid = np.zeros((n_int, 3, 3))
+    dx = np.empty(3)
+    g = np.empty(3)
+    dth = np.empty(3)
+    dvb = np.empty(3)
+    dpb = np.empty(3)
+    f_sum = np.empty(3)
     i = 0
     for k in range(n_int):
         r = pos[k].copy()
         v = vel[k].copy()
         C = rot[k].copy()
         ok = True
-        f_sum = np.zeros(3)
+        for a in range(3):
+            f_sum[a] = 0.0
         n_sub = 0
         while i < s_key.size and s_key[i] == k:
             dt = s_dt[i]
             if not s_valid[i]:
                 ok = False
             else:
-                r_mid = r + 0.5 * v * dt
-                g = gam0[k] + grad[k] @ (r_mid - r_ref[k]) + up_e[k] * tide_up[k]
-                # the filter's own mechanisation step, with this interval's bias-corrected
-                # increments
-                r, v, C, sf = mechanisation_step(r, v, C, s_dth[i] - bg[k] * dt,
-                                                 s_dv[i] - ba[k] * dt,
-                                                 s_dp[i] - ba[k] * (0.5 * dt * dt), dt, g, omega)
-                f_sum += sf
+                # gravity at the step's midpoint from the interval's linearisation
+                for a in range(3):
+                    dx[a] = r[a] + 0.5 * v[a] * dt - r_ref[k, a]
+                for a in range(3):
+                    lin = 0.0
+                    for b in range(3):
+                        lin += grad[k, a, b] * dx[b]
+                    g[a] = gam0[k, a] + lin + up_e[k, a] * tide_up[k]
+                    # the filter's own mechanisation step, with this interval's
+                    # bias-corrected increments
+                    dth[a] = s_dth[i, a] - bg[k, a] * dt
+                    dvb[a] = s_dv[i, a] - ba[k, a] * dt
+                    dpb[a] = s_dp[i, a] - ba[k, a] * (0.5 * dt * dt)
+                r, v, C, sf = mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega)
+                for a in range(3):
+                    f_sum[a] += sf[a]
             n_sub += 1
             i += 1
         dT = t_key[k + 1] - t_key[k]
-        rot_mid[k] = 0.5 * (rot[k] + rot[k + 1])
+        for a in range(3):
+            for b in range(3):
+                rot_mid[k, a, b] = 0.5 * (rot[k, a, b] + rot[k + 1, a, b])
         if ok and n_sub > 0:
-            d[k] = (vel[k + 1] - v) / dT
-            f_mean[k] = f_sum / dT
+            for a in range(3):
+                d[k, a] = (vel[k + 1, a] - v[a]) / dT
+                f_mean[k, a] = f_sum[a] / dT
     return d, f_mean, rot_mid
 
 
