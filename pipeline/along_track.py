@@ -46,7 +46,7 @@ from vgrav.factors.normal_gravity import (
     normal_gravity_enu,
     normal_gravity_gradient_ecef,
 )
-from vgrav.pipeline.ekf import ATT, BA, POS, VEL, NavigationSolution, mechanisation_step, run_ekf
+from vgrav.pipeline.ekf import ATT, BA, POS, VEL, NavigationSolution, corrected_step, run_ekf
 
 if TYPE_CHECKING:
     from vgrav.pipeline.config import RunConfig
@@ -88,11 +88,7 @@ def _difference_kernel(t_key, pos, vel, rot, ba, bg, s_dt, s_dth, s_dv, s_dp, s_
     d = np.full((n_int, 3), np.nan)
     f_mean = np.zeros((n_int, 3))
     rot_mid = np.zeros((n_int, 3, 3))
-    dx = np.empty(3)
-    g = np.empty(3)
-    dth = np.empty(3)
-    dvb = np.empty(3)
-    dpb = np.empty(3)
+    tide = np.empty(3)
     f_sum = np.empty(3)
     i = 0
     for k in range(n_int):
@@ -102,26 +98,16 @@ def _difference_kernel(t_key, pos, vel, rot, ba, bg, s_dt, s_dth, s_dv, s_dp, s_
         ok = True
         for a in range(3):
             f_sum[a] = 0.0
+            tide[a] = up_e[k, a] * tide_up[k]
         n_sub = 0
         while i < s_key.size and s_key[i] == k:
             dt = s_dt[i]
             if not s_valid[i]:
                 ok = False
             else:
-                # gravity at the step's midpoint from the interval's linearisation
-                for a in range(3):
-                    dx[a] = r[a] + 0.5 * v[a] * dt - r_ref[k, a]
-                for a in range(3):
-                    lin = 0.0
-                    for b in range(3):
-                        lin += grad[k, a, b] * dx[b]
-                    g[a] = gam0[k, a] + lin + up_e[k, a] * tide_up[k]
-                    # the filter's own mechanisation step, with this interval's
-                    # bias-corrected increments
-                    dth[a] = s_dth[i, a] - bg[k, a] * dt
-                    dvb[a] = s_dv[i, a] - ba[k, a] * dt
-                    dpb[a] = s_dp[i, a] - ba[k, a] * (0.5 * dt * dt)
-                r, v, C, sf = mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega)
+                # the filter's own step, with the smoothed biases of this keyframe
+                r, v, C, sf = corrected_step(r, v, C, s_dth[i], s_dv[i], s_dp[i], ba[k], bg[k],
+                                             dt, gam0[k], grad[k], r_ref[k], tide, omega)
                 for a in range(3):
                     f_sum[a] += sf[a]
             n_sub += 1

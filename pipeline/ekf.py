@@ -485,8 +485,7 @@ def mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega):
     """One ECEF mechanisation step; returns the new r, v, C and the rotated dvel.
 
     ``dth``, ``dvb``, ``dpb``: the bias-corrected angle, velocity and position increments of the
-    step (body, start-referred); ``g`` gravity at the step's midpoint (ECEF). Shared with
-    :mod:`vgrav.pipeline.along_track`, which re-integrates each keyframe interval."""
+    step (body, start-referred); ``g`` gravity at the step's midpoint (ECEF)."""
     w_ie = np.zeros(3)
     w_ie[2] = omega
     cdv = np.empty(3)
@@ -510,6 +509,33 @@ def mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega):
     C_new = np.empty((3, 3))
     _matmul_into(rc, _exp_so3(dth), C_new)
     return r_new, v_new, C_new, sf
+
+
+@numba.njit(cache=True)
+def corrected_step(r, v, C, dth_raw, dv_raw, dp_raw, ba, bg, dt, gam0_k, grad_k, r_ref_k,
+                   g_extra, omega):
+    """:func:`mechanisation_step` from one IMU sample's raw increments.
+
+    The increments are corrected with the accelerometer and gyro biases ``ba``, ``bg``; gravity
+    at the step's midpoint comes from the keyframe interval's linearisation
+    ``gam0_k + grad_k (r_mid - r_ref_k) + g_extra`` (ECEF, m/s^2; ``g_extra`` holds what the
+    caller adds: the filter's disturbance state and tide, the along-track stage's tide). Shared
+    by the filter and :mod:`vgrav.pipeline.along_track`, which re-integrates each keyframe
+    interval with the smoothed states."""
+    dr = np.empty(3)
+    for a in range(3):
+        dr[a] = r[a] + 0.5 * v[a] * dt - r_ref_k[a]
+    g = np.empty(3)
+    _matvec_into(grad_k, dr, g)
+    dth = np.empty(3)
+    dvb = np.empty(3)
+    dpb = np.empty(3)
+    for a in range(3):
+        g[a] = gam0_k[a] + g[a] + g_extra[a]
+        dth[a] = dth_raw[a] - bg[a] * dt
+        dvb[a] = dv_raw[a] - ba[a] * dt
+        dpb[a] = dp_raw[a] - ba[a] * (0.5 * dt * dt)
+    return mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega)
 
 
 @numba.njit(cache=True)
@@ -732,12 +758,10 @@ def _filter_kernel(
     C_start = np.empty((3, 3))
     C_avg = np.empty((3, 3))
     dg_e = np.empty(3)
-    up_k = np.empty(3)
+    g_extra = np.empty(3)
+    d_att = np.empty(3)
     dr = np.empty(3)
     g = np.empty(3)
-    dth = np.empty(3)
-    dvb = np.empty(3)
-    dpb = np.empty(3)
     rp = np.empty(3)
     vp = np.empty(3)
 
@@ -770,22 +794,17 @@ def _filter_kernel(
             gap_time = 0.0
             _copy_mat(C, C_start)
             t_now = t_key[kk]
+            # the disturbance state and the vertical extra (tide) in ECEF, for the steps
             _matvec_into(rot_en[kk], dg, dg_e)
             for a in range(3):
-                up_k[a] = rot_en[kk, a, 2]
+                g_extra[a] = dg_e[a] + rot_en[kk, a, 2] * extra_up[kk]
             while i < s_key.size and s_key[i] == kk:
                 dt = s_dt[i]
                 if s_valid[i]:
-                    for a in range(3):
-                        dr[a] = r[a] + 0.5 * v[a] * dt - r_ref[kk, a]
-                    _matvec_into(grad[kk], dr, g)
-                    for a in range(3):
-                        g[a] = gam0[kk, a] + g[a] + dg_e[a] + up_k[a] * extra_up[kk]
-                        dth[a] = s_dth[i, a] - bg[a] * dt
-                        dvb[a] = s_dv[i, a] - ba[a] * dt
-                        dpb[a] = s_dp[i, a] - ba[a] * (0.5 * dt * dt)
                     speed_old = math.sqrt(_dot(v, v))
-                    r, v, C, sf = mechanisation_step(r, v, C, dth, dvb, dpb, dt, g, omega)
+                    r, v, C, sf = corrected_step(r, v, C, s_dth[i], s_dv[i], s_dp[i], ba, bg,
+                                                 dt, gam0[kk], grad[kk], r_ref[kk], g_extra,
+                                                 omega)
                     dist += 0.5 * (speed_old + math.sqrt(_dot(v, v))) * dt
                     for a in range(3):
                         f_sum[a] += sf[a]
@@ -890,10 +909,10 @@ def _filter_kernel(
             a_mis[a] = a_mis[a] + dx[MIS + a]
             dg[a] = dg[a] + dx[GRAV + a]
             da[a] = da[a] + dx[DRIFT + a]
-            dth[a] = dx[ATT + a]
+            d_att[a] = dx[ATT + a]
         s_dvl += dx[SCALE]
         C_new = np.empty((3, 3))
-        _matmul_into(_exp_so3(dth), C, C_new)
+        _matmul_into(_exp_so3(d_att), C, C_new)
         C = C_new
         _copy_vec(dx, U[k])
         _copy_vec(r, pos[k])
