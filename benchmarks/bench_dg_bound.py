@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import re
 import sys
 import time
 from pathlib import Path
@@ -50,9 +49,9 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from docs_section import DOC, replace_section
 
 ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "benchmarks.md"
 SECTION = "## dg information bound"
 
 #: (label, {section: {key: value}}) variants of the scenario, evaluated in this order
@@ -212,15 +211,6 @@ def graph_sigma(products: Path) -> tuple[float, float]:
             float(np.sqrt(np.nanmean(sigma[on_tacks] ** 2))))
 
 
-def write_section(text: str, path: Path = DOC) -> None:
-    """Replace this script's section of docs/benchmarks.md (append if absent)."""
-    doc = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    block = f"{SECTION}\n\n{text.strip()}\n\n"
-    doc = pattern.sub(block, doc) if pattern.search(doc) else doc.rstrip("\n") + "\n\n" + block
-    path.write_text(doc.rstrip("\n") + "\n", encoding="utf-8")
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="tsl-reference")
@@ -248,14 +238,15 @@ def main() -> int:
         print(lines[-1], flush=True)
     if args.products is not None:
         g_cov, g_tacks = graph_sigma(args.products)
-        lines += ["", f"The joint graph's own posterior on a run of the bundled plan "
-                      f"(`{args.products}`): {g_cov:.2f} mGal rms over the covered nodes, "
+        lines += ["", "The joint graph's own posterior on a run of the bundled plan "
+                      "(`vgrav simulate SCENARIO X && vgrav run X`, then `--products "
+                      f"X/products`): {g_cov:.2f} mGal rms over the covered nodes, "
                       f"{g_tacks:.2f} on the tacks."]
         print(lines[-1])
     lines.append("")
     lines.append(f"({time.perf_counter() - t0:.0f} s.)")
     if not args.no_write:
-        write_section("\n".join(lines))
+        replace_section(f"{SECTION}\n\n" + "\n".join(lines), SECTION)
         print(f"written to {DOC} ({SECTION})")
     return 0
 

@@ -26,14 +26,14 @@ import datetime as _dt
 import json
 import math
 import platform
-import re
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
+from docs_section import DOC, replace_section
+
 ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "benchmarks.md"
 SECTION = "## Joint vs staged"
 SCENARIOS = ("demo", "tsl-reference", "high-latitude")
 METHODS = ("joint", "staged")
@@ -136,15 +136,6 @@ def table_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_section(text: str, path: Path = DOC) -> None:
-    """Replace the ``## Joint vs staged`` section of docs/benchmarks.md (append if absent)."""
-    doc = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    block = f"{SECTION}\n\n{text.strip()}\n\n"
-    doc = pattern.sub(block, doc) if pattern.search(doc) else doc.rstrip("\n") + "\n\n" + block
-    path.write_text(doc.rstrip("\n") + "\n", encoding="utf-8")
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
@@ -223,7 +214,7 @@ def main() -> int:
                 "quarter long (the demo's tie line then crosses one tack only), so the figures "
                 "are a smoke test; `python benchmarks/bench_methods.py` is the full table.\n\n"
                 + table)
-        write_section(text)
+        replace_section(f"{SECTION}\n\n{text}", SECTION)
         print(f"written to {DOC} ({SECTION})")
     return 0
 

@@ -33,7 +33,11 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from docs_section import replace_section
+
 ROOT = Path(__file__).resolve().parents[1]
+#: start of this benchmark's heading in docs/benchmarks.md
+HEADING = "## vgrav run"
 VGRAV = [sys.executable, "-m", "vgrav.pipeline.cli"]
 BASE = "tsl-reference"
 #: stage columns in this order; stages summary.json adds later follow them
@@ -288,15 +292,6 @@ def section(rows, cold, *, repeat: int, uptime: tuple[str, str], head: str, when
     return "\n".join(out).rstrip() + "\n"
 
 
-def write_docs(text: str) -> None:
-    path = ROOT / "docs" / "benchmarks.md"
-    doc = path.read_text()
-    start = doc.index("## vgrav run")
-    nxt = doc.find("\n## ", start + 1)
-    end = len(doc) if nxt < 0 else nxt + 1
-    path.write_text(doc[:start] + text + ("\n" + doc[end:] if nxt >= 0 else ""))
-
-
 def _sources() -> dict[str, int]:
     """Modification times of the package's modules: a numba cache (and a measurement) is only
     valid for one version of the code, and other engineers commit while this runs."""
@@ -338,9 +333,9 @@ def main() -> int:
         rows = [tuple(r) for r in saved["rows"]]
         print(table(rows))
         if args.write_docs:
-            write_docs(section(rows, saved["cold"], repeat=len(rows[0][2]),
-                               uptime=tuple(saved["uptime"]), head=saved["head"],
-                               when=saved["when"]))
+            replace_section(section(rows, saved["cold"], repeat=len(rows[0][2]),
+                                    uptime=tuple(saved["uptime"]), head=saved["head"],
+                                    when=saved["when"]), HEADING)
         return 0
     cases = ([DEMO] if "demo" in args.cases else []) + (
         [SCALING[h] for h in args.hours] if "scaling" in args.cases else [])
@@ -387,8 +382,8 @@ def main() -> int:
             print("--write-docs needs every case (demo, scaling with 8 h, cold-start)",
                   file=sys.stderr)
             return 2
-        write_docs(section(rows, cold, repeat=args.repeat, uptime=(up_before, up_after),
-                           head=head, when=when))
+        replace_section(section(rows, cold, repeat=args.repeat, uptime=(up_before, up_after),
+                                head=head, when=when), HEADING)
     return 0
 
 
