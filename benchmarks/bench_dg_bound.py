@@ -172,43 +172,44 @@ def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float | None = None,
     rhs[i_node + np.arange(nn), np.arange(nn)] = 1.0
     cov_nodes = lu.solve(rhs)[i_node:, :]
     sigma = np.sqrt(np.diag(cov_nodes))
-    covered, on_tacks = covered_nodes(grid, x_t, y_t)
+    covered, on_tacks = _near_tacks(grid, x_t, y_t)
     return {"rms_sigma": float(np.sqrt(np.mean(sigma[covered] ** 2))),
             "rms_sigma_on_tacks": float(np.sqrt(np.mean(sigma[on_tacks] ** 2))),
             "n_covered": int(covered.sum()), "hours": traj.duration / 3600.0,
             "line_km": sum(ln.length for ln in traj.lines) / 1000.0}
 
 
-def covered_nodes(grid, x_t, y_t) -> tuple[np.ndarray, np.ndarray]:
-    """Flat masks of the nodes within one grid spacing of a tack keyframe (``vgrav
-    evaluate``'s "covered") and within half a spacing ("on the tacks": without the nodes
-    between tacks more than one spacing apart, which only the map's smoothness prior
-    reaches)."""
-    from scipy.spatial import cKDTree
+def _near_tacks(grid, x_t, y_t) -> tuple[np.ndarray, np.ndarray]:
+    """Flat masks of the nodes within one grid spacing of a tack state (``vgrav evaluate``'s
+    "covered") and within half a spacing ("on the tacks": without the nodes between tacks more
+    than one spacing apart, which only the map's smoothness prior reaches)."""
+    from vgrav.pipeline.evaluate import nodes_near
 
-    d, _ = cKDTree(np.stack([x_t, y_t], axis=-1)).query(np.stack(grid.node_xy(), axis=-1))
-    return d <= grid.spacing, d <= 0.5 * grid.spacing
+    return (nodes_near(grid, x_t, y_t, grid.spacing),
+            nodes_near(grid, x_t, y_t, 0.5 * grid.spacing))
 
 
 def graph_sigma(products: Path) -> tuple[float, float]:
-    """rms of map.csv's dg_sigma over the covered nodes and those on the tacks
-    (:func:`covered_nodes`, with the run's own tack states), mGal."""
+    """rms of map.csv's dg_sigma over the covered nodes and those on the tacks (constrained
+    nodes, the run's own tack states, as ``vgrav evaluate``), mGal."""
     import pandas as pd
 
-    from vgrav.pipeline.evaluate import _cover_states
+    from vgrav.pipeline.evaluate import cover_states
     from vgrav.pipeline.products import read_products
 
     prod = read_products(products)
     survey = products.parent
     lines = pd.read_csv(survey / "lines.csv") if (survey / "lines.csv").exists() else None
-    states, _ = _cover_states(prod, lines)
-    grid = prod.map.grid
+    states, _ = cover_states(prod, lines)
     tr = prod.track
+    states &= np.isfinite(tr["lat"].to_numpy(float))
+    grid = prod.map.grid
     x, y = grid.to_xy(tr["lon"].to_numpy(float)[states], tr["lat"].to_numpy(float)[states])
-    covered, on_tacks = covered_nodes(grid, x, y)
+    covered, on_tacks = _near_tacks(grid, x, y)
+    constrained = prod.map.constrained.ravel()
     sigma = prod.map.dg_sigma.ravel()
-    return (float(np.sqrt(np.nanmean(sigma[covered] ** 2))),
-            float(np.sqrt(np.nanmean(sigma[on_tacks] ** 2))))
+    return (float(np.sqrt(np.mean(sigma[covered & constrained] ** 2))),
+            float(np.sqrt(np.mean(sigma[on_tacks & constrained] ** 2))))
 
 
 def main() -> int:

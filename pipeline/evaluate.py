@@ -34,7 +34,9 @@ __all__ = [
     "add_arguments",
     "error_stats",
     "evaluate",
+    "cover_states",
     "main",
+    "nodes_near",
     "read_truth",
     "resolve_inputs",
     "wrap_degrees",
@@ -291,10 +293,27 @@ def _inside(t, t_truth) -> np.ndarray:
     return (t >= t_truth[0]) & (t <= t_truth[-1])
 
 
-def _map_section(products: Products, truth: Truth, *, cover_distance_m: float,
-                 cover_mask_states: np.ndarray) -> dict[str, Any]:
+def nodes_near(grid, x, y, distance: float) -> np.ndarray:
+    """Flat mask of the grid nodes within ``distance`` (m, inclusive) of any point (x, y).
+
+    With the points a survey's tack states this is the area "the tacks cover" of the map
+    statistics (``distance`` one grid spacing by default).
+    """
     from scipy.spatial import cKDTree
 
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if x.size == 0:
+        return np.zeros(grid.n_nodes, bool)
+    xn, yn = grid.node_xy()
+    # The bound is exclusive in cKDTree: widen it by a hair so a node exactly at the distance
+    # counts.
+    dist, _ = cKDTree(np.column_stack([x, y])).query(
+        np.column_stack([xn, yn]), distance_upper_bound=distance * (1 + 1e-12) + 1e-9)
+    return np.isfinite(dist)
+
+
+def _map_section(products: Products, truth: Truth, *, cover_distance_m: float,
+                 cover_mask_states: np.ndarray) -> dict[str, Any]:
     mp = products.map
     grid = mp.grid
     xn, yn = grid.node_xy()
@@ -304,16 +323,9 @@ def _map_section(products: Products, truth: Truth, *, cover_distance_m: float,
 
     track = products.track
     states = cover_mask_states & np.isfinite(track["lat"].to_numpy(float))
-    covered = np.zeros_like(constrained)
-    if states.any():
-        tx, ty = grid.to_xy(track["lon"].to_numpy(float)[states],
-                            track["lat"].to_numpy(float)[states])
-        tree = cKDTree(np.column_stack([tx, ty]))
-        # The bound is exclusive in cKDTree: widen it by a hair so a node exactly at the
-        # distance counts as covered.
-        dist, _ = tree.query(np.column_stack([xn, yn]),
-                             distance_upper_bound=cover_distance_m * (1 + 1e-12) + 1e-9)
-        covered = np.isfinite(dist)
+    tx, ty = grid.to_xy(track["lon"].to_numpy(float)[states],
+                        track["lat"].to_numpy(float)[states])
+    covered = nodes_near(grid, tx, ty, cover_distance_m)
 
     def region(mask: np.ndarray) -> dict[str, Any]:
         use = mask & in_truth
@@ -455,7 +467,7 @@ def _effective_accel_bias(bias, scale, axis: int, t, truth: Truth, ellipsoid) ->
     return scale * bias + (scale - 1.0) * f_axis
 
 
-def _cover_states(products: Products, lines: pd.DataFrame | None) -> tuple[np.ndarray, str]:
+def cover_states(products: Products, lines: pd.DataFrame | None) -> tuple[np.ndarray, str]:
     """States whose time lies on a ``tack`` line of ``lines`` (else all states)."""
     t = products.track["t"].to_numpy(float)
     if lines is not None:
@@ -502,7 +514,7 @@ def evaluate(products: Products, truth: Truth, *, cover_distance_m: float | None
         raise InputError(f"cover distance must be a non-negative number of metres, got "
                          f"{cover_distance_m!r}")
     crs_offset = _check_truth_crs(truth.map, grid, crs_tolerance_m, truth.directory)
-    states, basis = _cover_states(products, lines)
+    states, basis = cover_states(products, lines)
     map_section = _map_section(products, truth, cover_distance_m=cover_distance_m,
                                cover_mask_states=states)
     map_section["cover_lines"] = basis
