@@ -65,6 +65,12 @@ class DeadReckoningOptions:
         (default 5.0).
     cluster_gap : float
         GNSS fixes closer than this (s) form one surfacing (default 60).
+    gap_rate_window : float
+        An IMU gap's attitude change is bridged with the mean rate of the valid data this many
+        seconds on either side (default 60): several periods of the vehicle's attitude
+        oscillations (20 s in the simulator), so that they average out while a steady turn is
+        kept. The nearest sample's rate alone bridged a 20 s gap on the faulty demo with
+        1.6 deg of roll error.
     dvl_smooth : float
         Width of the centred moving average applied to the DVL velocities in ECEF, s (default
         2.0; 0 for none). It lowers the ping noise that the bridges of dropouts start from.
@@ -74,6 +80,7 @@ class DeadReckoningOptions:
     dvl_smooth: float = 2.0
     depth_max_gap: float = 5.0
     cluster_gap: float = 60.0
+    gap_rate_window: float = 60.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,14 +173,7 @@ def _prefix_product(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1)[:, None]
 
 
-#: s of valid data on each side of an IMU gap whose mean rate bridges the gap: several periods
-#: of the vehicle's attitude oscillations (20 s in the simulator), so that they average out
-#: while a steady turn is kept. The nearest sample's rate alone bridged a 20 s gap on the
-#: faulty demo with 1.6 deg of roll error.
-GAP_RATE_WINDOW = 60.0
-
-
-def _bridged_rotvecs(t_start, t_end, dtheta_b, valid, window: float = GAP_RATE_WINDOW):
+def _bridged_rotvecs(t_start, t_end, dtheta_b, valid, window: float):
     """Rotation vectors per interval; each run of gap intervals gets the mean rate of the valid
     intervals within ``window`` s before and after it."""
     phi = np.array(dtheta_b, dtype=float)
@@ -197,7 +197,9 @@ def _bridged_rotvecs(t_start, t_end, dtheta_b, valid, window: float = GAP_RATE_W
 
 
 def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: float,
-                       omega: float) -> tuple[np.ndarray, np.ndarray]:
+                       omega: float,
+                       gap_rate_window: float = DeadReckoningOptions.gap_rate_window
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Body-to-ECEF attitude at every interval boundary, forwards and backwards from a reference.
 
     Parameters
@@ -208,7 +210,7 @@ def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: fl
         Rotation vector of each interval (body at start to body at end), rad.
     valid : array_like of bool, shape (n,)
         Gap intervals are bridged with the mean rate of the valid intervals within
-        :data:`GAP_RATE_WINDOW` s on either side.
+        ``gap_rate_window`` s on either side (:class:`DeadReckoningOptions`).
     rot_eb_ref : array_like, shape (3, 3)
         Attitude at ``t_ref`` (e.g. from :func:`~vgrav.pipeline.alignment.static_alignment`).
     t_ref : float, keyword-only
@@ -216,6 +218,8 @@ def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: fl
         boundary's propagation (exact when t_ref is a boundary).
     omega : float, keyword-only
         Earth rotation rate, rad/s.
+    gap_rate_window : float, keyword-only
+        See ``valid``.
 
     Returns
     -------
@@ -228,7 +232,7 @@ def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: fl
     t_b = np.concatenate([t_start[:1], t_end])
     if not (t_b[0] <= t_ref <= t_b[-1]):
         raise ValueError(f"t_ref = {t_ref} lies outside the IMU data [{t_b[0]}, {t_b[-1]}]")
-    phi = _bridged_rotvecs(t_start, t_end, dtheta_b, valid)
+    phi = _bridged_rotvecs(t_start, t_end, dtheta_b, valid, gap_rate_window)
     steps = np.vstack([[0.0, 0.0, 0.0, 1.0], quat_from_rotvec(phi)])
     cum = _prefix_product(steps)  # P_k: b_k -> b_0
     a = int(np.argmin(np.abs(t_b - t_ref)))
@@ -311,7 +315,8 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
     valid = np.asarray(valid, dtype=bool)
     dvel_b = np.asarray(dvel_b, dtype=float)
     t_b, rot_b = propagate_attitude(t_start, t_end, dtheta_b, valid, rot_eb_ref=rot_eb_ref,
-                                    t_ref=t_ref, omega=ell.omega)
+                                    t_ref=t_ref, omega=ell.omega,
+                                    gap_rate_window=opt.gap_rate_window)
     slerp = Slerp(t_b, Rotation.from_matrix(rot_b))
     n_b = len(t_b)
     dt = np.diff(t_b)
