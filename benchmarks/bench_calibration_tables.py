@@ -25,7 +25,7 @@ from dataclasses import replace
 import numpy as np
 
 from vgrav.factors import calibration as cal
-from vgrav.factors.normal_gravity import fixture_gravity
+from vgrav.factors.earth.normal_gravity import fixture_gravity
 
 G0 = 9.80665
 DEG_H = math.radians(1.0) / 3600.0

@@ -97,7 +97,7 @@ def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float | None = None,
         ``rms_sigma`` and ``rms_sigma_on_tacks`` (mGal), ``n_covered``, ``hours``,
         ``line_km``.
     """
-    from vgrav.factors.geodesy import product_crs
+    from vgrav.factors.earth.geodesy import product_crs
     from vgrav.pipeline.config import MapConfig
     from vgrav.pipeline.graph import GraphConfig
     from vgrav.pipeline.grid import MapGrid

@@ -11,14 +11,14 @@ import time
 
 import numpy as np
 
-from vgrav.factors.disturbance import components_to_disturbance, disturbance_to_components
-from vgrav.factors.geodesy import ecef_to_geodetic, geodetic_to_ecef
-from vgrav.factors.normal_gravity import (
+from vgrav.factors.earth.disturbance import components_to_disturbance, disturbance_to_components
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import (
     normal_gravity_ecef,
     normal_gravity_enu,
     normal_gravity_gradient_ecef,
 )
-from vgrav.factors.tides import longman_tide, utc_from_survey_time
+from vgrav.factors.earth.tides import longman_tide, utc_from_survey_time
 
 N_POINTS = 5_800_000
 ELLIPSOID = "PZ-90.11"

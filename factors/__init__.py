@@ -1,4 +1,5 @@
-"""Earth model (ellipsoids, frames, normal gravity, tides, water) and the graph's factors.
+"""The graph's GTSAM side: variable keys, factors, their vectorised linearisation and the map grid.
 
-Knows physics and GTSAM, nothing about files.
+The earth model they use is the sub-package :mod:`vgrav.factors.earth` (no GTSAM). Knows physics
+and GTSAM, nothing about files.
 """

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, skew, stack_keys
-from vgrav.factors.ellipsoids import Ellipsoid
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
+from vgrav.factors.earth.ellipsoids import Ellipsoid
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.state import V, X
 
 __all__ = ["depth_family"]

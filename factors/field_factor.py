@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, stack_keys
-from vgrav.factors.ellipsoids import MGAL, Ellipsoid
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
-from vgrav.factors.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
+from vgrav.factors.earth.ellipsoids import MGAL, Ellipsoid
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
 from vgrav.factors.state import G, M, X
 from vgrav.pipeline.grid import MapGrid
 
@@ -49,7 +49,7 @@ class FieldModel:
         Ellipsoidal height of the map's reference surface (m).
     water_gradient : float
         d(delta_g_up)/dh inside the water relative to free air (s^-2): the value of
-        ``vgrav.factors.water.water_layer_gradient(rho_w)`` = -4 pi G rho_w. With h below
+        ``vgrav.factors.earth.water.water_layer_gradient(rho_w)`` = -4 pi G rho_w. With h below
         ``h_ref`` the up component grows, so dg (about -delta_g_up) falls with extra depth.
     sigma_enu : array (3,)
         White-noise sigma of east, north, up (m/s^2).

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, skew, stack_keys
-from vgrav.factors.geodesy import enu_to_ecef_matrix
+from vgrav.factors.earth.geodesy import enu_to_ecef_matrix
 from vgrav.factors.state import V, X
 
 __all__ = ["gnss_family"]

@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily, Linearization, stack_keys
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
-from vgrav.factors.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
 from vgrav.factors.state import G, X
 
 __all__ = ["deflection_tie_family", "gravity_tie_family"]

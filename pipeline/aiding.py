@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vgrav.factors.geodesy import enu_to_ecef_matrix
+from vgrav.factors.earth.geodesy import enu_to_ecef_matrix
 
 __all__ = [
     "Binned",

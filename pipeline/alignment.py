@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
 from vgrav.pipeline.imu_resample import so3_left_jacobian_coefficients
 
 __all__ = [

@@ -13,7 +13,7 @@ disturbance over the interval, at the vehicle::
 
     delta_g_e = (v_s(t_k+1) - v_pred(t_k+1)) / (t_k+1 - t_k)
 
-In the local east-north-up frame it gives ``dg, xi, eta`` (:func:`~vgrav.factors.disturbance.
+In the local east-north-up frame it gives ``dg, xi, eta`` (:func:`~vgrav.factors.earth.disturbance.
 disturbance_to_components`; mGal, arcsec, the products' sign conventions). The values are then
 low-passed along each line by a zero-phase Gaussian in travelled distance (standard deviation
 ``filter_sigma``, default half the product grid spacing; truncated at ``truncate`` sigmas and
@@ -38,10 +38,10 @@ import numba
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.disturbance import disturbance_to_components
-from vgrav.factors.ellipsoids import ARCSEC, MGAL
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
-from vgrav.factors.normal_gravity import (
+from vgrav.factors.earth.disturbance import disturbance_to_components
+from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
+from vgrav.factors.earth.normal_gravity import (
     normal_gravity_ecef,
     normal_gravity_enu,
     normal_gravity_gradient_ecef,

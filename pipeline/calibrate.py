@@ -235,7 +235,7 @@ def _run_plan(argv: list[str]) -> int:
     import numpy as np
 
     from vgrav.factors import calibration as cal
-    from vgrav.factors.normal_gravity import fixture_gravity
+    from vgrav.factors.earth.normal_gravity import fixture_gravity
 
     args = _plan_parser().parse_args(argv)
     kind = args.kind

@@ -29,14 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from vgrav.factors.ellipsoids import Ellipsoid
-from vgrav.factors.geodesy import (
+from vgrav.factors.earth.ellipsoids import Ellipsoid
+from vgrav.factors.earth.geodesy import (
     ecef_to_geodetic,
     enu_to_ecef_matrix,
     geodetic_to_ecef,
     resolve_ellipsoid,
 )
-from vgrav.factors.normal_gravity import normal_gravity_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.pipeline.imu_resample import quat_from_rotvec, quat_mul
 
 __all__ = [

@@ -66,10 +66,10 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from vgrav.factors.ellipsoids import ARCSEC, MGAL
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
-from vgrav.factors.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
-from vgrav.factors.water import water_layer_gradient
+from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
+from vgrav.factors.earth.water import water_layer_gradient
 
 __all__ = [
     "EkfConfig",

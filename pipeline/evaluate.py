@@ -345,7 +345,7 @@ def _map_section(products: Products, truth: Truth, *, cover_distance_m: float,
 
 
 def _track_section(products: Products, truth: Truth) -> dict[str, Any]:
-    from vgrav.factors.geodesy import ecef_to_enu, geodetic_to_ecef
+    from vgrav.factors.earth.geodesy import ecef_to_enu, geodetic_to_ecef
     from vgrav.surveys.columns import TRACK
 
     track = products.track
@@ -450,8 +450,8 @@ def _effective_accel_bias(bias, scale, axis: int, t, truth: Truth, ellipsoid) ->
     gravity at the true position (the vehicle's accelerations, well under 0.1 % of g on the
     lines, change it by far less than the bias sigmas).
     """
-    from vgrav.factors.normal_gravity import normal_gravity_magnitude
-    from vgrav.factors.rotations import rot_nb_from_euler
+    from vgrav.factors.earth.normal_gravity import normal_gravity_magnitude
+    from vgrav.factors.earth.rotations import rot_nb_from_euler
 
     traj = truth.trajectory
     tt = traj["t"].to_numpy(float)

@@ -18,14 +18,14 @@ from vgrav.factors.batch import FactorFamily, RobustLoss
 from vgrav.factors.bias_model import bias_chain_family, bias_initial_family
 from vgrav.factors.depth_factor import depth_family
 from vgrav.factors.dvl_factor import dvl_family
-from vgrav.factors.ellipsoids import Ellipsoid
+from vgrav.factors.earth.ellipsoids import Ellipsoid
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.field_factor import FieldModel, field_family
 from vgrav.factors.gap_factor import gap_position_family
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
-from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 from vgrav.pipeline.grid import MapGrid

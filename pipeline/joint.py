@@ -15,19 +15,19 @@ import gtsam
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.disturbance import disturbance_to_components
-from vgrav.factors.ellipsoids import ARCSEC, MGAL
-from vgrav.factors.geodesy import (
+from vgrav.factors.earth.disturbance import disturbance_to_components
+from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
+from vgrav.factors.earth.geodesy import (
     ecef_to_geodetic,
     enu_to_ecef_matrix,
     geodetic_to_ecef,
     product_crs,
 )
+from vgrav.factors.earth.normal_gravity import normal_gravity_enu
+from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
+from vgrav.factors.earth.water import water_layer_gradient
 from vgrav.factors.imu_factor import ImuNoise
-from vgrav.factors.normal_gravity import normal_gravity_enu
-from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.factors.state import A, B, M, S, X
-from vgrav.factors.water import water_layer_gradient
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.covariance import IndeterminateSystem, selected_covariance
 from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph

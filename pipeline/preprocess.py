@@ -14,7 +14,7 @@
 5. dead reckoning (:mod:`~vgrav.pipeline.dead_reckoning`), once without GNSS to screen the
    fixes for gross outliers, and again pulled to the accepted fixes;
 6. lines from lines.csv or detected (:mod:`~vgrav.pipeline.segmentation`);
-7. the Longman tide at every keyframe and interval (:mod:`vgrav.factors.tides`).
+7. the Longman tide at every keyframe and interval (:mod:`vgrav.factors.earth.tides`).
 
 Every decision is logged (logger ``vgrav.pipeline.preprocess``) and kept in ``Prepared.log``.
 All times stay on the survey scale (s since ``[survey].time_origin``); aiding samples outside
@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.ellipsoids import MGAL, Ellipsoid, get_ellipsoid
-from vgrav.factors.geodesy import ecef_to_geodetic, geodetic_to_ecef
-from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.ellipsoids import MGAL, Ellipsoid, get_ellipsoid
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, geodetic_to_ecef
+from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
 from vgrav.pipeline.aiding import (
     DEFAULT_THRESHOLD,
     GnssScreen,
@@ -450,7 +450,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     dep = survey.depth
     d_t = np.asarray(dep.t, dtype=float)
     if dep.quantity == "pressure":
-        from vgrav.factors.water import pressure_to_depth
+        from vgrav.factors.earth.water import pressure_to_depth
 
         depth_m = pressure_to_depth(dep.pressure, lat0)
         note("depth: sea pressure converted with TEOS-10 (gsw) at latitude %.4f", lat0)
@@ -658,7 +658,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     tide_key = np.zeros(len(t_key))
     tide_int = np.zeros(len(t_key) - 1)
     if cfg.tide:
-        from vgrav.factors.tides import longman_tide
+        from vgrav.factors.earth.tides import longman_tide
 
         origin = _utc(sc.survey.time_origin)
         t_mid = 0.5 * (t_key[1:] + t_key[:-1])

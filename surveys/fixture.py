@@ -368,7 +368,7 @@ def read_fixture(path: str | os.PathLike) -> FixtureData:
         if header.get("gravity") is not None:
             magnitude, site["magnitude_from"] = header["gravity"], "measured ([site].gravity)"
         else:
-            from vgrav.factors.normal_gravity import fixture_gravity
+            from vgrav.factors.earth.normal_gravity import fixture_gravity
 
             magnitude = float(fixture_gravity(lat, h))
             site["magnitude_from"] = "formula (9) at the site latitude and height"
@@ -497,7 +497,7 @@ def simulate_fixture(out_dir: str | os.PathLike | None = None, *, kind: str = "a
     the truth (when not given) and every error draw. The header's [errors] table records the
     one-sigma errors used (omit with ``write_errors=False``).
     """
-    from vgrav.factors.normal_gravity import fixture_gravity
+    from vgrav.factors.earth.normal_gravity import fixture_gravity
 
     if kind not in cal.KINDS:
         raise ValueError(f"kind must be one of {cal.KINDS}, got {kind!r}")

@@ -42,9 +42,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from vgrav.factors.ellipsoids import MGAL
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
-from vgrav.factors.rotations import rot_nb_from_euler
+from vgrav.factors.earth.ellipsoids import MGAL
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
+from vgrav.factors.earth.rotations import rot_nb_from_euler
 
 __all__ = ["DEG_PER_HOUR", "ARCSEC", "G0", "SensorBlock", "cone_axes", "perturbed_axes",
            "bias_process", "burst_mask", "imu_block", "measure_block", "depth_readings",

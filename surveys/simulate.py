@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vgrav.factors.ellipsoids import MGAL
-from vgrav.factors.geodesy import ecef_to_geodetic, geodetic_to_ecef, product_crs
-from vgrav.factors.normal_gravity import normal_gravity_ecef
+from vgrav.factors.earth.ellipsoids import MGAL
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, geodetic_to_ecef, product_crs
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.surveys import columns as C
 from vgrav.surveys.atomic import atomic_dir
 from vgrav.surveys.errors import InputError

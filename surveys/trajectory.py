@@ -46,14 +46,14 @@ from numpy.polynomial import chebyshev as C
 from numpy.polynomial import polynomial as P
 from scipy.optimize import brentq
 
-from vgrav.factors.ellipsoids import Ellipsoid
-from vgrav.factors.geodesy import (
+from vgrav.factors.earth.ellipsoids import Ellipsoid
+from vgrav.factors.earth.geodesy import (
     ecef_to_geodetic,
     enu_to_ecef_matrix,
     geodetic_to_ecef,
     resolve_ellipsoid,
 )
-from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
 from vgrav.surveys.errors import InputError
 
 __all__ = ["Jet", "StepProfile", "Path", "Phase", "Line", "TrajectorySample", "Trajectory",

@@ -5,7 +5,7 @@ True gravity at an ECEF point r is
     g(r) = gamma(r) + delta_g(r),    delta_g = delta_g_bodies + delta_g_background + delta_g_water
 
 - ``gamma``: the exact normal gravity vector of the survey ellipsoid
-  (:func:`vgrav.factors.normal_gravity.normal_gravity_ecef`, centrifugal included).
+  (:func:`vgrav.factors.earth.normal_gravity.normal_gravity_ecef`, centrifugal included).
 - ``delta_g_bodies``: the Newtonian attraction of buried rectangular prisms (choclo's prism
   kernels, Nagy et al. 2000 with Fukushima's safe functions) and homogeneous spheres (exact point
   masses outside them), with their density contrasts. Bodies are placed in the tangent plane of
@@ -19,7 +19,7 @@ True gravity at an ECEF point r is
   continuation of the exterior field, but true gravity at depth d below the mean sea surface
   lacks the attraction of the water above the point: the disturbance changes by
   ``-4 pi G rho_w`` (about -0.0861 mGal/m) per metre of depth relative to free air
-  (:func:`vgrav.factors.water.water_layer_gradient`). It is modelled as a plane layer down
+  (:func:`vgrav.factors.earth.water.water_layer_gradient`). It is modelled as a plane layer down
   from the mean sea surface: ``delta_g_water = -water_layer_gradient(rho_w) * max(d, 0) * up``
   with ``d = ssh - h`` and ``up`` the ellipsoid normal at the point, i.e. a vertical-only term
   that makes dg smaller by 0.0861 mGal per metre of depth and leaves xi and eta unchanged.
@@ -36,16 +36,16 @@ import numba
 import numpy as np
 from choclo.prism import kernel_e, kernel_n, kernel_pot, kernel_u
 
-from vgrav.factors.disturbance import disturbance_to_components
-from vgrav.factors.ellipsoids import G_NEWTON, MGAL, Ellipsoid
-from vgrav.factors.geodesy import (
+from vgrav.factors.earth.disturbance import disturbance_to_components
+from vgrav.factors.earth.ellipsoids import G_NEWTON, MGAL, Ellipsoid
+from vgrav.factors.earth.geodesy import (
     ecef_to_geodetic,
     enu_to_ecef_matrix,
     geodetic_to_ecef,
     resolve_ellipsoid,
 )
-from vgrav.factors.normal_gravity import normal_gravity_ecef
-from vgrav.factors.water import water_layer_gradient
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
+from vgrav.factors.earth.water import water_layer_gradient
 
 __all__ = ["TruthField", "prism_gravity_tangent", "prism_potential_tangent"]
 

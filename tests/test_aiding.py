@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vgrav.factors.geodesy import enu_to_ecef, geodetic_to_ecef
+from vgrav.factors.earth.geodesy import enu_to_ecef, geodetic_to_ecef
 from vgrav.pipeline.aiding import (
     MAD_TO_SIGMA,
     bin_measurements,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vgrav.factors.rotations import rot_nb_from_euler
+from vgrav.factors.earth.rotations import rot_nb_from_euler
 from vgrav.pipeline.alignment import (
     EARTH_RATE,
     StationaryOptions,

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vgrav.factors.ellipsoids import get_ellipsoid
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
-from vgrav.factors.normal_gravity import normal_gravity_ecef
-from vgrav.factors.rotations import rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.ellipsoids import get_ellipsoid
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
+from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
 from vgrav.pipeline.dead_reckoning import (
     DepthInput,
     DvlInput,

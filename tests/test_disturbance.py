@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vgrav.factors.disturbance import components_to_disturbance, disturbance_to_components
-from vgrav.factors.ellipsoids import ARCSEC, MGAL
-from vgrav.factors.normal_gravity import normal_gravity_enu
+from vgrav.factors.earth.disturbance import components_to_disturbance, disturbance_to_components
+from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
+from vgrav.factors.earth.normal_gravity import normal_gravity_enu
 
 
 def test_hand_case_vertical():

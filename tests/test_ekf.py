@@ -15,10 +15,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vgrav.factors.ellipsoids import MGAL, get_ellipsoid
-from vgrav.factors.geodesy import ecef_to_enu, geodetic_to_ecef
-from vgrav.factors.normal_gravity import normal_gravity_ecef
-from vgrav.factors.rotations import rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.ellipsoids import MGAL, get_ellipsoid
+from vgrav.factors.earth.geodesy import ecef_to_enu, geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
+from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
 from vgrav.pipeline.ekf import (
     STATE_SLICES,
     EkfConfig,
@@ -142,7 +142,7 @@ def test_static_without_depth_bias_trades_with_height_through_the_gradient(rng):
     err_b = nav.accel_bias[-1] @ up_b - bias @ up_b
     dh = ecef_to_enu(nav.pos_e[-1:] - prep.trajectory.pos_e[-1:], np.array([LAT]),
                      np.array([LON]))[0, 2]
-    from vgrav.factors.normal_gravity import normal_gravity_enu
+    from vgrav.factors.earth.normal_gravity import normal_gravity_enu
 
     g1 = normal_gravity_enu(LAT, LON, H + 1.0, prep.ellipsoid)[2]
     g0 = normal_gravity_enu(LAT, LON, H - 1.0, prep.ellipsoid)[2]
@@ -296,7 +296,7 @@ def test_covariance_consistent_on_simulated_survey(short_survey):
     h = np.interp(nav.t, tr.t, tr.h)
     d_enu = ecef_to_enu(nav.pos_e - geodetic_to_ecef(lat, lon, h, prep.ellipsoid), lat, lon)
     sl = STATE_SLICES["position"]
-    from vgrav.factors.geodesy import enu_to_ecef_matrix
+    from vgrav.factors.earth.geodesy import enu_to_ecef_matrix
 
     rot = enu_to_ecef_matrix(lat, lon)
     cov_enu = np.einsum("nji,njk,nkl->nil", rot, nav.cov[:, sl, sl], rot)

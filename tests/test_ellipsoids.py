@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from vgrav.factors.ellipsoids import (
+from vgrav.factors.earth.ellipsoids import (
     ARCSEC,
     ELLIPSOIDS,
     MGAL,

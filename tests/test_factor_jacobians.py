@@ -18,13 +18,13 @@ from vgrav.factors.batch import RobustLoss
 from vgrav.factors.bias_model import bias_chain_family, bias_initial_family
 from vgrav.factors.depth_factor import depth_family
 from vgrav.factors.dvl_factor import dvl_family
-from vgrav.factors.ellipsoids import ARCSEC, get_ellipsoid
+from vgrav.factors.earth.ellipsoids import ARCSEC, get_ellipsoid
+from vgrav.factors.earth.geodesy import geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.field_factor import FieldModel, field_family
 from vgrav.factors.gap_factor import gap_position_family
-from vgrav.factors.geodesy import geodetic_to_ecef
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
-from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 from vgrav.pipeline.grid import MapGrid
@@ -194,9 +194,9 @@ def test_deflection_tie_factor(problem):
 def test_deflection_tie_residual_is_zero_for_the_tie_deflection():
     """Independent check of the sign convention: a gravitation vector built from (dg, xi, eta)
     by components_to_disturbance gives a zero residual."""
-    from vgrav.factors.disturbance import components_to_disturbance
-    from vgrav.factors.geodesy import enu_to_ecef_matrix
-    from vgrav.factors.normal_gravity import normal_gravity_enu
+    from vgrav.factors.earth.disturbance import components_to_disturbance
+    from vgrav.factors.earth.geodesy import enu_to_ecef_matrix
+    from vgrav.factors.earth.normal_gravity import normal_gravity_enu
 
     pos = geodetic_to_ecef(np.array([LAT0]), np.array([LON0]), np.array([-1.0]), ELL)
     xi, eta = 3.0e-5, -2.0e-5  # rad

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vgrav.factors import calibration as cal
-from vgrav.factors.normal_gravity import fixture_gravity
+from vgrav.factors.earth.normal_gravity import fixture_gravity
 from vgrav.surveys import fixture as fx
 from vgrav.surveys.errors import InputError
 

@@ -7,8 +7,8 @@ import pygeodesy
 import pyproj
 import pytest
 
-from vgrav.factors.ellipsoids import ELLIPSOIDS, get_ellipsoid
-from vgrav.factors.geodesy import (
+from vgrav.factors.earth.ellipsoids import ELLIPSOIDS, get_ellipsoid
+from vgrav.factors.earth.geodesy import (
     ecef_to_enu,
     ecef_to_geodetic,
     enu_to_ecef,

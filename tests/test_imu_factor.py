@@ -6,10 +6,10 @@ import gtsam
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from vgrav.factors.ellipsoids import get_ellipsoid
-from vgrav.factors.geodesy import geodetic_to_ecef
+from vgrav.factors.earth.ellipsoids import get_ellipsoid
+from vgrav.factors.earth.geodesy import geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
-from vgrav.factors.normal_gravity import normal_gravity_ecef
 from vgrav.factors.state import B, G, V, X
 
 ELL = get_ellipsoid("PZ-90.11")

@@ -20,10 +20,10 @@ import pandas as pd
 import pytest
 from numpy.polynomial import polynomial as P
 
-from vgrav.factors.ellipsoids import ARCSEC
-from vgrav.factors.geodesy import geodetic_to_ecef
-from vgrav.factors.normal_gravity import normal_gravity_gradient_ecef
-from vgrav.factors.rotations import rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.ellipsoids import ARCSEC
+from vgrav.factors.earth.geodesy import geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_gradient_ecef
+from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
 from vgrav.surveys.imu_synthesis import stencil_weights
 from vgrav.surveys.reader import load_survey
 from vgrav.surveys.scenario import parse_scenario

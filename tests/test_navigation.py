@@ -14,7 +14,7 @@ from pygeodesy import EcefKarney, Ellipsoid
 from pygeodesy import sphericalTrigonometry as sph
 from scipy.spatial.transform import Rotation
 
-from vgrav.factors.navigation import (
+from vgrav.factors.earth.navigation import (
     body_velocity_angles,
     enu_axes_from_up,
     euler_from_rot_be,
@@ -23,7 +23,7 @@ from vgrav.factors.navigation import (
     track_angles,
     vel_enu_from_ecef,
 )
-from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
 
 # PZ-90.11 (SURVEY_FORMAT.md).
 A = 6378136.0
@@ -500,10 +500,10 @@ def test_inputs_not_modified():
 
 
 def test_consistent_with_project_geodesy():
-    # The project's exact conversion and ENU rotation (vgrav.factors.geodesy) as a second
+    # The project's exact conversion and ENU rotation (vgrav.factors.earth.geodesy) as a second
     # reference: the same first-order errors as against Karney, identical local velocity.
-    from vgrav.factors.ellipsoids import get_ellipsoid
-    from vgrav.factors.geodesy import ecef_to_enu, ecef_to_geodetic, enu_to_ecef_matrix
+    from vgrav.factors.earth.ellipsoids import get_ellipsoid
+    from vgrav.factors.earth.geodesy import ecef_to_enu, ecef_to_geodetic, enu_to_ecef_matrix
 
     ell = get_ellipsoid("PZ-90.11")
     rng = np.random.default_rng(34)

@@ -8,9 +8,9 @@ import boule
 import numpy as np
 import pytest
 
-from vgrav.factors.ellipsoids import ELLIPSOIDS, get_ellipsoid
-from vgrav.factors.geodesy import geodetic_to_ecef
-from vgrav.factors.normal_gravity import (
+from vgrav.factors.earth.ellipsoids import ELLIPSOIDS, get_ellipsoid
+from vgrav.factors.earth.geodesy import geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import (
     fixture_gravity,
     normal_gravity_ecef,
     normal_gravity_enu,

@@ -16,11 +16,11 @@ import pytest
 import tomli_w
 from scipy.spatial.transform import Rotation
 
-from vgrav.factors.ellipsoids import MGAL, get_ellipsoid
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
-from vgrav.factors.normal_gravity import normal_gravity_ecef
-from vgrav.factors.rotations import rot_e_ned, rot_nb_from_euler
-from vgrav.factors.tides import longman_tide
+from vgrav.factors.earth.ellipsoids import MGAL, get_ellipsoid
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
+from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.tides import longman_tide
 from vgrav.pipeline.imu_resample import resample_increments
 from vgrav.pipeline.preprocess import PreprocessConfig, prepare
 from vgrav.surveys.calibration_file import Calibration, SensorBlockCalibration, write_calibration

@@ -7,7 +7,7 @@ import pytest
 from pygeodesy import EcefKarney, Ellipsoids
 from scipy.spatial.transform import Rotation
 
-from vgrav.factors.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
 
 
 def _random_attitudes(rng, n):

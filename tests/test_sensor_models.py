@@ -9,10 +9,10 @@ import gsw
 import numpy as np
 import pytest
 
-from vgrav.factors.ellipsoids import MGAL
-from vgrav.factors.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
-from vgrav.factors.rotations import rot_e_ned, rot_nb_from_euler
-from vgrav.factors.water import pressure_to_depth
+from vgrav.factors.earth.ellipsoids import MGAL
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
+from vgrav.factors.earth.water import pressure_to_depth
 from vgrav.surveys.scenario import parse_scenario
 from vgrav.surveys.sensor_models import (
     ARCSEC,

@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 from scipy.interpolate import LinearNDInterpolator
 
-from vgrav.factors.ellipsoids import MGAL
-from vgrav.factors.geodesy import geodetic_to_ecef
+from vgrav.factors.earth.ellipsoids import MGAL
+from vgrav.factors.earth.geodesy import geodetic_to_ecef
 from vgrav.pipeline import cli
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.reader import load_survey

@@ -9,9 +9,9 @@ import warnings
 import numpy as np
 import pytest
 
-from vgrav.factors.ellipsoids import MGAL
-from vgrav.factors.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
-from vgrav.factors.tides import (
+from vgrav.factors.earth.ellipsoids import MGAL
+from vgrav.factors.earth.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.earth.tides import (
     GRAVIMETRIC_FACTOR,
     longman_parts,
     longman_tide,

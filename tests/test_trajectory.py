@@ -11,7 +11,7 @@ from numpy.polynomial import chebyshev as C
 from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 
-from vgrav.factors.geodesy import ecef_to_geodetic
+from vgrav.factors.earth.geodesy import ecef_to_geodetic
 from vgrav.surveys.scenario import parse_scenario
 from vgrav.surveys.trajectory import (
     Path,

@@ -8,9 +8,9 @@ import choclo
 import numpy as np
 import pytest
 
-from vgrav.factors.ellipsoids import G_NEWTON, MGAL
-from vgrav.factors.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
-from vgrav.factors.water import water_layer_gradient
+from vgrav.factors.earth.ellipsoids import G_NEWTON, MGAL
+from vgrav.factors.earth.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
+from vgrav.factors.earth.water import water_layer_gradient
 from vgrav.surveys.truth_field import TruthField, prism_gravity_tangent
 
 ELL = "PZ-90.11"
@@ -135,7 +135,7 @@ def test_components_in_each_points_local_frame():
     # the local frame is 0.07 deg from the centre's: using the centre's frame would be wrong
     wrong = enu_to_ecef_matrix(LAT0, LON0).T @ g_e
     assert np.abs(wrong - g_enu).max() > 1e-3 * np.abs(g_enu).max()
-    from vgrav.factors.normal_gravity import normal_gravity_enu
+    from vgrav.factors.earth.normal_gravity import normal_gravity_enu
     _, xi, eta = fld.components(r[None])
     gam = np.linalg.norm(normal_gravity_enu(lat, lon, 5.0, ell))
     arcsec = math.pi / 648000

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from vgrav.factors.ellipsoids import G_NEWTON, MGAL
-from vgrav.factors.water import pressure_to_depth, water_layer_dg, water_layer_gradient
+from vgrav.factors.earth.ellipsoids import G_NEWTON, MGAL
+from vgrav.factors.earth.water import pressure_to_depth, water_layer_dg, water_layer_gradient
 
 # TEOS-10 check values of gsw_z_from_p (gsw_cv_v3_0, shipped with gsw's tests): p dbar, lat, z m
 TEOS10_CHECK = [

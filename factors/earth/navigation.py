@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vgrav.factors.rotations import (
+from vgrav.factors.earth.rotations import (
     DEFAULT_GIMBAL_TOL,
     _euler_from_axes,
     euler_from_rot_nb,
@@ -94,7 +94,7 @@ def geodetic_from_ecef_source(pos_e, *, a, f):
     This is the source's first-order (in e^2) onboard algorithm, reproduced for fidelity. Its
     errors are systematic: latitude up to 0.00084 deg (93 m) near |lat| = 30 deg, height up to
     36 m at the poles (measured against GeographicLib, docs/navigation.md). Use the exact
-    geodesy of ``vgrav.factors.geodesy`` for products.
+    geodesy of ``vgrav.factors.earth.geodesy`` for products.
 
     Parameters
     ----------
@@ -217,7 +217,7 @@ def euler_from_rot_be(rot_be, lat, lon, *, gimbal_tol=DEFAULT_GIMBAL_TOL):
     gimbal_tol : float, keyword-only
         cos(pitch) threshold for the singular case pitch = +-90 deg: there roll is returned as 0
         and the whole rotation about the vertical as heading (see
-        :func:`vgrav.factors.rotations.euler_from_rot_nb`).
+        :func:`vgrav.factors.earth.rotations.euler_from_rot_nb`).
 
     Returns
     -------
@@ -322,12 +322,12 @@ def body_velocity_angles(
         Velocity (east, north, up) in m/s.
     rot_nb : array_like, shape (..., 3, 3)
         Body (FRD) to NED rotation matrix, e.g. from
-        :func:`vgrav.factors.rotations.rot_nb_from_euler`.
+        :func:`vgrav.factors.earth.rotations.rot_nb_from_euler`.
     speed_tol : float, keyword-only
         Length (m/s) at or below which a velocity or a velocity component that defines a
         direction is treated as zero (the angle is then NaN).
     gimbal_tol : float, keyword-only
-        Passed to :func:`vgrav.factors.rotations.euler_from_rot_nb` for the heading in the
+        Passed to :func:`vgrav.factors.earth.rotations.euler_from_rot_nb` for the heading in the
         drift angle. At pitch = +-90 deg heading follows its roll = 0 convention, and the drift
         angle with it.
 

@@ -131,7 +131,7 @@ def euler_from_rot_nb(rot_nb, *, gimbal_tol=DEFAULT_GIMBAL_TOL):
 
     Notes
     -----
-    Computed by the source's equations (44)-(45) (see :func:`vgrav.factors.navigation.
+    Computed by the source's equations (44)-(45) (see :func:`vgrav.factors.earth.navigation.
     euler_from_rot_be` and docs/navigation.md) with the NED unit vectors as the local triad.
     """
     rot_nb = np.asarray(rot_nb, dtype=float)

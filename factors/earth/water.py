@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from vgrav.factors.ellipsoids import G_NEWTON
+from vgrav.factors.earth.ellipsoids import G_NEWTON
 
 __all__ = ["pressure_to_depth", "water_layer_dg", "water_layer_gradient"]
 
@@ -56,7 +56,7 @@ def water_layer_gradient(rho_w: float) -> float:
     -------
     float
         d(dg)/d(depth) = -4 pi G rho_w, in s^-2 (m/s^2 per metre of depth; divide by
-        :data:`~vgrav.factors.ellipsoids.MGAL` for mGal/m): -8.614e-7 s^-2 = -0.08614 mGal/m
+        :data:`~vgrav.factors.earth.ellipsoids.MGAL` for mGal/m): -8.614e-7 s^-2 = -0.08614 mGal/m
         for 1027 kg/m^3.
 
     Notes

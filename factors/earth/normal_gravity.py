@@ -40,8 +40,8 @@ import math
 import numba
 import numpy as np
 
-from vgrav.factors.ellipsoids import Ellipsoid
-from vgrav.factors.geodesy import geodetic_to_ecef, resolve_ellipsoid
+from vgrav.factors.earth.ellipsoids import Ellipsoid
+from vgrav.factors.earth.geodesy import geodetic_to_ecef, resolve_ellipsoid
 
 __all__ = [
     "FIXTURE_W0_SQUARED",

@@ -2,7 +2,7 @@
 
 All functions are vectorised over numpy arrays (they broadcast their inputs); angles are in
 degrees, lengths in metres. An ``ellipsoid`` argument is an
-:class:`~vgrav.factors.ellipsoids.Ellipsoid` or its name (``"PZ-90.11"``, ``"WGS84"``,
+:class:`~vgrav.factors.earth.ellipsoids.Ellipsoid` or its name (``"PZ-90.11"``, ``"WGS84"``,
 ``"GRS80"``); any custom ellipsoid works because PROJ is given its ``+a`` and ``+rf`` directly,
 never a datum name.
 
@@ -24,7 +24,7 @@ import numbers
 import numpy as np
 import pyproj
 
-from vgrav.factors.ellipsoids import Ellipsoid, get_ellipsoid
+from vgrav.factors.earth.ellipsoids import Ellipsoid, get_ellipsoid
 
 __all__ = [
     "ecef_to_enu",
@@ -41,7 +41,8 @@ __all__ = [
 
 
 def resolve_ellipsoid(ellipsoid: Ellipsoid | str) -> Ellipsoid:
-    """Accept an :class:`Ellipsoid` or a name from :data:`~vgrav.factors.ellipsoids.ELLIPSOIDS`."""
+    """Accept an :class:`Ellipsoid` or a name from
+    :data:`~vgrav.factors.earth.ellipsoids.ELLIPSOIDS`."""
     if isinstance(ellipsoid, Ellipsoid):
         return ellipsoid
     return get_ellipsoid(ellipsoid)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vgrav.factors.ellipsoids import ARCSEC, MGAL
+from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
 
 __all__ = ["components_to_disturbance", "disturbance_to_components"]
 
@@ -49,7 +49,7 @@ def disturbance_to_components(dgv_enu, gamma_enu) -> tuple[np.ndarray, np.ndarra
         delta_g = g - gamma, (east, north, up), m/s^2.
     gamma_enu : array_like, shape (..., 3)
         Normal gravity vector at the same points, (east, north, up), m/s^2 (up about -9.8),
-        e.g. from :func:`vgrav.factors.normal_gravity.normal_gravity_enu`.
+        e.g. from :func:`vgrav.factors.earth.normal_gravity.normal_gravity_enu`.
 
     Returns
     -------
