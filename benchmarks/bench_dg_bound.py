@@ -98,9 +98,9 @@ def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float | None = None,
         ``line_km``.
     """
     from vgrav.factors.earth.geodesy import product_crs
+    from vgrav.factors.grid import MapGrid
     from vgrav.pipeline.config import MapConfig
     from vgrav.pipeline.graph import GraphConfig
-    from vgrav.pipeline.grid import MapGrid
     from vgrav.surveys.trajectory import build_trajectory
 
     graph, map_cfg = GraphConfig(), MapConfig()

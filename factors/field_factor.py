@@ -30,8 +30,8 @@ from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, stack_k
 from vgrav.factors.earth.ellipsoids import MGAL, Ellipsoid
 from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef, normal_gravity_gradient_ecef
+from vgrav.factors.grid import MapGrid
 from vgrav.factors.state import G, M, X
-from vgrav.pipeline.grid import MapGrid
 
 __all__ = ["FieldModel", "field_family"]
 

@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily, Linearization, stack_keys
+from vgrav.factors.grid import MapGrid
 from vgrav.factors.state import M
-from vgrav.pipeline.grid import MapGrid
 
 __all__ = ["curl_family", "curvature_family", "smoothness_family"]
 

@@ -24,11 +24,11 @@ from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.field_factor import FieldModel, field_family
 from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.gnss_factor import gnss_family
+from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
-from vgrav.pipeline.grid import MapGrid
 
 __all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows",
            "bias_epochs", "build_graph"]

@@ -26,12 +26,12 @@ from vgrav.factors.earth.geodesy import (
 from vgrav.factors.earth.normal_gravity import normal_gravity_enu
 from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.factors.earth.water import water_layer_gradient
+from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise
 from vgrav.factors.state import A, B, M, S, X
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.covariance import IndeterminateSystem, selected_covariance
 from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
-from vgrav.pipeline.grid import MapGrid
 from vgrav.pipeline.line_values import line_values
 from vgrav.pipeline.preprocess import Prepared, rejection_summary, sea_surface_function
 from vgrav.pipeline.products import MapProduct

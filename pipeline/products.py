@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 import pyproj
 
-from vgrav.pipeline.grid import MapGrid
+from vgrav.factors.grid import MapGrid
 from vgrav.surveys.atomic import atomic_dir
 from vgrav.surveys.columns import MAP, MAP_BAND_UNITS, MAP_BANDS, TRACK
 from vgrav.surveys.errors import ErrorCollector, InputError
@@ -106,7 +106,7 @@ class MapProduct:
     """The gridded disturbance map with its 1-sigma uncertainty.
 
     All arrays have shape ``(grid.ny, grid.nx)`` and are indexed ``[iy, ix]`` like
-    :class:`~vgrav.pipeline.grid.MapGrid`: row ``iy = 0`` is the *southernmost* row of nodes
+    :class:`~vgrav.factors.grid.MapGrid`: row ``iy = 0`` is the *southernmost* row of nodes
     (the GeoTIFF writer flips it to north-up).
 
     Parameters

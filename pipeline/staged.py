@@ -29,9 +29,9 @@ from vgrav.factors.earth.ellipsoids import MGAL
 from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, product_crs
 from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.factors.earth.water import water_layer_gradient
+from vgrav.factors.grid import MapGrid
 from vgrav.pipeline.along_track import AlongTrackConfig, along_track_gravity
 from vgrav.pipeline.ekf import STATE_SLICES, EkfConfig, NavigationSolution, run_ekf
-from vgrav.pipeline.grid import MapGrid
 from vgrav.pipeline.preprocess import rejection_summary
 from vgrav.pipeline.products import MapProduct
 

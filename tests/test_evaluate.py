@@ -10,6 +10,7 @@ import pandas as pd
 import pyproj
 import pytest
 
+from vgrav.factors.grid import MapGrid
 from vgrav.pipeline import cli
 from vgrav.pipeline.evaluate import (
     error_stats,
@@ -18,7 +19,6 @@ from vgrav.pipeline.evaluate import (
     resolve_inputs,
     wrap_degrees,
 )
-from vgrav.pipeline.grid import MapGrid
 from vgrav.pipeline.products import MapProduct, read_products, write_products
 from vgrav.surveys.columns import TRACK
 from vgrav.surveys.errors import InputError

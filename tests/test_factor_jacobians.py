@@ -24,10 +24,10 @@ from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.field_factor import FieldModel, field_family
 from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.gnss_factor import gnss_family
+from vgrav.factors.grid import MapGrid
 from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
 from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
-from vgrav.pipeline.grid import MapGrid
 
 ELL = get_ellipsoid("PZ-90.11")
 K = 4

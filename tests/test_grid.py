@@ -2,7 +2,7 @@ import numpy as np
 import pyproj
 import pytest
 
-from vgrav.pipeline.grid import MapGrid
+from vgrav.factors.grid import MapGrid
 
 CRS = pyproj.CRS.from_epsg(32636)
 

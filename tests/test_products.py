@@ -12,8 +12,8 @@ import pytest
 import rasterio
 from rasterio.transform import rowcol, xy
 
+from vgrav.factors.grid import MapGrid
 from vgrav.pipeline import products as products_mod
-from vgrav.pipeline.grid import MapGrid
 from vgrav.pipeline.products import MapProduct, read_products, write_products
 from vgrav.surveys.columns import MAP, MAP_BAND_UNITS, MAP_BANDS, TRACK
 from vgrav.surveys.errors import InputError

@@ -216,7 +216,7 @@ def test_reads_what_the_pipeline_products_writer_writes(tmp_path):
     writer), with the run's summary keys: raw columns as a track extension, lines.csv extra."""
     import pyproj
 
-    from vgrav.pipeline.grid import MapGrid as PipelineGrid
+    from vgrav.factors.grid import MapGrid as PipelineGrid
     from vgrav.pipeline.products import MapProduct, write_products
 
     src = tmp_path / "src"

@@ -18,10 +18,10 @@ from vgrav.factors.earth.ellipsoids import MGAL, get_ellipsoid
 from vgrav.factors.earth.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.map_prior import curl_family, smoothness_family
 from vgrav.factors.state import B, C, Estimate, G, M, V, X
-from vgrav.pipeline.grid import MapGrid
 from vgrav.pipeline.solver import solve
 
 ELL = get_ellipsoid("WGS84")
