@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from vgrav.surveys.errors import InputError
     from vgrav.surveys.reader import load_survey
-    from vgrav.surveys.validate import summarize
+    from vgrav.surveys.summary import summarize
 
     try:
         survey = load_survey(args.survey, strict=not args.lenient)
@@ -64,7 +64,7 @@ def _sensor_line(name: str, s: dict[str, Any], extra: str, max_gaps: int) -> lis
 
 
 def format_summary(s: dict[str, Any], *, max_gaps: int = 10) -> str:
-    """The human-readable summary of :func:`vgrav.surveys.validate.summarize`'s dict."""
+    """The human-readable summary of :func:`vgrav.surveys.summary.summarize`'s dict."""
     ssh = s["sea_surface_height"]
     ssh_text = (f"{ssh:g} m" if isinstance(ssh, float) else
                 f"{ssh['file']} ({ssh['points']} points)")

@@ -26,7 +26,7 @@ import numpy as np
 
 from vgrav.surveys.atomic import atomic_path
 from vgrav.surveys.errors import ErrorCollector
-from vgrav.surveys.schema import load_toml
+from vgrav.surveys.toml_file import load_toml
 
 __all__ = ["SensorBlockCalibration", "Calibration", "read_calibration", "write_calibration"]
 

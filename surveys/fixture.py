@@ -26,7 +26,7 @@ import numpy as np
 from vgrav.factors import calibration as cal
 from vgrav.surveys.atomic import atomic_dir
 from vgrav.surveys.errors import ErrorCollector, InputError
-from vgrav.surveys.schema import load_toml
+from vgrav.surveys.toml_file import load_toml
 
 __all__ = [
     "FIXTURE_FILE",

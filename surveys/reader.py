@@ -16,10 +16,11 @@ from pathlib import Path
 from vgrav.surveys import tables as T
 from vgrav.surveys import validate as V
 from vgrav.surveys.calibration_file import Calibration, load_calibration
+from vgrav.surveys.check_options import CheckOptions, Finding
 from vgrav.surveys.errors import ErrorCollector, InputError
-from vgrav.surveys.schema import SurveyConfig, load_toml, parse_config
+from vgrav.surveys.schema import SurveyConfig, parse_config
 from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, LinesTable
-from vgrav.surveys.validate import CheckOptions, Finding
+from vgrav.surveys.toml_file import load_toml
 
 __all__ = ["Survey", "load_survey"]
 
@@ -74,7 +75,7 @@ def load_survey(path: str | os.PathLike, *, strict: bool = True,
         The survey folder (or its survey.toml).
     strict : bool
         If True (default) plausibility problems (values that look like a unit mistake, see
-        :class:`~vgrav.surveys.validate.CheckOptions`) are errors; if False they become
+        :class:`~vgrav.surveys.check_options.CheckOptions`) are errors; if False they become
         warnings in ``Survey.findings``. Structural problems are always errors.
     options : CheckOptions, optional
         Thresholds of the plausibility and gap checks.

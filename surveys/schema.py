@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from vgrav.surveys.check_options import CheckOptions
 from vgrav.surveys.errors import ErrorCollector
-from vgrav.surveys.validate import CheckOptions
 
 __all__ = [
     "ELLIPSOID_NAMES", "IMU_KINDS", "DEPTH_QUANTITIES",
@@ -576,24 +576,3 @@ def parse_config(doc: Mapping[str, Any], *, errors: ErrorCollector,
     return config, partial
 
 
-def load_toml(path: Path, display: str, errors: ErrorCollector) -> dict[str, Any] | None:
-    """Read a UTF-8 TOML file; problems (encoding, syntax, empty file) go to ``errors``."""
-    import tomllib
-
-    data = path.read_bytes()
-    if data.startswith(b"\xef\xbb\xbf"):  # a BOM, as some Windows editors write
-        data = data[3:]
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        errors.add(f"{display} line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x})")
-        return None
-    if not text.strip():
-        errors.add(f"{display}: empty file")
-        return None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        errors.add(f"{display}: TOML syntax error: {exc}")
-        return None

@@ -1,128 +1,33 @@
-"""Plausibility (units) checks, time gaps and the check summary of a loaded survey.
+"""Plausibility (units) checks and time gaps of a loaded survey.
 
 The structural checks (columns, types, NaN, ordering) live with the tables; here are the checks
 of values that are well-formed but probably wrong: increments given as rates, lat/lon in
 radians, depth with the wrong sign, absolute instead of sea pressure, velocities in cm/s,
 absolute time stamps instead of seconds since the time origin. Each threshold is a field of
-:class:`CheckOptions` with a documented default. The reader reports these problems as errors in
-strict mode and as warnings otherwise.
+:class:`~vgrav.surveys.check_options.CheckOptions` with a documented default. The reader
+reports these problems as errors in strict mode and as warnings otherwise. The summary that
+``vgrav check`` prints is :func:`vgrav.surveys.summary.summarize`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vgrav.surveys.check_options import CheckOptions, Finding
+
 if TYPE_CHECKING:
     from vgrav.surveys.calibration_file import Calibration
-    from vgrav.surveys.reader import Survey
     from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, SeaSurfaceTable
 
-__all__ = ["CheckOptions", "Finding", "summarize"]
+__all__ = ["coverage_findings", "gap_findings", "nominal_interval", "time_scale_problems",
+           "imu_problems", "depth_problems", "dvl_problems", "gnss_problems",
+           "sea_surface_problems"]
 
 #: Standard gravity (m/s^2): the scale of the specific force an AUV's accelerometers see.
 G0 = 9.80665
-
-
-@dataclass(frozen=True)
-class CheckOptions:
-    """Thresholds of the plausibility checks and of gap detection.
-
-    Attributes
-    ----------
-    gap_factor : float
-        A step ``t[i] - t[i-1]`` longer than ``gap_factor`` times the table's nominal interval
-        (the median step) is a gap. Default 1.5.
-    gnss_span_gap : float
-        s: GNSS fixes further apart than this belong to separate spans (surfacings). Default 30.
-    increment_ratio : float
-        IMU units check: the median |specific force| (rates) or |dvel| / dt (increments)
-        must be within a factor ``increment_ratio`` of g = 9.80665 m/s^2. Default 3: a vehicle
-        in water cannot sustain 2 g; rates given as increments (or the reverse) are off by a
-        factor 1/dt (10 to 1000 for 10 to 1000 Hz).
-    max_median_turn_rate : float
-        rad/s: a larger median |angular rate| is not an AUV (degrees instead of radians?).
-        Default 1.0.
-    depth_negative_tolerance : float
-        m (dbar): values below ``-depth_negative_tolerance`` count as negative (waves and
-        sensor offset at the surface give small negative depths). Default 1.0.
-    depth_negative_fraction : float
-        Depth is "mostly negative" (wrong sign) above this fraction of rows. Default 0.5.
-    max_depth : float
-        m (or dbar): deeper than any ocean means wrong units. Default 11500.
-    surface_depth_max : float
-        m (dbar): the median depth (pressure) at the GNSS fix times, when the vehicle is at the
-        surface, must not exceed this. Catches absolute pressure (about 10.13 dbar at the
-        surface) given as sea pressure. Default 5.
-    max_dvl_speed : float
-        m/s: a larger median speed over ground (valid DVL rows) means cm/s or mm/s. Default 10.
-    max_gnss_abs_h : float
-        m: the antenna is near the sea surface; a larger median |h| means wrong units or depth
-        given as height. Default 500 (geoid heights reach about 110 m).
-    check_radians : bool
-        Flag lat/lon tables whose values all lie within +-pi/2 and +-pi (radians given as
-        degrees). A survey within 1.6 deg of (0 N, 0 E) is flagged too: turn this off (or
-        load with ``strict=False``) for one. Default True.
-    max_start_time : float
-        s: a table starting later than this after ``time_origin`` looks like absolute time
-        stamps (Unix seconds). Default 1e7 (116 days).
-    water_density_range : (float, float)
-        kg/m^3. Default (950, 1100).
-    max_lever_arm : float
-        m: larger lever-arm components mean millimetres. Default 30.
-    max_abs_ssh : float
-        m: sea surface height above the ellipsoid. Default 200.
-    gravity_range_mgal : (float, float)
-        mGal: absolute gravity of a tie (m/s^2 given as mGal is 1e5 times too small).
-        Default (970000, 990000).
-    max_reported : int
-        Rows listed per file and problem before the rest are counted. Default 5.
-    units_sample_rows : int
-        The IMU units checks use medians over an evenly strided sample of about this many
-        rows (a median does not need every row). Default 200000.
-    """
-
-    gap_factor: float = 1.5
-    gnss_span_gap: float = 30.0
-    increment_ratio: float = 3.0
-    max_median_turn_rate: float = 1.0
-    depth_negative_tolerance: float = 1.0
-    depth_negative_fraction: float = 0.5
-    max_depth: float = 11500.0
-    surface_depth_max: float = 5.0
-    max_dvl_speed: float = 10.0
-    max_gnss_abs_h: float = 500.0
-    check_radians: bool = True
-    max_start_time: float = 1e7
-    water_density_range: tuple[float, float] = (950.0, 1100.0)
-    max_lever_arm: float = 30.0
-    max_abs_ssh: float = 200.0
-    gravity_range_mgal: tuple[float, float] = (970000.0, 990000.0)
-    max_reported: int = 5
-    units_sample_rows: int = 200_000
-
-
-@dataclass(frozen=True)
-class Finding:
-    """A remark about a survey that loaded: a gap, a coverage note, or (when loaded with
-    ``strict=False``) a plausibility problem.
-
-    ``level`` is "warning" or "info"; ``code`` is "gap", "coverage" or "plausibility";
-    ``t_start``/``t_end`` (s) locate gaps.
-    """
-
-    level: Literal["warning", "info"]
-    code: str
-    file: str
-    message: str
-    t_start: float | None = None
-    t_end: float | None = None
-
-    def __str__(self) -> str:
-        return f"{self.file}: {self.message}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -290,96 +195,4 @@ def sea_surface_problems(ssh: SeaSurfaceTable, opts: CheckOptions) -> list[str]:
     if big > opts.max_abs_ssh:
         out.append(f"{ssh.file}: |ssh| up to {big:.6g} m is implausible (above "
                    f"{opts.max_abs_ssh:g} m above the ellipsoid)")
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# summary
-
-
-def _iso(survey: Survey, t: float) -> str:
-    from datetime import timedelta
-
-    try:
-        when = survey.config.survey.time_origin + timedelta(seconds=float(t))
-    except (OverflowError, ValueError):  # beyond year 9999 (lenient load of absurd stamps)
-        return "out of the calendar range"
-    return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
-def _sensor(survey: Survey, table: Any, gaps: list[Finding]) -> dict[str, Any]:
-    t = table.t
-    dt = nominal_interval(t)
-    return {
-        "file": table.file,
-        "rows": len(t),
-        "t_start": float(t[0]) if len(t) else None,
-        "t_end": float(t[-1]) if len(t) else None,
-        "rate_hz": (1.0 / dt) if dt > 0 else None,
-        "gaps": [{"t_start": g.t_start, "t_end": g.t_end,
-                  "duration_s": g.t_end - g.t_start, "utc": _iso(survey, g.t_start)}
-                 for g in gaps if g.file == table.file],
-    }
-
-
-def gnss_spans(t: np.ndarray, opts: CheckOptions) -> list[tuple[float, float, int]]:
-    """(t_first, t_last, count) of each run of fixes closer together than gnss_span_gap."""
-    if not len(t):
-        return []
-    cut = np.flatnonzero(np.diff(t) > opts.gnss_span_gap) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [len(t)]])
-    return [(float(t[a]), float(t[b - 1]), int(b - a)) for a, b in zip(starts, ends,
-                                                                        strict=True)]
-
-
-def summarize(survey: Survey, *, options: CheckOptions | None = None) -> dict[str, Any]:
-    """A JSON-ready summary of a loaded survey (what ``vgrav check`` prints).
-
-    Keys: name, path, time_origin (ISO 8601 UTC), t_start/t_end/duration_s (IMU span, s),
-    ellipsoid, imu/depth/dvl (file, rows, t_start, t_end, rate_hz, gaps), dvl.valid_fraction,
-    gnss (fixes, spans), gravity_ties, lines (count, by_kind) or None, calibration (sensor
-    counts) or None, findings (warnings and info lines other than gaps).
-    """
-    opts = options or CheckOptions()
-    cfg = survey.config
-    gaps = [f for f in survey.findings if f.code == "gap"]
-    imu = _sensor(survey, survey.imu, gaps)
-    imu["kind"] = survey.imu.kind
-    depth = _sensor(survey, survey.depth, gaps)
-    depth["quantity"] = survey.depth.quantity
-    dvl = _sensor(survey, survey.dvl, gaps)
-    dvl["valid_fraction"] = float(np.mean(survey.dvl.valid)) if len(survey.dvl) else None
-    g = survey.gnss
-    ssh = cfg.survey.sea_surface_height
-    t0, t1 = float(survey.imu.t[0]), float(survey.imu.t[-1])
-    out: dict[str, Any] = {
-        "name": cfg.survey.name,
-        "path": str(survey.path),
-        "time_origin": cfg.survey.time_origin.isoformat().replace("+00:00", "Z"),
-        "t_start": t0, "t_end": t1, "duration_s": t1 - t0,
-        "utc_start": _iso(survey, t0), "utc_end": _iso(survey, t1),
-        "ellipsoid": cfg.survey.ellipsoid,
-        "water_density": cfg.survey.water_density,
-        "sea_surface_height": ssh if isinstance(ssh, float) else
-        {"file": ssh.file, "points": len(ssh)},
-        "reference_depth": cfg.survey.reference_depth,
-        "imu": imu, "depth": depth, "dvl": dvl,
-        "gnss": {"file": g.file, "fixes": len(g), "velocity": g.vel_en is not None,
-                 "spans": [{"t_start": a, "t_end": b, "fixes": n, "utc": _iso(survey, a)}
-                           for a, b, n in gnss_spans(g.t, opts)]},
-        "gravity_ties": [{"t_start": tie.t_start, "t_end": tie.t_end, "gravity_mgal": tie.gravity,
-                          "sigma_mgal": tie.sigma, "lat": tie.lat, "lon": tie.lon, "h": tie.h}
-                         for tie in cfg.gravity_ties],
-        "lines": None if survey.lines is None else {
-            "file": survey.lines.file, "count": len(survey.lines),
-            "by_kind": {k: int(np.sum(survey.lines.kind == k))
-                        for k in sorted(set(survey.lines.kind.tolist()))}},
-        "calibration": None if survey.calibration is None else {
-            "accel_sensors": len(survey.calibration.accel.scale),
-            "gyro_sensors": len(survey.calibration.gyro.scale)},
-        "products": {"grid_spacing": cfg.products.grid_spacing, "crs": cfg.products.crs},
-        "findings": [{"level": f.level, "code": f.code, "file": f.file, "message": f.message}
-                     for f in survey.findings if f.code != "gap"],
-    }
     return out

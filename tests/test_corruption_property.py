@@ -23,7 +23,7 @@ from survey_edits import (
 from vgrav.pipeline.check import format_summary
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.reader import load_survey
-from vgrav.surveys.validate import summarize
+from vgrav.surveys.summary import summarize
 
 FILES = sorted(p.name for p in SMALL_SURVEY.iterdir())
 CSV_FILES = [f for f in FILES if f.endswith(".csv")]

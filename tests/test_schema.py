@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from survey_edits import SMALL_SURVEY
 
+from vgrav.surveys.check_options import CheckOptions
 from vgrav.surveys.errors import ErrorCollector
 from vgrav.surveys.schema import (
     DepthSection,
@@ -20,7 +21,6 @@ from vgrav.surveys.schema import (
     SurveySection,
     parse_config,
 )
-from vgrav.surveys.validate import CheckOptions
 
 BASE = tomllib.loads((SMALL_SURVEY / "survey.toml").read_text())
 

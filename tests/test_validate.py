@@ -16,9 +16,10 @@ from survey_edits import (
     write_rows,
 )
 
+from vgrav.surveys.check_options import CheckOptions
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.reader import load_survey
-from vgrav.surveys.validate import CheckOptions, summarize
+from vgrav.surveys.summary import summarize
 
 
 def _scale(name, columns, factor):
