@@ -114,20 +114,20 @@ def _simulate_parser() -> argparse.ArgumentParser:
 
 
 def _errors_from_args(args, kind: str):
-    from vgrav.factors import calibration as cal
+    from vgrav.surveys.fixture_model import ARCSEC, source_errors
 
-    base = cal.source_errors(kind, bounds_are=args.convention)
+    base = source_errors(kind, bounds_are=args.convention)
     unit = 1e-5 * G0 if kind == "accel" else DEG_H
     kw = {}
-    for opt, name, factor in (("theta_x", "theta_x", cal.ARCSEC),
-                              ("theta_y", "theta_y", cal.ARCSEC),
-                              ("delta_alpha", "delta_alpha", cal.ARCSEC),
-                              ("delta_beta", "delta_beta", cal.ARCSEC),
-                              ("meridian", "delta_psi", cal.ARCSEC),
-                              ("latitude_error", "delta_phi", cal.ARCSEC),
+    for opt, name, factor in (("theta_x", "theta_x", ARCSEC),
+                              ("theta_y", "theta_y", ARCSEC),
+                              ("delta_alpha", "delta_alpha", ARCSEC),
+                              ("delta_beta", "delta_beta", ARCSEC),
+                              ("meridian", "delta_psi", ARCSEC),
+                              ("latitude_error", "delta_phi", ARCSEC),
                               ("zero_signal", "zero_signal", unit),
                               ("readout", "readout", unit),
-                              ("quantum", "quantum", 1.0 if kind == "accel" else cal.ARCSEC),
+                              ("quantum", "quantum", 1.0 if kind == "accel" else ARCSEC),
                               ("timing", "timing", 1.0)):
         v = getattr(args, opt)
         if v is not None:
@@ -150,7 +150,7 @@ def _units(kind: str):
 
 
 def _print_accuracy_line(label, kind, bias95, scale95, align95, file=None):
-    from vgrav.factors.calibration import ARCSEC
+    from vgrav.surveys.fixture_model import ARCSEC
 
     f, unit = _units(kind)
     print(f"  {label:<34s} bias {bias95 / f:9.4g} {unit:<6s} scale {scale95 * 100:9.3g} %"
@@ -163,10 +163,13 @@ def _print_accuracy_line(label, kind, bias95, scale95, align95, file=None):
 def _run_calibrate(argv: list[str]) -> int:
     import numpy as np
 
-    from vgrav.factors import calibration as cal
+    from vgrav.pipeline.calibration.accuracy import accuracy_summary
+    from vgrav.pipeline.calibration.estimator import estimate_block
+    from vgrav.pipeline.calibration.systems import ConditioningError
     from vgrav.surveys import calibration_file as cf
     from vgrav.surveys.errors import InputError
     from vgrav.surveys.fixture import TRUTH_FILE, read_fixture, read_truth
+    from vgrav.surveys.fixture_model import ARCSEC
 
     args = _calibrate_parser().parse_args(argv)
     data = read_fixture(args.fixture)
@@ -175,10 +178,10 @@ def _run_calibrate(argv: list[str]) -> int:
                          "error statistics: add an [errors] table")
     nonlin = {"estimate": True, "fix": False, "auto": data.kind == "accel"}[args.nonlinearity]
     try:
-        est = cal.estimate_block(data.design, data.u0, data.u180, nonlinearity=nonlin,
-                                 weighting=args.weighting, errors=data.errors,
-                                 max_condition=args.max_condition)
-    except cal.ConditioningError as exc:
+        est = estimate_block(data.design, data.u0, data.u180, nonlinearity=nonlin,
+                             weighting=args.weighting, errors=data.errors,
+                             max_condition=args.max_condition)
+    except ConditioningError as exc:
         raise InputError(f"{args.fixture}: {exc}") from None
     p = est.params
     d = data.design
@@ -197,7 +200,7 @@ def _run_calibrate(argv: list[str]) -> int:
               f"{p.nonlinearity[i]:11.3g} {est.rms_residual[i]:10.3g}")
     print(f"  residuals in {data.output_unit}; a3 per {data.input_unit}")
     if est.covariance is not None:
-        acc = cal.accuracy_summary(est.covariance, p, d)
+        acc = accuracy_summary(est.covariance, p, d)
         print("  predicted accuracy from the [errors] table (95 %, pooled over sensors):")
         _print_accuracy_line("this session", d.kind, acc["bias_95"], acc["scale_95"],
                              acc["align_95"])
@@ -211,7 +214,7 @@ def _run_calibrate(argv: list[str]) -> int:
                              np.sum(p.axes * t.axes, axis=1))
             print(f"  vs {TRUTH_FILE}: max |bias error| {np.max(np.abs(p.bias - t.bias)) / f:.3g} "
                   f"{unit}, max |scale error| {np.max(np.abs(p.scale / t.scale - 1)) * 100:.3g} "
-                  f"%, max axis error {np.max(ang) / cal.ARCSEC:.3g} arcsec")
+                  f"%, max axis error {np.max(ang) / ARCSEC:.3g} arcsec")
     block = cf.SensorBlockCalibration(axes=p.axes, scale=p.scale, bias=p.bias,
                                       nonlinearity=p.nonlinearity)
     other = "gyro" if d.kind == "accel" else "accel"
@@ -234,18 +237,34 @@ def _run_calibrate(argv: list[str]) -> int:
 def _run_plan(argv: list[str]) -> int:
     import numpy as np
 
-    from vgrav.factors import calibration as cal
     from vgrav.factors.earth.normal_gravity import fixture_gravity
+    from vgrav.pipeline.calibration.accuracy import (
+        accuracy_summary,
+        closed_form_accuracy,
+        quantile_95,
+        source_accuracy,
+    )
+    from vgrav.pipeline.calibration.covariance import predicted_covariance
+    from vgrav.pipeline.calibration.monte_carlo import monte_carlo
+    from vgrav.pipeline.calibration.planning import optimal_alpha, optimal_alpha_numeric
+    from vgrav.surveys.fixture_model import (
+        EARTH_RATE,
+        SOURCE_HEIGHT_M,
+        SOURCE_LATITUDE_DEG,
+        BlockParameters,
+        FixtureDesign,
+        cone_axes,
+    )
 
     args = _plan_parser().parse_args(argv)
     kind = args.kind
     errors = _errors_from_args(args, kind)
-    lat = cal.SOURCE_LATITUDE_DEG if args.lat is None else args.lat
-    h = cal.SOURCE_HEIGHT_M if args.height is None else args.height
+    lat = SOURCE_LATITUDE_DEG if args.lat is None else args.lat
+    h = SOURCE_HEIGHT_M if args.height is None else args.height
     duration = args.duration or (10.0 if kind == "accel" else 100.0)
-    mag = float(fixture_gravity(lat, h)) if kind == "accel" else cal.EARTH_RATE
+    mag = float(fixture_gravity(lat, h)) if kind == "accel" else EARTH_RATE
     nonlin = not args.no_nonlinearity
-    truth = cal.BlockParameters(axes=cal.cone_axes(), scale=1.0, bias=0.0, nonlinearity=0.0)
+    truth = BlockParameters(axes=cone_axes(), scale=1.0, bias=0.0, nonlinearity=0.0)
     rng = np.random.default_rng(args.seed)
     print(f"vgrav calibrate plan: {kind}, six-sensor 54.7 deg cone, latitude {lat:g} deg, "
           f"{duration:g} s readings, a3 {'estimated' if nonlin else 'fixed at 0'}")
@@ -254,7 +273,7 @@ def _run_plan(argv: list[str]) -> int:
             from vgrav.surveys.errors import InputError
             raise InputError(f"--n {n}: the method needs at least 5 turn angles")
         try:
-            a_opt = cal.optimal_alpha(errors, n, kind=kind, latitude=math.radians(lat))
+            a_opt = optimal_alpha(errors, n, kind=kind, latitude=math.radians(lat))
         except ValueError:
             a_opt = None
         if args.alpha is None and a_opt is None:
@@ -265,45 +284,45 @@ def _run_plan(argv: list[str]) -> int:
         if not 0.0 < alpha < math.pi / 2:
             from vgrav.surveys.errors import InputError
             raise InputError(f"--alpha {args.alpha}: expected 0 < alpha < 90 deg")
-        design = cal.FixtureDesign.uniform(kind, alpha, n, mag, latitude=math.radians(lat),
-                                           duration=duration)
-        a_num = cal.optimal_alpha_numeric(design, errors, truth, nonlinearity=nonlin)
+        design = FixtureDesign.uniform(kind, alpha, n, mag, latitude=math.radians(lat),
+                                       duration=duration)
+        a_num = optimal_alpha_numeric(design, errors, truth, nonlinearity=nonlin)
         a7 = f"{math.degrees(a_opt):.2f} deg" if a_opt is not None else "undefined"
         print(f"N = {n}: optimal alpha (7) {a7}; minimum mean "
               f"alignment variance of the full covariance at {math.degrees(a_num):.2f} deg; "
               f"using alpha = {math.degrees(alpha):.2f} deg")
         axis_p = truth.axes @ design.block_to_fixture.T
-        cov = cal.predicted_covariance(design, truth, errors, nonlinearity=nonlin)
-        acc = cal.accuracy_summary(cov, truth, design)
+        cov = predicted_covariance(design, truth, errors, nonlinearity=nonlin)
+        acc = accuracy_summary(cov, truth, design)
         _print_accuracy_line("full first-order covariance, 95 %", kind, acc["bias_95"],
                              acc["scale_95"], acc["align_95"])
-        for label, fn in (("our closed form (26)-(28), a3=0, 95%", cal.closed_form_accuracy),
-                          ("source's (26)-(28) read, a3=0, 95%", cal.source_accuracy)):
+        for label, fn in (("our closed form (26)-(28), a3=0, 95%", closed_form_accuracy),
+                          ("source's (26)-(28) read, a3=0, 95%", source_accuracy)):
             v = fn(design, errors, axis_p)
-            _print_accuracy_line(label, kind, cal.quantile_95("scalar", v["bias"]),
-                                 cal.quantile_95("scalar", v["scale"]),
-                                 cal.quantile_95("angle", np.column_stack([v["align"] / 2] * 2)))
+            _print_accuracy_line(label, kind, quantile_95("scalar", v["bias"]),
+                                 quantile_95("scalar", v["scale"]),
+                                 quantile_95("angle", np.column_stack([v["align"] / 2] * 2)))
         if args.monte_carlo > 0:
-            mc = cal.monte_carlo(design, truth, errors, n_trials=args.monte_carlo, rng=rng,
-                                 nonlinearity=nonlin)
+            mc = monte_carlo(design, truth, errors, n_trials=args.monte_carlo, rng=rng,
+                             nonlinearity=nonlin)
             _print_accuracy_line(f"Monte Carlo, {args.monte_carlo} trials, 95 %", kind,
                                  mc.p95("bias"), mc.p95("scale"), mc.p95("align"))
     return 0
 
 
 def _run_simulate(argv: list[str]) -> int:
-    from vgrav.factors import calibration as cal
     from vgrav.surveys.errors import InputError
     from vgrav.surveys.fixture import simulate_fixture
+    from vgrav.surveys.fixture_model import SOURCE_HEIGHT_M, SOURCE_LATITUDE_DEG, FixtureErrors
 
     args = _simulate_parser().parse_args(argv)
     if args.n < 1:
         raise InputError(f"--n {args.n}: expected a positive number of turn angles")
     if args.alpha is not None and not 0.0 < args.alpha < 90.0:
         raise InputError(f"--alpha {args.alpha}: expected 0 < alpha < 90 deg")
-    errors = cal.FixtureErrors() if args.noise_free else _errors_from_args(args, args.kind)
-    lat = cal.SOURCE_LATITUDE_DEG if args.lat is None else args.lat
-    h = cal.SOURCE_HEIGHT_M if args.height is None else args.height
+    errors = FixtureErrors() if args.noise_free else _errors_from_args(args, args.kind)
+    lat = SOURCE_LATITUDE_DEG if args.lat is None else args.lat
+    h = SOURCE_HEIGHT_M if args.height is None else args.height
     data, truth = simulate_fixture(args.out_dir, kind=args.kind, n_turns=args.n,
                                    alpha_deg=args.alpha, latitude_deg=lat, height_m=h,
                                    duration=args.duration, errors=errors, seed=args.seed)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from vgrav.factors import calibration as cal
+from vgrav.surveys import fixture_model as fm
 from vgrav.surveys.atomic import atomic_dir
 from vgrav.surveys.errors import ErrorCollector, InputError
 from vgrav.surveys.toml_file import load_toml
@@ -50,12 +50,12 @@ BETA_TOLERANCE_DEG = 1e-6
 
 #: [errors] keys: (FixtureErrors field, factor from the file's unit to the field's unit).
 ERROR_KEYS = {
-    "theta_x_arcsec": ("theta_x", cal.ARCSEC),
-    "theta_y_arcsec": ("theta_y", cal.ARCSEC),
-    "delta_alpha_arcsec": ("delta_alpha", cal.ARCSEC),
-    "delta_beta_arcsec": ("delta_beta", cal.ARCSEC),
-    "meridian_arcsec": ("delta_psi", cal.ARCSEC),
-    "latitude_arcsec": ("delta_phi", cal.ARCSEC),
+    "theta_x_arcsec": ("theta_x", fm.ARCSEC),
+    "theta_y_arcsec": ("theta_y", fm.ARCSEC),
+    "delta_alpha_arcsec": ("delta_alpha", fm.ARCSEC),
+    "delta_beta_arcsec": ("delta_beta", fm.ARCSEC),
+    "meridian_arcsec": ("delta_psi", fm.ARCSEC),
+    "latitude_arcsec": ("delta_phi", fm.ARCSEC),
     "zero_signal": ("zero_signal", 1.0),
     "readout": ("readout", 1.0),
     "quantum": ("quantum", 1.0),
@@ -76,13 +76,13 @@ class FixtureData:
     magnitude's source ("formula (9)", "measured" or "earth rate").
     """
 
-    design: cal.FixtureDesign
+    design: fm.FixtureDesign
     sensors: tuple[str, ...]
     u0: np.ndarray
     u180: np.ndarray
     output_unit: str
     site: dict[str, Any]
-    errors: cal.FixtureErrors | None = None
+    errors: fm.FixtureErrors | None = None
     path: Path | None = None
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -132,7 +132,7 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
         errors.add(f"{display}: [fixture].format_version = {version!r}: this reader knows "
                    f"version {FORMAT_VERSION}")
     kind = fx.get("kind")
-    if kind not in cal.KINDS:
+    if kind not in fm.KINDS:
         errors.add(f"{display}: [fixture].kind = {kind!r}: expected \"accel\" or \"gyro\"")
     out["kind"] = kind
     alpha = _num(fx.get("alpha_deg"))
@@ -150,7 +150,7 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             errors.add(f"{display}: [fixture].n_turns = {n!r}: expected a positive integer")
         else:
-            beta = np.degrees(cal.turn_angles(n))
+            beta = np.degrees(fm.turn_angles(n))
     else:
         raw = fx["turn_angles_deg"]
         vals = [_num(v) for v in raw] if isinstance(raw, list) and raw else None
@@ -185,7 +185,7 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
     out["sensors"] = sensors
     a = fx.get("block_to_fixture")
     if a is None:
-        out["block_to_fixture"] = cal.BLOCK_TO_FIXTURE.copy()
+        out["block_to_fixture"] = fm.BLOCK_TO_FIXTURE.copy()
     else:
         rows = [[_num(v) for v in r] if isinstance(r, list) else None for r in a] \
             if isinstance(a, list) else None
@@ -239,7 +239,7 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
                     continue
                 name, factor = ERROR_KEYS[key]
                 kw[name] = v * factor
-            out["errors"] = cal.FixtureErrors(**kw)
+            out["errors"] = fm.FixtureErrors(**kw)
     if len(errors.messages) > n_before:
         return None
     return out
@@ -373,10 +373,10 @@ def read_fixture(path: str | os.PathLike) -> FixtureData:
             magnitude = float(fixture_gravity(lat, h))
             site["magnitude_from"] = "formula (9) at the site latitude and height"
     else:
-        magnitude = header.get("earth_rate") or cal.EARTH_RATE
+        magnitude = header.get("earth_rate") or fm.EARTH_RATE
         site["magnitude_from"] = "Earth rate"
     site["magnitude"] = magnitude
-    design = cal.FixtureDesign(kind=kind, alpha=math.radians(header["alpha_deg"]),
+    design = fm.FixtureDesign(kind=kind, alpha=math.radians(header["alpha_deg"]),
                                beta=np.radians(header["beta_deg"]), magnitude=magnitude,
                                latitude=math.radians(lat), duration=header["duration"],
                                block_to_fixture=header["block_to_fixture"])
@@ -393,7 +393,7 @@ def _header_doc(data: FixtureData) -> dict:
     beta_deg = np.degrees(d.beta)
     fx: dict[str, Any] = {"format_version": FORMAT_VERSION, "kind": d.kind,
                           "alpha_deg": math.degrees(d.alpha)}
-    if np.allclose(beta_deg, np.degrees(cal.turn_angles(d.n_turns)), atol=1e-12, rtol=0):
+    if np.allclose(beta_deg, np.degrees(fm.turn_angles(d.n_turns)), atol=1e-12, rtol=0):
         fx["n_turns"] = d.n_turns
     else:
         fx["turn_angles_deg"] = beta_deg.tolist()
@@ -426,7 +426,7 @@ def _write_readings(path: Path, data: FixtureData) -> None:
 
 
 def write_fixture(path: str | os.PathLike, data: FixtureData, *,
-                  truth: cal.BlockParameters | None = None, realised: dict | None = None) -> None:
+                  truth: fm.BlockParameters | None = None, realised: dict | None = None) -> None:
     """Write a fixture folder atomically (and truth.toml when ``truth`` is given)."""
     import tomli_w
 
@@ -448,7 +448,7 @@ def write_fixture(path: str | os.PathLike, data: FixtureData, *,
                 "# realised fixture errors in rad.\n" + tomli_w.dumps(doc), encoding="utf-8")
 
 
-def read_truth(path: str | os.PathLike) -> cal.BlockParameters:
+def read_truth(path: str | os.PathLike) -> fm.BlockParameters:
     """The true parameters of a simulated fixture folder (truth.toml)."""
     p = Path(path)
     p = p / TRUTH_FILE if p.is_dir() else p
@@ -459,7 +459,7 @@ def read_truth(path: str | os.PathLike) -> cal.BlockParameters:
     if not isinstance(t, dict) or any(k not in t for k in ("axes", "scale", "bias",
                                                             "nonlinearity")):
         raise InputError(f"{p}: expected a [truth] table with axes, scale, bias, nonlinearity")
-    return cal.BlockParameters(axes=np.array(t["axes"], dtype=float), scale=t["scale"],
+    return fm.BlockParameters(axes=np.array(t["axes"], dtype=float), scale=t["scale"],
                                bias=t["bias"], nonlinearity=t["nonlinearity"])
 
 
@@ -467,11 +467,11 @@ def read_truth(path: str | os.PathLike) -> cal.BlockParameters:
 # Simulation
 # --------------------------------------------------------------------------------------------
 def default_truth(kind: str, rng: np.random.Generator, *, n_sensors: int = 6,
-                  misalignment: float = 0.1 * math.pi / 180) -> cal.BlockParameters:
+                  misalignment: float = 0.1 * math.pi / 180) -> fm.BlockParameters:
     """A plausible block: the 54.7 deg cone with random misalignment (rad, per component),
     scale factors 1 +- 1e-3, biases (accel 1e-3 m/s^2, gyro 0.05 deg/h) and non-linearities
     (accel 1e-6 per m/s^2, i.e. 1e-5 g/g^2; gyro 1 per rad/s)."""
-    axes = cal.cone_axes(n_sensors)
+    axes = fm.cone_axes(n_sensors)
     axes = axes + rng.normal(0.0, misalignment, axes.shape)
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     scale = 1.0 + rng.normal(0.0, 1e-3, n_sensors)
@@ -480,41 +480,41 @@ def default_truth(kind: str, rng: np.random.Generator, *, n_sensors: int = 6,
     else:
         bias = rng.normal(0.0, 0.05 * math.radians(1.0) / 3600.0, n_sensors)
         nonlin = rng.normal(0.0, 1.0, n_sensors)
-    return cal.BlockParameters(axes=axes, scale=scale, bias=bias, nonlinearity=nonlin)
+    return fm.BlockParameters(axes=axes, scale=scale, bias=bias, nonlinearity=nonlin)
 
 
 def simulate_fixture(out_dir: str | os.PathLike | None = None, *, kind: str = "accel",
                      n_turns: int = 12, alpha_deg: float | None = None,
-                     latitude_deg: float = cal.SOURCE_LATITUDE_DEG,
-                     height_m: float = cal.SOURCE_HEIGHT_M, duration: float | None = None,
-                     truth: cal.BlockParameters | None = None,
-                     errors: cal.FixtureErrors | None = None, seed: int = 0,
-                     write_errors: bool = True) -> tuple[FixtureData, cal.BlockParameters]:
+                     latitude_deg: float = fm.SOURCE_LATITUDE_DEG,
+                     height_m: float = fm.SOURCE_HEIGHT_M, duration: float | None = None,
+                     truth: fm.BlockParameters | None = None,
+                     errors: fm.FixtureErrors | None = None, seed: int = 0,
+                     write_errors: bool = True) -> tuple[FixtureData, fm.BlockParameters]:
     """Simulate one fixture session (both orientations) and optionally write it as a folder.
 
-    Defaults are the source's conditions (:func:`vgrav.factors.calibration.source_errors`,
+    Defaults are the source's conditions (:func:`vgrav.surveys.fixture_model.source_errors`,
     alpha 40 deg for accelerometers and 39 deg for gyros, 10 s / 100 s readings). ``seed`` seeds
     the truth (when not given) and every error draw. The header's [errors] table records the
     one-sigma errors used (omit with ``write_errors=False``).
     """
     from vgrav.factors.earth.normal_gravity import fixture_gravity
 
-    if kind not in cal.KINDS:
-        raise ValueError(f"kind must be one of {cal.KINDS}, got {kind!r}")
+    if kind not in fm.KINDS:
+        raise ValueError(f"kind must be one of {fm.KINDS}, got {kind!r}")
     rng = np.random.default_rng(seed)
     if truth is None:
         truth = default_truth(kind, rng)
     if errors is None:
-        errors = cal.source_errors(kind)
+        errors = fm.source_errors(kind)
     if alpha_deg is None:
         alpha_deg = 40.0 if kind == "accel" else 39.0
     if duration is None:
         duration = 10.0 if kind == "accel" else 100.0
     magnitude = float(fixture_gravity(latitude_deg, height_m)) if kind == "accel" \
-        else cal.EARTH_RATE
-    design = cal.FixtureDesign.uniform(kind, math.radians(alpha_deg), n_turns, magnitude,
+        else fm.EARTH_RATE
+    design = fm.FixtureDesign.uniform(kind, math.radians(alpha_deg), n_turns, magnitude,
                                        latitude=math.radians(latitude_deg), duration=duration)
-    u0, u180, realised = cal.simulate_readings(design, truth, errors, rng)
+    u0, u180, realised = fm.simulate_readings(design, truth, errors, rng)
     sensors = tuple(f"{kind}_{i + 1}" for i in range(truth.n_sensors))
     site = {"latitude_deg": latitude_deg, "height_m": height_m}
     if kind == "gyro":

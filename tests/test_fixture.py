@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from vgrav.factors import calibration as cal
 from vgrav.factors.earth.normal_gravity import fixture_gravity
+from vgrav.pipeline.calibration.estimator import estimate_block
 from vgrav.surveys import fixture as fx
 from vgrav.surveys.errors import InputError
+from vgrav.surveys.fixture_model import ARCSEC, EARTH_RATE, FixtureErrors, source_errors
 
 
 @pytest.fixture
@@ -31,7 +32,7 @@ def test_round_trip_is_exact(accel_dir):
     np.testing.assert_array_equal(data.u0, sim.u0)
     np.testing.assert_array_equal(data.u180, sim.u180)
     np.testing.assert_array_equal(again.u0, data.u0)
-    assert data.errors == cal.source_errors("accel")
+    assert data.errors == source_errors("accel")
     t = fx.read_truth(accel_dir)
     np.testing.assert_array_equal(t.axes, truth.axes)
     np.testing.assert_array_equal(t.bias, truth.bias)
@@ -46,13 +47,13 @@ def test_round_trip_is_exact(accel_dir):
 def test_gyro_session_and_rows_in_any_order(tmp_path):
     out = tmp_path / "gyro"
     data, truth = fx.simulate_fixture(out, kind="gyro", n_turns=8, seed=2,
-                                      errors=cal.FixtureErrors())
+                                      errors=FixtureErrors())
     lines = (out / fx.READINGS_FILE).read_text().splitlines()
     (out / fx.READINGS_FILE).write_text("\n".join([lines[0], *reversed(lines[1:])]) + "\n")
     back = fx.read_fixture(out)
-    assert back.design.magnitude == cal.EARTH_RATE and back.input_unit == "rad/s"
+    assert back.design.magnitude == EARTH_RATE and back.input_unit == "rad/s"
     np.testing.assert_array_equal(back.u0, data.u0)
-    est = cal.estimate_block(back.design, back.u0, back.u180)
+    est = estimate_block(back.design, back.u0, back.u180)
     np.testing.assert_allclose(est.params.axes, truth.axes, atol=1e-12)
 
 
@@ -123,5 +124,5 @@ def test_simulator_is_seeded(tmp_path):
     np.testing.assert_array_equal(ta.axes, tb.axes)
     assert not np.array_equal(a.u0, c.u0)
     # Gyro readings are pulse counts of 0.6 arcsec over 100 s.
-    counts = a.u0 * a.design.duration / (0.6 * cal.ARCSEC)
+    counts = a.u0 * a.design.duration / (0.6 * ARCSEC)
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)

@@ -355,7 +355,7 @@ def test_resampled_equals_direct(base):
 
 def test_redundant_block(tmp_path, base):
     """Six gyros and six accelerometers on the 54.7 deg cone, with scale, bias and noise."""
-    from vgrav.factors.calibration import cone_axes
+    from vgrav.surveys.fixture_model import cone_axes
 
     rng = np.random.default_rng(6)
     blocks = {}

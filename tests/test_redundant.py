@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from vgrav.factors import calibration as cal
 from vgrav.factors import redundant as red
+from vgrav.surveys.fixture_model import ARCSEC, cone_axes
 
 DEG_H = math.radians(1.0) / 3600.0
 ARW = math.radians(0.002) / 60.0          # 0.002 deg/sqrt(h) in rad/sqrt(s)
@@ -18,7 +18,7 @@ FS = 100.0
 def _gyro_hour(rng, *, seconds=3600.0, axes=None, calib=None):
     """An hour of 6-gyro increments: slow body motion plus Earth rate, white noise (ARW)."""
     t = np.arange(int(seconds * FS) + 1) / FS
-    axes = cal.cone_axes() if axes is None else axes
+    axes = cone_axes() if axes is None else axes
     w_b = np.column_stack([0.01 * np.sin(2 * np.pi * t / 30.0),
                            0.02 * np.cos(2 * np.pi * t / 47.0),
                            7.29e-5 + 0.005 * np.sin(2 * np.pi * t / 113.0)])
@@ -34,7 +34,7 @@ def _gyro_hour(rng, *, seconds=3600.0, axes=None, calib=None):
 
 
 def test_parity_matrix_is_orthonormal_null_space(rng):
-    axes = cal.cone_axes() + rng.normal(0, 1e-2, (6, 3))
+    axes = cone_axes() + rng.normal(0, 1e-2, (6, 3))
     w = rng.uniform(0.5, 2.0, 6)
     v = red.parity_matrix(axes, w)
     assert v.shape == (3, 6)
@@ -45,7 +45,7 @@ def test_parity_matrix_is_orthonormal_null_space(rng):
 
 
 def test_noise_free_combination_inverts_the_calibration(rng):
-    axes = cal.cone_axes() + rng.normal(0, 1e-2, (6, 3))
+    axes = cone_axes() + rng.normal(0, 1e-2, (6, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     calib = (1 + rng.normal(0, 1e-3, 6), rng.normal(0, 1e-5, 6), rng.normal(0, 1e-2, 6))
     t, dtheta, _ = _gyro_hour(rng, seconds=20.0, axes=axes)
@@ -64,7 +64,7 @@ def test_noise_free_combination_inverts_the_calibration(rng):
 def test_clean_hour_has_no_false_alarm(rng):
     t, _, inc = _gyro_hour(rng)
     for density in (ARW, None):                 # given, and estimated from the parity
-        r = red.combine_redundant(t, inc, cal.cone_axes(), noise_density=density)
+        r = red.combine_redundant(t, inc, cone_axes(), noise_density=density)
         assert r.events == []
         assert r.window_statistic.size > 3500
         assert np.max(r.window_statistic) < r.threshold[0]
@@ -84,7 +84,7 @@ def test_faults_detected_isolated_and_excluded(kind, size, latency, onset_late, 
     t0 = 300.37
     for sensor in (0, 4):
         bad = red.inject_fault(t, inc, sensor, kind=kind, t0=t0, size=size)
-        r = red.combine_redundant(t, bad, cal.cone_axes(), noise_density=ARW)
+        r = red.combine_redundant(t, bad, cone_axes(), noise_density=ARW)
         assert len(r.events) == 1, r.events
         ev = r.events[0]
         assert ev.sensor == sensor and ev.kind == "isolated"
@@ -98,7 +98,7 @@ def test_faults_detected_isolated_and_excluded(kind, size, latency, onset_late, 
         # Before the onset nothing changed.
         before = (t <= ev.t_onset) & (t > 0)
         assert before.sum() > 100
-        ref = red.combine_redundant(t, inc, cal.cone_axes(), noise_density=ARW, detect=False)
+        ref = red.combine_redundant(t, inc, cone_axes(), noise_density=ARW, detect=False)
         np.testing.assert_allclose(r.combined[before], ref.combined[before], atol=1e-18)
 
 
@@ -106,10 +106,10 @@ def test_gap_rows_hold_one_nominal_interval(rng):
     """After a gap the row has only its nominal interval: the bias is removed for that only."""
     bias = np.array([1e-5, -2e-5, 3e-5, 0.0, 5e-6, -1e-5])
     t, dtheta, _ = _gyro_hour(rng, seconds=120.0)
-    x = dtheta @ cal.cone_axes().T + bias / FS
+    x = dtheta @ cone_axes().T + bias / FS
     x[0] = 0.0
     keep = (t < 50.0) | (t > 60.0)              # 10 s lost; the row after it: 0.01 s of data
-    r = red.combine_redundant(t[keep], x[keep], cal.cone_axes(), bias=bias, detect=True,
+    r = red.combine_redundant(t[keep], x[keep], cone_axes(), bias=bias, detect=True,
                               noise_density=ARW)
     np.testing.assert_allclose(r.combined[1:], dtheta[keep][1:], atol=1e-16)
     assert r.events == []
@@ -128,7 +128,7 @@ def test_injected_fault_integrates_per_interval():
 
 
 def test_four_sensors_detect_but_cannot_isolate(rng):
-    axes = cal.cone_axes(4, half_angle=math.radians(60.0))
+    axes = cone_axes(4, half_angle=math.radians(60.0))
     t, _, inc = _gyro_hour(rng, seconds=300.0, axes=axes)
     bad = red.inject_fault(t, inc, 2, kind="step", t0=150.0, size=3.0 * DEG_H)
     r = red.combine_redundant(t, bad, axes, noise_density=ARW)
@@ -143,9 +143,9 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="axes"):
         red.combine_redundant(t, inc, np.zeros((5, 3)))
     with pytest.raises(ValueError, match="increasing"):
-        red.combine_redundant(t[::-1], inc, cal.cone_axes())
+        red.combine_redundant(t[::-1], inc, cone_axes())
     with pytest.raises(ValueError, match="window"):
-        red.combine_redundant(t, inc, cal.cone_axes(), window=0.0, noise_density=1.0)
+        red.combine_redundant(t, inc, cone_axes(), window=0.0, noise_density=1.0)
 
 
 def test_miscalibrated_axes_in_turns_are_learned_not_alarmed(rng):
@@ -155,8 +155,8 @@ def test_miscalibrated_axes_in_turns_are_learned_not_alarmed(rng):
     w_b = np.column_stack([0.002 * np.sin(2 * np.pi * t / 8.0),
                            0.002 * np.cos(2 * np.pi * t / 11.0), 6e-5 + w_z])
     dtheta = np.vstack([np.zeros((1, 3)), w_b[1:] / FS])
-    axes_true = cal.cone_axes()
-    axes_cal = axes_true + rng.normal(0.0, 100 * cal.ARCSEC, axes_true.shape)
+    axes_true = cone_axes()
+    axes_cal = axes_true + rng.normal(0.0, 100 * ARCSEC, axes_true.shape)
     axes_cal /= np.linalg.norm(axes_cal, axis=1, keepdims=True)
     x = dtheta @ axes_true.T + ARW * math.sqrt(1 / FS) * rng.standard_normal((t.size, 6))
     x[0] = 0.0
