@@ -7,8 +7,8 @@ gravity the factor needs is *gravitation* (normal gravitation + disturbance + ti
 the interval's variable ``g k`` rather than from the parameters.
 
 Inputs are resampled increments (about 10 Hz) whose velocity increment is referred to the body
-frame at the start of each sample interval (see ``vgrav.pipeline.imu_resample``): GTSAM applies
-each sample's specific force with the attitude at the sample start, which is then exact for
+frame at the start of each sample interval (see ``vgrav.pipeline.preprocess.imu_resample``): GTSAM
+applies each sample's specific force with the attitude at the sample start, which is then exact for
 constant body rates (measured: a body fixed to the rotating Earth stays put to 3e-9 m over 100 s).
 """
 

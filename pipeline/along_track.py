@@ -252,7 +252,7 @@ def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
     Parameters
     ----------
     prep : Prepared
-        :func:`vgrav.pipeline.preprocess.prepare` output.
+        :func:`vgrav.pipeline.preprocess.prepare.prepare` output.
     survey : Survey
         The loaded survey (sensor figures, ties, grid spacing).
     config : RunConfig, optional

@@ -1,7 +1,7 @@
 """Processing configuration: defaults in code, overrides from a TOML file (``--config``).
 
 Sections map one to one to the stage option dataclasses: ``[preprocess]`` ->
-:class:`~vgrav.pipeline.preprocess.PreprocessConfig`, ``[graph]`` ->
+:class:`~vgrav.pipeline.preprocess.prepared.PreprocessConfig`, ``[graph]`` ->
 :class:`~vgrav.pipeline.graph.GraphConfig`, ``[solver]`` ->
 :class:`~vgrav.pipeline.solver.SolverConfig`, ``[map]`` -> :class:`MapConfig`, ``[staged]`` ->
 :class:`~vgrav.pipeline.staged.StagedConfig` (the staged method, ``vgrav run --method staged``).
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vgrav.pipeline.graph import GraphConfig
-from vgrav.pipeline.preprocess import PreprocessConfig
+from vgrav.pipeline.preprocess.prepared import PreprocessConfig
 from vgrav.pipeline.solver import SolverConfig
 from vgrav.pipeline.staged import StagedConfig
 from vgrav.surveys.errors import ErrorCollector, InputError

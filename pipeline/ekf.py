@@ -1,10 +1,11 @@
 """Error-state extended Kalman filter and Rauch-Tung-Striebel smoother in ECEF (staged method).
 
 The conventional navigation stage of strapdown gravimetry: an inertial mechanisation driven by
-the resampled IMU increments (about 10 Hz, :class:`~vgrav.pipeline.imu_resample.Resampled`), an
-error-state Kalman filter with closed-loop feedback at every keyframe, and a Rauch-Tung-Striebel
-(RTS) smoother backwards over the keyframes. Everything runs in numba; 8 h of data
-(290 k IMU steps, 29 k keyframes, 25 states) take seconds.
+the resampled IMU increments (about 10 Hz,
+:class:`~vgrav.pipeline.preprocess.imu_resample.Resampled`), an error-state Kalman filter with
+closed-loop feedback at every keyframe, and a Rauch-Tung-Striebel (RTS) smoother backwards over the
+keyframes. Everything runs in numba; 8 h of data (290 k IMU steps, 29 k keyframes, 25 states) take
+seconds.
 
 Nominal mechanisation (ECEF, per IMU step of length dt, source eqs. (30)-(32))::
 
@@ -1071,7 +1072,8 @@ def _sorted_rows(keys: np.ndarray, *arrays):
 
 
 def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution:
-    """Filter and smooth the preprocessed survey (:func:`vgrav.pipeline.preprocess.prepare`).
+    """Filter and smooth the preprocessed survey
+    (:func:`vgrav.pipeline.preprocess.prepare.prepare`).
 
     Parameters
     ----------
@@ -1084,7 +1086,7 @@ def run_ekf(prep, survey, config: EkfConfig | None = None) -> NavigationSolution
     -------
     NavigationSolution
     """
-    from vgrav.pipeline.preprocess import sea_surface_function
+    from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
 
     cfg = config or EkfConfig()
     ell = prep.ellipsoid

@@ -95,8 +95,8 @@ class TieRows:
 class GraphInputs:
     """Everything the graph needs, as arrays on the keyframe time base.
 
-    IMU samples are resampled increments (``vgrav.pipeline.imu_resample``) with the keyframe
-    interval each belongs to; intervals listed in ``imu_intervals`` have complete data, the
+    IMU samples are resampled increments (``vgrav.pipeline.preprocess.imu_resample``) with the
+    keyframe interval each belongs to; intervals listed in ``imu_intervals`` have complete data, the
     others (gaps) get loose links instead of an IMU factor: velocity (random walk,
     ``gap_velocity_sigma``), position moving with the mean velocity (``gap_position_sigma`` per
     second, :mod:`vgrav.factors.gap_factor`) and the attitude change of the initial trajectory,

@@ -33,7 +33,8 @@ from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.covariance import IndeterminateSystem, selected_covariance
 from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
 from vgrav.pipeline.line_values import line_values
-from vgrav.pipeline.preprocess import Prepared, rejection_summary, sea_surface_function
+from vgrav.pipeline.preprocess.prepared import Prepared, rejection_summary
+from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
 from vgrav.pipeline.products import MapProduct
 from vgrav.pipeline.solver import SolveResult, solve
 

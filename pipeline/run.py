@@ -57,7 +57,7 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     """Run the joint (or staged) method on ``survey_dir``; return the products folder."""
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.joint import run_joint
-    from vgrav.pipeline.preprocess import prepare
+    from vgrav.pipeline.preprocess.prepare import prepare
     from vgrav.pipeline.products import write_products
     from vgrav.surveys.reader import load_survey
 

@@ -32,7 +32,7 @@ from vgrav.factors.earth.water import water_layer_gradient
 from vgrav.factors.grid import MapGrid
 from vgrav.pipeline.along_track import AlongTrackConfig, along_track_gravity
 from vgrav.pipeline.ekf import STATE_SLICES, EkfConfig, NavigationSolution, run_ekf
-from vgrav.pipeline.preprocess import rejection_summary
+from vgrav.pipeline.preprocess.prepared import rejection_summary
 from vgrav.pipeline.products import MapProduct
 
 if TYPE_CHECKING:
@@ -233,7 +233,7 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSoluti
     from scipy.spatial import cKDTree
 
     from vgrav.pipeline.joint import JointSolution, SolveFailed
-    from vgrav.pipeline.preprocess import sea_surface_function
+    from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
 
     cfg = config.staged
     stage = {}

@@ -1,4 +1,4 @@
-"""Tests of vgrav.pipeline.aiding: robust binning, dropouts, GNSS screening."""
+"""Tests of vgrav.pipeline.preprocess.aiding: robust binning, dropouts, GNSS screening."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vgrav.factors.earth.geodesy import enu_to_ecef, geodetic_to_ecef
-from vgrav.pipeline.aiding import (
+from vgrav.pipeline.preprocess.aiding import (
     MAD_TO_SIGMA,
     bin_measurements,
     dropout_intervals,

@@ -1,4 +1,5 @@
-"""Tests of vgrav.pipeline.alignment: levelling, gyrocompassing, errors, stationary periods."""
+"""Tests of vgrav.pipeline.preprocess.alignment: levelling, gyrocompassing, errors, stationary
+periods."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from vgrav.factors.earth.rotations import rot_nb_from_euler
-from vgrav.pipeline.alignment import (
+from vgrav.pipeline.preprocess.alignment import (
     EARTH_RATE,
     StationaryOptions,
     align_increments,
@@ -159,7 +160,7 @@ def test_detect_stationary_uses_the_depth_rate():
 def test_start_referred_increments_are_undone():
     """Resampled (start-referred) increments at rest: the Earth-rate rotation compensation
     would tilt a naive sum by 0.5 Omega dt; with ``start_referred`` the result is exact."""
-    from vgrav.pipeline.imu_resample import resample_increments
+    from vgrav.pipeline.preprocess.imu_resample import resample_increments
 
     rot_nb, f_b, w_b = _static_measurements(2.0, -1.0, 75.0, 20.0)
     t = np.arange(0.0, 300.0 + 1e-9, 0.005)

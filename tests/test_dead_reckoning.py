@@ -1,4 +1,5 @@
-"""Tests of vgrav.pipeline.dead_reckoning on synthetic motion with exact IMU and DVL data."""
+"""Tests of vgrav.pipeline.preprocess.dead_reckoning on synthetic motion with exact IMU and DVL
+data."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from vgrav.factors.earth.ellipsoids import get_ellipsoid
 from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, geodetic_to_ecef
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
-from vgrav.pipeline.dead_reckoning import (
+from vgrav.pipeline.preprocess.dead_reckoning import (
     DepthInput,
     DvlInput,
     FixInput,
@@ -21,7 +22,7 @@ from vgrav.pipeline.dead_reckoning import (
     dead_reckon,
     propagate_attitude,
 )
-from vgrav.pipeline.imu_resample import resample_increments
+from vgrav.pipeline.preprocess.imu_resample import resample_increments
 
 ELL = get_ellipsoid("WGS84")
 W_IE = np.array([0.0, 0.0, ELL.omega])

@@ -31,7 +31,7 @@ from vgrav.pipeline.ekf import (
     _taylor_phi_q,
     run_ekf,
 )
-from vgrav.pipeline.imu_resample import Resampled
+from vgrav.pipeline.preprocess.imu_resample import Resampled
 
 LAT, LON, H = 45.0, 10.0, -30.0
 DT = 0.1
@@ -275,7 +275,7 @@ def test_rts_smoother_matches_batch_least_squares(rng):
 
 @pytest.fixture(scope="module")
 def short_survey(tmp_path_factory):
-    from vgrav.pipeline.preprocess import prepare
+    from vgrav.pipeline.preprocess.prepare import prepare
     from vgrav.surveys.reader import load_survey
     from vgrav.surveys.scenario import resolve_scenario
     from vgrav.surveys.simulate import simulate

@@ -1,4 +1,4 @@
-"""Tests of vgrav.pipeline.imu_resample against closed forms, quadrature and GTSAM."""
+"""Tests of vgrav.pipeline.preprocess.imu_resample against closed forms, quadrature and GTSAM."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 
-from vgrav.pipeline.imu_resample import (
+from vgrav.pipeline.preprocess.imu_resample import (
     increments_to_gtsam_rates,
     rates_to_increments,
     resample_increments,

@@ -21,8 +21,9 @@ from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, ge
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
 from vgrav.factors.earth.tides import longman_tide
-from vgrav.pipeline.imu_resample import resample_increments
-from vgrav.pipeline.preprocess import PreprocessConfig, prepare
+from vgrav.pipeline.preprocess.imu_resample import resample_increments
+from vgrav.pipeline.preprocess.prepare import prepare
+from vgrav.pipeline.preprocess.prepared import PreprocessConfig
 from vgrav.surveys.calibration_file import Calibration, SensorBlockCalibration, write_calibration
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.reader import load_survey
@@ -391,11 +392,11 @@ def test_redundant_block(tmp_path, base):
 def test_alignment_falls_back_to_a_quiet_period(tmp_path, caplog):
     # A DVL speed limit no window meets: no period counts as "at rest"; the quiet period found
     # by the IMU alone is used, with a warning.
-    from vgrav.pipeline.alignment import StationaryOptions
+    from vgrav.pipeline.preprocess.alignment import StationaryOptions
 
     folder = _write(tmp_path / "quiet", tie=False)
     cfg = PreprocessConfig(stationary=StationaryOptions(speed_max=-1.0))
-    with caplog.at_level("WARNING", logger="vgrav.pipeline.preprocess"):
+    with caplog.at_level("WARNING", logger="vgrav.pipeline.preprocess.prepare"):
         p = prepare(load_survey(folder), cfg)
     assert len(p.stationary) == 0
     assert p.alignment_period[0] == 0.0

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from vgrav.factors import redundant as red
+from vgrav.pipeline.preprocess import redundant as red
 from vgrav.surveys.fixture_model import ARCSEC, cone_axes
 
 DEG_H = math.radians(1.0) / 3600.0

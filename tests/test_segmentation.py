@@ -1,11 +1,11 @@
-"""Tests of vgrav.pipeline.segmentation on a synthetic lawnmower survey."""
+"""Tests of vgrav.pipeline.preprocess.segmentation on a synthetic lawnmower survey."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vgrav.pipeline.segmentation import SegmentationOptions, detect_lines, line_index
+from vgrav.pipeline.preprocess.segmentation import SegmentationOptions, detect_lines, line_index
 from vgrav.surveys import columns as C
 
 DT = 2.0

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned, rot_nb_from_euler
-from vgrav.pipeline.imu_resample import so3_left_jacobian_coefficients
+from vgrav.pipeline.preprocess.imu_resample import so3_left_jacobian_coefficients
 
 __all__ = [
     "Alignment",
@@ -187,11 +187,11 @@ def align_increments(t_start, t_end, dtheta_b, dvel_b, lat: float, *, period: tu
         Intervals to use (e.g. ``Resampled.valid``); invalid ones are skipped.
     start_referred : bool, keyword-only
         True when ``dvel_b`` is referred to the start of each interval (the output of
-        :func:`~vgrav.pipeline.imu_resample.resample_increments`). Even at rest the body turns
-        with the Earth (7.3e-5 rad/s) relative to inertial space, so a start-referred increment
-        is ``J(dtheta) f_b dt`` rather than ``f_b dt``; the rotation compensation is undone
-        (exactly, for the constant rate of a vehicle at rest) before summing. Ignoring it would
-        tilt the solution by about ``0.5 Omega dt`` (3.6e-6 rad for 0.1 s intervals).
+        :func:`~vgrav.pipeline.preprocess.imu_resample.resample_increments`). Even at rest the body
+        turns with the Earth (7.3e-5 rad/s) relative to inertial space, so a start-referred
+        increment is ``J(dtheta) f_b dt`` rather than ``f_b dt``; the rotation compensation is
+        undone (exactly, for the constant rate of a vehicle at rest) before summing. Ignoring it
+        would tilt the solution by about ``0.5 Omega dt`` (3.6e-6 rad for 0.1 s intervals).
     **sigmas
         ``accel_bias_sigma``, ``gyro_bias_sigma``, ``accel_vrw``, ``gyro_arw``, ``omega`` as for
         :func:`static_alignment`.
@@ -255,7 +255,7 @@ def detect_stationary(t_start, t_end, dtheta_b, dvel_b, *, valid=None, t_speed=N
     Parameters
     ----------
     t_start, t_end : array_like, shape (n,)
-        IMU interval limits, s (e.g. :class:`~vgrav.pipeline.imu_resample.Resampled`).
+        IMU interval limits, s (e.g. :class:`~vgrav.pipeline.preprocess.imu_resample.Resampled`).
     dtheta_b, dvel_b : array_like, shape (n, 3)
         Increments, rad and m/s.
     valid : array_like of bool, optional

@@ -37,7 +37,7 @@ from vgrav.factors.earth.geodesy import (
     resolve_ellipsoid,
 )
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
-from vgrav.pipeline.imu_resample import quat_from_rotvec, quat_mul
+from vgrav.pipeline.preprocess.imu_resample import quat_from_rotvec, quat_mul
 
 __all__ = [
     "DeadReckoningOptions",
@@ -205,14 +205,15 @@ def propagate_attitude(t_start, t_end, dtheta_b, valid, *, rot_eb_ref, t_ref: fl
     Parameters
     ----------
     t_start, t_end : array_like, shape (n,)
-        Tiling IMU intervals (:class:`~vgrav.pipeline.imu_resample.Resampled`), s.
+        Tiling IMU intervals (:class:`~vgrav.pipeline.preprocess.imu_resample.Resampled`), s.
     dtheta_b : array_like, shape (n, 3)
         Rotation vector of each interval (body at start to body at end), rad.
     valid : array_like of bool, shape (n,)
         Gap intervals are bridged with the mean rate of the valid intervals within
         ``gap_rate_window`` s on either side (:class:`DeadReckoningOptions`).
     rot_eb_ref : array_like, shape (3, 3)
-        Attitude at ``t_ref`` (e.g. from :func:`~vgrav.pipeline.alignment.static_alignment`).
+        Attitude at ``t_ref`` (e.g. from
+        :func:`~vgrav.pipeline.preprocess.alignment.static_alignment`).
     t_ref : float, keyword-only
         Must lie within [t_start[0], t_end[-1]]; the attitude there is taken from the nearest
         boundary's propagation (exact when t_ref is a boundary).
@@ -287,7 +288,7 @@ def dead_reckon(t_key, t_start, t_end, dtheta_b, dvel_b, valid, *, rot_eb_ref, t
     t_key : array_like, shape (p,)
         Keyframe times, s, within the IMU span.
     t_start, t_end, dtheta_b, dvel_b, valid
-        Resampled IMU intervals (:class:`~vgrav.pipeline.imu_resample.Resampled`), with
+        Resampled IMU intervals (:class:`~vgrav.pipeline.preprocess.imu_resample.Resampled`), with
         ``dvel_b`` referred to the interval start.
     rot_eb_ref, t_ref : keyword-only
         Attitude (3, 3) at time ``t_ref`` (static alignment).
