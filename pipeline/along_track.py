@@ -5,10 +5,10 @@ crossover coupling. It is the second stage of the staged method and the ``raw`` 
 of the joint method's QA report.
 
 For every keyframe interval ``[t_k, t_k+1]`` with complete IMU data the smoothed navigation
-(:func:`vgrav.pipeline.ekf.run_ekf`) gives the velocity at both ends; the IMU increments of the
-interval, corrected with the smoothed biases and rotated with the smoothed attitude, are
-integrated from ``t_k`` with normal gravity (including the centrifugal acceleration), the
-Coriolis term and the tide only. What that prediction misses at ``t_k+1`` is the mean gravity
+(:func:`vgrav.pipeline.preprocess.ekf.run.run_ekf`) gives the velocity at both ends; the IMU
+increments of the interval, corrected with the smoothed biases and rotated with the smoothed
+attitude, are integrated from ``t_k`` with normal gravity (including the centrifugal acceleration),
+the Coriolis term and the tide only. What that prediction misses at ``t_k+1`` is the mean gravity
 disturbance over the interval, at the vehicle::
 
     delta_g_e = (v_s(t_k+1) - v_pred(t_k+1)) / (t_k+1 - t_k)
@@ -46,7 +46,9 @@ from vgrav.factors.earth.normal_gravity import (
     normal_gravity_enu,
     normal_gravity_gradient_ecef,
 )
-from vgrav.pipeline.ekf import ATT, BA, POS, VEL, NavigationSolution, corrected_step, run_ekf
+from vgrav.pipeline.preprocess.ekf.config import ATT, BA, POS, VEL, NavigationSolution
+from vgrav.pipeline.preprocess.ekf.models import corrected_step
+from vgrav.pipeline.preprocess.ekf.run import run_ekf
 
 if TYPE_CHECKING:
     from vgrav.pipeline.config import RunConfig
@@ -258,8 +260,8 @@ def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
     config : RunConfig, optional
         Uses ``config.staged.ekf`` and ``config.staged.along_track`` (defaults when None).
     navigation : NavigationSolution, optional
-        A smoothed navigation of this ``prep`` (:func:`vgrav.pipeline.ekf.run_ekf`); computed
-        when not given.
+        A smoothed navigation of this ``prep`` (:func:`vgrav.pipeline.preprocess.ekf.run.run_ekf`);
+        computed when not given.
 
     Returns
     -------

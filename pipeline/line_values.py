@@ -61,7 +61,7 @@ def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndar
         :data:`LINE_VALUE_COLUMNS` (mGal, arcsec), one row per keyframe; ``attrs["seconds"]``.
     """
     from vgrav.pipeline.along_track import along_track_gravity
-    from vgrav.pipeline.ekf import run_ekf
+    from vgrav.pipeline.preprocess.ekf.run import run_ekf
 
     t0 = time.perf_counter()
     nav = run_ekf(prep, survey, config.staged.ekf)

@@ -3,7 +3,7 @@
 ``vgrav run --method staged`` processes a survey the way published AUV, ship and airborne
 strapdown gravimetry does, one stage after the other:
 
-1. navigation: error-state EKF and RTS smoother (:mod:`vgrav.pipeline.ekf`);
+1. navigation: error-state EKF and RTS smoother (:mod:`vgrav.pipeline.preprocess.ekf`);
 2. along-track gravity per line, low-passed, no crossover coupling
    (:mod:`vgrav.pipeline.along_track`);
 3. crossover levelling of the lines: least-squares offset (and drift) per line per component,
@@ -31,7 +31,8 @@ from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.factors.earth.water import water_layer_gradient
 from vgrav.factors.grid import MapGrid
 from vgrav.pipeline.along_track import AlongTrackConfig, along_track_gravity
-from vgrav.pipeline.ekf import STATE_SLICES, EkfConfig, NavigationSolution, run_ekf
+from vgrav.pipeline.preprocess.ekf.config import STATE_SLICES, EkfConfig, NavigationSolution
+from vgrav.pipeline.preprocess.ekf.run import run_ekf
 from vgrav.pipeline.preprocess.prepared import rejection_summary
 from vgrav.pipeline.products import MapProduct
 
@@ -56,7 +57,8 @@ class StagedConfig:
     Attributes
     ----------
     ekf : EkfConfig
-        ``[staged.ekf]``, the navigation filter (:class:`vgrav.pipeline.ekf.EkfConfig`).
+        ``[staged.ekf]``, the navigation filter
+        (:class:`vgrav.pipeline.preprocess.ekf.config.EkfConfig`).
     along_track : AlongTrackConfig
         ``[staged.along_track]`` (:class:`vgrav.pipeline.along_track.AlongTrackConfig`).
     levelling_mode : str

@@ -1,4 +1,4 @@
-"""Error-state EKF and RTS smoother (pipeline/ekf.py).
+"""Error-state EKF and RTS smoother (pipeline/preprocess/ekf/).
 
 Static cases with exact synthetic increments of a body at rest on the rotating Earth (the
 accelerometer bias must come back from the zero-velocity updates with the least-squares
@@ -19,18 +19,11 @@ from vgrav.factors.earth.ellipsoids import MGAL, get_ellipsoid
 from vgrav.factors.earth.geodesy import ecef_to_enu, geodetic_to_ecef
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.earth.rotations import rot_e_ned, rot_nb_from_euler
-from vgrav.pipeline.ekf import (
-    STATE_SLICES,
-    EkfConfig,
-    _exp_so3,
-    _matmul_into,
-    _matmul_t_into,
-    _scalar_update,
-    _smoother_kernel,
-    _solve_into,
-    _taylor_phi_q,
-    run_ekf,
-)
+from vgrav.pipeline.preprocess.ekf.config import STATE_SLICES, EkfConfig
+from vgrav.pipeline.preprocess.ekf.linalg import _exp_so3, _matmul_into, _matmul_t_into, _solve_into
+from vgrav.pipeline.preprocess.ekf.models import _scalar_update, _taylor_phi_q
+from vgrav.pipeline.preprocess.ekf.run import run_ekf
+from vgrav.pipeline.preprocess.ekf.smoother import _smoother_kernel
 from vgrav.pipeline.preprocess.imu_resample import Resampled
 
 LAT, LON, H = 45.0, 10.0, -30.0
