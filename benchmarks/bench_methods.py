@@ -63,8 +63,8 @@ for c in ("dg", "xi", "eta"):
     res[f"{c}_rms"] = cov[c]["rms"]
     res[f"{c}_z"] = cov[c]["rms_normalized"]
 # crossover internal accuracy from the along-track values of track.csv
-from vgrav.reports.coe import crossover_errors
-from vgrav.reports.crossovers import find_crossings
+from vgrav.pipeline.crossovers.coe import crossover_errors
+from vgrav.pipeline.crossovers.crossings import find_crossings
 tr = prod.track
 # the joint method's track dg is its map at the vehicle (self-consistent at every crossing):
 # its lines' own values are dg_line (vgrav.pipeline.line_values)

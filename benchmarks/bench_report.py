@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from helpers.synthetic_products import make_products
 
-from vgrav.reports.crossovers import find_crossings
+from vgrav.pipeline.crossovers.crossings import find_crossings
 from vgrav.reports.products import project_track, read_products, track_crs
 from vgrav.reports.report import build_report
 

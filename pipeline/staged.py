@@ -7,7 +7,7 @@ strapdown gravimetry does, one stage after the other:
 2. along-track gravity per line, low-passed, no crossover coupling
    (:mod:`vgrav.pipeline.along_track`);
 3. crossover levelling of the lines: least-squares offset (and drift) per line per component,
-   as GMT ``x2sys_solve`` (:func:`vgrav.reports.levelling.level_lines`);
+   as GMT ``x2sys_solve`` (:func:`vgrav.pipeline.crossovers.levelling.level_lines`);
 4. gridding of the levelled values with verde (block means, then a damped biharmonic spline,
    Sandwell 1987) onto the joint method's product grid, at the reference depth.
 
@@ -129,9 +129,10 @@ def level_along_track(table: pd.DataFrame, x: np.ndarray, y: np.ndarray, lat: np
     x, y, lat, lon : ndarray
         Position of every row (grid CRS m, degrees).
     mode, datum
-        :func:`vgrav.reports.levelling.level_lines` options (``mode="none"``: no levelling).
+        :func:`vgrav.pipeline.crossovers.levelling.level_lines` options (``mode="none"``: no
+        levelling).
     min_angle, min_dt
-        :func:`vgrav.reports.crossovers.find_crossings` options.
+        :func:`vgrav.pipeline.crossovers.crossings.find_crossings` options.
 
     Returns
     -------
@@ -142,9 +143,9 @@ def level_along_track(table: pd.DataFrame, x: np.ndarray, y: np.ndarray, lat: np
     results : dict
         LevellingResult per component.
     """
-    from vgrav.reports.coe import crossover_errors
-    from vgrav.reports.crossovers import along_track_distance, find_crossings
-    from vgrav.reports.levelling import apply_levelling, level_lines
+    from vgrav.pipeline.crossovers.coe import crossover_errors
+    from vgrav.pipeline.crossovers.crossings import along_track_distance, find_crossings
+    from vgrav.pipeline.crossovers.levelling import apply_levelling, level_lines
 
     if mode not in LEVELLING_MODES:
         raise ValueError(f"levelling mode must be one of {LEVELLING_MODES}, got {mode!r}")

@@ -22,11 +22,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from vgrav.pipeline.crossovers.coe import COMPONENTS, UNITS, crossover_errors
+from vgrav.pipeline.crossovers.crossings import along_track_distance, find_crossings
+from vgrav.pipeline.crossovers.levelling import LevellingResult, apply_levelling, level_lines
 from vgrav.reports import figures as figs
 from vgrav.reports import html as H
-from vgrav.reports.coe import COMPONENTS, UNITS, crossover_errors, read_crossovers, write_crossovers
-from vgrav.reports.crossovers import along_track_distance, find_crossings
-from vgrav.reports.levelling import LevellingResult, apply_levelling, level_lines
+from vgrav.reports.crossovers_csv import read_crossovers, write_crossovers
 from vgrav.reports.products import (
     Products,
     finite_json,
@@ -246,7 +247,7 @@ def _raw_with_xy(prod: Products, crs) -> pd.DataFrame | None:
     if "lat" in raw.columns and "lon" in raw.columns and raw["lat"].notna().any():
         return project_track(raw, crs)
     out = raw.copy()
-    from vgrav.reports.coe import values_at
+    from vgrav.pipeline.crossovers.coe import values_at
 
     pos = values_at(prod.track, out["line_id"], out["t"], ["x", "y"])
     out["x"], out["y"] = pos["x"], pos["y"]
@@ -304,9 +305,10 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     recompute : bool
         Recompute crossovers even if ``crossovers.csv`` exists (and overwrite it).
     min_angle, min_dt, self_crossings, ends, min_speed
-        Crossover detection options (:func:`vgrav.reports.crossovers.find_crossings`).
+        Crossover detection options (:func:`vgrav.pipeline.crossovers.crossings.find_crossings`).
     levelling_mode, datum
-        Least-squares levelling of the raw values (:func:`vgrav.reports.levelling.level_lines`).
+        Least-squares levelling of the raw values
+        (:func:`vgrav.pipeline.crossovers.levelling.level_lines`).
     repeat_tolerance : float
         Distance (m) within which two lines count as repeats of one path.
     figures, view3d : bool
@@ -542,7 +544,7 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
 
 def _profiles(prod: Products, sel_info, adj: pd.DataFrame, per_line: Mapping, add_fig,
               notes: list[str], *, max_profiles: int, dpi: int) -> None:
-    from vgrav.reports.coe import values_at
+    from vgrav.pipeline.crossovers.coe import values_at
 
     sel = prod.track.loc[sel_info[1]]
     kinds = sel_info[0].loc[sel.index]

@@ -12,8 +12,8 @@ Definitions (``e`` are the finite crossover errors of one stage and component, `
   where the line is ``line_b``); ``mean`` over the crossings with other lines (self-crossings have
   no bias meaning), ``rms`` over all its crossings including self-crossings (``n_self``).
   ``bias`` (offset-only levelling) and ``drift`` (offset + drift levelling) come from the
-  least-squares levelling of that stage (:mod:`vgrav.reports.levelling`): the line's error
-  relative to the network (mean datum).
+  least-squares levelling of that stage (:mod:`vgrav.pipeline.crossovers.levelling`): the line's
+  error relative to the network (mean datum).
 * Flags: a crossover is flagged where ``|coe| > threshold``; a component without an explicit
   threshold uses ``n_sigma`` times the robust standard deviation (1.4826 median absolute deviation)
   of that stage's errors.
@@ -31,8 +31,8 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from vgrav.reports.coe import COMPONENTS
-from vgrav.reports.levelling import LevellingResult, level_lines
+from vgrav.pipeline.crossovers.coe import COMPONENTS
+from vgrav.pipeline.crossovers.levelling import LevellingResult, level_lines
 
 __all__ = ["STAT_COLUMNS", "summarize", "coe_statistics", "line_statistics", "flag_crossovers",
            "find_repeat_lines", "repeat_line_statistics", "MAD_TO_SIGMA"]
@@ -103,7 +103,7 @@ def line_statistics(table: pd.DataFrame, *, component: str = "dg",
         Offset-only levelling (mode ``c``) for the bias; computed if not given. The bias comes
         from the offset-only model because offsets alone are determined in any connected network,
         while offsets *with* drifts share the planar-trend ambiguity
-        (see :mod:`vgrav.reports.levelling`).
+        (see :mod:`vgrav.pipeline.crossovers.levelling`).
     line_refs : mapping, optional
         Reference epochs of the lines for the levelling (their mid-times).
 

@@ -6,8 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vgrav.reports.coe import crossover_errors, read_crossovers, values_at, write_crossovers
-from vgrav.reports.crossovers import find_crossings
+from vgrav.pipeline.crossovers.coe import crossover_errors, values_at
+from vgrav.pipeline.crossovers.crossings import find_crossings
+from vgrav.reports.crossovers_csv import read_crossovers, write_crossovers
 from vgrav.surveys.columns import CROSSOVERS
 from vgrav.surveys.errors import InputError
 

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vgrav.reports.levelling import apply_levelling, level_lines
+from vgrav.pipeline.crossovers.levelling import apply_levelling, level_lines
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -167,8 +167,8 @@ def test_nan_rows_ignored_and_bad_mode_rejected():
 def _geometry_case(tmp_path, errors, n_ties):
     from helpers.synthetic_products import make_products
 
-    from vgrav.reports.coe import crossover_errors
-    from vgrav.reports.crossovers import find_crossings
+    from vgrav.pipeline.crossovers.coe import crossover_errors
+    from vgrav.pipeline.crossovers.crossings import find_crossings
     from vgrav.reports.products import project_track, read_products, track_crs
 
     make_products(tmp_path, n_tacks=3, n_ties=n_ties, tack_length=1500.0, spacing=400.0, dt=2.0,

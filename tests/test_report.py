@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from vgrav.pipeline.cli import main as cli_main
-from vgrav.reports.coe import read_crossovers
+from vgrav.reports.crossovers_csv import read_crossovers
 from vgrav.reports.report import build_report
 from vgrav.surveys.columns import CROSSOVERS
 from vgrav.surveys.errors import InputError

@@ -37,7 +37,7 @@ Geometry rules (each has a test in ``tests/test_crossovers.py``):
   overlap in time (two vehicles' tracks are analysed separately or with distinct time scales).
 * **Order.** ``line_a`` is the line that passes the crossing first (``t_a < t_b``), so a crossover
   error ``coe = value_a - value_b`` is "earlier pass minus later pass"
-  (see :mod:`vgrav.reports.coe`).
+  (see :mod:`vgrav.pipeline.crossovers.coe`).
 
 Output columns of :func:`find_crossings` (one row per crossover, sorted by ``t_a``):
 
@@ -65,7 +65,7 @@ Output columns of :func:`find_crossings` (one row per crossover, sorted by ``t_a
     position of the crossing in the input: the segment of line a that holds the crossing starts at
     input row ``row_a`` (0-based position in the arrays given) and the crossing lies at fraction
     ``s_a`` of it (same for b). Along-track values are interpolated at ``t_a``/``t_b``, which is the
-    same linear interpolation (see :mod:`vgrav.reports.coe`).
+    same linear interpolation (see :mod:`vgrav.pipeline.crossovers.coe`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Crossover errors (COE) and the ``crossovers.csv`` product.
+"""Crossover errors (COE): the along-track values of two lines differenced at their crossings.
 
 Sign convention: at a crossover of ``line_a`` (the earlier pass) and ``line_b`` (the later pass)
 
@@ -12,8 +12,10 @@ Stages: ``raw`` is each line processed on its own (no crossover coupling), ``adj
 solution. Both stages are evaluated at the same crossings (found on the adjusted track), so a raw
 and an adjusted row with the same ``crossing_id`` describe the same point.
 
-``crossovers.csv`` holds the contract's columns (:data:`vgrav.surveys.columns.CROSSOVERS`) first,
-then these compatible extensions (readers must ignore columns they do not know):
+The table of :func:`crossover_errors` (written as ``crossovers.csv`` by
+:mod:`vgrav.reports.crossovers_csv`) holds the contract's columns
+(:data:`vgrav.surveys.columns.CROSSOVERS`) first, then these compatible extensions
+(:data:`EXTRA_COLUMNS`; readers must ignore columns they do not know):
 
 ``crossing_id``   integer, the same for the raw and adjusted rows of one crossing
 ``xi_a, xi_b, eta_a, eta_b``   the deflections on each line (arcsec)
@@ -26,20 +28,15 @@ then these compatible extensions (readers must ignore columns they do not know):
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from vgrav.reports.products import make_readable
-from vgrav.surveys.atomic import atomic_path
-from vgrav.surveys.columns import CROSSOVER_STAGES, CROSSOVERS
-from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.columns import CROSSOVERS
 
 __all__ = ["COMPONENTS", "UNITS", "EXTRA_COLUMNS", "values_at", "crossover_errors",
-           "write_crossovers", "read_crossovers"]
+           "ordered_columns"]
 
 COMPONENTS = ("dg", "xi", "eta")
 UNITS = {"dg": "mGal", "xi": "arcsec", "eta": "arcsec"}
@@ -96,8 +93,8 @@ def crossover_errors(crossings: pd.DataFrame, stages: Mapping[str, pd.DataFrame]
     Parameters
     ----------
     crossings : DataFrame
-        Output of :func:`vgrav.reports.crossovers.find_crossings` (at least ``line_a, line_b,
-        t_a, t_b``; other geometry columns are carried over when present).
+        Output of :func:`vgrav.pipeline.crossovers.crossings.find_crossings` (at least ``line_a,
+        line_b, t_a, t_b``; other geometry columns are carried over when present).
     stages : mapping of str to DataFrame
         Along-track tables by stage name (``raw``, ``adjusted``), each with ``t``, ``line_id``
         and the component columns. A stage missing a component gives NaN for it.
@@ -136,10 +133,11 @@ def crossover_errors(crossings: pd.DataFrame, stages: Mapping[str, pd.DataFrame]
     table["line_b"] = table["line_b"].astype("string")
     if "touch" in table.columns:
         table["touch"] = table["touch"].fillna(False).astype(bool)
-    return table[_ordered_columns(table.columns)]
+    return table[ordered_columns(table.columns)]
 
 
-def _ordered_columns(columns) -> list[str]:
+def ordered_columns(columns) -> list[str]:
+    """The contract's columns first, then :data:`EXTRA_COLUMNS`, then the rest (given order)."""
     lead = [c for c in CROSSOVERS if c in columns]
     extra = [c for c in EXTRA_COLUMNS if c in columns and c not in lead]
     rest = [c for c in columns if c not in lead and c not in extra]
@@ -156,81 +154,3 @@ def _empty_table() -> pd.DataFrame:
     return table
 
 
-def write_crossovers(path: str | os.PathLike, table: pd.DataFrame) -> Path:
-    """Write ``crossovers.csv`` atomically (contract columns first, then the extensions).
-
-    Missing contract columns are written empty; ``touch`` is written as 0/1.
-    """
-    path = Path(path)
-    out = table.copy()
-    for c in CROSSOVERS:
-        if c not in out.columns:
-            out[c] = np.nan
-    if "touch" in out.columns:
-        out["touch"] = out["touch"].fillna(False).astype(bool).astype(int)
-    out = out[_ordered_columns(out.columns)]
-    with atomic_path(path) as tmp:
-        out.to_csv(tmp, index=False, float_format="%.12g", na_rep="")
-        make_readable(tmp)
-    return path
-
-
-_NUMERIC = ("t_a", "t_b", "lat", "lon", "dg_a", "dg_b", "coe_dg", "coe_xi", "coe_eta")
-
-
-def read_crossovers(path: str | os.PathLike, *,
-                    stages: Sequence[str] = CROSSOVER_STAGES) -> pd.DataFrame:
-    """Read and check ``crossovers.csv``.
-
-    Raises
-    ------
-    InputError
-        Missing columns, a stage other than ``stages``, a non-numeric value, an empty line id;
-        every problem names the file, the row (1-based data row, header is row 0) and the value.
-    """
-    path = Path(path)
-    try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except (OSError, pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read crossovers table: {exc}") from None
-    except pd.errors.EmptyDataError:
-        raise InputError(f"{path}: empty file, expected header {','.join(CROSSOVERS)}") from None
-    errors = ErrorCollector()
-    missing = [c for c in CROSSOVERS if c not in raw.columns]
-    if missing:
-        raise InputError(f"{path}: missing column(s) {', '.join(missing)}")
-    table = pd.DataFrame(index=raw.index)
-    for c in raw.columns:
-        if c in ("line_a", "line_b", "stage"):
-            table[c] = raw[c].str.strip().astype("string")
-        else:
-            table[c] = raw[c]
-    for c in ("line_a", "line_b"):
-        bad = table[c] == ""
-        for r in np.flatnonzero(bad.to_numpy())[:5]:
-            errors.add(f"{path}: row {r + 1}, column {c}: empty line id")
-    bad_stage = ~table["stage"].isin(list(stages))
-    for r in np.flatnonzero(bad_stage.to_numpy())[:5]:
-        errors.add(f"{path}: row {r + 1}, column stage: {table['stage'].iloc[r]!r} is not one "
-                   f"of {', '.join(stages)}")
-    numeric = [c for c in raw.columns if c in _NUMERIC or c in EXTRA_COLUMNS
-               or (c.endswith(("_a", "_b")) and c not in ("line_a", "line_b"))]
-    for c in numeric:
-        text = raw[c].str.strip()
-        values = pd.to_numeric(text.where(text != "", None), errors="coerce")
-        bad = values.isna() & (text != "")
-        for r in np.flatnonzero(bad.to_numpy())[:5]:
-            errors.add(f"{path}: row {r + 1}, column {c}: {raw[c].iloc[r]!r} is not a number")
-        table[c] = values.astype(float)
-    errors.raise_if_any()
-    if "crossing_id" in table.columns:
-        cid = table["crossing_id"]
-        if cid.notna().all():
-            table["crossing_id"] = cid.astype(np.int64)
-    else:
-        # older files: rows of one crossing share lines and times
-        key = table[["line_a", "line_b", "t_a", "t_b"]].astype(str).agg("|".join, axis=1)
-        table["crossing_id"] = pd.factorize(key)[0].astype(np.int64)
-    if "touch" in table.columns:
-        table["touch"] = table["touch"].fillna(0).astype(bool)
-    return table[_ordered_columns(table.columns)]
