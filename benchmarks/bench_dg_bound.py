@@ -195,7 +195,7 @@ def graph_sigma(products: Path) -> tuple[float, float]:
     import pandas as pd
 
     from vgrav.pipeline.evaluate import cover_states
-    from vgrav.pipeline.products import read_products
+    from vgrav.pipeline.products.reader import read_products
 
     prod = read_products(products)
     survey = products.parent

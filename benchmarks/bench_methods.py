@@ -51,7 +51,7 @@ run_survey(survey, out=out, report=False, method=method)
 wall = time.perf_counter() - t0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 from vgrav.pipeline.evaluate import evaluate, read_truth
-from vgrav.pipeline.products import read_products
+from vgrav.pipeline.products.reader import read_products
 lines = pd.read_csv(survey / "lines.csv") if (survey / "lines.csv").exists() else None
 prod = read_products(out)
 ev = evaluate(prod, read_truth(survey / "truth"), lines=lines)

@@ -27,8 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from vgrav.pipeline import evaluate as evaluate_cmd
-    from vgrav.pipeline.joint import SolveFailed
     from vgrav.pipeline.run import EXIT_NOT_CONVERGED, run_survey
+    from vgrav.pipeline.solution import SolveFailed
     from vgrav.surveys.simulate import simulate
 
     t0 = time.perf_counter()

@@ -25,7 +25,7 @@ from vgrav.surveys.errors import InputError
 if TYPE_CHECKING:
     import pandas as pd
 
-    from vgrav.pipeline.products import Products
+    from vgrav.pipeline.products.reader import Products
 
 __all__ = [
     "EVALUATION_JSON",
@@ -489,7 +489,7 @@ def evaluate(products: Products, truth: Truth, *, cover_distance_m: float | None
     Parameters
     ----------
     products : Products
-        From :func:`~vgrav.pipeline.products.read_products`.
+        From :func:`~vgrav.pipeline.products.reader.read_products`.
     truth : Truth
         From :func:`read_truth`.
     cover_distance_m : float, optional
@@ -670,7 +670,7 @@ def _sensor_display_unit(name: str) -> tuple[str, float]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from vgrav.pipeline.products import read_products
+    from vgrav.pipeline.products.reader import read_products
     from vgrav.surveys.atomic import atomic_path
 
     products_dir, truth_dir, json_out, survey = resolve_inputs(args.target, args.truth,

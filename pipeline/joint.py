@@ -1,7 +1,8 @@
 """The joint method: one factor graph over every tack, from preprocessed data to products.
 
 Stages: graph inputs from the preprocessed survey -> graph -> Gauss-Newton -> covariance ->
-product tables. :func:`run_joint` returns everything :mod:`vgrav.pipeline.products` writes.
+product tables. :func:`run_joint` returns the :class:`~vgrav.pipeline.solution.Solution` that
+:mod:`vgrav.pipeline.products.writer` writes.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -35,10 +35,10 @@ from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
 from vgrav.pipeline.line_values import line_values
 from vgrav.pipeline.preprocess.prepared import Prepared, rejection_summary
 from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
-from vgrav.pipeline.products import MapProduct
+from vgrav.pipeline.solution import MapProduct, Solution, SolveFailed
 from vgrav.pipeline.solver import SolveResult, solve
 
-__all__ = ["JointSolution", "SolveFailed", "graph_inputs", "run_joint"]
+__all__ = ["graph_inputs", "run_joint"]
 
 log = logging.getLogger(__name__)
 
@@ -48,21 +48,6 @@ _DEG_SQRT_H = np.radians(1.0) / 60.0  # rad/sqrt(s) per deg/sqrt(h)
 
 #: residuals.csv rows per factor family: the components' names (sensor column ``family_axis``)
 _RESIDUAL_AXES = {"depth": ("",), "dvl": ("x", "y", "z"), "gnss": ("east", "north", "up")}
-
-
-class SolveFailed(RuntimeError):
-    """The solve did not converge: no products are written."""
-
-
-@dataclass
-class JointSolution:
-    map_product: MapProduct
-    track: pd.DataFrame
-    sensors: pd.DataFrame
-    residuals: pd.DataFrame
-    solver: dict
-    rejected: dict
-    stage_seconds: dict = field(default_factory=dict)
 
 
 def _reference(survey, depth_k: np.ndarray, ssh_k: np.ndarray, tack_mask: np.ndarray):
@@ -223,7 +208,7 @@ def _describe(exc: IndeterminateSystem, t_key: np.ndarray) -> str:
     return f"variable {name}{index} (component {exc.component})"
 
 
-def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> JointSolution:
+def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Solution:
     """Solve the survey jointly and assemble the product tables."""
     stage = {}
     t0 = time.perf_counter()
@@ -276,7 +261,7 @@ def _components(dist_enu_mgal, lat, lon, h, ell):
 
 
 def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_cov, bias_cov,
-            scale_sigma, config: RunConfig) -> JointSolution:
+            scale_sigma, config: RunConfig) -> Solution:
     ell = inputs.ellipsoid
     grid = inputs.grid
     n_nodes = grid.n_nodes
@@ -369,5 +354,5 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
                                       "normalized": white[:, c], "rejected": rej.astype(int)}))
         rejected[fam.name] = rejection_summary(prep, fam.name, fam.size, rej, line)
     residuals = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
-    return JointSolution(map_product=map_product, track=track, sensors=pd.DataFrame(sensors),
+    return Solution(map_product=map_product, track=track, sensors=pd.DataFrame(sensors),
                          residuals=residuals, solver={}, rejected=rejected)

@@ -58,7 +58,7 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.joint import run_joint
     from vgrav.pipeline.preprocess.prepare import prepare
-    from vgrav.pipeline.products import write_products
+    from vgrav.pipeline.products.writer import write_products
     from vgrav.surveys.reader import load_survey
 
     if method not in METHODS:
@@ -125,7 +125,7 @@ def _update_stage_times(out: Path, stage: dict) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from vgrav.pipeline.joint import SolveFailed
+    from vgrav.pipeline.solution import SolveFailed
 
     try:
         out = run_survey(args.survey, out=args.out, config_path=args.config,

@@ -11,7 +11,7 @@ strapdown gravimetry does, one stage after the other:
 4. gridding of the levelled values with verde (block means, then a damped biharmonic spline,
    Sandwell 1987) onto the joint method's product grid, at the reference depth.
 
-:func:`run_staged` returns a :class:`~vgrav.pipeline.joint.JointSolution`, so ``vgrav run``
+:func:`run_staged` returns a :class:`~vgrav.pipeline.solution.Solution`, so ``vgrav run``
 writes the same products. See docs/staged.md for the equations, settings and what is simplified.
 """
 
@@ -34,11 +34,10 @@ from vgrav.pipeline.along_track import AlongTrackConfig, along_track_gravity
 from vgrav.pipeline.preprocess.ekf.config import STATE_SLICES, EkfConfig, NavigationSolution
 from vgrav.pipeline.preprocess.ekf.run import run_ekf
 from vgrav.pipeline.preprocess.prepared import rejection_summary
-from vgrav.pipeline.products import MapProduct
+from vgrav.pipeline.solution import MapProduct, Solution, SolveFailed
 
 if TYPE_CHECKING:
     from vgrav.pipeline.config import RunConfig
-    from vgrav.pipeline.joint import JointSolution
 
 __all__ = ["LEVELLING_MODES", "StagedConfig", "level_along_track", "product_grid", "run_staged"]
 
@@ -216,7 +215,7 @@ def _grid_component(x, y, values, weights, grid: MapGrid, *, block: float, dampi
     return spline.predict((xn, yn)), coords, cv
 
 
-def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSolution:
+def run_staged(prep, survey, config: RunConfig, *, progress=None) -> Solution:
     """The staged method, from the preprocessed survey to the product tables.
 
     Parameters
@@ -230,12 +229,11 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSoluti
 
     Returns
     -------
-    JointSolution
+    Solution
         Same fields as the joint method's; ``solver`` describes the stages.
     """
     from scipy.spatial import cKDTree
 
-    from vgrav.pipeline.joint import JointSolution, SolveFailed
     from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
 
     cfg = config.staged
@@ -333,7 +331,7 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> JointSoluti
                      "n_data": int(use.sum())},
         "n_map_nodes": grid.n_nodes, "n_constrained_nodes": int(constrained.sum()),
     }
-    return JointSolution(map_product=map_product, track=track, sensors=sensors,
+    return Solution(map_product=map_product, track=track, sensors=sensors,
                          residuals=residuals, solver=solver, rejected=rejected,
                          stage_seconds=stage)
 

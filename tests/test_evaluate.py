@@ -19,7 +19,9 @@ from vgrav.pipeline.evaluate import (
     resolve_inputs,
     wrap_degrees,
 )
-from vgrav.pipeline.products import MapProduct, read_products, write_products
+from vgrav.pipeline.products.reader import read_products
+from vgrav.pipeline.products.writer import write_products
+from vgrav.pipeline.solution import MapProduct
 from vgrav.surveys.columns import TRACK
 from vgrav.surveys.errors import InputError
 

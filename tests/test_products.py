@@ -13,8 +13,10 @@ import rasterio
 from rasterio.transform import rowcol, xy
 
 from vgrav.factors.grid import MapGrid
-from vgrav.pipeline import products as products_mod
-from vgrav.pipeline.products import MapProduct, read_products, write_products
+from vgrav.pipeline.products import writer as writer_mod
+from vgrav.pipeline.products.reader import read_products
+from vgrav.pipeline.products.writer import write_products
+from vgrav.pipeline.solution import MapProduct
 from vgrav.surveys.columns import MAP, MAP_BAND_UNITS, MAP_BANDS, TRACK
 from vgrav.surveys.errors import InputError
 
@@ -195,14 +197,14 @@ def test_failure_mid_write_keeps_previous_products(tmp_path, rng, monkeypatch):
     (out / "report.html").write_text("old report")
     before = snapshot(out)
 
-    real = products_mod._write_csv
+    real = writer_mod._write_csv
 
     def failing(path, frame, formats):
         if path.name == "track.csv":  # map.tif and map.csv of the new set already exist
             raise OSError("disk full (simulated)")
         real(path, frame, formats)
 
-    monkeypatch.setattr(products_mod, "_write_csv", failing)
+    monkeypatch.setattr(writer_mod, "_write_csv", failing)
     new_map = make_map(rng, offset=5.0)
     with pytest.raises(OSError, match="simulated"):
         write(out, rng, map_product=new_map)
@@ -216,7 +218,7 @@ def test_failure_mid_write_keeps_previous_products(tmp_path, rng, monkeypatch):
     assert _hidden(tmp_path) == []
 
     # A complete run replaces the whole set: the old report goes with the old products.
-    monkeypatch.setattr(products_mod, "_write_csv", real)
+    monkeypatch.setattr(writer_mod, "_write_csv", real)
     write(out, rng, map_product=new_map)
     assert not (out / "report.html").exists()
     assert read_products(out).map.dg[1, 1] == new_map.dg[1, 1]

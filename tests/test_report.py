@@ -212,12 +212,13 @@ def test_cli_report(tmp_path, capsys):
 
 
 def test_reads_what_the_pipeline_products_writer_writes(tmp_path):
-    """The report on a folder written by vgrav.pipeline.products.write_products (the run's own
-    writer), with the run's summary keys: raw columns as a track extension, lines.csv extra."""
+    """The report on a folder written by vgrav.pipeline.products.writer.write_products (the run's
+    own writer), with the run's summary keys: raw columns as a track extension, lines.csv extra."""
     import pyproj
 
     from vgrav.factors.grid import MapGrid as PipelineGrid
-    from vgrav.pipeline.products import MapProduct, write_products
+    from vgrav.pipeline.products.writer import write_products
+    from vgrav.pipeline.solution import MapProduct
 
     src = tmp_path / "src"
     survey = make_products(src, **SMALL)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from vgrav.pipeline.evaluate import evaluate, read_truth
-from vgrav.pipeline.products import read_products
+from vgrav.pipeline.products.reader import read_products
 from vgrav.pipeline.run import run_survey
 from vgrav.surveys.simulate import simulate
 

@@ -20,7 +20,7 @@ import pytest
 
 from vgrav.pipeline import cli
 from vgrav.pipeline.evaluate import evaluate, read_truth
-from vgrav.pipeline.products import read_products
+from vgrav.pipeline.products.reader import read_products
 from vgrav.pipeline.run import run_survey
 from vgrav.surveys.scenario import ImuFault, resolve_scenario
 from vgrav.surveys.simulate import simulate

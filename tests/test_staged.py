@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from vgrav.pipeline.evaluate import evaluate, read_truth
-from vgrav.pipeline.products import read_products
+from vgrav.pipeline.products.reader import read_products
 from vgrav.pipeline.run import run_survey
 
 pytestmark = pytest.mark.slow

@@ -1,18 +1,6 @@
-"""The products of ``vgrav run``: writer and reader (SURVEY_FORMAT.md, "Products").
+"""Writing the products of ``vgrav run``, atomically as a set (:func:`write_products`).
 
-Files written by :func:`write_products` (see docs/products.md for every column, band and tag):
-
-- ``map.tif``: GeoTIFF, float32, NaN nodata, six bands ``dg, xi, eta, dg_sigma, xi_sigma,
-  eta_sigma`` (band descriptions and a ``units`` tag each), dataset tags ``reference_depth_m``,
-  ``ellipsoid``, ``time_origin``. North up: raster row 0 holds the northernmost grid nodes.
-  Pixel-is-area with the grid nodes at the pixel *centres*: the affine transform's origin is
-  half a spacing west and north of the north-west node, so ``rasterio.transform.xy(transform,
-  row, col)`` (centre offset, the default) returns exactly the node's ``x, y``.
-- ``map.csv``: one row per constrained node (``MAP`` columns), in flat node order
-  (``iy * nx + ix``: west to east, then south to north), full float64 precision.
-- ``track.csv``, ``sensors.csv``, ``summary.json`` (with a ``software`` block), and
-  ``residuals.csv`` when residuals are given, plus any caller-supplied extra files.
-
+The files are described in :mod:`vgrav.pipeline.products.files` (and docs/products.md).
 Atomicity: everything is written into a hidden temporary folder beside the products folder
 (same file system) and the set replaces the products folder as a whole only once every file is
 complete; see :func:`write_products`.
@@ -25,7 +13,6 @@ import json
 import math
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,41 +20,25 @@ import numpy as np
 import pandas as pd
 import pyproj
 
-from vgrav.factors.grid import MapGrid
+from vgrav.pipeline.products.files import (
+    FORMAT_VERSION,
+    MAP_CSV,
+    MAP_TIF,
+    RESIDUALS,
+    RESIDUALS_CSV,
+    SENSORS_CSV,
+    STANDARD_FILES,
+    SUMMARY_JSON,
+    TRACK_CSV,
+    check_time,
+)
+from vgrav.pipeline.solution import MapProduct
 from vgrav.surveys.atomic import atomic_dir
-from vgrav.surveys.columns import MAP, MAP_BAND_UNITS, MAP_BANDS, TRACK
-from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, TRACK
+from vgrav.surveys.errors import InputError
 
-__all__ = [
-    "FORMAT_VERSION",
-    "MAP_CSV",
-    "MAP_TIF",
-    "MapProduct",
-    "Products",
-    "RESIDUALS",
-    "RESIDUALS_CSV",
-    "SENSORS_CSV",
-    "SUMMARY_JSON",
-    "TRACK_CSV",
-    "read_products",
-    "write_products",
-]
+__all__ = ["write_products"]
 
-#: Version of the products contract written into summary.json (``format_version``).
-FORMAT_VERSION = 1
-
-MAP_TIF = "map.tif"
-MAP_CSV = "map.csv"
-TRACK_CSV = "track.csv"
-SENSORS_CSV = "sensors.csv"
-SUMMARY_JSON = "summary.json"
-RESIDUALS_CSV = "residuals.csv"
-STANDARD_FILES = (MAP_TIF, MAP_CSV, TRACK_CSV, SENSORS_CSV, SUMMARY_JSON, RESIDUALS_CSV)
-
-#: Columns of residuals.csv.
-RESIDUALS = ("t", "sensor", "line_id", "residual", "normalized", "rejected")
-
-DATASET_TAGS = ("reference_depth_m", "ellipsoid", "time_origin")
 
 # printf formats per column: fixed decimals chosen well below each quantity's accuracy
 # (1e-10 deg of latitude is 11 micrometres; 1e-5 mGal and 1e-5 arcsec are far below any survey).
@@ -95,126 +66,6 @@ _TRACK_FORMATS = {
 _RESIDUAL_FORMATS = {"t": _FMT_T, "residual": _FMT_GENERIC, "normalized": _FMT_GENERIC}
 
 _KNOWN_ELLIPSOIDS = ("PZ-90.11", "WGS84", "GRS80")
-
-
-# --------------------------------------------------------------------------------------------
-# The map product
-
-
-@dataclass(frozen=True, eq=False)
-class MapProduct:
-    """The gridded disturbance map with its 1-sigma uncertainty.
-
-    All arrays have shape ``(grid.ny, grid.nx)`` and are indexed ``[iy, ix]`` like
-    :class:`~vgrav.factors.grid.MapGrid`: row ``iy = 0`` is the *southernmost* row of nodes
-    (the GeoTIFF writer flips it to north-up).
-
-    Parameters
-    ----------
-    grid : MapGrid
-        Node layout and CRS.
-    dg : ndarray
-        Gravity disturbance |g| - |gamma| at the reference depth, mGal.
-    xi, eta : ndarray
-        North-south and east-west deflection of the vertical, arcsec (positive when the zenith
-        lies north / east of the ellipsoid normal).
-    dg_sigma, xi_sigma, eta_sigma : ndarray
-        1-sigma uncertainties, mGal / arcsec; NaN where not computed, never negative.
-    constrained : ndarray of bool
-        True where the data constrain the node. Values there must be finite; values elsewhere
-        are ignored (written as NaN).
-    reference_depth_m : float
-        Depth of the map surface, m below the sea surface (positive down).
-    """
-
-    grid: MapGrid
-    dg: np.ndarray
-    xi: np.ndarray
-    eta: np.ndarray
-    dg_sigma: np.ndarray
-    xi_sigma: np.ndarray
-    eta_sigma: np.ndarray
-    constrained: np.ndarray
-    reference_depth_m: float
-
-    def __post_init__(self) -> None:
-        shape = (self.grid.ny, self.grid.nx)
-        problems = []
-        for name in (*MAP_BANDS, "constrained"):
-            arr = np.asarray(getattr(self, name))
-            if arr.shape != shape:
-                problems.append(f"{name} has shape {arr.shape}, the grid needs {shape}")
-                continue
-            object.__setattr__(self, name, arr.astype(bool if name == "constrained" else float))
-        if problems:
-            raise ValueError("MapProduct: " + "; ".join(problems))
-        mask = self.constrained
-        for name in MAP_BANDS:
-            arr = getattr(self, name)
-            if name.endswith("_sigma"):
-                bad = mask & (arr < 0)
-                what = "negative"
-            else:
-                bad = mask & ~np.isfinite(arr)
-                what = "not finite"
-            if bad.any():
-                iy, ix = np.argwhere(bad)[0]
-                problems.append(f"{name} is {what} at {int(bad.sum())} constrained node(s), "
-                                f"first (iy={iy}, ix={ix}): {arr[iy, ix]!r}")
-        if not math.isfinite(float(self.reference_depth_m)):
-            problems.append(f"reference_depth_m must be finite, got {self.reference_depth_m!r}")
-        if problems:
-            raise ValueError("MapProduct: " + "; ".join(problems))
-        object.__setattr__(self, "reference_depth_m", float(self.reference_depth_m))
-
-    def band(self, name: str) -> np.ndarray:
-        """One band (a name from ``MAP_BANDS``) with NaN at unconstrained nodes, shape (ny, nx)."""
-        if name not in MAP_BANDS:
-            raise KeyError(f"unknown map band {name!r}; bands: {', '.join(MAP_BANDS)}")
-        return np.where(self.constrained, getattr(self, name), np.nan)
-
-    def to_frame(self) -> pd.DataFrame:
-        """The map.csv table: one row per constrained node in flat node order, ``MAP`` columns.
-
-        ``lon, lat`` are on the geodetic CRS of the grid's projection (degrees).
-        """
-        flat = np.flatnonzero(self.constrained.ravel())
-        x_all, y_all = self.grid.node_xy()
-        x, y = x_all[flat], y_all[flat]
-        lon, lat = self.grid.to_lonlat(x, y)
-        data = {"x": x, "y": y, "lon": np.asarray(lon), "lat": np.asarray(lat)}
-        for name in MAP_BANDS:
-            data[name] = getattr(self, name).ravel()[flat]
-        return pd.DataFrame(data, columns=list(MAP))
-
-
-@dataclass(frozen=True, eq=False)
-class Products:
-    """A products folder read back by :func:`read_products`.
-
-    Attributes
-    ----------
-    directory : Path
-    map : MapProduct
-        Reconstructed from map.tif (float32 values; map.csv holds the float64 ones).
-    track, sensors : DataFrame
-        track.csv (``TRACK`` columns first, ``line_id`` as text) and sensors.csv.
-    summary : dict
-        summary.json.
-    ellipsoid, time_origin : str
-        From map.tif's dataset tags.
-    residuals : DataFrame or None
-        residuals.csv when present.
-    """
-
-    directory: Path
-    map: MapProduct
-    track: pd.DataFrame
-    sensors: pd.DataFrame
-    summary: dict
-    ellipsoid: str
-    time_origin: str
-    residuals: pd.DataFrame | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -254,7 +105,7 @@ def write_products(
         and ``<name>_sigma``.
     summary : mapping
         JSON-serialisable summary (numpy scalars/arrays accepted; NaN and inf become null).
-        ``software`` (versions, :func:`~vgrav.pipeline.versions.software_versions`) and
+        ``software`` (versions, :func:`~vgrav.pipeline.products.versions.software_versions`) and
         ``format_version`` are added.
     ellipsoid : str
         The survey's ellipsoid name (``PZ-90.11``, ``WGS84`` or ``GRS80``).
@@ -359,23 +210,6 @@ def _check_metadata(ellipsoid: str, time_origin: str) -> tuple[str, str]:
     return str(ellipsoid), str(time_origin)
 
 
-def _check_time(t: np.ndarray, what: str, *, strict: bool = True) -> list[str]:
-    problems = []
-    if t.size == 0:
-        return [f"{what} has no rows"]
-    if not np.all(np.isfinite(t)):
-        i = int(np.flatnonzero(~np.isfinite(t))[0])
-        problems.append(f"{what}: t is not finite at row {i}: {t[i]!r}")
-    dt = np.diff(t)
-    bad = (dt <= 0) if strict else (dt < 0)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        order = "strictly increasing" if strict else "sorted"
-        problems.append(f"{what}: t must be {order}; row {i + 1} has t={t[i + 1]!r} after "
-                        f"t={t[i]!r}")
-    return problems
-
-
 def _text(col: pd.Series) -> np.ndarray:
     """A text column as an object array of str, missing values as empty strings."""
     values = col.to_numpy(dtype=object)
@@ -408,7 +242,7 @@ def _prepare_track(track: pd.DataFrame) -> pd.DataFrame:
         out[name] = values
     if problems:
         raise ValueError("; ".join(problems))
-    problems += _check_time(out["t"], "track")
+    problems += check_time(out["t"], "track")
     lat = out["lat"]
     if np.any(np.abs(lat[np.isfinite(lat)]) > 90.0):
         problems.append("track: lat outside [-90, 90]")
@@ -447,7 +281,7 @@ def _prepare_sensors(sensors: pd.DataFrame) -> pd.DataFrame:
     out = {c: _numeric(sensors, c, "sensors", problems) for c in columns}
     if problems:
         raise ValueError("; ".join(problems))
-    problems += _check_time(out["t"], "sensors")
+    problems += check_time(out["t"], "sensors")
     for sig in sigmas:
         s = out[sig]
         if np.any(s[np.isfinite(s)] < 0):
@@ -597,7 +431,7 @@ def _json_safe(value: Any, where: str) -> Any:
 
 
 def _summary_text(summary: Mapping[str, Any]) -> str:
-    from vgrav.pipeline.versions import software_versions
+    from vgrav.pipeline.products.versions import software_versions
 
     if not isinstance(summary, Mapping):
         raise ValueError(f"summary must be a mapping, got {type(summary).__name__}")
@@ -606,160 +440,3 @@ def _summary_text(summary: Mapping[str, Any]) -> str:
     out["software"] = {**(software if isinstance(software, dict) else {}), **software_versions()}
     out.setdefault("format_version", FORMAT_VERSION)
     return json.dumps(out, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
-
-
-# --------------------------------------------------------------------------------------------
-# Reading
-
-
-def read_products(products_dir: str | os.PathLike) -> Products:
-    """Read and validate a products folder written by :func:`write_products`.
-
-    Raises
-    ------
-    InputError
-        One message per problem: the folder or a required file (map.tif, track.csv,
-        sensors.csv, summary.json) missing, an unreadable file, a missing band, tag or column,
-        a non-numeric cell (with its line number), times not strictly increasing.
-    """
-    directory = Path(products_dir)
-    if not directory.is_dir():
-        raise InputError(f"{directory}: products folder not found")
-    errors = ErrorCollector()
-    for name in (MAP_TIF, TRACK_CSV, SENSORS_CSV, SUMMARY_JSON):
-        if not (directory / name).is_file():
-            errors.add(f"{directory / name}: missing (not a complete products folder)")
-    errors.raise_if_any()
-
-    map_product, ellipsoid, time_origin = _read_map_tif(directory / MAP_TIF, errors)
-    track = _read_csv(directory / TRACK_CSV, TRACK, errors, text_columns=("line_id",))
-    sensors = _read_csv(directory / SENSORS_CSV, ("t",), errors)
-    summary = _read_summary(directory / SUMMARY_JSON, errors)
-    residuals = None
-    if (directory / RESIDUALS_CSV).is_file():
-        residuals = _read_csv(directory / RESIDUALS_CSV, RESIDUALS, errors,
-                              text_columns=("sensor", "line_id"), strict_time=False)
-    errors.raise_if_any()
-    return Products(directory=directory, map=map_product, track=track, sensors=sensors,
-                    summary=summary, ellipsoid=ellipsoid, time_origin=time_origin,
-                    residuals=residuals)
-
-
-def _from_rasterio_crs(rio_crs) -> pyproj.CRS:
-    crs = pyproj.CRS.from_wkt(rio_crs.to_wkt())
-    epsg = crs.to_epsg(min_confidence=100)
-    return pyproj.CRS.from_epsg(epsg) if epsg is not None else crs
-
-
-def _read_map_tif(path: Path, errors: ErrorCollector):
-    import rasterio
-    from rasterio.errors import RasterioIOError
-
-    try:
-        ds = rasterio.open(path)
-    except RasterioIOError as exc:
-        errors.add(f"{path}: not a readable GeoTIFF ({exc})")
-        return None, None, None
-    with ds:
-        n_before = len(errors.messages)
-        if ds.count != len(MAP_BANDS):
-            errors.add(f"{path}: {ds.count} band(s), expected {len(MAP_BANDS)} "
-                       f"({', '.join(MAP_BANDS)})")
-        else:
-            for i, name in enumerate(MAP_BANDS, start=1):
-                if ds.descriptions[i - 1] != name:
-                    errors.add(f"{path}: band {i} description is {ds.descriptions[i - 1]!r}, "
-                               f"expected {name!r}")
-                units = ds.tags(i).get("units")
-                if units != MAP_BAND_UNITS[name]:
-                    errors.add(f"{path}: band {i} ({name}) units tag is {units!r}, expected "
-                               f"{MAP_BAND_UNITS[name]!r}")
-        tags = ds.tags()
-        for key in DATASET_TAGS:
-            if key not in tags:
-                errors.add(f"{path}: dataset tag {key!r} missing")
-        depth = math.nan
-        if "reference_depth_m" in tags:
-            try:
-                depth = float(tags["reference_depth_m"])
-            except ValueError:
-                errors.add(f"{path}: dataset tag reference_depth_m is not a number: "
-                           f"{tags['reference_depth_m']!r}")
-        if ds.crs is None:
-            errors.add(f"{path}: no CRS")
-        tr = ds.transform
-        if not (tr.b == 0 and tr.d == 0 and tr.a > 0 and math.isclose(tr.e, -tr.a,
-                                                                     rel_tol=1e-12)):
-            errors.add(f"{path}: transform {tuple(tr)[:6]} is not north-up with square pixels")
-        if len(errors.messages) > n_before:
-            return None, None, None
-        data = ds.read().astype(float)[:, ::-1, :]  # north-up rows -> iy = 0 south
-        s = tr.a
-        grid = MapGrid(crs=_from_rasterio_crs(ds.crs), x0=tr.c + 0.5 * s,
-                       y0=tr.f - 0.5 * s - (ds.height - 1) * s, spacing=s, nx=ds.width,
-                       ny=ds.height)
-        bands = {name: np.ascontiguousarray(data[i]) for i, name in enumerate(MAP_BANDS)}
-        constrained = np.isfinite(bands["dg"])
-        try:
-            product = MapProduct(grid=grid, constrained=constrained, reference_depth_m=depth,
-                                 **bands)
-        except ValueError as exc:
-            errors.add(f"{path}: {exc}")
-            return None, None, None
-        return product, tags.get("ellipsoid"), tags.get("time_origin")
-
-
-def _read_csv(path: Path, required: tuple[str, ...], errors: ErrorCollector, *,
-              text_columns: tuple[str, ...] = (), strict_time: bool = True) -> pd.DataFrame | None:
-    try:
-        frame = pd.read_csv(path, dtype={c: str for c in text_columns}, keep_default_na=False,
-                            na_values={c: [""] for c in required if c not in text_columns})
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError,
-            ValueError) as exc:
-        errors.add(f"{path}: cannot be read as CSV ({exc})")
-        return None
-    n_before = len(errors.messages)
-    missing = [c for c in required if c not in frame.columns]
-    if missing:
-        errors.add(f"{path}: missing column(s) {', '.join(missing)}")
-        return None
-    for name in frame.columns:
-        if name in text_columns:
-            frame[name] = frame[name].fillna("").astype(str)
-            continue
-        col = frame[name]
-        if pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col):
-            continue
-        as_num = pd.to_numeric(col.replace("", np.nan), errors="coerce")
-        # Missing values are empty fields or NaN (SURVEY_FORMAT.md conventions).
-        missing = col.isna() | col.astype(str).str.strip().str.lower().isin(["", "nan"])
-        bad = as_num.isna() & ~missing
-        if not bad.any():
-            frame[name] = as_num.astype(float)
-        elif name in required:
-            i = int(np.flatnonzero(bad.to_numpy())[0])
-            errors.add(f"{path} line {i + 2}, column {name}: {col.iloc[i]!r} is not a number")
-        else:  # a text column beyond the contract (a compatible extension): keep it as text
-            frame[name] = col.fillna("").astype(str)
-    if len(errors.messages) > n_before:
-        return None
-    t = frame["t"].to_numpy(dtype=float)
-    for problem in _check_time(t, "", strict=strict_time) if len(t) else []:
-        errors.add(f"{path}{problem}")
-    return frame
-
-
-def _read_summary(path: Path, errors: ErrorCollector) -> dict | None:
-    try:
-        summary = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        errors.add(f"{path} line {exc.lineno}, column {exc.colno}: invalid JSON ({exc.msg})")
-        return None
-    except UnicodeDecodeError as exc:
-        errors.add(f"{path}: not UTF-8 text ({exc})")
-        return None
-    if not isinstance(summary, dict):
-        errors.add(f"{path}: top level must be a JSON object, got {type(summary).__name__}")
-        return None
-    return summary
-
