@@ -100,7 +100,7 @@ def dg_bound(sc, *, dt: float = 60.0, field_sigma_up: float | None = None,
     from vgrav.factors.earth.geodesy import product_crs
     from vgrav.factors.grid import MapGrid
     from vgrav.pipeline.config import MapConfig
-    from vgrav.pipeline.graph import GraphConfig
+    from vgrav.pipeline.joint.graph import GraphConfig
     from vgrav.surveys.trajectory import build_trajectory
 
     graph, map_cfg = GraphConfig(), MapConfig()

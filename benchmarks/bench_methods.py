@@ -67,7 +67,7 @@ from vgrav.pipeline.crossovers.coe import crossover_errors
 from vgrav.pipeline.crossovers.crossings import find_crossings
 tr = prod.track
 # the joint method's track dg is its map at the vehicle (self-consistent at every crossing):
-# its lines' own values are dg_line (vgrav.pipeline.line_values)
+# its lines' own values are dg_line (vgrav.pipeline.staged.line_values)
 col = "dg_line" if "dg_line" in tr.columns else "dg"
 x, y = prod.map.grid.to_xy(tr["lon"].to_numpy(float), tr["lat"].to_numpy(float))
 kinds = dict(zip(lines.line_id.astype(str), lines.kind.astype(str))) if lines is not None else {}

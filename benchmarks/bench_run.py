@@ -112,7 +112,7 @@ def _time_v(cmd: list[str], env: dict | None = None) -> tuple[float, float, str]
 def graph_size(solver: dict) -> tuple[int, int]:
     """Variables and scalar unknowns of the joint graph from summary.json's solver counts.
 
-    Mirrors pipeline/graph.py: per keyframe a pose X (6) and a velocity V (3); per IMU
+    Mirrors pipeline/joint/graph.py: per keyframe a pose X (6) and a velocity V (3); per IMU
     interval a gravitation G (3); per bias epoch B (6); per map node M (3); one each of the
     bias model C (12), DVL misalignment A (3) and DVL scale S (1). Checked against
     ``gtsam.Values.size()`` and the tangent dimensions of the demo graph (8,083 variables,

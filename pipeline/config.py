@@ -2,11 +2,11 @@
 
 Sections map one to one to the stage option dataclasses: ``[preprocess]`` ->
 :class:`~vgrav.pipeline.preprocess.prepared.PreprocessConfig`, ``[graph]`` ->
-:class:`~vgrav.pipeline.graph.GraphConfig`, ``[solver]`` ->
-:class:`~vgrav.pipeline.solver.SolverConfig`, ``[map]`` -> :class:`MapConfig`, ``[staged]`` ->
-:class:`~vgrav.pipeline.staged.StagedConfig` (the staged method, ``vgrav run --method staged``).
-Unknown keys and values of the wrong type are errors naming the key (a typo must not be silently
-ignored).
+:class:`~vgrav.pipeline.joint.graph.GraphConfig`, ``[solver]`` ->
+:class:`~vgrav.pipeline.joint.solver.SolverConfig`, ``[map]`` -> :class:`MapConfig`, ``[staged]`` ->
+:class:`~vgrav.pipeline.staged.config.StagedConfig` (the staged method, ``vgrav run --method
+staged``). Unknown keys and values of the wrong type are errors naming the key (a typo must not be
+silently ignored).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vgrav.pipeline.graph import GraphConfig
+from vgrav.pipeline.joint.graph import GraphConfig
+from vgrav.pipeline.joint.solver import SolverConfig
 from vgrav.pipeline.preprocess.prepared import PreprocessConfig
-from vgrav.pipeline.solver import SolverConfig
-from vgrav.pipeline.staged import StagedConfig
+from vgrav.pipeline.staged.config import StagedConfig
 from vgrav.surveys.errors import ErrorCollector, InputError
 
 __all__ = ["MapConfig", "RunConfig", "load_run_config"]
@@ -47,7 +47,7 @@ class MapConfig:
     line_values : bool
         Also write each line's own along-track values to track.csv (``dg_raw``... from the
         staged method's navigation, ``dg_line``... with the joint solution's biases and attitude;
-        :mod:`vgrav.pipeline.line_values`) for the crossover QA.
+        :mod:`vgrav.pipeline.staged.line_values`) for the crossover QA.
     """
 
     margin: float = 250.0

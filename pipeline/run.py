@@ -7,7 +7,7 @@ preprocesses it, solves every tack in one graph, computes the uncertainties and 
 products of SURVEY_FORMAT.md atomically into SURVEY/products (or DIR). A solve that does not
 converge exits with status 1 and writes no products. ``--method staged`` runs the conventional
 staged chain instead (EKF + RTS smoother, along-track gravity, crossover levelling, gridding;
-:mod:`vgrav.pipeline.staged`, docs/staged.md) and writes the same products.
+:mod:`vgrav.pipeline.staged.method`, docs/staged.md) and writes the same products.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
                report: bool = True, progress=None, method: str = "joint") -> Path:
     """Run the joint (or staged) method on ``survey_dir``; return the products folder."""
     from vgrav.pipeline.config import load_run_config
-    from vgrav.pipeline.joint import run_joint
+    from vgrav.pipeline.joint.method import run_joint
     from vgrav.pipeline.preprocess.prepare import prepare
     from vgrav.pipeline.products.writer import write_products
     from vgrav.surveys.reader import load_survey
@@ -75,7 +75,7 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     for line in prep.log:
         log.info("preprocess: %s", line)
     if method == "staged":
-        from vgrav.pipeline.staged import run_staged
+        from vgrav.pipeline.staged.method import run_staged
 
         sol = run_staged(prep, survey, config, progress=progress)
     else:

@@ -2,8 +2,8 @@
 the :class:`Solution` that ``vgrav run`` writes as products, and :class:`SolveFailed`.
 
 Both the joint graph (:func:`vgrav.pipeline.joint.method.run_joint`) and the staged chain
-(:func:`vgrav.pipeline.staged.method.run_staged`) return a :class:`Solution`; the products writer
-(:mod:`vgrav.pipeline.products.writer`) writes it.
+(:func:`vgrav.pipeline.staged.method.run_staged`) return a :class:`Solution`; the products
+writer (:mod:`vgrav.pipeline.products.writer`) writes it.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Compatible extensions read here (documented in docs/reports.md):
   eta`` (positions optional: the raw stage is evaluated at the adjusted crossings, by time);
 * the adjusted stage's per-line values: columns ``dg_line, xi_line, eta_line`` in ``track.csv``
   (the joint method: each line's along-track values with the joint solution's sensor
-  calibration, :mod:`vgrav.pipeline.line_values`); without them the adjusted stage uses the
+  calibration, :mod:`vgrav.pipeline.staged.line_values`); without them the adjusted stage uses the
   track's ``dg, xi, eta``;
 * ``lines.csv`` (the segmentation the run used, columns of the survey's lines.csv) in the products
   folder, else beside it in the survey folder;

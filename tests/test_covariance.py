@@ -8,7 +8,11 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from vgrav.pipeline.covariance import IndeterminateSystem, selected_covariance, selected_inverse
+from vgrav.pipeline.joint.covariance import (
+    IndeterminateSystem,
+    selected_covariance,
+    selected_inverse,
+)
 
 
 def test_selected_inverse_matches_dense_inverse():

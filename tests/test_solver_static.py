@@ -22,7 +22,7 @@ from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.map_prior import curl_family, smoothness_family
 from vgrav.factors.state import B, C, Estimate, G, M, V, X
-from vgrav.pipeline.solver import solve
+from vgrav.pipeline.joint.solver import solve
 
 ELL = get_ellipsoid("WGS84")
 
@@ -102,7 +102,7 @@ def test_static_vehicle_recovers_disturbance():
 
 def test_build_graph_static_tie_recovers_vertical_disturbance():
     """The same static case through build_graph: a gravity tie fixes the accelerometer level."""
-    from vgrav.pipeline.graph import BiasModel, GraphConfig, GraphInputs, TieRows, build_graph
+    from vgrav.pipeline.joint.graph import BiasModel, GraphConfig, GraphInputs, TieRows, build_graph
 
     lat, lon, h = 60.2, 27.4, -300.0
     dist = np.array([0.0, 0.0, 25.0])

@@ -8,15 +8,15 @@ import pytest
 import scipy.sparse as sp
 
 from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, stack_keys
-from vgrav.pipeline.covariance import _path_columns, selected_covariance, selected_inverse
-from vgrav.pipeline.linear_system import (
+from vgrav.pipeline.joint.covariance import _path_columns, selected_covariance, selected_inverse
+from vgrav.pipeline.joint.linear_system import (
     ColumnLayout,
     LinearSystem,
     assemble,
     elimination_order,
     to_vector_values,
 )
-from vgrav.pipeline.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
 
 
 def _spd(rng, n=150, density=0.03, spread=1e6):

@@ -93,7 +93,7 @@ def test_staged_config_keys_are_strict(tmp_path):
 
 def test_levelling_removes_a_synthetic_line_offset():
     """An offset added to one line's along-track values is taken out by the levelling."""
-    from vgrav.pipeline.staged import level_along_track
+    from vgrav.pipeline.staged.method import level_along_track
 
     rng = np.random.default_rng(3)
     # three east-west lines and one north-south tie line, 1 m/s, 400 m each

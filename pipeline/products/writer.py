@@ -60,7 +60,7 @@ _TRACK_FORMATS = {
     "dg": _FMT_FIELD, "xi": _FMT_FIELD, "eta": _FMT_FIELD,
     "sigma_east": _FMT_M, "sigma_north": _FMT_M, "sigma_up": _FMT_M,
     "dg_sigma": _FMT_FIELD, "xi_sigma": _FMT_FIELD, "eta_sigma": _FMT_FIELD,
-    # the per-line along-track values of the joint method (vgrav.pipeline.line_values)
+    # the per-line along-track values of the joint method (vgrav.pipeline.staged.line_values)
     **{f"{c}_{s}": _FMT_FIELD for c in ("dg", "xi", "eta") for s in ("raw", "raw_sigma", "line")},
 }
 _RESIDUAL_FORMATS = {"t": _FMT_T, "residual": _FMT_GENERIC, "normalized": _FMT_GENERIC}

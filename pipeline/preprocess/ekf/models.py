@@ -196,7 +196,7 @@ def corrected_step(r, v, C, dth_raw, dv_raw, dp_raw, ba, bg, dt, gam0_k, grad_k,
     at the step's midpoint comes from the keyframe interval's linearisation
     ``gam0_k + grad_k (r_mid - r_ref_k) + g_extra`` (ECEF, m/s^2; ``g_extra`` holds what the
     caller adds: the filter's disturbance state and tide, the along-track stage's tide). Shared
-    by the filter and :mod:`vgrav.pipeline.along_track`, which re-integrates each keyframe
+    by the filter and :mod:`vgrav.pipeline.staged.along_track`, which re-integrates each keyframe
     interval with the smoothed states."""
     dr = np.empty(3)
     for a in range(3):

@@ -1,7 +1,7 @@
 """Marginal covariances of selected variables from the linearised system.
 
 The information matrix ``H = J^T J`` of the whitened Jacobian at the solution is factorised
-once, Jacobi-scaled, by the sparse ``L D L^T`` of :mod:`vgrav.pipeline.sparse_ldl` on the
+once, Jacobi-scaled, by the sparse ``L D L^T`` of :mod:`vgrav.pipeline.joint.sparse_ldl` on the
 solve's fill-reducing order (METIS on the variables). Two queries use that factorisation:
 
 - the joint covariance of the map nodes ``C = E^T H^-1 E = W^T D^-1 W`` with ``W = L^-1 E``:
@@ -26,8 +26,8 @@ import gtsam
 import numba
 import numpy as np
 
-from vgrav.pipeline.linear_system import ColumnLayout, LinearSystem, elimination_order
-from vgrav.pipeline.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.linear_system import ColumnLayout, LinearSystem, elimination_order
+from vgrav.pipeline.joint.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
 
 __all__ = ["IndeterminateSystem", "SelectedCovariance", "selected_covariance"]
 
@@ -197,7 +197,7 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
     ----------
     gfg : GaussianFactorGraph or LinearSystem
         Linearisation at the solution (whitened, so ``J^T J`` is the information matrix), as
-        a GTSAM graph or as the solver's :class:`~vgrav.pipeline.linear_system.LinearSystem`
+        a GTSAM graph or as the solver's :class:`~vgrav.pipeline.joint.linear_system.LinearSystem`
         (which brings its elimination order).
     values : Values
         The solution (for the variables' dimensions).

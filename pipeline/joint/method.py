@@ -30,13 +30,13 @@ from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise
 from vgrav.factors.state import A, B, M, S, X
 from vgrav.pipeline.config import RunConfig
-from vgrav.pipeline.covariance import IndeterminateSystem, selected_covariance
-from vgrav.pipeline.graph import BiasModel, GraphInputs, TieRows, build_graph
-from vgrav.pipeline.line_values import line_values
+from vgrav.pipeline.joint.covariance import IndeterminateSystem, selected_covariance
+from vgrav.pipeline.joint.graph import BiasModel, GraphInputs, TieRows, build_graph
+from vgrav.pipeline.joint.solver import SolveResult, solve
 from vgrav.pipeline.preprocess.prepared import Prepared, rejection_summary
 from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
 from vgrav.pipeline.solution import MapProduct, Solution, SolveFailed
-from vgrav.pipeline.solver import SolveResult, solve
+from vgrav.pipeline.staged.line_values import line_values
 
 __all__ = ["graph_inputs", "run_joint"]
 
@@ -63,7 +63,7 @@ def _reference(survey, depth_k: np.ndarray, ssh_k: np.ndarray, tack_mask: np.nda
 
 
 def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs, dict]:
-    """Arrange the preprocessed survey for :func:`~vgrav.pipeline.graph.build_graph`."""
+    """Arrange the preprocessed survey for :func:`~vgrav.pipeline.joint.graph.build_graph`."""
     ell = prep.ellipsoid
     sc = survey.config
     traj = prep.trajectory
@@ -169,7 +169,7 @@ def _covariances(graph, result: SolveResult, grid: MapGrid):
     """Map joint covariance and per-keyframe position / per-epoch bias marginals.
 
     One factorisation of the information matrix at the solution and batched solves
-    (:mod:`vgrav.pipeline.covariance`).
+    (:mod:`vgrav.pipeline.joint.covariance`).
     """
     gfg = result.linearize(graph.builtin)
     map_keys = [int(M(j)) for j in range(grid.n_nodes)]
@@ -238,8 +238,8 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
                   scale_sigma, config)
     if config.map.line_values:
         t3 = time.perf_counter()
-        lines = line_values(prep, survey, config, bias_e=est.bias, bias_index=graph.bias_index,
-                            rot_eb=est.rot_eb)
+        lines = line_values(prep, survey, config.staged, bias_e=est.bias,
+                            bias_index=graph.bias_index, rot_eb=est.rot_eb)
         sol.track = pd.concat([sol.track, lines], axis=1)
         stage["line_values"] = time.perf_counter() - t3
     sol.solver = {"converged": result.converged, "iterations": result.iterations,

@@ -5,10 +5,11 @@ crossing by construction, and their crossover errors say nothing. Crossover QA c
 each *line* measured. Two such values are written next to the map values in track.csv:
 
 ``dg_raw, xi_raw, eta_raw`` (+ ``_sigma``)
-    The conventional along-track result (:func:`vgrav.pipeline.along_track.along_track_gravity`):
-    EKF + RTS navigation of the whole survey with depth, DVL, GNSS and the ties, then smoothed
-    kinematic acceleration minus specific force, low-passed along each line. No crossover
-    coupling: the crossover errors of these values are the survey's raw misclosures.
+    The conventional along-track result
+    (:func:`vgrav.pipeline.staged.along_track.along_track_gravity`): EKF + RTS navigation of the
+    whole survey with depth, DVL, GNSS and the ties, then smoothed kinematic acceleration minus
+    specific force, low-passed along each line. No crossover coupling: the crossover errors of these
+    values are the survey's raw misclosures.
 ``dg_line, xi_line, eta_line``
     The same along-track computation with the joint solution's calibration: the graph's
     accelerometer and gyro biases (one per bias epoch) and its attitude (the platform tilt is
@@ -24,9 +25,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+
+if TYPE_CHECKING:
+    from vgrav.pipeline.staged.config import StagedConfig
 
 __all__ = ["LINE_VALUE_COLUMNS", "line_values"]
 
@@ -37,7 +42,8 @@ LINE_VALUE_COLUMNS = ("dg_raw", "xi_raw", "eta_raw", "dg_raw_sigma", "xi_raw_sig
                       "eta_raw_sigma", "dg_line", "xi_line", "eta_line")
 
 
-def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndarray,
+def line_values(prep, survey, config: StagedConfig, *, bias_e: np.ndarray,
+                bias_index: np.ndarray,
                 rot_eb: np.ndarray | None = None) -> pd.DataFrame:
     """Raw and joint-calibrated along-track values at ``prep.t_key``.
 
@@ -45,7 +51,8 @@ def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndar
     ----------
     prep : Prepared
     survey : Survey
-    config : RunConfig
+    config : StagedConfig
+        ``[staged]``: the navigation filter's and the along-track stage's settings.
     bias_e : array (n_bias, 6)
         The joint solution's [accel (m/s^2), gyro (rad/s)] body biases per bias epoch
         (GTSAM's convention: corrected = measured - bias, as the filter's).
@@ -60,13 +67,13 @@ def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndar
     pandas.DataFrame
         :data:`LINE_VALUE_COLUMNS` (mGal, arcsec), one row per keyframe; ``attrs["seconds"]``.
     """
-    from vgrav.pipeline.along_track import along_track_gravity
     from vgrav.pipeline.preprocess.ekf.run import run_ekf
+    from vgrav.pipeline.staged.along_track import along_track_gravity
 
     t0 = time.perf_counter()
-    nav = run_ekf(prep, survey, config.staged.ekf)
+    nav = run_ekf(prep, survey, config.ekf)
     t_nav = time.perf_counter() - t0
-    raw = along_track_gravity(prep, survey, config, navigation=nav)
+    raw = along_track_gravity(prep, survey, config.along_track, navigation=nav)
     # the graph's bias of each keyframe: that of the interval it starts (the last keyframe
     # takes the last interval's)
     idx = np.asarray(bias_index, int)
@@ -75,7 +82,7 @@ def line_values(prep, survey, config, *, bias_e: np.ndarray, bias_index: np.ndar
         nav, accel_bias=np.ascontiguousarray(bias_e[key_epoch, :3]),
         gyro_bias=np.ascontiguousarray(bias_e[key_epoch, 3:]),
         rot_eb=nav.rot_eb if rot_eb is None else np.ascontiguousarray(rot_eb))
-    line = along_track_gravity(prep, survey, config, navigation=joint_nav)
+    line = along_track_gravity(prep, survey, config.along_track, navigation=joint_nav)
     out = pd.DataFrame({
         "dg_raw": raw["dg"].to_numpy(), "xi_raw": raw["xi"].to_numpy(),
         "eta_raw": raw["eta"].to_numpy(), "dg_raw_sigma": raw["dg_sigma"].to_numpy(),

@@ -8,13 +8,13 @@ H spans 1e-1 to 1e25) and its QR is slow; scipy's SuperLU computes a full LU. He
 - the matrix is Jacobi-scaled inside the factorisation (``D H D``, ``D = diag(H)^-1/2``), which
   keeps every pivot positive on the survey graphs (measured: smallest scaled pivot 2e-12);
 - the fill-reducing ordering is given by the caller (GTSAM's METIS on the variables, expanded
-  to their scalar dimensions: :func:`vgrav.pipeline.linear_system.elimination_order`); the
+  to their scalar dimensions: :func:`vgrav.pipeline.joint.linear_system.elimination_order`); the
   elimination tree and column counts are recomputed from each matrix (0.1-0.3 s), so a pattern
   that changes between iterations is no problem;
 - the factorisation is the up-looking simplicial L D L^T of Davis (2005, "Algorithm 849: a
   concise sparse Cholesky factorization package", ACM TOMS 31(4)), whose columns come out with
   sorted row indices: the layout the Takahashi selected inverse
-  (:func:`vgrav.pipeline.covariance.selected_inverse`) needs.
+  (:func:`vgrav.pipeline.joint.covariance.selected_inverse`) needs.
 
 On tsl-reference (353 k variables, 15 M entries in L) the numeric factorisation takes 1.3 s
 against 12-18 s for SuperLU and 6-8 s for GTSAM's multifrontal QR.

@@ -5,7 +5,7 @@ strapdown gravimetry does, one stage after the other:
 
 1. navigation: error-state EKF and RTS smoother (:mod:`vgrav.pipeline.preprocess.ekf`);
 2. along-track gravity per line, low-passed, no crossover coupling
-   (:mod:`vgrav.pipeline.along_track`);
+   (:mod:`vgrav.pipeline.staged.along_track`);
 3. crossover levelling of the lines: least-squares offset (and drift) per line per component,
    as GMT ``x2sys_solve`` (:func:`vgrav.pipeline.crossovers.levelling.level_lines`);
 4. gridding of the levelled values with verde (block means, then a damped biharmonic spline,
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -30,16 +29,16 @@ from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix, pr
 from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.factors.earth.water import water_layer_gradient
 from vgrav.factors.grid import MapGrid
-from vgrav.pipeline.along_track import AlongTrackConfig, along_track_gravity
-from vgrav.pipeline.preprocess.ekf.config import STATE_SLICES, EkfConfig, NavigationSolution
+from vgrav.pipeline.preprocess.ekf.config import STATE_SLICES, NavigationSolution
 from vgrav.pipeline.preprocess.ekf.run import run_ekf
 from vgrav.pipeline.preprocess.prepared import rejection_summary
 from vgrav.pipeline.solution import MapProduct, Solution, SolveFailed
+from vgrav.pipeline.staged.along_track import along_track_gravity
 
 if TYPE_CHECKING:
     from vgrav.pipeline.config import RunConfig
 
-__all__ = ["LEVELLING_MODES", "StagedConfig", "level_along_track", "product_grid", "run_staged"]
+__all__ = ["LEVELLING_MODES", "level_along_track", "product_grid", "run_staged"]
 
 log = logging.getLogger(__name__)
 
@@ -47,54 +46,6 @@ log = logging.getLogger(__name__)
 #: in distance), or none.
 LEVELLING_MODES = ("c", "t", "d", "none")
 _COMPONENTS = ("dg", "xi", "eta")
-
-
-@dataclass(frozen=True)
-class StagedConfig:
-    """Settings of the staged method (configuration ``[staged]``).
-
-    Attributes
-    ----------
-    ekf : EkfConfig
-        ``[staged.ekf]``, the navigation filter
-        (:class:`vgrav.pipeline.preprocess.ekf.config.EkfConfig`).
-    along_track : AlongTrackConfig
-        ``[staged.along_track]`` (:class:`vgrav.pipeline.along_track.AlongTrackConfig`).
-    levelling_mode : str
-        ``c``, ``t``, ``d`` (GMT x2sys_solve -E modes) or ``none`` ["t"].
-    levelling_datum : str
-        ``mean`` (the offsets of each connected group of lines sum to zero, which keeps the
-        gravity ties' absolute level) or the id of a line held fixed ["mean"].
-    min_angle : float
-        deg, crossings at a smaller angle are not used [10.0].
-    min_dt : float
-        s, crossings whose two passes are closer in time are not crossovers [60.0].
-    block_spacing : float
-        m, block size of the block means before the spline; 0 chooses a quarter of the product
-        grid spacing [0.0].
-    spline_damping : float
-        Damping (Tikhonov) of verde's biharmonic spline; 0 for none [1e-4].
-    max_distance : float
-        m, grid nodes farther than this from every data block are not constrained (NaN in
-        map.tif, absent from map.csv); 0 chooses one grid spacing [0.0].
-    cv_splits : int
-        Folds of the spline's block cross-validation whose rms residual enters the node sigma
-        (0: none) [5].
-    sensors_interval : float
-        s between the rows of sensors.csv [10.0].
-    """
-
-    ekf: EkfConfig = field(default_factory=EkfConfig)
-    along_track: AlongTrackConfig = field(default_factory=AlongTrackConfig)
-    levelling_mode: str = "t"
-    levelling_datum: str = "mean"
-    min_angle: float = 10.0
-    min_dt: float = 60.0
-    block_spacing: float = 0.0
-    spline_damping: float = 1e-4
-    max_distance: float = 0.0
-    cv_splits: int = 5
-    sensors_interval: float = 10.0
 
 
 def product_grid(prep, survey, config: RunConfig) -> MapGrid:
@@ -246,7 +197,7 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> Solution:
     if not (np.all(np.isfinite(nav.pos_e)) and np.all(np.isfinite(nav.cov[:, 0, 0]))):
         raise SolveFailed("the Kalman filter diverged (non-finite states)")
     t1 = time.perf_counter()
-    along = along_track_gravity(prep, survey, config, navigation=nav)
+    along = along_track_gravity(prep, survey, cfg.along_track, navigation=nav)
     stage["along_track"] = time.perf_counter() - t1
 
     # --- positions on the product grid --------------------------------------------------------

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -46,12 +45,9 @@ from vgrav.factors.earth.normal_gravity import (
     normal_gravity_enu,
     normal_gravity_gradient_ecef,
 )
-from vgrav.pipeline.preprocess.ekf.config import ATT, BA, POS, VEL, NavigationSolution
+from vgrav.pipeline.preprocess.ekf.config import ATT, BA, POS, VEL, EkfConfig, NavigationSolution
 from vgrav.pipeline.preprocess.ekf.models import corrected_step
 from vgrav.pipeline.preprocess.ekf.run import run_ekf
-
-if TYPE_CHECKING:
-    from vgrav.pipeline.config import RunConfig
 
 __all__ = ["ALONG_TRACK_COLUMNS", "AlongTrackConfig", "along_track_gravity", "gaussian_lowpass",
            "interval_disturbance"]
@@ -247,7 +243,8 @@ def _distance(pos_e, ell) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.hypot(step[:, 0], step[:, 1]))])
 
 
-def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
+def along_track_gravity(prep, survey, config: AlongTrackConfig | None = None, *,
+                        ekf: EkfConfig | None = None,
                         navigation: NavigationSolution | None = None) -> pd.DataFrame:
     """Per-line along-track gravity disturbance at the keyframes (no crossover coupling).
 
@@ -257,8 +254,11 @@ def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
         :func:`vgrav.pipeline.preprocess.prepare.prepare` output.
     survey : Survey
         The loaded survey (sensor figures, ties, grid spacing).
-    config : RunConfig, optional
-        Uses ``config.staged.ekf`` and ``config.staged.along_track`` (defaults when None).
+    config : AlongTrackConfig, optional
+        ``[staged.along_track]`` (defaults when None).
+    ekf : EkfConfig, optional
+        ``[staged.ekf]``, for the navigation when ``navigation`` is not given (defaults when
+        None).
     navigation : NavigationSolution, optional
         A smoothed navigation of this ``prep`` (:func:`vgrav.pipeline.preprocess.ekf.run.run_ekf`);
         computed when not given.
@@ -271,14 +271,11 @@ def along_track_gravity(prep, survey, config: RunConfig | None = None, *,
         track.csv. NaN outside the selected lines and where the window holds no complete IMU
         interval. ``attrs``: ``filter_sigma_m`` and the navigation ``seconds``.
     """
-    from vgrav.pipeline.config import RunConfig
-
-    cfg_all = config or RunConfig()
-    cfg = cfg_all.staged.along_track
+    cfg = config or AlongTrackConfig()
     if cfg.lines not in ("survey", "all"):
         raise ValueError(f"[staged.along_track] lines must be 'survey' or 'all', got "
                          f"{cfg.lines!r}")
-    nav = navigation if navigation is not None else run_ekf(prep, survey, cfg_all.staged.ekf)
+    nav = navigation if navigation is not None else run_ekf(prep, survey, ekf or EkfConfig())
     ell = prep.ellipsoid
     sigma_s = cfg.filter_sigma or 0.5 * float(survey.config.products.grid_spacing)
 

@@ -8,9 +8,9 @@ weights are refreshed at every linearisation (IRLS).
 Linear solvers (``[solver] linear_solver``):
 
 - ``"ldl"`` (default): the whitened Jacobian is assembled as a scipy sparse matrix
-  (:mod:`vgrav.pipeline.linear_system`, no Python callback per row) and the Jacobi-scaled
+  (:mod:`vgrav.pipeline.joint.linear_system`, no Python callback per row) and the Jacobi-scaled
   normal equations are factorised by the compiled sparse L D L^T of
-  :mod:`vgrav.pipeline.sparse_ldl` on a METIS order computed once per solve. If a pivot is not
+  :mod:`vgrav.pipeline.joint.sparse_ldl` on a METIS order computed once per solve. If a pivot is not
   positive the iteration falls back to GTSAM's QR.
 - ``"cholesky"``, ``"qr"``, ``"auto"``: GTSAM's multifrontal elimination (COLAMD) of the graph
   with one ``CustomFactor`` per family row (``"auto"``: Cholesky, QR from the first failure on).
@@ -29,14 +29,14 @@ import gtsam
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily
-from vgrav.pipeline.linear_system import (
+from vgrav.pipeline.joint.linear_system import (
     ColumnLayout,
     LinearSystem,
     assemble,
     elimination_order,
     to_vector_values,
 )
-from vgrav.pipeline.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
 
 __all__ = ["SolveResult", "SolverConfig", "solve"]
 
@@ -90,7 +90,7 @@ class SolveResult:
         """The whole system (built-in plus vectorised rows) linearised at the solution.
 
         The result carries the solve's elimination order for the covariances
-        (:func:`vgrav.pipeline.covariance.selected_covariance`).
+        (:func:`vgrav.pipeline.joint.covariance.selected_covariance`).
         """
         layout = ColumnLayout.from_values(self.values)
         system = assemble(builtin, self.families, self.values, layout)
