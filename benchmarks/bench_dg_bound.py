@@ -183,7 +183,7 @@ def _near_tacks(grid, x_t, y_t) -> tuple[np.ndarray, np.ndarray]:
     """Flat masks of the nodes within one grid spacing of a tack state (``vgrav evaluate``'s
     "covered") and within half a spacing ("on the tacks": without the nodes between tacks more
     than one spacing apart, which only the map's smoothness prior reaches)."""
-    from vgrav.pipeline.evaluate import nodes_near
+    from vgrav.pipeline.evaluation.metrics import nodes_near
 
     return (nodes_near(grid, x_t, y_t, grid.spacing),
             nodes_near(grid, x_t, y_t, 0.5 * grid.spacing))
@@ -194,7 +194,7 @@ def graph_sigma(products: Path) -> tuple[float, float]:
     nodes, the run's own tack states, as ``vgrav evaluate``), mGal."""
     import pandas as pd
 
-    from vgrav.pipeline.evaluate import cover_states
+    from vgrav.pipeline.evaluation.metrics import cover_states
     from vgrav.pipeline.products.reader import read_products
 
     prod = read_products(products)

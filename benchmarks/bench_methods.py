@@ -2,9 +2,9 @@
 
 For every scenario and seed the survey is simulated once, then each method runs in its own
 subprocess (``vgrav.pipeline.run.run_survey``, no report; peak RSS is the run's own) and is
-evaluated against the truth (:func:`vgrav.pipeline.evaluate.evaluate`). One markdown table, the
-mean over the seeds, is printed and written into docs/benchmarks.md under ``## Joint vs staged``
-(that section only is replaced). Usage::
+evaluated against the truth (:func:`vgrav.pipeline.evaluation.metrics.evaluate`). One markdown
+table, the mean over the seeds, is printed and written into docs/benchmarks.md under
+``## Joint vs staged`` (that section only is replaced). Usage::
 
     .venv/bin/python benchmarks/bench_methods.py                      # full: 3 scenarios x 3 seeds
     .venv/bin/python benchmarks/bench_methods.py --quick              # duration scale 0.25
@@ -50,7 +50,8 @@ from vgrav.pipeline.run import run_survey
 run_survey(survey, out=out, report=False, method=method)
 wall = time.perf_counter() - t0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-from vgrav.pipeline.evaluate import evaluate, read_truth
+from vgrav.pipeline.evaluation.metrics import evaluate
+from vgrav.pipeline.evaluation.truth import read_truth
 from vgrav.pipeline.products.reader import read_products
 lines = pd.read_csv(survey / "lines.csv") if (survey / "lines.csv").exists() else None
 prod = read_products(out)

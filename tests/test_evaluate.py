@@ -12,13 +12,9 @@ import pytest
 
 from vgrav.factors.grid import MapGrid
 from vgrav.pipeline import cli
-from vgrav.pipeline.evaluate import (
-    error_stats,
-    evaluate,
-    read_truth,
-    resolve_inputs,
-    wrap_degrees,
-)
+from vgrav.pipeline.evaluate import resolve_inputs
+from vgrav.pipeline.evaluation.metrics import error_stats, evaluate, wrap_degrees
+from vgrav.pipeline.evaluation.truth import read_truth
 from vgrav.pipeline.products.reader import read_products
 from vgrav.pipeline.products.writer import write_products
 from vgrav.pipeline.solution import MapProduct

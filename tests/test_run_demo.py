@@ -13,7 +13,8 @@ import json
 import numpy as np
 import pytest
 
-from vgrav.pipeline.evaluate import evaluate, read_truth
+from vgrav.pipeline.evaluation.metrics import evaluate
+from vgrav.pipeline.evaluation.truth import read_truth
 from vgrav.pipeline.products.reader import read_products
 from vgrav.pipeline.run import run_survey
 from vgrav.surveys.simulate import simulate

@@ -14,7 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vgrav.pipeline.evaluate import evaluate, read_truth
+from vgrav.pipeline.evaluation.metrics import evaluate
+from vgrav.pipeline.evaluation.truth import read_truth
 from vgrav.pipeline.products.reader import read_products
 from vgrav.pipeline.run import run_survey
 
