@@ -19,6 +19,7 @@ from vgrav.surveys.calibration_file import Calibration, load_calibration
 from vgrav.surveys.check_options import CheckOptions, Finding
 from vgrav.surveys.errors import ErrorCollector, InputError
 from vgrav.surveys.schema import SurveyConfig, parse_config
+from vgrav.surveys.table_reader import resolve_file
 from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, LinesTable
 from vgrav.surveys.toml_file import load_toml
 
@@ -130,12 +131,12 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     if wanted("imu") and wanted("imu", "kind"):
         imu = T.load_imu(folder, wanted("imu"), wanted("imu", "kind"), errors, max_reported=mr)
     elif wanted("imu"):
-        T.resolve_file(folder, wanted("imu"), errors)
+        resolve_file(folder, wanted("imu"), errors)
     if wanted("depth") and wanted("depth", "quantity"):
         depth = T.load_depth(folder, wanted("depth"), wanted("depth", "quantity"), errors,
                              max_reported=mr)
     elif wanted("depth"):
-        T.resolve_file(folder, wanted("depth"), errors)
+        resolve_file(folder, wanted("depth"), errors)
     if wanted("dvl"):
         dvl = T.load_dvl(folder, wanted("dvl"), errors, max_reported=mr)
     if wanted("gnss"):
