@@ -12,15 +12,10 @@ from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 
 from vgrav.factors.earth.geodesy import ecef_to_geodetic
+from vgrav.surveys.jets import StepProfile, s7, s7_integral
+from vgrav.surveys.path_plan import Path, plan_connection
 from vgrav.surveys.scenario import parse_scenario
-from vgrav.surveys.trajectory import (
-    Path,
-    StepProfile,
-    build_trajectory,
-    plan_connection,
-    s7,
-    s7_integral,
-)
+from vgrav.surveys.trajectory import build_trajectory
 
 SCENARIO = {
     "area": {"lat": 60.0, "lon": 25.0, "water_depth": 150.0},
