@@ -23,7 +23,8 @@ from vgrav.pipeline.evaluation.metrics import evaluate
 from vgrav.pipeline.evaluation.truth import read_truth
 from vgrav.pipeline.products.reader import read_products
 from vgrav.pipeline.run import run_survey
-from vgrav.surveys.scenario import ImuFault, resolve_scenario
+from vgrav.surveys.scenario import resolve_scenario
+from vgrav.surveys.scenario_sections import ImuFault
 from vgrav.surveys.simulate import simulate
 
 pytestmark = pytest.mark.slow

@@ -9,7 +9,6 @@ import pytest
 
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.scenario import (
-    KNOTS,
     Scenario,
     bundled_scenarios,
     load_scenario,
@@ -17,6 +16,7 @@ from vgrav.surveys.scenario import (
     resolve_scenario,
     schema_markdown,
 )
+from vgrav.surveys.scenario_sections import KNOTS
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
 

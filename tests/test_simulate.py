@@ -15,7 +15,8 @@ from vgrav.factors.earth.geodesy import geodetic_to_ecef
 from vgrav.pipeline import cli
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.reader import load_survey
-from vgrav.surveys.scenario import ImuFault, resolve_scenario
+from vgrav.surveys.scenario import resolve_scenario
+from vgrav.surveys.scenario_sections import ImuFault
 from vgrav.surveys.simulate import _gravity_function, declared_imu, simulate
 from vgrav.surveys.trajectory import build_trajectory
 from vgrav.surveys.truth_field import TruthField
