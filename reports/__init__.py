@@ -1,1 +1,2 @@
-"""Crossover QA, statistics, figures and the HTML report."""
+"""The survey QA report: crossovers.csv, statistics, figures and report.html (the crossover
+computations themselves are :mod:`vgrav.pipeline.crossovers`)."""
