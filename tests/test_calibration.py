@@ -27,7 +27,6 @@ from vgrav.surveys.fixture_model import (
     turn_angles,
 )
 
-ARCSEC = ARCSEC
 G = 9.8156
 
 
