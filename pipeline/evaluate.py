@@ -80,7 +80,7 @@ def _read_lines(products: Path, survey: Path | None) -> pd.DataFrame | None:
         if folder is None:
             continue
         frame = read_table(folder, "lines", LINES, required=False, sorted_t=False,
-                            text_columns=("line_id", "kind"))
+                           text_columns=("line_id", "kind"))
         if frame is not None:
             return frame
     return None

@@ -53,7 +53,7 @@ def _line_table(track: pd.DataFrame, kinds: pd.Series, selected: np.ndarray) -> 
 
 
 def quality_table(stats: pd.DataFrame, stage_order: Sequence[str],
-                   levelling: Mapping[str, LevellingResult]) -> str:
+                  levelling: Mapping[str, LevellingResult]) -> str:
     """Internal accuracy of every stage at a glance (inside the quality box)."""
     if not len(stats):
         return ""

@@ -377,9 +377,9 @@ def read_fixture(path: str | os.PathLike) -> FixtureData:
         site["magnitude_from"] = "Earth rate"
     site["magnitude"] = magnitude
     design = fm.FixtureDesign(kind=kind, alpha=math.radians(header["alpha_deg"]),
-                               beta=np.radians(header["beta_deg"]), magnitude=magnitude,
-                               latitude=math.radians(lat), duration=header["duration"],
-                               block_to_fixture=header["block_to_fixture"])
+                              beta=np.radians(header["beta_deg"]), magnitude=magnitude,
+                              latitude=math.radians(lat), duration=header["duration"],
+                              block_to_fixture=header["block_to_fixture"])
     return FixtureData(design=design, sensors=sensors, u0=u0, u180=u180,
                        output_unit=header["output_unit"], site=site, errors=header["errors"],
                        path=root)
@@ -460,7 +460,7 @@ def read_truth(path: str | os.PathLike) -> fm.BlockParameters:
                                                             "nonlinearity")):
         raise InputError(f"{p}: expected a [truth] table with axes, scale, bias, nonlinearity")
     return fm.BlockParameters(axes=np.array(t["axes"], dtype=float), scale=t["scale"],
-                               bias=t["bias"], nonlinearity=t["nonlinearity"])
+                              bias=t["bias"], nonlinearity=t["nonlinearity"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -513,7 +513,7 @@ def simulate_fixture(out_dir: str | os.PathLike | None = None, *, kind: str = "a
     magnitude = float(fixture_gravity(latitude_deg, height_m)) if kind == "accel" \
         else fm.EARTH_RATE
     design = fm.FixtureDesign.uniform(kind, math.radians(alpha_deg), n_turns, magnitude,
-                                       latitude=math.radians(latitude_deg), duration=duration)
+                                      latitude=math.radians(latitude_deg), duration=duration)
     u0, u180, realised = fm.simulate_readings(design, truth, errors, rng)
     sensors = tuple(f"{kind}_{i + 1}" for i in range(truth.n_sensors))
     site = {"latitude_deg": latitude_deg, "height_m": height_m}

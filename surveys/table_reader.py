@@ -595,7 +595,7 @@ def check_increasing(raw: RawTable, errors: ErrorCollector, *, column: str = C.T
 
 
 def check_positive(raw: RawTable, name: str, unit: str, errors: ErrorCollector,
-                    max_reported: int) -> None:
+                   max_reported: int) -> None:
     a = raw.columns.get(name)
     if a is None:
         return
@@ -606,7 +606,7 @@ def check_positive(raw: RawTable, name: str, unit: str, errors: ErrorCollector,
 
 
 def check_range(raw: RawTable, name: str, lo: float, hi: float, unit: str,
-                 errors: ErrorCollector, max_reported: int) -> None:
+                errors: ErrorCollector, max_reported: int) -> None:
     a = raw.columns[name]
     bad = np.flatnonzero((a < lo) | (a > hi))
     report_rows(raw, bad,

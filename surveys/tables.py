@@ -368,8 +368,8 @@ def load_lines(folder: Path, name: str, errors: ErrorCollector, *,
                 f"{', '.join(C.LINE_KINDS)}", errors, max_reported=max_reported)
     bad = np.flatnonzero(t1 <= t0)
     report_rows(raw, bad,
-                lambda i: f"t_end = {fmt_number(t1[i])} must be after t_start = "
-                          f"{fmt_number(t0[i])}",
+                lambda i: (f"t_end = {fmt_number(t1[i])} must be after t_start = "
+                           f"{fmt_number(t0[i])}"),
                 errors, max_reported=max_reported)
     first: dict[str, int] = {}
     for i, lid in enumerate(ids):

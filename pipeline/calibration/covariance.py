@@ -94,9 +94,9 @@ def predicted_covariance(design: FixtureDesign, params: BlockParameters, errors:
     for i in range(m):
         wi = None if weighting == "ls" else w[:, i]
         s1 = solve_fixture(b1, f1, 0.5 * (u[0][:, i] + u[1][:, i]), weights=wi,
-                            max_condition=max_condition, name="half-sum system (18)")
+                           max_condition=max_condition, name="half-sum system (18)")
         s2 = solve_fixture(b2, f2, 0.5 * (u[0][:, i] - u[1][:, i]), weights=wi,
-                            max_condition=max_condition, name="half-difference system (20)")
+                           max_condition=max_condition, name="half-difference system (20)")
         # q = G (U0; U180)
         g = np.block([[0.5 * s1.operator, 0.5 * s1.operator],
                       [0.5 * s2.operator, -0.5 * s2.operator]])

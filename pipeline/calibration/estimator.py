@@ -100,9 +100,9 @@ def estimate_block(design: FixtureDesign, u0: np.ndarray, u180: np.ndarray, *,
         hint = ("the printed columns n1^2 and n3^2 of (18) are collinear with the constant "
                 "(n1^2 + n3^2 = G^2 cos^2 alpha at every turn angle); use form='identifiable'")
     s1 = solve_fixture(b1, f1, u1, max_condition=max_condition, name="half-sum system (18)",
-                        hint=hint)
+                       hint=hint)
     s2 = solve_fixture(b2, f2, u2, max_condition=max_condition,
-                        name="half-difference system (20)", hint=hint)
+                       name="half-difference system (20)", hint=hint)
     q1, q2 = s1.coef, s2.coef
     rec = recover_parameters(q1, q2, design, nonlinearity=nonlinearity)
     _check_recovery(rec, nonlinearity)
@@ -114,9 +114,9 @@ def estimate_block(design: FixtureDesign, u0: np.ndarray, u180: np.ndarray, *,
         r2 = np.empty_like(u2)
         for i in range(u1.shape[1]):
             a = solve_fixture(b1, f1, u1[:, i], weights=w[:, i], max_condition=max_condition,
-                               name="half-sum system (18), WLS", hint=hint)
+                              name="half-sum system (18), WLS", hint=hint)
             c = solve_fixture(b2, f2, u2[:, i], weights=w[:, i], max_condition=max_condition,
-                               name="half-difference system (20), WLS", hint=hint)
+                              name="half-difference system (20), WLS", hint=hint)
             q1[:, i], q2[:, i], r1[:, i], r2[:, i] = a.coef, c.coef, a.residual, c.residual
         rec = recover_parameters(q1, q2, design, nonlinearity=nonlinearity)
         _check_recovery(rec, nonlinearity)

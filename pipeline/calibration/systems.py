@@ -203,7 +203,7 @@ def _param_vector(rec: dict) -> np.ndarray:
 
 
 def recovery_jacobian(q1: np.ndarray, q2: np.ndarray, design: FixtureDesign,
-                       nonlinearity: bool) -> np.ndarray:
+                      nonlinearity: bool) -> np.ndarray:
     """d[K, e1, e2, e3, a1, a3] / d[q1; q2] by complex step, shape (6, p1 + p2) per sensor."""
     q = np.concatenate([q1, q2]).astype(complex)
     p1 = q1.shape[0]

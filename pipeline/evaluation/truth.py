@@ -51,8 +51,8 @@ class Truth:
 
 
 def read_table(directory: Path, stem: str, columns: tuple[str, ...], *, required: bool = True,
-                sorted_t: bool = True, text_columns: tuple[str, ...] = ()
-                ) -> pd.DataFrame | None:
+               sorted_t: bool = True, text_columns: tuple[str, ...] = ()
+               ) -> pd.DataFrame | None:
     """Read ``stem``.csv or ``stem``.parquet with the given columns, numeric unless text."""
     import pandas as pd
 

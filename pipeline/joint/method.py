@@ -355,4 +355,4 @@ def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_co
         rejected[fam.name] = rejection_summary(prep, fam.name, fam.size, rej, line)
     residuals = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
     return Solution(map_product=map_product, track=track, sensors=pd.DataFrame(sensors),
-                         residuals=residuals, solver={}, rejected=rejected)
+                    residuals=residuals, solver={}, rejected=rejected)

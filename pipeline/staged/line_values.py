@@ -43,8 +43,7 @@ LINE_VALUE_COLUMNS = ("dg_raw", "xi_raw", "eta_raw", "dg_raw_sigma", "xi_raw_sig
 
 
 def line_values(prep, survey, config: StagedConfig, *, bias_e: np.ndarray,
-                bias_index: np.ndarray,
-                rot_eb: np.ndarray | None = None) -> pd.DataFrame:
+                bias_index: np.ndarray, rot_eb: np.ndarray | None = None) -> pd.DataFrame:
     """Raw and joint-calibrated along-track values at ``prep.t_key``.
 
     Parameters

@@ -283,8 +283,8 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> Solution:
         "n_map_nodes": grid.n_nodes, "n_constrained_nodes": int(constrained.sum()),
     }
     return Solution(map_product=map_product, track=track, sensors=sensors,
-                         residuals=residuals, solver=solver, rejected=rejected,
-                         stage_seconds=stage)
+                    residuals=residuals, solver=solver, rejected=rejected,
+                    stage_seconds=stage)
 
 
 def _track_table(prep, nav: NavigationSolution, lat, lon, h, depth, along, levelled):
