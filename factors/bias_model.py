@@ -1,21 +1,30 @@
-"""IMU bias evolution between keyframes: constant + Gauss-Markov + random walk + linear drift.
+"""IMU bias evolution between bias epochs: constant + Gauss-Markov + random walk + linear drift,
+and the accelerometer scale errors.
 
 The bias of every accelerometer and gyro axis is modelled as::
 
-    b(t) = c + d t + m(t),   m Gauss-Markov (correlation time tau, sigma s) + random walk (w)
+    b(t) = c + d (t - t0) + m(t),   m Gauss-Markov (correlation time tau, sigma s) + random walk (w)
 
-with ``c`` (initial constant) and ``d`` (linear drift) in the global bias-model variable
-``c 0`` and ``b k`` the keyframe biases used by the IMU factors. Between keyframes (exact
-discretisation of the first-order Gauss-Markov process)::
+with ``c`` (initial constant) and ``d`` (linear drift, referenced to the survey's first IMU
+sample ``t0`` so that nothing depends on where t = 0 falls) in the global bias-model variable
+``c 0``. The IMU factors of epoch j use ``b j``, the *effective* bias: an accelerometer with
+scale error k_a (``K = 1 + k_a``, variable ``k 0``) measures ``(1 + k_a) f + b``, which for the
+preintegration is the bias ``b + k_a f`` (first order; k_a f is 2e-4 m/s^2 for 20 ppm of g).
+With ``f_j`` the epoch's mean measured specific force (body frame)::
 
-    r = [ (b_{k+1} - c - d t_{k+1}) - phi (b_k - c - d t_k) ] / q,
-    phi = exp(-(t_{k+1} - t_k) / tau),   q**2 = s**2 (1 - phi**2) + w**2 (t_{k+1} - t_k)
+    b_j = B_j - diag(f_j) k_a          (accelerometer rows; gyro rows have no scale term)
 
-With ``w = 0`` this is the exact discretisation of the first-order Gauss-Markov process, with
-``s = 0`` that of the random walk; with both, the random walk's increment is added to the
-Gauss-Markov step's (the two are not separated into two states: the sum is what the IMU
-factors see, and over a 60 s epoch the difference is below 1e-3 of q for tau >= 1 h). The model
-is linear, so its Jacobians are constant.
+and between epochs (exact discretisation of the first-order Gauss-Markov process)::
+
+    r = [ (b_{j+1} - c - d (t_{j+1} - t0)) - phi (b_j - c - d (t_j - t0)) ] / q,
+    phi = exp(-(t_{j+1} - t_j) / tau),   q**2 = s**2 (1 - phi**2) + w**2 (t_{j+1} - t_j)
+
+With ``w = 0`` this is the Gauss-Markov discretisation, with ``s = 0`` that of the random walk;
+with both, the random walk's increment is added to the Gauss-Markov step's (the sum is what the
+IMU factors see; over a 60 s epoch the difference is below 1e-3 of q for tau >= 1 h). While the
+vehicle is level f_j is nearly constant (-g on z), so the scale error and the constant bias
+merge there; ties at other attitudes, depths or latitudes, and turns, separate them a little.
+The model is linear, so its Jacobians are constant.
 """
 
 from __future__ import annotations
@@ -23,9 +32,9 @@ from __future__ import annotations
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily, Linearization, stack_keys
-from vgrav.factors.state import B, C
+from vgrav.factors.state import B, C, K
 
-__all__ = ["bias_chain_family", "bias_initial_family"]
+__all__ = ["bias_chain_family", "bias_initial_family", "physical_bias"]
 
 
 def _phi_q(dt: np.ndarray, tau: np.ndarray, sigma: np.ndarray, random_walk: np.ndarray):
@@ -36,26 +45,48 @@ def _phi_q(dt: np.ndarray, tau: np.ndarray, sigma: np.ndarray, random_walk: np.n
     return phi, q
 
 
-def bias_chain_family(t_key: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
-                      sigma: np.ndarray, random_walk: np.ndarray | None = None) -> FactorFamily:
-    """Gauss-Markov rows between keyframe pairs ``(k, k+1)``.
+def _scale_rows(force_b: np.ndarray) -> np.ndarray:
+    """(n, 6, 3): d b_j / d k_a = -diag(f_j) on the accelerometer rows."""
+    out = np.zeros((force_b.shape[0], 6, 3))
+    idx = np.arange(3)
+    out[:, idx, idx] = -force_b
+    return out
+
+
+def physical_bias(bias_eff: np.ndarray, force_b: np.ndarray, accel_scale: np.ndarray
+                  ) -> np.ndarray:
+    """b_j = B_j - diag(f_j) k_a: the bias without the scale-error part (n, 6)."""
+    out = np.array(bias_eff, float, copy=True)
+    out[:, :3] -= force_b * np.asarray(accel_scale, float)[None, :]
+    return out
+
+
+def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
+                      sigma: np.ndarray, random_walk: np.ndarray | None = None, *,
+                      t0: float = 0.0, force_b: np.ndarray | None = None) -> FactorFamily:
+    """Gauss-Markov rows between epoch pairs ``(i, j)``.
 
     Parameters
     ----------
-    t_key : array (K,)
-        Keyframe times (s).
+    t_epoch : array (n_epoch,)
+        Epoch times (s).
     pairs : int array (n, 2)
-        Keyframe index pairs (usually consecutive; across an IMU gap too).
+        Epoch index pairs (usually consecutive).
     tau : array (6,)
         Correlation times (s) of [accel xyz, gyro xyz].
     sigma : array (6,)
         Stationary sigmas of the Gauss-Markov part (m/s^2, rad/s).
     random_walk : array (6,), optional
         Random-walk densities (m/s^2/sqrt(s), rad/s/sqrt(s)); default zero.
+    t0 : float
+        Reference time of the drift (s): the first IMU sample.
+    force_b : array (n_epoch, 3), optional
+        Mean measured specific force of each epoch (m/s^2, body frame); with it the rows use
+        the physical bias and depend on the scale errors ``k 0``.
     """
     pairs = np.asarray(pairs, int)
     n = pairs.shape[0]
-    ti, tj = t_key[pairs[:, 0]], t_key[pairs[:, 1]]
+    ti, tj = t_epoch[pairs[:, 0]] - t0, t_epoch[pairs[:, 1]] - t0
     rw = np.zeros(6) if random_walk is None else np.asarray(random_walk, float)
     phi, q = _phi_q(tj - ti, np.asarray(tau, float), np.asarray(sigma, float), rw)
     inv_q = 1.0 / q
@@ -65,30 +96,53 @@ def bias_chain_family(t_key: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
     j_c = np.zeros((n, 6, 12))
     j_c[:, :, :6] = (-(1.0 - phi) * inv_q)[:, :, None] * eye
     j_c[:, :, 6:] = (-(tj[:, None] - phi * ti[:, None]) * inv_q)[:, :, None] * eye
+    keys = [B(pairs[:, 0]), B(pairs[:, 1]), np.full(n, C(0), dtype=np.uint64)]
+    jacs = [j_bi, j_bj, j_c]
+    if force_b is not None:
+        force_b = np.asarray(force_b, float)
+        d_i = _scale_rows(force_b[pairs[:, 0]])
+        d_j = _scale_rows(force_b[pairs[:, 1]])
+        jacs.append(inv_q[:, :, None] * (d_j - phi[:, :, None] * d_i))
+        keys.append(np.full(n, K(0), dtype=np.uint64))
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]
-        mi = est.bias[pairs[:, 0]] - c - d * ti[:, None]
-        mj = est.bias[pairs[:, 1]] - c - d * tj[:, None]
+        b = est.bias if force_b is None else physical_bias(est.bias, force_b, est.accel_scale)
+        mi = b[pairs[:, 0]] - c - d * ti[:, None]
+        mj = b[pairs[:, 1]] - c - d * tj[:, None]
         r = (mj - phi * mi) * inv_q
-        return Linearization(residual=r, jacobians=[j_bi, j_bj, j_c])
+        return Linearization(residual=r, jacobians=jacs)
 
-    keys = stack_keys(B(pairs[:, 0]), B(pairs[:, 1]), np.full(n, C(0), dtype=np.uint64))
-    return FactorFamily(name="bias_model", keys=keys, evaluate=evaluate, times=tj)
+    return FactorFamily(name="bias_model", keys=stack_keys(*keys), evaluate=evaluate,
+                        times=tj + t0)
 
 
-def bias_initial_family(t0: float, sigma: np.ndarray, key_index: int = 0) -> FactorFamily:
-    """The Gauss-Markov part at the first keyframe: ``b_0 - c - d t_0 ~ N(0, sigma^2)``."""
+def bias_initial_family(t_first: float, sigma: np.ndarray, *, t0: float = 0.0,
+                        key_index: int = 0, force_b: np.ndarray | None = None
+                        ) -> FactorFamily:
+    """The Gauss-Markov part at the first epoch: ``b_0 - c - d (t_first - t0) ~ N(0, sigma^2)``.
+
+    ``force_b`` (3,) is the first epoch's mean specific force (see :func:`bias_chain_family`).
+    """
     inv = 1.0 / np.asarray(sigma, float)
+    dt = float(t_first) - float(t0)
     j_b = (inv[:, None] * np.eye(6))[None]
     j_c = np.zeros((1, 6, 12))
     j_c[0, :, :6] = -inv[:, None] * np.eye(6)
-    j_c[0, :, 6:] = -(t0 * inv)[:, None] * np.eye(6)
+    j_c[0, :, 6:] = -(dt * inv)[:, None] * np.eye(6)
+    keys = [[B(key_index)], [C(0)]]
+    jacs = [j_b, j_c]
+    if force_b is not None:
+        force_b = np.asarray(force_b, float).reshape(1, 3)
+        jacs.append(inv[None, :, None] * _scale_rows(force_b))
+        keys.append([K(0)])
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]
-        r = ((est.bias[key_index] - c - d * t0) * inv)[None]
-        return Linearization(residual=r, jacobians=[j_b, j_c])
+        b = est.bias[key_index:key_index + 1]
+        if force_b is not None:
+            b = physical_bias(b, force_b, est.accel_scale)
+        r = (b[0] - c - d * dt) * inv
+        return Linearization(residual=r[None], jacobians=jacs)
 
-    keys = stack_keys([B(key_index)], [C(0)])
-    return FactorFamily(name="bias_initial", keys=keys, evaluate=evaluate)
+    return FactorFamily(name="bias_initial", keys=stack_keys(*keys), evaluate=evaluate)

@@ -9,7 +9,11 @@ symbol    variable                        type / units
 ``v k``   velocity of keyframe k          vel_e (m/s, ECEF)
 ``b j``   IMU bias of bias epoch j        ``imuBias.ConstantBias``: [accel m/s^2, gyro rad/s]
 ``g k``   gravitation over interval k     grav_e (m/s^2, ECEF), interval k -> k+1
-``m j``   disturbance at map node j       delta_g (east, north, up) in mGal, reference depth
+``f i``   field at knot i                 delta_g (O-frame east, north, up), mGal
+``q 0``   equivalent sources              strengths (mGal at distance D), n_src-vector
+``l 0``   level of the field              (O-frame east, north, up), mGal
+``w i``   sea-level offset at knot i      [level (m), rate (m/s)] from the survey's ssh
+``k 0``   accelerometer scale errors      K - 1 per axis (dimensionless), 3-vector
 ``s 0``   DVL scale error                 relative (dimensionless), 1-vector
 ``a 0``   DVL mounting misalignment       rotation vector (rad) of the DVL frame, 3-vector
 ``c 0``   bias model                      [accel const (3), gyro const (3),
@@ -24,7 +28,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-__all__ = ["A", "B", "C", "G", "M", "S", "V", "X", "Estimate", "keys"]
+__all__ = ["A", "B", "C", "F", "G", "K", "L", "Q", "S", "V", "W", "X", "Estimate", "keys"]
 
 
 def _symbol_fn(char: str):
@@ -41,7 +45,11 @@ X = _symbol_fn("x")
 V = _symbol_fn("v")
 B = _symbol_fn("b")
 G = _symbol_fn("g")
-M = _symbol_fn("m")
+F = _symbol_fn("f")
+Q = _symbol_fn("q")
+L = _symbol_fn("l")
+W = _symbol_fn("w")
+K = _symbol_fn("k")
 S = _symbol_fn("s")
 C = _symbol_fn("c")
 A = _symbol_fn("a")
@@ -60,9 +68,14 @@ class Estimate:
     ----------
     rot_eb : (K, 3, 3)
     pos_e, vel_e : (K, 3)
-    bias : (n_bias, 6)  [accel (m/s^2), gyro (rad/s)] per bias epoch
+    bias : (n_bias, 6)  [accel (m/s^2), gyro (rad/s)] per bias epoch, as the IMU factors use
+        them (the accelerometer part includes the scale error times the epoch's specific force)
     grav_e : (K-1, 3)  gravitation per interval (NaN where the interval has no variable)
-    map_enu : (n_nodes, 3)  mGal
+    knots : (n_knot, 3)  mGal, O frame
+    sources : (n_src,)  mGal
+    level : (3,)  mGal, O frame
+    sea_level : (n_sea, 2)  m, m/s
+    accel_scale : (3,)  K - 1
     dvl_scale : float
     bias_model : (12,)
     dvl_misalignment : (3,)  rad
@@ -73,14 +86,18 @@ class Estimate:
     vel_e: np.ndarray
     bias: np.ndarray
     grav_e: np.ndarray
-    map_enu: np.ndarray
-    dvl_scale: float
-    bias_model: np.ndarray
+    dvl_scale: float = 0.0
+    bias_model: np.ndarray = field(default_factory=lambda: np.zeros(12))
     dvl_misalignment: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    knots: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sources: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    level: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    sea_level: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
-    def from_values(cls, values: gtsam.Values, *, n_key: int, n_nodes: int,
-                    grav_index: np.ndarray, n_bias: int | None = None) -> Estimate:
+    def from_values(cls, values: gtsam.Values, *, n_key: int, grav_index: np.ndarray,
+                    n_bias: int | None = None) -> Estimate:
         """Extract the numpy view from GTSAM ``values``.
 
         ``grav_index`` lists the intervals that have a gravitation variable; ``n_bias`` is the
@@ -97,11 +114,16 @@ class Estimate:
             grav[grav_index] = gtsam.utilities.extractVectors(values, "g")
         n_bias = n_key if n_bias is None else n_bias
         bias = np.array([values.atConstantBias(B(j)).vector() for j in range(n_bias)])
-        map_enu = (gtsam.utilities.extractVectors(values, "m") if n_nodes
-                   else np.zeros((0, 3)))
-        dvl_scale = float(values.atVector(S(0))[0]) if values.exists(S(0)) else 0.0
-        bias_model = values.atVector(C(0)) if values.exists(C(0)) else np.zeros(12)
-        mis = values.atVector(A(0)) if values.exists(A(0)) else np.zeros(3)
+
+        def vec(key, default):
+            return np.asarray(values.atVector(key)) if values.exists(key) else default
+
+        knots = (gtsam.utilities.extractVectors(values, "f") if values.exists(F(0))
+                 else np.zeros((0, 3)))
+        sea = (gtsam.utilities.extractVectors(values, "w") if values.exists(W(0))
+               else np.zeros((0, 2)))
         return cls(rot_eb=rot_eb, pos_e=pos_e, vel_e=vel_e, bias=bias, grav_e=grav,
-                   map_enu=map_enu, dvl_scale=dvl_scale, bias_model=np.asarray(bias_model),
-                   dvl_misalignment=np.asarray(mis))
+                   dvl_scale=float(vec(S(0), np.zeros(1))[0]),
+                   bias_model=vec(C(0), np.zeros(12)), dvl_misalignment=vec(A(0), np.zeros(3)),
+                   knots=knots, sources=vec(Q(0), np.zeros(0)), level=vec(L(0), np.zeros(3)),
+                   sea_level=sea, accel_scale=vec(K(0), np.zeros(3)))

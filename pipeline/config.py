@@ -2,7 +2,8 @@
 
 Sections map one to one to the stage option dataclasses: ``[preprocess]`` ->
 :class:`~vgrav.pipeline.preprocess.prepared.PreprocessConfig`, ``[graph]`` ->
-:class:`~vgrav.pipeline.joint.graph.GraphConfig`, ``[solver]`` ->
+:class:`~vgrav.pipeline.joint.graph.GraphConfig`, ``[field]`` ->
+:class:`~vgrav.pipeline.joint.field_setup.FieldConfig`, ``[solver]`` ->
 :class:`~vgrav.pipeline.joint.solver.SolverConfig`, ``[map]`` -> :class:`MapConfig`, ``[staged]`` ->
 :class:`~vgrav.pipeline.staged.config.StagedConfig` (the staged method, ``vgrav run --method
 staged``). Unknown keys and values of the wrong type are errors naming the key (a typo must not be
@@ -13,9 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
+from vgrav.pipeline.joint.field_setup import FieldConfig
 from vgrav.pipeline.joint.graph import GraphConfig
 from vgrav.pipeline.joint.solver import SolverConfig
 from vgrav.pipeline.preprocess.prepared import PreprocessConfig
@@ -33,12 +35,9 @@ class MapConfig:
     ----------
     margin : float
         Grid margin around the survey lines (m).
-    depth_tolerance : float
-        Intervals whose depth differs from the reference depth by more than this (m) do not
-        observe the map (surface periods, dives): the map has no vertical continuation model.
     constrained_fraction : float
         A node counts as constrained by the data (written to map.csv, not NaN in map.tif) when
-        its dg sigma is below this fraction of the prior sigma.
+        the data reduce its dg variance to below this fraction of its prior variance.
     accel_drift_sigma : float
         Prior sigma of a linear accelerometer bias drift, (m/s^2)/h (the source's figure for
         quartz pendulous accelerometers: 1e-4).
@@ -51,7 +50,6 @@ class MapConfig:
     """
 
     margin: float = 250.0
-    depth_tolerance: float = 20.0
     constrained_fraction: float = 0.5
     accel_drift_sigma: float = 1e-4
     gyro_drift_sigma: float = 1e-3
@@ -60,11 +58,13 @@ class MapConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
-    graph: GraphConfig = field(default_factory=GraphConfig)
-    solver: SolverConfig = field(default_factory=SolverConfig)
-    map: MapConfig = field(default_factory=MapConfig)
-    staged: StagedConfig = field(default_factory=StagedConfig)
+    # dataclasses.field spelled out: the section named "field" shadows it in the class body
+    preprocess: PreprocessConfig = dataclasses.field(default_factory=PreprocessConfig)
+    graph: GraphConfig = dataclasses.field(default_factory=GraphConfig)
+    field: FieldConfig = dataclasses.field(default_factory=FieldConfig)
+    solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
+    map: MapConfig = dataclasses.field(default_factory=MapConfig)
+    staged: StagedConfig = dataclasses.field(default_factory=StagedConfig)
 
 
 def _override(obj, table: dict, label: str, errors: ErrorCollector):

@@ -91,6 +91,7 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
         "preprocess_log": list(prep.log),
         "lines_source": prep.lines_source,
         "settings": _jsonable(config),
+        "field_model": getattr(sol, "field_model", {}),
         "stage_seconds": stage,
     }
     t0 = time.perf_counter()

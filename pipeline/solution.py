@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from vgrav.factors.grid import MapGrid
-from vgrav.surveys.columns import MAP, MAP_BANDS
+from vgrav.surveys.columns import MAP, MAP_BANDS, MAP_RELATIVE
 
 __all__ = ["MapProduct", "Solution", "SolveFailed"]
 
@@ -48,6 +48,9 @@ class MapProduct:
         are ignored (written as NaN).
     reference_depth_m : float
         Depth of the map surface, m below the sea surface (positive down).
+    relative_sigma : dict, optional
+        ``{"dg": ..., "xi": ..., "eta": ...}``: the sigma of each node relative to the survey's
+        level (the mean over the covered nodes), same shape and units (level removed).
     """
 
     grid: MapGrid
@@ -59,6 +62,7 @@ class MapProduct:
     eta_sigma: np.ndarray
     constrained: np.ndarray
     reference_depth_m: float
+    relative_sigma: dict | None = None
 
     def __post_init__(self) -> None:
         shape = (self.grid.ny, self.grid.nx)
@@ -97,7 +101,8 @@ class MapProduct:
         return np.where(self.constrained, getattr(self, name), np.nan)
 
     def to_frame(self) -> pd.DataFrame:
-        """The map.csv table: one row per constrained node in flat node order, ``MAP`` columns.
+        """The map.csv table: one row per constrained node in flat node order, ``MAP`` columns
+        (and ``MAP_RELATIVE`` when the product has relative sigmas).
 
         ``lon, lat`` are on the geodetic CRS of the grid's projection (degrees).
         """
@@ -108,7 +113,12 @@ class MapProduct:
         data = {"x": x, "y": y, "lon": np.asarray(lon), "lat": np.asarray(lat)}
         for name in MAP_BANDS:
             data[name] = getattr(self, name).ravel()[flat]
-        return pd.DataFrame(data, columns=list(MAP))
+        columns = list(MAP)
+        if self.relative_sigma is not None:
+            for comp, name in zip(("dg", "xi", "eta"), MAP_RELATIVE, strict=True):
+                data[name] = np.asarray(self.relative_sigma[comp], float).ravel()[flat]
+            columns += list(MAP_RELATIVE)
+        return pd.DataFrame(data, columns=columns)
 
 
 @dataclass
@@ -130,6 +140,9 @@ class Solution:
         Rejected measurements per sensor (summary.json ``rejected``).
     stage_seconds : dict
         Wall time per stage, s.
+    field_model : dict
+        The field model's layout, fitted statistics and the survey-wide level with its sigma
+        (summary.json ``field_model``).
     """
 
     map_product: MapProduct
@@ -139,3 +152,4 @@ class Solution:
     solver: dict
     rejected: dict
     stage_seconds: dict = field(default_factory=dict)
+    field_model: dict = field(default_factory=dict)

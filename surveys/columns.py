@@ -36,6 +36,8 @@ TRUTH_MAP = ("x", "y", "lon", "lat", "dg", "xi", "eta")
 
 MAP = ("x", "y", "lon", "lat", "dg", "xi", "eta", "dg_sigma", "xi_sigma", "eta_sigma")
 MAP_BANDS = ("dg", "xi", "eta", "dg_sigma", "xi_sigma", "eta_sigma")
+#: map.csv extension columns (after MAP): each node's sigma relative to the survey's level
+MAP_RELATIVE = ("dg_relative_sigma", "xi_relative_sigma", "eta_relative_sigma")
 MAP_BAND_UNITS = {"dg": "mGal", "xi": "arcsec", "eta": "arcsec",
                   "dg_sigma": "mGal", "xi_sigma": "arcsec", "eta_sigma": "arcsec"}
 TRACK = ("t", "line_id", "lat", "lon", "h", "depth", "v_east", "v_north", "v_up",

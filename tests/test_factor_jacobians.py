@@ -1,7 +1,7 @@
 """Numerical-Jacobian tests of every vgrav factor family at a generic point.
 
-Generic: non-trivial rotations, non-zero biases, velocities and map values, positions at
-an arbitrary latitude and below the sea surface. Each analytic Jacobian block is compared with
+Generic: non-trivial rotations, non-zero biases, velocities, knots, sources, sea levels and
+scale errors, positions at an arbitrary latitude and below the sea surface. Each analytic Jacobian block is compared with
 central differences taken through GTSAM's own ``retract`` of the variable.
 """
 
@@ -21,12 +21,14 @@ from vgrav.factors.dvl_factor import dvl_family
 from vgrav.factors.earth.ellipsoids import ARCSEC, get_ellipsoid
 from vgrav.factors.earth.geodesy import geodetic_to_ecef
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
-from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.field_sources import SourceLayer, source_kernel
 from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.grid import MapGrid
-from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
-from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
+from vgrav.factors.knot_factor import knot_gravitation_family, knot_source_families, place_knots
+from vgrav.factors.sea_level import SeaLevelModel, sea_level_families
+from vgrav.factors.state import A, B, C, Estimate, F, G, L, Q, S, V, W, X
+from vgrav.factors.state import K as KS
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 
 ELL = get_ellipsoid("PZ-90.11")
@@ -59,8 +61,13 @@ def problem():
     gam = normal_gravity_ecef(0.5 * (pos[:-1] + pos[1:]), ELL, centrifugal=False)
     for k in range(K - 1):
         values.insert(G(k), gam[k] + rng.normal(size=3) * 3e-4)
-    for j in range(grid.n_nodes):
-        values.insert(M(j), rng.normal(size=3) * 20.0)
+    for i in range(K):
+        values.insert(F(i), rng.normal(size=3) * 20.0)
+    values.insert(Q(0), rng.normal(size=_layer().n) * 5.0)
+    values.insert(L(0), rng.normal(size=3) * 10.0)
+    for i in range(3):
+        values.insert(W(i), np.array([0.3, 2e-5]) * rng.normal(size=2))
+    values.insert(KS(0), rng.normal(size=3) * 3e-5)
     values.insert(S(0), np.array([0.003]))
     values.insert(A(0), np.array([0.004, -0.006, 0.009]))
     values.insert(C(0), rng.normal(size=12) * 1e-4)
@@ -68,8 +75,7 @@ def problem():
 
 
 def _estimate(values, grid):
-    return Estimate.from_values(values, n_key=K, n_nodes=grid.n_nodes,
-                                grav_index=np.arange(K - 1))
+    return Estimate.from_values(values, n_key=K, grav_index=np.arange(K - 1))
 
 
 def _check(family, values, grid, *, rtol=1e-5, atol=1e-7):
@@ -99,8 +105,8 @@ def _dim_of(values, key):
 def _step(key, dim):
     char = chr(gtsam.Symbol(key).chr())
     # ECEF coordinates are ~6.4e6 m: steps must be large enough for the rounding of p + dp
-    return {"x": 1e-3, "v": 1e-3, "b": 1e-6, "g": 1e-6, "m": 1e-2, "s": 1e-5, "c": 1e-6,
-            "a": 1e-5}[char]
+    return {"x": 1e-3, "v": 1e-3, "b": 1e-6, "g": 1e-6, "f": 1e-2, "q": 1e-2, "l": 1e-2,
+            "w": 1e-4, "k": 1e-7, "s": 1e-5, "c": 1e-6, "a": 1e-5}[char]
 
 
 def _residual_at(family, values, grid, key, d):
@@ -110,30 +116,87 @@ def _residual_at(family, values, grid, key, d):
     return family.evaluate(_estimate(moved, grid)).residual
 
 
-def test_field_factor_with_map(problem):
+def _layer():
+    grid = _grid()
+    lat, lon, h = (np.array([LAT0]), np.array([LON0]), np.array([-300.0]))
+    x, y = grid.to_xy(lon, lat)
+    return SourceLayer.build(grid, np.r_[x, x + 250.0], np.r_[y, y], -300.0,
+                             [(250.0, 250.0), (500.0, 600.0)], margin_factor=0.2,
+                             origin_lonlat=(LON0, LAT0), origin_h=-300.0, ellipsoid=ELL)
+
+
+def test_knot_source_factor(problem):
     grid, values, rng = problem
-    model = FieldModel(ELL, grid, h_ref=-300.0, water_gradient=-8.61e-7,
-                       sigma_enu=np.array([2e-5, 3e-5, 1e-5]))
     est = _estimate(values, grid)
-    fam = field_family(model, np.arange(K - 1), rng.normal(size=K - 1) * 1e-6, est.pos_e)
-    _check(fam, values, grid, rtol=1e-4, atol=1e-4)
+    knots = place_knots(np.arange(K) * 10.0, est.pos_e, 120.0)
+    layer = _layer()
+    kernel = source_kernel(knots.pos_e[:K], layer)
+    sigma = np.abs(rng.normal(size=(K, 3))) + 0.5
+    knots = dataclasses.replace(knots, s=knots.s[:K], pos_e=knots.pos_e[:K])
+    for fam in knot_source_families(knots, kernel, sigma, 150.0):
+        _check(fam, values, grid, rtol=1e-6, atol=1e-6)
 
 
-def test_field_factor_without_map(problem):
+def test_knot_gravitation_factor(problem):
+    grid, values, rng = problem
+    est = _estimate(values, grid)
+    t_key = np.arange(K) * 10.0
+    knots = place_knots(t_key, est.pos_e, 900.0)
+    knots = dataclasses.replace(knots, s=np.arange(K) * 900.0,
+                                pos_e=np.repeat(est.pos_e[:1], K, axis=0),
+                                interval_knot=np.array([0, 1, 2]),
+                                interval_u=np.array([0.2, 0.7, 0.4]))
+    sea = SeaLevelModel(t_knot=np.array([0.0, 15.0, 30.0]), sigma=0.5, period=44714.0,
+                        quality=1.0)
+    rot_eo = gtsam.Rot3.Expmap(np.array([0.3, -0.2, 0.5])).matrix()
+    mid = 0.5 * (t_key[:-1] + t_key[1:])
+    for sea_level in (None, sea):
+        fam = knot_gravitation_family(ELL, knots, rot_eo, np.arange(K - 1), mid,
+                                      np.full(K - 1, 10.0), rng.normal(size=K - 1) * 1e-6,
+                                      np.array([2.0, 1.5, 0.8]), 4.3e-6, 1e-6,
+                                      sea_level=sea_level)
+        _check(fam, values, grid, rtol=1e-4, atol=1e-4)
+
+
+def test_sea_level_factor(problem):
     grid, values, _rng = problem
-    model = FieldModel(ELL, None, h_ref=-300.0, water_gradient=-8.61e-7,
-                       sigma_enu=np.array([5e-4, 5e-4, 5e-4]))
-    est = _estimate(values, grid)
-    fam = field_family(model, np.arange(K - 1), np.zeros(K - 1), est.pos_e, name="free")
-    _check(fam, values, grid, rtol=1e-4, atol=1e-6)
+    sea = SeaLevelModel(t_knot=np.array([0.0, 600.0, 1200.0]), sigma=0.5, period=44714.0,
+                        quality=1.0)
+    for fam in sea_level_families(sea):
+        _check(fam, values, grid, rtol=1e-6, atol=1e-6)
+
+
+def test_sea_level_rows_are_white_under_the_prior():
+    """Samples of the oscillator drawn from its exact discretisation whiten to unit variance."""
+    rng = np.random.default_rng(3)
+    sea = SeaLevelModel.covering(0.0, 6.0e4, step=600.0, sigma=0.7, period=44714.0,
+                                 quality=1.5)
+    phi, qd = sea.transition()
+    x = np.zeros((sea.n, 2))
+    x[0] = np.linalg.cholesky(sea.stationary()) @ rng.normal(size=2)
+    for i in range(1, sea.n):
+        x[i] = phi @ x[i - 1] + np.linalg.cholesky(qd) @ rng.normal(size=2)
+    est = Estimate(rot_eb=np.zeros((0, 3, 3)), pos_e=np.zeros((0, 3)), vel_e=np.zeros((0, 3)),
+                   bias=np.zeros((0, 6)), grav_e=np.zeros((0, 3)), sea_level=x)
+    r = np.concatenate([f.evaluate(est).residual.ravel() for f in sea_level_families(sea)])
+    assert abs(np.mean(r**2) - 1.0) < 0.15, np.mean(r**2)
+    # the Hermite interpolant reproduces the knots and a linear level exactly
+    i, wa, wb = sea.weights(np.array([0.0, 600.0, 900.0]))
+    lin = np.column_stack([1.0 + 1e-4 * sea.t_knot, np.full(sea.n, 1e-4)])
+    val = np.einsum("nk,nk->n", wa, lin[i]) + np.einsum("nk,nk->n", wb, lin[i + 1])
+    np.testing.assert_allclose(val, 1.0 + 1e-4 * np.array([0.0, 600.0, 900.0]), atol=1e-12)
 
 
 def test_depth_factor(problem):
     grid, values, _rng = problem
-    fam = depth_family(ELL, np.array([0, 1, 3]), np.array([0.3, -0.2, 0.1]),
-                       np.array([-299.0, -301.0, -300.5]), np.array([0.01, 0.02, 0.01]),
-                       np.array([0.5, -0.1, 0.2]))
-    _check(fam, values, grid, rtol=1e-5, atol=1e-3)
+    sea = SeaLevelModel(t_knot=np.array([0.0, 15.0, 30.0]), sigma=0.5, period=44714.0,
+                        quality=1.0)
+    for sea_level in (None, sea):
+        fam = depth_family(ELL, np.array([0, 1, 3]), np.array([0.3, -0.2, 0.1]),
+                           np.array([-299.0, -301.0, -300.5]), np.array([0.01, 0.02, 0.01]),
+                           np.array([0.5, -0.1, 0.2]), times=np.array([1.0, 14.0, 29.0]),
+                           sea_level=sea_level)
+        _check(fam, values, grid, rtol=1e-5, atol=1e-3)
 
 
 def test_dvl_factor(problem):
@@ -171,8 +234,7 @@ def test_imu_gap_factor_is_zero_for_constant_acceleration():
     v1 = v0 + a * span
     p1 = p0 + v0 * span + 0.5 * a * span ** 2
     est = Estimate(rot_eb=np.stack([np.eye(3)] * 2), pos_e=np.stack([p0, p1]),
-                   vel_e=np.stack([v0, v1]), bias=np.zeros((1, 6)), grav_e=np.zeros((1, 3)),
-                   map_enu=np.zeros((0, 3)), dvl_scale=0.0, bias_model=np.zeros(12))
+                   vel_e=np.stack([v0, v1]), bias=np.zeros((1, 6)), grav_e=np.zeros((1, 3)))
     fam = gap_position_family(np.array([0]), np.array([span]), np.array([1.0]))
     np.testing.assert_allclose(fam.evaluate(est).residual, 0.0, atol=1e-12)
 
@@ -206,8 +268,7 @@ def test_deflection_tie_residual_is_zero_for_the_tie_deflection():
     rot_en = enu_to_ecef_matrix(np.array([LAT0]), np.array([LON0]))
     grav = normal_gravity_ecef(pos, ELL, centrifugal=False) + np.einsum("nij,nj->ni", rot_en, dgv)
     est = Estimate(rot_eb=np.eye(3)[None], pos_e=pos, vel_e=np.zeros((1, 3)),
-                   bias=np.zeros((1, 6)), grav_e=grav, map_enu=np.zeros((1, 3)), dvl_scale=0.0,
-                   bias_model=np.zeros(12))
+                   bias=np.zeros((1, 6)), grav_e=grav)
     fam = deflection_tie_family(np.array([0]), xi, eta, 1e-6, ELL, np.zeros((1, 3)))
     lin = fam.evaluate(est)
     np.testing.assert_allclose(lin.residual, 0.0, atol=1e-6)
@@ -220,32 +281,31 @@ def test_bias_model_factors(problem):
     t_key = np.array([0.0, 2.0, 4.0, 7.0])
     tau = np.array([3600.0] * 3 + [1800.0] * 3)
     sigma = np.array([1e-4] * 3 + [1.5e-8] * 3)
-    chain = bias_chain_family(t_key, np.array([[0, 1], [1, 2], [2, 3]]), tau, sigma)
-    _check(chain, values, grid, rtol=1e-5, atol=1e-2)
-    init = bias_initial_family(0.0, sigma)
-    _check(init, values, grid, rtol=1e-5, atol=1e-2)
+    rw = np.array([2e-5] * 3 + [1e-9] * 3)
+    force = np.array([[0.01, -0.02, -9.81], [0.03, 0.01, -9.80], [-0.2, 0.05, -9.79],
+                      [0.0, 0.0, -9.81]])
+    for f in (None, force):
+        chain = bias_chain_family(t_key + 1e4, np.array([[0, 1], [1, 2], [2, 3]]), tau, sigma,
+                                  rw, t0=1e4 - 3.0, force_b=f)
+        _check(chain, values, grid, rtol=1e-5, atol=1e-2)
+        init = bias_initial_family(1e4 + 1.0, sigma, t0=1e4 - 3.0,
+                                   force_b=None if f is None else f[0])
+        _check(init, values, grid, rtol=1e-5, atol=1e-2)
 
 
-def test_map_prior_factors(problem):
-    grid, values, _rng = problem
-    _check(smoothness_family(grid, np.array([3.0, 3.0, 2.0])), values, grid)
-    _check(curl_family(grid, 0.5), values, grid)
-    _check(curvature_family(grid, np.array([0.5, 0.4, 0.3])), values, grid)
-
-
-def test_curvature_prior_is_blind_to_planes():
-    # second differences vanish on a plane in every component: the prior only resists bending
-    grid = _grid()
-    iy, ix = np.divmod(np.arange(grid.n_nodes), grid.nx)
-    plane = np.stack([1.0 + 0.3 * ix - 0.2 * iy, -2.0 + 0.1 * ix, 5.0 - 0.7 * iy], axis=-1)
+def test_bias_model_drift_is_referenced_to_the_first_sample():
+    """Shifting every time and the reference by one constant leaves the rows unchanged."""
+    tau = np.array([3600.0] * 3 + [1800.0] * 3)
+    sigma = np.array([1e-4] * 3 + [1.5e-8] * 3)
+    t = np.array([0.0, 60.0, 120.0, 180.0])
+    pairs = np.array([[0, 1], [1, 2], [2, 3]])
+    rng = np.random.default_rng(5)
     est = Estimate(rot_eb=np.zeros((0, 3, 3)), pos_e=np.zeros((0, 3)), vel_e=np.zeros((0, 3)),
-                   bias=np.zeros((0, 6)), grav_e=np.zeros((0, 3)), map_enu=plane,
-                   dvl_scale=0.0, bias_model=np.zeros(12))
-    fam = curvature_family(grid, np.array([0.5, 0.5, 0.5]))
-    np.testing.assert_allclose(fam.evaluate(est).residual, 0.0, atol=1e-12)
-    bent = plane.copy()
-    bent[7, 2] += 1.0
-    assert np.abs(fam.evaluate(dataclasses.replace(est, map_enu=bent)).residual).max() == 2.0 / 0.5
+                   bias=rng.normal(size=(4, 6)) * 1e-4, grav_e=np.zeros((0, 3)),
+                   bias_model=rng.normal(size=12) * 1e-5)
+    r0 = bias_chain_family(t, pairs, tau, sigma, t0=0.0).evaluate(est).residual
+    r1 = bias_chain_family(t + 21600.0, pairs, tau, sigma, t0=21600.0).evaluate(est).residual
+    np.testing.assert_allclose(r1, r0, rtol=1e-12, atol=1e-12)
 
 
 def test_robust_weights_follow_loss_derivative():

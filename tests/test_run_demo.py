@@ -53,24 +53,28 @@ def test_map_recovers_gravity_disturbance(demo_products):
     zero_rms = float(np.sqrt(np.nanmean(true_dg**2)))
     assert dg["n"] >= 10
     assert dg["rms"] < 0.25 * zero_rms, (dg, zero_rms)
-    # measured on seed 1 over the covered nodes: dg 0.55 mGal (rms error/sigma 0.64), xi 0.64
-    # and eta 0.82 arcsec (0.86, 1.08); the deflection level comes from the ties' deflection
+    # measured on seed 1 over the covered nodes: dg 0.29 mGal (rms error/sigma 0.49), xi 0.51
+    # and eta 0.27 arcsec, almost all level (relative 0.035", 0.040"): the demo's ties give
+    # no deflection and its sea level is not known, so the level sigma is 0.71"
     covered = result["map"]["covered"]
-    assert covered["dg"]["rms"] < 1.5, covered["dg"]
+    assert covered["dg"]["rms"] < 1.0, covered["dg"]
+    assert 0.3 < covered["dg"]["rms_normalized"] < 1.6, covered["dg"]
     for comp in ("xi", "eta"):
-        assert covered[comp]["rms"] < 1.6, (comp, covered[comp])
-    for comp in ("dg", "xi", "eta"):
-        assert 0.4 < covered[comp]["rms_normalized"] < 1.6, (comp, covered[comp])
+        c = covered[comp]
+        assert c["rms"] < 1.6, (comp, c)
+        assert c["level_sigma"] > 0.3 and abs(c["level_z"]) < 3.0, (comp, c)
+        assert c["relative"]["rms"] < 0.2 and c["relative"]["rms_normalized"] < 1.6, (comp, c)
 
 
 def test_track_position_accurate_and_consistent(demo_products):
     survey, out = demo_products
     result = evaluate(read_products(out), read_truth(survey / "truth"))
     pos = result["track"]["position"]
-    # measured on seed 1: 0.14 m rms, rms(error/sigma) 0.65; the up channel 1.8 mm
+    # measured on seed 1: 0.14 m rms, rms(error/sigma) 0.63; the up channel 2.7 cm, which the
+    # sea level the survey does not know (0.5 m sigma, GNSS 5 m up at the end) leaves open
     assert pos["horizontal"]["rms"] < 0.5
     assert 0.4 < pos["horizontal"]["rms_normalized"] < 1.6
-    assert pos["up"]["rms"] < 0.02
+    assert pos["up"]["rms"] < 0.1
 
 
 def test_residuals_in_sensor_units(demo_products):

@@ -5,7 +5,8 @@ w_b = R_be Omega, with g the normal gravity plus a known disturbance. With the b
 (tight priors) and the attitude pinned (a near-perfect gyro: a static tilt is otherwise
 indistinguishable from a deflection) the solve must recover the disturbance on the map nodes
 and keep the vehicle still: this couples the ECEF preintegration, the gravitation variables,
-the field factor and the map prior through the Python-driven Gauss-Newton loop.
+the knots of the field, the equivalent sources and their level through the Python-driven
+Gauss-Newton loop.
 """
 
 from __future__ import annotations
@@ -17,11 +18,12 @@ import pyproj
 from vgrav.factors.earth.ellipsoids import MGAL, get_ellipsoid
 from vgrav.factors.earth.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
-from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.field_sources import SourceLayer, source_kernel
 from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
-from vgrav.factors.map_prior import curl_family, smoothness_family
-from vgrav.factors.state import B, C, Estimate, G, M, V, X
+from vgrav.factors.knot_factor import knot_gravitation_family, knot_source_families, place_knots
+from vgrav.factors.state import B, C, Estimate, F, G, L, Q, V, X
+from vgrav.pipeline.joint.field_setup import FieldConfig, field_setup
 from vgrav.pipeline.joint.solver import solve
 
 ELL = get_ellipsoid("WGS84")
@@ -74,28 +76,38 @@ def test_static_vehicle_recovers_disturbance():
     gam = normal_gravity_ecef(np.tile(p, (n_key - 1, 1)), ELL, centrifugal=False)
     for k in intervals:
         values.insert(G(k), gam[k])
-    for j in range(grid.n_nodes):
-        values.insert(M(j), np.zeros(3))
-        builtin.add(gtsam.PriorFactorVector(M(j), np.zeros(3),
-                                            gtsam.noiseModel.Isotropic.Sigma(3, 100.0)))
+    t_key = np.arange(n_key) * n_per * dt
+    knots = place_knots(t_key, np.tile(p, (n_key, 1)), 50.0)
+    layer = SourceLayer.build(grid, np.array([x]), np.array([y]), h, [(250.0, 250.0)],
+                              margin_factor=1.0, origin_lonlat=(lon, lat), origin_h=h,
+                              ellipsoid=ELL)
+    for i in range(knots.n):
+        values.insert(F(i), np.zeros(3))
+    values.insert(Q(0), np.zeros(layer.n))
+    builtin.add(gtsam.PriorFactorVector(Q(0), np.zeros(layer.n),
+                                        gtsam.noiseModel.Isotropic.Sigma(layer.n, 10.0)))
+    values.insert(L(0), np.zeros(3))
+    builtin.add(gtsam.PriorFactorVector(L(0), np.zeros(3),
+                                        gtsam.noiseModel.Isotropic.Sigma(3, 50.0)))
     values.insert(C(0), np.zeros(12))
     builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12),
                                         gtsam.noiseModel.Isotropic.Sigma(12, 1e-9)))
 
     def to_est(vals):
-        return Estimate.from_values(vals, n_key=n_key, n_nodes=grid.n_nodes,
-                                    grav_index=intervals)
+        return Estimate.from_values(vals, n_key=n_key, grav_index=intervals)
 
-    est0 = to_est(values)
-    model = FieldModel(ELL, grid, h_ref=h, water_gradient=-8.6e-7,
-                       sigma_enu=np.array([1e-6, 1e-6, 1e-6]))
-    families = [field_family(model, intervals, np.zeros(intervals.size), est0.pos_e),
-                smoothness_family(grid, np.array([0.01, 0.01, 0.01])),
-                curl_family(grid, 0.01)]
+    kernel = source_kernel(knots.pos_e, layer)
+    t_mid = 0.5 * (t_key[:-1] + t_key[1:])
+    families = [*knot_source_families(knots, kernel, np.ones((knots.n, 3)), 100.0),
+                knot_gravitation_family(ELL, knots, layer.rot_eo, intervals, t_mid,
+                                        np.full(intervals.size, n_per * dt),
+                                        np.zeros(intervals.size), np.zeros(intervals.size),
+                                        0.0, 1e-6)]
     result = solve(builtin, families, values, to_est)
     assert result.converged, result.message
     est = to_est(result.values)
-    np.testing.assert_allclose(est.map_enu, np.tile(dist_enu_mgal, (4, 1)), atol=0.02)
+    # O is the vehicle's own point, so the O frame is its east, north, up
+    np.testing.assert_allclose(est.knots, np.tile(dist_enu_mgal, (knots.n, 1)), atol=0.02)
     assert np.max(np.linalg.norm(est.pos_e - p, axis=1)) < 1e-3
     assert np.max(np.abs(est.vel_e)) < 1e-5
 
@@ -133,8 +145,12 @@ def test_build_graph_static_tie_recovers_vertical_disturbance():
         dvel_b=np.tile(f_b * dt + 0.5 * np.cross(w_b * dt, f_b * dt), (n, 1)), dpos_b=None,
         sample_interval=np.repeat(np.arange(n_key - 1), n_per),
         imu_intervals=np.arange(n_key - 1), imu_noise=ImuNoise(1e-7, 1e-5), bias_model=bias,
-        grid=grid, h_ref=h, water_gradient=-8.6e-7, map_intervals=np.arange(n_key - 1),
-        tide_up=np.zeros(n_key - 1),
+        grid=grid, tide_up=np.zeros(n_key - 1),
+        field_setup=field_setup(FieldConfig(), ellipsoid=ELL, t_key=np.arange(n_key) * n_per * dt,
+                                pos_e=np.tile(p, (n_key, 1)), used_key=np.ones(n_key, bool),
+                                line_mask=np.ones(n_key, bool), grid=grid,
+                                origin_lonlat=(lon, lat), h_ref=h, reference_depth=300.0,
+                                ssh_interval=np.zeros(n_key - 1), water=0.0, sea_level=None),
         ties=[TieRows(intervals=np.arange(n_key - 1), keyframes=np.arange(n_key),
                       gravity=float(np.linalg.norm(gravity)), sigma=5e-8, pos_e=p)])
     graph = build_graph(inp, GraphConfig(bias_epoch=20.0))
@@ -143,4 +159,4 @@ def test_build_graph_static_tie_recovers_vertical_disturbance():
     est = graph.to_estimate(result.values)
     # the tie (0.005 mGal) pins the level: the up component is recovered through the
     # accelerometer, the 100 mGal initial bias uncertainty notwithstanding
-    np.testing.assert_allclose(est.map_enu[:, 2], dist[2], atol=0.05)
+    np.testing.assert_allclose(est.knots[:, 2], dist[2], atol=0.05)

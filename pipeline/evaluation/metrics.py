@@ -173,21 +173,46 @@ def _map_section(products: Products, truth: Truth, *, cover_distance_m: float,
                         track["lat"].to_numpy(float)[states])
     covered = nodes_near(grid, tx, ty, cover_distance_m)
 
-    def region(mask: np.ndarray) -> dict[str, Any]:
+    level_info = (products.summary or {}).get("field_model", {}).get("level", {})
+
+    def region(mask: np.ndarray, *, split: bool = False) -> dict[str, Any]:
         use = mask & in_truth
         out: dict[str, Any] = {"n_nodes": int(mask.sum()),
                                "n_outside_truth": int((mask & ~in_truth).sum())}
         for comp in ("dg", "xi", "eta"):
             err = mp.band(comp).ravel()[use] - truth_at_nodes[comp][use]
             out[comp] = error_stats(err, mp.band(f"{comp}_sigma").ravel()[use])
+            if split:
+                out[comp].update(_level_and_relative(err, mp, comp, use, level_info.get(comp)))
         return out
 
     return {
         "cover_distance_m": float(cover_distance_m),
         "n_cover_states": int(states.sum()),
         "constrained": region(constrained),
-        "covered": region(constrained & covered),
+        "covered": region(constrained & covered, split=True),
     }
+
+
+def _level_and_relative(err: np.ndarray, mp, comp: str, use: np.ndarray,
+                        level: Mapping | None) -> dict[str, Any]:
+    """The error's mean (the level) against the products' level sigma, and the demeaned
+    errors against the relative sigmas (map.csv), where the products state them."""
+    finite = np.isfinite(err)
+    out: dict[str, Any] = {"level_error": None, "level_sigma": None, "level_z": None,
+                           "relative": None}
+    if not finite.any():
+        return out
+    mean = float(np.mean(err[finite]))
+    out["level_error"] = mean
+    if level and level.get("sigma"):
+        out["level_sigma"] = float(level["sigma"])
+        out["level_z"] = mean / float(level["sigma"])
+    rel_sigma = None
+    if getattr(mp, "relative_sigma", None) is not None:
+        rel_sigma = np.asarray(mp.relative_sigma[comp], float).ravel()[use]
+    out["relative"] = error_stats(err - mean, rel_sigma)
+    return out
 
 
 def _track_section(products: Products, truth: Truth) -> dict[str, Any]:
@@ -272,8 +297,13 @@ def _sensors_section(products: Products, truth: Truth) -> dict[str, Any]:
         axis = _ACCEL_BIAS_AXES.get(name)
         scale_col = f"accel_scale_{name[-1]}"
         if axis is not None and scale_col in ts.columns:
-            true = _effective_accel_bias(true, true_at(scale_col), axis, t[use], truth,
-                                         products.ellipsoid)
+            if scale_col in est.columns:
+                # the products estimate the scale as a state: their bias is the output's
+                # offset K b (the simulated output is K (f + b))
+                true = true_at(scale_col) * true
+            else:
+                true = _effective_accel_bias(true, true_at(scale_col), axis, t[use], truth,
+                                             products.ellipsoid)
         err = est[name].to_numpy(float)[use] - true
         sigma_col = f"{name}_sigma"
         sigma = est[sigma_col].to_numpy(float)[use] if sigma_col in est.columns else None

@@ -172,6 +172,16 @@ def _as_system(gfg, values: gtsam.Values) -> LinearSystem:
     return system
 
 
+def _as_group(item) -> list[tuple[int, slice]]:
+    """A block request as a list of (key, slice): a key, a (key, slice) pair, or a list of
+    either (their joint block)."""
+    if isinstance(item, list):
+        return [g for sub in item for g in _as_group(sub)]
+    if isinstance(item, tuple):
+        return [(int(item[0]), item[1])]
+    return [(int(item), slice(None))]
+
+
 class IndeterminateSystem(RuntimeError):
     """The information matrix is singular: some direction has no information.
 
@@ -190,8 +200,9 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
                         ) -> SelectedCovariance:
     """Joint covariance of ``joint_keys`` and marginal blocks of ``block_keys``.
 
-    ``block_keys`` entries are keys or ``(key, slice)`` pairs selecting some of the key's
-    tangent dimensions (e.g. the translation of a pose: ``slice(3, 6)``).
+    ``block_keys`` entries are keys, ``(key, slice)`` pairs selecting some of the key's
+    tangent dimensions (e.g. the translation of a pose: ``slice(3, 6)``), or lists of either,
+    whose joint block is returned under the tuple of their keys.
 
     Parameters
     ----------
@@ -236,37 +247,44 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
         log.info("covariance: joint block of %d columns from %d elimination-tree rows",
                  joint_idx.size, path_rows.size)
 
-    block_list = [(int(b[0]), b[1]) if isinstance(b, tuple) else (int(b), slice(None))
-                  for b in block_keys]
+    groups = [_as_group(b) for b in block_keys]
     blocks = {}
-    if block_list:
+    if groups:
         zval, zdiag = selected_inverse(n, fac.lp, fac.li, fac.lx, fac.d)
-        # columns of every block key at once (one vectorised look-up for 30 k keys)
-        block_cols = layout.columns([k for k, _ in block_list])
-        dims = layout.dims[layout.index(np.array([k for k, _ in block_list], np.uint64))]
+        # columns of every key at once (one vectorised look-up for 30 k keys)
+        flat = [k for g in groups for k, _ in g]
+        cols_all = layout.columns(flat)
+        dims = layout.dims[layout.index(np.array(flat, np.uint64))]
         starts = np.r_[0, np.cumsum(dims)[:-1]]
-        sel = [block_cols[s0:s0 + d][sl] for (_, sl), s0, d in
-               zip(block_list, starts.tolist(), dims.tolist(), strict=True)]
+        sel, pos = [], 0
+        for g in groups:
+            parts = []
+            for (_, sl), s0, d in zip(g, starts[pos:pos + len(g)].tolist(),
+                                      dims[pos:pos + len(g)].tolist(), strict=True):
+                parts.append(cols_all[s0:s0 + d][sl])
+            pos += len(g)
+            sel.append(np.concatenate(parts))
         rows = np.concatenate([np.repeat(ii, ii.size) for ii in sel])
         cols = np.concatenate([np.tile(ii, ii.size) for ii in sel])
         vals = _gather(fac.lp, fac.li, zval, zdiag, inv[rows], inv[cols]) * (
             scale[rows] * scale[cols])
         pos = 0
         off_pattern = []
-        for (k, _), ii in zip(block_list, sel, strict=True):
+        for g, ii in zip(groups, sel, strict=True):
             m = ii.size * ii.size
-            blocks[k] = vals[pos:pos + m].reshape(ii.size, ii.size)
+            name = g[0][0] if len(g) == 1 else tuple(k for k, _ in g)
+            blocks[name] = vals[pos:pos + m].reshape(ii.size, ii.size)
             pos += m
-            if np.isnan(blocks[k]).any():
-                off_pattern.append((k, ii))
+            if np.isnan(blocks[name]).any():
+                off_pattern.append((name, ii))
         # Entries outside the factor's pattern (a variable whose information block is not
         # dense, e.g. diagonal): their columns by the path method, usually a handful.
-        for k, ii in off_pattern:
+        for name, ii in off_pattern:
             path_rows, w = _path_columns(n, fac.lp, fac.li, fac.lx, fac.parent, inv[ii])
-            blocks[k] = ((w.T / fac.d[path_rows]) @ w) * (scale[ii][:, None] * scale[ii])
+            blocks[name] = ((w.T / fac.d[path_rows]) @ w) * (scale[ii][:, None] * scale[ii])
         if off_pattern:
             log.debug("covariance: %d blocks off the factor pattern by paths", len(off_pattern))
     joint = 0.5 * (joint + joint.T)
     log.info("covariance: %d variables; joint block of %d, %d marginal blocks; factor nnz %d",
-             n, joint_idx.size, len(block_list), fac.nnz)
+             n, joint_idx.size, len(groups), fac.nnz)
     return SelectedCovariance(joint=joint, blocks=blocks)

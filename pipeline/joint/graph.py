@@ -1,7 +1,10 @@
 """Assemble the survey factor graph from preprocessed arrays.
 
 One graph over every tack: keyframe poses, velocities and biases; a gravitation variable per
-IMU interval; the map nodes; the DVL scale and the bias-model variable. Built-in GTSAM factors
+IMU interval; the field (knots along the path, equivalent sources, its level:
+:mod:`vgrav.factors.field_sources`, :mod:`vgrav.factors.knot_factor`); the sea-level offset;
+the accelerometer scale errors, the DVL scale and mounting, and the bias-model variable.
+Built-in GTSAM factors
 carry the IMU preintegration and simple priors (C++ speed); everything else is a vectorised
 :class:`~vgrav.factors.batch.FactorFamily`.
 """
@@ -18,16 +21,17 @@ from vgrav.factors.batch import FactorFamily, RobustLoss
 from vgrav.factors.bias_model import bias_chain_family, bias_initial_family
 from vgrav.factors.depth_factor import depth_family
 from vgrav.factors.dvl_factor import dvl_family
-from vgrav.factors.earth.ellipsoids import Ellipsoid
+from vgrav.factors.earth.ellipsoids import MGAL, Ellipsoid
 from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
-from vgrav.factors.field_factor import FieldModel, field_family
+from vgrav.factors.field_sources import N_LEVEL
 from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
-from vgrav.factors.map_prior import curl_family, curvature_family, smoothness_family
-from vgrav.factors.state import A, B, C, Estimate, G, M, S, V, X
+from vgrav.factors.knot_factor import knot_gravitation_family, knot_source_families
+from vgrav.factors.sea_level import sea_level_families
+from vgrav.factors.state import A, B, C, Estimate, F, G, K, L, Q, S, V, W, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 
 __all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows",
@@ -51,14 +55,6 @@ class BiasModel:
 class GraphConfig:
     """Noise and prior settings of the graph (configuration ``[graph]``)."""
 
-    field_sigma_enu: tuple[float, float, float] = (2e-5, 2e-5, 1e-5)
-    free_field_sigma_enu: tuple[float, float, float] = (5e-4, 5e-4, 5e-4)
-    offdepth_field_sigma_enu: tuple[float, float, float] = (3e-5, 3e-5, 5e-4)
-    map_sigma_abs: tuple[float, float, float] = (100.0, 100.0, 100.0)
-    map_sigma_diff: tuple[float, float, float] = (3.0, 3.0, 3.0)
-    map_sigma_curl: float = 0.5
-    # second differences, mGal per grid step squared, per component; 0: no such prior
-    map_sigma_curvature: tuple[float, float, float] = (0.0, 0.0, 0.0)
     dvl_scale_sigma: float = 0.002
     dvl_misalignment_sigma: float = 1.0  # deg, per axis, on top of the nominal mounting
     zupt_sigma: float = 1e-4  # m/s: a tie rests on a fixed support (quay, deck at a pier)
@@ -77,6 +73,13 @@ class GraphConfig:
     dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     gnss_loss: RobustLoss = field(default_factory=lambda: RobustLoss("cauchy", 2.5, 5.0))
+    # the sea level the survey does not know (factors/sea_level.py): stationary sigma (m) when
+    # ssh is a number or a static surface, and when it is a t, ssh series (its error); 0: none
+    sea_level_sigma: float = 0.5
+    sea_level_series_sigma: float = 0.05
+    sea_level_period: float = 44714.0  # s: the M2 tide
+    sea_level_quality: float = 1.0
+    sea_level_step: float = 600.0  # s between sea-level knots
 
 
 @dataclass
@@ -118,11 +121,10 @@ class GraphInputs:
     imu_noise: ImuNoise
     bias_model: BiasModel
     grid: MapGrid
-    h_ref: float
-    water_gradient: float
-    map_intervals: np.ndarray
+    field_setup: object  # pipeline.joint.field_setup.FieldSetup
     tide_up: np.ndarray  # (K-1,) per interval, m/s^2 positive up
-    horizontal_intervals: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    accel_scale_sigma: float = 0.0  # per axis, K - 1; 0: no scale-error states
+    force_epoch_b: np.ndarray | None = None  # (n_bias, 3) mean specific force per bias epoch
     depth: object | None = None  # rows with key_index, dt, t, data (preprocess.AidingRows)
     dvl: object | None = None
     gnss: object | None = None
@@ -139,10 +141,16 @@ class SurveyGraph:
     grid: MapGrid
     bias_index: np.ndarray  # (K-1,) bias variable of each interval
     t_bias: np.ndarray  # (n_bias,) centre time of each bias epoch
+    field_setup: object = None  # FieldSetup
+    force_epoch_b: np.ndarray | None = None
 
     def to_estimate(self, values: gtsam.Values) -> Estimate:
-        return Estimate.from_values(values, n_key=self.n_key, n_nodes=self.grid.n_nodes,
-                                    grav_index=self.grav_index, n_bias=self.t_bias.size)
+        return Estimate.from_values(values, n_key=self.n_key, grav_index=self.grav_index,
+                                    n_bias=self.t_bias.size)
+
+    @property
+    def n_knots(self) -> int:
+        return self.field_setup.knots.n
 
 
 def bias_epochs(t_key: np.ndarray, epoch: float) -> tuple[np.ndarray, np.ndarray]:
@@ -213,56 +221,39 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
         log.info("%d keyframe intervals without IMU data bridged by loose velocity and pose "
                  "links", gaps.size)
 
-    # bias model
+    # bias model and the accelerometer scale errors
     bm = inp.bias_model
+    t_first = float(inp.t_key[0])  # drift referenced to the first sample, not to t = 0
     values.insert(C(0), np.zeros(12))
     builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12), gtsam.noiseModel.Diagonal.Sigmas(
         np.r_[bm.sigma_initial, bm.sigma_drift])))
+    force = None
+    if inp.accel_scale_sigma > 0 and inp.force_epoch_b is not None:
+        force = inp.force_epoch_b
+        values.insert(K(0), np.zeros(3))
+        builtin.add(gtsam.PriorFactorVector(K(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
+            3, inp.accel_scale_sigma)))
     if t_bias.size > 1:
         pairs = np.column_stack([np.arange(t_bias.size - 1), np.arange(1, t_bias.size)])
-        families.append(bias_chain_family(t_bias, pairs, bm.tau, bm.sigma_gm, bm.random_walk))
+        families.append(bias_chain_family(t_bias, pairs, bm.tau, bm.sigma_gm, bm.random_walk,
+                                          t0=t_first, force_b=force))
     # the split of the first epoch's bias between c and m is arbitrary; a Gauss-Markov sigma
     # far below one epoch's random-walk step would only make the system stiff
     rw = np.zeros(6) if bm.random_walk is None else bm.random_walk
     sigma_m0 = np.maximum(bm.sigma_gm, rw * np.sqrt(sig.bias_epoch))
-    families.append(bias_initial_family(float(t_bias[0]), sigma_m0))
+    families.append(bias_initial_family(float(t_bias[0]), sigma_m0, t0=t_first,
+                                        force_b=None if force is None else force[0]))
 
-    # field: map nodes and their prior
-    grid = inp.grid
-    for j in range(grid.n_nodes):
-        values.insert(M(j), np.zeros(3))
-        builtin.add(gtsam.PriorFactorVector(M(j), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(
-            np.asarray(sig.map_sigma_abs))))
-    families.append(smoothness_family(grid, np.asarray(sig.map_sigma_diff)))
-    families.append(curl_family(grid, sig.map_sigma_curl))
-    if min(sig.map_sigma_curvature) > 0:
-        families.append(curvature_family(grid, np.asarray(sig.map_sigma_curvature)))
-    map_int = np.intersect1d(inp.map_intervals, imu_int)
-    horiz_int = np.setdiff1d(np.intersect1d(inp.horizontal_intervals, imu_int), map_int)
-    free_int = np.setdiff1d(imu_int, np.union1d(map_int, horiz_int))
-    model = FieldModel(ell, grid, inp.h_ref, inp.water_gradient, np.asarray(sig.field_sigma_enu))
-    if map_int.size:
-        families.append(field_family(model, map_int, inp.tide_up[map_int], inp.pos_e))
-    if horiz_int.size:
-        off = FieldModel(ell, grid, inp.h_ref, inp.water_gradient,
-                         np.asarray(sig.offdepth_field_sigma_enu))
-        families.append(field_family(off, horiz_int, inp.tide_up[horiz_int], inp.pos_e,
-                                     name="field_horizontal"))
-    if free_int.size:
-        free = FieldModel(ell, None, inp.h_ref, inp.water_gradient,
-                          np.asarray(sig.free_field_sigma_enu))
-        families.append(field_family(free, free_int, inp.tide_up[free_int], inp.pos_e,
-                                     name="field_free"))
-    log.info("field: %d intervals on the map, %d on its horizontal components only (away from "
-             "the reference depth), %d with a loose normal-gravity prior (off the grid)",
-             map_int.size, horiz_int.size, free_int.size)
+    # field and sea level
+    fs = inp.field_setup
+    _field_variables(inp, fs, imu_int, values, builtin, families)
 
     # aiding
     if inp.depth is not None and inp.depth.key_index.size:
         d = inp.depth
         families.append(depth_family(ell, d.key_index, d.dt, d.data["h_measured"],
                                      d.data["sigma"], d.data["lever_arm_b"],
-                                     loss=sig.depth_loss, times=d.t))
+                                     loss=sig.depth_loss, times=d.t, sea_level=fs.sea_level))
     values.insert(A(0), np.zeros(3))
     builtin.add(gtsam.PriorFactorVector(A(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
         3, np.radians(sig.dvl_misalignment_sigma))))
@@ -298,4 +289,31 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
             builtin.add(gtsam.GPSFactor(X(k), tie.pos_e, gtsam.noiseModel.Isotropic.Sigma(
                 3, sig.tie_position_sigma)))
     return SurveyGraph(builtin=builtin, families=families, values=values, n_key=n_key,
-                       grav_index=imu_int, grid=grid, bias_index=bias_index, t_bias=t_bias)
+                       grav_index=imu_int, grid=inp.grid, bias_index=bias_index, t_bias=t_bias,
+                       field_setup=fs, force_epoch_b=force)
+
+
+def _field_variables(inp: GraphInputs, fs, imu_int, values, builtin, families) -> None:
+    """Knots, equivalent sources, the field's level and the sea-level offset."""
+    cfg = fs.config
+    for i in range(fs.knots.n):
+        values.insert(F(i), np.zeros(3))
+    n_src = fs.layer.n
+    values.insert(Q(0), np.zeros(n_src))
+    builtin.add(gtsam.PriorFactorVector(Q(0), np.zeros(n_src),
+                                        gtsam.noiseModel.Diagonal.Sigmas(fs.source_sigma)))
+    values.insert(L(0), np.zeros(N_LEVEL))
+    builtin.add(gtsam.PriorFactorVector(L(0), np.zeros(N_LEVEL),
+                                        gtsam.noiseModel.Diagonal.Sigmas(
+                                            np.asarray(cfg.level_sigma, float))))
+    families.extend(knot_source_families(fs.knots, fs.kernel, fs.residual_sigma(),
+                                         fs.residual_length))
+    if fs.sea_level is not None:
+        for i in range(fs.sea_level.n):
+            values.insert(W(i), np.zeros(2))
+        families.extend(sea_level_families(fs.sea_level))
+    t_mid = 0.5 * (inp.t_key[imu_int] + inp.t_key[imu_int + 1])
+    span = inp.t_key[imu_int + 1] - inp.t_key[imu_int]
+    families.append(knot_gravitation_family(
+        inp.ellipsoid, fs.knots, fs.layer.rot_eo, imu_int, t_mid, span, inp.tide_up[imu_int],
+        fs.ssh_interval[imu_int], fs.water, cfg.white_density * MGAL, sea_level=fs.sea_level))

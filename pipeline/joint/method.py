@@ -1,8 +1,9 @@
 """The joint method: one factor graph over every tack, from preprocessed data to products.
 
-Stages: graph inputs from the preprocessed survey -> graph -> Gauss-Newton -> covariance ->
-product tables. :func:`run_joint` returns the :class:`~vgrav.pipeline.solution.Solution` that
-:mod:`vgrav.pipeline.products.writer` writes.
+Stages: graph inputs (:mod:`~vgrav.pipeline.joint.inputs`) -> graph -> Gauss-Newton -> the
+field's statistics from the survey (:mod:`~vgrav.pipeline.joint.field_prior`) and a second
+solve from the first -> covariance -> product tables. :func:`run_joint` returns the
+:class:`~vgrav.pipeline.solution.Solution` that :mod:`vgrav.pipeline.products.writer` writes.
 """
 
 from __future__ import annotations
@@ -15,180 +16,23 @@ import gtsam
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.earth.disturbance import disturbance_to_components
-from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
-from vgrav.factors.earth.geodesy import (
-    ecef_to_geodetic,
-    enu_to_ecef_matrix,
-    geodetic_to_ecef,
-    product_crs,
-)
-from vgrav.factors.earth.normal_gravity import normal_gravity_enu
-from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
-from vgrav.factors.earth.water import water_layer_gradient
-from vgrav.factors.grid import MapGrid
-from vgrav.factors.imu_factor import ImuNoise
-from vgrav.factors.state import A, B, M, S, X
+from vgrav.factors.state import A, B, F, K, L, Q, S, X
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.joint.covariance import IndeterminateSystem, selected_covariance
-from vgrav.pipeline.joint.graph import BiasModel, GraphInputs, TieRows, build_graph
+from vgrav.pipeline.joint.field_prior import fit_field_statistics
+from vgrav.pipeline.joint.field_products import map_product, nodes_near_lines, track_field
+from vgrav.pipeline.joint.graph import build_graph
+from vgrav.pipeline.joint.inputs import graph_inputs
 from vgrav.pipeline.joint.solver import SolveResult, solve
-from vgrav.pipeline.preprocess.prepared import Prepared, rejection_summary
+from vgrav.pipeline.joint.tables import residual_table, sensor_table, track_table
+from vgrav.pipeline.preprocess.prepared import Prepared
 from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
-from vgrav.pipeline.solution import MapProduct, Solution, SolveFailed
+from vgrav.pipeline.solution import Solution, SolveFailed
 from vgrav.pipeline.staged.line_values import line_values
 
-__all__ = ["graph_inputs", "run_joint"]
+__all__ = ["run_joint"]
 
 log = logging.getLogger(__name__)
-
-_DEG_H = np.radians(1.0) / 3600.0  # rad/s per deg/h
-_DEG_SQRT_H = np.radians(1.0) / 60.0  # rad/sqrt(s) per deg/sqrt(h)
-
-
-#: residuals.csv rows per factor family: the components' names (sensor column ``family_axis``)
-_RESIDUAL_AXES = {"depth": ("",), "dvl": ("x", "y", "z"), "gnss": ("east", "north", "up")}
-
-
-def _reference(survey, depth_k: np.ndarray, ssh_k: np.ndarray, tack_mask: np.ndarray):
-    """Reference depth of the map (m, positive down) and its ellipsoidal height h_ref (m).
-
-    ``reference_depth = "mean"`` is the mean depth of the tack and tie keyframes; h_ref uses the
-    mean sea-surface height there (the map surface is one height: a sea surface that varies by
-    decimetres over the area moves it by less than the depth tolerance).
-    """
-    ref = survey.config.survey.reference_depth
-    ref_depth = float(np.mean(depth_k[tack_mask])) if ref == "mean" else float(ref)
-    return ref_depth, float(np.mean(ssh_k[tack_mask])) - ref_depth
-
-
-def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs, dict]:
-    """Arrange the preprocessed survey for :func:`~vgrav.pipeline.joint.graph.build_graph`."""
-    ell = prep.ellipsoid
-    sc = survey.config
-    traj = prep.trajectory
-    t_key = prep.t_key
-    n_key = t_key.size
-    lat_k, lon_k, h_k = ecef_to_geodetic(traj.pos_e, ell)
-    line_kind = dict(zip(prep.lines.line_id, prep.lines.kind, strict=False))
-    kinds = np.array([line_kind.get(lid, "") for lid in prep.key_line])
-    tack_mask = np.isin(kinds, ("tack", "tie"))
-    if not tack_mask.any():
-        tack_mask = np.ones(n_key, bool)
-        log.warning("no tack or tie lines: the map covers the whole track")
-    ssh_at = sea_surface_function(sc.survey.sea_surface_height)
-    depth_k = ssh_at(lat_k, lon_k) - h_k  # of the IMU reference point
-    ref_depth, h_ref = _reference(survey, depth_k, depth_k + h_k, tack_mask)
-    lat_c, lon_c = float(np.mean(lat_k[tack_mask])), float(np.mean(lon_k[tack_mask]))
-    crs = product_crs(sc.products.crs, lon_c, lat_c)
-    grid0 = MapGrid(crs, 0.0, 0.0, 1.0, 2, 2)
-    x_k, y_k = grid0.to_xy(lon_k, lat_k)
-    grid = MapGrid.covering(crs, x_k[tack_mask], y_k[tack_mask],
-                            spacing=sc.products.grid_spacing, margin=config.map.margin)
-    log.info("map grid: %d x %d nodes at %.0f m in %s; reference depth %.1f m",
-             grid.nx, grid.ny, grid.spacing, crs.name, ref_depth)
-
-    imu = prep.imu
-    valid_by_interval = np.ones(n_key - 1, bool)
-    np.logical_and.at(valid_by_interval, prep.sample_interval, imu.valid)
-    has_samples = np.bincount(prep.sample_interval, minlength=n_key - 1) > 0
-    imu_int = np.flatnonzero(valid_by_interval & has_samples)
-    keep = imu.valid
-    # Intervals inside the grid observe the map: near the reference depth with all three
-    # components; away from it (surfacings, gravity ties, dives) only horizontally, since the
-    # map has no model of the vertical continuation of the anomaly (the deflections change
-    # little over tens of metres of height, the vertical component does).
-    mid_h = 0.5 * (h_k[:-1] + h_k[1:])
-    mid_x, mid_y = 0.5 * (x_k[:-1] + x_k[1:]), 0.5 * (y_k[:-1] + y_k[1:])
-    inside = grid.bilinear(mid_x, mid_y).inside
-    near_ref = np.abs(mid_h - h_ref) <= config.map.depth_tolerance
-    map_int = np.flatnonzero(inside & near_ref)
-    horizontal_int = np.flatnonzero(inside & ~near_ref)
-
-    imu_cfg = sc.imu
-    # drift: the survey's declared 1-sigma rate, else the configuration's
-    accel_drift = (imu_cfg.accel_bias_drift * MGAL if imu_cfg.accel_bias_drift is not None
-                   else config.map.accel_drift_sigma)
-    gyro_drift = (imu_cfg.gyro_bias_drift if imu_cfg.gyro_bias_drift is not None
-                  else config.map.gyro_drift_sigma)
-    bias = BiasModel(
-        sigma_initial=np.r_[np.full(3, imu_cfg.accel_bias_sigma * MGAL),
-                            np.full(3, imu_cfg.gyro_bias_sigma * _DEG_H)],
-        sigma_gm=np.r_[np.full(3, imu_cfg.accel_bias_instability * MGAL),
-                       np.full(3, imu_cfg.gyro_bias_instability * _DEG_H)],
-        tau=np.r_[np.full(3, imu_cfg.accel_bias_time), np.full(3, imu_cfg.gyro_bias_time)],
-        sigma_drift=np.r_[np.full(3, accel_drift / 3600.0),
-                          np.full(3, gyro_drift * _DEG_H / 3600.0)],
-        # per sqrt(h) -> per sqrt(s)
-        random_walk=np.r_[np.full(3, imu_cfg.accel_bias_random_walk * MGAL / 60.0),
-                          np.full(3, imu_cfg.gyro_bias_random_walk * _DEG_H / 60.0)])
-    noise = ImuNoise(gyro_arw=imu_cfg.gyro_arw * _DEG_SQRT_H, accel_vrw=imu_cfg.accel_vrw * MGAL)
-
-    ties = []
-    for tie in sc.gravity_ties:
-        ints = np.flatnonzero((t_key[:-1] >= tie.t_start) & (t_key[1:] <= tie.t_end))
-        keys = np.flatnonzero((t_key >= tie.t_start) & (t_key <= tie.t_end))
-        if keys.size == 0:
-            continue
-        pos = geodetic_to_ecef(np.array([tie.lat]), np.array([tie.lon]), np.array([tie.h]),
-                               ell)[0]
-        defl = None
-        if tie.deflection_sigma is not None:
-            defl = (tie.xi * ARCSEC, tie.eta * ARCSEC, tie.deflection_sigma * ARCSEC)
-        ties.append(TieRows(intervals=ints, keyframes=keys, gravity=tie.gravity * MGAL,
-                            sigma=tie.sigma * MGAL, pos_e=pos, deflection=defl))
-
-    dvl = prep.dvl
-    if dvl.key_index.size:
-        # body rotation from the keyframe to the ping time (dead-reckoned attitude)
-        from scipy.spatial.transform import Rotation, Slerp
-
-        rot_at = Slerp(t_key, Rotation.from_matrix(traj.rot_eb))(dvl.t).as_matrix()
-        dvl.data["rot_delta"] = np.einsum("nji,njk->nik", traj.rot_eb[dvl.key_index], rot_at)
-        # kinematic acceleration (dead reckoning) moves the keyframe velocity to the ping time:
-        # in a turn, 0.06 m/s^2 over half a keyframe interval is ten times the DVL noise
-        accel_key = np.gradient(traj.vel_e, t_key, axis=0)
-        dvl.data["accel_e"] = accel_key[dvl.key_index]
-    inputs = GraphInputs(
-        ellipsoid=ell, t_key=t_key, rot_eb=traj.rot_eb, pos_e=traj.pos_e, vel_e=traj.vel_e,
-        sample_dt=np.where(keep, imu.dt, 1.0)[keep], dtheta_b=imu.dtheta_b[keep],
-        dvel_b=imu.dvel_b[keep], dpos_b=imu.dpos_b[keep],
-        sample_interval=prep.sample_interval[keep], imu_intervals=imu_int, imu_noise=noise,
-        bias_model=bias, grid=grid, h_ref=h_ref,
-        water_gradient=water_layer_gradient(sc.survey.water_density), map_intervals=map_int,
-        horizontal_intervals=horizontal_int,
-        tide_up=prep.tide_up_interval, depth=prep.depth, dvl=dvl, gnss=prep.gnss, ties=ties)
-    info = {"reference_depth_m": ref_depth, "h_ref": h_ref, "lat_k": lat_k, "lon_k": lon_k,
-            "x_k": x_k, "y_k": y_k, "n_map_intervals": int(map_int.size),
-            "n_imu_intervals": int(imu_int.size),
-            "n_horizontal_intervals": int(horizontal_int.size)}
-    return inputs, info
-
-
-def _covariances(graph, result: SolveResult, grid: MapGrid):
-    """Map joint covariance and per-keyframe position / per-epoch bias marginals.
-
-    One factorisation of the information matrix at the solution and batched solves
-    (:mod:`vgrav.pipeline.joint.covariance`).
-    """
-    gfg = result.linearize(graph.builtin)
-    map_keys = [int(M(j)) for j in range(grid.n_nodes)]
-    pose_keys = [int(X(k)) for k in range(graph.n_key)]
-    bias_keys = [int(B(j)) for j in range(graph.t_bias.size)]
-    sel = selected_covariance(gfg, result.values, map_keys,
-                              [*((k, slice(3, 6)) for k in pose_keys), *bias_keys, int(S(0)),
-                               int(A(0))])
-    cov_map = sel.joint
-    # Pose3 tangent: [rotation (body), translation (body)]; the position covariance in ECEF is
-    # R C_t R^T with R the body-to-ECEF rotation of the solution
-    est = graph.to_estimate(result.values)
-    pos_cov = np.array([est.rot_eb[k] @ sel.blocks[key] @ est.rot_eb[k].T
-                        for k, key in enumerate(pose_keys)])
-    bias_cov = np.array([sel.blocks[key] for key in bias_keys])
-    scale_sigma = float(np.sqrt(sel.blocks[int(S(0))][0, 0]))
-    mis_sigma = np.sqrt(np.diag(sel.blocks[int(A(0))]))
-    return cov_map, pos_cov, bias_cov, (scale_sigma, mis_sigma)
-
 
 _POSE_COMPONENTS = ("rotation x", "rotation y", "rotation z", "translation x",
                     "translation y", "translation z")
@@ -208,6 +52,86 @@ def _describe(exc: IndeterminateSystem, t_key: np.ndarray) -> str:
     return f"variable {name}{index} (component {exc.component})"
 
 
+def _solve(graph, values, config: RunConfig, progress) -> SolveResult:
+    result = solve(graph.builtin, graph.families, values, graph.to_estimate,
+                   config=config.solver, progress=progress)
+    if not result.converged:
+        raise SolveFailed(f"the solve did not converge: {result.message}")
+    return result
+
+
+def _refit(inputs, graph, result: SolveResult, graph_cfg, config: RunConfig, progress):
+    """The field statistics from the first solve's knots, then a solve from it with them.
+
+    The knots also move to the first solve's trajectory (the dead-reckoned one they were
+    placed on may be metres off), so their source kernel describes where the data were taken.
+    """
+    fs = inputs.field_setup
+    est = graph.to_estimate(result.values)
+    inside = fs.inside
+    cfg = fs.config
+    stats = fit_field_statistics(
+        est.knots[inside, 2], fs.kernel[inside, 2], fs.knots.s[inside], fs.residual_length,
+        fs.layer.layer, level_var=float(cfg.level_sigma[2]) ** 2,
+        noise_sigma=cfg.knot_noise_sigma,
+        initial=(*cfg.source_sigma, cfg.residual_sigma), hyper_log_sigma=cfg.hyper_log_sigma,
+        max_knots=cfg.max_fit_knots)
+    k_idx = np.clip(np.searchsorted(inputs.t_key, fs.knots.t), 0, inputs.t_key.size - 1)
+    t_k = inputs.t_key
+    k0 = np.clip(k_idx - 1, 0, t_k.size - 1)
+    frac = np.where(t_k[k_idx] > t_k[k0], (fs.knots.t - t_k[k0]) / np.maximum(
+        t_k[k_idx] - t_k[k0], 1e-12), 0.0)[:, None]
+    knot_pos = est.pos_e[k0] + np.clip(frac, 0.0, 1.0) * (est.pos_e[k_idx] - est.pos_e[k0])
+    new_fs = fs.with_statistics(stats.source_sigma, stats.residual_sigma).moved(knot_pos)
+    inputs = dataclasses.replace(inputs, field_setup=new_fs)
+    graph2 = build_graph(inputs, graph_cfg)
+    result2 = _solve(graph2, result.values, config, progress)
+    result2.history = [*result.history, *result2.history]
+    result2.initial_cost = result.initial_cost
+    result2.iterations += result.iterations
+    return inputs, graph2, result2, stats
+
+
+def _covariances(graph, result: SolveResult) -> dict:
+    """Posterior covariances the products need, from one factorisation.
+
+    The joint block of (sources, level) for the map; marginal blocks of the keyframe
+    positions, the knots, each bias epoch with the scale errors (the physical bias is the
+    effective one minus the scale term), the DVL's scale and mounting.
+    """
+    system = result.linearize(graph.builtin)
+    pose_keys = [int(X(k)) for k in range(graph.n_key)]
+    n_bias = graph.t_bias.size
+    has_scale = graph.force_epoch_b is not None
+    bias_req = [[int(B(j)), int(K(0))] if has_scale else int(B(j)) for j in range(n_bias)]
+    knot_keys = [int(F(i)) for i in range(graph.n_knots)]
+    extra = [int(S(0)), int(A(0))] + ([int(K(0))] if has_scale else [])
+    sel = selected_covariance(system, result.values, [int(Q(0)), int(L(0))],
+                              [*((k, slice(3, 6)) for k in pose_keys), *bias_req, *extra,
+                               *knot_keys])
+    est = graph.to_estimate(result.values)
+    # Pose3 tangent: [rotation (body), translation (body)]; the position covariance in ECEF is
+    # R C_t R^T with R the body-to-ECEF rotation of the solution
+    pos_cov = np.array([est.rot_eb[k] @ sel.blocks[key] @ est.rot_eb[k].T
+                        for k, key in enumerate(pose_keys)])
+    if has_scale:
+        bias_cov = []
+        for j in range(n_bias):
+            block = sel.blocks[(int(B(j)), int(K(0)))]
+            t = np.zeros((6, 9))
+            t[:, :6] = np.eye(6)
+            t[np.arange(3), 6 + np.arange(3)] = -graph.force_epoch_b[j]
+            bias_cov.append(t @ block @ t.T)
+        bias_cov = np.array(bias_cov)
+    else:
+        bias_cov = np.array([sel.blocks[int(B(j))] for j in range(n_bias)])
+    return {"map": sel.joint, "pos": pos_cov, "knots": np.array([sel.blocks[k] for k in
+                                                                  knot_keys]),
+            "bias": bias_cov, "accel_scale": sel.blocks[int(K(0))] if has_scale else None,
+            "dvl_scale": float(np.sqrt(sel.blocks[int(S(0))][0, 0])),
+            "dvl_misalignment": np.sqrt(np.diag(sel.blocks[int(A(0))]))}
+
+
 def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Solution:
     """Solve the survey jointly and assemble the product tables."""
     stage = {}
@@ -219,14 +143,15 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
     graph = build_graph(inputs, graph_cfg)
     stage["build_graph"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    result = solve(graph.builtin, graph.families, graph.values, graph.to_estimate,
-                   config=config.solver, progress=progress)
+    result = _solve(graph, graph.values, config, progress)
+    stats = None
+    if config.field.fit_statistics:
+        inputs, graph, result, stats = _refit(inputs, graph, result, graph_cfg, config,
+                                              progress)
     stage["solve"] = time.perf_counter() - t1
-    if not result.converged:
-        raise SolveFailed(f"the solve did not converge: {result.message}")
     t2 = time.perf_counter()
     try:
-        cov_map, pos_cov, bias_cov, scale_sigma = _covariances(graph, result, inputs.grid)
+        cov = _covariances(graph, result)
     except IndeterminateSystem as exc:
         raise SolveFailed(f"the solution is indeterminate: {_describe(exc, inputs.t_key)} has "
                           "no information in some direction, so no honest sigmas exist "
@@ -234,8 +159,25 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
                           "fix, tie or link to the rest of the survey?)") from exc
     stage["covariance"] = time.perf_counter() - t2
     est = graph.to_estimate(result.values)
-    sol = _tables(prep, survey, inputs, info, graph, est, cov_map, pos_cov, bias_cov,
-                  scale_sigma, config)
+    fs = inputs.field_setup
+    ell = inputs.ellipsoid
+    grid = inputs.grid
+    on_lines = np.isin(prep.key_line, prep.lines.line_id[prep.lines.kind.isin(("tack", "tie"))])
+    x_k, y_k = info["x_k"], info["y_k"]
+    covered = (nodes_near_lines(grid, x_k[on_lines], y_k[on_lines], 0.75 * grid.spacing)
+               if on_lines.any() else np.zeros(grid.n_nodes, bool))
+    product, level = map_product(fs, ell, grid, est.sources, est.level, cov["map"], covered,
+                                 constrained_fraction=config.map.constrained_fraction)
+    from vgrav.factors.earth.geodesy import ecef_to_geodetic
+
+    lat, lon, _ = ecef_to_geodetic(est.pos_e, ell)
+    ssh = sea_surface_function(survey.config.survey.sea_surface_height)(lat, lon)
+    field = track_field(fs, ell, inputs.t_key, est.pos_e, est.knots, cov["knots"], ssh)
+    track = track_table(prep, ell, est, cov["pos"], field, ssh)
+    sensors = sensor_table(graph, est, cov)
+    residuals, rejected = residual_table(prep, graph)
+    sol = Solution(map_product=product, track=track, sensors=sensors, residuals=residuals,
+                   solver={}, rejected=rejected)
     if config.map.line_values:
         t3 = time.perf_counter()
         lines = line_values(prep, survey, config.staged, bias_e=est.bias,
@@ -246,113 +188,16 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
                   "initial_cost": result.initial_cost, "final_cost": result.final_cost,
                   "history": result.history, "message": result.message,
                   "n_keyframes": graph.n_key, "n_bias_epochs": int(graph.t_bias.size),
-                  "n_map_nodes": inputs.grid.n_nodes,
-                  "n_map_intervals": info["n_map_intervals"],
-                  "n_imu_intervals": info["n_imu_intervals"],
+                  "n_map_nodes": grid.n_nodes, "n_imu_intervals": info["n_imu_intervals"],
                   "n_builtin_factors": int(graph.builtin.size()),
                   "families": {f.name: f.size for f in graph.families}}
+    sol.field_model = {
+        "sources": fs.layer.n, "layers": fs.config.layer_specs(grid.spacing),
+        "knots": fs.knots.n, "knot_spacing_m": fs.knots.spacing,
+        "source_sigma_mgal": list(fs.config.source_sigma),
+        "unrepresented_sigma_mgal": fs.config.residual_sigma,
+        "statistics_fitted": stats is not None,
+        "sea_level_sigma_m": fs.sea_level.sigma if fs.sea_level is not None else 0.0,
+        "level": level.as_dict()}
     sol.stage_seconds = stage
     return sol
-
-
-def _components(dist_enu_mgal, lat, lon, h, ell):
-    gamma = normal_gravity_enu(lat, lon, h, ell)
-    return disturbance_to_components(dist_enu_mgal * MGAL, gamma), np.linalg.norm(gamma, axis=-1)
-
-
-def _tables(prep, survey, inputs: GraphInputs, info, graph, est, cov_map, pos_cov, bias_cov,
-            scale_sigma, config: RunConfig) -> Solution:
-    ell = inputs.ellipsoid
-    grid = inputs.grid
-    n_nodes = grid.n_nodes
-    # --- map -----------------------------------------------------------------------------
-    xn, yn = grid.node_xy()
-    lon_n, lat_n = grid.to_lonlat(xn, yn)
-    (dg, xi, eta), gmag = _components(est.map_enu, lat_n, lon_n, np.full(n_nodes, inputs.h_ref),
-                                      ell)
-    var = np.diagonal(cov_map).reshape(n_nodes, 3)
-    sig_e, sig_n, sig_u = np.sqrt(var).T
-    to_arcsec = MGAL / gmag / ARCSEC
-    dg_sigma, xi_sigma, eta_sigma = sig_u, sig_n * to_arcsec, sig_e * to_arcsec
-    prior_up = config.graph.map_sigma_abs[2]
-    constrained = dg_sigma < config.map.constrained_fraction * prior_up
-    shape = (grid.ny, grid.nx)
-    map_product = MapProduct(
-        grid=grid, dg=dg.reshape(shape), xi=xi.reshape(shape), eta=eta.reshape(shape),
-        dg_sigma=dg_sigma.reshape(shape), xi_sigma=xi_sigma.reshape(shape),
-        eta_sigma=eta_sigma.reshape(shape), constrained=constrained.reshape(shape),
-        reference_depth_m=info["reference_depth_m"])
-
-    # --- track -----------------------------------------------------------------------------
-    lat, lon, h = ecef_to_geodetic(est.pos_e, ell)
-    rot_en = enu_to_ecef_matrix(lat, lon)
-    vel_enu = np.einsum("nji,nj->ni", rot_en, est.vel_e)
-    rot_nb = np.einsum("nji,njk->nik", rot_e_ned(lat, lon), est.rot_eb)
-    roll, pitch, heading = euler_from_rot_nb(rot_nb)
-    pos_cov_enu = np.einsum("nji,njk,nkl->nil", rot_en, pos_cov, rot_en)
-    depth = sea_surface_function(survey.config.survey.sea_surface_height)(lat, lon) - h
-    x, y = grid.to_xy(lon, lat)
-    w = grid.bilinear(x, y)
-    dist = w.interpolate(est.map_enu)
-    dist[:, 2] += inputs.water_gradient * (h - inputs.h_ref) / MGAL
-    (dg_t, xi_t, eta_t), gmag_t = _components(dist, lat, lon, h, ell)
-    # sigma of the interpolated field: w^T C w per component from the nodes' joint covariance
-    idx = (w.nodes[:, :, None] * 3 + np.arange(3)[None, None, :])  # (n, 4, 3)
-    field_sig = np.zeros((lat.size, 3))
-    for c in range(3):
-        ii = idx[:, :, c]
-        sub = cov_map[ii[:, :, None], ii[:, None, :]]  # (n, 4, 4)
-        field_sig[:, c] = np.sqrt(np.einsum("ni,nij,nj->n", w.weights, sub, w.weights))
-    to_arcsec_t = MGAL / gmag_t / ARCSEC
-    outside = ~w.inside
-    for arr in (dg_t, xi_t, eta_t):
-        arr[outside] = np.nan
-    field_sig[outside] = np.nan
-    track = pd.DataFrame({
-        "t": prep.t_key, "line_id": prep.key_line, "lat": lat, "lon": lon, "h": h,
-        "depth": depth, "v_east": vel_enu[:, 0], "v_north": vel_enu[:, 1],
-        "v_up": vel_enu[:, 2], "roll": roll, "pitch": pitch, "heading": heading,
-        "dg": dg_t, "xi": xi_t, "eta": eta_t,
-        "sigma_east": np.sqrt(pos_cov_enu[:, 0, 0]), "sigma_north": np.sqrt(pos_cov_enu[:, 1, 1]),
-        "sigma_up": np.sqrt(pos_cov_enu[:, 2, 2]), "dg_sigma": field_sig[:, 2],
-        "xi_sigma": field_sig[:, 1] * to_arcsec_t, "eta_sigma": field_sig[:, 0] * to_arcsec_t})
-
-    # --- sensors ---------------------------------------------------------------------------
-    bsig = np.sqrt(np.diagonal(bias_cov, axis1=1, axis2=2))
-    sensors = {"t": graph.t_bias}
-    # SI units, as truth/sensors.csv: m/s^2, rad/s; the DVL scale as a factor (1 + error)
-    for i, ax in enumerate("xyz"):
-        sensors[f"accel_bias_{ax}"] = est.bias[:, i]
-        sensors[f"accel_bias_{ax}_sigma"] = bsig[:, i]
-    for i, ax in enumerate("xyz"):
-        sensors[f"gyro_bias_{ax}"] = est.bias[:, 3 + i]
-        sensors[f"gyro_bias_{ax}_sigma"] = bsig[:, 3 + i]
-    sensors["dvl_scale"] = np.full(graph.t_bias.size, 1.0 + est.dvl_scale)
-    sensors["dvl_scale_sigma"] = np.full(graph.t_bias.size, scale_sigma[0])
-    for i, ax in enumerate("xyz"):  # small rotation of the DVL frame, rad
-        sensors[f"dvl_misalignment_{ax}"] = np.full(graph.t_bias.size, est.dvl_misalignment[i])
-        sensors[f"dvl_misalignment_{ax}_sigma"] = np.full(graph.t_bias.size, scale_sigma[1][i])
-
-    # --- residuals and rejections --------------------------------------------------------------
-    rows, rejected = [], {}
-    for fam in graph.families:
-        if fam.name not in _RESIDUAL_AXES:
-            continue
-        rej = fam.rejected()
-        keys = fam.keys[:, 0]
-        k_idx = np.array([gtsam.Symbol(int(k)).index() for k in keys])
-        line = prep.key_line[k_idx]
-        times = fam.times if fam.times is not None else prep.t_key[k_idx]
-        # one row per component, signed: the factors whiten prediction minus measurement, the
-        # product is measurement minus prediction in the sensor's unit
-        white = -fam.residuals()
-        sigma = fam.sigma if fam.sigma is not None else np.ones_like(white)
-        for c, axis in enumerate(_RESIDUAL_AXES[fam.name]):
-            name = fam.name if axis == "" else f"{fam.name}_{axis}"
-            rows.append(pd.DataFrame({"t": times, "sensor": name, "line_id": line,
-                                      "residual": white[:, c] * sigma[:, c],
-                                      "normalized": white[:, c], "rejected": rej.astype(int)}))
-        rejected[fam.name] = rejection_summary(prep, fam.name, fam.size, rej, line)
-    residuals = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
-    return Solution(map_product=map_product, track=track, sensors=pd.DataFrame(sensors),
-                    residuals=residuals, solver={}, rejected=rejected)

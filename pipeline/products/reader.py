@@ -19,6 +19,7 @@ import pyproj
 from vgrav.factors.grid import MapGrid
 from vgrav.pipeline.products.files import (
     DATASET_TAGS,
+    MAP_CSV,
     MAP_TIF,
     RESIDUALS,
     RESIDUALS_CSV,
@@ -28,7 +29,7 @@ from vgrav.pipeline.products.files import (
     check_time,
 )
 from vgrav.pipeline.solution import MapProduct
-from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, TRACK
+from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, MAP_RELATIVE, TRACK
 from vgrav.surveys.errors import ErrorCollector, InputError
 
 __all__ = ["Products", "read_products"]
@@ -90,10 +91,34 @@ def read_products(products_dir: str | os.PathLike) -> Products:
     if (directory / RESIDUALS_CSV).is_file():
         residuals = _read_csv(directory / RESIDUALS_CSV, RESIDUALS, errors,
                               text_columns=("sensor", "line_id"), strict_time=False)
+    if map_product is not None and (directory / MAP_CSV).is_file():
+        map_product = _with_relative_sigma(map_product, directory / MAP_CSV)
     errors.raise_if_any()
     return Products(directory=directory, map=map_product, track=track, sensors=sensors,
                     summary=summary, ellipsoid=ellipsoid, time_origin=time_origin,
                     residuals=residuals)
+
+
+def _with_relative_sigma(product: MapProduct, path: Path) -> MapProduct:
+    """The map with the relative sigmas of map.csv's extension columns, where it has them."""
+    import dataclasses
+
+    try:
+        frame = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError):
+        return product
+    if not set(MAP_RELATIVE) <= set(frame.columns) or not {"x", "y"} <= set(frame.columns):
+        return product
+    grid = product.grid
+    ix = np.rint((frame["x"].to_numpy(float) - grid.x0) / grid.spacing).astype(int)
+    iy = np.rint((frame["y"].to_numpy(float) - grid.y0) / grid.spacing).astype(int)
+    ok = (ix >= 0) & (ix < grid.nx) & (iy >= 0) & (iy < grid.ny)
+    rel = {}
+    for comp, name in zip(("dg", "xi", "eta"), MAP_RELATIVE, strict=True):
+        arr = np.full((grid.ny, grid.nx), np.nan)
+        arr[iy[ok], ix[ok]] = pd.to_numeric(frame[name], errors="coerce").to_numpy(float)[ok]
+        rel[comp] = arr
+    return dataclasses.replace(product, relative_sigma=rel)
 
 
 def _from_rasterio_crs(rio_crs) -> pyproj.CRS:

@@ -34,7 +34,7 @@ from vgrav.pipeline.products.files import (
 )
 from vgrav.pipeline.solution import MapProduct
 from vgrav.surveys.atomic import atomic_dir
-from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, TRACK
+from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, MAP_RELATIVE, TRACK
 from vgrav.surveys.errors import InputError
 
 __all__ = ["write_products"]
@@ -52,7 +52,7 @@ _FMT_FIELD = "%.5f"
 _FMT_GENERIC = "%.12g"
 
 _MAP_FORMATS = {"x": _FMT_XY, "y": _FMT_XY, "lon": _FMT_LATLON, "lat": _FMT_LATLON,
-                **{name: _FMT_FIELD for name in MAP_BANDS}}
+                **{name: _FMT_FIELD for name in (*MAP_BANDS, *MAP_RELATIVE)}}
 _TRACK_FORMATS = {
     "t": _FMT_T, "lat": _FMT_LATLON, "lon": _FMT_LATLON, "h": _FMT_M, "depth": _FMT_M,
     "v_east": _FMT_MS, "v_north": _FMT_MS, "v_up": _FMT_MS,

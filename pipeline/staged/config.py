@@ -31,6 +31,9 @@ class StagedConfig:
         deg, crossings at a smaller angle are not used [10.0].
     min_dt : float
         s, crossings whose two passes are closer in time are not crossovers [60.0].
+    depth_tolerance : float
+        Along-track values whose depth differs from the reference depth by more than this (m)
+        are not gridded (the staged chain has no vertical continuation).
     block_spacing : float
         m, block size of the block means before the spline; 0 chooses a quarter of the product
         grid spacing [0.0].
@@ -48,6 +51,7 @@ class StagedConfig:
 
     ekf: EkfConfig = field(default_factory=EkfConfig)
     along_track: AlongTrackConfig = field(default_factory=AlongTrackConfig)
+    depth_tolerance: float = 20.0
     levelling_mode: str = "t"
     levelling_datum: str = "mean"
     min_angle: float = 10.0

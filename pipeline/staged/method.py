@@ -217,7 +217,7 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> Solution:
     wg = water_layer_gradient(sc.survey.water_density)
     data = levelled.copy()
     data["dg"] = data["dg"] - wg * (depth - ref_depth) / MGAL
-    near = np.abs(depth - ref_depth) <= config.map.depth_tolerance
+    near = np.abs(depth - ref_depth) <= cfg.depth_tolerance
     use = near & np.all(np.isfinite(data[list(_COMPONENTS)].to_numpy(float)), axis=1)
     if use.sum() < 3:
         raise SolveFailed("fewer than three along-track values near the reference depth: "

@@ -1,0 +1,121 @@
+"""The field's own statistics, estimated from the survey: the prior of the equivalent sources.
+
+A map's sigmas are only as honest as its prior, and the field's roughness differs from survey
+to survey by an order of magnitude. Instead of fixed roughness settings, the source sigma of
+each layer and the sigma of the unrepresented (short-wavelength) field are chosen by maximum
+likelihood from the survey's own along-track vertical field: the knots of a first solve, which
+the data determine to a fraction of a mGal. Their vertical values are modelled as
+
+    f_u = K_u s + c_u + e + n,    s_j ~ N(0, sigma_layer(j)^2),  c_u ~ N(0, sigma_level^2),
+    e Gauss-Markov in path length (sigma_e, L),  n ~ N(0, sigma_n^2 I)
+
+and the sigmas maximise the Gaussian likelihood of the observed knots (the covariance fit of
+least-squares collocation, done on the estimate rather than on defaults), with a weak
+log-normal prior around the starting values so that a layer the data cannot tell from another
+does not collapse to zero. ``sigma_n`` is the knots' own estimation noise (configuration).
+The vertical component alone is used: it is what the survey measures best, and the
+horizontal components follow from the same sources (a potential field).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import minimize
+
+__all__ = ["FieldStatistics", "fit_field_statistics"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FieldStatistics:
+    """Maximum-likelihood field statistics.
+
+    Attributes
+    ----------
+    source_sigma : tuple of float
+        Per layer (mGal).
+    residual_sigma : float
+        Vertical sigma of the unrepresented field (mGal).
+    log_likelihood : float
+    n_knots : int
+        Knots the fit used.
+    """
+
+    source_sigma: tuple
+    residual_sigma: float
+    log_likelihood: float
+    n_knots: int
+
+
+def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, s: np.ndarray,
+                         length: float, layer: np.ndarray, *, level_var: float,
+                         noise_sigma: float, initial: tuple, hyper_log_sigma: float = 1.5,
+                         max_knots: int = 800) -> FieldStatistics:
+    """Maximum-likelihood source and residual sigmas from the vertical knot values.
+
+    Parameters
+    ----------
+    f_up : (n,)
+        Vertical knot values of a first solve (mGal, O frame up).
+    kernel_up : (n, n_src)
+        Vertical source kernel at the knots.
+    s : (n,)
+        Path length of the knots (m).
+    length : float
+        Correlation length of the unrepresented field (m).
+    layer : (n_src,)
+        Layer index of each source.
+    level_var : float
+        Prior variance of the vertical level (mGal^2).
+    noise_sigma : float
+        Estimation noise of the knot values (mGal).
+    initial : tuple
+        Starting sigmas: one per layer, then the residual sigma (mGal); the weak prior's centre.
+    hyper_log_sigma : float
+        Width of that prior (natural log).
+    max_knots : int
+        Knots used at most (evenly thinned).
+    """
+    n = f_up.size
+    if n > max_knots:
+        keep = np.unique(np.linspace(0, n - 1, max_knots).round().astype(int))
+        f_up, kernel_up, s = f_up[keep], kernel_up[keep], s[keep]
+        n = f_up.size
+    n_layer = int(layer.max()) + 1
+    kks = [kernel_up[:, layer == i] @ kernel_up[:, layer == i].T for i in range(n_layer)]
+    gm = np.exp(-np.abs(s[:, None] - s[None, :]) / length)
+    base = level_var * np.ones((n, n)) + noise_sigma**2 * np.eye(n)
+    x0 = np.log(np.asarray(initial, float))
+
+    def nll(theta):
+        sig = np.exp(theta)
+        cov = base + sig[-1] ** 2 * gm
+        for i in range(n_layer):
+            cov = cov + sig[i] ** 2 * kks[i]
+        try:
+            c = cho_factor(cov, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            return 1e30
+        alpha = cho_solve(c, f_up, check_finite=False)
+        return 0.5 * (f_up @ alpha) + np.sum(np.log(np.diag(c[0])))
+
+    def objective(theta):
+        return nll(theta) + 0.5 * np.sum(((theta - x0) / hyper_log_sigma) ** 2)
+
+    res = minimize(objective, x0, method="Nelder-Mead",
+                   options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 600})
+    sig = np.exp(res.x)
+    stats = FieldStatistics(source_sigma=tuple(float(v) for v in sig[:-1]),
+                            residual_sigma=float(sig[-1]),
+                            log_likelihood=float(-nll(res.x) - 0.5 * n * np.log(2 * np.pi)),
+                            n_knots=n)
+    log.info("field statistics by maximum likelihood from %d knots: source sigmas %s mGal, "
+             "unrepresented field %.3g mGal (started from %s)", n,
+             ", ".join(f"{v:.3g}" for v in stats.source_sigma), stats.residual_sigma,
+             ", ".join(f"{v:.3g}" for v in initial))
+    return stats
