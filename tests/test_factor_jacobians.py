@@ -1,8 +1,9 @@
 """Numerical-Jacobian tests of every vgrav factor family at a generic point.
 
 Generic: non-trivial rotations, non-zero biases, velocities, knots, sources, sea levels and
-scale errors, positions at an arbitrary latitude and below the sea surface. Each analytic Jacobian block is compared with
-central differences taken through GTSAM's own ``retract`` of the variable.
+scale errors, positions at an arbitrary latitude and below the sea surface. Each analytic
+Jacobian block is compared with central differences taken through GTSAM's own ``retract`` of
+the variable.
 """
 
 from __future__ import annotations
@@ -118,8 +119,7 @@ def _residual_at(family, values, grid, key, d):
 
 def _layer():
     grid = _grid()
-    lat, lon, h = (np.array([LAT0]), np.array([LON0]), np.array([-300.0]))
-    x, y = grid.to_xy(lon, lat)
+    x, y = grid.to_xy(np.array([LON0]), np.array([LAT0]))
     return SourceLayer.build(grid, np.r_[x, x + 250.0], np.r_[y, y], -300.0,
                              [(250.0, 250.0), (500.0, 600.0)], margin_factor=0.2,
                              origin_lonlat=(LON0, LAT0), origin_h=-300.0, ellipsoid=ELL)
