@@ -2,7 +2,7 @@
 
 The disturbance vector at a point p (mGal; east, north, up of the survey's tangent frame O)::
 
-    delta_g(p) = sum_j s_j D_j^2 (q_j - p) / |q_j - p|^3  +  c
+    delta_g(p) = sum_j s_j D_j^2 (q_j - p) / |q_j - p|^3  +  c  +  Gamma (p - o)
 
 - ``s_j`` the strength of equivalent point source j at ``q_j``, on a regular grid of the
   product CRS at depth D_j below the deepest data; the scaling makes ``s_j`` the vertical field
@@ -11,7 +11,11 @@ The disturbance vector at a point p (mGal; east, north, up of the survey's tange
   broad spectrum: a source at depth D smooths out wavelengths shorter than about D;
 - ``c`` the level of the field over the area (east, north, up): the part no finite set of
   local sources represents, and the part of the deflections the survey data cannot determine
-  without deflection ties or a reference field.
+  without deflection ties or a reference field;
+- ``Gamma`` a symmetric trace-free gradient (mGal/km; a harmonic polynomial of degree one, 5
+  parameters ``gxx, gxy, gxz, gyy, gyz``, ``gzz = -(gxx + gyy)``): the field of sources
+  beyond the layers' reach. Its horizontal-horizontal part (gxx, gxy, gyy) is what a survey at
+  one depth cannot see in dg: a trend of the deflections across the area.
 
 Every such field is harmonic and curl-free above the sources, so its three components, and the
 field at every depth, come from the same parameters: harmonic continuation between depths and
@@ -32,8 +36,9 @@ from vgrav.factors.grid import MapGrid
 
 __all__ = ["N_LEVEL", "SourceLayer", "level_basis", "source_kernel"]
 
-#: parameters of the field's level: east, north, up (mGal)
-N_LEVEL = 3
+#: parameters of the field's level and regional gradient: c (east, north, up; mGal) and
+#: [gxx, gxy, gxz, gyy, gyz] (mGal/km)
+N_LEVEL = 8
 
 
 @dataclass(frozen=True)
@@ -136,6 +141,16 @@ def source_kernel(points_e: np.ndarray, layer: SourceLayer, *, chunk: int = 1024
     return out
 
 
-def level_basis(n: int) -> np.ndarray:
-    """(n, 3, 3): the level parameters' O-frame field at n points (the identity)."""
-    return np.broadcast_to(np.eye(3), (n, 3, 3))
+def level_basis(points_e: np.ndarray, layer: SourceLayer) -> np.ndarray:
+    """(n, 3, 8): the O-frame field of the level and gradient parameters at ``points_e``."""
+    x = layer.local(np.atleast_2d(points_e)) / 1000.0  # km from O
+    n = x.shape[0]
+    out = np.zeros((n, 3, N_LEVEL))
+    out[:, 0, 0] = out[:, 1, 1] = out[:, 2, 2] = 1.0
+    e, nn, u = x[:, 0], x[:, 1], x[:, 2]
+    out[:, 0, 3], out[:, 2, 3] = e, -u  # gxx (and its share of gzz)
+    out[:, 0, 4], out[:, 1, 4] = nn, e  # gxy
+    out[:, 0, 5], out[:, 2, 5] = u, e  # gxz
+    out[:, 1, 6], out[:, 2, 6] = nn, -u  # gyy (and its share of gzz)
+    out[:, 1, 7], out[:, 2, 7] = u, nn  # gyz
+    return out

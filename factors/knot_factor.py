@@ -4,7 +4,8 @@ Knots ``f i`` hold the disturbance (O-frame east, north, up; mGal) at points ``s
 of 3-D path apart along the trajectory (a stationary period is one point). Two families:
 
 - *knot-source* rows: the part of the field the sources and the level do not represent,
-  ``z_i = f_i - K_i s - c`` (short wavelengths of bodies shallower than the sources), is a
+  ``z_i = f_i - K_i s - B_i c`` (``B_i`` the level and gradient basis; short wavelengths
+  of bodies shallower than the sources), is a
   first-order Gauss-Markov process in path length with correlation length ``L`` and sigma
   ``sigma_i``::
 
@@ -123,14 +124,16 @@ def place_knots(t_key: np.ndarray, pos_e_key: np.ndarray, spacing: float) -> Kno
     return Knots(s=s, t=t, pos_e=pos, interval_knot=i, interval_u=u, key_s=s_key)
 
 
-def knot_source_families(knots: Knots, kernel: np.ndarray, sigma: np.ndarray,
-                         length: float) -> list[FactorFamily]:
+def knot_source_families(knots: Knots, kernel: np.ndarray, basis: np.ndarray,
+                         sigma: np.ndarray, length: float) -> list[FactorFamily]:
     """The Gauss-Markov rows tying the knots to the sources and the level.
 
     Parameters
     ----------
     kernel : (n, 3, n_src)
         :func:`~vgrav.factors.field_sources.source_kernel` at the knots.
+    basis : (n, 3, n_level)
+        :func:`~vgrav.factors.field_sources.level_basis` at the knots.
     sigma : (n, 3)
         Stationary sigma of the unrepresented field at each knot (mGal).
     length : float
@@ -142,10 +145,10 @@ def knot_source_families(knots: Knots, kernel: np.ndarray, sigma: np.ndarray,
     inv0 = 1.0 / sigma[0]
     j_f0 = (inv0[:, None] * eye)[None]
     j_q0 = -(inv0[:, None] * kernel[0])[None]
-    j_l0 = -(inv0[:, None] * eye)[None]
+    j_l0 = -(inv0[:, None] * basis[0])[None]
 
     def eval0(est) -> Linearization:
-        z = est.knots[0] - kernel[0] @ est.sources - est.level
+        z = est.knots[0] - kernel[0] @ est.sources - basis[0] @ est.level
         return Linearization(residual=(z * inv0)[None], jacobians=[j_f0, j_q0, j_l0])
 
     fams = [FactorFamily(name="knot_source", keys=stack_keys([F(0)], [Q(0)], [L(0)]),
@@ -156,10 +159,11 @@ def knot_source_families(knots: Knots, kernel: np.ndarray, sigma: np.ndarray,
     j_fi = inv[:, :, None] * eye
     j_fp = -(phi * inv)[:, :, None] * eye
     j_q = -inv[:, :, None] * (kernel[1:] - phi[:, :, None] * kernel[:-1])
-    j_l = -(inv * (1.0 - phi))[:, :, None] * eye
+    j_l = -inv[:, :, None] * (basis[1:] - phi[:, :, None] * basis[:-1])
 
     def evaluate(est) -> Linearization:
-        z = est.knots - np.einsum("nij,j->ni", kernel, est.sources) - est.level
+        z = (est.knots - np.einsum("nij,j->ni", kernel, est.sources)
+             - np.einsum("nij,j->ni", basis, est.level))
         r = (z[1:] - phi * z[:-1]) * inv
         return Linearization(residual=r, jacobians=[j_fi, j_fp, j_q, j_l])
 

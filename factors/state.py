@@ -11,7 +11,8 @@ symbol    variable                        type / units
 ``g k``   gravitation over interval k     grav_e (m/s^2, ECEF), interval k -> k+1
 ``f i``   field at knot i                 delta_g (O-frame east, north, up), mGal
 ``q 0``   equivalent sources              strengths (mGal at distance D), n_src-vector
-``l 0``   level of the field              (O-frame east, north, up), mGal
+``l 0``   level and regional gradient     c (O-frame east, north, up), mGal; gradient
+                                          [gxx, gxy, gxz, gyy, gyz] mGal/km
 ``w i``   sea-level offset at knot i      [level (m), rate (m/s)] from the survey's ssh
 ``k 0``   accelerometer scale errors      K - 1 per axis (dimensionless), 3-vector
 ``s 0``   DVL scale error                 relative (dimensionless), 1-vector
@@ -73,7 +74,7 @@ class Estimate:
     grav_e : (K-1, 3)  gravitation per interval (NaN where the interval has no variable)
     knots : (n_knot, 3)  mGal, O frame
     sources : (n_src,)  mGal
-    level : (3,)  mGal, O frame
+    level : (8,)  level (mGal, O frame) and regional gradient (mGal/km)
     sea_level : (n_sea, 2)  m, m/s
     accel_scale : (3,)  K - 1
     dvl_scale : float
@@ -91,7 +92,7 @@ class Estimate:
     dvl_misalignment: np.ndarray = field(default_factory=lambda: np.zeros(3))
     knots: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     sources: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    level: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    level: np.ndarray = field(default_factory=lambda: np.zeros(8))
     sea_level: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -125,5 +126,5 @@ class Estimate:
         return cls(rot_eb=rot_eb, pos_e=pos_e, vel_e=vel_e, bias=bias, grav_e=grav,
                    dvl_scale=float(vec(S(0), np.zeros(1))[0]),
                    bias_model=vec(C(0), np.zeros(12)), dvl_misalignment=vec(A(0), np.zeros(3)),
-                   knots=knots, sources=vec(Q(0), np.zeros(0)), level=vec(L(0), np.zeros(3)),
+                   knots=knots, sources=vec(Q(0), np.zeros(0)), level=vec(L(0), np.zeros(8)),
                    sea_level=sea, accel_scale=vec(K(0), np.zeros(3)))

@@ -75,3 +75,50 @@ def test_an_indeterminate_system_names_a_variable_of_the_free_direction():
         selected_covariance(graph, values, [0], [5])
     assert info.value.key in (3, 4, 5)
     assert info.value.component in (0, 1, 2)
+
+
+def test_qr_fallback_matches_the_ldl_covariance(rng, monkeypatch):
+    """The QR factor of the Jacobian (GTSAM's sequential elimination, its conditionals'
+    sigmas folded back into R) gives the same joint and marginal blocks as the L D L^T of the
+    normal equations, on a graph with a 3-key factor and variables whose units differ by 1e6."""
+    import vgrav.pipeline.joint.covariance as cov_mod
+    from vgrav.pipeline.joint.qr_factor import qr_factor
+    from vgrav.pipeline.joint.sparse_ldl import NotPositiveDefinite
+
+    n = 30
+    graph = gtsam.GaussianFactorGraph()
+    values = gtsam.Values()
+    for k in range(n):
+        values.insert(k, np.zeros(3))
+    graph.add(gtsam.JacobianFactor(0, np.eye(3), np.zeros(3),
+                                   gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1.0, 1e3]))))
+    for k in range(n - 1):
+        a1 = np.eye(3) + 0.3 * rng.normal(size=(3, 3))
+        graph.add(gtsam.JacobianFactor(k, a1, k + 1, -np.eye(3), np.zeros(3),
+                                       gtsam.noiseModel.Isotropic.Sigma(3, 1e-3 if k % 2 else 1.0)))
+    graph.add(gtsam.JacobianFactor(3, rng.normal(size=(3, 3)), 20, rng.normal(size=(3, 3)), 9,
+                                   rng.normal(size=(3, 3)), np.zeros(3),
+                                   gtsam.noiseModel.Unit.Create(3)))
+    keys, blocks = [3, 4], [7, 12, (29, slice(0, 2)), 20, [5, 6]]
+    ref = selected_covariance(graph, values, keys, blocks)
+
+    def forced(*args, **kwargs):
+        raise NotPositiveDefinite("forced")
+
+    monkeypatch.setattr(cov_mod, "ldl_factor", forced)
+    with pytest.raises(IndeterminateSystem):
+        selected_covariance(graph, values, keys, blocks)
+    qr = selected_covariance(graph, values, keys, blocks,
+                             fallback=lambda layout, order: qr_factor(graph, layout, order))
+    # the reference: the dense inverse through numpy's QR of the whitened Jacobian
+    jac, _ = graph.jacobian()
+    r = np.linalg.qr(jac, mode="r")
+    r_inv = np.linalg.inv(r)
+    dense = r_inv @ r_inv.T
+    np.testing.assert_allclose(qr.joint, dense[9:15, 9:15], rtol=1e-9)
+    np.testing.assert_allclose(qr.blocks[7], dense[21:24, 21:24], rtol=1e-9)
+    np.testing.assert_allclose(qr.blocks[29], dense[87:89, 87:89], rtol=1e-9)
+    np.testing.assert_allclose(qr.blocks[(5, 6)], dense[15:21, 15:21], rtol=1e-9)
+    # the normal equations square the condition number (1e6 here): agreement to 1e-5
+    for k, block in ref.blocks.items():
+        np.testing.assert_allclose(qr.blocks[k], block, rtol=1e-5)

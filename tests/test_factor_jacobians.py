@@ -22,7 +22,7 @@ from vgrav.factors.dvl_factor import dvl_family
 from vgrav.factors.earth.ellipsoids import ARCSEC, get_ellipsoid
 from vgrav.factors.earth.geodesy import geodetic_to_ecef
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
-from vgrav.factors.field_sources import SourceLayer, source_kernel
+from vgrav.factors.field_sources import N_LEVEL, SourceLayer, level_basis, source_kernel
 from vgrav.factors.gap_factor import gap_position_family
 from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.grid import MapGrid
@@ -65,7 +65,7 @@ def problem():
     for i in range(K):
         values.insert(F(i), rng.normal(size=3) * 20.0)
     values.insert(Q(0), rng.normal(size=_layer().n) * 5.0)
-    values.insert(L(0), rng.normal(size=3) * 10.0)
+    values.insert(L(0), rng.normal(size=N_LEVEL) * 10.0)
     for i in range(3):
         values.insert(W(i), np.array([0.3, 2e-5]) * rng.normal(size=2))
     values.insert(KS(0), rng.normal(size=3) * 3e-5)
@@ -133,7 +133,8 @@ def test_knot_source_factor(problem):
     kernel = source_kernel(knots.pos_e[:K], layer)
     sigma = np.abs(rng.normal(size=(K, 3))) + 0.5
     knots = dataclasses.replace(knots, s=knots.s[:K], pos_e=knots.pos_e[:K])
-    for fam in knot_source_families(knots, kernel, sigma, 150.0):
+    basis = level_basis(knots.pos_e[:K], layer)
+    for fam in knot_source_families(knots, kernel, basis, sigma, 150.0):
         _check(fam, values, grid, rtol=1e-6, atol=1e-6)
 
 

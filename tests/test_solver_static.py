@@ -18,7 +18,7 @@ import pyproj
 from vgrav.factors.earth.ellipsoids import MGAL, get_ellipsoid
 from vgrav.factors.earth.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
-from vgrav.factors.field_sources import SourceLayer, source_kernel
+from vgrav.factors.field_sources import N_LEVEL, SourceLayer, level_basis, source_kernel
 from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.knot_factor import knot_gravitation_family, knot_source_families, place_knots
@@ -86,9 +86,9 @@ def test_static_vehicle_recovers_disturbance():
     values.insert(Q(0), np.zeros(layer.n))
     builtin.add(gtsam.PriorFactorVector(Q(0), np.zeros(layer.n),
                                         gtsam.noiseModel.Isotropic.Sigma(layer.n, 10.0)))
-    values.insert(L(0), np.zeros(3))
-    builtin.add(gtsam.PriorFactorVector(L(0), np.zeros(3),
-                                        gtsam.noiseModel.Isotropic.Sigma(3, 50.0)))
+    values.insert(L(0), np.zeros(N_LEVEL))
+    builtin.add(gtsam.PriorFactorVector(L(0), np.zeros(N_LEVEL),
+                                        gtsam.noiseModel.Isotropic.Sigma(N_LEVEL, 50.0)))
     values.insert(C(0), np.zeros(12))
     builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12),
                                         gtsam.noiseModel.Isotropic.Sigma(12, 1e-9)))
@@ -98,7 +98,8 @@ def test_static_vehicle_recovers_disturbance():
 
     kernel = source_kernel(knots.pos_e, layer)
     t_mid = 0.5 * (t_key[:-1] + t_key[1:])
-    families = [*knot_source_families(knots, kernel, np.ones((knots.n, 3)), 100.0),
+    families = [*knot_source_families(knots, kernel, level_basis(knots.pos_e, layer),
+                                      np.ones((knots.n, 3)), 100.0),
                 knot_gravitation_family(ELL, knots, layer.rot_eo, intervals, t_mid,
                                         np.full(intervals.size, n_per * dt),
                                         np.zeros(intervals.size), np.zeros(intervals.size),

@@ -196,8 +196,8 @@ class IndeterminateSystem(RuntimeError):
 
 
 def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: gtsam.Values,
-                        joint_keys: Sequence[int], block_keys: Sequence[int]
-                        ) -> SelectedCovariance:
+                        joint_keys: Sequence[int], block_keys: Sequence[int], *,
+                        fallback=None) -> SelectedCovariance:
     """Joint covariance of ``joint_keys`` and marginal blocks of ``block_keys``.
 
     ``block_keys`` entries are keys, ``(key, slice)`` pairs selecting some of the key's
@@ -212,11 +212,17 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
         (which brings its elimination order).
     values : Values
         The solution (for the variables' dimensions).
+    fallback : callable, optional
+        ``fallback(layout, order) -> LDLFactor``: a factorisation to use when the L D L^T of
+        the normal equations meets a pivot that is not positive (a stiff but determined
+        system: :func:`vgrav.pipeline.joint.qr_factor.qr_factor`); it must eliminate in
+        ``order``.
 
     Raises
     ------
     IndeterminateSystem
-        If the information matrix is not positive definite.
+        If the information matrix is not positive definite (and the fallback, if any, fails
+        too).
     """
     system = _as_system(gfg, values)
     layout = system.layout
@@ -227,7 +233,16 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
     inv = inverse_permutation(order)
     info, _ = system.normal_equations(inv)
     try:
-        fac = ldl_factor(info, order, permuted=True)
+        try:
+            fac = ldl_factor(info, order, permuted=True)
+        except NotPositiveDefinite as exc:
+            if fallback is None:
+                raise
+            log.warning("covariance: the L D L^T of the normal equations failed (%s); QR of "
+                        "the Jacobian instead", exc)
+            fac = fallback(layout, order)
+            if not np.array_equal(fac.perm, order):
+                raise ValueError("the fallback factor must eliminate in the given order") from exc
     except NotPositiveDefinite as exc:
         key, component = None, None
         if exc.index is not None:

@@ -6,10 +6,12 @@ each layer and the sigma of the unrepresented (short-wavelength) field are chose
 likelihood from the survey's own along-track vertical field: the knots of a first solve, which
 the data determine to a fraction of a mGal. Their vertical values are modelled as
 
-    f_u = K_u s + c_u + e + n,    s_j ~ N(0, sigma_layer(j)^2),  c_u ~ N(0, sigma_level^2),
+    f_u = K_u s + B_u c + e + n,    s_j ~ N(0, sigma_layer(j)^2),
+    c ~ N(0, diag(sigma_level^2, sigma_gradient^2 ...)),
     e Gauss-Markov in path length (sigma_e, L),  n ~ N(0, sigma_n^2 I)
 
-and the sigmas maximise the Gaussian likelihood of the observed knots (the covariance fit of
+(``B_u`` the vertical rows of the level and regional-gradient basis) and the sigmas (layers,
+gradient, residual) maximise the Gaussian likelihood of the observed knots (the covariance fit of
 least-squares collocation, done on the estimate rather than on defaults), with a weak
 log-normal prior around the starting values so that a layer the data cannot tell from another
 does not collapse to zero. ``sigma_n`` is the knots' own estimation noise (configuration).
@@ -41,6 +43,8 @@ class FieldStatistics:
         Per layer (mGal).
     residual_sigma : float
         Vertical sigma of the unrepresented field (mGal).
+    gradient_sigma : float
+        Regional gradient parameters (mGal/km).
     log_likelihood : float
     n_knots : int
         Knots the fit used.
@@ -48,12 +52,13 @@ class FieldStatistics:
 
     source_sigma: tuple
     residual_sigma: float
+    gradient_sigma: float
     log_likelihood: float
     n_knots: int
 
 
-def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, s: np.ndarray,
-                         length: float, layer: np.ndarray, *, level_var: float,
+def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.ndarray,
+                         s: np.ndarray, length: float, layer: np.ndarray, *, level_var: float,
                          noise_sigma: float, initial: tuple, hyper_log_sigma: float = 1.5,
                          max_knots: int = 800) -> FieldStatistics:
     """Maximum-likelihood source and residual sigmas from the vertical knot values.
@@ -64,6 +69,8 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, s: np.ndarray,
         Vertical knot values of a first solve (mGal, O frame up).
     kernel_up : (n, n_src)
         Vertical source kernel at the knots.
+    basis_up : (n, 8)
+        Vertical rows of the level and gradient basis at the knots.
     s : (n,)
         Path length of the knots (m).
     length : float
@@ -75,7 +82,8 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, s: np.ndarray,
     noise_sigma : float
         Estimation noise of the knot values (mGal).
     initial : tuple
-        Starting sigmas: one per layer, then the residual sigma (mGal); the weak prior's centre.
+        Starting sigmas: one per layer, then the residual sigma (mGal) and the gradient sigma
+        (mGal/km); the weak prior's centre.
     hyper_log_sigma : float
         Width of that prior (natural log).
     max_knots : int
@@ -84,17 +92,19 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, s: np.ndarray,
     n = f_up.size
     if n > max_knots:
         keep = np.unique(np.linspace(0, n - 1, max_knots).round().astype(int))
-        f_up, kernel_up, s = f_up[keep], kernel_up[keep], s[keep]
+        f_up, kernel_up, basis_up, s = f_up[keep], kernel_up[keep], basis_up[keep], s[keep]
         n = f_up.size
     n_layer = int(layer.max()) + 1
     kks = [kernel_up[:, layer == i] @ kernel_up[:, layer == i].T for i in range(n_layer)]
     gm = np.exp(-np.abs(s[:, None] - s[None, :]) / length)
-    base = level_var * np.ones((n, n)) + noise_sigma**2 * np.eye(n)
+    lev = basis_up[:, :3] @ basis_up[:, :3].T
+    grad = basis_up[:, 3:] @ basis_up[:, 3:].T
+    base = level_var * lev + noise_sigma**2 * np.eye(n)
     x0 = np.log(np.asarray(initial, float))
 
     def nll(theta):
         sig = np.exp(theta)
-        cov = base + sig[-1] ** 2 * gm
+        cov = base + sig[-2] ** 2 * gm + sig[-1] ** 2 * grad
         for i in range(n_layer):
             cov = cov + sig[i] ** 2 * kks[i]
         try:
@@ -110,12 +120,12 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, s: np.ndarray,
     res = minimize(objective, x0, method="Nelder-Mead",
                    options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 600})
     sig = np.exp(res.x)
-    stats = FieldStatistics(source_sigma=tuple(float(v) for v in sig[:-1]),
-                            residual_sigma=float(sig[-1]),
+    stats = FieldStatistics(source_sigma=tuple(float(v) for v in sig[:-2]),
+                            residual_sigma=float(sig[-2]), gradient_sigma=float(sig[-1]),
                             log_likelihood=float(-nll(res.x) - 0.5 * n * np.log(2 * np.pi)),
                             n_knots=n)
     log.info("field statistics by maximum likelihood from %d knots: source sigmas %s mGal, "
-             "unrepresented field %.3g mGal (started from %s)", n,
-             ", ".join(f"{v:.3g}" for v in stats.source_sigma), stats.residual_sigma,
-             ", ".join(f"{v:.3g}" for v in initial))
+             "unrepresented field %.3g mGal, regional gradient %.3g mGal/km (started from %s)",
+             n, ", ".join(f"{v:.3g}" for v in stats.source_sigma), stats.residual_sigma,
+             stats.gradient_sigma, ", ".join(f"{v:.3g}" for v in initial))
     return stats

@@ -80,9 +80,9 @@ def map_product(fs: FieldSetup, ellipsoid, grid, sources: np.ndarray, level: np.
 
     Parameters
     ----------
-    sources, level : (n_src,), (3,)
-        The solution's source strengths and level (mGal).
-    cov : (n_src + 3, n_src + 3)
+    sources, level : (n_src,), (8,)
+        The solution's source strengths (mGal) and level (mGal) and gradient (mGal/km).
+    cov : (n_src + 8, n_src + 8)
         Their joint posterior covariance.
     covered : (n_nodes,) bool
         Nodes near the tack and tie lines (the level and relative sigmas refer to them).
@@ -96,7 +96,8 @@ def map_product(fs: FieldSetup, ellipsoid, grid, sources: np.ndarray, level: np.
     lon_n, lat_n = grid.to_lonlat(xn, yn)
     h_n = np.full(n_nodes, fs.h_ref)
     pos_n = geodetic_to_ecef(lat_n, lon_n, h_n, ell)
-    amat = np.concatenate([source_kernel(pos_n, fs.layer), level_basis(n_nodes)], axis=2)
+    amat = np.concatenate([source_kernel(pos_n, fs.layer), level_basis(pos_n, fs.layer)],
+                          axis=2)
     amat = np.einsum("nij,njk->nik", _local_from_o(lat_n, lon_n, fs.layer.rot_eo), amat)
     x_hat = np.r_[sources, level]
     dist = amat @ x_hat
@@ -104,7 +105,7 @@ def map_product(fs: FieldSetup, ellipsoid, grid, sources: np.ndarray, level: np.
     (dg, xi, eta), gmag = _components(dist, lat_n, lon_n, h_n, ell)
     to_arcsec = MGAL / gmag / ARCSEC
     unrepresented = fs.config.residual_sigmas() ** 2
-    prior = np.r_[fs.source_sigma**2, np.asarray(fs.config.level_sigma, float) ** 2]
+    prior = np.r_[fs.source_sigma**2, fs.config.level_prior_sigma() ** 2]
     # component order of the products: dg (up), xi (north), eta (east)
     comp_axis = {"dg": 2, "xi": 1, "eta": 0}
     scale = {"dg": np.ones(n_nodes), "xi": to_arcsec, "eta": to_arcsec}

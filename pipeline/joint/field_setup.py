@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vgrav.factors.earth.geodesy import ecef_to_geodetic
-from vgrav.factors.field_sources import SourceLayer, source_kernel
+from vgrav.factors.field_sources import SourceLayer, level_basis, source_kernel
 from vgrav.factors.grid import MapGrid
 from vgrav.factors.knot_factor import Knots, place_knots
 from vgrav.factors.sea_level import SeaLevelModel
@@ -56,6 +56,9 @@ class FieldConfig:
     level_sigma : tuple of 3 float
         Prior sigma of the field's level over the area, east, north, up (mGal); 50 mGal is
         about 10 arcsec of deflection.
+    gradient_sigma : float
+        Prior sigma of each regional gradient parameter (mGal/km): the field of sources beyond
+        the layers; the starting value when ``fit_statistics`` estimates it.
     fit_statistics : bool
         Estimate the source sigmas and the residual sigma by maximum likelihood from the first
         solve's knots, then solve again with them.
@@ -76,6 +79,7 @@ class FieldConfig:
     residual_length: float = 0.5
     outside_sigma: float = 50.0
     level_sigma: tuple[float, float, float] = (50.0, 50.0, 50.0)
+    gradient_sigma: float = 1.0
     fit_statistics: bool = True
     knot_noise_sigma: float = 0.3
     hyper_log_sigma: float = 1.5
@@ -84,6 +88,10 @@ class FieldConfig:
     def layer_specs(self, spacing: float) -> list[tuple[float, float]]:
         pairs = np.asarray(self.source_layers, float).reshape(-1, 2) * spacing
         return [(float(a), float(b)) for a, b in pairs]
+
+    def level_prior_sigma(self) -> np.ndarray:
+        """(8,) prior sigmas of the level (mGal) and the regional gradient (mGal/km)."""
+        return np.r_[np.asarray(self.level_sigma, float), np.full(5, float(self.gradient_sigma))]
 
     def residual_sigmas(self) -> np.ndarray:
         """(3,) east, north, up sigma of the unrepresented field (mGal)."""
@@ -101,6 +109,8 @@ class FieldSetup:
     knots : Knots
     kernel : (n_knot, 3, n_src)
         Source kernel at the knots.
+    basis : (n_knot, 3, 8)
+        Level and gradient basis at the knots.
     inside : (n_knot,)
         Knots over the shallowest source layer.
     residual_length : float
@@ -122,6 +132,7 @@ class FieldSetup:
     layer: SourceLayer
     knots: Knots
     kernel: np.ndarray
+    basis: np.ndarray
     inside: np.ndarray
     residual_length: float
     ssh_interval: np.ndarray
@@ -137,12 +148,14 @@ class FieldSetup:
         inner = self.config.residual_sigmas()[None, :]
         return np.where(self.inside[:, None], inner, self.config.outside_sigma)
 
-    def with_statistics(self, source_sigma: tuple, residual_sigma: float) -> FieldSetup:
+    def with_statistics(self, source_sigma: tuple, residual_sigma: float,
+                        gradient_sigma: float) -> FieldSetup:
         """The same setup with new field statistics (a new config)."""
         import dataclasses
 
         cfg = dataclasses.replace(self.config, source_sigma=tuple(float(v) for v in source_sigma),
-                                  residual_sigma=float(residual_sigma))
+                                  residual_sigma=float(residual_sigma),
+                                  gradient_sigma=float(gradient_sigma))
         return dataclasses.replace(self, config=cfg,
                                    source_sigma=np.asarray(cfg.source_sigma, float)[
                                        self.layer.layer])
@@ -152,8 +165,9 @@ class FieldSetup:
         import dataclasses
 
         knots = self.knots.moved(knot_pos_e)
-        return dataclasses.replace(self, knots=knots, kernel=source_kernel(knots.pos_e,
-                                                                             self.layer))
+        return dataclasses.replace(self, knots=knots,
+                                   kernel=source_kernel(knots.pos_e, self.layer),
+                                   basis=level_basis(knots.pos_e, self.layer))
 
 
 def sea_level_model(t0: float, t1: float, *, series: bool, sigma: float, series_sigma: float,
@@ -205,7 +219,8 @@ def field_setup(config: FieldConfig, *, ellipsoid, t_key: np.ndarray, pos_e: np.
              "path, %d of them beyond the sources", layer.n, len(specs),
              ", ".join(f"{s:.0f} m apart, {d:.0f} m below h = {h_deep:.0f} m"
                        for s, d in specs), knots.n, knots.spacing, int((~inside).sum()))
-    return FieldSetup(layer=layer, knots=knots, kernel=kernel, inside=inside,
+    return FieldSetup(layer=layer, knots=knots, kernel=kernel,
+                      basis=level_basis(knots.pos_e, layer), inside=inside,
                       residual_length=config.residual_length * shallow,
                       ssh_interval=np.asarray(ssh_interval, float), water=float(water),
                       h_ref=float(h_ref), reference_depth=float(reference_depth),

@@ -305,8 +305,8 @@ def _field_variables(inp: GraphInputs, fs, imu_int, values, builtin, families) -
     values.insert(L(0), np.zeros(N_LEVEL))
     builtin.add(gtsam.PriorFactorVector(L(0), np.zeros(N_LEVEL),
                                         gtsam.noiseModel.Diagonal.Sigmas(
-                                            np.asarray(cfg.level_sigma, float))))
-    families.extend(knot_source_families(fs.knots, fs.kernel, fs.residual_sigma(),
+                                            cfg.level_prior_sigma())))
+    families.extend(knot_source_families(fs.knots, fs.kernel, fs.basis, fs.residual_sigma(),
                                          fs.residual_length))
     if fs.sea_level is not None:
         for i in range(fs.sea_level.n):

@@ -23,6 +23,7 @@ from vgrav.pipeline.joint.field_prior import fit_field_statistics
 from vgrav.pipeline.joint.field_products import map_product, nodes_near_lines, track_field
 from vgrav.pipeline.joint.graph import build_graph
 from vgrav.pipeline.joint.inputs import graph_inputs
+from vgrav.pipeline.joint.qr_factor import gaussian_graph, qr_factor
 from vgrav.pipeline.joint.solver import SolveResult, solve
 from vgrav.pipeline.joint.tables import residual_table, sensor_table, track_table
 from vgrav.pipeline.preprocess.prepared import Prepared
@@ -71,18 +72,19 @@ def _refit(inputs, graph, result: SolveResult, graph_cfg, config: RunConfig, pro
     inside = fs.inside
     cfg = fs.config
     stats = fit_field_statistics(
-        est.knots[inside, 2], fs.kernel[inside, 2], fs.knots.s[inside], fs.residual_length,
-        fs.layer.layer, level_var=float(cfg.level_sigma[2]) ** 2,
+        est.knots[inside, 2], fs.kernel[inside, 2], fs.basis[inside, 2], fs.knots.s[inside],
+        fs.residual_length, fs.layer.layer, level_var=float(cfg.level_sigma[2]) ** 2,
         noise_sigma=cfg.knot_noise_sigma,
-        initial=(*cfg.source_sigma, cfg.residual_sigma), hyper_log_sigma=cfg.hyper_log_sigma,
-        max_knots=cfg.max_fit_knots)
+        initial=(*cfg.source_sigma, cfg.residual_sigma, cfg.gradient_sigma),
+        hyper_log_sigma=cfg.hyper_log_sigma, max_knots=cfg.max_fit_knots)
     k_idx = np.clip(np.searchsorted(inputs.t_key, fs.knots.t), 0, inputs.t_key.size - 1)
     t_k = inputs.t_key
     k0 = np.clip(k_idx - 1, 0, t_k.size - 1)
     frac = np.where(t_k[k_idx] > t_k[k0], (fs.knots.t - t_k[k0]) / np.maximum(
         t_k[k_idx] - t_k[k0], 1e-12), 0.0)[:, None]
     knot_pos = est.pos_e[k0] + np.clip(frac, 0.0, 1.0) * (est.pos_e[k_idx] - est.pos_e[k0])
-    new_fs = fs.with_statistics(stats.source_sigma, stats.residual_sigma).moved(knot_pos)
+    new_fs = fs.with_statistics(stats.source_sigma, stats.residual_sigma,
+                                stats.gradient_sigma).moved(knot_pos)
     inputs = dataclasses.replace(inputs, field_setup=new_fs)
     graph2 = build_graph(inputs, graph_cfg)
     result2 = _solve(graph2, result.values, config, progress)
@@ -106,9 +108,13 @@ def _covariances(graph, result: SolveResult) -> dict:
     bias_req = [[int(B(j)), int(K(0))] if has_scale else int(B(j)) for j in range(n_bias)]
     knot_keys = [int(F(i)) for i in range(graph.n_knots)]
     extra = [int(S(0)), int(A(0))] + ([int(K(0))] if has_scale else [])
+    def qr(layout, order):
+        gfg = gaussian_graph(graph.builtin, result.families, result.values)
+        return qr_factor(gfg, layout, order)
+
     sel = selected_covariance(system, result.values, [int(Q(0)), int(L(0))],
                               [*((k, slice(3, 6)) for k in pose_keys), *bias_req, *extra,
-                               *knot_keys])
+                               *knot_keys], fallback=qr)
     est = graph.to_estimate(result.values)
     # Pose3 tangent: [rotation (body), translation (body)]; the position covariance in ECEF is
     # R C_t R^T with R the body-to-ECEF rotation of the solution
@@ -196,6 +202,7 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
         "knots": fs.knots.n, "knot_spacing_m": fs.knots.spacing,
         "source_sigma_mgal": list(fs.config.source_sigma),
         "unrepresented_sigma_mgal": fs.config.residual_sigma,
+        "gradient_sigma_mgal_per_km": fs.config.gradient_sigma,
         "statistics_fitted": stats is not None,
         "sea_level_sigma_m": fs.sea_level.sigma if fs.sea_level is not None else 0.0,
         "level": level.as_dict()}
