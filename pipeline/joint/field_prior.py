@@ -8,13 +8,17 @@ the data determine to a fraction of a mGal. Their vertical values are modelled a
 
     f_u = K_u s + B_u c + e + n,    s_j ~ N(0, sigma_layer(j)^2),
     c ~ N(0, diag(sigma_level^2, sigma_gradient^2 ...)),
-    e Gauss-Markov in path length (sigma_e, L),  n ~ N(0, sigma_n^2 I)
+    e Gauss-Markov in path length (sigma_e, L),  n ~ N(0, sigma_n^2 I),  + b(t)
 
 (``B_u`` the vertical rows of the level and regional-gradient basis) and the sigmas (layers,
 gradient, residual) maximise the Gaussian likelihood of the observed knots (the covariance fit of
 least-squares collocation, done on the estimate rather than on defaults), with a weak
 log-normal prior around the starting values so that a layer the data cannot tell from another
 does not collapse to zero. ``sigma_n`` is the knots' own estimation noise (configuration).
+``b(t)`` is the vertical accelerometer bias process of survey.toml (constant, drift, random
+walk and Gauss-Markov terms at the knots' times): at long periods the first solve's knots
+carry the sensor's error, and without it in the likelihood that error would be taken for a
+long-wavelength field (a regional gradient of 100 mGal/km was fitted on tsl-reference).
 The vertical component alone is used: it is what the survey measures best, and the
 horizontal components follow from the same sources (a potential field).
 """
@@ -28,7 +32,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
-__all__ = ["FieldStatistics", "fit_field_statistics"]
+__all__ = ["FieldStatistics", "bias_covariance", "fit_field_statistics"]
 
 log = logging.getLogger(__name__)
 
@@ -57,10 +61,23 @@ class FieldStatistics:
     n_knots: int
 
 
+def bias_covariance(t: np.ndarray, sigma_initial: float, sigma_drift: float,
+                    random_walk: float, sigma_gm: float, tau: float) -> np.ndarray:
+    """Covariance of a bias ``c + d t + w(t) + m(t)`` at times ``t`` (from 0): constant,
+    linear drift, random walk and first-order Gauss-Markov terms."""
+    t = np.asarray(t, float)
+    tt = np.minimum(t[:, None], t[None, :])
+    cov = sigma_initial**2 + sigma_drift**2 * np.outer(t, t) + random_walk**2 * tt
+    if sigma_gm > 0 and tau > 0:
+        cov = cov + sigma_gm**2 * np.exp(-np.abs(t[:, None] - t[None, :]) / tau)
+    return cov
+
+
 def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.ndarray,
                          s: np.ndarray, length: float, layer: np.ndarray, *, level_var: float,
                          noise_sigma: float, initial: tuple, hyper_log_sigma: float = 1.5,
-                         max_knots: int = 800) -> FieldStatistics:
+                         max_knots: int = 800, t: np.ndarray | None = None,
+                         bias_process: tuple | None = None) -> FieldStatistics:
     """Maximum-likelihood source and residual sigmas from the vertical knot values.
 
     Parameters
@@ -88,11 +105,17 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
         Width of that prior (natural log).
     max_knots : int
         Knots used at most (evenly thinned).
+    t : (n,), optional
+        Knot times relative to the first IMU sample (s); with ``bias_process``.
+    bias_process : tuple, optional
+        ``(sigma_initial, sigma_drift, random_walk, sigma_gm, tau)`` of the vertical
+        accelerometer bias in mGal, mGal/s, mGal/sqrt(s), mGal, s.
     """
     n = f_up.size
     if n > max_knots:
         keep = np.unique(np.linspace(0, n - 1, max_knots).round().astype(int))
         f_up, kernel_up, basis_up, s = f_up[keep], kernel_up[keep], basis_up[keep], s[keep]
+        t = t[keep] if t is not None else None
         n = f_up.size
     n_layer = int(layer.max()) + 1
     kks = [kernel_up[:, layer == i] @ kernel_up[:, layer == i].T for i in range(n_layer)]
@@ -100,25 +123,41 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
     lev = basis_up[:, :3] @ basis_up[:, :3].T
     grad = basis_up[:, 3:] @ basis_up[:, 3:].T
     base = level_var * lev + noise_sigma**2 * np.eye(n)
+    if bias_process is not None and t is not None:
+        base = base + bias_covariance(t, *bias_process)
     x0 = np.log(np.asarray(initial, float))
 
-    def nll(theta):
-        sig = np.exp(theta)
-        cov = base + sig[-2] ** 2 * gm + sig[-1] ** 2 * grad
-        for i in range(n_layer):
-            cov = cov + sig[i] ** 2 * kks[i]
+    parts = [*kks, gm, grad]  # d cov / d (sigma_i^2), in the order of theta
+
+    def objective(theta):
+        """Negative log-likelihood plus the hyperprior, and its gradient in theta = log sigma.
+
+        d nll / d theta_i = sigma_i^2 tr((C^-1 - a a^T) P_i), a = C^-1 f (the standard
+        Gaussian-process likelihood gradient; P_i the covariance part of parameter i).
+        """
+        sig2 = np.exp(2.0 * theta)
+        cov = base.copy()
+        for v, part in zip(sig2, parts, strict=True):
+            cov += v * part
         try:
             c = cho_factor(cov, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
-            return 1e30
+            return 1e30, np.zeros_like(theta)
         alpha = cho_solve(c, f_up, check_finite=False)
-        return 0.5 * (f_up @ alpha) + np.sum(np.log(np.diag(c[0])))
+        value = 0.5 * (f_up @ alpha) + np.sum(np.log(np.diag(c[0])))
+        inner = cho_solve(c, np.eye(n), check_finite=False) - np.outer(alpha, alpha)
+        grad_nll = np.array([v * np.einsum("ij,ji->", inner, part)
+                             for v, part in zip(sig2, parts, strict=True)])
+        prior = (theta - x0) / hyper_log_sigma**2
+        return value + 0.5 * np.sum(((theta - x0) / hyper_log_sigma) ** 2), grad_nll + prior
 
-    def objective(theta):
-        return nll(theta) + 0.5 * np.sum(((theta - x0) / hyper_log_sigma) ** 2)
+    res = minimize(objective, x0, jac=True, method="L-BFGS-B",
+                   bounds=[(v - 6.0 * hyper_log_sigma, v + 6.0 * hyper_log_sigma) for v in x0],
+                   options={"maxiter": 200})
 
-    res = minimize(objective, x0, method="Nelder-Mead",
-                   options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 600})
+    def nll(theta):
+        return objective(theta)[0] - 0.5 * np.sum(((theta - x0) / hyper_log_sigma) ** 2)
+
     sig = np.exp(res.x)
     stats = FieldStatistics(source_sigma=tuple(float(v) for v in sig[:-2]),
                             residual_sigma=float(sig[-2]), gradient_sigma=float(sig[-1]),

@@ -76,7 +76,8 @@ def _refit(inputs, graph, result: SolveResult, graph_cfg, config: RunConfig, pro
         fs.residual_length, fs.layer.layer, level_var=float(cfg.level_sigma[2]) ** 2,
         noise_sigma=cfg.knot_noise_sigma,
         initial=(*cfg.source_sigma, cfg.residual_sigma, cfg.gradient_sigma),
-        hyper_log_sigma=cfg.hyper_log_sigma, max_knots=cfg.max_fit_knots)
+        hyper_log_sigma=cfg.hyper_log_sigma, max_knots=cfg.max_fit_knots,
+        t=fs.knots.t[inside] - inputs.t_key[0], bias_process=_vertical_bias(inputs))
     k_idx = np.clip(np.searchsorted(inputs.t_key, fs.knots.t), 0, inputs.t_key.size - 1)
     t_k = inputs.t_key
     k0 = np.clip(k_idx - 1, 0, t_k.size - 1)
@@ -92,6 +93,17 @@ def _refit(inputs, graph, result: SolveResult, graph_cfg, config: RunConfig, pro
     result2.initial_cost = result.initial_cost
     result2.iterations += result.iterations
     return inputs, graph2, result2, stats
+
+
+def _vertical_bias(inputs) -> tuple:
+    """The declared vertical accelerometer bias process in mGal units (field_prior's
+    ``bias_process``); the body z axis is taken as the vertical (a level vehicle)."""
+    from vgrav.factors.earth.ellipsoids import MGAL
+
+    bm = inputs.bias_model
+    rw = 0.0 if bm.random_walk is None else float(bm.random_walk[2])
+    return (float(bm.sigma_initial[2]) / MGAL, float(bm.sigma_drift[2]) / MGAL, rw / MGAL,
+            float(bm.sigma_gm[2]) / MGAL, float(bm.tau[2]))
 
 
 def _covariances(graph, result: SolveResult) -> dict:
