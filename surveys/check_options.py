@@ -61,6 +61,16 @@ class CheckOptions:
         m: larger lever-arm components mean millimetres. Default 30.
     max_abs_ssh : float
         m: sea surface height above the ellipsoid. Default 200.
+    max_ssh_rate : float
+        m/h: a sea-level series (``t, ssh``) changing faster than this between rows is
+        implausible (the largest tides, 16 m in the Bay of Fundy, rise by about 4 m/h; a
+        series in mm or cm, or with t in hours, is far beyond). Default 10.
+    max_abs_reference_dg : float
+        mGal: |dg| of a reference field above this is implausible (the largest free-air
+        anomalies are about 400 mGal; m/s^2 or um/s^2 are far off). Default 1000.
+    max_abs_reference_deflection : float
+        arcsec: |xi|, |eta| of a reference field above this is implausible (the largest
+        deflections are about 100"; radians or degrees are far off). Default 300.
     gravity_range_mgal : (float, float)
         mGal: absolute gravity of a tie (m/s^2 given as mGal is 1e5 times too small).
         Default (970000, 990000).
@@ -86,6 +96,9 @@ class CheckOptions:
     water_density_range: tuple[float, float] = (950.0, 1100.0)
     max_lever_arm: float = 30.0
     max_abs_ssh: float = 200.0
+    max_ssh_rate: float = 10.0
+    max_abs_reference_dg: float = 1000.0
+    max_abs_reference_deflection: float = 300.0
     gravity_range_mgal: tuple[float, float] = (970000.0, 990000.0)
     max_reported: int = 5
     units_sample_rows: int = 200_000

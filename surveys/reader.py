@@ -40,7 +40,10 @@ class Survey:
         The survey folder.
     config : SurveyConfig
         survey.toml, one frozen dataclass per section; ``config.survey.sea_surface_height`` is
-        a float or a loaded :class:`~vgrav.surveys.tables.SeaSurfaceTable`.
+        a float or a loaded :class:`~vgrav.surveys.tables.SeaSurfaceTable` (``lon, lat, ssh``)
+        or :class:`~vgrav.surveys.tables.SeaSurfaceSeries` (``t, ssh``);
+        ``config.survey.reference_field`` is None or a loaded
+        :class:`~vgrav.surveys.tables.ReferenceFieldTable`.
     imu : ImuIncrements | ImuRates | ImuRedundant
     depth, dvl, gnss : the sensor tables.
     lines : LinesTable or None
@@ -143,12 +146,7 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
         gnss = T.load_gnss(folder, wanted("gnss"), errors, max_reported=mr)
     lines = T.load_lines(folder, LINES_NAME, errors, max_reported=mr)
 
-    ssh = None
-    ssh_name = wanted("survey", "sea_surface_height")
-    if isinstance(ssh_name, Path):
-        ssh = T.load_sea_surface(folder, ssh_name.as_posix(), errors, max_reported=mr)
-        if ssh is not None:
-            doubts += V.sea_surface_problems(ssh, opts)
+    ssh, reference = _load_survey_files(folder, part["survey"], errors, doubts, opts)
 
     calibration = None
     if (folder / CALIBRATION_NAME).exists():
@@ -195,11 +193,37 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
                                     f"is not within the IMU time span ({t0:.6g} .. {t1:.6g} s)"))
     for table in (imu, depth, dvl):
         findings += V.gap_findings(table.t, table.file, opts)
+    if isinstance(ssh, T.SeaSurfaceSeries):
+        findings += V.sea_series_coverage(ssh, t0, t1)
 
-    if ssh is not None:
-        config = dataclasses.replace(
-            config, survey=dataclasses.replace(config.survey, sea_surface_height=ssh))
+    loaded = {k: v for k, v in (("sea_surface_height", ssh), ("reference_field", reference))
+              if v is not None}
+    if loaded:
+        config = dataclasses.replace(config, survey=dataclasses.replace(config.survey, **loaded))
     return Survey(folder, config, imu, depth, dvl, gnss, lines, calibration, tuple(findings))
+
+
+def _load_survey_files(folder: Path, survey: dict, errors: ErrorCollector, doubts: list[str],
+                       opts: CheckOptions):
+    """The tables [survey] names: the sea-surface file (a surface or a series) and the v1.1
+    reference field; their plausibility problems go to ``doubts``."""
+    mr = opts.max_reported
+    ssh = reference = None
+    name = survey.get("sea_surface_height")
+    if isinstance(name, Path):
+        ssh = T.load_sea_surface(folder, name.as_posix(), errors, max_reported=mr)
+        if isinstance(ssh, T.SeaSurfaceSeries):
+            doubts += V.sea_series_problems(ssh, opts)
+        elif ssh is not None:
+            doubts += V.sea_surface_problems(ssh, opts)
+    name = survey.get("reference_field")
+    if isinstance(name, Path):
+        reference = T.load_reference_field(folder, name.as_posix(),
+                                           survey.get("reference_field_length"), errors,
+                                           max_reported=mr)
+        if reference is not None:
+            doubts += V.reference_field_problems(reference, opts)
+    return ssh, reference
 
 
 def _check_calibration(kind: str | None, imu: ImuTable | None, cal: Calibration | None,

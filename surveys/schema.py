@@ -1,4 +1,4 @@
-"""The survey.toml schema (SURVEY_FORMAT.md, version 1): sections, keys, types, units, defaults.
+"""The survey.toml schema (SURVEY_FORMAT.md, version 1.1): sections, keys, types, units, defaults.
 
 Every section becomes a frozen dataclass. :func:`parse_config` checks a parsed TOML document
 against the schema and reports every problem it finds, each naming the key in dotted form
@@ -11,9 +11,11 @@ time origin, the ellipsoid) is required: a silently assumed default for those wo
 source of wrong results. Keys with an obvious default are optional: the table file names
 (``imu.csv``, ``depth.csv``, ``dvl.csv``, ``gnss.csv``; the same table in Parquet is accepted in
 place of any of them), ``[survey].water_density`` (1027 kg/m^3), ``[survey].sea_surface_height``
-(0 m), ``[survey].reference_depth`` ("mean"), ``[depth].quantity`` ("depth") and the whole
-``[products]`` section (250 m grid, CRS "auto"). ``[[gravity_tie]]`` is optional and repeatable;
-within a tie every key is required except the optional deflection (xi, eta, deflection_sigma).
+(0 m), ``[survey].reference_depth`` ("mean"), ``[depth].quantity`` ("depth"), the v1.1
+reference field (``[survey].reference_field`` with its ``reference_field_length``, both or
+neither) and the whole ``[products]`` section (250 m grid, CRS "auto"). ``[[gravity_tie]]`` is
+optional and repeatable; within a tie every key is required except the optional deflection
+(xi, eta, deflection_sigma).
 """
 
 from __future__ import annotations
@@ -60,13 +62,20 @@ class SurveySection:
         One of :data:`ELLIPSOID_NAMES`.
     water_density : float
         kg/m^3, for the water-layer gravity effect.
-    sea_surface_height : float or Path or SeaSurfaceTable
+    sea_surface_height : float or Path or SeaSurfaceTable or SeaSurfaceSeries
         m above the ellipsoid: a number, or (in a loaded :class:`~vgrav.surveys.reader.Survey`)
-        the loaded :class:`~vgrav.surveys.tables.SeaSurfaceTable` of the CSV file named in the
-        toml (a :class:`~pathlib.Path` before the reader loads it).
+        the loaded table of the CSV file named in the toml: a
+        :class:`~vgrav.surveys.tables.SeaSurfaceTable` (``lon, lat, ssh``: a surface in space)
+        or a :class:`~vgrav.surveys.tables.SeaSurfaceSeries` (``t, ssh``: the sea level in
+        time); a :class:`~pathlib.Path` before the reader loads it.
     reference_depth : float or "mean"
         Depth of the product map surface in metres (positive down), or "mean" (mean depth of the
         survey lines).
+    reference_field : None or Path or ReferenceFieldTable
+        v1.1, optional: prior knowledge of the field on the product map surface (a
+        :class:`~vgrav.surveys.tables.ReferenceFieldTable` once loaded).
+    reference_field_length : float or None
+        m: correlation length of the reference field's errors (given with reference_field).
     """
 
     name: str
@@ -75,6 +84,8 @@ class SurveySection:
     water_density: float = 1027.0
     sea_surface_height: Any = 0.0
     reference_depth: float | Literal["mean"] = "mean"
+    reference_field: Any = None
+    reference_field_length: float | None = None
 
 
 @dataclass(frozen=True)
@@ -301,9 +312,18 @@ def _sea_surface_height(value: Any) -> float | Path:
     if isinstance(value, str):
         name = _text(value)
         if Path(name).suffix.lower() not in TABLE_SUFFIXES:
-            raise _Bad("expected a number (m) or a .csv/.parquet file with lon, lat, ssh")
+            raise _Bad("expected a number (m) or a .csv/.parquet file with lon, lat, ssh or "
+                       "t, ssh")
         return Path(name)
-    return _number(value, "m, or a CSV path with lon, lat, ssh")
+    return _number(value, "m, or a CSV path with lon, lat, ssh or t, ssh")
+
+
+def _reference_field(value: Any) -> Path:
+    name = _text(value)
+    if Path(name).suffix.lower() not in TABLE_SUFFIXES:
+        raise _Bad("expected a .csv or .parquet file with lon, lat, dg, xi, eta, dg_sigma, "
+                   "xi_sigma, eta_sigma")
+    return Path(name)
 
 
 def _reference_depth(value: Any) -> float | str:
@@ -362,6 +382,8 @@ def _section_keys() -> dict[str, tuple[_Key, ...]]:
             _Key("water_density", pos("kg/m^3"), 1027.0),
             _Key("sea_surface_height", _sea_surface_height, 0.0),
             _Key("reference_depth", _reference_depth, "mean"),
+            _Key("reference_field", _reference_field, None),
+            _Key("reference_field_length", pos("m"), None),
         ),
         "imu": (
             _Key("file", _table_file, "imu.csv"),
@@ -503,6 +525,21 @@ def _check_ties(ties: list[dict[str, Any]], errors: ErrorCollector) -> None:
                        f"[[gravity_tie]][{ia}] ({a0!r} .. {a1!r})")
 
 
+def _check_reference_field(body: Any, errors: ErrorCollector) -> None:
+    """``reference_field`` and ``reference_field_length`` come together (SURVEY_FORMAT.md v1.1:
+    the prior's errors need their correlation length)."""
+    if not isinstance(body, dict):
+        return
+    given = [k for k in ("reference_field", "reference_field_length") if k in body]
+    if len(given) == 1:
+        other = ("reference_field_length" if given[0] == "reference_field"
+                 else "reference_field")
+        errors.add(f"{SOURCE}: [survey].{given[0]} = {_show(body[given[0]])}: needs "
+                   f"[survey].{other} too ("
+                   + ("the correlation length of its errors, m)" if other.endswith("length")
+                      else "the file it describes)"))
+
+
 def parse_config(doc: Mapping[str, Any], *, errors: ErrorCollector,
                  doubts: list[str] | None = None,
                  options: CheckOptions | None = None) -> tuple[SurveyConfig | None, dict]:
@@ -561,6 +598,7 @@ def parse_config(doc: Mapping[str, Any], *, errors: ErrorCollector,
             ties.append(_parse_section("gravity_tie", f"[[gravity_tie]][{i}]", body, errors))
         _check_ties(ties, errors)
     partial["gravity_tie"] = ties
+    _check_reference_field(doc.get("survey"), errors)
     _plausibility(partial, ties, opts, doubts)
     if len(errors.messages) > n_before:
         return None, partial

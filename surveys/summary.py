@@ -53,8 +53,10 @@ def summarize(survey: Survey, *, options: CheckOptions | None = None) -> dict[st
     """A JSON-ready summary of a loaded survey (what ``vgrav check`` prints).
 
     Keys: name, path, time_origin (ISO 8601 UTC), t_start/t_end/duration_s (IMU span, s),
-    ellipsoid, imu/depth/dvl (file, rows, t_start, t_end, rate_hz, gaps), dvl.valid_fraction,
-    gnss (fixes, spans), gravity_ties, lines (count, by_kind) or None, calibration (sensor
+    ellipsoid, sea_surface_height (a number, or the file with its points and kind: "surface"
+    or "series"), reference_depth, reference_field (None, or its file, points, length_m),
+    imu/depth/dvl (file, rows, t_start, t_end, rate_hz, gaps), dvl.valid_fraction, gnss
+    (fixes, spans), gravity_ties, lines (count, by_kind) or None, calibration (sensor
     counts) or None, findings (warnings and info lines other than gaps).
     """
     opts = options or CheckOptions()
@@ -78,8 +80,12 @@ def summarize(survey: Survey, *, options: CheckOptions | None = None) -> dict[st
         "ellipsoid": cfg.survey.ellipsoid,
         "water_density": cfg.survey.water_density,
         "sea_surface_height": ssh if isinstance(ssh, float) else
-        {"file": ssh.file, "points": len(ssh)},
+        {"file": ssh.file, "points": len(ssh),
+         "kind": "series" if hasattr(ssh, "t") else "surface"},
         "reference_depth": cfg.survey.reference_depth,
+        "reference_field": None if cfg.survey.reference_field is None else
+        {"file": cfg.survey.reference_field.file, "points": len(cfg.survey.reference_field),
+         "length_m": cfg.survey.reference_field_length},
         "imu": imu, "depth": depth, "dvl": dvl,
         "gnss": {"file": g.file, "fixes": len(g), "velocity": g.vel_en is not None,
                  "spans": [{"t_start": a, "t_end": b, "fixes": n, "utc": _iso(survey, a)}

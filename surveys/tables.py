@@ -33,8 +33,12 @@ from vgrav.surveys.table_reader import (
 
 __all__ = [
     "ImuIncrements", "ImuRates", "ImuRedundant", "ImuTable", "DepthTable", "DvlTable",
-    "GnssTable", "LinesTable", "SeaSurfaceTable",
+    "GnssTable", "LinesTable", "SeaSurfaceTable", "SeaSurfaceSeries", "ReferenceFieldTable",
+    "REFERENCE_FIELD_COMPONENTS",
 ]
+
+#: The field components of a reference field file, each with its ``<component>_sigma``.
+REFERENCE_FIELD_COMPONENTS = ("dg", "xi", "eta")
 
 
 def _frozen(a: np.ndarray, dtype=np.float64) -> np.ndarray:
@@ -187,6 +191,45 @@ class SeaSurfaceTable:
 
     def __len__(self) -> int:
         return len(self.ssh)
+
+
+@dataclass(frozen=True, eq=False)
+class SeaSurfaceSeries:
+    """The sea-surface-height file as a time series (SURVEY_FORMAT.md v1.1): ``t`` (s since
+    ``time_origin``, strictly increasing, at least two rows) and ``ssh`` (m above the
+    ellipsoid): the sea level of the survey area in time (tide and surge), interpolated
+    linearly in ``t``."""
+
+    t: np.ndarray
+    ssh: np.ndarray
+    file: str = ""
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceFieldTable:
+    """The reference field file named by ``[survey].reference_field`` (SURVEY_FORMAT.md v1.1):
+    points ``lon``, ``lat`` (deg) on the product map surface with ``dg`` (mGal), ``xi``,
+    ``eta`` (arcsec) and their 1-sigma errors ``dg_sigma`` (mGal), ``xi_sigma``,
+    ``eta_sigma`` (arcsec). A component may be NaN in a row (not given there), and then so is
+    its sigma; given sigmas are positive. ``length`` (m) is ``[survey].reference_field_length``,
+    the correlation length of the errors."""
+
+    lon: np.ndarray
+    lat: np.ndarray
+    dg: np.ndarray
+    xi: np.ndarray
+    eta: np.ndarray
+    dg_sigma: np.ndarray
+    xi_sigma: np.ndarray
+    eta_sigma: np.ndarray
+    length: float | None = None
+    file: str = ""
+
+    def __len__(self) -> int:
+        return len(self.lon)
 
 
 # --------------------------------------------------------------------------------------------
@@ -389,14 +432,35 @@ def load_lines(folder: Path, name: str, errors: ErrorCollector, *,
                       _frozen(kinds[order], dtype=str), file=raw.file)
 
 
+def _sea_surface_columns(names: Sequence[str], display: str,
+                         errors: ErrorCollector) -> list[Column] | None:
+    """The columns of a sea-surface file from its header: ``t, ssh`` or ``lon, lat, ssh``."""
+    if C.T in names:
+        return [Column(C.T), Column("ssh")]
+    if "lon" in names or "lat" in names:
+        return [Column("lon"), Column("lat"), Column("ssh")]
+    errors.add(f"{display}: expected the columns lon, lat, ssh (a surface in space) or t, ssh "
+               "(the sea level in time)")
+    return None
+
+
 def load_sea_surface(folder: Path, name: str, errors: ErrorCollector, *,
-                     max_reported: int = MAX_REPORTED) -> SeaSurfaceTable | None:
-    """The ``[survey].sea_surface_height`` file: ``lon, lat, ssh`` (deg, deg, m)."""
-    raw = read_raw(folder, name, [Column("lon"), Column("lat"), Column("ssh")], errors,
-                   max_reported=max_reported)
+                     max_reported: int = MAX_REPORTED
+                     ) -> SeaSurfaceTable | SeaSurfaceSeries | None:
+    """The ``[survey].sea_surface_height`` file: ``lon, lat, ssh`` (deg, deg, m) as a
+    :class:`SeaSurfaceTable`, or ``t, ssh`` (s, m) as a :class:`SeaSurfaceSeries` (which one
+    the header says)."""
+    raw = read_raw(folder, name, _sea_surface_columns, errors, max_reported=max_reported)
     if raw is None:
         return None
     n_before = len(errors.messages)
+    if C.T in raw.columns:
+        if raw.n_rows < 2:
+            errors.add(f"{raw.file}: {raw.n_rows} row: a sea-level series needs at least two "
+                       "(it is interpolated linearly in t)")
+            return None
+        return SeaSurfaceSeries(_frozen(raw.columns[C.T]), _frozen(raw.columns["ssh"]),
+                                file=raw.file)
     check_range(raw, "lat", -90.0, 90.0, "deg", errors, max_reported)
     check_range(raw, "lon", -180.0, 360.0, "deg", errors, max_reported)
     if len(errors.messages) > n_before:
@@ -404,3 +468,38 @@ def load_sea_surface(folder: Path, name: str, errors: ErrorCollector, *,
     c = raw.columns
     return SeaSurfaceTable(_frozen(c["lon"]), _frozen(c["lat"]), _frozen(c["ssh"]),
                            file=raw.file)
+
+
+def load_reference_field(folder: Path, name: str, length: float | None, errors: ErrorCollector,
+                         *, max_reported: int = MAX_REPORTED) -> ReferenceFieldTable | None:
+    """The ``[survey].reference_field`` file: ``lon, lat`` (deg) and per component (dg mGal,
+    xi and eta arcsec) its value and ``<component>_sigma``: both given or both empty in a
+    row, sigmas positive, at least one value in the file."""
+    comps = REFERENCE_FIELD_COMPONENTS
+    spec = [Column("lon"), Column("lat")] + [Column(c, nan="always") for c in comps] + \
+        [Column(f"{c}_sigma", nan="always") for c in comps]
+    raw = read_raw(folder, name, spec, errors, max_reported=max_reported)
+    if raw is None:
+        return None
+    n_before = len(errors.messages)
+    cols = raw.columns
+    check_range(raw, "lat", -90.0, 90.0, "deg", errors, max_reported)
+    check_range(raw, "lon", -180.0, 360.0, "deg", errors, max_reported)
+    for c in comps:
+        value, sigma = cols[c], cols[f"{c}_sigma"]
+        unit = "mGal" if c == "dg" else "arcsec"
+        alone = np.flatnonzero(np.isnan(value) != np.isnan(sigma))
+        report_rows(raw, alone,
+                    lambda i, c=c, v=value: (f"{c} = {fmt_number(v[i])} without {c}_sigma"
+                                             if not np.isnan(v[i]) else
+                                             f"{c}_sigma given without {c} (leave both empty "
+                                             "where the component is not given)"),
+                    errors, max_reported=max_reported, what=f" with only one of {c}, {c}_sigma")
+        check_positive(raw, f"{c}_sigma", unit, errors, max_reported)
+    if not any(np.any(~np.isnan(cols[c])) for c in comps):
+        errors.add(f"{raw.file}: no values: every row leaves dg, xi and eta empty")
+    if len(errors.messages) > n_before:
+        return None
+    return ReferenceFieldTable(*(_frozen(cols[n]) for n in
+                                 ("lon", "lat", *comps, *(f"{c}_sigma" for c in comps))),
+                               length=length, file=raw.file)

@@ -20,11 +20,20 @@ from vgrav.surveys.check_options import CheckOptions, Finding
 
 if TYPE_CHECKING:
     from vgrav.surveys.calibration_file import Calibration
-    from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, SeaSurfaceTable
+    from vgrav.surveys.tables import (
+        DepthTable,
+        DvlTable,
+        GnssTable,
+        ImuTable,
+        ReferenceFieldTable,
+        SeaSurfaceSeries,
+        SeaSurfaceTable,
+    )
 
 __all__ = ["coverage_findings", "gap_findings", "nominal_interval", "time_scale_problems",
            "imu_problems", "depth_problems", "dvl_problems", "gnss_problems",
-           "sea_surface_problems"]
+           "sea_surface_problems", "sea_series_problems", "sea_series_coverage",
+           "reference_field_problems"]
 
 #: Standard gravity (m/s^2): the scale of the specific force an AUV's accelerometers see.
 G0 = 9.80665
@@ -195,4 +204,51 @@ def sea_surface_problems(ssh: SeaSurfaceTable, opts: CheckOptions) -> list[str]:
     if big > opts.max_abs_ssh:
         out.append(f"{ssh.file}: |ssh| up to {big:.6g} m is implausible (above "
                    f"{opts.max_abs_ssh:g} m above the ellipsoid)")
+    return out
+
+
+def sea_series_problems(series: SeaSurfaceSeries, opts: CheckOptions) -> list[str]:
+    """A ``t, ssh`` sea-level series: absolute time stamps, implausible heights or rates."""
+    out = time_scale_problems(series.t, series.file, opts)
+    big = float(np.max(np.abs(series.ssh)))
+    if big > opts.max_abs_ssh:
+        out.append(f"{series.file}: |ssh| up to {big:.6g} m is implausible (above "
+                   f"{opts.max_abs_ssh:g} m above the ellipsoid)")
+    rate = np.abs(np.diff(series.ssh)) / np.diff(series.t) * 3600.0
+    if len(rate) and float(np.max(rate)) > opts.max_ssh_rate:
+        i = int(np.argmax(rate))
+        out.append(f"{series.file} row {i + 2}: ssh changes by {rate[i]:.4g} m/h from row "
+                   f"{i + 1} (t {series.t[i]:.6g} .. {series.t[i + 1]:.6g} s): above "
+                   f"{opts.max_ssh_rate:g} m/h is implausible for a sea level (ssh in m? "
+                   "t in s?)")
+    return out
+
+
+def sea_series_coverage(series: SeaSurfaceSeries, t0: float, t1: float) -> list[Finding]:
+    """Warn about the parts of the IMU span [t0, t1] the series does not cover (there the
+    sea level is unknown)."""
+    a, b = float(series.t[0]), float(series.t[-1])
+    gaps = []
+    if a > t0:
+        gaps.append(f"{t0:.6g} .. {min(a, t1):.6g} s")
+    if b < t1:
+        gaps.append(f"{max(b, t0):.6g} .. {t1:.6g} s")
+    if not gaps:
+        return []
+    return [Finding("warning", "coverage", series.file,
+                    f"the series (t {a:.6g} .. {b:.6g} s) does not cover the IMU time span "
+                    f"({t0:.6g} .. {t1:.6g} s): no sea level for {' and '.join(gaps)}")]
+
+
+def reference_field_problems(ref: ReferenceFieldTable, opts: CheckOptions) -> list[str]:
+    """Radians for degrees, and values far beyond any real field (wrong units)."""
+    out = _radians(ref.lat, ref.lon, ref.file, opts)
+    for name, limit, unit in (("dg", opts.max_abs_reference_dg, "mGal"),
+                              ("xi", opts.max_abs_reference_deflection, "arcsec"),
+                              ("eta", opts.max_abs_reference_deflection, "arcsec")):
+        v = getattr(ref, name)
+        if np.any(np.isfinite(v)) and float(np.nanmax(np.abs(v))) > limit:
+            i = int(np.nanargmax(np.abs(v)))
+            out.append(f"{ref.file} row {i + 1}: {name} = {v[i]:.6g}: |{name}| above {limit:g} "
+                       f"{unit} is implausible (units? {name} is in {unit})")
     return out

@@ -146,10 +146,10 @@ ERRORS = [
      "survey.toml: [survey].water_density = true: expected a number (kg/m^3)"),
     ("survey", "sea_surface_height", "ssh.txt", None,
      'survey.toml: [survey].sea_surface_height = "ssh.txt": expected a number (m) or a '
-     '.csv/.parquet file with lon, lat, ssh'),
+     '.csv/.parquet file with lon, lat, ssh or t, ssh'),
     ("survey", "sea_surface_height", [1, 2], None,
      "survey.toml: [survey].sea_surface_height = [1, 2]: expected a number (m, or a CSV path "
-     "with lon, lat, ssh)"),
+     "with lon, lat, ssh or t, ssh)"),
     ("survey", "reference_depth", "median", None,
      'survey.toml: [survey].reference_depth = "median": expected "mean" or a depth in metres '
      '(positive down)'),

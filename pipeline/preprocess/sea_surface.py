@@ -9,7 +9,14 @@ __all__ = ["sea_surface_function"]
 
 
 def sea_surface_function(ssh):
-    """Sea-surface height as a function of (lat, lon) degrees (number or SeaSurfaceTable)."""
+    """Sea-surface height as a function of (lat, lon) degrees (number or SeaSurfaceTable).
+
+    A ``t, ssh`` series (SeaSurfaceSeries, SURVEY_FORMAT.md v1.1) is read and validated by the
+    survey reader, but the processing does not model the sea level in time yet: it takes the
+    series' mean as a constant surface (a stopgap until the processor uses ssh(t)).
+    """
+    if not isinstance(ssh, int | float) and hasattr(ssh, "t") and not hasattr(ssh, "lon"):
+        ssh = float(np.mean(np.asarray(ssh.ssh, float)))
     if isinstance(ssh, int | float):
         value = float(ssh)
         return lambda lat, lon: np.full(np.shape(lat), value)
