@@ -26,6 +26,7 @@ from typing import Any
 
 from vgrav.surveys.errors import ErrorCollector, InputError
 from vgrav.surveys.scenario_sections import (
+    REFERENCE_COMPONENTS,
     Area,
     DepthSpec,
     DvlSpec,
@@ -41,7 +42,9 @@ from vgrav.surveys.scenario_sections import (
     Prism,
     Products,
     RandomBodies,
+    ReferenceFieldSpec,
     ScenarioInfo,
+    Sea,
     Surfacing,
     Waves,
 )
@@ -53,9 +56,10 @@ __all__ = [
 
 _SECTIONS: dict[str, type] = {
     "scenario": ScenarioInfo, "output": OutputOptions, "area": Area, "lines": Lines,
-    "motion": Motion, "waves": Waves, "surfacing": Surfacing, "gravity_ties": GravityTies,
-    "imu": ImuSpec, "depth": DepthSpec, "dvl": DvlSpec, "gnss": GnssSpec,
-    "products": Products, "field": FieldSpec,
+    "motion": Motion, "waves": Waves, "sea": Sea, "surfacing": Surfacing,
+    "gravity_ties": GravityTies, "imu": ImuSpec, "depth": DepthSpec, "dvl": DvlSpec,
+    "gnss": GnssSpec, "products": Products, "field": FieldSpec,
+    "reference_field": ReferenceFieldSpec,
 }
 _LISTS: dict[tuple[str, str], type] = {
     ("imu", "fault"): ImuFault, ("field", "prism"): Prism, ("field", "point_mass"): PointMass,
@@ -79,6 +83,7 @@ class Scenario:
     lines: Lines = field(default_factory=Lines)
     motion: Motion = field(default_factory=Motion)
     waves: Waves = field(default_factory=Waves)
+    sea: Sea = field(default_factory=Sea)
     surfacing: Surfacing = field(default_factory=Surfacing)
     gravity_ties: GravityTies = field(default_factory=GravityTies)
     imu: ImuSpec = field(default_factory=ImuSpec)
@@ -86,6 +91,8 @@ class Scenario:
     dvl: DvlSpec = field(default_factory=DvlSpec)
     gnss: GnssSpec = field(default_factory=GnssSpec)
     products: Products = field(default_factory=Products)
+    # before ``field``: the class attribute ``field`` shadows dataclasses.field below it
+    reference_field: ReferenceFieldSpec = field(default_factory=ReferenceFieldSpec)
     field: FieldSpec = field(default_factory=FieldSpec)
     source: str = "<scenario>"
 
@@ -107,7 +114,8 @@ class Scenario:
                if f.name.startswith(("gyro_", "accel_")) and not f.name.endswith("_time")}
         return self.replace(
             imu={**imu, "fault": ()},
-            depth={"sigma": 0.0, "spike_probability": 0.0},
+            depth={"sigma": 0.0, "spike_probability": 0.0, "bias_sigma": 0.0,
+                   "drift_sigma": 0.0},
             dvl={"sigma": 0.0, "scale_sigma": 0.0, "misalignment_sigma": 0.0,
                  "dropout_fraction": 0.0},
             gnss={"sigma_horizontal": 0.0, "sigma_vertical": 0.0, "sigma_velocity": 0.0,
@@ -118,15 +126,16 @@ class Scenario:
     def noise_only(self) -> Scenario:
         """The same survey with every systematic sensor error switched off and the white noise
         kept: IMU biases (initial, Gauss-Markov, random walk, drift), scale factors,
-        misalignments, nonlinearity and faults, DVL scale and mounting errors, depth spikes and
-        GNSS outliers are zero; ARW, VRW and the depth, DVL and GNSS noise are unchanged. This
-        is the survey whose result is the noise-only floor of a method."""
+        misalignments, nonlinearity and faults, DVL scale and mounting errors, depth spikes,
+        offset and drift and GNSS outliers are zero; ARW, VRW and the depth, DVL and GNSS
+        noise are unchanged. This is the survey whose result is the noise-only floor of a
+        method."""
         imu = {f.name: 0.0 for f in fields(ImuSpec)
                if f.name.startswith(("gyro_", "accel_")) and not f.name.endswith("_time")
                and f.name not in ("gyro_arw", "accel_vrw")}
         return self.replace(
             imu={**imu, "fault": ()},
-            depth={"spike_probability": 0.0},
+            depth={"spike_probability": 0.0, "bias_sigma": 0.0, "drift_sigma": 0.0},
             dvl={"scale_sigma": 0.0, "misalignment_sigma": 0.0},
             gnss={"outlier_probability": 0.0},
         )
@@ -152,6 +161,19 @@ class Scenario:
         d = self.gravity_ties.depth
         return self.motion.float_depth if d is None else float(d)
 
+    def line_depth(self, kind: str, index: int) -> float:
+        """IMU depth (m) of the ``index``-th (from 0) line of ``kind`` ("tack" or "tie"):
+        ``[lines] tack_depths`` / ``tie_depths`` cycled, else ``[motion] depth``."""
+        depths = self.lines.tack_depths if kind == "tack" else self.lines.tie_depths
+        return float(depths[index % len(depths)]) if depths else self.motion.depth
+
+    @property
+    def line_depths(self) -> tuple[float, ...]:
+        """The depths of every tack and tie line (m), tacks first."""
+        ln = self.lines
+        return (tuple(self.line_depth("tack", i) for i in range(ln.tack_count))
+                + tuple(self.line_depth("tie", j) for j in range(ln.tie_count)))
+
 
 # --------------------------------------------------------------------------------------------
 # Parsing
@@ -160,7 +182,14 @@ class Scenario:
 def _type_name(ann: Any) -> str:
     return {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string",
             "tuple": "an array of 3 numbers", "float | str": "a number or \"mean\"",
-            "float | None": "a number"}.get(str(ann), str(ann))
+            "float | None": "a number", "tuple[float, ...]": "an array of numbers",
+            "tuple[str, ...]": "an array of strings",
+            "tuple[tuple[float, float, float], ...]": "an array of [a, b, c] number triples"
+            }.get(str(ann), str(ann))
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _convert(value: Any, ann: str, where: str, errors: ErrorCollector) -> Any:
@@ -188,19 +217,40 @@ def _convert(value: Any, ann: str, where: str, errors: ErrorCollector) -> Any:
         if (isinstance(value, list) and len(value) == 3
                 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
             out = tuple(float(v) for v in value)
+    elif ann == "tuple[float, ...]":
+        if isinstance(value, list) and all(_is_number(v) for v in value):
+            out = tuple(float(v) for v in value)
+    elif ann == "tuple[str, ...]":
+        if isinstance(value, list) and all(isinstance(v, str) for v in value):
+            out = tuple(value)
+    elif ann == "tuple[tuple[float, float, float], ...]":
+        if isinstance(value, list) and all(isinstance(row, list) and len(row) == 3
+                                           and all(_is_number(v) for v in row) for row in value):
+            out = tuple(tuple(float(v) for v in row) for row in value)
     if out is bad:
         errors.add(f"{where} = {value!r}: expected {_type_name(ann)}")
         return None
-    if isinstance(out, float) and not math.isfinite(out):
+    if not _finite(out):
         errors.add(f"{where} = {value!r}: expected a finite number")
         return None
     return out
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, tuple):
+        return all(_finite(v) for v in value)
+    return not isinstance(value, float) or math.isfinite(value)
 
 
 def _check_range(value: Any, meta: dict, where: str, errors: ErrorCollector) -> None:
     if meta.get("choices") and value not in meta["choices"]:
         choices = ", ".join(repr(c) for c in meta["choices"])
         errors.add(f"{where} = {value!r}: expected one of {choices}")
+        return
+    if isinstance(value, tuple):  # arrays of numbers: every element in range
+        for v in value:
+            if isinstance(v, float):
+                _check_range(v, {**meta, "choices": None}, where, errors)
         return
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         return
@@ -329,6 +379,21 @@ def _check_consistency(sc: Scenario, errors: ErrorCollector) -> None:
     if sc.motion.depth >= sc.area.water_depth:
         errors.add(f"{src}: [motion] depth = {sc.motion.depth!r}: must be above the sea floor "
                    f"([area] water_depth = {sc.area.water_depth!r})")
+    for key in ("tack_depths", "tie_depths"):
+        for d in getattr(sc.lines, key):
+            if d >= sc.area.water_depth:
+                errors.add(f"{src}: [lines] {key} = {list(getattr(sc.lines, key))!r}: {d!r} m "
+                           f"is not above the sea floor ([area] water_depth = "
+                           f"{sc.area.water_depth!r})")
+    for i, (amp, period, _phase) in enumerate(sc.sea.tides):
+        if amp < 0.0 or period <= 0.0:
+            errors.add(f"{src}: [sea] tides #{i + 1} = {[amp, period, _phase]!r}: expected "
+                       "[amplitude >= 0 (m), period > 0 (h), phase (deg)]")
+    comps = sc.reference_field.components
+    bad = [c for c in comps if c not in REFERENCE_COMPONENTS]
+    if bad or not comps or len(set(comps)) != len(comps):
+        errors.add(f"{src}: [reference_field] components = {list(comps)!r}: expected one or "
+                   f"more of {', '.join(REFERENCE_COMPONENTS)}, each once")
     if sc.tie_depth >= sc.area.water_depth:
         errors.add(f"{src}: [gravity_ties] depth = {sc.tie_depth!r}: below the sea floor")
     rd = sc.scenario.reference_depth
@@ -434,7 +499,8 @@ def schema_markdown() -> str:
         if isinstance(value, str):
             return f'"{value}"'
         if isinstance(value, tuple):
-            return "[" + ", ".join(f"{v:g}" for v in value) + "]"
+            return "[" + ", ".join(f'"{v}"' if isinstance(v, str) else f"{v:g}"
+                                   for v in value) + "]"
         if isinstance(value, float):
             return f"{value:.6g}"
         return str(value)

@@ -11,13 +11,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = [
-    "ScenarioInfo", "OutputOptions", "Area", "Lines", "Motion", "Waves", "Surfacing",
+    "ScenarioInfo", "OutputOptions", "Area", "Lines", "Motion", "Waves", "Sea", "Surfacing",
     "GravityTies", "ImuFault", "ImuSpec", "DepthSpec", "DvlSpec", "GnssSpec", "Products",
-    "Prism", "PointMass", "RandomBodies", "FieldSpec", "KNOTS",
+    "Prism", "PointMass", "RandomBodies", "FieldSpec", "ReferenceFieldSpec", "KNOTS",
+    "REFERENCE_COMPONENTS",
 ]
 
 #: One knot in m/s (international nautical mile per hour).
 KNOTS = 1852.0 / 3600.0
+#: The field components a reference field (reference.csv) may give.
+REFERENCE_COMPONENTS = ("dg", "xi", "eta")
 
 
 def _key(default: Any, unit: str, doc: str, *, choices: tuple | None = None,
@@ -45,7 +48,8 @@ class ScenarioInfo:
                           choices=("PZ-90.11", "WGS84", "GRS80"))
     water_density: float = _key(1027.0, "kg/m^3", "sea-water density of the water-layer term",
                                 minimum=900.0, maximum=1100.0)
-    sea_surface_height: float = _key(0.0, "m", "mean sea surface above the ellipsoid (constant)")
+    sea_surface_height: float = _key(0.0, "m", "mean sea surface above the ellipsoid (the tides "
+                                     "and surge of [sea] move the surface about it)")
     reference_depth: float | str = _key("mean", "m or \"mean\"",
                                         "depth of truth/map.csv; \"mean\" = mean IMU depth over "
                                         "the tack and tie lines (the number is written to "
@@ -99,6 +103,13 @@ class Lines:
                          minimum=0.0)
     run_out: float = _key(50.0, "m", "straight run-out after each line (not part of the line)",
                           minimum=0.0)
+    tack_depths: tuple[float, ...] = _key(None, "m", "IMU depth of the tacks, cycled over them "
+                                          "(T01 the first value, T02 the second, ...); empty: "
+                                          "[motion] depth for every tack", factory=tuple,
+                                          positive=True)
+    tie_depths: tuple[float, ...] = _key(None, "m", "IMU depth of the tie lines, cycled over "
+                                         "them (X01, X02, ...); empty: [motion] depth",
+                                         factory=tuple, positive=True)
 
 
 @dataclass(frozen=True)
@@ -107,10 +118,13 @@ class Motion:
 
     speed: float = _key(2.5 * KNOTS, "m/s", "cruise speed through the water (2.5 knots)",
                         positive=True)
-    depth: float = _key(300.0, "m", "survey depth of the IMU below the sea surface",
+    depth: float = _key(300.0, "m", "survey depth of the IMU below the sea surface (of every "
+                        "line unless [lines] tack_depths / tie_depths say otherwise)",
                         positive=True)
     vertical_speed: float = _key(0.5, "m/s", "largest vertical speed of the hover ascents and "
-                                 "descents", positive=True)
+                                 "descents, and of the depth changes between lines at different "
+                                 "depths (made during the connection, at cruise speed)",
+                                 positive=True)
     acceleration_time: float = _key(30.0, "s", "time from rest to cruise speed", positive=True)
     max_turn_rate: float = _key(3.0, "deg/s", "largest yaw rate in turns", positive=True)
     turn_ramp_time: float = _key(10.0, "s", "time for the yaw rate to build up to its maximum",
@@ -147,6 +161,30 @@ class Waves:
 
 
 @dataclass(frozen=True)
+class Sea:
+    """``[sea]``: a moving sea surface (tides and surge) and what survey.toml says about it."""
+
+    tides: tuple[tuple[float, float, float], ...] = _key(
+        None, "[m, h, deg]", "tidal constituents [[amplitude, period, phase], ...]: each adds "
+        "amplitude x cos(2 pi t / period + phase) to the sea surface (t in s since time_origin; "
+        "M2 12.4206 h, S2 12.0 h, K1 23.9345 h, O1 25.8193 h)", factory=tuple)
+    surge_sigma: float = _key(0.0, "m", "rms of the surge: a smooth random process "
+                              "(autocorrelation exp(-s^2 / (2 surge_time^2)))", minimum=0.0)
+    surge_time: float = _key(21600.0, "s", "correlation time of the surge", positive=True)
+    ssh_file: str = _key("none", "", "what survey.toml gives: none = only the constant "
+                         "sea_surface_height (the tide is left to the processor); series = "
+                         "ssh.csv with t, ssh and sea_surface_height = \"ssh.csv\"",
+                         choices=("none", "series"))
+    ssh_file_step: float = _key(60.0, "s", "time step of ssh.csv (it covers the whole survey)",
+                                positive=True)
+    ssh_file_sigma: float = _key(0.0, "m", "rms error of the series in ssh.csv (a tide model's "
+                                 "error: smooth, correlation time ssh_file_error_time)",
+                                 minimum=0.0)
+    ssh_file_error_time: float = _key(7200.0, "s", "correlation time of the ssh.csv error",
+                                      positive=True)
+
+
+@dataclass(frozen=True)
 class Surfacing:
     """``[surfacing]``: surfacing for GNSS fixes (hover ascent, fixes, hover descent)."""
 
@@ -167,6 +205,9 @@ class GravityTies:
                                    "vertical given at each tie point (drawn and added; the "
                                    "accuracy of a global geoid model such as EGM2008); 0: the "
                                    "ties give no deflection", minimum=0.0)
+    deflection: bool = _key(True, "", "write each tie's deflection of the vertical (xi, eta: "
+                            "truth + N(0, deflection_sigma)) and deflection_sigma into "
+                            "survey.toml's [[gravity_tie]]; false: the ties give no deflection")
     depth: float | None = _key(None, "m", "IMU depth during the ties (default: "
                                "motion.float_depth); the vehicle is at rest, waves calm",
                                minimum=0.0)
@@ -243,6 +284,10 @@ class DepthSpec:
     spike_probability: float = _key(0.0, "", "probability that a sample is a spike",
                                     minimum=0.0, maximum=1.0)
     spike_size: float = _key(1.0, "m", "spike size, 1 sigma", minimum=0.0)
+    bias_sigma: float = _key(0.0, "m", "constant offset of the measured depth, 1 sigma (drawn "
+                             "once)", minimum=0.0)
+    drift_sigma: float = _key(0.0, "m/h", "linear drift rate of the measured depth from the "
+                              "first sample, 1 sigma (drawn once)", minimum=0.0)
 
 
 @dataclass(frozen=True)
@@ -336,7 +381,8 @@ class RandomBodies:
 
 @dataclass(frozen=True)
 class FieldSpec:
-    """``[field]``: the gravity field model (normal field + bodies + water layer + background)."""
+    """``[field]``: the gravity field model (normal field + bodies + water layer + background,
+    and the solid-Earth tide)."""
 
     background_dg: float = _key(0.0, "mGal", "constant gravity disturbance added everywhere")
     background_xi: float = _key(0.0, "arcsec", "constant north-south deflection added")
@@ -344,3 +390,36 @@ class FieldSpec:
     prism: tuple = _key(None, "", "list of [[field.prism]] tables", factory=tuple)
     point_mass: tuple = _key(None, "", "list of [[field.point_mass]] tables", factory=tuple)
     random: RandomBodies = _key(None, "", "[field.random] table", factory=RandomBodies)
+    earth_tide: str = _key("none", "", "solid-Earth tide in the true gravity (vertical, "
+                           "gravimetric factor 1.16): none; longman = Longman (1959), the "
+                           "processor's own model; de421 = the Newtonian tide of the Moon and "
+                           "the Sun from the JPL DE421 ephemeris (needs skyfield and "
+                           "skyfield-data), independent of the processor's",
+                           choices=("none", "longman", "de421"))
+
+
+@dataclass(frozen=True)
+class ReferenceFieldSpec:
+    """``[reference_field]``: prior knowledge of the field for the processor (reference.csv)."""
+
+    kind: str = _key("none", "", "none, or truth-plus-error: reference.csv holds the true field "
+                     "at the reference depth plus a correlated random error, and survey.toml "
+                     "names it (reference_field, reference_field_length)",
+                     choices=("none", "truth-plus-error"))
+    length: float = _key(10000.0, "m", "correlation length of the errors (written as "
+                         "reference_field_length)", positive=True)
+    covariance: str = _key("gaussian", "", "covariance of the errors of each component: "
+                           "gaussian = sigma^2 exp(-d^2 / (2 length^2)), exponential = "
+                           "sigma^2 exp(-d / length); the components' errors are independent",
+                           choices=("gaussian", "exponential"))
+    sigma_dg: float = _key(3.0, "mGal", "1-sigma error of dg (written as dg_sigma)",
+                           positive=True)
+    sigma_defl: float = _key(1.0, "arcsec", "1-sigma error of xi and of eta (written as "
+                             "xi_sigma, eta_sigma)", positive=True)
+    components: tuple[str, ...] = _key(None, "", "which of dg, xi, eta reference.csv gives (the "
+                                       "others are left empty)",
+                                       factory=lambda: REFERENCE_COMPONENTS)
+    spacing: float = _key(1000.0, "m", "node spacing of the reference.csv grid (product CRS)",
+                          positive=True)
+    margin: float = _key(3000.0, "m", "margin of the grid around the line pattern",
+                         minimum=0.0)

@@ -25,9 +25,11 @@ angle), times (1 + N(0, scale_sigma)), plus white noise; bottom lock needs an al
 [min_altitude, max_altitude] and is lost in bursts (a two-state renewal process with
 geometric run lengths).
 
-Depth: the pressure port's depth below the instantaneous sea surface, ``ssh + heave - h_port``
-(the vehicle rides the wave particles, whose pressure is the hydrostatic one at their mean
-depth), plus white noise and optional spikes; as sea pressure through TEOS-10 when asked.
+Depth: the pressure port's depth below the instantaneous sea surface, ``ssh(t) + heave -
+h_port`` (ssh(t) the tide and surge, the vehicle rides the wave particles, whose pressure is the
+hydrostatic one at their mean depth), plus white noise and optional spikes, plus a systematic
+error of its own stream (:func:`depth_errors`: a constant offset and a linear drift from the
+first sample); as sea pressure through TEOS-10 when asked.
 
 GNSS: antenna fixes at the fix rate while the antenna is at least ``min_antenna_height`` above
 the instantaneous surface and has been so for ``acquisition_time``; white noise per axis
@@ -48,7 +50,7 @@ from vgrav.factors.earth.rotations import rot_nb_from_euler
 
 __all__ = ["DEG_PER_HOUR", "ARCSEC", "G0", "SensorBlock", "cone_axes", "perturbed_axes",
            "bias_process", "burst_mask", "imu_block", "measure_block", "depth_readings",
-           "dvl_readings", "gnss_readings"]
+           "depth_errors", "dvl_readings", "gnss_readings"]
 
 #: deg/h in rad/s.
 DEG_PER_HOUR = math.pi / 180.0 / 3600.0
@@ -264,8 +266,10 @@ def _lever_points(sample, lever) -> np.ndarray:
     return sample.r_e + np.einsum("nij,j->ni", sample.rot_eb, np.asarray(lever, float))
 
 
-def depth_readings(sample, spec, *, ssh: float, ellipsoid, rng: np.random.Generator):
-    """True and measured depth of the pressure port (m), and the port latitude (deg)."""
+def depth_readings(sample, spec, *, ssh, ellipsoid, rng: np.random.Generator):
+    """True and measured depth of the pressure port (m), and the port latitude (deg).
+
+    ``ssh`` is the sea surface height (m) at the sample times: a number or an array (tides)."""
     r_port = _lever_points(sample, spec.lever_arm)
     lat, _, h = ecef_to_geodetic(r_port, ellipsoid)
     true_depth = ssh + sample.heave - h
@@ -276,6 +280,26 @@ def depth_readings(sample, spec, *, ssh: float, ellipsoid, rng: np.random.Genera
         spikes = rng.random(meas.shape) < spec.spike_probability
         meas = meas + np.where(spikes, rng.normal(0.0, spec.spike_size, meas.shape), 0.0)
     return true_depth, meas, lat
+
+
+def depth_errors(t: np.ndarray, spec, rng: np.random.Generator) -> tuple[float, float,
+                                                                         np.ndarray]:
+    """The depth sensor's systematic error: offset N(0, ``bias_sigma``) m plus a drift of rate
+    N(0, ``drift_sigma``) m/h from the first sample ``t[0]``.
+
+    Returns
+    -------
+    offset : float
+        m.
+    rate : float
+        m/h.
+    error : ndarray
+        m at ``t``, added to the measured depth (positive: reads deeper).
+    """
+    offset = float(rng.normal(0.0, spec.bias_sigma)) if spec.bias_sigma else 0.0
+    rate = float(rng.normal(0.0, spec.drift_sigma)) if spec.drift_sigma else 0.0
+    t = np.asarray(t, float)
+    return offset, rate, offset + rate * (t - t[0]) / 3600.0 if t.size else np.zeros(0)
 
 
 def dvl_readings(sample, spec, *, ssh: float, water_depth: float, ellipsoid, rate: float,
@@ -306,9 +330,10 @@ def dvl_readings(sample, spec, *, ssh: float, water_depth: float, ellipsoid, rat
                            "dvl_yaw": mount[2]}
 
 
-def gnss_readings(sample, spec, *, ssh: float, ellipsoid, rate: float,
+def gnss_readings(sample, spec, *, ssh, ellipsoid, rate: float,
                   rng: np.random.Generator):
-    """GNSS antenna fixes while the antenna is out of the water.
+    """GNSS antenna fixes while the antenna is out of the water (``ssh``: the sea surface
+    height at the sample times, m, a number or an array).
 
     Returns
     -------

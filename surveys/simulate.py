@@ -7,12 +7,16 @@
 place when complete):
 
     survey.toml, imu.parquet | imu.csv, depth.csv, dvl.csv, gnss.csv, lines.csv,
-    calibration.toml (redundant IMU), truth/trajectory.csv, truth/track_field.csv,
-    truth/map.csv, truth/sensors.csv
+    calibration.toml (redundant IMU), ssh.csv ([sea] ssh_file = "series"), reference.csv
+    ([reference_field]), truth/trajectory.csv, truth/track_field.csv, truth/map.csv,
+    truth/sensors.csv, truth/sea_surface.csv and truth/tidal_gravity.csv (a moving sea or an
+    Earth tide)
 
 Randomness: one :class:`numpy.random.SeedSequence` per run, spawned into independent streams
-(motion, field, gyros, accelerometers, depth, DVL, GNSS, ties) so that changing one sensor's
-settings leaves the others' noise unchanged. The same scenario and seed give byte-identical
+(motion, field, gyros, accelerometers, depth, DVL, GNSS, ties, and for the later options sea,
+ssh.csv error, depth systematic errors, reference field) so that changing one sensor's settings
+leaves the others' noise unchanged, and a scenario that uses none of the later options gives
+the same folder as before they existed. The same scenario and seed give byte-identical
 folders.
 
 Gravity used by the IMU synthesis: the exact normal gravity and water-layer term at every
@@ -38,21 +42,30 @@ from vgrav.surveys import columns as C
 from vgrav.surveys.atomic import atomic_dir
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.imu_synthesis import synthesize
+from vgrav.surveys.reference_model import reference_table
 from vgrav.surveys.scenario import Scenario, resolve_scenario
+from vgrav.surveys.sea_level import SeaLevel, evaluate_cosines, smooth_process
 from vgrav.surveys.sensor_models import (
+    depth_errors,
     depth_readings,
     dvl_readings,
     gnss_readings,
     imu_block,
     measure_block,
 )
+from vgrav.surveys.tidal_gravity import TidalGravity
 from vgrav.surveys.trajectory import Trajectory, build_trajectory
 from vgrav.surveys.truth_field import TruthField
 
 __all__ = ["SimulationResult", "simulate", "declared_imu", "DECLARED_FLOORS", "STREAMS"]
 
-#: Order of the spawned random streams (do not reorder: it would change every survey).
-STREAMS = ("motion", "field", "gyro", "accel", "depth", "dvl", "gnss", "ties")
+#: Order of the spawned random streams (do not reorder: it would change every survey; new
+#: streams go at the end, so that the existing ones keep their draws).
+STREAMS = ("motion", "field", "gyro", "accel", "depth", "dvl", "gnss", "ties", "sea",
+           "sea_file", "depth_errors", "reference")
+#: File names of the optional inputs the simulator writes.
+SSH_FILE = "ssh.csv"
+REFERENCE_FILE = "reference.csv"
 
 #: survey.toml requires positive noise figures; error-free sensors are declared with these.
 DECLARED_FLOORS = {
@@ -171,8 +184,14 @@ class _Stages:
 
 
 def _gravity_function(traj: Trajectory, fld: TruthField, step: float, duration: float,
-                      pad: float) -> Callable:
-    """gravity(r_e, t): exact normal gravity and water term, splined bodies' field."""
+                      pad: float, *, earth_tide: str = "none",
+                      time_origin: str | None = None) -> Callable:
+    """gravity(r_e, t): exact normal gravity and water term, splined bodies' field, and the
+    time-varying part (tidal water layer exactly, Earth tide splined) when there is one.
+
+    ``gravity.static(r_e, t)`` is the static (tide-free) part alone, ``gravity.tidal`` the
+    :class:`~vgrav.surveys.tidal_gravity.TidalGravity` (or None).
+    """
     from scipy.interpolate import CubicSpline
 
     knots = np.arange(-pad, duration + pad + step, step)
@@ -185,8 +204,27 @@ def _gravity_function(traj: Trajectory, fld: TruthField, step: float, duration: 
         geo = ecef_to_geodetic(r_e, ell)
         return normal_gravity_ecef(r_e, ell) + spline(t) + fld.water_ecef(r_e, geo)
 
-    gravity.spline = spline  # type: ignore[attr-defined]
-    return gravity
+    tidal = None
+    if traj.sea is not None or earth_tide != "none":
+        geo_knots = ecef_to_geodetic(smp.r_e, ell) if earth_tide != "none" else None
+        tidal = TidalGravity(traj.sea, ssh0=fld.ssh, water_density=fld.water_density,
+                             earth_tide=earth_tide, time_origin=time_origin, ellipsoid=ell,
+                             knots=knots, knot_geodetic=geo_knots)
+    if tidal is None:
+        gravity.static = gravity  # type: ignore[attr-defined]
+        gravity.tidal = None  # type: ignore[attr-defined]
+        gravity.spline = spline  # type: ignore[attr-defined]
+        return gravity
+
+    def gravity_tidal(r_e, t):
+        geo = ecef_to_geodetic(r_e, ell)
+        return (normal_gravity_ecef(r_e, ell) + spline(t) + fld.water_ecef(r_e, geo)
+                + tidal.ecef(t, geo))
+
+    gravity_tidal.static = gravity  # type: ignore[attr-defined]
+    gravity_tidal.tidal = tidal  # type: ignore[attr-defined]
+    gravity_tidal.spline = spline  # type: ignore[attr-defined]
+    return gravity_tidal
 
 
 def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int | None = None,
@@ -231,7 +269,8 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     rng = {k: np.random.default_rng(v) for k, v in streams.items()}
 
     stages.start("trajectory")
-    traj = build_trajectory(sc, rng["motion"])
+    sea = SeaLevel.from_scenario(sc, rng["sea"])
+    traj = build_trajectory(sc, rng["motion"], sea)
     imu = sc.imu
     rate = imu.rate
     dt = 1.0 / rate
@@ -241,7 +280,9 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     stages.start("field")
     fld = TruthField.from_scenario(sc, rng["field"], extent=traj.line_extent())
     step = sc.output.field_step
-    gravity = _gravity_function(traj, fld, step, traj.duration, pad=max(10 * step, 10 * dt))
+    gravity = _gravity_function(traj, fld, step, traj.duration, pad=max(10 * step, 10 * dt),
+                                earth_tide=sc.field.earth_tide,
+                                time_origin=sc.scenario.time_origin)
 
     stages.start("imu")
     redundant = imu.kind == "redundant"
@@ -275,11 +316,22 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     for ph in traj.phases:
         if ph.kind in ("tack", "tie"):
             on_line |= (t_truth >= ph.t_start) & (t_truth <= ph.t_end)
+    ssh_truth = traj.sea_surface(t_truth)
     if sc.scenario.reference_depth == "mean":
-        depth_imu = sc.scenario.sea_surface_height - geo[2]
+        depth_imu = ssh_truth - geo[2]
         ref_depth = float(np.mean(depth_imu[on_line])) if on_line.any() else sc.motion.depth
     else:
         ref_depth = float(sc.scenario.reference_depth)
+    ssh_series = _ssh_series(sc, sea, float(t_imu[-1]), rng["sea_file"])
+    # the surface the product map lies on, as survey.toml defines it: the constant
+    # sea_surface_height, or the mean of ssh.csv over the times of the tack and tie lines
+    map_ssh = (sc.scenario.sea_surface_height if ssh_series is None else
+               float(np.mean(np.interp(t_truth[on_line], *ssh_series))) if on_line.any()
+               else float(np.mean(ssh_series[1])))
+    tidal_table = None
+    if gravity.tidal is not None:
+        layer, tide = gravity.tidal.up_parts(t_truth, geo[2])
+        tidal_table = {C.T: t_truth, "water_layer_up": layer / MGAL, "earth_tide_up": tide / MGAL}
     del smp
     every_s = round(rate / sc.output.sensors_rate)
     sensors = {C.T: t_imu[::every_s]}
@@ -298,8 +350,12 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     ell = fld.ellipsoid
     t_d = t_imu[::round(rate / sc.depth.rate)]
     s_d = traj.evaluate(t_d)
-    _, depth_meas, lat_port = depth_readings(s_d, sc.depth, ssh=ssh, ellipsoid=ell,
-                                             rng=rng["depth"])
+    _, depth_meas, lat_port = depth_readings(s_d, sc.depth, ssh=traj.sea_surface(t_d),
+                                             ellipsoid=ell, rng=rng["depth"])
+    if sc.depth.bias_sigma or sc.depth.drift_sigma:
+        offset, drift, err = depth_errors(t_d, sc.depth, rng["depth_errors"])
+        depth_meas = depth_meas + err
+        sensors["depth_bias"] = offset + drift * (sensors[C.T] - t_d[0]) / 3600.0
     if sc.depth.quantity == "pressure":
         import gsw
 
@@ -317,7 +373,8 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
         sensors[k] = np.full(len(sensors[C.T]), v)
     gn = sc.gnss
     t_g = t_imu[::round(rate / gn.rate)]
-    idx, g_lat, g_lon, g_h, g_v = gnss_readings(traj.evaluate(t_g), gn, ssh=ssh, ellipsoid=ell,
+    idx, g_lat, g_lon, g_h, g_v = gnss_readings(traj.evaluate(t_g), gn,
+                                                ssh=traj.sea_surface(t_g), ellipsoid=ell,
                                                 rate=gn.rate, rng=rng["gnss"])
     k = len(idx)
     sig_h = max(gn.sigma_horizontal, DECLARED_FLOORS["gnss_sigma"])
@@ -333,7 +390,8 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     for t0, t1 in traj.ties:
         tm = np.array([0.5 * (t0 + t1)])
         st = traj.evaluate(tm)
-        g_mag = float(np.linalg.norm(gravity(st.r_e, tm)))
+        # the tie value is the static (tide-free) gravity of the point, as base values are
+        g_mag = float(np.linalg.norm(gravity.static(st.r_e, tm)))
         lat, lon, h = (float(v[0]) for v in ecef_to_geodetic(st.r_e, ell))
         err = rng["ties"].normal(0.0, sc.gravity_ties.sigma) if sc.gravity_ties.sigma else 0.0
         ties.append({"t_start": float(t0), "t_end": float(min(t1, t_imu[-1])),
@@ -344,7 +402,7 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
     # astrogeodetic station: the truth plus an error of the declared sigma (drawn after every
     # tie's gravity error, so that those do not depend on this option)
     sig_defl = sc.gravity_ties.deflection_sigma
-    if sig_defl > 0.0:
+    if sig_defl > 0.0 and sc.gravity_ties.deflection:
         for tie in ties:
             r_e = geodetic_to_ecef(np.array([tie["lat"]]), np.array([tie["lon"]]),
                                    np.array([tie["h"]]), ell)
@@ -354,7 +412,13 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
                        deflection_sigma=sig_defl)
 
     stages.start("map")
-    map_table = _truth_map(sc, traj, fld, ref_depth)
+    map_table = _truth_map(sc, traj, fld, ref_depth, surface=map_ssh)
+    ref_table = None
+    if sc.reference_field.kind == "truth-plus-error":
+        rf = sc.reference_field
+        ref_table, _ = reference_table(rf, _truth_map(sc, traj, fld, ref_depth,
+                                                      spacing=rf.spacing, margin=rf.margin,
+                                                      surface=map_ssh), rng["reference"])
 
     stages.start("write")
     t_end = float(t_imu[-1])
@@ -365,7 +429,8 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
                    "t_end": np.array([x[2] for x in lines]),
                    "kind": np.array([x[3] for x in lines], dtype=object)}
     imu_file = "imu.parquet" if sc.output.imu_format == "parquet" else "imu.csv"
-    toml_text = _survey_toml(sc, imu_file, ref_depth, ties)
+    toml_text = _survey_toml(sc, imu_file, ref_depth, ties, ssh_file=ssh_series is not None,
+                             reference=ref_table is not None)
     with atomic_dir(out, replace=True) as tmp:
         (tmp / "survey.toml").write_text(toml_text, encoding="utf-8")
         if imu_file.endswith(".parquet"):
@@ -378,11 +443,19 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
         _write_csv(tmp / "lines.csv", lines_table)
         if redundant:
             _write_calibration(tmp / "calibration.toml", sc, gyro, accel)
+        if ssh_series is not None:
+            _write_csv(tmp / SSH_FILE, {C.T: ssh_series[0], "ssh": ssh_series[1]})
+        if ref_table is not None:
+            _write_csv(tmp / REFERENCE_FILE, ref_table)
         (tmp / "truth").mkdir()
         _write_csv(tmp / "truth" / "trajectory.csv", {c: truth[c] for c in C.TRUTH_TRAJECTORY})
         _write_csv(tmp / "truth" / "track_field.csv", track_field)
         _write_csv(tmp / "truth" / "map.csv", map_table)
         _write_csv(tmp / "truth" / "sensors.csv", sensors)
+        if traj.sea is not None:
+            _write_csv(tmp / "truth" / "sea_surface.csv", {C.T: t_truth, "ssh": ssh_truth})
+        if tidal_table is not None:
+            _write_csv(tmp / "truth" / "tidal_gravity.csv", tidal_table)
     stages.stop()
     return SimulationResult(out, traj.duration, len(imu_table[C.T]), sc.scenario.seed, ref_depth,
                             stages.timings)
@@ -405,41 +478,69 @@ def _imu_table(kind: str, t: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
     return _fmt_table(names, arrays)
 
 
-def _truth_map(sc: Scenario, traj: Trajectory, fld: TruthField, ref_depth: float) -> dict:
-    """truth/map.csv: the disturbance at the reference depth on a grid of the product CRS."""
+def _ssh_series(sc: Scenario, sea: SeaLevel, t_end: float,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
+    """ssh.csv's (t, ssh) for ``[sea] ssh_file = "series"``: every ``ssh_file_step`` s from 0
+    to the first step at or after ``t_end``, the true surface plus the model error."""
+    s = sc.sea
+    if s.ssh_file != "series":
+        return None
+    t = np.arange(math.ceil(t_end / s.ssh_file_step - 1e-9) + 1) * s.ssh_file_step
+    ssh = sea(t)
+    if s.ssh_file_sigma > 0.0:
+        ssh = ssh + evaluate_cosines(smooth_process(s.ssh_file_sigma, s.ssh_file_error_time,
+                                                    rng), t)
+    return t, ssh
+
+
+def _truth_map(sc: Scenario, traj: Trajectory, fld: TruthField, ref_depth: float, *,
+               spacing: float | None = None, margin: float | None = None,
+               surface: float | None = None) -> dict:
+    """truth/map.csv: the disturbance at the reference depth on a grid of the product CRS.
+
+    ``spacing`` and ``margin`` (m) default to ``[output] map_spacing, map_margin``;
+    ``surface`` is the sea surface height (m) the reference depth is below (default: the
+    constant ``[scenario] sea_surface_height``).
+    """
     from pyproj import Transformer
 
     crs = product_crs(sc.products.crs, sc.area.lon, sc.area.lat)
     fwd = Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True)
     inv = Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True)
-    margin = sc.output.map_margin
+    margin = sc.output.map_margin if margin is None else margin
     e0, e1, n0, n1 = traj.line_extent(margin)
     ee, nn = np.meshgrid(np.linspace(e0, e1, 9), np.linspace(n0, n1, 9))
     lat_c, lon_c = traj.tangent_to_geodetic(ee.ravel(), nn.ravel(), 0.0)
     x_c, y_c = fwd.transform(lon_c, lat_c)
-    sp = sc.output.map_spacing
+    sp = sc.output.map_spacing if spacing is None else spacing
     xs = np.arange(math.floor(np.min(x_c) / sp), math.ceil(np.max(x_c) / sp) + 1) * sp
     ys = np.arange(math.floor(np.min(y_c) / sp), math.ceil(np.max(y_c) / sp) + 1) * sp
     xg, yg = np.meshgrid(xs, ys)
     x, y = xg.ravel(), yg.ravel()
     lon, lat = inv.transform(x, y)
     lon, lat = np.asarray(lon), np.asarray(lat)
-    h = np.full(x.shape, sc.scenario.sea_surface_height - ref_depth)
+    ssh = sc.scenario.sea_surface_height if surface is None else surface
+    h = np.full(x.shape, ssh - ref_depth)
     r_e = geodetic_to_ecef(lat, lon, h, fld.ellipsoid)
     dg, xi, eta = fld.components(r_e, (lat, lon, h))
     return _fmt_table(C.TRUTH_MAP, (x, y, lon, lat, dg, xi, eta))
 
 
-def _survey_toml(sc: Scenario, imu_file: str, ref_depth: float, ties: list[dict]) -> str:
+def _survey_toml(sc: Scenario, imu_file: str, ref_depth: float, ties: list[dict], *,
+                 ssh_file: bool = False, reference: bool = False) -> str:
     import tomli_w
 
     decl = declared_imu(sc)
+    survey = {"name": sc.scenario.name, "time_origin": _iso(sc.scenario.time_origin),
+              "ellipsoid": sc.scenario.ellipsoid,
+              "water_density": sc.scenario.water_density,
+              "sea_surface_height": SSH_FILE if ssh_file else sc.scenario.sea_surface_height,
+              "reference_depth": ref_depth}
+    if reference:
+        survey["reference_field"] = REFERENCE_FILE
+        survey["reference_field_length"] = sc.reference_field.length
     doc = {
-        "survey": {"name": sc.scenario.name, "time_origin": _iso(sc.scenario.time_origin),
-                   "ellipsoid": sc.scenario.ellipsoid,
-                   "water_density": sc.scenario.water_density,
-                   "sea_surface_height": sc.scenario.sea_surface_height,
-                   "reference_depth": ref_depth},
+        "survey": survey,
         "imu": {"file": imu_file, "kind": sc.imu.kind, **decl},
         "depth": {"file": "depth.csv", "quantity": sc.depth.quantity,
                   "lever_arm": list(sc.depth.lever_arm),

@@ -29,6 +29,12 @@ Construction (everything analytic, nothing differentiated numerically):
   vehicle follows the particle motion (heave and surge) and tilts with the surface slope.
 - **Gravity ties.** The vehicle rests at the surface (calm: waves and oscillations are faded
   out) at the start and at the end.
+- **Sea level and line depths.** Depths are below the instantaneous sea surface
+  (:class:`~vgrav.surveys.sea_level.SeaLevel`: tides and surge), so the vehicle's height
+  follows the tide: ``U = ssh(t) - depth(t) - curvature``. Lines may lie at different depths
+  (``[lines] tack_depths``, ``tie_depths``); the depth changes between them during the
+  connection (one S7 step from the end of the run-out, vertical speed at most
+  ``[motion] vertical_speed``), so every line is flown at constant depth.
 
 Attitude angles of the model are held relative to the fixed tangent-plane NED axes of O, so the
 body rate is the exact Euler-rate kinematics; the true attitude in each point's own local
@@ -81,13 +87,14 @@ class Phase:
 
 @dataclass(frozen=True)
 class Line:
-    """A planned survey line in the tangent plane (m, rad)."""
+    """A planned survey line in the tangent plane (m, rad) and its IMU depth (m)."""
 
     line_id: str
     kind: str
     start: tuple[float, float]
     heading: float
     length: float
+    depth: float = 0.0
 
     @property
     def end(self) -> tuple[float, float]:
@@ -123,9 +130,12 @@ class Trajectory:
                  path: Path, speed: StepProfile, depth: StepProfile, osc_env: StepProfile,
                  wave_env: StepProfile, oscillations: dict, waves: np.ndarray,
                  phases: list[Phase], lines: list[Line], ties: list[tuple[float, float]],
-                 duration: float, roll_gain: float, trim_pitch: float, tilt_factor: float):
+                 duration: float, roll_gain: float, trim_pitch: float, tilt_factor: float,
+                 sea=None):
         self.ellipsoid = ellipsoid
         self.lat0, self.lon0, self.ssh = lat0, lon0, ssh
+        # a surface that moves (SeaLevel); None: the constant ``ssh``
+        self.sea = sea if sea is not None and sea.varies else None
         self.path, self.speed, self.depth = path, speed, depth
         self.osc_env, self.wave_env = osc_env, wave_env
         self.oscillations = oscillations
@@ -205,7 +215,7 @@ class Trajectory:
             heading.add_at(idx, es * self._osc("heading", ts))
             pitch.add_at(idx, es * self._osc("pitch", ts))
             roll.add_at(idx, es * self._osc("roll", ts))
-        up = self.ssh - depth
+        up = (self.ssh if self.sea is None else self.sea.jet(t)) - depth
         surface = np.zeros_like(t)
         heave = np.zeros_like(t)
         wenv = self.wave_env.jet(t)
@@ -265,6 +275,12 @@ class Trajectory:
                 "v_north": v_enu[:, 1], "v_up": v_enu[:, 2], "roll": roll, "pitch": pitch,
                 "heading": heading}
 
+    def sea_surface(self, t) -> np.ndarray:
+        """The instantaneous mean sea surface (tides and surge, no waves) at ``t``, m above the
+        ellipsoid."""
+        t = np.asarray(t, float)
+        return np.full(t.shape, self.ssh) if self.sea is None else self.sea(t)
+
     def line_extent(self, margin: float = 0.0) -> tuple[float, float, float, float]:
         """(east_min, east_max, north_min, north_max) of the planned lines plus ``margin``."""
         pts = np.array([p for ln in self.lines for p in (ln.start, ln.end)])
@@ -295,7 +311,7 @@ def _plan_lines(sc) -> list[Line]:
         u = fwd if i % 2 == 0 else -fwd
         start = centre - 0.5 * ln.tack_length * u
         tacks.append(Line(f"T{i + 1:02d}", "tack", (float(start[0]), float(start[1])),
-                          heading % (2 * math.pi), ln.tack_length))
+                          heading % (2 * math.pi), ln.tack_length, sc.line_depth("tack", i)))
     ties = []
     for j in range(ln.tie_count):
         centre = (j - (ln.tie_count - 1) / 2.0) * ln.tie_spacing * fwd
@@ -319,7 +335,7 @@ def _plan_lines(sc) -> list[Line]:
             start = centre - 0.5 * ln.tie_length * u
             heading = math.atan2(u[0], u[1]) % (2 * math.pi)
             out.append(Line(f"X{j + 1:02d}", "tie", (float(start[0]), float(start[1])),
-                            heading, ln.tie_length))
+                            heading, ln.tie_length, sc.line_depth("tie", j)))
         return out
 
     if ln.order == "tacks-first":
@@ -329,15 +345,17 @@ def _plan_lines(sc) -> list[Line]:
     last = np.array(xs[-1].end) if xs else np.array(tacks[0].start)
     if np.linalg.norm(np.array(tacks[-1].start) - last) < np.linalg.norm(
             np.array(tacks[0].start) - last):
-        tacks = [Line(t.line_id, t.kind, t.end, (t.heading + math.pi) % (2 * math.pi), t.length)
-                 for t in reversed(tacks)]
+        tacks = [Line(t.line_id, t.kind, t.end, (t.heading + math.pi) % (2 * math.pi), t.length,
+                      t.depth) for t in reversed(tacks)]
     return xs + tacks
 
 
-def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
+def build_trajectory(sc, rng: np.random.Generator, sea=None) -> Trajectory:
     """Plan the mission of scenario ``sc`` and return its :class:`Trajectory`.
 
-    ``rng`` draws the phases of the oscillations and waves.
+    ``rng`` draws the phases of the oscillations and waves; ``sea`` is the moving sea surface
+    (:class:`~vgrav.surveys.sea_level.SeaLevel`), None for the constant
+    ``[scenario] sea_surface_height``.
     """
     ell = resolve_ellipsoid(sc.scenario.ellipsoid)
     mo = sc.motion
@@ -350,7 +368,8 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
     run_in, run_out = sc.lines.run_in, sc.lines.run_out
     tie_depth = sc.tie_depth
     float_depth = mo.float_depth
-    survey_depth = mo.depth
+    # the depths the lines are flown at (one value unless [lines] tack_depths / tie_depths)
+    line_depths = {ln.depth for ln in lines}
 
     first = lines[0]
     u0 = (math.sin(first.heading), math.cos(first.heading))
@@ -382,7 +401,7 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
     # Waves are switched off (by a smooth step while the vehicle is deep) between surfacings
     # when they are negligible at the survey depth: exp(-k d) < 1e-6 for the longest component.
     k_min = (2.0 * math.pi / (sc.waves.period * 1.25)) ** 2 / _G_WAVES
-    deep_off = k_min * survey_depth > 14.0
+    deep_off = k_min * min(line_depths) > 14.0
 
     def vertical(target: float, line_id: str) -> None:
         nonlocal t, depth_now
@@ -392,9 +411,9 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
         # S7' peaks at 35/16: the duration that keeps |dz/dt| within vertical_speed
         dur = abs(dz) * (35.0 / 16.0) / mo.vertical_speed
         fade = min(_WAVE_FADE, 0.5 * dur)
-        if deep_off and target == survey_depth:
+        if deep_off and target in line_depths:
             wave_steps.append((t + dur - fade, fade, -1.0))
-        elif deep_off and depth_now == survey_depth:
+        elif deep_off and depth_now in line_depths:
             wave_steps.append((t, fade, 1.0))
         depth_steps.append((t, dur, dz))
         phase(line_id, "transit", t, t + dur)
@@ -411,11 +430,11 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
         hold(sc.gravity_ties.duration, "gravity-tie-start", "surface")
         fade = _WAVE_FADE
         if deep_off:
-            fade = min(fade, 0.5 * abs(survey_depth - depth_now) * (35.0 / 16.0)
+            fade = min(fade, 0.5 * abs(first.depth - depth_now) * (35.0 / 16.0)
                        / mo.vertical_speed)
         wave_steps.append((t, fade, 1.0))
     transit_id = new_id("transit")
-    vertical(survey_depth, transit_id)
+    vertical(first.depth, transit_id)
     speed_steps.append((t, t_acc, v0))
     osc_steps.append((t, t_acc, 1.0))
     path.straight(lead)
@@ -454,7 +473,7 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
                 hold(sc.surfacing.duration, sid, "surface")
             if last:
                 break
-            vertical(survey_depth, new_id("transit"))
+            vertical(lines[i + 1].depth, new_id("transit"))
             speed_steps.append((t, t_acc, v0))
             osc_steps.append((t, t_acc, 1.0))
             accelerating = True
@@ -482,6 +501,17 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
             dur = t_acc + (dist - d_acc) / v0
         else:
             dur = dist / v0
+        dz = nxt.depth - depth_now
+        if abs(dz) > 1e-9:  # lines at different depths: change depth during the connection
+            need = abs(dz) * (35.0 / 16.0) / mo.vertical_speed
+            if need > dur:
+                raise InputError(
+                    f"{sc.source}: [lines] depths: the {abs(dz):g} m depth change from "
+                    f"{line.line_id} to {nxt.line_id} takes {need:.0f} s at [motion] "
+                    f"vertical_speed = {mo.vertical_speed:g} m/s, the connection lasts "
+                    f"{dur:.0f} s: raise vertical_speed or the line spacing")
+            depth_steps.append((t, need, dz))
+            depth_now = nxt.depth
         phase(turn_id, "turn", t, t + dur)
         t += dur
 
@@ -517,4 +547,4 @@ def build_trajectory(sc, rng: np.random.Generator) -> Trajectory:
         osc_env=StepProfile(0.0, osc_steps), wave_env=StepProfile(wave_base, wave_steps),
         oscillations=oscillations, waves=waves, phases=phases, lines=lines, ties=ties,
         duration=duration, roll_gain=mo.turn_roll_gain, trim_pitch=mo.trim_pitch,
-        tilt_factor=wv.tilt_factor)
+        tilt_factor=wv.tilt_factor, sea=sea)
