@@ -198,6 +198,8 @@ class GravityTies:
 
     start: bool = _key(True, "", "tie at the start (before the first descent)")
     end: bool = _key(True, "", "tie at the end (after the last ascent)")
+    at_surfacings: bool = _key(False, "", "a tie at every surfacing in between too (after its "
+                               "GNSS fixes): more ties for long surveys")
     duration: float = _key(600.0, "s", "length of each stationary tie", positive=True)
     sigma: float = _key(0.05, "mGal", "1-sigma error of the tie value (drawn and added)",
                         minimum=0.0)

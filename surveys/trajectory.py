@@ -28,7 +28,8 @@ Construction (everything analytic, nothing differentiated numerically):
   waves: a particle at depth d moves on circles of radius a exp(-k d), k = omega^2 / g; the
   vehicle follows the particle motion (heave and surge) and tilts with the surface slope.
 - **Gravity ties.** The vehicle rests at the surface (calm: waves and oscillations are faded
-  out) at the start and at the end.
+  out) at the start and at the end, and with ``[gravity_ties] at_surfacings`` after the GNSS
+  fixes of every surfacing in between.
 - **Sea level and line depths.** Depths are below the instantaneous sea surface
   (:class:`~vgrav.surveys.sea_level.SeaLevel`: tides and surge), so the vehicle's height
   follows the tide: ``U = ssh(t) - depth(t) - curvature``. Lines may lie at different depths
@@ -469,6 +470,15 @@ def build_trajectory(sc, rng: np.random.Generator, sea=None) -> Trajectory:
                 vertical(tie_depth, new_id("transit"))
                 ties.append((t, t + sc.gravity_ties.duration))
                 hold(sc.gravity_ties.duration, "gravity-tie-end", "surface")
+            elif not last and sc.gravity_ties.at_surfacings:
+                # a tie after the fixes: calm (waves faded out), at rest, then waves again
+                dur = max(sc.surfacing.duration, _WAVE_FADE)
+                wave_steps.append((t + dur - _WAVE_FADE, _WAVE_FADE, -1.0))
+                hold(dur, sid, "surface")
+                vertical(tie_depth, new_id("transit"))
+                ties.append((t, t + sc.gravity_ties.duration))
+                hold(sc.gravity_ties.duration, f"gravity-tie-{len(ties):02d}", "surface")
+                wave_steps.append((t, _WAVE_FADE, 1.0))
             else:
                 hold(sc.surfacing.duration, sid, "surface")
             if last:

@@ -380,3 +380,19 @@ def test_correlated_field_covariance(covariance, model):
     rho = model(d, length)
     se = sigma ** 2 * np.sqrt((1 + rho ** 2) / n)
     assert np.all(np.abs(est - sigma ** 2 * rho) < 5 * se), (est, sigma ** 2 * rho)
+
+
+def test_ties_at_the_surfacings_in_between():
+    sc = parse_scenario({**SCENARIO, "surfacing": {"every_tacks": 2, "duration": 60.0},
+                         "gravity_ties": {"duration": 60.0, "at_surfacings": True}})
+    traj = build_trajectory(sc, np.random.default_rng(11))
+    assert len(traj.ties) == 3
+    ids = [p.line_id for p in traj.phases if p.line_id.startswith("gravity-tie")]
+    assert ids == ["gravity-tie-start", "gravity-tie-02", "gravity-tie-end"]
+    t0, t1 = traj.ties[1]
+    s = traj.evaluate(np.linspace(t0, t1, 50))
+    assert np.max(np.abs(s.v_e)) < 1e-9 and np.max(np.abs(s.w_eb_b)) < 1e-12  # at rest, calm
+    assert np.all(s.heave == 0.0)
+    # without the option the same mission has the two ties only
+    assert len(build_trajectory(parse_scenario({**SCENARIO, "surfacing": {
+        "every_tacks": 2, "duration": 60.0}}), np.random.default_rng(11)).ties) == 2
