@@ -16,14 +16,18 @@ of 3-D path apart along the trajectory (a stationary period is one point). Two f
 - *gravitation* rows, one per IMU interval k, at the interval's midpoint p::
 
       g_k = gamma_grav(p) + R_eo MGAL ((1 - u) f_i + u f_{i+1})
-            + up(p) (water max(ssh(t) - h(p), 0) + tide_k) + w_k
+            + up(p) (water max(ssh - h(p), 0) + water / 2 (tide_k + a(t)) + earth_k) + w_k
 
   ``u`` is the midpoint's path position between knots i and i+1 (fixed by the trajectory the
-  knots were placed on), ``water`` = 4 pi G rho_w (the Bouguer slab of the water above the
-  point, which the harmonic sources cannot hold), ``ssh(t)`` the survey's sea surface plus the
-  sea-level offset process (:mod:`vgrav.factors.sea_level`) where there is one, and ``w_k``
-  white with a density (``sigma`` sqrt(s)) so that its information per second does not depend
-  on the keyframe interval either: the linear interpolation between knots and numerical slack.
+  knots were placed on); ``water`` = 4 pi G rho_w: the water layer, which the harmonic sources
+  cannot hold. Below the static surface ``ssh`` each metre of depth adds 4 pi G rho_w to the
+  up component (a Bouguer slab above that pulls up and one no longer below that pulled down);
+  a tide that raises the surface over a point at a fixed height adds the slab above only, 2 pi
+  G rho_w per metre: ``tide_k`` the survey's known tide (a ``t, ssh`` series minus its mean)
+  and ``a(t)`` the sea-level offset process (:mod:`vgrav.factors.sea_level`) where there is
+  one. ``earth_k`` the solid-Earth tide, and ``w_k`` white with a density (``sigma`` sqrt(s))
+  so that its information per second does not depend on the keyframe interval: the linear
+  interpolation between knots and numerical slack.
 """
 
 from __future__ import annotations
@@ -177,7 +181,8 @@ def knot_source_families(knots: Knots, kernel: np.ndarray, basis: np.ndarray,
 def knot_gravitation_family(ellipsoid: Ellipsoid, knots: Knots, rot_eo: np.ndarray,
                             intervals: np.ndarray, t_mid: np.ndarray, span: np.ndarray,
                             tide_up: np.ndarray, ssh: np.ndarray, water: float,
-                            density: float, *, sea_level=None) -> FactorFamily:
+                            density: float, *, sea_level=None,
+                            sea_tide: np.ndarray | None = None) -> FactorFamily:
     """Gravitation rows of the given intervals (see the module docstring).
 
     Parameters
@@ -187,7 +192,7 @@ def knot_gravitation_family(ellipsoid: Ellipsoid, knots: Knots, rot_eo: np.ndarr
     t_mid, span : (n,)
         Mid time and length (s) of each interval.
     tide_up, ssh : (n,)
-        Solid-Earth tide (m/s^2, up) and the survey's sea-surface height (m above the
+        Solid-Earth tide (m/s^2, up) and the survey's static sea-surface height (m above the
         ellipsoid) at each interval.
     water : float
         4 pi G rho_w (s^-2): the up component of the disturbance grows by this per metre of
@@ -197,6 +202,8 @@ def knot_gravitation_family(ellipsoid: Ellipsoid, knots: Knots, rot_eo: np.ndarr
         ``density / sqrt(span)``.
     sea_level : SeaLevelModel, optional
         The sea-level offset process; its knots enter the water term.
+    sea_tide : (n,), optional
+        The survey's known tide at each interval (m; a series minus its mean).
     """
     ell = ellipsoid
     intervals = np.asarray(intervals, int)
@@ -211,6 +218,7 @@ def knot_gravitation_family(ellipsoid: Ellipsoid, knots: Knots, rot_eo: np.ndarr
     j_fj = base * u[:, None, None]
     tide_up = np.asarray(tide_up, float)
     ssh = np.asarray(ssh, float)
+    sea_tide = np.zeros(n) if sea_tide is None else np.asarray(sea_tide, float)
     if sea_level is not None:
         w_i, wa, wb = sea_level.weights(np.asarray(t_mid, float))
         cols += [W(w_i), W(w_i + 1)]
@@ -222,18 +230,17 @@ def knot_gravitation_family(ellipsoid: Ellipsoid, knots: Knots, rot_eo: np.ndarr
         up = rot_en[:, :, 2]
         gamma = normal_gravity_ecef(p, ell, centrifugal=False)
         f = (1.0 - u)[:, None] * est.knots[i] + u[:, None] * est.knots[i + 1]
-        surface = ssh.copy()
+        moving = sea_tide.copy()
         if sea_level is not None:
             x = est.sea_level
-            surface += np.einsum("nk,nk->n", wa, x[w_i]) + np.einsum("nk,nk->n", wb, x[w_i + 1])
-        column = surface - h
+            moving += np.einsum("nk,nk->n", wa, x[w_i]) + np.einsum("nk,nk->n", wb, x[w_i + 1])
+        column = ssh - h
         wet = column > 0.0
-        pred = gamma + MGAL * f @ rot_eo.T + up * (water * np.where(wet, column, 0.0)
-                                                  + tide_up)[:, None]
+        up_term = water * (np.where(wet, column, 0.0) + 0.5 * wet * moving) + tide_up
+        pred = gamma + MGAL * f @ rot_eo.T + up * up_term[:, None]
         resid = (est.grav_e[intervals] - pred) * inv[:, None]
         # d pred / d p: the normal gradient, the water column (dh/dp = up^T) and the turn of
         # the normal along which it acts (d up / dp = e e^T / (N + h) + n n^T / (M + h))
-        up_term = water * np.where(wet, column, 0.0) + tide_up
         d_pred = normal_gravity_gradient_ecef(p, ell, centrifugal=False)
         d_pred = d_pred - (water * wet)[:, None, None] * up[:, :, None] * up[:, None, :]
         d_pred = d_pred + up_term[:, None, None] * _normal_turn(rot_en, lat, h, ell)
@@ -244,7 +251,7 @@ def knot_gravitation_family(ellipsoid: Ellipsoid, knots: Knots, rot_eo: np.ndarr
         j_k1[:, :, 3:] = half @ est.rot_eb[intervals + 1]
         jacs = [j_g, j_k, j_k1, j_fi, j_fj]
         if sea_level is not None:
-            d_w = -(inv * water * wet)[:, None, None] * up[:, :, None]  # (n, 3, 1)
+            d_w = -(inv * 0.5 * water * wet)[:, None, None] * up[:, :, None]  # (n, 3, 1)
             jacs += [d_w * wa[:, None, :], d_w * wb[:, None, :]]
         return Linearization(residual=resid, jacobians=jacs)
 

@@ -83,6 +83,12 @@ class SeaLevelModel:
         p = self.stationary()
         return phi, p - phi @ p @ phi.T
 
+    def level(self, knots: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``a(t)`` (m) from the knot states (n, 2) at times ``t``."""
+        i, wa, wb = self.weights(np.asarray(t, float))
+        x = np.asarray(knots, float)
+        return np.einsum("nk,nk->n", wa, x[i]) + np.einsum("nk,nk->n", wb, x[i + 1])
+
     def weights(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Knot index i and the (n, 2) weights on knots i and i+1 of ``a(t)``."""
         return hermite_weights(self.t_knot, t)

@@ -139,8 +139,8 @@ def map_product(fs: FieldSetup, ellipsoid, grid, sources: np.ndarray, level: np.
     return product, FieldLevel(mean=lvl_mean, sigma=lvl_sigma, n_nodes=int(covered.sum()))
 
 
-def track_field(fs: FieldSetup, ellipsoid, t_key: np.ndarray, pos_e: np.ndarray,
-                knots: np.ndarray, knot_cov: np.ndarray, ssh: np.ndarray
+def track_field(fs: FieldSetup, ellipsoid, pos_e: np.ndarray, knots: np.ndarray,
+                knot_cov: np.ndarray, ssh: np.ndarray, moving: np.ndarray
                 ) -> dict[str, np.ndarray]:
     """dg, xi, eta and their sigmas at every keyframe (vehicle depth).
 
@@ -150,8 +150,9 @@ def track_field(fs: FieldSetup, ellipsoid, t_key: np.ndarray, pos_e: np.ndarray,
         The solution's keyframe positions.
     knots, knot_cov : (n_knot, 3), (n_knot, 3, 3)
         The solution's knots (O frame, mGal) and their marginal covariances.
-    ssh : (K,)
-        Sea-surface height at each keyframe (m above the ellipsoid).
+    ssh, moving : (K,)
+        The static sea surface (m above the ellipsoid) and its moving part (known tide and the
+        estimated sea-level offset, m) at each keyframe.
     """
     # each keyframe's place between the knots, on the path the knots were placed on
     i, u = fs.knots.at_path(fs.knots.key_s)
@@ -163,7 +164,8 @@ def track_field(fs: FieldSetup, ellipsoid, t_key: np.ndarray, pos_e: np.ndarray,
     rot = _local_from_o(lat, lon, fs.layer.rot_eo)
     f = np.einsum("nij,nj->ni", rot, f)
     fvar = np.einsum("nij,nj->ni", rot**2, fvar)
-    f[:, 2] += fs.water * np.maximum(ssh - h, 0.0) / MGAL
+    wet = ssh - h > 0.0
+    f[:, 2] += fs.water * (np.where(wet, ssh - h, 0.0) + 0.5 * wet * moving) / MGAL
     (dg, xi, eta), gmag = _components(f, lat, lon, h, ellipsoid)
     fsig = np.sqrt(fvar)
     to_arcsec = MGAL / gmag / ARCSEC

@@ -116,7 +116,10 @@ class FieldSetup:
     residual_length : float
         Correlation length of the unrepresented field (m).
     ssh_interval : (K-1,)
-        The survey's sea-surface height at each interval midpoint (m).
+        The survey's static sea-surface height at each interval midpoint (m).
+    tide_interval : (K-1,)
+        The survey's known tide at each interval's mid time (m; a ``t, ssh`` series minus its
+        mean, else zero).
     water : float
         4 pi G rho_w (s^-2).
     h_ref : float
@@ -136,6 +139,7 @@ class FieldSetup:
     inside: np.ndarray
     residual_length: float
     ssh_interval: np.ndarray
+    tide_interval: np.ndarray
     water: float
     h_ref: float
     reference_depth: float
@@ -186,7 +190,8 @@ def field_setup(config: FieldConfig, *, ellipsoid, t_key: np.ndarray, pos_e: np.
                 used_key: np.ndarray, line_mask: np.ndarray, grid: MapGrid,
                 origin_lonlat: tuple[float, float], h_ref: float, reference_depth: float,
                 ssh_interval: np.ndarray, water: float,
-                sea_level: SeaLevelModel | None) -> FieldSetup:
+                sea_level: SeaLevelModel | None,
+                tide_interval: np.ndarray | None = None) -> FieldSetup:
     """Place the source layers and the knots.
 
     Parameters
@@ -222,7 +227,10 @@ def field_setup(config: FieldConfig, *, ellipsoid, t_key: np.ndarray, pos_e: np.
     return FieldSetup(layer=layer, knots=knots, kernel=kernel,
                       basis=level_basis(knots.pos_e, layer), inside=inside,
                       residual_length=config.residual_length * shallow,
-                      ssh_interval=np.asarray(ssh_interval, float), water=float(water),
+                      ssh_interval=np.asarray(ssh_interval, float),
+                      tide_interval=(np.zeros(len(ssh_interval)) if tide_interval is None
+                                     else np.asarray(tide_interval, float)),
+                      water=float(water),
                       h_ref=float(h_ref), reference_depth=float(reference_depth),
                       sea_level=sea_level, config=config,
                       source_sigma=np.asarray(config.source_sigma, float)[layer.layer])

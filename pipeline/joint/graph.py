@@ -57,7 +57,10 @@ class GraphConfig:
 
     dvl_scale_sigma: float = 0.002
     dvl_misalignment_sigma: float = 1.0  # deg, per axis, on top of the nominal mounting
-    zupt_sigma: float = 1e-4  # m/s: a tie rests on a fixed support (quay, deck at a pier)
+    zupt_sigma: float = 1e-4  # m/s, horizontal: a tie rests (on a support, or afloat)
+    # m/s, vertical: afloat, the vehicle rises and falls with the tide (1.4e-4 m/s for 1 m of
+    # M2); the depth record and the sea-level process carry the vertical motion there
+    zupt_vertical_sigma: float = 1e-3
     tie_position_sigma: float = 1.0
     initial_attitude_sigma: float = 0.01
     initial_position_sigma: float = 50.0
@@ -283,8 +286,12 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
                 xi, eta, sigma = tie.deflection
                 families.append(deflection_tie_family(ints, xi, eta, sigma, ell,
                                                       up * inp.tide_up[ints, None]))
-        zupt = gtsam.noiseModel.Isotropic.Sigma(3, sig.zupt_sigma)
         for k in tie.keyframes:
+            # the velocity prior in the local frame: horizontal tight, vertical loose
+            up_k = enu_to_ecef_matrix(*ecef_to_geodetic(inp.pos_e[k:k + 1], ell)[:2])[0][:, 2]
+            info = (np.eye(3) - np.outer(up_k, up_k)) / sig.zupt_sigma**2 + np.outer(
+                up_k, up_k) / sig.zupt_vertical_sigma**2
+            zupt = gtsam.noiseModel.Gaussian.Information(info)
             builtin.add(gtsam.PriorFactorVector(V(k), np.zeros(3), zupt))
             builtin.add(gtsam.GPSFactor(X(k), tie.pos_e, gtsam.noiseModel.Isotropic.Sigma(
                 3, sig.tie_position_sigma)))
@@ -316,4 +323,5 @@ def _field_variables(inp: GraphInputs, fs, imu_int, values, builtin, families) -
     span = inp.t_key[imu_int + 1] - inp.t_key[imu_int]
     families.append(knot_gravitation_family(
         inp.ellipsoid, fs.knots, fs.layer.rot_eo, imu_int, t_mid, span, inp.tide_up[imu_int],
-        fs.ssh_interval[imu_int], fs.water, cfg.white_density * MGAL, sea_level=fs.sea_level))
+        fs.ssh_interval[imu_int], fs.water, cfg.white_density * MGAL, sea_level=fs.sea_level,
+        sea_tide=fs.tide_interval[imu_int]))

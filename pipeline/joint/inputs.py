@@ -21,7 +21,7 @@ from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.joint.field_setup import field_setup, sea_level_model
 from vgrav.pipeline.joint.graph import BiasModel, GraphInputs, TieRows, bias_epochs
 from vgrav.pipeline.preprocess.prepared import Prepared
-from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
+from vgrav.pipeline.preprocess.sea_surface import sea_surface
 
 __all__ = ["epoch_specific_force", "graph_inputs"]
 
@@ -56,8 +56,9 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
     if not tack_mask.any():
         tack_mask = np.ones(n_key, bool)
         log.warning("no tack or tie lines: the map covers the whole track")
-    ssh_at = sea_surface_function(sc.survey.sea_surface_height)
-    depth_k = ssh_at(lat_k, lon_k) - h_k  # of the IMU reference point
+    surface = sea_surface(sc.survey.sea_surface_height)
+    ssh_at = surface.static
+    depth_k = surface.at(lat_k, lon_k, t_key) - h_k  # of the IMU reference point
     ref_depth, h_ref = _reference(survey, depth_k, depth_k + h_k, tack_mask)
     lat_c, lon_c = float(np.mean(lat_k[tack_mask])), float(np.mean(lon_k[tack_mask]))
     crs = product_crs(sc.products.crs, lon_c, lat_c)
@@ -125,7 +126,7 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
     used = np.zeros(n_key, bool)
     used[imu_int] = used[imu_int + 1] = True
     sea = sea_level_model(float(t_key[0]), float(t_key[-1]),
-                          series=hasattr(sc.survey.sea_surface_height, "t"),
+                          series=surface.is_series,
                           sigma=config.graph.sea_level_sigma,
                           series_sigma=config.graph.sea_level_series_sigma,
                           period=config.graph.sea_level_period,
@@ -136,7 +137,8 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
     fs = field_setup(config.field, ellipsoid=ell, t_key=t_key, pos_e=traj.pos_e, used_key=used,
                      line_mask=tack_mask, grid=grid, origin_lonlat=(lon_c, lat_c), h_ref=h_ref,
                      reference_depth=ref_depth, ssh_interval=ssh_at(lat_m, lon_m),
-                     water=-water_layer_gradient(sc.survey.water_density), sea_level=sea)
+                     water=-water_layer_gradient(sc.survey.water_density), sea_level=sea,
+                     tide_interval=surface.tide(0.5 * (t_key[:-1] + t_key[1:])))
     inputs = GraphInputs(
         ellipsoid=ell, t_key=t_key, rot_eb=traj.rot_eb, pos_e=traj.pos_e, vel_e=traj.vel_e,
         sample_dt=np.where(keep, imu.dt, 1.0)[keep], dtheta_b=imu.dtheta_b[keep],

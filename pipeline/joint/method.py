@@ -27,7 +27,7 @@ from vgrav.pipeline.joint.qr_factor import gaussian_graph, qr_factor
 from vgrav.pipeline.joint.solver import SolveResult, solve
 from vgrav.pipeline.joint.tables import residual_table, sensor_table, track_table
 from vgrav.pipeline.preprocess.prepared import Prepared
-from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
+from vgrav.pipeline.preprocess.sea_surface import sea_surface
 from vgrav.pipeline.solution import Solution, SolveFailed
 from vgrav.pipeline.staged.line_values import line_values
 
@@ -189,9 +189,13 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
     from vgrav.factors.earth.geodesy import ecef_to_geodetic
 
     lat, lon, _ = ecef_to_geodetic(est.pos_e, ell)
-    ssh = sea_surface_function(survey.config.survey.sea_surface_height)(lat, lon)
-    field = track_field(fs, ell, inputs.t_key, est.pos_e, est.knots, cov["knots"], ssh)
-    track = track_table(prep, ell, est, cov["pos"], field, ssh)
+    surface = sea_surface(survey.config.survey.sea_surface_height)
+    ssh = surface.static(lat, lon)
+    moving = surface.tide(inputs.t_key)
+    if fs.sea_level is not None:
+        moving = moving + fs.sea_level.level(est.sea_level, inputs.t_key)
+    field = track_field(fs, ell, est.pos_e, est.knots, cov["knots"], ssh, moving)
+    track = track_table(prep, ell, est, cov["pos"], field, ssh + moving)
     sensors = sensor_table(graph, est, cov)
     residuals, rejected = residual_table(prep, graph)
     sol = Solution(map_product=product, track=track, sensors=sensors, residuals=residuals,

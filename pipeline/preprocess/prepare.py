@@ -54,7 +54,7 @@ from vgrav.pipeline.preprocess.imu_resample import (
     resample_increments,
 )
 from vgrav.pipeline.preprocess.prepared import AidingRows, Prepared, PreprocessConfig
-from vgrav.pipeline.preprocess.sea_surface import sea_surface_function
+from vgrav.pipeline.preprocess.sea_surface import sea_surface
 from vgrav.pipeline.preprocess.segmentation import detect_lines
 from vgrav.surveys import columns as C
 from vgrav.surveys.errors import InputError
@@ -326,7 +326,8 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     r_anchor = geodetic_to_ecef(*anchor_llh, ell)
     if anchor_is_antenna:
         r_anchor = r_anchor - rot_eb_ref @ lever_gnss
-    ssh_f = sea_surface_function(sc.survey.sea_surface_height)
+    surface = sea_surface(sc.survey.sea_surface_height)
+    ssh_f = surface.static
     dvl_in = DvlInput(v_t, np.nan_to_num(vel), usable_ok, rot_bd,
                       np.asarray(sc.dvl.lever_arm, dtype=float))
     depth_in = DepthInput(d_t, depth_ok, np.asarray(sc.depth.lever_arm, dtype=float),
@@ -368,6 +369,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     kd = d_bin.index_key
     ssh_rows = ssh_f(np.interp(d_bin.t_mean, t_key, lat_k), np.interp(d_bin.t_mean, t_key,
                                                                         lon_k))
+    ssh_rows = ssh_rows + surface.tide(d_bin.t_mean)  # the known tide: h = ssh(t) - depth
     # the wave motion is correlated over a bin (7 s waves, 1 s bins): added after the mean
     wave = cfg.depth_wave_sigma * np.exp(-cfg.depth_wave_decay
                                          * np.clip(d_bin.mean[:, 0], 0.0, None))
@@ -385,7 +387,7 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     rate = rotation_rates(imu.t_start, imu.t_end, imu.dtheta_b, imu.valid, v_bin.t_mean, rot_at,
                           omega=ell.omega) if len(kv) else np.zeros((0, 3))
     depth_v = (ssh_f(np.interp(v_bin.t_mean, t_key, lat_k), np.interp(v_bin.t_mean, t_key, lon_k))
-               - np.interp(v_bin.t_mean, t_key, _h_k))
+               + surface.tide(v_bin.t_mean) - np.interp(v_bin.t_mean, t_key, _h_k))
     deep = depth_v >= cfg.dvl_min_depth
     if not deep.all():
         note("DVL: %d of %d rows near the surface (depth < %.1f m) not used by the processing",
