@@ -474,10 +474,14 @@ def load_reference_field(folder: Path, name: str, length: float | None, errors: 
                          *, max_reported: int = MAX_REPORTED) -> ReferenceFieldTable | None:
     """The ``[survey].reference_field`` file: ``lon, lat`` (deg) and per component (dg mGal,
     xi and eta arcsec) its value and ``<component>_sigma``: both given or both empty in a
-    row, sigmas positive, at least one value in the file."""
+    row, sigmas positive, at least one value in the file. An earlier survey's map.csv is read
+    as it is (its ``x, y`` and relative-sigma columns are ignored)."""
     comps = REFERENCE_FIELD_COMPONENTS
     spec = [Column("lon"), Column("lat")] + [Column(c, nan="always") for c in comps] + \
         [Column(f"{c}_sigma", nan="always") for c in comps]
+    # an earlier survey's map.csv as it is: its projected coordinates and relative sigmas are
+    # read and ignored
+    spec += [Column(c, required=False, nan="always") for c in ("x", "y", *C.MAP_RELATIVE)]
     raw = read_raw(folder, name, spec, errors, max_reported=max_reported)
     if raw is None:
         return None

@@ -159,6 +159,26 @@ def test_knot_gravitation_factor(problem):
         _check(fam, values, grid, rtol=1e-4, atol=1e-4)
 
 
+def test_reference_field_factor(problem):
+    from vgrav.factors.reference_factor import reference_field_families
+
+    grid, values, rng = problem
+    layer = _layer()
+    n = 5
+    pts = geodetic_to_ecef(LAT0 + rng.uniform(-0.002, 0.002, n),
+                           LON0 + rng.uniform(-0.003, 0.003, n), np.full(n, -300.0), ELL)
+    observed = rng.normal(size=(n, 3)) * 10
+    observed[1, 0] = np.nan  # a component not given at a point
+    sigma = np.abs(rng.normal(size=(n, 3))) + 1.0
+    fams = reference_field_families(source_kernel(pts, layer), level_basis(pts, layer),
+                                    rng.normal(size=(n, 3)), observed, sigma,
+                                    rng.uniform(0, 2000, size=(n, 2)), 800.0)
+    assert [f.name for f in fams] == ["reference_up", "reference_north", "reference_east"]
+    assert fams[2].evaluate(_estimate(values, grid)).residual.shape == (1, n - 1)
+    for fam in fams:
+        _check(fam, values, grid, rtol=1e-6, atol=1e-6)
+
+
 def test_sea_level_factor(problem):
     grid, values, _rng = problem
     sea = SeaLevelModel(t_knot=np.array([0.0, 600.0, 1200.0]), sigma=0.5, period=44714.0,

@@ -31,7 +31,8 @@ from vgrav.factors.field_sources import level_basis, source_kernel
 from vgrav.pipeline.joint.field_setup import FieldSetup
 from vgrav.pipeline.solution import MapProduct
 
-__all__ = ["FieldLevel", "map_product", "nodes_near_lines", "track_field"]
+__all__ = ["FieldLevel", "map_product", "nodes_near_lines", "reference_departure",
+           "track_field"]
 
 COMPONENTS = ("dg", "xi", "eta")
 
@@ -171,3 +172,20 @@ def track_field(fs: FieldSetup, ellipsoid, pos_e: np.ndarray, knots: np.ndarray,
     to_arcsec = MGAL / gmag / ARCSEC
     return {"dg": dg, "xi": xi, "eta": eta, "dg_sigma": fsig[:, 2],
             "xi_sigma": fsig[:, 1] * to_arcsec, "eta_sigma": fsig[:, 0] * to_arcsec}
+
+
+def reference_departure(ref, sources: np.ndarray, level: np.ndarray) -> dict:
+    """How far the solution moved from the reference field, per component: the rms of
+    (solution - reference) at its points and that rms in the reference's own sigmas."""
+    x = np.r_[sources, level]
+    pred = np.concatenate([ref.a_src, ref.a_level], axis=2) @ x + ref.offset
+    out = {"n_points": int(ref.observed.shape[0])}
+    for name, ax in (("dg", 2), ("xi", 1), ("eta", 0)):
+        use = np.isfinite(ref.observed[:, ax])
+        if not use.any():
+            continue
+        diff = pred[use, ax] - ref.observed[use, ax]
+        out[name] = {"n": int(use.sum()),
+                     "rms_mgal": float(np.sqrt(np.mean(diff**2))),
+                     "rms_normalized": float(np.sqrt(np.mean((diff / ref.sigma[use, ax]) ** 2)))}
+    return out

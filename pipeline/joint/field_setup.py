@@ -19,7 +19,8 @@ from vgrav.factors.grid import MapGrid
 from vgrav.factors.knot_factor import Knots, place_knots
 from vgrav.factors.sea_level import SeaLevelModel
 
-__all__ = ["FieldConfig", "FieldSetup", "field_setup", "sea_level_model"]
+__all__ = ["FieldConfig", "FieldSetup", "ReferenceSetup", "field_setup", "reference_setup",
+           "sea_level_model"]
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,9 @@ class FieldConfig:
         Width (natural log) of the weak prior around the starting values in that fit.
     max_fit_knots : int
         Knots used by the fit at most (evenly thinned; its cost grows with their cube).
+    reference_max_points : int
+        Reference-field points used at most (SURVEY_FORMAT v1.1 ``reference_field``; evenly
+        thinned: their errors are correlated, and the rows are dense).
     """
 
     source_layers: tuple[float, ...] = (1.0, 1.0, 4.0, 4.0)
@@ -84,6 +88,7 @@ class FieldConfig:
     knot_noise_sigma: float = 0.3
     hyper_log_sigma: float = 1.5
     max_fit_knots: int = 800
+    reference_max_points: int = 600
 
     def layer_specs(self, spacing: float) -> list[tuple[float, float]]:
         pairs = np.asarray(self.source_layers, float).reshape(-1, 2) * spacing
@@ -146,6 +151,7 @@ class FieldSetup:
     sea_level: SeaLevelModel | None
     config: FieldConfig
     source_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    reference: object | None = None  # ReferenceSetup
 
     def residual_sigma(self) -> np.ndarray:
         """(n_knot, 3) sigma of the unrepresented field at each knot (mGal)."""
@@ -234,3 +240,82 @@ def field_setup(config: FieldConfig, *, ellipsoid, t_key: np.ndarray, pos_e: np.
                       h_ref=float(h_ref), reference_depth=float(reference_depth),
                       sea_level=sea_level, config=config,
                       source_sigma=np.asarray(config.source_sigma, float)[layer.layer])
+
+
+@dataclass(frozen=True)
+class ReferenceSetup:
+    """The reference field's points inside the sources' reach, as the factor needs them.
+
+    Attributes
+    ----------
+    a_src, a_level : (n, 3, n_src), (n, 3, 8)
+        Disturbance at the points (their own east, north, up; mGal) per parameter.
+    offset : (n, 3)
+        The water layer at the reference depth (mGal, up).
+    observed, sigma : (n, 3)
+        Reference values and sigmas as east, north, up disturbance (mGal), NaN where missing.
+    xy : (n, 2)
+        Product-CRS positions (m).
+    length : float
+        Correlation length of the errors (m).
+    lonlat : (n, 2)
+        The points (deg), for the summary.
+    """
+
+    a_src: np.ndarray
+    a_level: np.ndarray
+    offset: np.ndarray
+    observed: np.ndarray
+    sigma: np.ndarray
+    xy: np.ndarray
+    length: float
+    lonlat: np.ndarray
+
+
+def reference_setup(table, fs: FieldSetup, grid: MapGrid, ellipsoid, *,
+                    max_points: int) -> ReferenceSetup | None:
+    """Reference-field rows for the points over the sources (None when none are).
+
+    Points beyond the outermost source layer are left out: the model cannot represent the
+    field there, so they would inform it wrongly. More than ``max_points`` are thinned evenly
+    (the errors are correlated: neighbouring points add little).
+    """
+    from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
+    from vgrav.factors.earth.geodesy import enu_to_ecef_matrix, geodetic_to_ecef
+    from vgrav.factors.earth.normal_gravity import normal_gravity_magnitude
+
+    if table is None or len(table) == 0:
+        return None
+    lon = np.asarray(table.lon, float)
+    lat = np.asarray(table.lat, float)
+    x, y = grid.to_xy(lon, lat)
+    lo, hi = fs.layer.xy.min(axis=0), fs.layer.xy.max(axis=0)
+    keep = np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
+    if keep.size == 0:
+        log.warning("reference field: none of its %d points lies over the sources; not used",
+                    len(table))
+        return None
+    if keep.size > max_points:
+        keep = keep[np.unique(np.linspace(0, keep.size - 1, max_points).round().astype(int))]
+    lon, lat, x, y = lon[keep], lat[keep], x[keep], y[keep]
+    h = np.full(lon.size, fs.h_ref)
+    pos = geodetic_to_ecef(lat, lon, h, ellipsoid)
+    rot = np.einsum("nji,jk->nik", enu_to_ecef_matrix(lat, lon), fs.layer.rot_eo)
+    a_src = np.einsum("nij,njk->nik", rot, source_kernel(pos, fs.layer))
+    a_level = np.einsum("nij,njk->nik", rot, level_basis(pos, fs.layer))
+    gmag = normal_gravity_magnitude(lat, h, ellipsoid) / MGAL  # mGal
+    to_mgal = gmag * ARCSEC  # mGal per arcsec
+    col = {c: np.asarray(getattr(table, c), float)[keep] for c in
+           ("dg", "xi", "eta", "dg_sigma", "xi_sigma", "eta_sigma")}
+    observed = np.column_stack([-to_mgal * col["eta"], -to_mgal * col["xi"], -col["dg"]])
+    sigma = np.column_stack([to_mgal * col["eta_sigma"], to_mgal * col["xi_sigma"],
+                             col["dg_sigma"]])
+    offset = np.zeros((lon.size, 3))
+    offset[:, 2] = fs.water * fs.reference_depth / MGAL
+    log.info("reference field: %d of its %d points over the sources (dg %d, xi %d, eta %d), "
+             "errors correlated over %.0f m", lon.size, len(table),
+             int(np.isfinite(col["dg"]).sum()), int(np.isfinite(col["xi"]).sum()),
+             int(np.isfinite(col["eta"]).sum()), table.length)
+    return ReferenceSetup(a_src=a_src, a_level=a_level, offset=offset, observed=observed,
+                          sigma=sigma, xy=np.column_stack([x, y]), length=float(table.length),
+                          lonlat=np.column_stack([lon, lat]))

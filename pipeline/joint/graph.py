@@ -30,6 +30,7 @@ from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_params
 from vgrav.factors.knot_factor import knot_gravitation_family, knot_source_families
+from vgrav.factors.reference_factor import reference_field_families
 from vgrav.factors.sea_level import sea_level_families
 from vgrav.factors.state import A, B, C, Estimate, F, G, K, L, Q, S, V, W, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
@@ -315,6 +316,10 @@ def _field_variables(inp: GraphInputs, fs, imu_int, values, builtin, families) -
                                             cfg.level_prior_sigma())))
     families.extend(knot_source_families(fs.knots, fs.kernel, fs.basis, fs.residual_sigma(),
                                          fs.residual_length))
+    if fs.reference is not None:
+        ref = fs.reference
+        families.extend(reference_field_families(ref.a_src, ref.a_level, ref.offset,
+                                                 ref.observed, ref.sigma, ref.xy, ref.length))
     if fs.sea_level is not None:
         for i in range(fs.sea_level.n):
             values.insert(W(i), np.zeros(2))

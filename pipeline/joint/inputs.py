@@ -18,7 +18,7 @@ from vgrav.factors.earth.water import water_layer_gradient
 from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise
 from vgrav.pipeline.config import RunConfig
-from vgrav.pipeline.joint.field_setup import field_setup, sea_level_model
+from vgrav.pipeline.joint.field_setup import field_setup, reference_setup, sea_level_model
 from vgrav.pipeline.joint.graph import BiasModel, GraphInputs, TieRows, bias_epochs
 from vgrav.pipeline.preprocess.prepared import Prepared
 from vgrav.pipeline.preprocess.sea_surface import sea_surface
@@ -139,6 +139,10 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
                      reference_depth=ref_depth, ssh_interval=ssh_at(lat_m, lon_m),
                      water=-water_layer_gradient(sc.survey.water_density), sea_level=sea,
                      tide_interval=surface.tide(0.5 * (t_key[:-1] + t_key[1:])))
+    ref_table = sc.survey.reference_field
+    if ref_table is not None:
+        fs.reference = reference_setup(ref_table, fs, grid, ell,
+                                       max_points=config.field.reference_max_points)
     inputs = GraphInputs(
         ellipsoid=ell, t_key=t_key, rot_eb=traj.rot_eb, pos_e=traj.pos_e, vel_e=traj.vel_e,
         sample_dt=np.where(keep, imu.dt, 1.0)[keep], dtheta_b=imu.dtheta_b[keep],

@@ -20,7 +20,12 @@ from vgrav.factors.state import A, B, F, K, L, Q, S, X
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.joint.covariance import IndeterminateSystem, selected_covariance
 from vgrav.pipeline.joint.field_prior import fit_field_statistics
-from vgrav.pipeline.joint.field_products import map_product, nodes_near_lines, track_field
+from vgrav.pipeline.joint.field_products import (
+    map_product,
+    nodes_near_lines,
+    reference_departure,
+    track_field,
+)
 from vgrav.pipeline.joint.graph import build_graph
 from vgrav.pipeline.joint.inputs import graph_inputs
 from vgrav.pipeline.joint.qr_factor import gaussian_graph, qr_factor
@@ -222,5 +227,8 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
         "statistics_fitted": stats is not None,
         "sea_level_sigma_m": fs.sea_level.sigma if fs.sea_level is not None else 0.0,
         "level": level.as_dict()}
+    if fs.reference is not None:
+        sol.field_model["reference_field"] = reference_departure(fs.reference, est.sources,
+                                                                 est.level)
     sol.stage_seconds = stage
     return sol
