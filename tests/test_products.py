@@ -312,7 +312,7 @@ def test_reader_reports_bad_folders(tmp_path, rng):
 
     out3 = tmp_path / "p3"
     write(out3, rng)
-    with rasterio.open(out3 / "map.tif", "r+") as ds:
+    with rasterio.open(out3 / "map.tif", "r+", IGNORE_COG_LAYOUT_BREAK="YES") as ds:
         ds.set_band_description(2, "north")
         ds.update_tags(3, units="mGal")
     with pytest.raises(InputError) as info:
@@ -344,3 +344,91 @@ def test_extension_columns_and_nan_text(tmp_path, rng):
     assert list(got.columns) == [*TRACK, "kind", "speed"]
     assert (got["kind"] == "tack").all() and (got["speed"] == 1.5).all()
     assert np.isnan(got.loc[1, "xi"]) and pd.api.types.is_float_dtype(got["xi"])
+
+
+def test_map_tif_is_a_cloud_optimized_geotiff(tmp_path, rng):
+    paths, _ = write(tmp_path / "p", rng)
+    with rasterio.open(paths["map.tif"]) as ds:
+        assert ds.tags(ns="IMAGE_STRUCTURE")["LAYOUT"] == "COG"
+        assert ds.profile["tiled"]
+        assert ds.overviews(1), "a COG has overviews"
+
+
+def test_map_nc_is_cf_and_opens_in_xarray(tmp_path, rng):
+    import xarray as xr
+
+    paths, args = write(tmp_path / "p", rng)
+    mp = args["map_product"]
+    with xr.open_dataset(paths["map.nc"]) as ds:
+        assert ds.attrs["Conventions"] == "CF-1.8"
+        assert ds.attrs["ellipsoid"] == "PZ-90.11" and ds.attrs["reference_depth_m"] == 812.5
+        assert ds.attrs["time_origin"] == "2026-06-01T00:00:00Z"
+        for name in MAP_BANDS:
+            var = ds[name]
+            assert var.dims == ("y", "x")
+            assert var.attrs["units"] == MAP_BAND_UNITS[name] and var.attrs["long_name"]
+            assert var.attrs["grid_mapping"] == "crs"
+            np.testing.assert_allclose(var.values, mp.band(name).astype(np.float32))
+        assert ds["x"].attrs["units"] == "m" and ds["lat"].attrs["units"] == "degrees_north"
+        assert ds["lat"].dims == ("y", "x")
+        assert pyproj.CRS.from_wkt(ds["crs"].attrs["crs_wkt"]).to_epsg() == 32636
+        x, y = mp.grid.node_xy()
+        np.testing.assert_allclose(ds["x"].values, x[:NX])
+        np.testing.assert_allclose(ds["y"].values, y[::NX])
+        lon, _lat = mp.grid.to_lonlat(x[:NX], np.full(NX, y[0]))
+        np.testing.assert_allclose(ds["lon"].values[0], lon, atol=1e-12)
+    # GDAL (the reader of QGIS) finds the same grid and CRS
+    with rasterio.open(f"netcdf:{paths['map.nc']}:xi") as ds:
+        assert ds.crs.to_epsg() == 32636
+        assert ds.transform.a == 250.0
+        np.testing.assert_allclose(ds.read(1)[::-1] if ds.transform.e < 0 else ds.read(1),
+                                   mp.band("xi").astype(np.float32))
+
+
+def test_summary_units_cover_every_column(tmp_path, rng):
+    paths, _ = write(tmp_path / "p", rng)
+    units = json.loads(paths["summary.json"].read_text())["units"]
+    for table in ("map.csv", "track.csv", "sensors.csv"):
+        header = paths[table].read_text().splitlines()[0].split(",")
+        assert list(units[table]) == header
+        assert all(u is not None for u in units[table].values()), units[table]
+    assert units["track.csv"]["dg_sigma"] == "mGal" and units["track.csv"]["t"] == "s"
+    assert units["sensors.csv"]["accel_bias_z"] == "m/s^2"
+    assert units["sensors.csv"]["dvl_scale_sigma"] == "1"
+    assert units["map.tif"]["xi_sigma"] == "arcsec"
+
+
+def test_extra_map_bands_and_scalars_are_written_everywhere(tmp_path, rng):
+    import dataclasses
+
+    import xarray as xr
+
+    mp = make_map(rng)
+
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class WithLevel(MapProduct):
+        extra_bands: dict = dataclasses.field(default_factory=dict)
+        scalars: dict = dataclasses.field(default_factory=dict)
+
+    fields = {f.name: getattr(mp, f.name) for f in dataclasses.fields(MapProduct)}
+    rel = 0.5 * mp.dg_sigma
+    ext = WithLevel(**fields, extra_bands={"dg_rel_sigma": rel}, scalars={"dg_level_sigma": 0.3})
+    paths, _ = write(tmp_path / "p", rng, map_product=ext)
+    with rasterio.open(paths["map.tif"]) as ds:
+        assert ds.count == 7 and ds.descriptions[6] == "dg_rel_sigma"
+        assert ds.tags(7)["units"] == "mGal" and float(ds.tags()["dg_level_sigma"]) == 0.3
+    with xr.open_dataset(paths["map.nc"]) as ds:
+        assert ds["dg_rel_sigma"].attrs["units"] == "mGal"
+        assert ds.attrs["dg_level_sigma"] == 0.3
+    header = paths["map.csv"].read_text().splitlines()[0].split(",")
+    assert header == [*MAP, "dg_rel_sigma"]
+    assert read_products(tmp_path / "p").map.dg.shape == (NY, NX)
+
+
+def test_products_are_byte_identical_on_a_rewrite(tmp_path, rng):
+    import copy
+
+    _, args = write(tmp_path / "a", rng)
+    write_products(tmp_path / "b", **copy.deepcopy(args))
+    a, b = snapshot(tmp_path / "a"), snapshot(tmp_path / "b")
+    assert a == b

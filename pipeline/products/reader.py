@@ -113,8 +113,8 @@ def _read_map_tif(path: Path, errors: ErrorCollector):
         return None, None, None
     with ds:
         n_before = len(errors.messages)
-        if ds.count != len(MAP_BANDS):
-            errors.add(f"{path}: {ds.count} band(s), expected {len(MAP_BANDS)} "
+        if ds.count < len(MAP_BANDS):  # bands beyond the six are compatible extensions
+            errors.add(f"{path}: {ds.count} band(s), expected at least {len(MAP_BANDS)} "
                        f"({', '.join(MAP_BANDS)})")
         else:
             for i, name in enumerate(MAP_BANDS, start=1):
@@ -144,7 +144,7 @@ def _read_map_tif(path: Path, errors: ErrorCollector):
             errors.add(f"{path}: transform {tuple(tr)[:6]} is not north-up with square pixels")
         if len(errors.messages) > n_before:
             return None, None, None
-        data = ds.read().astype(float)[:, ::-1, :]  # north-up rows -> iy = 0 south
+        data = ds.read(list(range(1, len(MAP_BANDS) + 1))).astype(float)[:, ::-1, :]  # iy=0 south
         s = tr.a
         grid = MapGrid(crs=_from_rasterio_crs(ds.crs), x0=tr.c + 0.5 * s,
                        y0=tr.f - 0.5 * s - (ds.height - 1) * s, spacing=s, nx=ds.width,

@@ -1,9 +1,10 @@
 """Writing the products of ``vgrav run``, atomically as a set (:func:`write_products`).
 
 The files are described in :mod:`vgrav.pipeline.products.files` (and docs/products.md).
-Atomicity: everything is written into a hidden temporary folder beside the products folder
-(same file system) and the set replaces the products folder as a whole only once every file is
-complete; see :func:`write_products`.
+Atomicity: :func:`prepare_products` checks every table first, :func:`write_product_files` writes
+them into the staging folder of a :func:`~vgrav.pipeline.products.transaction.products_transaction`
+and the set replaces the products folder as a whole; ``vgrav run`` adds the report, the
+GeoPackage and the log to the same transaction.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import json
 import math
 import os
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +23,10 @@ import pandas as pd
 import pyproj
 
 from vgrav.pipeline.products.files import (
+    CONTRACT_VERSION,
     FORMAT_VERSION,
     MAP_CSV,
+    MAP_NC,
     MAP_TIF,
     RESIDUALS,
     RESIDUALS_CSV,
@@ -33,11 +37,10 @@ from vgrav.pipeline.products.files import (
     check_time,
 )
 from vgrav.pipeline.solution import MapProduct
-from vgrav.surveys.atomic import atomic_dir
-from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, TRACK
-from vgrav.surveys.errors import InputError
+from vgrav.surveys.columns import MAP_BANDS, TRACK
 
-__all__ = ["write_products"]
+__all__ = ["PreparedProducts", "map_bands", "map_scalars", "prepare_products", "summary_text",
+           "write_product_files", "write_products"]
 
 
 # printf formats per column: fixed decimals chosen well below each quantity's accuracy
@@ -94,9 +97,66 @@ def write_products(
     out_dir : path-like
         The products folder (e.g. ``SURVEY/products``). It may not exist yet; if it exists it
         must be empty or a previous products folder (it holds ``summary.json``), and it is then
-        replaced as a whole: files in it that this call does not write (an old report.html or
-        evaluation.json) disappear with it, since they describe the old products.
+        replaced as a whole (:mod:`vgrav.pipeline.products.transaction`): vgrav's files of the
+        old set (an old report.html or evaluation.json) disappear with it, since they describe
+        the old products; files vgrav did not write are kept.
+    map_product, track, sensors, summary, ellipsoid, time_origin, residuals, extra_files
+        As :func:`write_product_files`.
+
+    Returns
+    -------
+    dict of str to Path
+        Final path of every file written, by file name.
+
+    Raises
+    ------
+    InputError
+        If ``out_dir`` exists and is not a folder, or is a non-empty folder without
+        summary.json (not a products folder: it is never deleted), or cannot be written.
+    ValueError
+        If an argument breaks the contract (missing columns, bad values); nothing is written.
+    ProductsWriteError
+        The file system refused (full, read-only); nothing of the new set remains.
+    """
+    from vgrav.pipeline.products.transaction import check_writable, products_transaction
+
+    out_dir = Path(out_dir)
+    check_writable(out_dir)
+    prepared = prepare_products(map_product=map_product, track=track, sensors=sensors,
+                                summary=summary, ellipsoid=ellipsoid, time_origin=time_origin,
+                                residuals=residuals, extra_files=extra_files)
+    with products_transaction(out_dir) as tmp:
+        names = write_product_files(tmp, prepared)
+    return {name: out_dir / name for name in names}
+
+
+@dataclass(frozen=True)
+class PreparedProducts:
+    """The checked tables of a products set (:func:`prepare_products`), ready to write."""
+
+    map_product: MapProduct
+    track: pd.DataFrame
+    sensors: pd.DataFrame
+    residuals: pd.DataFrame | None
+    summary: dict
+    ellipsoid: str
+    time_origin: str
+    extras: dict
+
+
+def prepare_products(*, map_product: MapProduct, track: pd.DataFrame, sensors: pd.DataFrame,
+                     summary: Mapping[str, Any], ellipsoid: str, time_origin: str,
+                     residuals: pd.DataFrame | None = None,
+                     extra_files: Mapping[str, ExtraContent] | None = None) -> PreparedProducts:
+    """Check every argument against the contract before anything is written.
+
+    Parameters
+    ----------
     map_product : MapProduct
+        Its six bands plus any ``extra_bands`` (name -> (ny, nx) array, e.g. ``dg_rel_sigma``)
+        are written to map.tif, map.nc and map.csv; its ``scalars`` (name -> float, e.g.
+        ``dg_level_sigma``), when it has them, become map.tif dataset tags and map.nc global
+        attributes. Units come from :mod:`vgrav.pipeline.products.units`.
     track : DataFrame
         One row per solved state with every ``TRACK`` column (``t`` strictly increasing; sigmas
         in m, mGal, arcsec). Extra columns are written after the contract's, in given order.
@@ -105,8 +165,8 @@ def write_products(
         and ``<name>_sigma``.
     summary : mapping
         JSON-serialisable summary (numpy scalars/arrays accepted; NaN and inf become null).
-        ``software`` (versions, :func:`~vgrav.pipeline.products.versions.software_versions`) and
-        ``format_version`` are added.
+        ``software`` (versions, :func:`~vgrav.pipeline.products.versions.software_versions`),
+        ``format_version``, ``contract`` and ``units`` (of every CSV column) are added.
     ellipsoid : str
         The survey's ellipsoid name (``PZ-90.11``, ``WGS84`` or ``GRS80``).
     time_origin : str
@@ -119,29 +179,11 @@ def write_products(
         ``DataFrame`` (CSV, ``%.12g``) or a callable ``f(path)`` that writes the file at
         ``path``. Standard product names are not allowed.
 
-    Returns
-    -------
-    dict of str to Path
-        Final path of every file written, by file name.
-
     Raises
     ------
-    InputError
-        If ``out_dir`` exists and is not a folder, or is a non-empty folder without
-        summary.json (not a products folder: it is never deleted).
     ValueError
-        If an argument breaks the contract (missing columns, bad values); nothing is written.
-
-    Notes
-    -----
-    Every file is written into a hidden temporary folder ``.<name>.*.part`` beside ``out_dir``.
-    If anything fails, the temporary folder is removed and ``out_dir`` is untouched. Only when all
-    files are complete is the old folder renamed aside (``.<name>.*.old``), the new one renamed
-    to ``out_dir`` and the old one deleted. A process killed between those two renames leaves
-    no ``out_dir`` but the previous products intact in ``.<name>.*.old/<name>``.
+        If an argument breaks the contract (missing columns, bad values).
     """
-    out_dir = Path(out_dir)
-    _check_replaceable(out_dir)
     ellipsoid, time_origin = _check_metadata(ellipsoid, time_origin)
     if not isinstance(map_product, MapProduct):
         raise ValueError(f"map_product must be a MapProduct, got {type(map_product).__name__}")
@@ -149,49 +191,70 @@ def write_products(
     sensors_out = _prepare_sensors(sensors)
     residuals_out = None if residuals is None else _prepare_residuals(residuals)
     extras = _check_extra_files(extra_files or {})
-    summary_text = _summary_text(summary)
-    mode = _folder_mode(out_dir)
-
-    names: list[str] = []
-    # An absolute path, so that "." or "products/" have a real name and parent for the swap.
-    with atomic_dir(Path(os.path.abspath(out_dir)), replace=True) as tmp:
-        os.chmod(tmp, mode)
-        _write_map_tif(tmp / MAP_TIF, map_product, ellipsoid=ellipsoid, time_origin=time_origin)
-        _write_csv(tmp / MAP_CSV, map_product.to_frame(), _MAP_FORMATS)
-        _write_csv(tmp / TRACK_CSV, track_out, _TRACK_FORMATS)
-        _write_csv(tmp / SENSORS_CSV, sensors_out, {"t": _FMT_T})
-        names += [MAP_TIF, MAP_CSV, TRACK_CSV, SENSORS_CSV]
-        if residuals_out is not None:
-            _write_csv(tmp / RESIDUALS_CSV, residuals_out, _RESIDUAL_FORMATS)
-            names.append(RESIDUALS_CSV)
-        for name, content in extras.items():
-            _write_extra(tmp / name, content)
-            if not (tmp / name).is_file():
-                raise ValueError(f"extra file {name!r}: its writer did not create the file")
-            names.append(name)
-        (tmp / SUMMARY_JSON).write_text(summary_text, encoding="utf-8")
-        names.append(SUMMARY_JSON)
-    return {name: out_dir / name for name in names}
+    if not isinstance(summary, Mapping):
+        raise ValueError(f"summary must be a mapping, got {type(summary).__name__}")
+    summary_out = _json_safe(summary, "")
+    return PreparedProducts(map_product=map_product, track=track_out, sensors=sensors_out,
+                            residuals=residuals_out, summary=summary_out, ellipsoid=ellipsoid,
+                            time_origin=time_origin, extras=extras)
 
 
-def _check_replaceable(out_dir: Path) -> None:
-    if not out_dir.exists():
-        return
-    if not out_dir.is_dir():
-        raise InputError(f"{out_dir}: exists and is not a folder; the products need a folder")
-    if any(out_dir.iterdir()) and not (out_dir / SUMMARY_JSON).is_file():
-        raise InputError(
-            f"{out_dir}: folder is not empty and has no {SUMMARY_JSON}, so it is not a vgrav "
-            "products folder; refusing to replace it (choose a new or empty output folder)")
+def write_product_files(directory: str | os.PathLike, prepared: PreparedProducts) -> list[str]:
+    """Write the files of a checked set into ``directory`` (a staging folder; not atomic).
+
+    Returns the names written, summary.json last.
+    """
+    tmp = Path(directory)
+    mp = prepared.map_product
+    bands = map_bands(mp)
+    _write_map_tif(tmp / MAP_TIF, mp, bands, ellipsoid=prepared.ellipsoid,
+                   time_origin=prepared.time_origin)
+    _write_map_nc(tmp / MAP_NC, mp, bands, ellipsoid=prepared.ellipsoid,
+                  time_origin=prepared.time_origin)
+    map_frame = mp.to_frame()
+    flat = np.flatnonzero(mp.constrained.ravel())
+    for name in bands:
+        if name not in map_frame.columns:
+            map_frame[name] = bands[name].ravel()[flat]
+    _write_csv(tmp / MAP_CSV, map_frame, {**{n: _FMT_FIELD for n in bands}, **_MAP_FORMATS})
+    _write_csv(tmp / TRACK_CSV, prepared.track, _TRACK_FORMATS)
+    _write_csv(tmp / SENSORS_CSV, prepared.sensors, {"t": _FMT_T})
+    names = [MAP_TIF, MAP_NC, MAP_CSV, TRACK_CSV, SENSORS_CSV]
+    tables = {MAP_CSV: list(map_frame.columns), TRACK_CSV: list(prepared.track.columns),
+              SENSORS_CSV: list(prepared.sensors.columns)}
+    if prepared.residuals is not None:
+        _write_csv(tmp / RESIDUALS_CSV, prepared.residuals, _RESIDUAL_FORMATS)
+        names.append(RESIDUALS_CSV)
+        tables[RESIDUALS_CSV] = list(prepared.residuals.columns)
+    for name, content in prepared.extras.items():
+        _write_extra(tmp / name, content)
+        if not (tmp / name).is_file():
+            raise ValueError(f"extra file {name!r}: its writer did not create the file")
+        names.append(name)
+        if isinstance(content, pd.DataFrame):
+            tables[name] = [str(c) for c in content.columns]
+    (tmp / SUMMARY_JSON).write_text(summary_text(prepared.summary, tables, bands),
+                                    encoding="utf-8")
+    names.append(SUMMARY_JSON)
+    return names
 
 
-def _folder_mode(out_dir: Path) -> int:
-    # mkdtemp creates 0700 folders; give the products the usual permissions instead.
-    if out_dir.is_dir():
-        return out_dir.stat().st_mode & 0o7777
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o777 & ~umask
+def map_bands(product: MapProduct) -> dict[str, np.ndarray]:
+    """Every band of the map product, NaN at unconstrained nodes: the six of the contract, then
+    the product's ``extra_bands`` (if it has any), in order. Arrays (ny, nx), row 0 south."""
+    bands = {name: product.band(name) for name in MAP_BANDS}
+    for name, values in dict(getattr(product, "extra_bands", None) or {}).items():
+        arr = np.asarray(values, dtype=float)
+        if arr.shape != product.constrained.shape:
+            raise ValueError(f"map band {name}: shape {arr.shape}, the grid needs "
+                             f"{product.constrained.shape}")
+        bands[str(name)] = np.where(product.constrained, arr, np.nan)
+    return bands
+
+
+def map_scalars(product: MapProduct) -> dict[str, float]:
+    """The map product's scalar attributes (``scalars``: e.g. ``dg_level_sigma``), if any."""
+    return {str(k): float(v) for k, v in dict(getattr(product, "scalars", None) or {}).items()}
 
 
 def _check_metadata(ellipsoid: str, time_origin: str) -> tuple[str, str]:
@@ -383,9 +446,26 @@ def _to_rasterio_crs(crs: pyproj.CRS):
     return RioCRS.from_wkt(crs.to_wkt())
 
 
-def _write_map_tif(path: Path, product: MapProduct, *, ellipsoid: str, time_origin: str) -> None:
+def _cog_layout(nx: int, ny: int) -> tuple[int, int]:
+    """Tile size and number of overview levels of the COG: 256-pixel tiles for grids wider
+    than 512 nodes, else 128 (GDAL's smallest); overviews halve down to about 16 pixels, also
+    on a grid smaller than one tile (GDAL would make none there by itself), at least one."""
+    size = 256 if max(nx, ny) > 512 else 128
+    levels = max(int(np.ceil(np.log2(max(nx, ny, 1) / 16.0))), 1 if max(nx, ny) > 1 else 0)
+    return size, levels
+
+
+def _write_map_tif(path: Path, product: MapProduct, bands: Mapping[str, np.ndarray], *,
+                   ellipsoid: str, time_origin: str) -> None:
+    """map.tif as a Cloud Optimized GeoTIFF: built in memory as a GeoTIFF with its band
+    descriptions and tags, then copied by GDAL's COG driver (tiles, overviews averaged, deflate
+    with the floating-point predictor; GDAL reports ``LAYOUT=COG``)."""
     import rasterio
+    from rasterio.io import MemoryFile
+    from rasterio.shutil import copy as rio_copy
     from rasterio.transform import Affine
+
+    from vgrav.pipeline.products.units import column_unit
 
     grid = product.grid
     s = grid.spacing
@@ -393,20 +473,47 @@ def _write_map_tif(path: Path, product: MapProduct, *, ellipsoid: str, time_orig
     # Pixel-is-area, node at the pixel centre: the raster's outer edge lies half a spacing
     # beyond the outermost nodes.
     transform = Affine(s, 0.0, grid.x0 - 0.5 * s, 0.0, -s, y_north + 0.5 * s)
-    data = np.stack([product.band(name)[::-1] for name in MAP_BANDS]).astype(np.float32)
+    names = list(bands)
+    data = np.stack([bands[name][::-1] for name in names]).astype(np.float32)
     profile = {
-        "driver": "GTiff", "width": grid.nx, "height": grid.ny, "count": len(MAP_BANDS),
+        "driver": "GTiff", "width": grid.nx, "height": grid.ny, "count": len(names),
         "dtype": "float32", "nodata": np.nan, "crs": _to_rasterio_crs(grid.crs),
-        "transform": transform, "compress": "deflate", "predictor": 3,
+        "transform": transform,
     }
-    with rasterio.open(path, "w", **profile) as ds:
-        ds.write(data)
-        for i, name in enumerate(MAP_BANDS, start=1):
-            ds.set_band_description(i, name)
-            ds.update_tags(i, units=MAP_BAND_UNITS[name])
-        ds.units = tuple(MAP_BAND_UNITS[name] for name in MAP_BANDS)
-        ds.update_tags(reference_depth_m=repr(product.reference_depth_m), ellipsoid=ellipsoid,
-                       time_origin=time_origin, AREA_OR_POINT="Area")
+    units = [column_unit(name) or "unknown" for name in names]
+    tags = {"reference_depth_m": repr(product.reference_depth_m), "ellipsoid": ellipsoid,
+            "time_origin": time_origin, "AREA_OR_POINT": "Area",
+            **{k: repr(v) for k, v in map_scalars(product).items()}}
+    block, levels = _cog_layout(grid.nx, grid.ny)
+    with rasterio.Env(GDAL_NUM_THREADS="1"), MemoryFile() as mem:
+        with mem.open(**profile) as ds:
+            ds.write(data)
+            for i, (name, unit) in enumerate(zip(names, units, strict=True), start=1):
+                ds.set_band_description(i, name)
+                ds.update_tags(i, units=unit)
+            ds.units = tuple(units)
+            ds.update_tags(**tags)
+        with mem.open() as src:
+            rio_copy(src, str(path), driver="COG", COMPRESS="DEFLATE", PREDICTOR="FLOATING_POINT",
+                     BLOCKSIZE=block, OVERVIEW_COUNT=levels, OVERVIEWS="IGNORE_EXISTING",
+                     OVERVIEW_RESAMPLING="AVERAGE", NUM_THREADS="1")
+
+
+def _write_map_nc(path: Path, product: MapProduct, bands: Mapping[str, np.ndarray], *,
+                  ellipsoid: str, time_origin: str) -> None:
+    from vgrav.pipeline.products.netcdf import write_map_nc
+    from vgrav.pipeline.products.versions import software_versions
+
+    grid = product.grid
+    x = grid.x0 + grid.spacing * np.arange(grid.nx)
+    y = grid.y0 + grid.spacing * np.arange(grid.ny)
+    xx, yy = np.meshgrid(x, y)
+    lon, lat = grid.to_lonlat(xx.ravel(), yy.ravel())
+    attributes = {"reference_depth_m": product.reference_depth_m, "ellipsoid": ellipsoid,
+                  "time_origin": time_origin, **map_scalars(product)}
+    write_map_nc(path, bands=bands, x=x, y=y, lon=np.asarray(lon).reshape(xx.shape),
+                 lat=np.asarray(lat).reshape(xx.shape), crs=grid.crs, attributes=attributes,
+                 source=f"vgrav {software_versions()['vgrav']}")
 
 
 def _json_safe(value: Any, where: str) -> Any:
@@ -430,13 +537,25 @@ def _json_safe(value: Any, where: str) -> Any:
                      f"serialisable: {value!r}")
 
 
-def _summary_text(summary: Mapping[str, Any]) -> str:
+def summary_text(summary: Mapping[str, Any], tables: Mapping[str, list[str]],
+                 bands: Mapping[str, np.ndarray] | None = None) -> str:
+    """summary.json's text: ``summary`` plus ``software``, ``format_version``, ``contract`` and
+    ``units`` (for every CSV product its columns' units, and the map bands')."""
+    from vgrav.pipeline.products.units import RESIDUAL_UNITS, table_units
     from vgrav.pipeline.products.versions import software_versions
 
-    if not isinstance(summary, Mapping):
-        raise ValueError(f"summary must be a mapping, got {type(summary).__name__}")
     out = _json_safe(summary, "")
     software = out.get("software")
     out["software"] = {**(software if isinstance(software, dict) else {}), **software_versions()}
     out.setdefault("format_version", FORMAT_VERSION)
+    out.setdefault("contract", CONTRACT_VERSION)
+    units = dict(out.get("units") or {}) if isinstance(out.get("units"), dict) else {}
+    for name, columns in tables.items():
+        units[name] = table_units(columns)
+    if bands is not None:
+        units[MAP_TIF] = table_units(bands)
+        units[MAP_NC] = units[MAP_TIF]
+    if RESIDUALS_CSV in tables:
+        units["residual_units"] = dict(RESIDUAL_UNITS)
+    out["units"] = units
     return json.dumps(out, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
