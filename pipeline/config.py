@@ -7,11 +7,22 @@ Sections map one to one to the stage option dataclasses: ``[preprocess]`` ->
 :class:`~vgrav.pipeline.staged.config.StagedConfig` (the staged method, ``vgrav run --method
 staged``). Unknown keys and values of the wrong type are errors naming the key (a typo must not be
 silently ignored).
+
+The ``settings`` block of a run's summary.json is this configuration as JSON: ``--config``
+accepts a summary.json (or any JSON file holding the tables) as well as TOML, and loads it back
+unchanged. ``vgrav config --template`` writes every key with its default and its description
+as a commented TOML file to start from; ``vgrav config --from products/summary.json`` writes a
+run's settings as TOML.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import inspect
+import json
+import re
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +33,8 @@ from vgrav.pipeline.preprocess.prepared import PreprocessConfig
 from vgrav.pipeline.staged.config import StagedConfig
 from vgrav.surveys.errors import ErrorCollector, InputError
 
-__all__ = ["MapConfig", "RunConfig", "load_run_config"]
+__all__ = ["MapConfig", "RunConfig", "add_arguments", "config_toml", "load_run_config", "main",
+           "template"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +87,18 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector):
             errors.add(f"{label}: unknown key {key!r} (known: {', '.join(sorted(fields))})")
             continue
         current = getattr(obj, key)
+        if value is None and (current is None or _optional(fields[key])):
+            changes[key] = None   # JSON null (summary.json) for an unset optional value
+            continue
+        if current is None and _optional(fields[key]):
+            changes[key] = value
+            continue
+        if isinstance(current, dict):
+            if not isinstance(value, dict) or not all(isinstance(v, str) for v in value.values()):
+                errors.add(f"{label}.{key}: expected a table of strings, got {value!r}")
+                continue
+            changes[key] = {**current, **{str(k): v for k, v in value.items()}}
+            continue
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
                 errors.add(f"{label}.{key}: expected a table, got {value!r}")
@@ -106,19 +130,173 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector):
     return dataclasses.replace(obj, **changes) if changes else obj
 
 
+def _optional(f: dataclasses.Field) -> bool:
+    return "None" in str(f.type)
+
+
 def load_run_config(path: str | Path | None) -> RunConfig:
-    """Defaults, overridden by the TOML file at ``path`` (if given)."""
+    """Defaults, overridden by the file at ``path`` (if given).
+
+    A ``.json`` file is a run's summary.json (its ``settings`` block is used) or a JSON object
+    of the tables; anything else is read as TOML.
+    """
     config = RunConfig()
     if path is None:
         return config
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: configuration file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text: {exc}") from None
+    if path.suffix.lower() == ".json":
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path} line {exc.lineno}: not valid JSON: {exc.msg}") from None
+        if isinstance(doc, dict) and isinstance(doc.get("settings"), dict):
+            doc = doc["settings"]
+        if not isinstance(doc, dict):
+            raise InputError(f"{path}: expected a JSON object of configuration tables")
+    else:
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"{path}: not valid TOML: {exc}") from None
     errors = ErrorCollector()
     config = _override(config, doc, str(path), errors)
     errors.raise_if_any()
     return config
+
+
+# --------------------------------------------------------------------------------------------
+# the template and the command
+
+
+def _field_docs(cls) -> dict[str, str]:
+    """One-line description of every field of a configuration dataclass: from its numpydoc
+    ``Parameters`` / ``Attributes`` section, else from the comment beside or above it."""
+    docs: dict[str, str] = {}
+    doc = inspect.getdoc(cls) or ""
+    lines = doc.splitlines()
+    names = {f.name for f in dataclasses.fields(cls)}
+    for i, line in enumerate(lines):
+        m = re.match(r"^(\w+(?:\s*,\s*\w+)*)\s*:\s*(.*)$", line)
+        if not m:
+            continue
+        desc = []
+        for nxt in lines[i + 1:]:
+            if not nxt.startswith("    ") or not nxt.strip():
+                break
+            desc.append(nxt.strip())
+        text = " ".join(desc) or m.group(2)
+        for name in re.split(r"\s*,\s*", m.group(1)):
+            if name in names and name not in docs:
+                docs[name] = text
+    try:
+        source = inspect.getsource(cls).splitlines()
+    except (OSError, TypeError):
+        source = []
+    above: list[str] = []
+    for line in source:
+        stripped = line.strip()
+        if stripped.startswith("#"):
+            above.append(stripped.lstrip("# "))
+            continue
+        m = re.match(r"^(\w+)\s*:[^=]*=.*?(?:#\s*(.*))?$", stripped)
+        if m and m.group(1) in names and m.group(1) not in docs:
+            text = m.group(2) or " ".join(above)
+            if text:
+                docs[m.group(1)] = text
+        above = []
+    return docs
+
+
+def _toml_value(value) -> str:
+    import tomli_w
+
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+
+
+def _wrap(text: str, width: int = 96) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width=width) or [""]
+
+
+def _emit(obj, label: str, out: list[str], *, commented: bool) -> None:
+    docs = _field_docs(type(obj))
+    subtables = []
+    out.append(f"[{label}]")
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value) or isinstance(value, dict):
+            subtables.append((f.name, value))
+            continue
+        if commented:
+            for line in _wrap(docs.get(f.name, "")):
+                if line:
+                    out.append(f"# {line}")
+        if value is None:
+            out.append(f"# {f.name} = (not set: no TOML value; leave it out for the default)")
+        else:
+            out.append(f"{f.name} = {_toml_value(_jsonable_value(value))}")
+    out.append("")
+    for name, value in subtables:
+        if commented and docs.get(name):
+            out += [f"# [{label}.{name}]: {line}" for line in _wrap(docs[name], 80)]
+        if isinstance(value, dict):
+            out.append(f"[{label}.{name}]")
+            out += [f"{k} = {_toml_value(v)}" for k, v in value.items()]
+            out.append("")
+        else:
+            _emit(value, f"{label}.{name}", out, commented=commented)
+
+
+def _jsonable_value(value):
+    return list(value) if isinstance(value, tuple) else value
+
+
+def config_toml(config: RunConfig | None = None, *, commented: bool = True) -> str:
+    """The configuration as TOML, every key with its value (and its description)."""
+    config = RunConfig() if config is None else config
+    out = ["# vgrav processing configuration (vgrav run SURVEY --config FILE).",
+           "# Every key is optional: delete what you do not change. Units as in the comments.",
+           ""] if commented else []
+    for f in dataclasses.fields(config):
+        _emit(getattr(config, f.name), f.name, out, commented=commented)
+    return "\n".join(out).rstrip() + "\n"
+
+
+def template() -> str:
+    """The commented template: every key at its default, with its description."""
+    return config_toml(RunConfig(), commented=True)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--template", action="store_true",
+                      help="every key at its default, with its description")
+    what.add_argument("--from", dest="from_path", metavar="CONFIG_OR_SUMMARY", type=Path,
+                      help="the settings of a run's summary.json (or any --config file) as TOML")
+    parser.add_argument("--out", type=Path, default=None, metavar="PATH",
+                        help="write here instead of standard output (refuses to overwrite)")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.template:
+        text = template()
+    else:
+        text = config_toml(load_run_config(args.from_path), commented=True)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    if args.out.exists():
+        raise InputError(f"{args.out}: exists; choose another file (nothing overwritten)")
+    from vgrav.surveys.atomic import atomic_path
+
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    print(f"configuration: {args.out}")
+    return 0

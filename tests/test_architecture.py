@@ -39,7 +39,8 @@ MAY_IMPORT = {
 }
 #: pipeline/'s top-level modules: shared stage code, and the commands with the run orchestration.
 PIPELINE_SHARED = {"config", "solution"}
-PIPELINE_CLI = {"cli", "run", "check", "demo", "simulate", "report", "evaluate", "calibrate"}
+PIPELINE_CLI = {"cli", "run", "check", "demo", "simulate", "report", "evaluate", "calibrate",
+                "export"}
 NO_GTSAM = ("factors.earth", "surveys")
 
 

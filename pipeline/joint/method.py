@@ -208,9 +208,16 @@ def _describe(exc: IndeterminateSystem, t_key: np.ndarray) -> str:
     return f"variable {name}{index} (component {exc.component})"
 
 
-def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Solution:
-    """Solve the survey jointly and assemble the product tables."""
+def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
+              on_stage=None) -> Solution:
+    """Solve the survey jointly and assemble the product tables.
+
+    ``progress(iteration, cost)`` is called after every solver iteration, ``on_stage(name)``
+    when a stage (``build_graph``, ``solve``, ``covariance``, ``line_values``) begins.
+    """
     stage = {}
+    notify = on_stage or (lambda name: None)
+    notify("build_graph")
     t0 = time.perf_counter()
     inputs, info = graph_inputs(prep, survey, config)
     # the DVL scale prior is the survey's own figure
@@ -218,12 +225,14 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
                                     dvl_scale_sigma=survey.config.dvl.scale_sigma)
     graph = build_graph(inputs, graph_cfg)
     stage["build_graph"] = time.perf_counter() - t0
+    notify("solve")
     t1 = time.perf_counter()
     result = solve(graph.builtin, graph.families, graph.values, graph.to_estimate,
                    config=config.solver, progress=progress)
     stage["solve"] = time.perf_counter() - t1
     if not result.converged:
         raise SolveFailed(f"the solve did not converge: {result.message}")
+    notify("covariance")
     t2 = time.perf_counter()
     try:
         cov_map, pos_cov, bias_cov, scale_sigma = _covariances(graph, result, inputs.grid)
@@ -237,6 +246,7 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
     sol = _tables(prep, survey, inputs, info, graph, est, cov_map, pos_cov, bias_cov,
                   scale_sigma, config)
     if config.map.line_values:
+        notify("line_values")
         t3 = time.perf_counter()
         lines = line_values(prep, survey, config.staged, bias_e=est.bias,
                             bias_index=graph.bias_index, rot_eb=est.rot_eb)
