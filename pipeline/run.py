@@ -273,6 +273,8 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
         "preprocess_log": list(prep.log),
         "lines_source": prep.lines_source,
         "settings": _jsonable(config),
+        "stage_order": [*clock.seconds, *sol.stage_seconds, "products",
+                        *(["report"] if report else []), "survey.gpkg"],
     }
     origin = survey.config.survey.time_origin.isoformat()
     prepared = prepare_products(map_product=sol.map_product, track=sol.track,

@@ -53,6 +53,8 @@ class MapGrid:
     crs: object | None = None
     units: dict[str, str] = field(default_factory=dict)
     source: str = ""
+    #: scalar map attributes (dataset tags with a number: ``dg_level_sigma``, ...)
+    scalars: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -236,6 +238,13 @@ def read_map(directory: Path) -> MapGrid | None:
                     if u:
                         units[name] = u
                 nodata = src.nodata
+                scalars = {}
+                for key, value in src.tags().items():
+                    if key.endswith("_sigma"):
+                        try:
+                            scalars[key] = float(value)
+                        except ValueError:
+                            pass
         except Exception as exc:  # rasterio raises several error types for broken files
             raise InputError(f"{tif}: cannot read GeoTIFF: {exc}") from None
         if nodata is not None and np.isfinite(nodata):
@@ -247,7 +256,8 @@ def read_map(directory: Path) -> MapGrid | None:
         if y.size > 1 and y[1] < y[0]:
             y = y[::-1]
             bands = {n: b[::-1] for n, b in bands.items()}
-        return MapGrid(x=x, y=y, bands=bands, crs=crs, units=units, source="map.tif")
+        return MapGrid(x=x, y=y, bands=bands, crs=crs, units=units, source="map.tif",
+                       scalars=scalars)
     path = _find(directory, "map")
     if path is None:
         return None

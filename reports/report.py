@@ -9,13 +9,13 @@ updates the ``crossovers`` key of ``summary.json`` and writes ``report.html``, e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from vgrav.pipeline.crossovers.levelling import LevellingResult, apply_levelling
 from vgrav.reports import figures as figs
 from vgrav.reports import html as H
 from vgrav.reports.crossovers_csv import read_crossovers, write_crossovers
+from vgrav.reports.holdout import holdout
 from vgrav.reports.products import (
     Products,
     finite_json,
@@ -46,7 +47,8 @@ from vgrav.reports.statistics import (
 from vgrav.surveys.atomic import atomic_path
 from vgrav.surveys.errors import InputError
 
-__all__ = ["ReportResult", "build_report", "quality_statement", "DEFAULT_KINDS"]
+__all__ = ["DEFAULT_KINDS", "QAThresholds", "ReportResult", "build_report",
+           "quality_statement"]
 
 log = logging.getLogger(__name__)
 
@@ -68,36 +70,72 @@ class ReportResult:
     notes: list[str] = field(default_factory=list)
 
 
-def quality_statement(stats: pd.DataFrame, n_crossings: int) -> tuple[str, bool]:
-    """The plain sentence of quality, from the adjusted (else raw) dg crossovers.
+@dataclass(frozen=True)
+class QAThresholds:
+    """When crossover statistics can carry a statement (``vgrav report`` options).
 
-    Returns the sentence and whether it is a positive statement (False: nothing to state).
+    Parameters
+    ----------
+    min_crossovers : int
+        Fewest crossings (distinct crossover points, self-crossings excluded) from which an
+        accuracy is stated or crossovers are flagged at n robust sigmas (default 10: with fewer,
+        the rms of the errors is itself uncertain by more than 20 %, and the robust sigma by
+        more than 30 %).
+    min_dof : int
+        Fewest degrees of freedom (crossovers minus estimated line parameters) for levelled
+        statistics to be shown (default 5); below, the levelled errors are fit residuals near
+        zero by construction.
+    holdout_mode : {"c", "t", "d"}
+        Levelling model of the hold-out network (default "c", offsets: checked against truth in
+        tests/test_holdout.py; drifts fitted from a few crossings over-fit).
     """
-    for stage in ("adjusted", "raw"):
-        if (stage, "dg") in stats.index and stats.loc[(stage, "dg"), "n"] > 0:
-            row = stats.loc[(stage, "dg")]
-            n = int(row["n"])
-            text = f"Internal accuracy {row['internal_accuracy']:.2f} mGal from {n} crossovers"
-            extras = []
-            for comp in ("xi", "eta"):
-                if (stage, comp) in stats.index and stats.loc[(stage, comp), "n"] > 0:
-                    extras.append(f"{comp} {stats.loc[(stage, comp), 'internal_accuracy']:.2f}"
-                                  " arcsec")
-            if extras:
-                text += f" ({', '.join(extras)})"
-            if stage == "raw":
-                text += "; raw per-line values, no adjusted solution available"
-            return text + ".", True
+
+    min_crossovers: int = 10
+    min_dof: int = 5
+    holdout_mode: str = "c"
+
+
+def quality_statement(stats: pd.DataFrame, n_crossings: int, *, holdout=None,
+                      thresholds: QAThresholds | None = None) -> tuple[str, bool]:
+    """The plain sentence of quality.
+
+    The headline is the hold-out accuracy (:mod:`vgrav.reports.holdout`) when it rests on at
+    least ``min_crossovers`` crossings; never the adjusted crossover errors of a joint
+    solution (small by construction) nor levelled ones (fit residuals). With fewer crossings
+    it says so ("too few crossovers to judge").
+
+    Returns the sentence and whether it is a positive statement (False: a warning).
+    """
+    thr = thresholds or QAThresholds()
     if n_crossings == 0:
-        return "No crossovers: the internal accuracy cannot be estimated from this survey.", False
-    return "No finite crossover errors: the internal accuracy cannot be estimated.", False
+        return "No crossovers: the accuracy cannot be judged from this survey.", False
+    if n_crossings < thr.min_crossovers:
+        return (f"Too few crossovers to judge: {n_crossings} crossing(s), at least "
+                f"{thr.min_crossovers} are needed for a stated accuracy.", False)
+    dg = (holdout or {}).get("dg")
+    if dg is None or not np.isfinite(dg.accuracy):
+        return ("No hold-out accuracy: no raw per-line values to hold out (the adjusted "
+                "crossover errors of a joint solution are not an accuracy).", False)
+    n_held = int(dg.d["crossing_id"].nunique()) if len(dg.d) else 0
+    if n_held < thr.min_crossovers:
+        return (f"Too few crossovers to judge: only {n_held} of {n_crossings} crossings can be "
+                f"held out (at least {thr.min_crossovers} needed).", False)
+    text = (f"Hold-out accuracy {dg.accuracy:.2f} mGal (each line predicted from the others "
+            f"at {n_held} crossings)")
+    extras = [f"{c} {holdout[c].accuracy:.2f} arcsec" for c in ("xi", "eta")
+              if c in holdout and np.isfinite(holdout[c].accuracy)]
+    if extras:
+        text += f"; {', '.join(extras)}"
+    return text + ".", True
 
 
 def _map_sigma_sentence(prod: Products) -> str:
-    """The map's own uncertainty: median 1-sigma of dg, xi, eta over the nodes with values."""
+    """The map's own uncertainty: median 1-sigma of dg, xi, eta over the mapped nodes and, when
+    the map carries them, the level sigma (the survey-wide mean, one number per component) and
+    the median relative sigma (level removed)."""
     if prod.map is None:
         return ""
-    parts = []
+    parts, level, rel = [], [], []
     for comp, unit in (("dg", "mGal"), ("xi", "arcsec"), ("eta", "arcsec")):
         sig = prod.map.bands.get(f"{comp}_sigma")
         val = prod.map.bands.get(comp)
@@ -106,9 +144,20 @@ def _map_sigma_sentence(prod: Products) -> str:
         ok = np.isfinite(sig) & np.isfinite(val)
         if ok.any():
             parts.append(f"{comp} {np.median(sig[ok]):.2f} {unit}")
+        lv = prod.map.scalars.get(f"{comp}_level_sigma")
+        if lv is not None and np.isfinite(lv):
+            level.append(f"{comp} {lv:.2f} {unit}")
+        rs = prod.map.bands.get(f"{comp}_rel_sigma")
+        if rs is not None and np.isfinite(rs[ok]).any():
+            rel.append(f"{comp} {np.nanmedian(rs[ok]):.2f} {unit}")
     if not parts:
         return ""
-    return f"Map 1σ (median over the mapped nodes): {', '.join(parts)}."
+    text = f"Map 1σ (median over the mapped nodes): {', '.join(parts)}."
+    if level:
+        text += f" Level of the whole map (survey-wide mean) 1σ: {', '.join(level)}."
+    if rel:
+        text += f" Relative 1σ (level removed, median): {', '.join(rel)}."
+    return text
 
 
 def _line_kinds(prod: Products, notes: list[str]) -> pd.Series:
@@ -128,6 +177,14 @@ def _line_kinds(prod: Products, notes: list[str]) -> pd.Series:
     notes.append("no lines.csv found: every labelled line takes part in the crossovers "
                  "(kinds unknown)")
     return pd.Series("unknown", index=track.index)
+
+
+def _n_crossings(table: pd.DataFrame) -> int:
+    """Distinct crossings between different lines (self-crossings measure no line error)."""
+    if not len(table):
+        return 0
+    other = table["line_a"].astype(str) != table["line_b"].astype(str)
+    return int(table.loc[other, "crossing_id"].nunique())
 
 
 def _threshold_map(threshold) -> dict[str, float]:
@@ -244,7 +301,8 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
                  levelling_mode: str = "t", datum: str = "mean",
                  repeat_tolerance: float = 50.0, figures: bool = True, view3d: bool = True,
                  max_profiles: int = 3, profile_dpi: int = 80,
-                 output: str | os.PathLike | None = None) -> ReportResult:
+                 output: str | os.PathLike | None = None,
+                 qa: QAThresholds | None = None, progress=None) -> ReportResult:
     """Build the QA report of a products folder.
 
     Parameters
@@ -282,13 +340,17 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     ReportResult
     """
     t_start = time.perf_counter()
+    qa = qa or QAThresholds()
     timings: dict[str, float] = {}
     tick = [time.perf_counter()]
+    steps = ("read", "crossovers", "statistics", "figures", "profiles", "html")
 
     def lap(name: str) -> None:
         now = time.perf_counter()
         timings[name] = now - tick[0]
         tick[0] = now
+        if progress is not None and name in steps:
+            progress(steps.index(name) + 1, len(steps), name)
 
     directory = Path(products_dir)
     prod = read_products(directory, lines=lines)
@@ -336,11 +398,27 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         if any(len(t) for t in stages_tables) else table.iloc[:0]
     stage_order = [s for s in ("raw", "levelled", "adjusted") if (all_stages["stage"] == s).any()]
     stats = coe_statistics(all_stages, stages=stage_order)
-    n_crossings = int(table["crossing_id"].nunique()) if len(table) else 0
-    statement, positive = quality_statement(stats, n_crossings)
+    for comp, res in levelling.items():
+        if res.dof < qa.min_dof and ("levelled", comp) in stats.index:
+            # fit residuals at (nearly) no degrees of freedom: zero by construction, not shown
+            stats.loc[("levelled", comp), [c for c in stats.columns if c != "n"]] = np.nan
+    n_crossings = _n_crossings(table)
+    held = {}
+    if len(raw):
+        held = holdout(raw, mode=qa.holdout_mode, line_refs=line_refs)
+    statement, positive = quality_statement(stats, n_crossings, holdout=held, thresholds=qa)
     thresholds = _threshold_map(threshold)
-    flag_stage = adj if len(adj) else raw
-    flagged, used_thr = flag_crossovers(flag_stage, thresholds=thresholds, n_sigma=n_sigma)
+    # flags on the errors that carry information: levelled (with enough degrees of freedom),
+    # else raw; the joint solution's adjusted errors are small by construction
+    lev_ok = [t for t in stages_tables if len(t) and (t["stage"] == "levelled").all()]
+    if lev_ok and levelling and min(r.dof for r in levelling.values()) >= qa.min_dof:
+        flag_stage = lev_ok[0]
+    else:
+        flag_stage = raw if len(raw) else adj
+    flag_stage = flag_stage[flag_stage["line_a"].astype(str) != flag_stage["line_b"].astype(str)]\
+        if len(flag_stage) else flag_stage
+    flagged, used_thr = flag_crossovers(flag_stage, thresholds=thresholds, n_sigma=n_sigma,
+                                        min_count=qa.min_crossovers)
     per_line = {}
     for stage_name, stab in (("raw", raw), ("adjusted", adj)):
         if len(stab):
@@ -367,7 +445,6 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
 
     # summary.json crossovers section
     section = {
-        "generated": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "n_crossings": n_crossings,
         "n_touching": int(adj["touch"].sum()) if "touch" in adj.columns and len(adj) else 0,
         "n_self": int((adj["line_a"] == adj["line_b"]).sum()) if len(adj) else 0,
@@ -375,9 +452,17 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         "internal_accuracy": {comp: float(stats.loc[(s, comp), "internal_accuracy"])
                               for s in ("adjusted",) if s in stage_order
                               for comp in COMPONENTS},
+        "internal_accuracy_note": "rms/sqrt(2) of the adjusted crossover errors: in a joint "
+                                  "solution small by construction, not an accuracy",
+        "holdout": {c: {"n": h.n, "n_crossings": int(h.d["crossing_id"].nunique())
+                        if len(h.d) else 0, "rms": h.rms, "accuracy": h.accuracy,
+                        "n_lines": h.n_lines, "n_lines_skipped": h.n_lines_skipped,
+                        "mode": qa.holdout_mode} for c, h in held.items()},
+        "qa_thresholds": dataclasses.asdict(qa),
         "units": dict(UNITS),
         "statistics": _stats_json(stats),
-        "flagged": {"stage": "adjusted" if len(adj) else "raw", "n": len(flagged),
+        "flagged": {"stage": str(flag_stage["stage"].iloc[0]) if len(flag_stage) else None,
+                    "n": len(flagged),
                     "thresholds": used_thr},
         "levelling": _levelling_json(levelling),
         "repeat_lines": [
@@ -387,7 +472,6 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         "settings": {**options, "kinds": list(kinds) if kinds is not None else None,
                      "levelling_mode": levelling_mode, "datum": datum,
                      "computed": computed, "raw_source": prod.raw_source or None},
-        "wall_time_s": None,
     }
 
     # figures
@@ -469,30 +553,31 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     sections = build_sections(prod, table, all_stages, stats, stage_order, statement,
                               levelling, per_line, flagged, used_thr, repeats, repeat_stats,
                               rejected, options, kinds, sel_info, figure_html, view3d_note, notes,
-                              n_sigma, thresholds, crs_name, computed)
+                              n_sigma, thresholds, crs_name, computed, holdout=held, qa=qa)
     title, kicker, meta = header(prod, n_crossings)
     quality_cls = "quality" if positive else "quality warn"
     map_sigma = _map_sigma_sentence(prod)
     quality_html = (f"<div class=\"{quality_cls}\"><p class=\"statement\">{H.esc(statement)}</p>"
                     + (f"<p class=\"statement\">{H.esc(map_sigma)}</p>" if map_sigma else "")
-                    + quality_table(stats, stage_order, levelling)
-                    + "<p class=\"meta\">Internal accuracy = rms of the crossover errors / √2 "
-                      "(section 5): the repeatability of the survey at its crossings, not its "
-                      "absolute accuracy. The map's 1σ includes what crossovers cannot see "
-                      "(errors common to every line, such as the absolute level).</p></div>")
+                    + quality_table(stats, stage_order, levelling, holdout=held, qa=qa)
+                    + "<p class=\"meta\">Hold-out accuracy (section 5): every crossing predicted "
+                      "from the other lines, levelled without the line itself, and the line's "
+                      "offset from its other crossings; rms / √2 of those misclosures. The "
+                      "adjusted crossover errors of the joint solution are small by "
+                      "construction (both passes read the same map nodes) and are no accuracy. "
+                      "No crossover measure sees errors common to every line (the absolute "
+                      "level): the map's level 1σ states them.</p></div>")
     versions = _versions()
-    footer = (f"Generated {H.esc(section['generated'])} by vgrav {H.esc(versions['vgrav'])} "
-              f"reports from <code>{H.esc(directory.resolve())}</code>. "
+    footer = (f"Made by vgrav {H.esc(versions['vgrav'])} reports. "
               + H.esc(", ".join(f"{k} {v}" for k, v in versions.items() if k != "vgrav")) + ".")
     doc = H.render_document(title=title, kicker=kicker, meta=meta, quality_html=quality_html,
                             sections=sections, footer=footer)
     html_path = Path(output) if output is not None else directory / "report.html"
     H.write_html(html_path, doc)
     lap("html")
-    section["wall_time_s"] = time.perf_counter() - t_start
-    summary_path = directory / "summary.json"
-    _update_summary(summary_path, section)
     timings["total"] = time.perf_counter() - t_start
+    summary_path = directory / "summary.json"
+    _update_summary(summary_path, section, timings)
     log.info("report: %s (%d crossovers, %.1f s)", html_path, n_crossings, timings["total"])
     return ReportResult(html_path=html_path, crossovers_path=xpath if xpath.exists() else None,
                         summary_path=summary_path, table=all_stages, statistics=stats,
@@ -561,8 +646,9 @@ def _profiles(prod: Products, sel_info, adj: pd.DataFrame, per_line: Mapping, ad
                      "the stacked profiles")
 
 
-def _update_summary(path: Path, section: dict) -> None:
-    """Replace the ``crossovers`` key of summary.json atomically, keeping every other key."""
+def _update_summary(path: Path, section: dict, timings: dict) -> None:
+    """Replace the ``crossovers`` key of summary.json atomically, keeping every other key; the
+    report's wall times go to the ``timing`` block (the only part that differs on a rerun)."""
     data = {}
     if path.exists():
         try:
@@ -572,6 +658,9 @@ def _update_summary(path: Path, section: dict) -> None:
         if not isinstance(data, dict):
             raise InputError(f"{path}: expected a JSON object at the top level")
     data["crossovers"] = finite_json(section)
+    timing = data.get("timing") if isinstance(data.get("timing"), dict) else {}
+    timing["report_seconds"] = finite_json(dict(timings))
+    data["timing"] = timing
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         make_readable(tmp)

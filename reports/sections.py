@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,22 @@ from vgrav.pipeline.crossovers.levelling import LevellingResult
 from vgrav.reports import html as H
 from vgrav.reports.products import Products
 
-__all__ = ["SUMMARY_KEYS", "build_sections", "files_table", "header", "pick", "quality_table"]
+__all__ = ["STAGE_DESCRIPTIONS", "SUMMARY_KEYS", "build_sections", "files_table", "header",
+           "pick", "quality_table"]
+
+#: what each stage of ``vgrav run`` does (the stage table of the report)
+STAGE_DESCRIPTIONS = {
+    "load": "read and validate the survey folder",
+    "preprocess": "IMU resampling, alignment, aiding rows, dead reckoning, line segmentation",
+    "build_graph": "the factor graph of every tack",
+    "solve": "Gauss-Newton with step control",
+    "covariance": "selected marginal covariances: map and track sigmas",
+    "line_values": "each line's own along-track values (raw, and with the joint calibration)",
+    "staged": "EKF + RTS, along-track gravity, levelling, gridding",
+    "products": "map.tif, map.nc, map.csv, track.csv, sensors.csv, summary.json",
+    "report": "crossovers, statistics, hold-out, figures, report.html",
+    "survey.gpkg": "track lines, crossovers and ties as GeoPackage vectors",
+}
 
 SUMMARY_KEYS = {
     "survey": ("survey",),
@@ -53,19 +67,30 @@ def _line_table(track: pd.DataFrame, kinds: pd.Series, selected: np.ndarray) -> 
 
 
 def quality_table(stats: pd.DataFrame, stage_order: Sequence[str],
-                  levelling: Mapping[str, LevellingResult]) -> str:
-    """Internal accuracy of every stage at a glance (inside the quality box)."""
+                  levelling: Mapping[str, LevellingResult], *, holdout=None, qa=None) -> str:
+    """Every stage at a glance (inside the quality box): the hold-out accuracy first, then the
+    crossover statistics of each stage, with what each can and cannot say."""
     if not len(stats):
         return ""
-    labels = {"raw": "raw, each line on its own", "levelled": "raw + least-squares levelling",
-              "adjusted": "adjusted (joint solution)"}
+    min_dof = getattr(qa, "min_dof", 5)
+    labels = {"raw": "raw, each line on its own (rms/√2)",
+              "levelled": "raw + least-squares levelling (fit residuals, rms/√2)",
+              "adjusted": "adjusted, joint solution (small by construction: no accuracy)"}
     rows = []
+    if holdout:
+        row = {"stage": "hold-out: each line predicted from the others",
+               "crossovers": int(holdout["dg"].d["crossing_id"].nunique())
+               if "dg" in holdout and len(holdout["dg"].d) else 0}
+        for comp in COMPONENTS:
+            h = holdout.get(comp)
+            row[f"{comp} ({UNITS[comp]})"] = h.accuracy if h is not None else np.nan
+        rows.append(row)
     for stage in stage_order:
         row = {"stage": labels.get(stage, stage), "crossovers": int(stats.loc[(stage, "dg"), "n"])}
         for comp in COMPONENTS:
             v = stats.loc[(stage, comp), "internal_accuracy"]
-            if stage == "levelled" and comp in levelling and levelling[comp].dof <= 0:
-                v = np.nan   # an exact fit says nothing about accuracy
+            if stage == "levelled" and comp in levelling and levelling[comp].dof < min_dof:
+                v = np.nan   # (nearly) an exact fit says nothing about accuracy
             row[f"{comp} ({UNITS[comp]})"] = v
         rows.append(row)
     out = H.table(pd.DataFrame(rows).set_index("stage"),
@@ -73,20 +98,20 @@ def quality_table(stats: pd.DataFrame, stage_order: Sequence[str],
     if "levelled" in stage_order and levelling:
         dof = min(r.dof for r in levelling.values())
         out += H.note(f"Levelling: {dof} degree(s) of freedom"
-                      + (" — an exact fit, not shown." if dof <= 0 else
+                      + (f" — below {min_dof}: the levelled errors are fit residuals near zero "
+                         "by construction, not shown." if dof < min_dof else
                          "; levelled errors are fit residuals and look better the smaller this "
                          "is."))
     return out
 
 
 def files_table(directory: Path) -> pd.DataFrame:
+    """The product files at report time and their sizes (no times: a rerun gives the same
+    report; the wall times are in summary.json's ``timing`` block)."""
     rows = []
     for p in sorted(directory.iterdir()):
         if p.is_file() and not p.name.startswith("."):
-            st = p.stat()
-            rows.append({"file": p.name, "size_kB": st.st_size / 1024.0,
-                         "modified (UTC)": datetime.fromtimestamp(st.st_mtime, UTC)
-                         .strftime("%Y-%m-%d %H:%M:%S")})
+            rows.append({"file": p.name, "size_kB": p.stat().st_size / 1024.0})
     return pd.DataFrame(rows).set_index("file") if rows else pd.DataFrame()
 
 
@@ -116,7 +141,8 @@ def header(prod: Products, n_crossings: int) -> tuple[str, str, list[str]]:
 
 def build_sections(prod, table, all_stages, stats, stage_order, statement, levelling, per_line,
                    flagged, used_thr, repeats, repeat_stats, rejected, options, kinds, sel_info,
-                   figure_html, view3d_note, notes, n_sigma, thresholds, crs_name, computed):
+                   figure_html, view3d_note, notes, n_sigma, thresholds, crs_name, computed, *,
+                   holdout=None, qa=None):
     """The report's sections in order (a list of :class:`vgrav.reports.html.Section`)."""
     S = []
     summary = prod.summary
@@ -218,7 +244,8 @@ def build_sections(prod, table, all_stages, stats, stage_order, statement, level
                     + "".join(f"<li>{H.esc(x)}</li>" for x in log_lines) + "</ul>")
     known = ({k for g in SUMMARY_KEYS.values() for k in g}
              | {"crossovers", "name", "sensors", "preprocess_log", "time_origin", "ellipsoid",
-                "method", "lines_source", "format_version"})
+                "method", "lines_source", "format_version", "contract", "units", "files",
+                "stage_order", "timing"})
     other = {k: v for k, v in summary.items() if k not in known}
     if other:
         body.append("<details><summary>Other summary.json entries</summary>"
@@ -229,25 +256,35 @@ def build_sections(prod, table, all_stages, stats, stage_order, statement, level
     body = []
     key, solver = pick(summary, "solver")
     if isinstance(solver, Mapping):
-        body.append(H.kv_table({k: v for k, v in solver.items() if k != "rejected"},
-                               caption=f"Solver statistics (summary.json '{key}')"))
+        flat = {k: v for k, v in solver.items() if k not in ("rejected", "history")}
+        body.append(H.kv_table(flat, caption=f"Solver statistics (summary.json '{key}')"))
+        history = solver.get("history")
+        if isinstance(history, list) and history and all(isinstance(h, Mapping)
+                                                         for h in history):
+            hist = pd.DataFrame(history)
+            cols = [c for c in hist.columns if not str(c).endswith("_s")]
+            if "iteration" in cols:
+                hist = hist[cols].set_index("iteration")
+            else:
+                hist = hist[cols]
+            body.append(H.table(hist, caption="Solver history, per iteration (cost: half the "
+                                              "sum of squared whitened residuals; step: the "
+                                              "step length taken; delta_norm: size of the "
+                                              "update)", formats={"cost": ".6g", "step": ".3g",
+                                                                  "delta_norm": ".3g"}))
     else:
         body.append(H.not_available("Solver statistics (summary.json)"))
-    key, timing = pick(summary, "timing")
-    if isinstance(timing, Mapping):
-        pairs = H.flatten(timing)
-        num = [(k, v) for k, v in pairs if isinstance(v, int | float) and not isinstance(v, bool)]
-        if num:
-            tt = pd.DataFrame(num, columns=["stage", "wall time (s)"]).set_index("stage")
-            total = float(tt["wall time (s)"].sum())
-            tt["share (%)"] = 100.0 * tt["wall time (s)"] / total if total > 0 else np.nan
-            body.append(H.table(tt, caption=f"Wall time per stage (summary.json '{key}')",
-                                formats={"wall time (s)": ".2f", "share (%)": ".1f"}))
-        else:
-            body.append(H.kv_table(timing, caption="Wall time per stage"))
+    order = summary.get("stage_order")
+    if isinstance(order, list) and order:
+        tt = pd.DataFrame({"stage": [str(x) for x in order],
+                           "what it does": [STAGE_DESCRIPTIONS.get(str(x), "") for x in order]})
+        body.append(H.table(tt.set_index("stage"), caption="Processing stages, in order"))
+        body.append(H.note("Wall times of every stage are in summary.json's 'timing' block: they "
+                           "differ from run to run, so this report does not show them (a rerun "
+                           "gives a byte-identical report)."))
     else:
-        body.append(H.not_available("Wall time per stage (summary.json)"))
-    S.append(H.Section("solver", "Solver statistics", "".join(body)))
+        body.append(H.not_available("Processing stages (summary.json 'stage_order')"))
+    S.append(H.Section("solver", "Solver and stages", "".join(body)))
 
     # 4 rejected
     body = []
@@ -294,6 +331,29 @@ def build_sections(prod, table, all_stages, stats, stage_order, statement, level
 
     # 5 crossovers
     body = [f"<p><b>{H.esc(statement)}</b></p>"]
+    if holdout:
+        rows = []
+        for comp, h in holdout.items():
+            rows.append({"component": comp, "unit": UNITS[comp],
+                         "crossings held out": int(h.d["crossing_id"].nunique()) if len(h.d)
+                         else 0, "predictions": h.n, "lines": h.n_lines,
+                         "lines not testable": h.n_lines_skipped, "rms of misclosures": h.rms,
+                         "hold-out accuracy (rms/√2)": h.accuracy})
+        body.append(H.table(pd.DataFrame(rows).set_index("component"),
+                            caption="Hold-out: each line predicted from the others (docs/"
+                                    "reports.md, hold-out)", formats={
+                                        "rms of misclosures": ".3f",
+                                        "hold-out accuracy (rms/√2)": ".3f"}))
+        body.append(H.note(
+            "For every line: the other lines are levelled without it (offset per line), the "
+            "line's own offset comes from its other crossings, and each of its crossings is "
+            "predicted from the other line's levelled value. No number here was fitted to the "
+            "crossing it is compared at. A line with one crossing cannot be held out. "
+            "Errors common to every line (the absolute level) are invisible to crossovers."))
+    body.append(H.note(
+        "The adjusted crossover errors of the joint solution are not an accuracy: both passes of "
+        "a crossing read the same map nodes and every line's calibration is fitted to that map, "
+        "so they are small by construction."))
     if len(stats):
         st = stats.copy()
         st.insert(0, "unit", [UNITS.get(c, "") for _, c in st.index])

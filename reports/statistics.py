@@ -159,8 +159,8 @@ def line_statistics(table: pd.DataFrame, *, component: str = "dg",
 
 
 def flag_crossovers(table: pd.DataFrame, *, thresholds: Mapping[str, float] | None = None,
-                    n_sigma: float = 3.0,
-                    components: Sequence[str] = COMPONENTS) -> tuple[pd.DataFrame, dict]:
+                    n_sigma: float = 3.0, components: Sequence[str] = COMPONENTS,
+                    min_count: int = 10) -> tuple[pd.DataFrame, dict]:
     """Crossovers whose error exceeds a threshold in any component.
 
     Parameters
@@ -171,6 +171,10 @@ def flag_crossovers(table: pd.DataFrame, *, thresholds: Mapping[str, float] | No
         Absolute thresholds by component (mGal for dg, arcsec for xi and eta).
     n_sigma : float
         Multiple of the robust standard deviation for components without a threshold.
+    min_count : int
+        Fewest finite errors from which that robust standard deviation is estimated (below,
+        only explicit thresholds flag: the median absolute deviation of three values is no
+        estimate of a spread).
 
     Returns
     -------
@@ -193,7 +197,7 @@ def flag_crossovers(table: pd.DataFrame, *, thresholds: Mapping[str, float] | No
         else:
             fin = e[np.isfinite(e)]
             thr = (n_sigma * MAD_TO_SIGMA * float(np.median(np.abs(fin - np.median(fin))))
-                   if fin.size >= 3 else np.inf)
+                   if fin.size >= min_count else np.inf)
         used[c] = thr
         hit = np.abs(e) > thr
         over |= hit

@@ -48,7 +48,9 @@ def test_products_written_and_summary_updated(full_report):
     assert xo["quality_statement"] == result.quality_statement
     assert xo["internal_accuracy"]["dg"] == pytest.approx(
         result.statistics.loc[("adjusted", "dg"), "rms"] / np.sqrt(2))
-    assert xo["wall_time_s"] > 0
+    # wall times only in the timing block (the rest is byte-identical on a rerun)
+    assert summary["timing"]["report_seconds"]["total"] > 0
+    assert "wall_time_s" not in xo and "generated" not in xo
     # written products are readable by others, no temporary files left
     assert (d / "report.html").stat().st_mode & 0o044 == 0o044
     assert not [p for p in d.iterdir() if p.name.startswith(".")]
@@ -61,10 +63,15 @@ def test_statistics_reflect_the_synthetic_errors(full_report):
     assert 0.02 < st.loc[("adjusted", "dg"), "rms"] < 0.15
     # raw lines carry offsets of ~1.5 mGal and drifts: much worse; levelling removes them
     assert st.loc[("raw", "dg"), "rms"] > 5 * st.loc[("adjusted", "dg"), "rms"]
-    assert st.loc[("levelled", "dg"), "rms"] < 0.3 * st.loc[("raw", "dg"), "rms"]
+    lev = result.table[result.table.stage == "levelled"]
+    assert np.sqrt(np.mean(lev.coe_dg ** 2)) < 0.3 * st.loc[("raw", "dg"), "rms"]
+    # ... but with 10 crossovers and a drift per line its degrees of freedom are too few for
+    # levelled statistics: not shown (they are fit residuals near zero)
+    assert np.isnan(st.loc[("levelled", "dg"), "rms"])
+    # the headline is the hold-out, never the adjusted stage's internal accuracy
     text = result.quality_statement
-    assert text.startswith("Internal accuracy ")
-    assert f"{st.loc[('adjusted', 'dg'), 'internal_accuracy']:.2f} mGal from 10 crossovers" in text
+    assert text.startswith("Hold-out accuracy ") and "at 10 crossings" in text
+    assert f"{st.loc[('adjusted', 'dg'), 'internal_accuracy']:.2f}" not in text
     # the COE values equal the difference of the along-track values at the crossing
     adj = result.table[result.table.stage == "adjusted"]
     np.testing.assert_allclose(adj.coe_dg, adj.dg_a - adj.dg_b)
@@ -73,11 +80,12 @@ def test_statistics_reflect_the_synthetic_errors(full_report):
 def test_report_html_sections_and_self_contained(full_report):
     _, result = full_report
     html = result.html_path.read_text()
-    for title in ("Survey summary", "Processing settings", "Solver statistics",
+    for title in ("Survey summary", "Processing settings", "Solver and stages",
                   "Rejected measurements", "Crossover statistics", "Figures",
                   "Notes and definitions"):
         assert f". {title}</h2>" in html
-    assert "Internal accuracy" in html and "from 10 crossovers" in html
+    assert "Hold-out accuracy" in html and "at 10 crossings" in html
+    assert "not an accuracy" in html
     n_3d = 1 if "3D view: the solved trajectory" in html else 0
     # maps, crossover map, histograms, sensors, residuals; 3D; stacked tacks and ties; 2 details
     assert html.count("data:image/png;base64,") == 5 + n_3d + 2 + 2
@@ -101,12 +109,12 @@ def test_missing_products_say_not_available(tmp_path):
     for what in ("Survey description (summary.json &#x27;survey&#x27;): not available",
                  "Processing settings (summary.json): not available",
                  "Solver statistics (summary.json): not available",
-                 "Wall time per stage (summary.json): not available",
+                 "Processing stages (summary.json &#x27;stage_order&#x27;): not available",
                  "Rejected measurements (summary.json or residuals.csv): not available"):
         assert what in html
     # summary.json is created with the crossovers key only
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert list(summary) == ["crossovers"]
+    assert list(summary) == ["crossovers", "timing"]
 
 
 def test_no_raw_stage_and_no_lines_csv(tmp_path):
@@ -203,7 +211,7 @@ def test_cli_report(tmp_path, capsys):
     rc = cli_main(["report", str(tmp_path), "--no-figures", "--threshold-dg", "0.5"])
     out = capsys.readouterr().out
     assert rc == 0
-    assert "Internal accuracy" in out and "report.html" in out
+    assert "Hold-out accuracy" in out and "report.html" in out
     assert (tmp_path / "report.html").exists()
     shutil.rmtree(tmp_path / "x", ignore_errors=True)
     rc = cli_main(["report", str(tmp_path / "x")])
@@ -242,7 +250,8 @@ def test_reads_what_the_pipeline_products_writer_writes(tmp_path):
                "time_origin": "2026-06-01T00:00:00Z",
                "solver": {"iterations": 5, "converged": True}, "rejected": {"dvl": 3},
                "preprocess_log": ["lines from lines.csv"], "lines_source": "lines.csv",
-               "settings": {"keyframe_interval": 2.0}, "stage_seconds": {"solve": 12.5}}
+               "settings": {"keyframe_interval": 2.0}, "stage_seconds": {"solve": 12.5},
+               "stage_order": ["load", "solve"]}
     write_products(out, map_product=mp, track=survey.track,
                    sensors=pd.read_csv(src / "sensors.csv"), summary=summary,
                    ellipsoid="PZ-90.11", time_origin="2026-06-01T00:00:00Z",
@@ -253,7 +262,8 @@ def test_reads_what_the_pipeline_products_writer_writes(tmp_path):
     assert set(result.table.stage) == {"raw", "levelled", "adjusted"}
     html = result.html_path.read_text()
     assert "Survey pipeline-writer: quality report" in html
-    assert "Wall time per stage (summary.json &#x27;stage_seconds&#x27;)" in html
+    # wall times are not in the report (byte-identical reruns), the stages are
+    assert "12.5" not in html and "Processing stages" in html
     assert "lines from lines.csv" in html
     # every section before the figures has its data
     assert "not available" not in html.split("Figures</h2>")[0]

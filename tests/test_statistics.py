@@ -82,7 +82,10 @@ def test_line_statistics_orientation_and_self_crossings():
 
 def test_flags_absolute_and_robust_thresholds():
     raw = _table().query("stage == 'raw'").reset_index(drop=True)
+    # five crossovers are too few for a robust spread: by default no automatic flags at all
     flagged, used = flag_crossovers(raw, thresholds={"dg": 1.05})
+    assert used["xi"] == np.inf and used["eta"] == np.inf
+    flagged, used = flag_crossovers(raw, thresholds={"dg": 1.05}, min_count=5)
     assert used["dg"] == 1.05
     assert "dg" in flagged.loc[flagged.coe_dg.abs() > 1.05, "flags"].iloc[0]
     # robust default for xi: xi = 0.2, 0, -0.3, 0.1, 0.5; median 0.1; |deviations| 0.1, 0.1,
