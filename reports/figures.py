@@ -30,7 +30,8 @@ from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator, NullLocator
 
-__all__ = ["QUANTITIES", "STAGE_COLOURS", "STYLE", "to_png", "map_figure",
+__all__ = ["DPI", "QUANTITIES", "SEQUENTIAL_CMAP", "STAGE_COLOURS", "STYLE", "colour_map",
+           "render_figures", "to_png", "map_figure",
            "crossover_map_figure", "coe_histogram_figure", "profile_figure",
            "stacked_profiles_figure", "sensors_figure",
            "residuals_figure", "render_3d", "Render3D", "pyvista_available", "sensor_display",
@@ -60,19 +61,72 @@ STYLE = {
 _NAN_COLOUR = "#eeeeee"
 
 
-def _figure(width: float, height: float) -> Figure:
+def _figure(width: float, height: float, *, left: float = 0.75, right: float = 0.3,
+            bottom: float = 0.55, top: float = 0.4, wspace: float = 0.3,
+            hspace: float = 0.45) -> Figure:
+    """A figure with fixed margins in inches (matplotlib's constrained layout cost 40 % of the
+    report's drawing time: it lays every tick label out twice)."""
     with mpl.rc_context(STYLE):
-        fig = Figure(figsize=(width, height), layout="constrained")
+        fig = Figure(figsize=(width, height), layout=None)
     FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=left / width, right=1.0 - right / width, bottom=bottom / height,
+                        top=1.0 - top / height, wspace=wspace, hspace=hspace)
     return fig
 
 
-def to_png(fig: Figure, *, dpi: int = 110) -> bytes:
+#: resolution of the report's figures (dots per inch)
+DPI = 100
+#: worker processes for the figures (the project machine has 2 cores)
+PROCESSES = 2
+
+
+def _render_job(job) -> bytes:
+    name, args, kwargs, dpi = job
+    return to_png(globals()[name](*args, **kwargs), dpi=dpi)
+
+
+def render_figures(jobs: Sequence[tuple], *, processes: int | None = None) -> list[bytes]:
+    """Draw figures on several cores: ``jobs`` are ``(function name, args, kwargs, dpi)`` of
+    this module's figure functions; returns their PNGs in order.
+
+    Worker processes are forked (the figures need no state but their arguments); with one
+    core, one job, or where fork is unavailable, they are drawn in this process.
+    """
+    import multiprocessing as mp
+
+    n = min(processes or PROCESSES, os.cpu_count() or 1, len(jobs))
+    if n <= 1 or "fork" not in mp.get_all_start_methods():
+        return [_render_job(j) for j in jobs]
+    # the slowest (largest) figures first, so that the two workers finish together
+    order = sorted(range(len(jobs)), key=lambda i: -_cost(jobs[i]))
+    with mp.get_context("fork").Pool(n) as pool:
+        done = pool.map(_render_job, [jobs[i] for i in order], chunksize=1)
+    out: list[bytes] = [b""] * len(jobs)
+    for i, png in zip(order, done, strict=True):
+        out[i] = png
+    return out
+
+
+def _cost(job) -> int:
+    """Rough drawing cost of a job: panels times points (for the order only)."""
+    name, args, _, _ = job
+    weight = {"map_figure": 6, "sensors_figure": 9, "stacked_profiles_figure": 3,
+              "crossover_map_figure": 6, "residuals_figure": 4}.get(name, 2)
+    size = len(args[0]) if args and hasattr(args[0], "__len__") else 1
+    return weight * max(size, 1)
+
+
+def to_png(fig: Figure, *, dpi: int = DPI) -> bytes:
     """Render a figure to PNG bytes."""
     buf = io.BytesIO()
     with mpl.rc_context(STYLE):
         fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
     return buf.getvalue()
+
+
+#: sequential colour map for a quantity whose values on the map have one sign (a diverging map
+#: centred on a value the data never reach would suggest a sign change that is not there)
+SEQUENTIAL_CMAP = "cividis"
 
 
 def _limits(values: np.ndarray, *, signed: bool, pct: float = 1.0) -> Normalize:
@@ -86,6 +140,20 @@ def _limits(values: np.ndarray, *, signed: bool, pct: float = 1.0) -> Normalize:
     if signed and lo < 0.0 < hi:
         return TwoSlopeNorm(vcenter=0.0, vmin=lo, vmax=hi)
     return Normalize(lo, hi)
+
+
+def colour_map(name: str, values: np.ndarray) -> str:
+    """The colour map of a quantity on this data: its diverging map when the values take both
+    signs, a sequential one when they have one sign (sigmas always sequential)."""
+    _, _, cmap, signed = QUANTITIES.get(name, ("", "", SEQUENTIAL_CMAP, False))
+    if not signed:
+        return cmap
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return cmap
+    lo, hi = np.percentile(v, [1.0, 99.0])
+    return cmap if lo < 0.0 < hi else SEQUENTIAL_CMAP
 
 
 def _km(ax, crs_name: str) -> None:
@@ -114,7 +182,7 @@ def map_figure(grid, *, track_xy: Sequence[np.ndarray] | None = None,
     names = [n for n in QUANTITIES if n in grid.bands]
     ncols = 3
     nrows = int(np.ceil(len(names) / ncols)) or 1
-    fig = _figure(11.0, 3.9 * nrows)
+    fig = _figure(11.0, 3.6 * nrows, left=0.95, right=0.45, wspace=0.6, hspace=0.3)
     x_km, y_km = grid.x / 1e3, grid.y / 1e3
     dx = (x_km[1] - x_km[0]) if x_km.size > 1 else 1.0
     dy = (y_km[1] - y_km[0]) if y_km.size > 1 else 1.0
@@ -124,9 +192,10 @@ def map_figure(grid, *, track_xy: Sequence[np.ndarray] | None = None,
         for ax in axes.ravel()[len(names):]:
             ax.set_visible(False)
         for ax, name in zip(axes.ravel(), names, strict=False):
-            label, unit, cmap, signed = QUANTITIES[name]
+            label, unit, _, signed = QUANTITIES[name]
             unit = grid.units.get(name, unit)
             band = grid.bands[name]
+            cmap = colour_map(name, band)
             norm = _limits(band, signed=signed)
             _style_axes(ax)
             im = ax.imshow(band, origin="lower", extent=extent, cmap=cmap, norm=norm,
@@ -151,7 +220,8 @@ def crossover_map_figure(table: pd.DataFrame, *, track_xy: Sequence[np.ndarray] 
     visible as a loss of colour.
     """
     stages = [s for s in stages if (table["stage"] == s).any()] or list(stages[:1])
-    fig = _figure(4.6 * len(stages) + 1.0, 3.6 * len(components))
+    fig = _figure(4.6 * len(stages) + 1.0, 3.6 * len(components), right=1.2, hspace=0.35,
+                  wspace=0.15)
     with mpl.rc_context(STYLE):
         axes = fig.subplots(len(components), len(stages), squeeze=False, sharex=True,
                             sharey=True)
@@ -242,7 +312,7 @@ def stacked_profiles_figure(lines: Sequence[tuple[str, pd.DataFrame]], *,
     crossings : mapping of line_id to ndarray, optional
         Row positions (fractional) of the crossovers on each line, marked with dots.
     """
-    fig = _figure(11.0, 1.2 + 0.42 * max(len(lines), 3))
+    fig = _figure(11.0, 1.2 + 0.42 * max(len(lines), 3), right=0.7, top=0.5, wspace=0.35)
     if not lines:
         return fig
     # common direction: the longest line's end-to-end vector
@@ -320,7 +390,7 @@ def profile_figure(line: pd.DataFrame, *, raw: pd.DataFrame | None = None,
     crossings : DataFrame, optional
         ``dist`` of the crossovers on this line (marked with ticks).
     """
-    fig = _figure(11.0, 1.9 * len(components) + 0.5)
+    fig = _figure(11.0, 1.9 * len(components) + 0.5, hspace=0.15)
     d_km = line["dist"].to_numpy(float) / 1e3
     with mpl.rc_context(STYLE):
         axes = fig.subplots(len(components), 1, sharex=True, squeeze=False)[:, 0]
@@ -351,26 +421,27 @@ def _sensor_names(sensors: pd.DataFrame) -> list[str]:
     return [c for c in sensors.columns if c != "t" and not c.endswith("_sigma")]
 
 
-#: display conversions of sensors.csv columns (SI by the products contract), by name pattern
-SENSOR_DISPLAY = (("accel", 1e5, "mGal"), ("gyro", 180.0 / np.pi * 3600.0, "deg/h"),
-                  ("scale", 1e6, "ppm"))
+#: display units of sensors.csv columns (SI by the products contract): the registry's
+#: :func:`vgrav.pipeline.products.units.display_unit` (mGal, deg/h, arcsec, ppm)
+SENSOR_DISPLAY = ("accel_bias: mGal", "gyro_bias: deg/h", "misalignment: arcsec",
+                  "scale: ppm of (K - 1)")
 
 
-def sensor_display(name: str, units: Mapping[str, str] | None = None) -> tuple[float, str]:
-    """Factor and unit to show a sensors.csv column in.
+def sensor_display(name: str, units: Mapping[str, str] | None = None,
+                   median: float | None = None) -> tuple[float, float, str]:
+    """Offset, factor and unit to show a sensors.csv column in: ``(value - offset) * factor``.
 
-    An explicit unit (``units[name]``, e.g. from summary.json) is shown as is (factor 1).
-    Otherwise the column is in SI units (the products contract) and a name containing
-    ``accel`` is shown in mGal (m/s^2 x 1e5), ``gyro`` in deg/h (rad/s x 206264.8), ``scale`` in
-    ppm (x 1e6); anything else as the SI value with the unit "SI".
+    The column is in SI units (the products contract; summary.json ``units`` says which):
+    accelerometer terms are shown in mGal, gyro terms in deg/h, misalignments in arcsec and
+    scale factors in ppm of their error (a factor ``K`` near 1 as ``(K - 1) * 1e6``);
+    :func:`vgrav.pipeline.products.units.display_unit`. A column the registry does not know is
+    shown as it is, in the unit summary.json gives for it (``units[name]``), else "SI".
     """
-    if units and units.get(name):
-        return 1.0, str(units[name])
-    low = name.lower()
-    for pattern, factor, unit in SENSOR_DISPLAY:
-        if pattern in low:
-            return factor, unit
-    return 1.0, "SI"
+    from vgrav.pipeline.products.units import column_unit, display_unit
+
+    if column_unit(name.removesuffix("_sigma")) is None:
+        return 0.0, 1.0, str((units or {}).get(name) or "SI")
+    return display_unit(name, median)
 
 
 def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = None,
@@ -381,21 +452,23 @@ def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = N
     """
     names = _sensor_names(sensors)
     nrows = max(int(np.ceil(len(names) / ncols)), 1)
-    fig = _figure(11.0, 2.1 * nrows + 0.4)
+    fig = _figure(11.0, 2.1 * nrows + 0.4, left=0.8, wspace=0.4, hspace=0.5)
     t_h = (sensors["t"].to_numpy(float) - float(sensors["t"].iloc[0])) / 3600.0
     with mpl.rc_context(STYLE):
         axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True)
         for ax in axes.ravel()[len(names):]:
             ax.set_visible(False)
         for ax, name in zip(axes.ravel(), names, strict=False):
-            factor, unit = sensor_display(name, units)
-            v = sensors[name].to_numpy(float) * factor
+            raw = sensors[name].to_numpy(float)
+            median = float(np.nanmedian(raw)) if np.isfinite(raw).any() else None
+            offset, factor, unit = sensor_display(name, units, median)
+            v = (raw - offset) * factor
             sig = f"{name}_sigma"
             if sig in sensors.columns:
                 s = sensors[sig].to_numpy(float) * factor
                 ax.fill_between(t_h, v - s, v + s, color="#377eb8", alpha=0.2, lw=0)
             ax.plot(t_h, v, color="#377eb8", lw=1.0)
-            ax.set_title(name, loc="left", fontsize=9)
+            ax.set_title(name if offset == 0.0 else f"{name} − 1", loc="left", fontsize=9)
             ax.set_ylabel(unit)
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
         for ax in axes[-1]:
@@ -408,7 +481,7 @@ def residuals_figure(residuals: pd.DataFrame, *, limit: float = 6.0) -> Figure:
     sensors = sorted(residuals["sensor"].dropna().unique().tolist())
     ncols = min(max(len(sensors), 1), 3)
     nrows = max(int(np.ceil(len(sensors) / ncols)), 1)
-    fig = _figure(11.0, 2.8 * nrows)
+    fig = _figure(11.0, 2.8 * nrows, hspace=0.5)
     bins = np.linspace(-limit, limit, 49)
     grid = np.linspace(-limit, limit, 200)
     pdf = np.exp(-0.5 * grid ** 2) / np.sqrt(2 * np.pi)

@@ -343,7 +343,7 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     qa = qa or QAThresholds()
     timings: dict[str, float] = {}
     tick = [time.perf_counter()]
-    steps = ("read", "crossovers", "statistics", "figures", "profiles", "html")
+    steps = ("read", "crossovers", "statistics", "figures", "profiles", "render", "html")
 
     def lap(name: str) -> None:
         now = time.perf_counter()
@@ -477,9 +477,16 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     # figures
     figure_html: list[tuple[str, bytes, str, str]] = []   # (group, png, caption, alt)
 
-    def add_fig(group: str, fig_or_png, caption: str, alt: str, dpi: int = 110) -> None:
-        png = fig_or_png if isinstance(fig_or_png, bytes) else figs.to_png(fig_or_png, dpi=dpi)
-        figure_html.append((group, png, caption, alt))
+    jobs: list = []   # figures are drawn later, on every core (figs.render_figures)
+
+    def add_fig(group: str, job, caption: str, alt: str, dpi: int = figs.DPI) -> None:
+        """``job``: PNG bytes, or ``(function name in figures, args, kwargs)``."""
+        if isinstance(job, bytes):
+            figure_html.append((group, job, caption, alt))
+            return
+        name, args, kwargs = job
+        figure_html.append((group, len(jobs), caption, alt))
+        jobs.append((name, args, kwargs, dpi))
 
     crs_name = ""
     if crs is not None:
@@ -506,17 +513,18 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     if figures:
         if prod.map is not None:
             mx_xy = track_xy
-            add_fig("maps", figs.map_figure(prod.map, track_xy=mx_xy, crs_name=crs_name),
+            add_fig("maps", ("map_figure", (prod.map,), {"track_xy": mx_xy,
+                                                          "crs_name": crs_name}),
                     f"Product maps from {prod.map.source}: gravity disturbance δg and deflections "
                     "ξ, η (top), their 1σ uncertainty (bottom), with the solved track (black). "
                     "Grey: no data.", "maps of dg, xi, eta and their sigmas")
         if len(table):
-            add_fig("crossovers", figs.crossover_map_figure(table, track_xy=track_xy,
-                                                            crs_name=crs_name),
+            add_fig("crossovers", ("crossover_map_figure", (table,),
+                                   {"track_xy": track_xy, "crs_name": crs_name}),
                     "Crossover errors (earlier minus later pass) at the crossing points, raw "
                     "per-line values (left) and the joint adjusted solution (right), on one "
                     "colour scale per component.", "crossover error maps")
-            add_fig("crossovers", figs.coe_histogram_figure(all_stages),
+            add_fig("crossovers", ("coe_histogram_figure", (all_stages,), {}),
                     "Distribution of the crossover errors by stage: raw per-line values, the "
                     "same after x2sys-style least-squares levelling, and the joint solution.",
                     "crossover error histograms")
@@ -525,12 +533,13 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
             sens = prod.summary.get("sensors")
             if isinstance(sens, Mapping) and isinstance(sens.get("units"), Mapping):
                 units = {str(k): str(v) for k, v in sens["units"].items()}
-            add_fig("sensors", figs.sensors_figure(prod.sensors, units=units),
+            add_fig("sensors", ("sensors_figure", (prod.sensors,), {"units": units}),
                     "Estimated sensor errors over time (line) with their 1σ band. sensors.csv "
-                    "holds SI values; accelerometer terms are shown in mGal, gyro terms in deg/h, "
-                    "scale factors in ppm.", "sensor bias estimates")
+                    "holds SI values (summary.json 'units'); accelerometer terms are shown in "
+                    "mGal, gyro terms in deg/h, misalignments in arcsec, scale factors as their "
+                    "error in ppm (K − 1 for a factor K).", "sensor bias estimates")
         if prod.residuals is not None and len(prod.residuals):
-            add_fig("sensors", figs.residuals_figure(prod.residuals),
+            add_fig("sensors", ("residuals_figure", (prod.residuals,), {}),
                     "Normalized residuals (residual / σ) per sensor: accepted (blue) and rejected "
                     "(red) by the robust loss, against the standard normal density.",
                     "residual distributions")
@@ -540,6 +549,10 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
             _profiles(prod, sel_info, adj, per_line, add_fig, notes, max_profiles=max_profiles,
                       dpi=profile_dpi)
         lap("profiles")
+        pngs = figs.render_figures(jobs)
+        figure_html[:] = [(g, pngs[p] if isinstance(p, int) else p, c, a)
+                          for g, p, c, a in figure_html]
+        lap("render")
         if render is not None:
             png, view3d_note = render.result()
             if png is not None:
@@ -614,9 +627,10 @@ def _profiles(prod: Products, sel_info, adj: pd.DataFrame, per_line: Mapping, ad
                 # fractional row position of each crossover along the line
                 marks[line] = np.interp(d, ls["dist"].to_numpy(), np.arange(len(ls)))
     for kind, kind_lines in groups.items():
-        add_fig("profiles", figs.stacked_profiles_figure(
-            [(n, per_line_df[n]) for n in kind_lines], raw=raw_df or None, crossings=marks,
-            title=f"{kind} lines"),
+        add_fig("profiles", ("stacked_profiles_figure",
+                             ([(n, per_line_df[n]) for n in kind_lines],),
+                             {"raw": raw_df or None, "crossings": marks,
+                              "title": f"{kind} lines"}),
             f"Profiles of all {len(kind_lines)} {kind} line(s), stacked in time order (bottom "
             "first), each relative to the median of its adjusted values: adjusted (green), raw "
             "per-line (orange, same reference: its separation is the raw line's error), "
@@ -633,9 +647,9 @@ def _profiles(prod: Products, sel_info, adj: pd.DataFrame, per_line: Mapping, ad
         crossing_marks = pd.DataFrame({"dist": np.interp(marks.get(line, []),
                                                          np.arange(len(ls)),
                                                          ls["dist"].to_numpy())})
-        add_fig("profiles", figs.profile_figure(ls, raw=raw_df.get(line),
-                                                crossings=crossing_marks,
-                                                title=f"line {line} ({kind})"),
+        add_fig("profiles", ("profile_figure", (ls,),
+                             {"raw": raw_df.get(line), "crossings": crossing_marks,
+                              "title": f"line {line} ({kind})"}),
                 f"Along-track profiles of line {line} ({kind}), one of the lines with the "
                 f"largest {stage} crossover errors: adjusted values with 1σ band, raw per-line "
                 "values for comparison; dotted lines mark crossovers.",

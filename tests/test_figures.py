@@ -132,7 +132,17 @@ def test_profile_sensors_residuals(rng):
     # SI accelerometer bias shown in mGal: 5e-5 m/s^2 is 5 mGal at t = 0
     ax = next(a for a in fig.axes if a.get_title(loc="left") == "accel_bias_x")
     assert ax.lines[0].get_ydata()[0] == pytest.approx(5.0)
-    assert F.sensor_display("gyro_bias_x") == pytest.approx((206264.80624709636, "deg/h"))
+    assert F.sensor_display("gyro_bias_x") == (0.0, pytest.approx(206264.80624709636), "deg/h")
+    # a scale factor K = 1 + 100 ppm is shown as its error, 100 ppm (not 1000100 ppm); a
+    # misalignment in rad in arcsec; its sigma without the offset
+    offset, factor, unit = F.sensor_display("dvl_scale", median=1.0001)
+    assert (1.0001 - offset) * factor == pytest.approx(100.0) and unit == "ppm"
+    assert F.sensor_display("dvl_scale_sigma", median=1e-5)[:2] == (0.0, 1e6)
+    assert F.sensor_display("accel_scale_x", median=2e-5) == (0.0, 1e6, "ppm")
+    assert F.sensor_display("dvl_misalignment_z")[2] == "arcsec"
+    assert F.colour_map("dg", np.array([5.0, 12.0, 20.0])) == F.SEQUENTIAL_CMAP
+    assert F.colour_map("dg", np.array([-5.0, 12.0, 20.0])) == "RdBu_r"
+    assert F.colour_map("dg_sigma", np.array([0.1, 0.2])) == "viridis"
     _png_ok(F.to_png(fig))
 
     z = rng.normal(0, 1, 2000)
