@@ -35,6 +35,7 @@ __all__ = ["DPI", "QUANTITIES", "SEQUENTIAL_CMAP", "STAGE_COLOURS", "STYLE", "co
            "crossover_map_figure", "coe_histogram_figure", "profile_figure",
            "stacked_profiles_figure", "sensors_figure",
            "residuals_figure", "render_3d", "Render3D", "pyvista_available", "sensor_display",
+           "write_scene_vtk",
            "SENSOR_DISPLAY"]
 
 #: name -> (label, unit, colour map, signed)
@@ -527,7 +528,8 @@ class Render3D:
 
     def __init__(self, grid, track_xyz: Sequence[np.ndarray], *, band: str = "dg",
                  window: tuple[int, int] = (1200, 800), timeout: float = 90.0,
-                 vertical_exaggeration: float = 5.0) -> None:
+                 vertical_exaggeration: float = 5.0, vtk_path: str | os.PathLike | None = None,
+                 reference_depth: float = float("nan")) -> None:
         self.timeout = timeout
         self._proc: subprocess.Popen | None = None
         self._tmp: tempfile.TemporaryDirectory | None = None
@@ -544,9 +546,14 @@ class Render3D:
         self._tmp = tempfile.TemporaryDirectory(prefix="vgrav-3d-")
         npz = Path(self._tmp.name) / "scene.npz"
         self._png = Path(self._tmp.name) / "view.png"
+        self.vtk_path = None if vtk_path is None else Path(vtk_path)
+        nan = np.full_like(np.asarray(grid.bands[band], float), np.nan)
         np.savez(npz, x=grid.x, y=grid.y, v=grid.bands[band], tx=np.asarray(track_xyz[0]),
                  ty=np.asarray(track_xyz[1]), tz=np.asarray(track_xyz[2]),
-                 window=np.asarray(window), vex=vertical_exaggeration)
+                 window=np.asarray(window), vex=vertical_exaggeration,
+                 xi=grid.bands.get("xi", nan), eta=grid.bands.get("eta", nan),
+                 ref_depth=reference_depth,
+                 vtk=str(self.vtk_path) if self.vtk_path is not None else "")
         env = dict(os.environ)
         env.setdefault("PYVISTA_OFF_SCREEN", "true")
         self._proc = subprocess.Popen([sys.executable, "-m", "vgrav.reports.figures",
@@ -574,7 +581,10 @@ class Render3D:
                 last = (err or "").strip().splitlines()[-1:] or ["no message"]
                 return None, (f"the 3D rendering failed (exit {self._proc.returncode}): "
                               f"{last[0][:200]}")
-            return png.read_bytes(), "pyvista off-screen rendering"
+            note = "pyvista off-screen rendering"
+            if self.vtk_path is not None and self.vtk_path.is_file():
+                note += f"; the scene for ParaView: {self.vtk_path.name}"
+            return png.read_bytes(), note
         finally:
             if self._tmp is not None:
                 self._tmp.cleanup()
@@ -618,6 +628,9 @@ def _scene_3d(npz: str):
     x, y, v = d["x"], d["y"], d["v"]
     tx, ty, tz = d["tx"], d["ty"], d["tz"]
     vex = float(d["vex"])
+    finite_v = v[np.isfinite(v)]
+    cmap = ("RdBu_r" if finite_v.size and finite_v.min() < 0.0 < finite_v.max()
+            else SEQUENTIAL_CMAP)
     x0, y0 = float(np.nanmean(x)), float(np.nanmean(y))
     # scene in km; depths exaggerated
     X, Y = np.meshgrid((x - x0) / 1e3, (y - y0) / 1e3)
@@ -634,7 +647,53 @@ def _scene_3d(npz: str):
     ok = np.isfinite(tx) & np.isfinite(ty) & np.isfinite(tz)
     pts = np.column_stack([(tx[ok] - x0) / 1e3, (ty[ok] - y0) / 1e3, -tz[ok] * vex / 1e3])
     line = pv.lines_from_points(pts[:: max(pts.shape[0] // 20000, 1)]) if len(pts) >= 2 else None
+    surf.field_data["cmap"] = [cmap]
     return surf, line, vex, tuple(int(w) for w in d["window"])
+
+
+def write_scene_vtk(npz: str, path: str | os.PathLike) -> Path:
+    """The 3D scene in true coordinates for ParaView: a VTK multiblock file (``.vtm`` plus the
+    folder of the same stem with one file per block).
+
+    Blocks: ``map`` (StructuredGrid of the map nodes at the reference depth, projected x, y in
+    m, z = -depth, point data ``dg (mGal)``, ``xi (arcsec)``, ``eta (arcsec)``), ``track``
+    (PolyData line of the solved states, z = -depth, at most 20 000 points) and
+    ``deflection`` (PolyData: one arrow per mapped node along the horizontal deflection
+    vector (eta east, xi north), point data ``deflection (arcsec)`` and its length). Depths are
+    not exaggerated.
+    """
+    import pyvista as pv
+
+    d = np.load(npz)
+    x, y, v = d["x"], d["y"], d["v"]
+    xi, eta = d["xi"], d["eta"]
+    tz = d["tz"]
+    ref = float(d["ref_depth"])
+    if not np.isfinite(ref):
+        ref = float(np.nanmedian(tz)) if np.isfinite(tz).any() else 0.0
+    X, Y = np.meshgrid(x, y)
+    surf = pv.StructuredGrid(X, Y, np.full_like(X, -ref))
+    surf["dg (mGal)"] = v.ravel(order="F")
+    surf["xi (arcsec)"] = xi.ravel(order="F")
+    surf["eta (arcsec)"] = eta.ravel(order="F")
+    ok = np.isfinite(d["tx"]) & np.isfinite(d["ty"]) & np.isfinite(tz)
+    pts = np.column_stack([d["tx"][ok], d["ty"][ok], -tz[ok]])
+    blocks = {"map": surf}
+    if len(pts) >= 2:
+        blocks["track"] = pv.lines_from_points(pts[:: max(pts.shape[0] // 20000, 1)])
+    good = np.isfinite(xi) & np.isfinite(eta)
+    if good.any():
+        cloud = pv.PolyData(np.column_stack([X[good], Y[good], np.full(good.sum(), -ref)]))
+        vec = np.column_stack([eta[good], xi[good], np.zeros(good.sum())])
+        cloud["deflection (arcsec)"] = vec
+        cloud["|deflection| (arcsec)"] = np.linalg.norm(vec, axis=1)
+        spacing = float(np.median(np.diff(x))) if x.size > 1 else 1.0
+        top = float(np.nanmax(np.linalg.norm(vec, axis=1))) or 1.0
+        blocks["deflection"] = cloud.glyph(orient="deflection (arcsec)", scale=
+                                           "|deflection| (arcsec)", factor=0.9 * spacing / top)
+    path = Path(path)
+    pv.MultiBlock(blocks).save(str(path))
+    return path
 
 
 def _render_3d_main(npz: str, png: str) -> int:
@@ -642,6 +701,9 @@ def _render_3d_main(npz: str, png: str) -> int:
 
     try:
         surf, line, vex, window = _scene_3d(npz)
+        vtk = str(np.load(npz)["vtk"])
+        if vtk:
+            write_scene_vtk(npz, vtk)
     except Exception:
         traceback.print_exc()
         return EXIT_SCENE
@@ -650,7 +712,8 @@ def _render_3d_main(npz: str, png: str) -> int:
 
         pl = pv.Plotter(off_screen=True, window_size=window)
         pl.set_background("white")
-        pl.add_mesh(surf, scalars="dg (mGal)", cmap="RdBu_r", nan_opacity=0.0,
+        pl.add_mesh(surf, scalars="dg (mGal)", cmap=str(surf.field_data["cmap"][0]),
+                    nan_opacity=0.0,
                     smooth_shading=True,
                     scalar_bar_args={"title": "dg (mGal)", "color": "black", "vertical": True,
                                      "position_x": 0.88, "position_y": 0.15})

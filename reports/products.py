@@ -240,7 +240,7 @@ def read_map(directory: Path) -> MapGrid | None:
                 nodata = src.nodata
                 scalars = {}
                 for key, value in src.tags().items():
-                    if key.endswith("_sigma"):
+                    if key.endswith("_sigma") or key == "reference_depth_m":
                         try:
                             scalars[key] = float(value)
                         except ValueError:

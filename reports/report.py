@@ -506,8 +506,12 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         depth = prod.track["depth"].to_numpy(float)
         if not np.isfinite(depth).any():
             depth = -prod.track["h"].to_numpy(float)
+        html_dir = Path(output).parent if output is not None else directory
         render = figs.Render3D(prod.map, (prod.track["x"].to_numpy(),
-                                          prod.track["y"].to_numpy(), depth))
+                                          prod.track["y"].to_numpy(), depth),
+                               vtk_path=html_dir / "view3d.vtm",
+                               reference_depth=prod.map.scalars.get("reference_depth_m",
+                                                                    float("nan")))
     elif figures and view3d:
         view3d_note = "3D view needs both map and track"
     if figures:
@@ -557,7 +561,9 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
             png, view3d_note = render.result()
             if png is not None:
                 add_fig("view3d", png, "3D view: the solved trajectory (black, depth exaggerated "
-                        "5×) above the δg map surface (height and colour ∝ δg).",
+                        "5×) above the δg map surface (height and colour ∝ δg). The same scene "
+                        "with the deflection arrows, in true coordinates, is view3d.vtm "
+                        "(ParaView: File > Open).",
                         "3D view of trajectory over the anomaly surface")
             lap("view3d_wait")
     else:

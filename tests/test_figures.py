@@ -177,3 +177,30 @@ def test_3d_view_renders_off_screen(rng):
         pytest.skip(f"pyvista installed but no working off-screen OpenGL here: {note}")
     img = _png_ok(png)
     assert img.shape[:2] == (400, 600)
+
+
+@pytest.mark.skipif(not F.pyvista_available(), reason="pyvista is not installed")
+def test_scene_vtk_for_paraview(tmp_path):
+    import pyvista as pv
+
+    x = 500_000.0 + 100.0 * np.arange(6)
+    y = 4_800_000.0 + 100.0 * np.arange(4)
+    xx, _yy = np.meshgrid(x, y)
+    dg = 0.01 * (xx - x[0]) - 3.0
+    dg[0, 0] = np.nan
+    npz = tmp_path / "scene.npz"
+    np.savez(npz, x=x, y=y, v=dg, xi=np.full_like(dg, 2.0), eta=np.full_like(dg, -1.0),
+             tx=np.linspace(x[0], x[-1], 50), ty=np.full(50, y[1]), tz=np.full(50, 120.0),
+             window=np.array([400, 300]), vex=5.0, ref_depth=120.0, vtk="")
+    path = F.write_scene_vtk(npz, tmp_path / "view3d.vtm")
+    scene = pv.read(path)
+    assert list(scene.keys()) == ["map", "track", "deflection"]
+    surface = scene["map"]
+    assert surface.n_points == dg.size and surface.bounds[4] == pytest.approx(-120.0)
+    np.testing.assert_allclose(surface["dg (mGal)"], dg.ravel(order="F"))
+    assert scene["track"].n_points == 50
+    # arrows along (eta east, xi north) = (-1, 2): towards the north-west of the nodes
+    arrows = scene["deflection"]
+    assert arrows.n_points > 0
+    direction = arrows.points.mean(axis=0) - np.array([x.mean(), y.mean(), -120.0])
+    assert direction[0] < 0 < direction[1]
