@@ -25,7 +25,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["StageClock", "add_arguments", "main", "run_survey", "split_timing"]
+__all__ = ["StageClock", "add_arguments", "main", "run_survey", "split_timing", "write_set"]
 
 log = logging.getLogger(__name__)
 
@@ -241,9 +241,7 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
 
     from vgrav.pipeline.joint.method import run_joint
     from vgrav.pipeline.preprocess.prepare import prepare
-    from vgrav.pipeline.products.files import LOG_FILE, SUMMARY_JSON
-    from vgrav.pipeline.products.transaction import products_transaction
-    from vgrav.pipeline.products.writer import prepare_products, write_product_files
+    from vgrav.pipeline.products.writer import prepare_products
     from vgrav.surveys.reader import load_survey
 
     started = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
@@ -283,26 +281,56 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
                                 residuals=sol.residuals if len(sol.residuals) else None,
                                 extra_files={"lines.csv": prep.lines})
     stage = {**clock.seconds, **{k: v for k, v in sol.stage_seconds.items()}}
+    timing = {"started": started, "stage_seconds": stage, "solver": solver_times}
+    write_set(out, prepared, lines=prep.lines, ties=_ties_frame(survey), report=report,
+              clock=clock, timing=timing, log_lines=buffer.lines, wall=wall)
+    return out
+
+
+def write_set(out: Path, prepared, *, lines, ties, report: bool, clock: StageClock,
+              timing: dict, log_lines: list[str], wall: float) -> None:
+    """Write the whole products set as one transaction: the products, the report, survey.gpkg,
+    vgrav.log and the summary's timing block and files manifest; then swap it in.
+
+    Parameters
+    ----------
+    out : path
+        The products folder.
+    prepared : PreparedProducts
+        The checked tables (:func:`~vgrav.pipeline.products.writer.prepare_products`).
+    lines, ties : DataFrame
+        The segmentation the run used (lines.csv) and the gravity ties (survey.gpkg).
+    report : bool
+        Build report.html and crossovers.csv.
+    clock : StageClock
+    timing : dict
+        The timing block so far (``stage_seconds`` is completed here).
+    log_lines : list of str
+        The run's log so far (vgrav.log).
+    wall : float
+        ``time.perf_counter()`` at the start of the run.
+    """
+    from vgrav.pipeline.products.files import LOG_FILE, SUMMARY_JSON
+    from vgrav.pipeline.products.transaction import products_transaction
+    from vgrav.pipeline.products.writer import write_product_files
+
+    stage = timing.setdefault("stage_seconds", {})
     with products_transaction(out) as tmp:
         with clock.stage("products"):
             names = write_product_files(tmp, prepared)
-        report_times = {}
         if report:
             from vgrav.reports.report import build_report
 
             with clock.stage("report") as update:
                 result = build_report(tmp, progress=update)
-            report_times = result.timings
+            timing["report_seconds"] = result.timings
         with clock.stage("survey.gpkg"):
-            _write_gpkg(tmp, sol.track, prep.lines, _ties_frame(survey), origin)
+            _write_gpkg(tmp, prepared.track, lines, ties, prepared.time_origin)
         stage.update({k: clock.seconds[k] for k in ("products", "report", "survey.gpkg")
                       if k in clock.seconds})
         stage["total"] = time.perf_counter() - wall
-        timing = {"started": started, "stage_seconds": stage, "solver": solver_times,
-                  "report_seconds": report_times}
-        (tmp / LOG_FILE).write_text("\n".join(buffer.lines) + "\n", encoding="utf-8")
+        (tmp / LOG_FILE).write_text("\n".join(log_lines) + "\n", encoding="utf-8")
         _finish_summary(tmp / SUMMARY_JSON, timing, sorted({*names, *_listing(tmp)}))
-    return out
 
 
 def _joint(run_joint, prep, survey, config, clock: StageClock):

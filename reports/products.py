@@ -363,6 +363,8 @@ def read_products(directory: str | os.PathLike, *, lines: str | os.PathLike | pd
         for cand in (directory, directory.parent):
             p = _find(cand, "lines")
             if p is not None and (cand == directory or (cand / "survey.toml").exists()):
-                prod.lines, prod.lines_source = read_lines(p), str(p)
+                # the name, not the path: a report must not depend on where the folder lies
+                where = p.name if cand == directory else f"{p.name} of the survey folder"
+                prod.lines, prod.lines_source = read_lines(p), where
                 break
     return prod
