@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from vgrav.reports import figures as F
+from vgrav.reports import view3d as V
 from vgrav.reports.products import MapGrid
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -158,28 +159,28 @@ def test_profile_sensors_residuals(rng):
 
 
 def test_3d_view_without_pyvista_is_a_note(monkeypatch, rng):
-    monkeypatch.setattr(F, "pyvista_available", lambda: False)
-    png, note = F.render_3d(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)))
+    monkeypatch.setattr(V, "pyvista_available", lambda: False)
+    png, note = V.render_3d(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)))
     assert png is None and "pyvista is not installed" in note
 
 
-@pytest.mark.skipif(not F.pyvista_available(), reason="pyvista not installed (optional extra)")
+@pytest.mark.skipif(not V.pyvista_available(), reason="pyvista not installed (optional extra)")
 def test_3d_view_renders_off_screen(rng):
     grid = _grid(rng)
     n = 300
     track = (np.linspace(grid.x[2], grid.x[-3], n), np.full(n, grid.y[12]), np.full(n, 300.0))
-    job = F.Render3D(grid, track, window=(600, 400))
+    job = V.Render3D(grid, track, window=(600, 400))
     png, note = job.result()
     # a scene that cannot be built is our bug; a graphics stack that cannot render (no
     # off-screen OpenGL: an error, a crash by signal or a hang) is the machine's
-    assert job.returncode != F.EXIT_SCENE, note
+    assert job.returncode != V.EXIT_SCENE, note
     if png is None:
         pytest.skip(f"pyvista installed but no working off-screen OpenGL here: {note}")
     img = _png_ok(png)
     assert img.shape[:2] == (400, 600)
 
 
-@pytest.mark.skipif(not F.pyvista_available(), reason="pyvista is not installed")
+@pytest.mark.skipif(not V.pyvista_available(), reason="pyvista is not installed")
 def test_scene_vtk_for_paraview(tmp_path):
     import pyvista as pv
 
@@ -192,7 +193,7 @@ def test_scene_vtk_for_paraview(tmp_path):
     np.savez(npz, x=x, y=y, v=dg, xi=np.full_like(dg, 2.0), eta=np.full_like(dg, -1.0),
              tx=np.linspace(x[0], x[-1], 50), ty=np.full(50, y[1]), tz=np.full(50, 120.0),
              window=np.array([400, 300]), vex=5.0, ref_depth=120.0, vtk="")
-    path = F.write_scene_vtk(npz, tmp_path / "view3d.vtm")
+    path = V.write_scene_vtk(npz, tmp_path / "view3d.vtm")
     scene = pv.read(path)
     assert list(scene.keys()) == ["map", "track", "deflection"]
     surface = scene["map"]

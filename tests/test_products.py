@@ -432,3 +432,17 @@ def test_products_are_byte_identical_on_a_rewrite(tmp_path, rng):
     write_products(tmp_path / "b", **copy.deepcopy(args))
     a, b = snapshot(tmp_path / "a"), snapshot(tmp_path / "b")
     assert a == b
+
+
+def test_python_api_open_map_and_open_track(tmp_path, rng):
+    from vgrav.pipeline.products import open_map, open_track
+
+    paths, args = write(tmp_path / "p", rng)
+    ds = open_map(tmp_path / "p")
+    assert ds["dg"].attrs["units"] == "mGal" and ds.attrs["ellipsoid"] == "PZ-90.11"
+    np.testing.assert_allclose(ds["eta"].values, args["map_product"].band("eta"), atol=1e-6)
+    track = open_track(paths["track.csv"])
+    assert track.attrs["units"]["xi_sigma"] == "arcsec" and track.attrs["units"]["t"] == "s"
+    assert track["line_id"].iloc[0] == "007"
+    with pytest.raises(InputError, match="not found"):
+        open_map(tmp_path)

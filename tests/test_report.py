@@ -20,7 +20,7 @@ from vgrav.surveys.errors import InputError
 sys.path.insert(0, str(Path(__file__).parent))
 from helpers.synthetic_products import SMALL, make_products, shared_full_report
 
-from vgrav.reports.figures import pyvista_available
+from vgrav.reports.view3d import pyvista_available
 
 
 @pytest.fixture(scope="module")

@@ -107,7 +107,8 @@ def write_map_nc(path: str | Path, *, bands: Mapping[str, np.ndarray], x: np.nda
             var.long_name = std
             var.units = units
             var[:] = np.asarray(values, dtype=float)
-        var = nc.createVariable("crs", "i4")
+        var = nc.createVariable("crs", "i4", fill_value=False)
+        var.assignValue(0)
         for key, value in crs.to_cf().items():
             var.setncattr(key, value)
         var.spatial_ref = crs.to_wkt()   # GDAL's name for the same WKT
