@@ -277,7 +277,8 @@ def read_map(directory: Path) -> MapGrid | None:
 
 
 def track_crs(products: Products):
-    """CRS for projecting the track: map.tif's CRS, else UTM of the track's centre (pyproj)."""
+    """CRS for projecting the track: map.tif's CRS, else the UTM zone of the track's centre as
+    the product grid chooses it (:func:`vgrav.factors.earth.geodesy.utm_epsg`)."""
     from pyproj import CRS
 
     if products.map is not None and products.map.crs is not None:
@@ -295,8 +296,10 @@ def track_crs(products: Products):
     lon_c = float(np.degrees(np.arctan2(np.mean(np.sin(np.radians(lon[ok]))),
                                         np.mean(np.cos(np.radians(lon[ok]))))))
     lat_c = float(np.mean(lat[ok]))
-    zone = int((lon_c + 180.0) // 6.0) % 60 + 1
-    return CRS.from_epsg((32600 if lat_c >= 0 else 32700) + zone)
+    from vgrav.factors.earth.geodesy import utm_epsg
+
+    # the product grid's own rule (Norway and Svalbard zones, UPS at the poles)
+    return CRS.from_epsg(utm_epsg(lon_c, lat_c))
 
 
 def project_track(track: pd.DataFrame, crs) -> pd.DataFrame:

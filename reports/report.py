@@ -281,7 +281,9 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
 
         lon_c = float(np.nanmean(table["lon"]))
         lat_c = float(np.nanmean(table["lat"]))
-        crs = CRS.from_epsg((32600 if lat_c >= 0 else 32700) + int((lon_c + 180) // 6) % 60 + 1)
+        from vgrav.factors.earth.geodesy import utm_epsg
+
+        crs = CRS.from_epsg(utm_epsg(lon_c, lat_c))
     if crs is not None:
         table = _ensure_xy(table, crs)
     xpath = directory / "crossovers.csv"
