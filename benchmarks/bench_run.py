@@ -130,7 +130,7 @@ def run(folder: Path) -> dict:
     summary = json.loads((folder / "products" / "summary.json").read_text())
     solver = summary["solver"]
     n_var, n_unk = graph_size(solver)
-    return {"wall": wall, "peak_gb": peak, "stages": summary["stage_seconds"],
+    return {"wall": wall, "peak_gb": peak, "stages": summary["timing"]["stage_seconds"],
             "keyframes": solver["n_keyframes"], "iterations": solver["iterations"],
             "variables": n_var, "unknowns": n_unk,
             "load": (load_before, os.getloadavg()[0])}
@@ -145,7 +145,7 @@ def cold_start(tmp: Path) -> dict:
         load_before = os.getloadavg()[0]
         wall, peak, _ = _time_v([*VGRAV, "demo", "--workdir", str(workdir)], env=env)
         summary = json.loads((workdir / "demo" / "products" / "summary.json").read_text())
-        out[label] = {"wall": wall, "peak_gb": peak, "stages": summary["stage_seconds"],
+        out[label] = {"wall": wall, "peak_gb": peak, "stages": summary["timing"]["stage_seconds"],
                       "load": (load_before, os.getloadavg()[0])}
         print(f"vgrav demo, {label} numba cache: wall {wall:.1f} s, stages "
               + ", ".join(f"{k} {v:.1f}" for k, v in out[label]["stages"].items()),
@@ -239,7 +239,7 @@ def section(rows, cold, *, repeat: int, uptime: tuple[str, str], head: str, when
         f"(measured {when} at commit {head}). Every survey is simulated with its default seed; "
         "`vgrav run SURVEY --no-report` then runs in its own process under `/usr/bin/time -v` "
         "(wall time and the peak RSS of that survey alone) and the stage times (s) come from "
-        "products/summary.json `stage_seconds`. A demo run before the first measurement "
+        "products/summary.json `timing.stage_seconds`. A demo run before the first measurement "
         "compiles or loads the numba kernels and is not timed. Keyframes are 1 s apart; "
         "variables and scalar unknowns are those of the joint graph. `load` is reading the survey "
         "folder; `line_values` is the staged method's per-line values, which the joint run "

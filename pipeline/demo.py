@@ -49,8 +49,9 @@ def main(args: argparse.Namespace) -> int:
     print()
     print(f"survey:      {survey_dir}")
     print(f"products:    {products}")
-    for name in ("map.tif", "map.csv", "track.csv", "sensors.csv", "crossovers.csv",
-                 "summary.json", "evaluation.json", "report.html"):
+    for name in ("map.tif", "map.nc", "map.csv", "track.csv", "sensors.csv", "crossovers.csv",
+                 "survey.gpkg", "summary.json", "evaluation.json", "report.html", "view3d.vtm",
+                 "vgrav.log"):
         if (products / name).exists():
             print(f"  {name:<15} {products / name}")
     ev = json.loads((products / "evaluation.json").read_text())
@@ -59,7 +60,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"map error over the tacks: dg {cov['dg']['rms']:.2f} mGal rms, "
               f"xi {cov['xi']['rms']:.2f}, eta {cov['eta']['rms']:.2f} arcsec rms "
               f"({cov['n_nodes']} nodes)")
+    stages = summary.get("timing", {}).get("stage_seconds", {})
     print(f"solver: {summary['solver']['iterations']} iterations; stage times "
-          + ", ".join(f"{k} {v:.1f} s" for k, v in summary.get("stage_seconds", {}).items()))
+          + ", ".join(f"{k} {v:.1f} s" for k, v in stages.items()))
     print(f"done in {time.perf_counter() - t0:.0f} s")
     return 0

@@ -86,3 +86,27 @@ def test_config_template_round_trip(tmp_path, capsys):
     toml = tmp_path / "from.toml"
     toml.write_text(capsys.readouterr().out)
     assert load_run_config(toml) == changed
+
+
+def test_progress_line_only_for_stages_over_two_seconds(monkeypatch):
+    import io
+    import time
+
+    from rich.console import Console
+
+    from vgrav.pipeline import run
+
+    buffer = io.StringIO()
+    monkeypatch.setattr(cli, "_CONSOLE", Console(file=buffer, force_terminal=True, width=100))
+    with run.StageClock(show=True) as clock:
+        with clock.stage("quick-stage"):
+            pass
+        with clock.stage("slow-stage") as update:
+            time.sleep(run.PROGRESS_AFTER_S + 0.6)
+            update(2, 4, "half way")
+            time.sleep(0.3)
+    text = buffer.getvalue()
+    assert "slow-stage" in text and "half way" in text
+    assert "quick-stage" not in text
+    assert set(clock.seconds) == {"quick-stage", "slow-stage"}
+    assert clock.seconds["slow-stage"] > run.PROGRESS_AFTER_S

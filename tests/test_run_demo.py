@@ -36,7 +36,18 @@ def test_products_complete(demo_products):
         assert (out / name).is_file(), name
     summary = json.loads((out / "summary.json").read_text())
     assert summary["solver"]["converged"]
-    assert set(summary["stage_seconds"]) >= {"load", "preprocess", "solve", "covariance"}
+    stages = summary["timing"]["stage_seconds"]   # wall times only in the timing block
+    assert set(stages) >= {"load", "preprocess", "solve", "covariance", "line_values",
+                           "products", "survey.gpkg", "total"}
+    assert summary["stage_order"][:2] == ["load", "preprocess"]
+    assert "line_values" in summary["stage_order"] and "report" not in summary["stage_order"]
+    # the solver history per iteration, its wall times apart
+    history = summary["solver"]["history"]
+    assert len(history) == summary["solver"]["iterations"] and "cost" in history[0]
+    assert not any(k.endswith("_s") for k in history[0])
+    assert "linearize_s" in summary["timing"]["solver"]["history"][0]
+    for name in ("map.nc", "survey.gpkg", "vgrav.log"):
+        assert (out / name).is_file(), name
 
 
 def test_map_recovers_gravity_disturbance(demo_products):

@@ -40,7 +40,8 @@ def test_products_valid(staged_products):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["method"] == "staged"
     assert summary["solver"]["converged"]
-    assert set(summary["stage_seconds"]) >= {"ekf", "along_track", "levelling", "gridding"}
+    assert set(summary["timing"]["stage_seconds"]) >= {"ekf", "along_track", "levelling",
+                                                        "gridding"}
     assert summary["solver"]["n_crossovers"] >= 3
     assert products.map.constrained.sum() >= 10
     for name in ("accel_bias_z", "gyro_bias_z", "dvl_scale", "dvl_misalignment_z"):
