@@ -21,7 +21,8 @@ import sys
 from vgrav.pipeline import __version__
 from vgrav.surveys.errors import InputError
 
-__all__ = ["COMMANDS", "build_parser", "clean_doc", "console", "main", "progress_wanted"]
+__all__ = ["COMMANDS", "build_parser", "clean_doc", "common_options", "console", "main",
+           "progress_wanted"]
 
 #: (name, module, one-line help), in the order shown by ``vgrav --help``.
 COMMANDS: list[tuple[str, str, str]] = [
@@ -87,6 +88,11 @@ def _common(parent: bool) -> argparse.ArgumentParser:
                    default=False if parent else argparse.SUPPRESS,
                    help="show the Python traceback of a failure")
     return p
+
+
+def common_options() -> argparse.ArgumentParser:
+    """The common options as a parent parser, for a command's own sub-commands."""
+    return _common(False)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -30,9 +30,12 @@ _EPOCH = _dt.datetime(1970, 1, 1, tzinfo=_dt.UTC)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from vgrav.pipeline.cli import common_options
+
     sub = parser.add_subparsers(dest="format", metavar="FORMAT", required=True)
     p = sub.add_parser("x2sys", help="GMT x2sys: a .def file and one track file per line",
-                       description="Write TAG.def, one LINE.vgx per line and x2sys.sh.")
+                       description="Write TAG.def, one LINE.vgx per line and x2sys.sh.",
+                       parents=[common_options()])
     p.add_argument("source", type=Path, metavar="SURVEY_OR_PRODUCTS",
                    help="a products folder, or a survey folder (its products/ is used)")
     p.add_argument("out", type=Path, metavar="DIR", help="output folder (created; must be "

@@ -510,7 +510,8 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     timings["total"] = time.perf_counter() - t_start
     summary_path = directory / "summary.json"
     _update_summary(summary_path, section, timings)
-    log.info("report: %s (%d crossovers, %.1f s)", html_path, n_crossings, timings["total"])
+    log.info("report: %s (%d crossovers, %.1f s)", html_path.name, n_crossings,
+             timings["total"])
     return ReportResult(html_path=html_path, crossovers_path=xpath if xpath.exists() else None,
                         summary_path=summary_path, table=all_stages, statistics=stats,
                         quality_statement=statement, crossovers_section=section,
