@@ -26,6 +26,7 @@ from vgrav.pipeline.crossovers.crossings import along_track_distance, find_cross
 from vgrav.pipeline.crossovers.levelling import LevellingResult, apply_levelling, level_lines
 from vgrav.reports import figures as figs
 from vgrav.reports import html as H
+from vgrav.reports import view3d as v3d
 from vgrav.reports.crossovers_csv import read_crossovers, write_crossovers
 from vgrav.reports.holdout import holdout
 from vgrav.reports.products import (
@@ -420,7 +421,7 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         if not np.isfinite(depth).any():
             depth = -prod.track["h"].to_numpy(float)
         html_dir = Path(output).parent if output is not None else directory
-        render = view3d.Render3D(prod.map, (prod.track["x"].to_numpy(),
+        render = v3d.Render3D(prod.map, (prod.track["x"].to_numpy(),
                                           prod.track["y"].to_numpy(), depth),
                                vtk_path=html_dir / "view3d.vtm",
                                reference_depth=prod.map.scalars.get("reference_depth_m",
