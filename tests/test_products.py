@@ -446,3 +446,21 @@ def test_python_api_open_map_and_open_track(tmp_path, rng):
     assert track["line_id"].iloc[0] == "007"
     with pytest.raises(InputError, match="not found"):
         open_map(tmp_path)
+
+
+@pytest.mark.skipif(__import__("shutil").which("gmt") is None, reason="GMT is not installed")
+def test_gmt_reads_map_nc(tmp_path, rng):
+    import subprocess
+
+    paths, args = write(tmp_path / "p", rng)
+    mp = args["map_product"]
+    for band in ("dg", "xi", "eta_sigma"):
+        # -C: one line, x_min x_max y_min y_max v_min v_max dx dy n_columns n_rows ...
+        out = subprocess.run(["gmt", "grdinfo", "-C", f"{paths['map.nc']}?{band}"],
+                             capture_output=True, text=True, check=True).stdout.split()
+        x, y = mp.grid.node_xy()
+        assert float(out[1]) == pytest.approx(x.min()) and float(out[4]) == pytest.approx(y.max())
+        values = mp.band(band)
+        assert float(out[5]) == pytest.approx(np.nanmin(values), abs=1e-5)
+        assert float(out[6]) == pytest.approx(np.nanmax(values), abs=1e-5)
+        assert (int(out[9]), int(out[10])) == (NX, NY)

@@ -8,7 +8,8 @@ Layout (``ncdump -h map.nc``)::
           units, long_name, grid_mapping = "crs", coordinates = "lat lon", _FillValue = NaN
       double x(x)   projection_x_coordinate, m       double y(y)   projection_y_coordinate, m
       double lon(y, x)  longitude, degrees_east      double lat(y, x)  latitude, degrees_north
-      int crs       grid_mapping_name ..., crs_wkt, spatial_ref (pyproj's CF attributes)
+      int crs       grid_mapping_name ..., crs_wkt (pyproj's CF attributes; no GDAL
+                    spatial_ref: GMT 6.4 cannot read a grid whose grid mapping has one)
     global attributes: Conventions = "CF-1.8", the map.tif dataset tags (reference_depth_m,
       ellipsoid, time_origin), title, source, and any scalar map attributes (e.g. level sigmas)
 
@@ -91,6 +92,9 @@ def write_map_nc(path: str | Path, *, bands: Mapping[str, np.ndarray], x: np.nda
             var.long_name = long_name(name)
             var.grid_mapping = "crs"
             var.coordinates = "lat lon"
+            finite = values[np.isfinite(values)]
+            if finite.size:  # GMT's header range (grdinfo shows it without reading the data)
+                var.actual_range = np.array([finite.min(), finite.max()], dtype=np.float32)
             var[:] = values
         for name, values, std, axis in (("x", x, "projection_x_coordinate", "X"),
                                         ("y", y, "projection_y_coordinate", "Y")):
@@ -99,6 +103,7 @@ def write_map_nc(path: str | Path, *, bands: Mapping[str, np.ndarray], x: np.nda
             var.long_name = f"{'easting' if name == 'x' else 'northing'} in the product CRS"
             var.units = "m"
             var.axis = axis
+            var.actual_range = np.array([values[0], values[-1]], dtype=float)
             var[:] = np.asarray(values, dtype=float)
         for name, values, std, units in (("lon", lon, "longitude", "degrees_east"),
                                          ("lat", lat, "latitude", "degrees_north")):
@@ -111,4 +116,3 @@ def write_map_nc(path: str | Path, *, bands: Mapping[str, np.ndarray], x: np.nda
         var.assignValue(0)
         for key, value in crs.to_cf().items():
             var.setncattr(key, value)
-        var.spatial_ref = crs.to_wkt()   # GDAL's name for the same WKT
