@@ -131,8 +131,10 @@ def progress_wanted(args: argparse.Namespace) -> bool:
 def _setup_logging(verbose: int, quiet: bool, log_file: str | None) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose else logging.INFO)
     root = logging.getLogger()
-    for handler in list(root.handlers):
-        root.removeHandler(handler)
+    for handler in list(root.handlers):   # those of an earlier main() in this process only
+        if getattr(handler, "_vgrav", False):
+            root.removeHandler(handler)
+            handler.close()
     fmt = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
     if sys.stderr.isatty():
         from rich.logging import RichHandler
@@ -144,12 +146,14 @@ def _setup_logging(verbose: int, quiet: bool, log_file: str | None) -> None:
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter(fmt, datefmt="%H:%M:%S"))
     handler.setLevel(level)
+    handler._vgrav = True
     root.addHandler(handler)
     root.setLevel(level)
     if log_file:
         file_handler = logging.FileHandler(log_file, encoding="utf-8")
         file_handler.setFormatter(logging.Formatter(fmt))
         file_handler.setLevel(logging.DEBUG if verbose else logging.INFO)
+        file_handler._vgrav = True
         root.setLevel(min(level, logging.INFO))
         root.addHandler(file_handler)
 

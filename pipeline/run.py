@@ -147,8 +147,11 @@ class StageClock:
             import threading
 
             # a stage with no updates of its own still shows its line after PROGRESS_AFTER_S
-            timer = threading.Timer(PROGRESS_AFTER_S,
-                                    lambda: progress.update(task, visible=True))
+            def reveal() -> None:
+                with contextlib.suppress(KeyError):  # the stage may just have ended
+                    progress.update(task, visible=True)
+
+            timer = threading.Timer(PROGRESS_AFTER_S, reveal)
             timer.daemon = True
             timer.start()
         try:

@@ -80,21 +80,23 @@ def _held_out(raw: pd.DataFrame, comp: str, line: str, mode: str,
         return []
     lev = level_lines(others, component=comp, mode=mode, datum="mean", line_refs=line_refs)
     det = lev.lines["determined"] if "determined" in lev.lines.columns else None
-    # misclosure of L against the levelled other line, at each of L's crossings
-    rows = []
-    for idx, r in mine.iterrows():
-        own_is_a = r["line_a"] == line
-        other = str(r["line_b"] if own_is_a else r["line_a"])
-        if other not in lev.lines.index or (det is not None and not bool(det.get(other, False))):
-            continue
-        coord_col = ("dist_b" if own_is_a else "dist_a") if mode == "d" else (
-            "t_b" if own_is_a else "t_a")
-        coord = float(r[coord_col]) if coord_col in r.index else 0.0
-        corr = float(lev.correction([other], [coord])[0])
-        coe = float(r[col])
-        # e_L - e_M oriented "this line minus the other"
-        m = coe if own_is_a else -coe
-        rows.append((idx, other, m + corr))   # e_L - (e_M - c_M)
+    # misclosure of L against the levelled other line, at each of L's crossings (one
+    # vectorised correction call: the levelling result is a table lookup)
+    own_is_a = (mine["line_a"] == line).to_numpy()
+    other = np.where(own_is_a, mine["line_b"].to_numpy(str), mine["line_a"].to_numpy(str))
+    coord_a, coord_b = ("dist_a", "dist_b") if mode == "d" else ("t_a", "t_b")
+    coord = np.where(own_is_a, mine[coord_b].to_numpy(float) if coord_b in mine else 0.0,
+                     mine[coord_a].to_numpy(float) if coord_a in mine else 0.0)
+    known = np.isin(other, lev.lines.index.to_numpy(str))
+    if det is not None:
+        ok_lines = set(lev.lines.index[det.to_numpy(bool)].astype(str))
+        known &= np.array([o in ok_lines for o in other], bool)
+    corr = lev.correction(other, coord)
+    coe = mine[col].to_numpy(float)
+    # e_L - (e_M - c_M), with e_L - e_M oriented "this line minus the other"
+    value = np.where(own_is_a, coe, -coe) + corr
+    rows = [(idx, o, v) for idx, o, v, k in zip(mine.index, other, value, known, strict=True)
+            if k]
     if len(rows) < 2:
         return []
     misc = np.array([v for _, _, v in rows])

@@ -1,7 +1,22 @@
+import logging
 import subprocess
 import sys
 
+import pytest
+
 from vgrav.pipeline import cli
+
+
+@pytest.fixture(autouse=True)
+def _own_logging():
+    """cli.main installs log handlers on stderr (pytest's capture here): remove them after."""
+    before = list(logging.getLogger().handlers)
+    yield
+    root = logging.getLogger()
+    for handler in list(root.handlers):
+        if handler not in before:
+            root.removeHandler(handler)
+            handler.close()
 
 
 def test_help_lists_commands(capsys):
@@ -33,8 +48,6 @@ def test_atomic_path_gives_ordinary_permissions(tmp_path):
 
 
 def test_common_options_anywhere_on_the_line(tmp_path, capsys):
-    import logging
-
     survey = tmp_path / "nothing"
     log_file = tmp_path / "check.log"
     # -q, -v and --log-file after the sub-command are accepted (they were an error before)
@@ -46,12 +59,9 @@ def test_common_options_anywhere_on_the_line(tmp_path, capsys):
     assert log_file.is_file()
     args = cli._merge_common(cli.build_parser().parse_args(["-v", "check", "x", "-v", "-q"]))
     assert args.verbose == 2 and args.quiet and not args.debug
-    logging.getLogger().handlers.clear()
 
 
 def test_help_text_has_no_markup(capsys):
-    import pytest
-
     for name, _, _ in cli.COMMANDS:
         with pytest.raises(SystemExit):
             cli.main([name, "--help"])
