@@ -23,8 +23,8 @@ from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator, NullLocator
 
-__all__ = ["DPI", "QUANTITIES", "SEQUENTIAL_CMAP", "STAGE_COLOURS", "STYLE", "colour_map",
-           "render_figures", "to_png", "map_figure",
+__all__ = ["DPI", "FigurePool", "QUANTITIES", "SEQUENTIAL_CMAP", "STAGE_COLOURS", "STYLE",
+           "colour_map", "render_figures", "to_png", "map_figure",
            "crossover_map_figure", "coe_histogram_figure", "profile_figure",
            "stacked_profiles_figure", "sensors_figure",
            "residuals_figure", "sensor_display",
@@ -98,6 +98,51 @@ def render_figures(jobs: Sequence[tuple], *, processes: int | None = None) -> li
     for i, png in zip(order, done, strict=True):
         out[i] = png
     return out
+
+
+class FigurePool:
+    """Figures drawn in worker processes as soon as they are submitted (the report computes
+    its statistics meanwhile): ``i = pool.submit(job)``, then ``pool.results()[i]``.
+
+    ``job`` is ``(function name in this module, args, kwargs, dpi)``. With one core, or where
+    fork is unavailable, :meth:`submit` draws in this process.
+    """
+
+    def __init__(self, processes: int | None = None) -> None:
+        import multiprocessing as mp
+
+        self._n = min(processes or PROCESSES, os.cpu_count() or 1)
+        if "fork" not in mp.get_all_start_methods():
+            self._n = 1
+        self._pool = None
+        self._pending: list = []
+
+    def submit(self, job: tuple) -> int:
+        if self._n <= 1:
+            self._pending.append(_render_job(job))
+        else:
+            if self._pool is None:
+                import multiprocessing as mp
+
+                self._pool = mp.get_context("fork").Pool(self._n)
+            self._pending.append(self._pool.apply_async(_render_job, (job,)))
+        return len(self._pending) - 1
+
+    def results(self) -> list[bytes]:
+        """Every PNG in submission order (waits for the workers; re-raises their errors)."""
+        try:
+            return [p if isinstance(p, bytes) else p.get() for p in self._pending]
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+
+    def __del__(self) -> None:  # a report that fails before results() leaves no workers
+        self.close()
 
 
 def _cost(job) -> int:

@@ -273,6 +273,70 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         prod.track = project_track(prod.track, crs)
     lap("read")
 
+    # figures: the ones that need no crossover statistics start drawing now, in worker
+    # processes, while the parent computes the statistics
+    pool = figs.FigurePool()
+    figure_html: list[tuple[str, bytes, str, str]] = []   # (group, png, caption, alt)
+
+    def add_fig(group: str, job, caption: str, alt: str, dpi: int = figs.DPI) -> None:
+        """``job``: PNG bytes, or ``(function name in figures, args, kwargs)``: drawn in a
+        worker process from now on (figs.FigurePool)."""
+        if isinstance(job, bytes):
+            figure_html.append((group, job, caption, alt))
+            return
+        name, args, kwargs = job
+        figure_html.append((group, pool.submit((name, args, kwargs, dpi)), caption, alt))
+
+    crs_name = ""
+    if crs is not None:
+        try:
+            crs_name = f"EPSG:{crs.to_epsg()}" if crs.to_epsg() else crs.name
+        except Exception:  # a CRS without an EPSG code keeps its name
+            crs_name = str(getattr(crs, "name", ""))
+    track_xy = None
+    if prod.track is not None:
+        # a few thousand vertices draw the same line on a map as 30 000 (and 10x faster)
+        step = max(len(prod.track) // 4000, 1)
+        track_xy = (prod.track["x"].to_numpy()[::step], prod.track["y"].to_numpy()[::step])
+    view3d_note = "3D view not requested"
+    render = None
+    if figures and view3d and prod.map is not None and prod.track is not None:
+        # the 3D view renders in a child process while the other figures are drawn
+        depth = prod.track["depth"].to_numpy(float)
+        if not np.isfinite(depth).any():
+            depth = -prod.track["h"].to_numpy(float)
+        html_dir = Path(output).parent if output is not None else directory
+        render = v3d.Render3D(prod.map, (prod.track["x"].to_numpy(),
+                                          prod.track["y"].to_numpy(), depth),
+                               vtk_path=html_dir / "view3d.vtm",
+                               reference_depth=prod.map.scalars.get("reference_depth_m",
+                                                                    float("nan")))
+    elif figures and view3d:
+        view3d_note = "3D view needs both map and track"
+    if figures:
+        if prod.map is not None:
+            mx_xy = track_xy
+            add_fig("maps", ("map_figure", (prod.map,), {"track_xy": mx_xy,
+                                                          "crs_name": crs_name}),
+                    f"Product maps from {prod.map.source}: gravity disturbance δg and deflections "
+                    "ξ, η (top), their 1σ uncertainty (bottom), with the solved track (black). "
+                    "Grey: no data.", "maps of dg, xi, eta and their sigmas")
+        if prod.sensors is not None and len(prod.sensors):
+            units = {}
+            sens = prod.summary.get("sensors")
+            if isinstance(sens, Mapping) and isinstance(sens.get("units"), Mapping):
+                units = {str(k): str(v) for k, v in sens["units"].items()}
+            add_fig("sensors", ("sensors_figure", (prod.sensors,), {"units": units}),
+                    "Estimated sensor errors over time (line) with their 1σ band. sensors.csv "
+                    "holds SI values (summary.json 'units'); accelerometer terms are shown in "
+                    "mGal, gyro terms in deg/h, misalignments in arcsec, scale factors as their "
+                    "error in ppm (K − 1 for a factor K).", "sensor bias estimates")
+        if prod.residuals is not None and len(prod.residuals):
+            add_fig("sensors", ("residuals_figure", (prod.residuals,), {}),
+                    "Normalized residuals (residual / σ) per sensor: accepted (blue) and rejected "
+                    "(red) by the robust loss, against the standard normal density.",
+                    "residual distributions")
+
     options = {"min_angle": min_angle, "min_dt": min_dt, "self_crossings": self_crossings,
                "ends": ends, "min_speed": min_speed}
     table, computed, rejected, sel_info = _read_or_find(prod, recompute=recompute, kinds=kinds,
@@ -285,6 +349,7 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         from vgrav.factors.earth.geodesy import utm_epsg
 
         crs = CRS.from_epsg(utm_epsg(lon_c, lat_c))
+        crs_name = f"EPSG:{crs.to_epsg()}"
     if crs is not None:
         table = _ensure_xy(table, crs)
     xpath = directory / "crossovers.csv"
@@ -388,54 +453,7 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
                      "computed": computed, "raw_source": prod.raw_source or None},
     }
 
-    # figures
-    figure_html: list[tuple[str, bytes, str, str]] = []   # (group, png, caption, alt)
-
-    jobs: list = []   # figures are drawn later, on every core (figs.render_figures)
-
-    def add_fig(group: str, job, caption: str, alt: str, dpi: int = figs.DPI) -> None:
-        """``job``: PNG bytes, or ``(function name in figures, args, kwargs)``."""
-        if isinstance(job, bytes):
-            figure_html.append((group, job, caption, alt))
-            return
-        name, args, kwargs = job
-        figure_html.append((group, len(jobs), caption, alt))
-        jobs.append((name, args, kwargs, dpi))
-
-    crs_name = ""
-    if crs is not None:
-        try:
-            crs_name = f"EPSG:{crs.to_epsg()}" if crs.to_epsg() else crs.name
-        except Exception:  # a CRS without an EPSG code keeps its name
-            crs_name = str(getattr(crs, "name", ""))
-    track_xy = None
-    if prod.track is not None:
-        # a few thousand vertices draw the same line on a map as 30 000 (and 10x faster)
-        step = max(len(prod.track) // 4000, 1)
-        track_xy = (prod.track["x"].to_numpy()[::step], prod.track["y"].to_numpy()[::step])
-    view3d_note = "3D view not requested"
-    render = None
-    if figures and view3d and prod.map is not None and prod.track is not None:
-        # the 3D view renders in a child process while the other figures are drawn
-        depth = prod.track["depth"].to_numpy(float)
-        if not np.isfinite(depth).any():
-            depth = -prod.track["h"].to_numpy(float)
-        html_dir = Path(output).parent if output is not None else directory
-        render = v3d.Render3D(prod.map, (prod.track["x"].to_numpy(),
-                                          prod.track["y"].to_numpy(), depth),
-                               vtk_path=html_dir / "view3d.vtm",
-                               reference_depth=prod.map.scalars.get("reference_depth_m",
-                                                                    float("nan")))
-    elif figures and view3d:
-        view3d_note = "3D view needs both map and track"
     if figures:
-        if prod.map is not None:
-            mx_xy = track_xy
-            add_fig("maps", ("map_figure", (prod.map,), {"track_xy": mx_xy,
-                                                          "crs_name": crs_name}),
-                    f"Product maps from {prod.map.source}: gravity disturbance δg and deflections "
-                    "ξ, η (top), their 1σ uncertainty (bottom), with the solved track (black). "
-                    "Grey: no data.", "maps of dg, xi, eta and their sigmas")
         if len(table):
             add_fig("crossovers", ("crossover_map_figure", (table,),
                                    {"track_xy": track_xy, "crs_name": crs_name}),
@@ -446,28 +464,13 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
                     "Distribution of the crossover errors by stage: raw per-line values, the "
                     "same after x2sys-style least-squares levelling, and the joint solution.",
                     "crossover error histograms")
-        if prod.sensors is not None and len(prod.sensors):
-            units = {}
-            sens = prod.summary.get("sensors")
-            if isinstance(sens, Mapping) and isinstance(sens.get("units"), Mapping):
-                units = {str(k): str(v) for k, v in sens["units"].items()}
-            add_fig("sensors", ("sensors_figure", (prod.sensors,), {"units": units}),
-                    "Estimated sensor errors over time (line) with their 1σ band. sensors.csv "
-                    "holds SI values (summary.json 'units'); accelerometer terms are shown in "
-                    "mGal, gyro terms in deg/h, misalignments in arcsec, scale factors as their "
-                    "error in ppm (K − 1 for a factor K).", "sensor bias estimates")
-        if prod.residuals is not None and len(prod.residuals):
-            add_fig("sensors", ("residuals_figure", (prod.residuals,), {}),
-                    "Normalized residuals (residual / σ) per sensor: accepted (blue) and rejected "
-                    "(red) by the robust loss, against the standard normal density.",
-                    "residual distributions")
         lap("figures")
         # profiles: every line in stacked figures (one per kind), the worst lines in detail
         if prod.track is not None and sel_info is not None:
             _profiles(prod, sel_info, adj, per_line, add_fig, notes, max_profiles=max_profiles,
                       dpi=profile_dpi)
         lap("profiles")
-        pngs = figs.render_figures(jobs)
+        pngs = pool.results()
         figure_html[:] = [(g, pngs[p] if isinstance(p, int) else p, c, a)
                           for g, p, c, a in figure_html]
         lap("render")
