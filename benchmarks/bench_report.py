@@ -9,7 +9,7 @@ map grid 50 m, sensors.csv, residuals.csv, summary.json), then times
 2. the whole ``build_report`` (crossovers, statistics, levelling, every figure including the
    pyvista 3D view when installed, report.html, summary.json), best of ``--repeat`` runs.
 
-Target (issue 5): crossover detection and the report in under 20 s. Run::
+Target (issue 14): the report in at most 3 s on the 2-core project machine. Run::
 
     .venv/bin/python benchmarks/bench_report.py [--repeat 2] [--keep DIR]
 
@@ -95,18 +95,20 @@ def main() -> int:
     print("|---|---|---|---|")
     print(f"| crossover detection, 1 Hz (tack/tie states) | {rows1} | {n1} | {det1:.3f} |")
     print(f"| crossover detection, 10 Hz | {rows10} | {n10} | {det10:.3f} |")
-    for key in ("read", "crossovers", "statistics", "figures", "profiles", "view3d_wait",
-                "html"):
+    for key in ("read", "crossovers", "statistics", "figures", "profiles", "render",
+                "view3d_wait", "html"):
         if key in best:
             print(f"| report: {key} | | | {best[key]:.2f} |")
     print(f"| **report total** (best of {args.repeat}) | {len(survey.track)} | "
           f"{result.crossovers_section['n_crossings']} | **{best['total']:.2f}** |")
     print()
     print(f"CPU time of that run: {best['cpu']:.2f} s in the report process, "
-          f"{best['cpu_3d']:.2f} s in the 3D child process (runs beside the figures); "
-          f"load average {best['load']:.1f} on {os.cpu_count()} cores")
+          f"{best['cpu_3d']:.2f} s in its child processes (the two figure workers and the 3D "
+          f"view, all beside the statistics); load average {best['load']:.1f} on "
+          f"{os.cpu_count()} cores")
     print(f"report.html {html.stat().st_size / 1e6:.2f} MB, {result.quality_statement}")
-    print("wall totals of all runs: " + ", ".join(f"{r['total']:.2f}" for r in runs))
+    print("wall totals of all runs: " + ", ".join(f"{r['total']:.2f}" for r in runs)
+          + "; load averages: " + ", ".join(f"{r['load']:.1f}" for r in runs))
     if args.keep is None:
         print(f"(products in {root}; pass --keep DIR to choose where)")
     return 0
