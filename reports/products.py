@@ -53,6 +53,8 @@ class MapGrid:
     crs: object | None = None
     units: dict[str, str] = field(default_factory=dict)
     source: str = ""
+    #: scalar map attributes (dataset tags with a number: ``dg_level_sigma``, ...)
+    scalars: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -236,6 +238,13 @@ def read_map(directory: Path) -> MapGrid | None:
                     if u:
                         units[name] = u
                 nodata = src.nodata
+                scalars = {}
+                for key, value in src.tags().items():
+                    if key.endswith("_sigma") or key == "reference_depth_m":
+                        try:
+                            scalars[key] = float(value)
+                        except ValueError:
+                            pass
         except Exception as exc:  # rasterio raises several error types for broken files
             raise InputError(f"{tif}: cannot read GeoTIFF: {exc}") from None
         if nodata is not None and np.isfinite(nodata):
@@ -247,7 +256,8 @@ def read_map(directory: Path) -> MapGrid | None:
         if y.size > 1 and y[1] < y[0]:
             y = y[::-1]
             bands = {n: b[::-1] for n, b in bands.items()}
-        return MapGrid(x=x, y=y, bands=bands, crs=crs, units=units, source="map.tif")
+        return MapGrid(x=x, y=y, bands=bands, crs=crs, units=units, source="map.tif",
+                       scalars=scalars)
     path = _find(directory, "map")
     if path is None:
         return None
@@ -267,7 +277,8 @@ def read_map(directory: Path) -> MapGrid | None:
 
 
 def track_crs(products: Products):
-    """CRS for projecting the track: map.tif's CRS, else UTM of the track's centre (pyproj)."""
+    """CRS for projecting the track: map.tif's CRS, else the UTM zone of the track's centre as
+    the product grid chooses it (:func:`vgrav.factors.earth.geodesy.utm_epsg`)."""
     from pyproj import CRS
 
     if products.map is not None and products.map.crs is not None:
@@ -285,8 +296,10 @@ def track_crs(products: Products):
     lon_c = float(np.degrees(np.arctan2(np.mean(np.sin(np.radians(lon[ok]))),
                                         np.mean(np.cos(np.radians(lon[ok]))))))
     lat_c = float(np.mean(lat[ok]))
-    zone = int((lon_c + 180.0) // 6.0) % 60 + 1
-    return CRS.from_epsg((32600 if lat_c >= 0 else 32700) + zone)
+    from vgrav.factors.earth.geodesy import utm_epsg
+
+    # the product grid's own rule (Norway and Svalbard zones, UPS at the poles)
+    return CRS.from_epsg(utm_epsg(lon_c, lat_c))
 
 
 def project_track(track: pd.DataFrame, crs) -> pd.DataFrame:
@@ -353,6 +366,8 @@ def read_products(directory: str | os.PathLike, *, lines: str | os.PathLike | pd
         for cand in (directory, directory.parent):
             p = _find(cand, "lines")
             if p is not None and (cand == directory or (cand / "survey.toml").exists()):
-                prod.lines, prod.lines_source = read_lines(p), str(p)
+                # the name, not the path: a report must not depend on where the folder lies
+                where = p.name if cand == directory else f"{p.name} of the survey folder"
+                prod.lines, prod.lines_source = read_lines(p), where
                 break
     return prod
