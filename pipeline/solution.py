@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from vgrav.factors.grid import MapGrid
-from vgrav.surveys.columns import MAP, MAP_BANDS, MAP_RELATIVE
+from vgrav.surveys.columns import MAP, MAP_BANDS
 
 __all__ = ["MapProduct", "Solution", "SolveFailed"]
 
@@ -48,9 +48,13 @@ class MapProduct:
         are ignored (written as NaN).
     reference_depth_m : float
         Depth of the map surface, m below the sea surface (positive down).
-    relative_sigma : dict, optional
-        ``{"dg": ..., "xi": ..., "eta": ...}``: the sigma of each node relative to the survey's
-        level (the mean over the covered nodes), same shape and units (level removed).
+    extra_bands : dict, optional
+        Bands beyond the six, name -> (ny, nx) array, written after them to map.tif, map.nc and
+        map.csv: the joint method's ``<component>_rel_sigma``, each node's sigma relative to the
+        survey's level (the mean over the covered nodes; level removed), units of the component.
+    scalars : dict, optional
+        Map attributes, name -> number (map.tif dataset tags, map.nc global attributes): the
+        joint method's ``<component>_level_sigma``, the 1-sigma of that level.
     """
 
     grid: MapGrid
@@ -62,7 +66,8 @@ class MapProduct:
     eta_sigma: np.ndarray
     constrained: np.ndarray
     reference_depth_m: float
-    relative_sigma: dict | None = None
+    extra_bands: dict = field(default_factory=dict)
+    scalars: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         shape = (self.grid.ny, self.grid.nx)
@@ -102,7 +107,7 @@ class MapProduct:
 
     def to_frame(self) -> pd.DataFrame:
         """The map.csv table: one row per constrained node in flat node order, ``MAP`` columns
-        (and ``MAP_RELATIVE`` when the product has relative sigmas).
+        and then the ``extra_bands``.
 
         ``lon, lat`` are on the geodetic CRS of the grid's projection (degrees).
         """
@@ -113,12 +118,9 @@ class MapProduct:
         data = {"x": x, "y": y, "lon": np.asarray(lon), "lat": np.asarray(lat)}
         for name in MAP_BANDS:
             data[name] = getattr(self, name).ravel()[flat]
-        columns = list(MAP)
-        if self.relative_sigma is not None:
-            for comp, name in zip(("dg", "xi", "eta"), MAP_RELATIVE, strict=True):
-                data[name] = np.asarray(self.relative_sigma[comp], float).ravel()[flat]
-            columns += list(MAP_RELATIVE)
-        return pd.DataFrame(data, columns=columns)
+        for name, values in self.extra_bands.items():
+            data[name] = np.asarray(values, float).ravel()[flat]
+        return pd.DataFrame(data, columns=[*MAP, *self.extra_bands])
 
 
 @dataclass

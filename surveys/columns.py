@@ -36,8 +36,11 @@ TRUTH_MAP = ("x", "y", "lon", "lat", "dg", "xi", "eta")
 
 MAP = ("x", "y", "lon", "lat", "dg", "xi", "eta", "dg_sigma", "xi_sigma", "eta_sigma")
 MAP_BANDS = ("dg", "xi", "eta", "dg_sigma", "xi_sigma", "eta_sigma")
-#: map.csv extension columns (after MAP): each node's sigma relative to the survey's level
-MAP_RELATIVE = ("dg_relative_sigma", "xi_relative_sigma", "eta_relative_sigma")
+#: map extension bands and map.csv columns (after MAP): each node's sigma relative to the
+#: survey's level (the mean over the covered nodes)
+MAP_RELATIVE = ("dg_rel_sigma", "xi_rel_sigma", "eta_rel_sigma")
+#: map scalars (map.tif dataset tags, map.nc global attributes): the 1-sigma of that level
+MAP_LEVEL = ("dg_level_sigma", "xi_level_sigma", "eta_level_sigma")
 MAP_BAND_UNITS = {"dg": "mGal", "xi": "arcsec", "eta": "arcsec",
                   "dg_sigma": "mGal", "xi_sigma": "arcsec", "eta_sigma": "arcsec"}
 TRACK = ("t", "line_id", "lat", "lon", "h", "depth", "v_east", "v_north", "v_up",

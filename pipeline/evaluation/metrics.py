@@ -209,8 +209,9 @@ def _level_and_relative(err: np.ndarray, mp, comp: str, use: np.ndarray,
         out["level_sigma"] = float(level["sigma"])
         out["level_z"] = mean / float(level["sigma"])
     rel_sigma = None
-    if getattr(mp, "relative_sigma", None) is not None:
-        rel_sigma = np.asarray(mp.relative_sigma[comp], float).ravel()[use]
+    bands = getattr(mp, "extra_bands", None) or {}
+    if f"{comp}_rel_sigma" in bands:
+        rel_sigma = np.asarray(bands[f"{comp}_rel_sigma"], float).ravel()[use]
     out["relative"] = error_stats(err - mean, rel_sigma)
     return out
 

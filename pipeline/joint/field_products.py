@@ -136,7 +136,8 @@ def map_product(fs: FieldSetup, ellipsoid, grid, sources: np.ndarray, level: np.
         dg_sigma=sigma["dg"].reshape(shape), xi_sigma=sigma["xi"].reshape(shape),
         eta_sigma=sigma["eta"].reshape(shape), constrained=constrained.reshape(shape),
         reference_depth_m=fs.reference_depth,
-        relative_sigma={k: v.reshape(shape) for k, v in rel_sigma.items()})
+        extra_bands={f"{k}_rel_sigma": v.reshape(shape) for k, v in rel_sigma.items()},
+        scalars={f"{k}_level_sigma": v for k, v in lvl_sigma.items()})
     return product, FieldLevel(mean=lvl_mean, sigma=lvl_sigma, n_nodes=int(covered.sum()))
 
 

@@ -155,9 +155,16 @@ def _covariances(graph, result: SolveResult) -> dict:
             "dvl_misalignment": np.sqrt(np.diag(sel.blocks[int(A(0))]))}
 
 
-def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> Solution:
-    """Solve the survey jointly and assemble the product tables."""
+def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
+              on_stage=None) -> Solution:
+    """Solve the survey jointly and assemble the product tables.
+
+    ``progress(iteration, cost)`` is called after every solver iteration, ``on_stage(name)``
+    when a stage (``build_graph``, ``solve``, ``covariance``, ``line_values``) begins.
+    """
     stage = {}
+    notify = on_stage or (lambda name: None)
+    notify("build_graph")
     t0 = time.perf_counter()
     inputs, info = graph_inputs(prep, survey, config)
     # the DVL scale prior is the survey's own figure
@@ -165,6 +172,7 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
                                     dvl_scale_sigma=survey.config.dvl.scale_sigma)
     graph = build_graph(inputs, graph_cfg)
     stage["build_graph"] = time.perf_counter() - t0
+    notify("solve")
     t1 = time.perf_counter()
     result = _solve(graph, graph.values, config, progress)
     stats = None
@@ -172,6 +180,7 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
         inputs, graph, result, stats = _refit(inputs, graph, result, graph_cfg, config,
                                               progress)
     stage["solve"] = time.perf_counter() - t1
+    notify("covariance")
     t2 = time.perf_counter()
     try:
         cov = _covariances(graph, result)
@@ -206,6 +215,7 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None) -> So
     sol = Solution(map_product=product, track=track, sensors=sensors, residuals=residuals,
                    solver={}, rejected=rejected)
     if config.map.line_values:
+        notify("line_values")
         t3 = time.perf_counter()
         lines = line_values(prep, survey, config.staged, bias_e=est.bias,
                             bias_index=graph.bias_index, rot_eb=est.rot_eb)

@@ -19,7 +19,6 @@ import pyproj
 from vgrav.factors.grid import MapGrid
 from vgrav.pipeline.products.files import (
     DATASET_TAGS,
-    MAP_CSV,
     MAP_TIF,
     RESIDUALS,
     RESIDUALS_CSV,
@@ -29,7 +28,7 @@ from vgrav.pipeline.products.files import (
     check_time,
 )
 from vgrav.pipeline.solution import MapProduct
-from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, MAP_RELATIVE, TRACK
+from vgrav.surveys.columns import MAP_BAND_UNITS, MAP_BANDS, TRACK
 from vgrav.surveys.errors import ErrorCollector, InputError
 
 __all__ = ["Products", "read_products"]
@@ -91,34 +90,24 @@ def read_products(products_dir: str | os.PathLike) -> Products:
     if (directory / RESIDUALS_CSV).is_file():
         residuals = _read_csv(directory / RESIDUALS_CSV, RESIDUALS, errors,
                               text_columns=("sensor", "line_id"), strict_time=False)
-    if map_product is not None and (directory / MAP_CSV).is_file():
-        map_product = _with_relative_sigma(map_product, directory / MAP_CSV)
     errors.raise_if_any()
     return Products(directory=directory, map=map_product, track=track, sensors=sensors,
                     summary=summary, ellipsoid=ellipsoid, time_origin=time_origin,
                     residuals=residuals)
 
 
-def _with_relative_sigma(product: MapProduct, path: Path) -> MapProduct:
-    """The map with the relative sigmas of map.csv's extension columns, where it has them."""
-    import dataclasses
-
-    try:
-        frame = pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError):
-        return product
-    if not set(MAP_RELATIVE) <= set(frame.columns) or not {"x", "y"} <= set(frame.columns):
-        return product
-    grid = product.grid
-    ix = np.rint((frame["x"].to_numpy(float) - grid.x0) / grid.spacing).astype(int)
-    iy = np.rint((frame["y"].to_numpy(float) - grid.y0) / grid.spacing).astype(int)
-    ok = (ix >= 0) & (ix < grid.nx) & (iy >= 0) & (iy < grid.ny)
-    rel = {}
-    for comp, name in zip(("dg", "xi", "eta"), MAP_RELATIVE, strict=True):
-        arr = np.full((grid.ny, grid.nx), np.nan)
-        arr[iy[ok], ix[ok]] = pd.to_numeric(frame[name], errors="coerce").to_numpy(float)[ok]
-        rel[comp] = arr
-    return dataclasses.replace(product, relative_sigma=rel)
+def _numeric_tags(tags: dict) -> dict[str, float]:
+    """The map's scalar attributes among the dataset tags: the numeric ones beyond the
+    contract's (``dg_level_sigma``, ...)."""
+    out = {}
+    for key, value in tags.items():
+        if key in DATASET_TAGS or key == "reference_depth_m":
+            continue
+        try:
+            out[key] = float(value)
+        except (TypeError, ValueError):
+            continue
+    return out
 
 
 def _from_rasterio_crs(rio_crs) -> pyproj.CRS:
@@ -138,8 +127,8 @@ def _read_map_tif(path: Path, errors: ErrorCollector):
         return None, None, None
     with ds:
         n_before = len(errors.messages)
-        if ds.count != len(MAP_BANDS):
-            errors.add(f"{path}: {ds.count} band(s), expected {len(MAP_BANDS)} "
+        if ds.count < len(MAP_BANDS):  # bands beyond the six are compatible extensions
+            errors.add(f"{path}: {ds.count} band(s), expected at least {len(MAP_BANDS)} "
                        f"({', '.join(MAP_BANDS)})")
         else:
             for i, name in enumerate(MAP_BANDS, start=1):
@@ -169,16 +158,19 @@ def _read_map_tif(path: Path, errors: ErrorCollector):
             errors.add(f"{path}: transform {tuple(tr)[:6]} is not north-up with square pixels")
         if len(errors.messages) > n_before:
             return None, None, None
-        data = ds.read().astype(float)[:, ::-1, :]  # north-up rows -> iy = 0 south
+        data = ds.read().astype(float)[:, ::-1, :]  # iy=0 south
         s = tr.a
         grid = MapGrid(crs=_from_rasterio_crs(ds.crs), x0=tr.c + 0.5 * s,
                        y0=tr.f - 0.5 * s - (ds.height - 1) * s, spacing=s, nx=ds.width,
                        ny=ds.height)
         bands = {name: np.ascontiguousarray(data[i]) for i, name in enumerate(MAP_BANDS)}
+        # bands beyond the six (compatible extensions, e.g. dg_rel_sigma) by their description
+        extra = {ds.descriptions[i]: np.ascontiguousarray(data[i])
+                 for i in range(len(MAP_BANDS), ds.count) if ds.descriptions[i]}
         constrained = np.isfinite(bands["dg"])
         try:
             product = MapProduct(grid=grid, constrained=constrained, reference_depth_m=depth,
-                                 **bands)
+                                 extra_bands=extra, scalars=_numeric_tags(tags), **bands)
         except ValueError as exc:
             errors.add(f"{path}: {exc}")
             return None, None, None
