@@ -1,0 +1,930 @@
+"""Analysis: the information bound on the map's dg, xi and eta for a scenario's real plan.
+
+An independent reduced model, written from the physics and not from the joint graph's code
+(no import of its factors or priors): the posterior sigma of the disturbance at the covered
+map nodes by generalised least squares / collocation on the scenario's mission plan (the
+simulator's own planner, ``build_trajectory``), with the field's covariance fitted to the
+scenario's TRUE field.
+
+The field. The disturbance potential is taken as that of layers of equivalent sources with
+white (iid) surface density, i.e. a Gaussian process whose covariance is the Poisson-kernel
+("reciprocal distance") model: for a layer at height u_L and two points p1, p2 above it,
+``H = (u1 - u_L) + (u2 - u_L)``, horizontal separation ``r``, ``R = sqrt(r^2 + H^2)``, the
+potential covariance is ``-A ln(H + R)`` and the covariance of the disturbance vector
+``delta_g = grad T`` follows by differentiation (:func:`field_cov`):
+``C_uu = A H / R^3``, ``C_xu = A r_x / R^3``, ``C_xx = A (1 / (R (H + R)) - r_x^2 (H + 2 R)
+/ (R^3 (H + R)^2))``, ``C_xy = -A r_x r_y (H + 2 R) / (R^3 (H + R)^2)``. dg = -delta_g_up,
+xi = -delta_g_north / g, eta = -delta_g_east / g. So dg, xi and eta, at every depth, have one
+consistent covariance: harmonic continuation between depths and the coupling of the deflections
+to dg are physics of the model. Two layers (a shallow and a deep one) plus a constant level
+(dg, xi, eta; prior ``--level-sigma``) are fitted by restricted maximum likelihood to the true
+dg, xi and eta along the tack and tie lines of the scenario (the simulator's own field,
+``TruthField``: prisms, spheres, background; pooled over ``--seeds`` when the scenario draws
+random bodies); the water layer and the tides are deterministic and taken as known.
+
+The observations, one per step of ``--dt`` (averages over the step, sampled at its midpoint),
+at every step of the mission except the surfacings for GNSS (waves), the gravity-tie rests
+included; the vehicle's depth, DVL and position are taken as giving the kinematic acceleration
+and the position exactly (the assumption that makes this a bound):
+
+- vertical: ``dg + b_z + white``; b_z = turn-on constant (``accel_bias_sigma``, with the
+  scale factor's ``accel_scale_sigma x g``) + drift (``accel_bias_drift`` x t) + random walk
+  (``accel_bias_random_walk``) + Gauss-Markov (``accel_bias_instability``,
+  ``accel_bias_time``); white ``accel_vrw / sqrt(dt)``;
+- horizontal (north, east; in arcsec of tilt, g = 4.75 mGal per arcsec):
+  ``(xi, eta) - tilt + R(heading) b_h / g + white``, with b_h the body-axes horizontal
+  accelerometer biases (the same process as b_z per axis, the constant widened by the
+  misalignment ``accel_misalignment_sigma x g``) rotated by the heading, so that it reverses
+  on reversed lines; the tilt error = initial tilt (``--tilt-sigma``: the alignment levels the
+  platform with the same accelerometers, so it does not know the deflection) + the integral of
+  the body-axes gyro bias rotated by the heading (constant ``gyro_bias_sigma``, drift
+  ``gyro_bias_drift``, random walk, Gauss-Markov ``gyro_bias_instability``/``gyro_bias_time``)
+  + the gyro x/y axis misalignment toward z times the heading changes
+  (``gyro_misalignment_sigma``: a tilt step at every turn) + angle random walk
+  (``gyro_arw``);
+- gravity ties: dg at the tie point (at the surface) to ``gravity_ties.sigma``, and xi, eta
+  there to ``deflection_sigma`` when the scenario gives tie deflections.
+
+Left out, i.e. taken as known (each would only add unknowns): the heading error and the
+Earth-rate coupling of the attitude errors (which turns a tilt at Omega sin(lat) and feeds the
+heading error into the tilt), Schuler dynamics (no velocity error: the DVL is exact), gyro
+scale factors, the DVL's and depth sensor's own errors, accelerometer non-linearity.
+
+The fixed effects (constants and drifts, initial tilt, level) are eliminated exactly
+(universal-kriging form with their Gaussian priors); the stochastic parts (field, random walks,
+Gauss-Markov processes, the integrated gyro noise) enter the observations' covariance.
+
+Output per scenario and variant: over the covered nodes (within 0.75 grid spacing of a tack or
+tie state on the product grid the run builds): the rms posterior sigma of dg, xi, eta, the
+sigma of their level (mean over the covered nodes) and the rms sigma of the level-removed
+(relative) values, with the prior (fitted field) relative sigma and the true field's own
+variation there for comparison. Variants: without the E-W tie lines; with the tie deflections
+withheld (or, where the scenario has none, given at 1"). ``--consistency JSON`` adds the ratio
+of the joint method's pooled rms error (benchmarks/bench_consistency.py) to this bound over
+the same nodes (``vgrav evaluate``'s covered area: one grid spacing of a tack state).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_bound.py                      # all scenarios -> docs
+    .venv/bin/python benchmarks/bench_bound.py --scenario seamount --no-write
+    .venv/bin/python benchmarks/bench_bound.py --consistency benchmarks/results/consistency.json
+    .venv/bin/python benchmarks/bench_bound.py --self-test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.optimize import minimize
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+SECTION = "## Information bound (dg, xi, eta)"
+OLD_SECTION = "## dg information bound"
+SCENARIOS = ("demo", "tsl-reference", "seamount", "two-depth", "gravimeter", "tide-mismatch",
+             "tide-given", "long")
+COMPONENTS = ("dg", "xi", "eta")
+UNITS = {"dg": "mGal", "xi": "\"", "eta": "\""}
+#: standard gravity (m/s^2) and the horizontal specific force of one arcsec of tilt (mGal)
+G0 = 9.80665
+ARCSEC = math.pi / 648000.0
+G_ARCSEC = G0 * ARCSEC / 1e-5
+#: GP component index -> (axis of the disturbance vector e=0, n=1, u=2; scale to it)
+_AXIS = (2, 1, 0)
+_SCALE = (-1.0, -1.0 / G_ARCSEC, -1.0 / G_ARCSEC)
+
+
+# --------------------------------------------------------------------------------------------
+# the field's covariance
+
+
+@dataclass(frozen=True)
+class Layer:
+    """A layer of iid equivalent sources at height ``u_layer`` (tangent-frame up, m) with
+    amplitude ``amplitude`` (mGal^2 m^2): dg has variance A / (2 d)^2 at d above the layer."""
+
+    u_layer: float
+    amplitude: float
+
+    def dg_sigma(self, u: float) -> float:
+        """Prior dg standard deviation (mGal) of this layer at height ``u``."""
+        return math.sqrt(self.amplitude) / (2.0 * (u - self.u_layer))
+
+
+def _block(ax1: int, ax2: int, rx, ry, h) -> np.ndarray:
+    """Cov(delta_g_ax1(p1), delta_g_ax2(p2)) / A for axes 0 = east, 1 = north, 2 = up."""
+    r2 = rx * rx + ry * ry + h * h
+    r = np.sqrt(r2)
+    r3 = r2 * r
+    if ax1 == 2 and ax2 == 2:
+        return h / r3
+    if ax2 == 2:
+        return (rx if ax1 == 0 else ry) / r3
+    if ax1 == 2:
+        return -(rx if ax2 == 0 else ry) / r3
+    a = h + r
+    q = (h + 2.0 * r) / (r3 * a * a)
+    if ax1 == ax2:
+        d = rx if ax1 == 0 else ry
+        return 1.0 / (r * a) - d * d * q
+    return -rx * ry * q
+
+
+def field_cov(p1, c1, p2, c2, layers: Sequence[Layer]) -> np.ndarray:
+    """Covariance of field components at points ``p1`` (n1, 3: east, north, up; m) with
+    components ``c1`` (0 dg mGal, 1 xi arcsec, 2 eta arcsec) and at ``p2``, ``c2``."""
+    p1, p2 = np.asarray(p1, float).reshape(-1, 3), np.asarray(p2, float).reshape(-1, 3)
+    c1, c2 = np.asarray(c1, int).ravel(), np.asarray(c2, int).ravel()
+    out = np.zeros((p1.shape[0], p2.shape[0]))
+    for i in range(3):
+        rows = np.flatnonzero(c1 == i)
+        if rows.size == 0:
+            continue
+        for j in range(3):
+            cols = np.flatnonzero(c2 == j)
+            if cols.size == 0:
+                continue
+            a, b = p1[rows], p2[cols]
+            rx = a[:, None, 0] - b[None, :, 0]
+            ry = a[:, None, 1] - b[None, :, 1]
+            blk = np.zeros((rows.size, cols.size))
+            for lay in layers:
+                h = (a[:, None, 2] - lay.u_layer) + (b[None, :, 2] - lay.u_layer)
+                if np.any(h <= 0.0):
+                    raise ValueError("a point lies below a source layer")
+                blk += lay.amplitude * _block(_AXIS[i], _AXIS[j], rx, ry, h)
+            out[np.ix_(rows, cols)] = _SCALE[i] * _SCALE[j] * blk
+    return out
+
+
+def truth_components(fld, p) -> np.ndarray:
+    """(n, 3) true dg (mGal), xi, eta (arcsec) of the bodies + background at tangent points
+    (the water layer, deterministic, left out)."""
+    g = fld.bodies_tangent(np.asarray(p, float)) / 1e-5          # mGal, east north up
+    return np.column_stack([-g[:, 2], -g[:, 1] / G_ARCSEC, -g[:, 0] / G_ARCSEC])
+
+
+# --------------------------------------------------------------------------------------------
+# fitting the covariance to the true field (restricted maximum likelihood)
+
+#: white misfit allowed in the fit (dg mGal, xi, eta arcsec): numerical, far below the signal
+FIT_NUGGET = (0.02, 0.005, 0.005)
+
+
+@dataclass(frozen=True)
+class FieldFit:
+    layers: tuple[Layer, ...]
+    u_ref: float            # the height the layer depths are given below (deepest data)
+    n_points: int
+    n_sets: int
+    nll: float
+
+    def describe(self, u_map: float) -> str:
+        parts = [f"layer {k + 1}: {self.u_ref - lay.u_layer:.0f} m below the deepest data, "
+                 f"dg sigma {lay.dg_sigma(u_map):.2f} mGal at the map depth"
+                 for k, lay in enumerate(self.layers)]
+        return "; ".join(parts)
+
+
+def _reml(layers, sets) -> float:
+    total = 0.0
+    for p, z, comp in sets:
+        cov = field_cov(p, comp, p, comp, layers)
+        cov[np.diag_indices_from(cov)] += np.asarray(FIT_NUGGET)[comp] ** 2
+        try:
+            chol = sla.cholesky(cov, lower=True)
+        except np.linalg.LinAlgError:
+            return 1e30
+        f = np.stack([comp == k for k in range(3)], axis=1).astype(float)
+        lz = sla.solve_triangular(chol, z, lower=True)
+        lf = sla.solve_triangular(chol, f, lower=True)
+        q, rr = np.linalg.qr(lf)
+        res = lz - q @ (q.T @ lz)
+        total += (np.sum(np.log(np.diag(chol))) + 0.5 * res @ res
+                  + np.sum(np.log(np.abs(np.diag(rr)))))
+    return float(total)
+
+
+def fit_field(sets: Sequence[tuple[np.ndarray, np.ndarray]], u_ref: float, *,
+              n_layers: int = 2, depth0: float = 100.0) -> FieldFit:
+    """Fit ``n_layers`` source layers below ``u_ref`` to the true field.
+
+    ``sets``: one (points (n, 3), values (n, 3): dg, xi, eta) per independent realisation
+    (seed); each set has its own constant level (restricted likelihood)."""
+    data = []
+    sd = []
+    for p, v in sets:
+        n = p.shape[0]
+        comp = np.repeat(np.arange(3), n)
+        data.append((np.tile(p, (3, 1)), v.T.ravel(), comp))
+        sd.append(np.std(v[:, 0]))
+    s0 = max(float(np.mean(sd)), 0.1)
+
+    def unpack(theta):
+        layers, depth = [], 0.0
+        for k in range(n_layers):
+            depth += math.exp(theta[2 * k + 1])
+            layers.append(Layer(u_ref - depth, (math.exp(theta[2 * k]) * 2.0 * depth) ** 2))
+        return tuple(layers)
+
+    theta0 = []
+    depth = 0.0
+    for k in range(n_layers):
+        step = depth0 * (4.0 ** k) - depth
+        depth += step
+        theta0 += [math.log(s0 / math.sqrt(n_layers)), math.log(step)]
+    lo = [math.log(1e-3), math.log(5.0)] * n_layers
+    hi = [math.log(1e3), math.log(2e4)] * n_layers
+    res = minimize(lambda th: _reml(unpack(th), data), np.array(theta0), method="L-BFGS-B",
+                   bounds=list(zip(lo, hi, strict=True)), options={"maxiter": 200})
+    return FieldFit(unpack(res.x), u_ref, sum(p.shape[0] for p, _ in sets), len(sets),
+                    float(res.fun))
+
+
+# --------------------------------------------------------------------------------------------
+# the mission plan
+
+
+@dataclass
+class Plan:
+    """A scenario's plan on steps of ``dt``: step midpoints ``t`` (s), tangent positions
+    ``pos`` (n, 3), mean body-to-north/east rotation over each step ``rot`` (n, 2, 2), the
+    integrals of the rotation to each midpoint for the gyro terms (``int_r`` s, ``int_rt``
+    s h, ``int_rpsi`` rad), the steps that observe (``keep``), the ties (midpoint position,
+    t0, t1) and the tack/tie states (lon, lat, kind) at 1 s for the grid and the cover."""
+
+    dt: float
+    t: np.ndarray
+    pos: np.ndarray
+    rot: np.ndarray
+    int_r: np.ndarray
+    int_rt: np.ndarray
+    int_rpsi: np.ndarray
+    keep: np.ndarray
+    ties: list[tuple[np.ndarray, float, float]]
+    line_lon: np.ndarray
+    line_lat: np.ndarray
+    line_kind: np.ndarray
+    line_pos: np.ndarray
+    line_depth: np.ndarray
+    hours: float
+    line_km: float
+
+
+def _rot2(psi) -> np.ndarray:
+    c, s = np.cos(psi), np.sin(psi)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def build_plan(sc, fld, dt: float) -> Plan:
+    """The plan of scenario ``sc`` (positions in the tangent frame of ``fld``)."""
+    from vgrav.surveys.trajectory import build_trajectory
+
+    if abs(dt - round(dt)) > 1e-9 or dt < 1:
+        raise ValueError("dt must be a whole number of seconds")
+    dt = float(round(dt))
+    traj = build_trajectory(sc, np.random.default_rng(0))
+    n = math.floor(traj.duration / dt)
+    # 1 s cells for the rotation integrals
+    t_f = np.arange(n * int(dt)) + 0.5
+    smp = traj.evaluate(t_f)
+    psi = np.unwrap(np.radians(traj.truth(t_f, smp)["heading"]))
+    rot_f = _rot2(psi)
+    dpsi = np.gradient(psi)
+    rot = rot_f.reshape(n, int(dt), 2, 2).mean(axis=1)
+    t = (np.arange(n) + 0.5) * dt
+
+    def integral(w):
+        c = np.concatenate([np.zeros((1, 2, 2)), np.cumsum(rot_f * w[:, None, None], axis=0)])
+        return c[(t).astype(int)]          # cells before the midpoint (t is k dt + dt/2)
+
+    int_r = integral(np.ones_like(t_f))
+    int_rt = integral(t_f / 3600.0)
+    int_rpsi = integral(dpsi)
+    pos = fld.tangent(traj.evaluate(t).r_e)
+    keep = np.ones(n, bool)
+    for ph in traj.phases:
+        if ph.kind == "surface":
+            keep &= ~((t >= ph.t_start) & (t < ph.t_end))
+    ties = []
+    for a, b in traj.ties:
+        keep |= (t >= a) & (t < b)
+        ties.append((fld.tangent(traj.evaluate(np.array([0.5 * (a + b)])).r_e)[0], a, b))
+    t_l, k_l = [], []
+    for ph in traj.phases:
+        if ph.kind in ("tack", "tie"):
+            tt = np.arange(ph.t_start, ph.t_end, 1.0)
+            t_l.append(tt)
+            k_l.append(np.full(tt.size, ph.kind))
+    t_l = np.concatenate(t_l)
+    s_l = traj.evaluate(t_l)
+    tr = traj.truth(t_l, s_l)
+    return Plan(dt, t, pos, rot, int_r, int_rt, int_rpsi, keep, ties, tr["lon"], tr["lat"],
+                np.concatenate(k_l), fld.tangent(s_l.r_e),
+                traj.sea_surface(t_l) - tr["h"], traj.duration / 3600.0,
+                sum(ln.length for ln in traj.lines) / 1000.0)
+
+
+# --------------------------------------------------------------------------------------------
+# sensor error model
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """The sensor figures the bound uses (the scenario's true ones; units as [imu])."""
+
+    accel_vrw: float = 1.0
+    accel_bias_sigma: float = 10.0
+    accel_bias_drift: float = 10.0
+    accel_bias_random_walk: float = 2.0
+    accel_bias_instability: float = 0.0
+    accel_bias_time: float = 3600.0
+    accel_scale_sigma: float = 20.0
+    accel_misalignment_sigma: float = 0.0
+    gyro_arw: float = 0.002
+    gyro_bias_sigma: float = 0.01
+    gyro_bias_drift: float = 0.0
+    gyro_bias_random_walk: float = 0.0
+    gyro_bias_instability: float = 0.003
+    gyro_bias_time: float = 3600.0
+    gyro_misalignment_sigma: float = 0.0
+    tie_sigma: float = 0.05
+    tie_deflection_sigma: float = 0.0      # 0: the ties give no deflection
+
+    @classmethod
+    def from_scenario(cls, sc) -> Sensors:
+        imu, gt = sc.imu, sc.gravity_ties
+        keys = {k: float(getattr(imu, k)) for k in cls.__dataclass_fields__
+                if hasattr(imu, k)}
+        defl = gt.deflection_sigma if gt.deflection and gt.deflection_sigma > 0 else 0.0
+        return cls(**keys, tie_sigma=max(gt.sigma, 1e-3), tie_deflection_sigma=defl)
+
+
+def _process_cov(t, rw: float, gm: float, tau: float) -> np.ndarray:
+    """Covariance of random walk (``rw`` per sqrt(s), from 0 at t = 0) + stationary
+    Gauss-Markov (``gm``, ``tau`` s) at times ``t``."""
+    out = np.zeros((t.size, t.size))
+    if rw:
+        out += rw * rw * np.minimum(t[:, None], t[None, :])
+    if gm:
+        out += gm * gm * np.exp(-np.abs(t[:, None] - t[None, :]) / tau)
+    return out
+
+
+def _rotated(c: np.ndarray, rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
+    """(2 na, 2 nb) covariance [north rows; east rows] of R_a x_a, R_b x_b for body-axes
+    processes with iid axes of covariance ``c`` (na, nb)."""
+    na, nb = c.shape
+    out = np.empty((2 * na, 2 * nb))
+    for i in range(2):
+        for j in range(2):
+            rr = np.einsum("ik,jk->ij", rot_a[:, i, :], rot_b[:, j, :])
+            out[i * na:(i + 1) * na, j * nb:(j + 1) * nb] = c * rr
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# the bound
+
+
+@dataclass
+class Observations:
+    """Observation rows: positions, GP components, stochastic covariance ``cov`` (field
+    excluded), fixed-effect design ``design`` with prior variances ``beta_var``."""
+
+    pos: np.ndarray
+    comp: np.ndarray
+    cov: np.ndarray
+    design: np.ndarray
+    beta_var: np.ndarray
+    names: list[str]
+
+
+def observations(plan: Plan, sen: Sensors, *, tie_deflection: bool | float = True,
+                 level_sigma: tuple[float, float] = (100.0, 10.0),
+                 tilt_sigma: float = 3600.0) -> Observations:
+    """The reduced model's observations for ``plan`` with sensors ``sen`` (module docstring).
+
+    ``tie_deflection``: False withholds the ties' deflections, a number gives them at that
+    sigma (arcsec) even where the scenario has none, True uses the scenario's."""
+    k = np.flatnonzero(plan.keep)
+    nk = k.size
+    t = plan.t
+    dt = plan.dt
+    th = t[k] / 3600.0
+    rot = plan.rot[k]
+    g2 = G_ARCSEC * G_ARCSEC
+    # stochastic covariance of the step observations: vertical, then north, then east
+    rw_a = sen.accel_bias_random_walk / 60.0                    # mGal / sqrt(s)
+    c_acc = _process_cov(t[k], rw_a, sen.accel_bias_instability, sen.accel_bias_time)
+    cov_v = c_acc + np.eye(nk) * sen.accel_vrw ** 2 / dt
+    cov_h = _rotated(c_acc, rot, rot) / g2
+    cov_h[np.diag_indices_from(cov_h)] += sen.accel_vrw ** 2 / dt / g2
+    # tilt: gyro bias random walk + Gauss-Markov (deg/h = arcsec/s), body axes, integrated
+    rw_g = sen.gyro_bias_random_walk / 60.0
+    if rw_g or sen.gyro_bias_instability:
+        n = t.size
+        c_g = _process_cov(t, rw_g, sen.gyro_bias_instability, sen.gyro_bias_time)
+        integ = np.tril(np.full((n, n), dt), -1) + np.eye(n) * (0.5 * dt)
+        q = _rotated(c_g, plan.rot, plan.rot)
+        big = np.kron(np.eye(2), integ)
+        tilt = big @ q @ big.T
+        sel = np.concatenate([k, n + k])
+        cov_h += tilt[np.ix_(sel, sel)]
+    arw = sen.gyro_arw * 60.0                                   # arcsec / sqrt(s)
+    if arw:
+        m = arw * arw * np.minimum(t[k][:, None], t[k][None, :])
+        cov_h += np.kron(np.eye(2), m)
+    pos_steps = plan.pos[k]
+    rows_pos = [pos_steps, pos_steps, pos_steps]
+    rows_comp = [np.zeros(nk, int), np.ones(nk, int), np.full(nk, 2)]
+    tie_sig: list[float] = []
+    defl_sigma = (sen.tie_deflection_sigma if tie_deflection is True else
+                  0.0 if tie_deflection is False else float(tie_deflection))
+    tie_comp = []
+    for p, _a, _b in plan.ties:
+        rows_pos.append(p[None, :])
+        rows_comp.append(np.array([0]))
+        tie_sig.append(sen.tie_sigma)
+        tie_comp.append(0)
+        if defl_sigma > 0:
+            rows_pos.append(np.vstack([p, p]))
+            rows_comp.append(np.array([1, 2]))
+            tie_sig += [defl_sigma, defl_sigma]
+            tie_comp += [1, 2]
+    nt = len(tie_sig)
+    n_obs = 3 * nk + nt
+    cov = np.zeros((n_obs, n_obs))
+    cov[:nk, :nk] = cov_v
+    cov[nk:3 * nk, nk:3 * nk] = cov_h
+    cov[3 * nk:, 3 * nk:] = np.diag(np.square(tie_sig))
+    # fixed effects
+    cols, var, names = [], [], []
+
+    def add(name, sigma, col):
+        if sigma > 0:
+            cols.append(col)
+            var.append(sigma * sigma)
+            names.append(name)
+
+    zero = np.zeros(n_obs)
+    tie_comp = np.asarray(tie_comp, int)
+    for c, name in enumerate(COMPONENTS):
+        col = zero.copy()
+        col[c * nk:(c + 1) * nk] = 1.0
+        col[3 * nk:] = tie_comp == c
+        add(f"level {name}", level_sigma[0] if c == 0 else level_sigma[1], col)
+    g_mgal = G0 / 1e-5
+    const_z = math.hypot(sen.accel_bias_sigma, sen.accel_scale_sigma * 1e-6 * g_mgal)
+    col = zero.copy()
+    col[:nk] = 1.0
+    add("accel z constant", const_z, col)
+    col = zero.copy()
+    col[:nk] = th
+    add("accel z drift", sen.accel_bias_drift, col)
+    const_h = math.hypot(sen.accel_bias_sigma, sen.accel_misalignment_sigma * G_ARCSEC)
+    for axis in range(2):
+        for label, sigma, w in (("constant", const_h, 1.0), ("drift", sen.accel_bias_drift, th)):
+            col = zero.copy()
+            col[nk:2 * nk] = rot[:, 0, axis] * w / G_ARCSEC
+            col[2 * nk:3 * nk] = rot[:, 1, axis] * w / G_ARCSEC
+            add(f"accel {'xy'[axis]} {label}", sigma, col)
+    for axis in range(2):
+        col = zero.copy()
+        col[(1 + axis) * nk:(2 + axis) * nk] = -1.0
+        add(f"initial tilt {'NE'[axis]}", tilt_sigma, col)
+    for axis in range(2):
+        for label, sigma, integral in (
+                ("gyro constant", sen.gyro_bias_sigma, plan.int_r),
+                ("gyro drift", sen.gyro_bias_drift, plan.int_rt),
+                ("gyro misalignment", sen.gyro_misalignment_sigma, plan.int_rpsi)):
+            col = zero.copy()
+            col[nk:2 * nk] = -integral[k, 0, axis]
+            col[2 * nk:3 * nk] = -integral[k, 1, axis]
+            add(f"{label} {'xy'[axis]}", sigma, col)
+    return Observations(np.vstack(rows_pos), np.concatenate(rows_comp), cov,
+                        np.column_stack(cols), np.asarray(var), names)
+
+
+def posterior(obs: Observations, layers: Sequence[Layer], nodes: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior and prior covariance of (dg, xi, eta) at ``nodes`` (n, 3), rows ordered
+    [dg of every node, xi..., eta...]."""
+    n = nodes.shape[0]
+    pn = np.tile(nodes, (3, 1))
+    cn = np.repeat(np.arange(3), n)
+    c_nn = field_cov(pn, cn, pn, cn, layers)
+    c_no = field_cov(pn, cn, obs.pos, obs.comp, layers)
+    s = field_cov(obs.pos, obs.comp, obs.pos, obs.comp, layers) + obs.cov
+    f = obs.design
+    # the level columns are the fixed effects that also reach the nodes
+    f_n = np.zeros((3 * n, f.shape[1]))
+    for c, name in enumerate(COMPONENTS):
+        if f"level {name}" in obs.names:
+            f_n[c * n:(c + 1) * n, obs.names.index(f"level {name}")] = 1.0
+    fac = sla.cho_factor(s, lower=True)
+    k_on = sla.cho_solve(fac, c_no.T)
+    k_f = sla.cho_solve(fac, f)
+    e = f_n - c_no @ k_f
+    m = np.diag(1.0 / obs.beta_var) + f.T @ k_f
+    post = c_nn - c_no @ k_on + e @ np.linalg.solve(m, e.T)
+    post = 0.5 * (post + post.T)
+    prior = c_nn + (f_n * obs.beta_var) @ f_n.T
+    return post, prior
+
+
+def summarize(cov: np.ndarray, mask: np.ndarray) -> dict[str, dict[str, float]]:
+    """Per component over the nodes ``mask`` (of the n nodes in ``cov``'s blocks): rms sigma,
+    level sigma (of the mean) and the rms sigma of the level-removed values."""
+    n = mask.size
+    out = {}
+    for c, name in enumerate(COMPONENTS):
+        idx = c * n + np.flatnonzero(mask)
+        p = cov[np.ix_(idx, idx)]
+        m = idx.size
+        d = np.eye(m) - 1.0 / m
+        rel = d @ p @ d
+        out[name] = {"rms": float(np.sqrt(np.mean(np.diag(p)))),
+                     "level": float(np.sqrt(max(p.sum(), 0.0)) / m),
+                     "relative": float(np.sqrt(max(np.mean(np.diag(rel)), 0.0)))}
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# a scenario
+
+
+def load(name: str):
+    from vgrav.surveys.scenario import resolve_scenario
+
+    path = SCENARIO_DIR / f"{name}.toml"
+    return resolve_scenario(path if path.is_file() else name)
+
+
+def truth_fields(sc, seeds: Sequence[int]) -> list:
+    """The simulator's true field for each seed (the random bodies drawn from the seed's
+    ``field`` stream as ``vgrav simulate`` draws them)."""
+    from vgrav.surveys.simulate import STREAMS
+    from vgrav.surveys.trajectory import build_trajectory
+    from vgrav.surveys.truth_field import TruthField
+
+    extent = build_trajectory(sc, np.random.default_rng(0)).line_extent()
+    out = []
+    for seed in seeds:
+        ss = np.random.SeedSequence(seed).spawn(len(STREAMS))[STREAMS.index("field")]
+        out.append(TruthField.from_scenario(sc, np.random.default_rng(ss), extent=extent))
+    return out
+
+
+def node_grid(sc, plan: Plan, fld):
+    """The product grid as the run builds it (CRS of the tack and tie states, aligned to the
+    spacing, their extent plus [map].margin), the node positions at the reference depth in the
+    tangent frame, and the masks: ``covered`` (0.75 spacing of a tack or tie state) and
+    ``evaluate`` (one spacing of a tack state: ``vgrav evaluate``'s covered area)."""
+    from vgrav.factors.earth.geodesy import geodetic_to_ecef, product_crs
+    from vgrav.factors.grid import MapGrid
+    from vgrav.pipeline.config import MapConfig
+    from vgrav.pipeline.evaluation.metrics import nodes_near
+
+    lon, lat = plan.line_lon, plan.line_lat
+    crs = product_crs(sc.products.crs, float(np.mean(lon)), float(np.mean(lat)))
+    x, y = MapGrid(crs, 0.0, 0.0, 1.0, 2, 2).to_xy(lon, lat)
+    grid = MapGrid.covering(crs, x, y, spacing=sc.products.grid_spacing,
+                            margin=MapConfig().margin)
+    ref = sc.scenario.reference_depth
+    ref_depth = float(np.mean(plan.line_depth)) if ref == "mean" else float(ref)
+    tack = plan.line_kind == "tack"
+    covered = nodes_near(grid, x, y, 0.75 * grid.spacing)
+    evaluate = nodes_near(grid, x[tack], y[tack], grid.spacing)
+    use = covered | evaluate
+    xn, yn = grid.node_xy()
+    lon_n, lat_n = grid.to_lonlat(xn[use], yn[use])
+    h = np.full(lon_n.shape, sc.scenario.sea_surface_height - ref_depth)
+    pos = fld.tangent(geodetic_to_ecef(np.asarray(lat_n), np.asarray(lon_n), h, fld.ellipsoid))
+    return pos, covered[use], evaluate[use], ref_depth
+
+
+def scenario_bound(name: str, *, seeds: Sequence[int] = (1, 2, 3), dt: float = 30.0,
+                   n_layers: int = 2, fit_points: int = 200,
+                   level_sigma: tuple[float, float] = (100.0, 10.0),
+                   tilt_sigma: float = 3600.0, log=print) -> dict[str, Any]:
+    """Fit the field of scenario ``name`` and compute the bound for its plan and variants."""
+    t0 = time.perf_counter()
+    sc = load(name)
+    fixed = sc.field.random.count == 0
+    seeds = tuple(seeds)[:1] if fixed else tuple(seeds)
+    fields = truth_fields(sc, seeds)
+    plan = build_plan(sc, fields[0], dt)
+    line_steps = np.zeros(plan.t.size, bool)
+    # the fit samples: the step midpoints on the tack and tie lines
+    from vgrav.surveys.trajectory import build_trajectory
+
+    traj = build_trajectory(sc, np.random.default_rng(0))
+    for ph in traj.phases:
+        if ph.kind in ("tack", "tie"):
+            line_steps |= (plan.t >= ph.t_start) & (plan.t < ph.t_end)
+    idx = np.flatnonzero(line_steps)
+    if idx.size > fit_points:
+        idx = idx[np.round(np.linspace(0, idx.size - 1, fit_points)).astype(int)]
+    p_fit = plan.pos[idx]
+    obs_u = plan.pos[plan.keep, 2]
+    u_ref = float(np.min(obs_u))
+    depth0 = max(sc.area.water_depth - float(np.max(sc.motion.depth)), 20.0)
+    fit = fit_field([(p_fit, truth_components(f, p_fit)) for f in fields], u_ref,
+                    n_layers=n_layers, depth0=depth0)
+    nodes, covered, evaluate, ref_depth = node_grid(sc, plan, fields[0])
+    u_map = float(np.mean(nodes[:, 2]))
+    log(f"{name}: field fitted to {fit.n_points} points x 3 components ({fit.n_sets} seed(s)): "
+        f"{fit.describe(u_map)} ({time.perf_counter() - t0:.0f} s)")
+    # the true field's own variation over the covered nodes (rms over the seeds)
+    var = {c: [] for c in COMPONENTS}
+    for f in fields:
+        tv = truth_components(f, nodes[covered])
+        for c, comp in enumerate(COMPONENTS):
+            var[comp].append(float(np.std(tv[:, c])))
+    pattern = {c: float(np.sqrt(np.mean(np.square(v)))) for c, v in var.items()}
+    sen = Sensors.from_scenario(sc)
+    has_defl = sen.tie_deflection_sigma > 0
+    variants = [("bundled plan", sc, plan, True)]
+    sc_no_ties = sc.replace(lines={"tie_count": 0})
+    if sc.lines.tie_count:
+        variants.append(("without the E-W tie lines", sc_no_ties,
+                         build_plan(sc_no_ties, fields[0], dt), True))
+    variants.append(("tie deflections withheld" if has_defl else "tie deflections given (1\")",
+                     sc, plan, False if has_defl else 1.0))
+    rows = []
+    for label, vsc, vplan, defl in variants:
+        t1 = time.perf_counter()
+        obs = observations(vplan, sen, tie_deflection=defl, level_sigma=level_sigma,
+                           tilt_sigma=tilt_sigma)
+        post, prior = posterior(obs, fit.layers, nodes)
+        row = {"variant": label, "hours": vplan.hours, "line_km": vplan.line_km,
+               "n_covered": int(covered.sum()), "n_evaluate": int(evaluate.sum()),
+               "covered": summarize(post, covered), "evaluate": summarize(post, evaluate),
+               "prior": summarize(prior, covered), "n_obs": int(obs.pos.shape[0])}
+        rows.append(row)
+        b = row["covered"]
+        log(f"  {label}: " + ", ".join(
+            f"{c} {b[c]['rms']:.2f} (level {b[c]['level']:.2f}, rel {b[c]['relative']:.2f})"
+            for c in COMPONENTS) + f" [{obs.pos.shape[0]} rows, {time.perf_counter() - t1:.0f} s]")
+        del vsc
+    return {"scenario": name, "seeds": list(seeds), "dt": dt, "ref_depth": ref_depth,
+            "fit": {"layers": [{"depth_below_data": fit.u_ref - lay.u_layer,
+                                "dg_sigma_map": lay.dg_sigma(u_map)} for lay in fit.layers],
+                    "n_points": fit.n_points, "n_seeds": fit.n_sets},
+            "pattern": pattern, "sensors": sen.__dict__, "variants": rows,
+            "seconds": time.perf_counter() - t0}
+
+
+# --------------------------------------------------------------------------------------------
+# closed-form checks
+
+
+def self_test() -> list[tuple[str, float, float]]:
+    """(name, computed, expected) of checks with closed-form or independent answers."""
+    out = []
+    # 1. the covariance against an explicit layer of iid point sources (unit density
+    # variance, G = 1) on a 10 m grid over a disk of 3 km radius
+    d, spacing, half = 100.0, 10.0, 3000.0
+    xs = np.arange(-half, half + spacing / 2, spacing)
+    qx, qy = np.meshgrid(xs, xs)
+    disk = np.hypot(qx, qy) <= half
+    q = np.column_stack([qx[disk], qy[disk], np.full(disk.sum(), -d)])
+    pts = np.array([[0.0, 0.0, 0.0], [60.0, -35.0, 40.0]])
+
+    def kern(p):                                   # gradient of 1/|p - q| w.r.t. p
+        r = p[None, :] - q
+        return -r / np.linalg.norm(r, axis=1)[:, None] ** 3
+
+    k1, k2 = kern(pts[0]), kern(pts[1])
+    explicit = k1.T @ k2 * spacing ** 2            # (3, 3) e n u
+    # the sources beyond the disk: r_x^2 / r^6 integrated from ``half`` out, pi / (2 half^2)
+    explicit[0, 0] += math.pi / (2.0 * half ** 2)
+    explicit[1, 1] += math.pi / (2.0 * half ** 2)
+    # sigma^2 of the source density 1 -> A = 2 pi G^2 sigma^2: with G = 1, A = 2 pi
+    lay = [Layer(-d, 2.0 * math.pi)]
+    comp_of_axis = (2, 1, 0)
+    for a1 in range(3):
+        for a2 in range(3):
+            c = field_cov(pts[:1], [comp_of_axis[a1]], pts[1:], [comp_of_axis[a2]], lay)[0, 0]
+            c /= _SCALE[comp_of_axis[a1]] * _SCALE[comp_of_axis[a2]]
+            out.append((f"layer covariance {'enu'[a1]}{'enu'[a2]} vs explicit sources", c,
+                        explicit[a1, a2]))
+    # 2. a bias random walk between two ties (Brownian bridge), stationary points far apart
+    # and uncorrelated: steps at A, N, A; perfect-ish field prior flat
+    q_rw, sw, st, dt = 2.0, 0.3, 0.05, 600.0
+    far = Layer(-5.0, (1e3 * 10.0) ** 2)          # sigma 1000 mGal at 5 m: r = 1e4 m apart
+    pa, pnode = np.array([0.0, 0.0, 0.0]), np.array([1e4, 0.0, 0.0])
+    t = np.array([0.5, 1.5, 2.5]) * dt
+    n = 3
+    pos = np.vstack([pa, pnode, pa, pa, pa])
+    comp = np.zeros(5, int)
+    cov = np.zeros((5, 5))
+    cov[:3, :3] = _process_cov(t, q_rw / 60.0, 0.0, 1.0) + np.eye(3) * sw ** 2
+    cov[3:, 3:] = np.eye(2) * st ** 2
+    design = np.zeros((5, 1))
+    design[:n, 0] = 1.0                           # the turn-on constant, flat prior
+    obs = Observations(pos, comp, cov, design, np.array([1e8]), ["accel z constant"])
+    post, _ = posterior(obs, [far], pnode[None, :])
+    rw2 = (q_rw / 60.0) ** 2
+    expected = sw ** 2 + sw ** 2 / 2 + st ** 2 / 2 + rw2 * dt / 2
+    out.append(("random walk between two ties: dg variance at the middle node", post[0, 0],
+                expected))
+    # 3. heading reversal separates a body-fixed horizontal bias from xi: two steps at one
+    # point, heading 0 then 180 deg: var(xi) = white^2 / 2 (bias and xi flat)
+    sh = 0.1
+    rot = _rot2(np.array([0.0, math.pi]))
+    pos = np.vstack([pnode, pnode])
+    obs = Observations(pos, np.array([1, 1]), np.eye(2) * sh ** 2,
+                       np.column_stack([rot[:, 0, 0], rot[:, 0, 1]]), np.array([1e8, 1e8]),
+                       ["accel x constant", "accel y constant"])
+    post, _ = posterior(obs, [far], pnode[None, :])
+    out.append(("reversed headings: xi variance", post[1, 1], sh ** 2 / 2))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# tables
+
+
+def _f(v: float | None, spec: str = ".2f") -> str:
+    return "-" if v is None or not math.isfinite(v) else format(v, spec)
+
+
+def bound_table(results: Sequence[dict]) -> str:
+    head = ["scenario", "variant", "hours", "covered nodes", "dg (mGal)", "dg level",
+            "xi (\")", "xi level", "xi relative", "eta (\")", "eta level", "eta relative"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results:
+        for v in r["variants"]:
+            b = v["covered"]
+            lines.append("| " + " | ".join([
+                r["scenario"], v["variant"], f"{v['hours']:.1f}", str(v["n_covered"]),
+                _f(b["dg"]["rms"]), _f(b["dg"]["level"]),
+                _f(b["xi"]["rms"]), _f(b["xi"]["level"]), _f(b["xi"]["relative"]),
+                _f(b["eta"]["rms"]), _f(b["eta"]["level"]), _f(b["eta"]["relative"])]) + " |")
+    return "\n".join(lines)
+
+
+def fit_table(results: Sequence[dict]) -> str:
+    head = ["scenario", "seeds", "layer 1: depth below data (m), dg sigma (mGal)",
+            "layer 2", "true variation over the covered nodes: dg, xi, eta",
+            "prior relative sigma: dg, xi, eta", "bound relative / prior relative: xi, eta"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results:
+        lay = r["fit"]["layers"]
+        pr = r["variants"][0]["prior"]
+        b = r["variants"][0]["covered"]
+        cells = [f"{x['depth_below_data']:.0f}, {x['dg_sigma_map']:.2f}" for x in lay]
+        cells += ["-"] * (2 - len(cells))
+        lines.append("| " + " | ".join([
+            r["scenario"], " ".join(map(str, r["seeds"])), *cells[:2],
+            ", ".join(_f(r["pattern"][c]) for c in COMPONENTS),
+            ", ".join(_f(pr[c]["relative"]) for c in COMPONENTS),
+            ", ".join(_f(b[c]["relative"] / pr[c]["relative"]) for c in ("xi", "eta"))]) + " |")
+    return "\n".join(lines)
+
+
+def read_consistency(path: Path) -> dict[str, dict] | None:
+    """The joint method's pooled rows of a bench_consistency JSON by scenario, or None."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    out = {}
+    for row in doc.get("summary", []):
+        if row.get("method") == "joint" and row.get("ok"):
+            out[row["scenario"]] = row
+    return out
+
+
+def ratio_table(results: Sequence[dict], joint: dict[str, dict]) -> str:
+    head = ["scenario", "runs", "bound dg, xi, eta (evaluate's nodes)",
+            "joint rms dg, xi, eta", "ratio dg", "ratio xi", "ratio eta",
+            "joint demeaned / bound relative: xi, eta"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results:
+        j = joint.get(r["scenario"])
+        if j is None:
+            continue
+        b = r["variants"][0]["evaluate"]
+
+        def ratio(c, key="rms", bkey="rms", j=j, b=b):
+            v = j[c].get(key)
+            return None if v is None else v / b[c][bkey]
+
+        def mark(v):
+            return _f(v) if v is None or v <= 1.1 else f"**{_f(v)}!**"
+
+        lines.append("| " + " | ".join([
+            r["scenario"], f"{j['ok']}/{j['runs']}",
+            ", ".join(_f(b[c]["rms"]) for c in COMPONENTS),
+            ", ".join(_f(j[c].get("rms")) for c in COMPONENTS),
+            *(mark(ratio(c)) for c in COMPONENTS),
+            ", ".join(_f(ratio(c, "demeaned", "relative")) for c in ("xi", "eta"))]) + " |")
+    return "\n".join(lines)
+
+
+def docs_text(results: Sequence[dict], command: str, seconds: float,
+              ratios: str | None, consistency: str | None) -> str:
+    sen = ("The model (benchmarks/bench_bound.py docstring): the disturbance potential as two "
+           "layers of iid equivalent sources (the Poisson-kernel covariance, consistent for dg, "
+           "xi, eta and across depths) plus a constant level (prior 100 mGal, 10\"), the two "
+           "layers' depths and amplitudes fitted by restricted maximum likelihood to the "
+           "scenario's TRUE dg, xi and eta along its tack and tie lines (the simulator's "
+           "prisms, spheres and background; pooled over seeds where bodies are drawn at random),"
+           " not the graph's priors. Observations every 30 s over the whole mission except the "
+           "GNSS surfacings: vertical dg + accelerometer bias (constant with the scale factor, "
+           "drift, random walk, Gauss-Markov: the scenario's true [imu] figures) + white noise; "
+           "horizontal deflection - tilt + the body-axes horizontal accelerometer bias rotated "
+           "by the heading (constant with the misalignment, drift, random walk, Gauss-Markov), "
+           "the tilt = an unknown initial tilt (1 deg prior: the alignment levels with the same "
+           "accelerometers) + the integral of the body-axes gyro bias rotated by the heading "
+           "(constant, drift, random walk, Gauss-Markov) + gyro misalignment x heading changes "
+           "+ angle random walk; gravity ties give dg (and xi, eta when the scenario says so) "
+           "at the tie point at the surface. Assumed exact (this is what makes it a bound): "
+           "the kinematic acceleration and position from depth, DVL and GNSS, the heading, the "
+           "water layer and the tides; left out: the Earth-rate coupling of the attitude "
+           "errors, gyro scale factors, DVL and depth-sensor errors. Over the map nodes within "
+           "0.75 grid spacing of a tack or tie state (the run's product grid): rms posterior "
+           "sigma, the sigma of the level (the mean over those nodes) and the rms sigma of the "
+           "level-removed (relative) values.")
+    parts = [SECTION, "", f"Regenerate with `{command}` ({seconds / 60:.0f} min).", "", sen, "",
+             bound_table(results), "",
+             "The fitted field, and how much of the deflection pattern the data resolve "
+             "(bundled plan: the posterior relative sigma against the fitted prior's; 1 = "
+             "nothing resolved):", "", fit_table(results)]
+    if ratios:
+        parts += ["", f"The joint method against the bound ({consistency}: pooled rms error "
+                  "over the seeds, over `vgrav evaluate`'s covered nodes, one grid spacing of "
+                  "a tack state; the bound over the same nodes; bold with ! above 1.1):", "",
+                  ratios]
+    return "\n".join(parts)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", nargs="+", default=list(SCENARIOS),
+                        help="bundled or benchmarks/scenarios/ names")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3],
+                        help="seeds whose random bodies the field fit pools")
+    parser.add_argument("--dt", type=float, default=30.0, help="observation step (s)")
+    parser.add_argument("--layers", type=int, default=2, help="source layers in the fit")
+    parser.add_argument("--consistency", type=Path, default=None,
+                        help="bench_consistency JSON: add joint/bound ratios")
+    parser.add_argument("--json", type=Path, default=None, help="write every number here")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument("--self-test", action="store_true",
+                        help="run the closed-form checks and exit")
+    args = parser.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    if args.self_test:
+        bad = 0
+        for name, got, want in self_test():
+            ok = math.isclose(got, want, rel_tol=2e-3, abs_tol=1e-12)
+            bad += not ok
+            print(f"{'ok  ' if ok else 'FAIL'} {name}: {got:.6g} (expected {want:.6g})")
+        return 1 if bad else 0
+    t0 = time.perf_counter()
+    results = [scenario_bound(name, seeds=args.seeds, dt=args.dt, n_layers=args.layers)
+               for name in args.scenario]
+    ratios = None
+    if args.consistency is not None:
+        joint = read_consistency(args.consistency)
+        if joint is None:
+            print(f"{args.consistency}: not readable (yet): no ratios")
+        elif not joint:
+            print(f"{args.consistency}: no joint results: no ratios")
+        else:
+            ratios = ratio_table(results, joint)
+    seconds = time.perf_counter() - t0
+    shown = [a for a in argv if a != "--no-write"]
+    command = " ".join(["python benchmarks/bench_bound.py", *shown])
+    text = docs_text(results, command, seconds, ratios,
+                     None if args.consistency is None else args.consistency.name)
+    print(text)
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+    if not args.no_write:
+        from docs_section import DOC, replace_section
+
+        doc = DOC.read_text(encoding="utf-8") if DOC.exists() else ""
+        old = f"\n{OLD_SECTION}\n" in f"\n{doc}"
+        replace_section(text, OLD_SECTION if old else SECTION)
+        print(f"written to {DOC} ({SECTION})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
