@@ -404,15 +404,9 @@ def test_extra_map_bands_and_scalars_are_written_everywhere(tmp_path, rng):
     import xarray as xr
 
     mp = make_map(rng)
-
-    @dataclasses.dataclass(frozen=True, eq=False)
-    class WithLevel(MapProduct):
-        extra_bands: dict = dataclasses.field(default_factory=dict)
-        scalars: dict = dataclasses.field(default_factory=dict)
-
-    fields = {f.name: getattr(mp, f.name) for f in dataclasses.fields(MapProduct)}
     rel = 0.5 * mp.dg_sigma
-    ext = WithLevel(**fields, extra_bands={"dg_rel_sigma": rel}, scalars={"dg_level_sigma": 0.3})
+    ext = dataclasses.replace(mp, extra_bands={"dg_rel_sigma": rel},
+                              scalars={"dg_level_sigma": 0.3})
     paths, _ = write(tmp_path / "p", rng, map_product=ext)
     with rasterio.open(paths["map.tif"]) as ds:
         assert ds.count == 7 and ds.descriptions[6] == "dg_rel_sigma"
@@ -422,7 +416,10 @@ def test_extra_map_bands_and_scalars_are_written_everywhere(tmp_path, rng):
         assert ds.attrs["dg_level_sigma"] == 0.3
     header = paths["map.csv"].read_text().splitlines()[0].split(",")
     assert header == [*MAP, "dg_rel_sigma"]
-    assert read_products(tmp_path / "p").map.dg.shape == (NY, NX)
+    back = read_products(tmp_path / "p").map
+    assert back.dg.shape == (NY, NX) and back.scalars == {"dg_level_sigma": 0.3}
+    np.testing.assert_allclose(back.extra_bands["dg_rel_sigma"],
+                               np.where(mp.constrained, rel, np.nan), rtol=1e-6)
 
 
 def test_products_are_byte_identical_on_a_rewrite(tmp_path, rng):
