@@ -65,8 +65,8 @@ def test_map_recovers_gravity_disturbance(demo_products):
     assert dg["n"] >= 10
     assert dg["rms"] < 0.25 * zero_rms, (dg, zero_rms)
     # measured on seed 1 over the covered nodes: dg 0.29 mGal (rms error/sigma 0.49), xi 0.51
-    # and eta 0.27 arcsec, almost all level (relative 0.035", 0.040"): the demo's ties give
-    # no deflection and its sea level is not known, so the level sigma is 0.71"
+    # and eta 0.27 arcsec, almost all level (relative 0.035", 0.040"): the level comes from
+    # the two ties' deflections (1 arcsec each), so its sigma is 0.71"
     covered = result["map"]["covered"]
     assert covered["dg"]["rms"] < 1.0, covered["dg"]
     assert 0.3 < covered["dg"]["rms_normalized"] < 1.6, covered["dg"]

@@ -27,7 +27,12 @@ import numba
 import numpy as np
 
 from vgrav.pipeline.joint.linear_system import ColumnLayout, LinearSystem, elimination_order
-from vgrav.pipeline.joint.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.sparse_ldl import (
+    LDLFactor,
+    NotPositiveDefinite,
+    inverse_permutation,
+    ldl_factor,
+)
 
 __all__ = ["IndeterminateSystem", "SelectedCovariance", "selected_covariance"]
 
@@ -197,7 +202,7 @@ class IndeterminateSystem(RuntimeError):
 
 def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: gtsam.Values,
                         joint_keys: Sequence[int], block_keys: Sequence[int], *,
-                        fallback=None) -> SelectedCovariance:
+                        fallback=None, factor: LDLFactor | None = None) -> SelectedCovariance:
     """Joint covariance of ``joint_keys`` and marginal blocks of ``block_keys``.
 
     ``block_keys`` entries are keys, ``(key, slice)`` pairs selecting some of the key's
@@ -217,6 +222,9 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
         the normal equations meets a pivot that is not positive (a stiff but determined
         system: :func:`vgrav.pipeline.joint.qr_factor.qr_factor`); it must eliminate in
         ``order``.
+    factor : LDLFactor, optional
+        The L D L^T of this system's normal equations in its order, if the caller has it (the
+        solver's last iteration): it is used instead of factorising again.
 
     Raises
     ------
@@ -231,10 +239,12 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
     if order is None:
         raise ValueError("the linear system has no elimination order")
     inv = inverse_permutation(order)
-    info, _ = system.normal_equations(inv)
+    if factor is not None and not np.array_equal(factor.perm, order):
+        raise ValueError("the given factor must eliminate in the system's order")
     try:
         try:
-            fac = ldl_factor(info, order, permuted=True)
+            fac = factor if factor is not None else ldl_factor(
+                system.normal_equations(inv)[0], order, permuted=True)
         except NotPositiveDefinite as exc:
             if fallback is None:
                 raise

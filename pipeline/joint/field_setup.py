@@ -63,6 +63,10 @@ class FieldConfig:
     fit_statistics : bool
         Estimate the source sigmas and the residual sigma by maximum likelihood from the first
         solve's knots, then solve again with them.
+    first_solve_iterations : int
+        Gauss-Newton iterations of that first solve at most. The fit needs the knots to a
+        fraction of their sigma, not the converged solution: on tsl-reference the fourth and
+        fifth iterations from dead reckoning lowered the cost by 2e-4 and 7e-6 of it.
     knot_noise_sigma : float
         The first solve's estimation noise of the vertical knot values in that fit (mGal).
     hyper_log_sigma : float
@@ -85,6 +89,7 @@ class FieldConfig:
     level_sigma: tuple[float, float, float] = (50.0, 50.0, 50.0)
     gradient_sigma: float = 1.0
     fit_statistics: bool = True
+    first_solve_iterations: int = 3
     knot_noise_sigma: float = 0.3
     hyper_log_sigma: float = 1.5
     max_fit_knots: int = 800

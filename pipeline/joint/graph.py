@@ -11,6 +11,7 @@ carry the IMU preintegration and simple priors (C++ speed); everything else is a
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -35,7 +36,7 @@ from vgrav.factors.sea_level import sea_level_families
 from vgrav.factors.state import A, B, C, Estimate, F, G, K, L, Q, S, V, W, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 
-__all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows",
+__all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows", "with_field",
            "bias_epochs", "build_graph"]
 
 log = logging.getLogger(__name__)
@@ -147,6 +148,8 @@ class SurveyGraph:
     t_bias: np.ndarray  # (n_bias,) centre time of each bias epoch
     field_setup: object = None  # FieldSetup
     force_epoch_b: np.ndarray | None = None
+    #: where the field's factors are: the built-in prior indices and the family slice
+    field_slots: tuple = ((), slice(0, 0))
 
     def to_estimate(self, values: gtsam.Values) -> Estimate:
         return Estimate.from_values(values, n_key=self.n_key, grav_index=self.grav_index,
@@ -250,7 +253,20 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
 
     # field and sea level
     fs = inp.field_setup
-    _field_variables(inp, fs, imu_int, values, builtin, families)
+    for i in range(fs.knots.n):
+        values.insert(F(i), np.zeros(3))
+    values.insert(Q(0), np.zeros(fs.layer.n))
+    values.insert(L(0), np.zeros(N_LEVEL))
+    if fs.sea_level is not None:
+        for i in range(fs.sea_level.n):
+            values.insert(W(i), np.zeros(2))
+    priors = _field_priors(fs)
+    field_builtin = tuple(range(builtin.size(), builtin.size() + len(priors)))
+    for f in priors:
+        builtin.add(f)
+    fam0 = len(families)
+    families.extend(_field_families(inp, fs, imu_int))
+    field_slots = (field_builtin, slice(fam0, len(families)))
 
     # aiding
     if inp.depth is not None and inp.depth.key_index.size:
@@ -298,31 +314,47 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
                 3, sig.tie_position_sigma)))
     return SurveyGraph(builtin=builtin, families=families, values=values, n_key=n_key,
                        grav_index=imu_int, grid=inp.grid, bias_index=bias_index, t_bias=t_bias,
-                       field_setup=fs, force_epoch_b=force)
+                       field_setup=fs, force_epoch_b=force, field_slots=field_slots)
 
 
-def _field_variables(inp: GraphInputs, fs, imu_int, values, builtin, families) -> None:
-    """Knots, equivalent sources, the field's level and the sea-level offset."""
+def with_field(graph: SurveyGraph, inp: GraphInputs) -> SurveyGraph:
+    """The graph with the field factors of ``inp.field_setup`` in place of its own.
+
+    For a field setup with new statistics or knots moved along the same path (the same
+    number of knots): the IMU, bias and aiding factors are kept, so nothing but the field is
+    rebuilt. The built-in factor graph is modified in place (the old field priors replaced).
+    """
+    fs = inp.field_setup
+    old_b, old_f = graph.field_slots
+    priors = _field_priors(fs)
+    if len(priors) != len(old_b) or fs.knots.n != graph.field_setup.knots.n:
+        raise ValueError("with_field needs the same field layout (knots and sources)")
+    for i, f in zip(old_b, priors, strict=True):
+        graph.builtin.replace(i, f)
+    new = _field_families(inp, fs, np.asarray(graph.grav_index, int))
+    families = [*graph.families[:old_f.start], *new, *graph.families[old_f.stop:]]
+    return dataclasses.replace(graph, families=families, field_setup=fs,
+                               field_slots=(old_b, slice(old_f.start, old_f.start + len(new))))
+
+
+def _field_priors(fs) -> list:
+    """The sources' and the level's priors (built-in factors)."""
+    return [gtsam.PriorFactorVector(Q(0), np.zeros(fs.layer.n),
+                                    gtsam.noiseModel.Diagonal.Sigmas(fs.source_sigma)),
+            gtsam.PriorFactorVector(L(0), np.zeros(N_LEVEL), gtsam.noiseModel.Diagonal.Sigmas(
+                fs.config.level_prior_sigma()))]
+
+
+def _field_families(inp: GraphInputs, fs, imu_int) -> list[FactorFamily]:
+    """Knot-source rows, the reference field, the sea-level process and the gravitation."""
     cfg = fs.config
-    for i in range(fs.knots.n):
-        values.insert(F(i), np.zeros(3))
-    n_src = fs.layer.n
-    values.insert(Q(0), np.zeros(n_src))
-    builtin.add(gtsam.PriorFactorVector(Q(0), np.zeros(n_src),
-                                        gtsam.noiseModel.Diagonal.Sigmas(fs.source_sigma)))
-    values.insert(L(0), np.zeros(N_LEVEL))
-    builtin.add(gtsam.PriorFactorVector(L(0), np.zeros(N_LEVEL),
-                                        gtsam.noiseModel.Diagonal.Sigmas(
-                                            cfg.level_prior_sigma())))
-    families.extend(knot_source_families(fs.knots, fs.kernel, fs.basis, fs.residual_sigma(),
+    families = list(knot_source_families(fs.knots, fs.kernel, fs.basis, fs.residual_sigma(),
                                          fs.residual_length))
     if fs.reference is not None:
         ref = fs.reference
         families.extend(reference_field_families(ref.a_src, ref.a_level, ref.offset,
                                                  ref.observed, ref.sigma, ref.xy, ref.length))
     if fs.sea_level is not None:
-        for i in range(fs.sea_level.n):
-            values.insert(W(i), np.zeros(2))
         families.extend(sea_level_families(fs.sea_level))
     t_mid = 0.5 * (inp.t_key[imu_int] + inp.t_key[imu_int + 1])
     span = inp.t_key[imu_int + 1] - inp.t_key[imu_int]
@@ -330,3 +362,4 @@ def _field_variables(inp: GraphInputs, fs, imu_int, values, builtin, families) -
         inp.ellipsoid, fs.knots, fs.layer.rot_eo, imu_int, t_mid, span, inp.tide_up[imu_int],
         fs.ssh_interval[imu_int], fs.water, cfg.white_density * MGAL, sea_level=fs.sea_level,
         sea_tide=fs.tide_interval[imu_int]))
+    return families

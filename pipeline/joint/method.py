@@ -26,7 +26,7 @@ from vgrav.pipeline.joint.field_products import (
     reference_departure,
     track_field,
 )
-from vgrav.pipeline.joint.graph import build_graph
+from vgrav.pipeline.joint.graph import build_graph, with_field
 from vgrav.pipeline.joint.inputs import graph_inputs
 from vgrav.pipeline.joint.qr_factor import gaussian_graph, qr_factor
 from vgrav.pipeline.joint.solver import SolveResult, solve
@@ -58,15 +58,21 @@ def _describe(exc: IndeterminateSystem, t_key: np.ndarray) -> str:
     return f"variable {name}{index} (component {exc.component})"
 
 
-def _solve(graph, values, config: RunConfig, progress) -> SolveResult:
+def _solve(graph, values, config: RunConfig, progress, *, max_iterations: int | None = None,
+           order=None) -> SolveResult:
+    """Solve; with ``max_iterations`` (a first solve) running out of iterations is fine."""
+    solver_cfg = config.solver
+    if max_iterations is not None:
+        solver_cfg = dataclasses.replace(
+            solver_cfg, max_iterations=min(max_iterations, solver_cfg.max_iterations))
     result = solve(graph.builtin, graph.families, values, graph.to_estimate,
-                   config=config.solver, progress=progress)
-    if not result.converged:
+                   config=solver_cfg, progress=progress, order=order)
+    if not result.converged and (max_iterations is None or result.failed):
         raise SolveFailed(f"the solve did not converge: {result.message}")
     return result
 
 
-def _refit(inputs, graph, result: SolveResult, graph_cfg, config: RunConfig, progress):
+def _refit(inputs, graph, result: SolveResult, config: RunConfig, progress):
     """The field statistics from the first solve's knots, then a solve from it with them.
 
     The knots also move to the first solve's trajectory (the dead-reckoned one they were
@@ -92,8 +98,10 @@ def _refit(inputs, graph, result: SolveResult, graph_cfg, config: RunConfig, pro
     new_fs = fs.with_statistics(stats.source_sigma, stats.residual_sigma,
                                 stats.gradient_sigma).moved(knot_pos)
     inputs = dataclasses.replace(inputs, field_setup=new_fs)
-    graph2 = build_graph(inputs, graph_cfg)
-    result2 = _solve(graph2, result.values, config, progress)
+    # only the field factors change: the IMU, bias and aiding factors and the elimination
+    # order are the first solve's
+    graph2 = with_field(graph, inputs)
+    result2 = _solve(graph2, result.values, config, progress, order=result.order)
     result2.history = [*result.history, *result2.history]
     result2.initial_cost = result.initial_cost
     result2.iterations += result.iterations
@@ -118,7 +126,12 @@ def _covariances(graph, result: SolveResult) -> dict:
     positions, the knots, each bias epoch with the scale errors (the physical bias is the
     effective one minus the scale term), the DVL's scale and mounting.
     """
-    system = result.linearize(graph.builtin)
+    # the solver's last factorisation, one converged step before the solution (the step is
+    # far inside every sigma), saves a linearisation and a factorisation
+    if result.last_factor is not None:
+        system, factor = result.last_system, result.last_factor
+    else:
+        system, factor = result.linearize(graph.builtin), None
     pose_keys = [int(X(k)) for k in range(graph.n_key)]
     n_bias = graph.t_bias.size
     has_scale = graph.force_epoch_b is not None
@@ -131,7 +144,7 @@ def _covariances(graph, result: SolveResult) -> dict:
 
     sel = selected_covariance(system, result.values, [int(Q(0)), int(L(0))],
                               [*((k, slice(3, 6)) for k in pose_keys), *bias_req, *extra,
-                               *knot_keys], fallback=qr)
+                               *knot_keys], fallback=qr, factor=factor)
     est = graph.to_estimate(result.values)
     # Pose3 tangent: [rotation (body), translation (body)]; the position covariance in ECEF is
     # R C_t R^T with R the body-to-ECEF rotation of the solution
@@ -174,11 +187,11 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
     stage["build_graph"] = time.perf_counter() - t0
     notify("solve")
     t1 = time.perf_counter()
-    result = _solve(graph, graph.values, config, progress)
+    first = config.field.first_solve_iterations if config.field.fit_statistics else None
+    result = _solve(graph, graph.values, config, progress, max_iterations=first)
     stats = None
     if config.field.fit_statistics:
-        inputs, graph, result, stats = _refit(inputs, graph, result, graph_cfg, config,
-                                              progress)
+        inputs, graph, result, stats = _refit(inputs, graph, result, config, progress)
     stage["solve"] = time.perf_counter() - t1
     notify("covariance")
     t2 = time.perf_counter()

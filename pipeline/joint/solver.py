@@ -81,10 +81,16 @@ class SolveResult:
     final_cost: float
     history: list[dict] = field(default_factory=list)
     message: str = ""
+    #: an iteration found no step that lowered the cost (not merely out of iterations)
+    failed: bool = False
     #: the factor families, updated (linearised) at ``values``
     families: list[FactorFamily] = field(default_factory=list)
     #: the fill-reducing elimination order of the scalar columns used by the solve
     order: np.ndarray | None = None
+    #: the last iteration's linear system and its L D L^T (at the values before the last,
+    #: converged, step): the covariances reuse them instead of factorising again
+    last_system: LinearSystem | None = None
+    last_factor: object | None = None
 
     def linearize(self, builtin: gtsam.NonlinearFactorGraph) -> LinearSystem:
         """The whole system (built-in plus vectorised rows) linearised at the solution.
@@ -130,21 +136,28 @@ def _solve_gtsam(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.Vec
 class _LdlStepper:
     """Gauss-Newton steps by the sparse L D L^T of the Jacobi-scaled normal equations."""
 
-    def __init__(self, builtin, families, values):
+    def __init__(self, builtin, families, values, order=None):
         self.builtin = builtin
         self.families = families
         self.layout = ColumnLayout.from_values(values)
         t0 = time.perf_counter()
-        self.order = elimination_order(builtin, families, self.layout)
+        if order is not None and np.asarray(order).size == self.layout.n:
+            self.order = np.asarray(order)
+        else:
+            self.order = elimination_order(builtin, families, self.layout)
+            log.info("solve: METIS order of %d columns in %.2f s", self.layout.n,
+                     time.perf_counter() - t0)
         self.inv = inverse_permutation(self.order)
         self.cache: dict = {}
-        log.info("solve: METIS order of %d columns in %.2f s", self.layout.n,
-                 time.perf_counter() - t0)
+        self.last: tuple | None = None
 
     def step(self, values) -> gtsam.VectorValues:
         system = assemble(self.builtin, self.families, values, self.layout, cache=self.cache)
+        system.order = self.order
         hess, grad = system.normal_equations(self.inv)
+        self.last = None
         factor = ldl_factor(hess, self.order, permuted=True)
+        self.last = (system, factor)
         x = factor.solve(grad[self.inv])
         return to_vector_values(x, self.layout)
 
@@ -156,7 +169,8 @@ def _cost(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily], val
 def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
           values: gtsam.Values, to_estimate: Callable[[gtsam.Values], object], *,
           config: SolverConfig = SolverConfig(),
-          progress: Callable[[int, float], None] | None = None) -> SolveResult:
+          progress: Callable[[int, float], None] | None = None,
+          order: np.ndarray | None = None) -> SolveResult:
     """Minimise the total cost of ``builtin`` plus ``families`` starting from ``values``.
 
     Parameters
@@ -165,6 +179,9 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         Converts GTSAM values to the numpy estimate the families evaluate.
     progress : callable, optional
         Called as ``progress(iteration, cost)`` after every iteration.
+    order : ndarray, optional
+        An elimination order of the scalar columns to use (an earlier solve's of the same
+        variables); by default METIS computes one.
     """
     if config.linear_solver not in ("ldl", "auto", "cholesky", "qr"):
         raise ValueError(f"unknown linear solver {config.linear_solver!r}")
@@ -173,7 +190,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         fam.update(est)
     cost = _cost(builtin, families, values, est)
     linear_solver = config.linear_solver
-    ldl = _LdlStepper(builtin, families, values) if linear_solver == "ldl" else None
+    ldl = _LdlStepper(builtin, families, values, order) if linear_solver == "ldl" else None
     custom = None
     result = SolveResult(values=values, converged=False, iterations=0, initial_cost=cost,
                          final_cost=cost, families=families)
@@ -211,6 +228,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
             result.message = (f"iteration {it}: no step lowered the cost "
                               f"({cost:.6g}); stopping")
             log.warning(result.message)
+            result.failed = True
             break
         decrease = cost - trial_cost
         values, est, cost = trial, trial_est, trial_cost
@@ -230,6 +248,8 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         fam.update(est)
     result.values = values
     result.order = ldl.order if ldl is not None else None
+    if ldl is not None and linear_solver == "ldl" and ldl.last is not None:
+        result.last_system, result.last_factor = ldl.last
     result.final_cost = cost
     if not result.converged and not result.message:
         result.message = f"not converged after {result.iterations} iterations"
