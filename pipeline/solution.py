@@ -48,6 +48,13 @@ class MapProduct:
         are ignored (written as NaN).
     reference_depth_m : float
         Depth of the map surface, m below the sea surface (positive down).
+    extra_bands : dict, optional
+        Bands beyond the six, name -> (ny, nx) array, written after them to map.tif, map.nc and
+        map.csv: the joint method's ``<component>_rel_sigma``, each node's sigma relative to the
+        survey's level (the mean over the covered nodes; level removed), units of the component.
+    scalars : dict, optional
+        Map attributes, name -> number (map.tif dataset tags, map.nc global attributes): the
+        joint method's ``<component>_level_sigma``, the 1-sigma of that level.
     """
 
     grid: MapGrid
@@ -59,6 +66,8 @@ class MapProduct:
     eta_sigma: np.ndarray
     constrained: np.ndarray
     reference_depth_m: float
+    extra_bands: dict = field(default_factory=dict)
+    scalars: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         shape = (self.grid.ny, self.grid.nx)
@@ -97,7 +106,8 @@ class MapProduct:
         return np.where(self.constrained, getattr(self, name), np.nan)
 
     def to_frame(self) -> pd.DataFrame:
-        """The map.csv table: one row per constrained node in flat node order, ``MAP`` columns.
+        """The map.csv table: one row per constrained node in flat node order, ``MAP`` columns
+        and then the ``extra_bands``.
 
         ``lon, lat`` are on the geodetic CRS of the grid's projection (degrees).
         """
@@ -108,7 +118,9 @@ class MapProduct:
         data = {"x": x, "y": y, "lon": np.asarray(lon), "lat": np.asarray(lat)}
         for name in MAP_BANDS:
             data[name] = getattr(self, name).ravel()[flat]
-        return pd.DataFrame(data, columns=list(MAP))
+        for name, values in self.extra_bands.items():
+            data[name] = np.asarray(values, float).ravel()[flat]
+        return pd.DataFrame(data, columns=[*MAP, *self.extra_bands])
 
 
 @dataclass
@@ -130,6 +142,9 @@ class Solution:
         Rejected measurements per sensor (summary.json ``rejected``).
     stage_seconds : dict
         Wall time per stage, s.
+    field_model : dict
+        The field model's layout, fitted statistics and the survey-wide level with its sigma
+        (summary.json ``field_model``).
     """
 
     map_product: MapProduct
@@ -139,3 +154,4 @@ class Solution:
     solver: dict
     rejected: dict
     stage_seconds: dict = field(default_factory=dict)
+    field_model: dict = field(default_factory=dict)

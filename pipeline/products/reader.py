@@ -96,6 +96,20 @@ def read_products(products_dir: str | os.PathLike) -> Products:
                     residuals=residuals)
 
 
+def _numeric_tags(tags: dict) -> dict[str, float]:
+    """The map's scalar attributes among the dataset tags: the numeric ones beyond the
+    contract's (``dg_level_sigma``, ...)."""
+    out = {}
+    for key, value in tags.items():
+        if key in DATASET_TAGS or key == "reference_depth_m":
+            continue
+        try:
+            out[key] = float(value)
+        except (TypeError, ValueError):
+            continue
+    return out
+
+
 def _from_rasterio_crs(rio_crs) -> pyproj.CRS:
     crs = pyproj.CRS.from_wkt(rio_crs.to_wkt())
     epsg = crs.to_epsg(min_confidence=100)
@@ -144,16 +158,19 @@ def _read_map_tif(path: Path, errors: ErrorCollector):
             errors.add(f"{path}: transform {tuple(tr)[:6]} is not north-up with square pixels")
         if len(errors.messages) > n_before:
             return None, None, None
-        data = ds.read(list(range(1, len(MAP_BANDS) + 1))).astype(float)[:, ::-1, :]  # iy=0 south
+        data = ds.read().astype(float)[:, ::-1, :]  # iy=0 south
         s = tr.a
         grid = MapGrid(crs=_from_rasterio_crs(ds.crs), x0=tr.c + 0.5 * s,
                        y0=tr.f - 0.5 * s - (ds.height - 1) * s, spacing=s, nx=ds.width,
                        ny=ds.height)
         bands = {name: np.ascontiguousarray(data[i]) for i, name in enumerate(MAP_BANDS)}
+        # bands beyond the six (compatible extensions, e.g. dg_rel_sigma) by their description
+        extra = {ds.descriptions[i]: np.ascontiguousarray(data[i])
+                 for i in range(len(MAP_BANDS), ds.count) if ds.descriptions[i]}
         constrained = np.isfinite(bands["dg"])
         try:
             product = MapProduct(grid=grid, constrained=constrained, reference_depth_m=depth,
-                                 **bands)
+                                 extra_bands=extra, scalars=_numeric_tags(tags), **bands)
         except ValueError as exc:
             errors.add(f"{path}: {exc}")
             return None, None, None
