@@ -58,10 +58,23 @@ Output per scenario and variant: over the covered nodes (within 0.75 grid spacin
 tie state on the product grid the run builds): the rms posterior sigma of dg, xi, eta, the
 sigma of their level (mean over the covered nodes) and the rms sigma of the level-removed
 (relative) values, with the prior (fitted field) relative sigma and the true field's own
-variation there for comparison. Variants: without the E-W tie lines; with the tie deflections
-withheld (or, where the scenario has none, given at 1"). ``--consistency JSON`` adds the ratio
-of the joint method's pooled rms error (benchmarks/bench_consistency.py) to this bound over
-the same nodes (``vgrav evaluate``'s covered area: one grid spacing of a tack state).
+variation there for comparison. Variants: ``bundled`` (the scenario's plan and sensors);
+``no_tie_lines`` (the plan without the E-W tie lines); ``deflections`` (the ties' deflections
+withheld or, where the scenario has none, given at 1"); ``dg_only`` and ``horizontal_only``
+(only the vertical or only the horizontal accelerometer rows, the ties kept: where the
+deflection pattern comes from); ``scaled`` (the fitted field's variance scaled so that its
+relative dg sigma over the covered nodes equals the true field's variation there: how much
+the bound depends on the fit). ``--consistency JSON`` adds the ratio of the joint method's
+pooled rms error (benchmarks/bench_consistency.py; a JSON or its ``--work`` folder) to this
+bound over the same nodes (``vgrav evaluate``'s covered area: one grid spacing of a tack
+state).
+
+Note on the deflection level: the constant xi, eta level enters the horizontal rows only as
+level - initial tilt, and the initial tilt has a wide prior (``--tilt-sigma``), so without
+deflections at the ties (or a reference field) the data do not determine the level: its
+posterior sigma is its prior (the level prior plus the fitted field's long-wavelength part
+that the dg data do not resolve). The relative (level-removed) pattern is determined by the
+data.
 
 Usage::
 
@@ -74,8 +87,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -89,8 +104,9 @@ from scipy.optimize import minimize
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-SECTION = "## Information bound (dg, xi, eta)"
-OLD_SECTION = "## dg information bound"
+SECTION = "## Reduced-model bound (issue 12 item 9)"
+#: earlier headings of this section (bench_dg_bound.py's, the first draft's): replaced
+OLD_SECTIONS = ("## dg information bound", "## Information bound (dg, xi, eta)")
 SCENARIOS = ("demo", "tsl-reference", "seamount", "two-depth", "gravimeter", "tide-mismatch",
              "tide-given", "long")
 COMPONENTS = ("dg", "xi", "eta")
@@ -411,12 +427,15 @@ class Observations:
 
 
 def observations(plan: Plan, sen: Sensors, *, tie_deflection: bool | float = True,
+                 vertical: bool = True, horizontal: bool = True,
                  level_sigma: tuple[float, float] = (100.0, 10.0),
                  tilt_sigma: float = 3600.0) -> Observations:
     """The reduced model's observations for ``plan`` with sensors ``sen`` (module docstring).
 
     ``tie_deflection``: False withholds the ties' deflections, a number gives them at that
-    sigma (arcsec) even where the scenario has none, True uses the scenario's."""
+    sigma (arcsec) even where the scenario has none, True uses the scenario's.
+    ``vertical``, ``horizontal``: False drops the vertical (dg) or the horizontal
+    accelerometer rows (the ties stay)."""
     k = np.flatnonzero(plan.keep)
     nk = k.size
     t = plan.t
@@ -512,8 +531,10 @@ def observations(plan: Plan, sen: Sensors, *, tie_deflection: bool | float = Tru
             col[nk:2 * nk] = -integral[k, 0, axis]
             col[2 * nk:3 * nk] = -integral[k, 1, axis]
             add(f"{label} {'xy'[axis]}", sigma, col)
-    return Observations(np.vstack(rows_pos), np.concatenate(rows_comp), cov,
-                        np.column_stack(cols), np.asarray(var), names)
+    design = np.column_stack(cols)
+    use = np.r_[np.full(nk, vertical), np.full(2 * nk, horizontal), np.ones(nt, bool)]
+    return Observations(np.vstack(rows_pos)[use], np.concatenate(rows_comp)[use],
+                        cov[np.ix_(use, use)], design[use], np.asarray(var), names)
 
 
 def posterior(obs: Observations, layers: Sequence[Layer], nodes: np.ndarray
@@ -655,20 +676,35 @@ def scenario_bound(name: str, *, seeds: Sequence[int] = (1, 2, 3), dt: float = 3
     pattern = {c: float(np.sqrt(np.mean(np.square(v)))) for c, v in var.items()}
     sen = Sensors.from_scenario(sc)
     has_defl = sen.tie_deflection_sigma > 0
-    variants = [("bundled plan", sc, plan, True)]
-    sc_no_ties = sc.replace(lines={"tie_count": 0})
+    # (key, label, plan, tie deflections, vertical rows, horizontal rows, field variance
+    # scale; 0: scaled to the truth's variation over the covered nodes)
+    variants: list[tuple[str, str, Plan, bool | float, bool, bool, float]] = [
+        ("bundled", "bundled plan", plan, True, True, True, 1.0)]
     if sc.lines.tie_count:
-        variants.append(("without the E-W tie lines", sc_no_ties,
-                         build_plan(sc_no_ties, fields[0], dt), True))
-    variants.append(("tie deflections withheld" if has_defl else "tie deflections given (1\")",
-                     sc, plan, False if has_defl else 1.0))
+        variants.append(("no_tie_lines", "without the E-W tie lines",
+                         build_plan(sc.replace(lines={"tie_count": 0}), fields[0], dt), True,
+                         True, True, 1.0))
+    variants.append(("deflections", "tie deflections withheld" if has_defl else
+                     "tie deflections given (1\")", plan, False if has_defl else 1.0, True, True,
+                     1.0))
+    variants.append(("dg_only", "dg data only", plan, True, True, False, 1.0))
+    variants.append(("horizontal_only", "horizontal accelerometer data only", plan, True, False,
+                     True, 1.0))
+    variants.append(("scaled", "field variance scaled", plan, True, True, True, 0.0))
     rows = []
-    for label, vsc, vplan, defl in variants:
+    for key, label, vplan, defl, vertical, horizontal, scale in variants:
         t1 = time.perf_counter()
-        obs = observations(vplan, sen, tie_deflection=defl, level_sigma=level_sigma,
+        obs = observations(vplan, sen, tie_deflection=defl, vertical=vertical,
+                           horizontal=horizontal, level_sigma=level_sigma,
                            tilt_sigma=tilt_sigma)
-        post, prior = posterior(obs, fit.layers, nodes)
-        row = {"variant": label, "hours": vplan.hours, "line_km": vplan.line_km,
+        if scale == 0.0:
+            # the fitted covariance scaled so that its relative dg sigma over the covered
+            # nodes equals the true field's variation there
+            scale = (pattern["dg"] / rows[0]["prior"]["dg"]["relative"]) ** 2
+        layers = tuple(Layer(lay.u_layer, lay.amplitude * scale) for lay in fit.layers)
+        post, prior = posterior(obs, layers, nodes)
+        row = {"key": key, "variant": label, "hours": vplan.hours, "line_km": vplan.line_km,
+               "field_variance_scale": scale,
                "n_covered": int(covered.sum()), "n_evaluate": int(evaluate.sum()),
                "covered": summarize(post, covered), "evaluate": summarize(post, evaluate),
                "prior": summarize(prior, covered), "n_obs": int(obs.pos.shape[0])}
@@ -677,7 +713,6 @@ def scenario_bound(name: str, *, seeds: Sequence[int] = (1, 2, 3), dt: float = 3
         log(f"  {label}: " + ", ".join(
             f"{c} {b[c]['rms']:.2f} (level {b[c]['level']:.2f}, rel {b[c]['relative']:.2f})"
             for c in COMPONENTS) + f" [{obs.pos.shape[0]} rows, {time.perf_counter() - t1:.0f} s]")
-        del vsc
     return {"scenario": name, "seeds": list(seeds), "dt": dt, "ref_depth": ref_depth,
             "fit": {"layers": [{"depth_below_data": fit.u_ref - lay.u_layer,
                                 "dg_sigma_map": lay.dg_sigma(u_map)} for lay in fit.layers],
@@ -761,58 +796,110 @@ def _f(v: float | None, spec: str = ".2f") -> str:
     return "-" if v is None or not math.isfinite(v) else format(v, spec)
 
 
+def _variant(r: dict, key: str) -> dict | None:
+    return next((v for v in r["variants"] if v["key"] == key), None)
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _head(cells: Sequence[str]) -> list[str]:
+    return [_row(cells), "|" + "---|" * len(cells)]
+
+
 def bound_table(results: Sequence[dict]) -> str:
-    head = ["scenario", "variant", "hours", "covered nodes", "dg (mGal)", "dg level",
-            "xi (\")", "xi level", "xi relative", "eta (\")", "eta level", "eta relative"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    """The bound per scenario: bundled plan, without the tie lines, tie deflections toggled;
+    and the prior (fitted field + level prior) over the same nodes."""
+    lines = _head(["scenario", "variant", "hours", "covered nodes", "dg (mGal)", "dg level",
+                   "dg relative", "xi (\")", "xi level", "xi relative", "eta (\")",
+                   "eta level", "eta relative"])
     for r in results:
-        for v in r["variants"]:
+        v = r["variants"][0]
+        lines.append(_row([r["scenario"], "prior (fitted field + level)", "-",
+                           str(v["n_covered"]),
+                           *(_f(v["prior"][c][k]) for c in COMPONENTS
+                             for k in ("rms", "level", "relative"))]))
+        for key in ("bundled", "no_tie_lines", "deflections"):
+            v = _variant(r, key)
+            if v is None:
+                continue
             b = v["covered"]
-            lines.append("| " + " | ".join([
-                r["scenario"], v["variant"], f"{v['hours']:.1f}", str(v["n_covered"]),
-                _f(b["dg"]["rms"]), _f(b["dg"]["level"]),
-                _f(b["xi"]["rms"]), _f(b["xi"]["level"]), _f(b["xi"]["relative"]),
-                _f(b["eta"]["rms"]), _f(b["eta"]["level"]), _f(b["eta"]["relative"])]) + " |")
+            lines.append(_row([r["scenario"], v["variant"], f"{v['hours']:.1f}",
+                               str(v["n_covered"]),
+                               *(_f(b[c][k]) for c in COMPONENTS
+                                 for k in ("rms", "level", "relative"))]))
+    return "\n".join(lines)
+
+
+def source_table(results: Sequence[dict]) -> str:
+    """Where the deflection pattern comes from: the relative xi, eta sigma with all data, dg
+    data only, horizontal data only, against the prior's and the true variation; and the
+    bound with the field variance scaled to the truth's."""
+    lines = _head(["scenario", "true variation xi, eta", "prior relative xi, eta",
+                   "all data", "dg data only", "horizontal data only",
+                   "field variance scaled: factor; dg, xi rel, eta rel"])
+    for r in results:
+        cells = [r["scenario"], ", ".join(_f(r["pattern"][c]) for c in ("xi", "eta")),
+                 ", ".join(_f(r["variants"][0]["prior"][c]["relative"]) for c in ("xi", "eta"))]
+        for key in ("bundled", "dg_only", "horizontal_only"):
+            v = _variant(r, key)
+            cells.append("-" if v is None else
+                         ", ".join(_f(v["covered"][c]["relative"]) for c in ("xi", "eta")))
+        v = _variant(r, "scaled")
+        cells.append("-" if v is None else
+                     f"{v['field_variance_scale']:.1f}; {_f(v['covered']['dg']['rms'])}, "
+                     f"{_f(v['covered']['xi']['relative'])}, "
+                     f"{_f(v['covered']['eta']['relative'])}")
+        lines.append(_row(cells))
     return "\n".join(lines)
 
 
 def fit_table(results: Sequence[dict]) -> str:
-    head = ["scenario", "seeds", "layer 1: depth below data (m), dg sigma (mGal)",
-            "layer 2", "true variation over the covered nodes: dg, xi, eta",
-            "prior relative sigma: dg, xi, eta", "bound relative / prior relative: xi, eta"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = _head(["scenario", "seeds", "fit points", "layer 1: depth below the deepest data "
+                   "(m), dg sigma at the map depth (mGal)", "layer 2",
+                   "true variation dg, xi, eta", "prior relative sigma dg, xi, eta"])
     for r in results:
         lay = r["fit"]["layers"]
-        pr = r["variants"][0]["prior"]
-        b = r["variants"][0]["covered"]
         cells = [f"{x['depth_below_data']:.0f}, {x['dg_sigma_map']:.2f}" for x in lay]
         cells += ["-"] * (2 - len(cells))
-        lines.append("| " + " | ".join([
-            r["scenario"], " ".join(map(str, r["seeds"])), *cells[:2],
-            ", ".join(_f(r["pattern"][c]) for c in COMPONENTS),
-            ", ".join(_f(pr[c]["relative"]) for c in COMPONENTS),
-            ", ".join(_f(b[c]["relative"] / pr[c]["relative"]) for c in ("xi", "eta"))]) + " |")
+        pr = r["variants"][0]["prior"]
+        lines.append(_row([r["scenario"], " ".join(map(str, r["seeds"])),
+                           str(r["fit"]["n_points"]), *cells[:2],
+                           ", ".join(_f(r["pattern"][c]) for c in COMPONENTS),
+                           ", ".join(_f(pr[c]["relative"]) for c in COMPONENTS)]))
     return "\n".join(lines)
 
 
 def read_consistency(path: Path) -> dict[str, dict] | None:
-    """The joint method's pooled rows of a bench_consistency JSON by scenario, or None."""
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    out = {}
-    for row in doc.get("summary", []):
-        if row.get("method") == "joint" and row.get("ok"):
-            out[row["scenario"]] = row
-    return out
+    """The joint method's pooled rows by scenario from a bench_consistency JSON, or from the
+    per-survey evaluation.json files of its ``--work`` folder (a run still in progress), or
+    None when there is nothing to read."""
+    if path.is_dir():
+        import bench_consistency as bc
+
+        records = []
+        for ev in sorted(path.glob("*/seed-*/products-joint/evaluation.json")):
+            try:
+                metrics = bc.metrics_from_evaluation(json.loads(ev.read_text()))
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+            records.append({"scenario": ev.parents[2].name,
+                            "seed": int(ev.parents[1].name.split("-")[1]),
+                            "method": "joint", "wall": 0.0, **metrics})
+        rows = bc.summarize(records)
+    else:
+        try:
+            rows = json.loads(path.read_text()).get("summary", [])
+        except (OSError, ValueError, AttributeError):
+            return None
+    return {r["scenario"]: r for r in rows if r.get("method") == "joint" and r.get("ok")}
 
 
 def ratio_table(results: Sequence[dict], joint: dict[str, dict]) -> str:
-    head = ["scenario", "runs", "bound dg, xi, eta (evaluate's nodes)",
-            "joint rms dg, xi, eta", "ratio dg", "ratio xi", "ratio eta",
-            "joint demeaned / bound relative: xi, eta"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = _head(["scenario", "joint runs", "bound dg, xi, eta", "joint rms dg, xi, eta",
+                   "ratio dg", "ratio xi", "ratio eta", "bound relative xi, eta",
+                   "joint demeaned xi, eta", "ratio demeaned / relative xi, eta"])
     for r in results:
         j = joint.get(r["scenario"])
         if j is None:
@@ -826,50 +913,86 @@ def ratio_table(results: Sequence[dict], joint: dict[str, dict]) -> str:
         def mark(v):
             return _f(v) if v is None or v <= 1.1 else f"**{_f(v)}!**"
 
-        lines.append("| " + " | ".join([
+        lines.append(_row([
             r["scenario"], f"{j['ok']}/{j['runs']}",
             ", ".join(_f(b[c]["rms"]) for c in COMPONENTS),
             ", ".join(_f(j[c].get("rms")) for c in COMPONENTS),
             *(mark(ratio(c)) for c in COMPONENTS),
-            ", ".join(_f(ratio(c, "demeaned", "relative")) for c in ("xi", "eta"))]) + " |")
+            ", ".join(_f(b[c]["relative"]) for c in ("xi", "eta")),
+            ", ".join(_f(j[c].get("demeaned")) for c in ("xi", "eta")),
+            ", ".join(mark(ratio(c, "demeaned", "relative")) for c in ("xi", "eta"))]))
     return "\n".join(lines)
 
 
+MODEL_TEXT = (
+    "The model (benchmarks/bench_bound.py, its docstring in full): an independent reduced "
+    "model, not the joint graph's factors or priors. The field: the disturbance potential of "
+    "two layers of iid equivalent sources (the Poisson-kernel covariance, one consistent "
+    "covariance for dg, xi and eta at every depth: harmonic continuation and the coupling of "
+    "the deflections to dg are physics of the model) plus a constant level (prior 100 mGal, "
+    "10\"), the layers' depths and amplitudes fitted by restricted maximum likelihood to the "
+    "scenario's TRUE dg, xi and eta along its tack and tie lines (the simulator's prisms, "
+    "spheres and background; pooled over the seeds where bodies are drawn at random). "
+    "Observations every 30 s over the whole mission except the GNSS surfacings: vertical: dg + "
+    "the accelerometer bias (constant with the scale factor, drift, random walk, Gauss-Markov: "
+    "the scenario's true [imu] figures, not the declared ones) + white noise; horizontal: "
+    "deflection - tilt + the body-axes horizontal accelerometer bias rotated by the heading "
+    "(constant with the misalignment, drift, random walk, Gauss-Markov), the tilt = an unknown "
+    "initial tilt (1 deg prior: the alignment levels with the same accelerometers) + the "
+    "integral of the body-axes gyro bias rotated by the heading (constant, drift, random walk, "
+    "Gauss-Markov) + the gyro axis misalignment times the heading changes + the angle random "
+    "walk; the gravity ties give dg, and xi, eta to their deflection_sigma (1\" by default), "
+    "at the tie point at the surface. Taken as exact (what makes it a bound): the kinematic "
+    "acceleration and the position from depth, DVL and GNSS, the heading, the water layer and "
+    "the tides; left out (each would add unknowns): the Earth-rate coupling of the attitude "
+    "errors, gyro scale factors, DVL and depth-sensor errors. Over the map nodes within 0.75 "
+    "grid spacing of a tack or tie state (the run's product grid): the rms posterior sigma, "
+    "the sigma of the level (the mean over those nodes) and the rms sigma of the "
+    "level-removed (relative) values. The code is checked against closed forms "
+    "(`--self-test`, tests/test_bench_bound.py): the layer covariance against an explicit "
+    "grid of point sources, a bias random walk between two ties, reversed headings.")
+
+
+LEVEL_TEXT = (
+    "Level and relative: 'level' is the sigma of the mean over the covered nodes, 'relative' "
+    "the rms sigma of the level-removed values. In this model the constant deflection level "
+    "enters the horizontal rows only as level - initial tilt (the tilt's prior is 1 deg), so "
+    "without deflections at the ties the data do not determine it: its posterior is its prior "
+    "(the 10\" level prior and the fitted field's long-wavelength part the dg data leave "
+    "open; compare the prior row); with them it is about deflection_sigma / sqrt(ties). "
+    "The relative pattern comes from the data.")
+
+
 def docs_text(results: Sequence[dict], command: str, seconds: float,
-              ratios: str | None, consistency: str | None) -> str:
-    sen = ("The model (benchmarks/bench_bound.py docstring): the disturbance potential as two "
-           "layers of iid equivalent sources (the Poisson-kernel covariance, consistent for dg, "
-           "xi, eta and across depths) plus a constant level (prior 100 mGal, 10\"), the two "
-           "layers' depths and amplitudes fitted by restricted maximum likelihood to the "
-           "scenario's TRUE dg, xi and eta along its tack and tie lines (the simulator's "
-           "prisms, spheres and background; pooled over seeds where bodies are drawn at random),"
-           " not the graph's priors. Observations every 30 s over the whole mission except the "
-           "GNSS surfacings: vertical dg + accelerometer bias (constant with the scale factor, "
-           "drift, random walk, Gauss-Markov: the scenario's true [imu] figures) + white noise; "
-           "horizontal deflection - tilt + the body-axes horizontal accelerometer bias rotated "
-           "by the heading (constant with the misalignment, drift, random walk, Gauss-Markov), "
-           "the tilt = an unknown initial tilt (1 deg prior: the alignment levels with the same "
-           "accelerometers) + the integral of the body-axes gyro bias rotated by the heading "
-           "(constant, drift, random walk, Gauss-Markov) + gyro misalignment x heading changes "
-           "+ angle random walk; gravity ties give dg (and xi, eta when the scenario says so) "
-           "at the tie point at the surface. Assumed exact (this is what makes it a bound): "
-           "the kinematic acceleration and position from depth, DVL and GNSS, the heading, the "
-           "water layer and the tides; left out: the Earth-rate coupling of the attitude "
-           "errors, gyro scale factors, DVL and depth-sensor errors. Over the map nodes within "
-           "0.75 grid spacing of a tack or tie state (the run's product grid): rms posterior "
-           "sigma, the sigma of the level (the mean over those nodes) and the rms sigma of the "
-           "level-removed (relative) values.")
-    parts = [SECTION, "", f"Regenerate with `{command}` ({seconds / 60:.0f} min).", "", sen, "",
-             bound_table(results), "",
-             "The fitted field, and how much of the deflection pattern the data resolve "
-             "(bundled plan: the posterior relative sigma against the fitted prior's; 1 = "
-             "nothing resolved):", "", fit_table(results)]
+              ratios: str | None, consistency: str | None, load: str = "") -> str:
+    when = f"{seconds / 60:.0f} min" if seconds >= 60 else f"{seconds:.0f} s"
+    load = f", load average {load}" if load else ""
+    parts = [SECTION, "", f"Regenerate with `{command}` ({when} on the shared 2-core machine"
+             f"{load}).", "", MODEL_TEXT, "", bound_table(results), "", LEVEL_TEXT, "",
+             "Where the deflection pattern comes from (relative xi, eta sigma, bundled plan): "
+             "all data, the dg rows (and ties) alone, the horizontal accelerometer rows (and "
+             "ties) alone, against the fitted prior's relative sigma (nothing resolved) and the "
+             "true field's variation over the covered nodes; and the bound with the fitted "
+             "field's variance scaled so that its relative dg sigma over the covered nodes "
+             "equals the truth's (the fit's sensitivity):", "", source_table(results), "",
+             "The fitted field:", "", fit_table(results)]
     if ratios:
-        parts += ["", f"The joint method against the bound ({consistency}: pooled rms error "
-                  "over the seeds, over `vgrav evaluate`'s covered nodes, one grid spacing of "
-                  "a tack state; the bound over the same nodes; bold with ! above 1.1):", "",
-                  ratios]
+        parts += ["", f"The joint method against the bound ({consistency}: its pooled rms "
+                  "errors over the seeds, over `vgrav evaluate`'s covered nodes, one grid "
+                  "spacing of a tack state; the bound over the same nodes; bold with ! above "
+                  "1.1):", "", ratios]
     return "\n".join(parts)
+
+
+def _one_blas_thread():
+    """One BLAS thread while the bound runs (threadpoolctl, when installed): the matrices are
+    small to medium and on a shared machine BLAS threads contend (30x slower Cholesky of a
+    200 x 200 matrix at load 9 on 2 cores)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -897,8 +1020,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{'ok  ' if ok else 'FAIL'} {name}: {got:.6g} (expected {want:.6g})")
         return 1 if bad else 0
     t0 = time.perf_counter()
-    results = [scenario_bound(name, seeds=args.seeds, dt=args.dt, n_layers=args.layers)
-               for name in args.scenario]
+    with _one_blas_thread():
+        results = [scenario_bound(name, seeds=args.seeds, dt=args.dt, n_layers=args.layers)
+                   for name in args.scenario]
     ratios = None
     if args.consistency is not None:
         joint = read_consistency(args.consistency)
@@ -911,8 +1035,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     seconds = time.perf_counter() - t0
     shown = [a for a in argv if a != "--no-write"]
     command = " ".join(["python benchmarks/bench_bound.py", *shown])
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
     text = docs_text(results, command, seconds, ratios,
-                     None if args.consistency is None else args.consistency.name)
+                     None if args.consistency is None else args.consistency.name, load)
     print(text)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
@@ -920,8 +1045,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         from docs_section import DOC, replace_section
 
         doc = DOC.read_text(encoding="utf-8") if DOC.exists() else ""
-        old = f"\n{OLD_SECTION}\n" in f"\n{doc}"
-        replace_section(text, OLD_SECTION if old else SECTION)
+        heading = next((h for h in (SECTION, *OLD_SECTIONS) if f"\n{h}\n" in f"\n{doc}"),
+                       SECTION)
+        replace_section(text, heading)
         print(f"written to {DOC} ({SECTION})")
     return 0
 
