@@ -25,6 +25,8 @@ import sys
 from pathlib import Path
 
 SUBCOMMANDS = ("plan", "simulate")
+#: The plan's default site-gravity error, mGal: that of a session without [site].gravity.
+PLAN_GRAVITY_SIGMA_MGAL = 30.0
 DEG_H = math.pi / 180.0 / 3600.0      # 1 deg/h in rad/s
 G0 = 9.80665
 
@@ -55,6 +57,10 @@ def _error_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--readout", type=float,
                    help="readout noise per reading: 1e-5 g (accel) or deg/h (gyro)")
     g.add_argument("--timing", type=float, help="reading duration error, s")
+    g.add_argument("--gravity-sigma", type=float, metavar="MGAL",
+                   help="accel: error of the site gravity, mGal (plan: 30 by default, a "
+                   "session that relies on formula (9) as vgrav calibrate assumes without "
+                   "[site].gravity; simulate: 0 by default)")
     g.add_argument("--convention", choices=("3sigma", "1sigma"), default="3sigma",
                    help="read the source's sensor error bounds as 3 sigma (default) or 1 sigma")
 
@@ -73,19 +79,33 @@ def _design_options(p: argparse.ArgumentParser, *, n_many: bool) -> None:
                    help="reading duration, s (default 10 accel, 100 gyro)")
 
 
+def _nonlinearity_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--nonlinearity", choices=("auto", "estimate", "fix"), default="auto",
+                   help="estimate a3, or fix it at 0 (smaller bias error); auto: estimate for "
+                   "accelerometers, fix for gyros (a3 is not observable at Earth rate)")
+    p.add_argument("--weighting", choices=("ls", "wls"), default="ls",
+                   help="least squares (6) or weighted least squares (3) (needs the errors)")
+
+
 def _calibrate_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vgrav calibrate", description="Calibrate a sensor block "
                                 "from a fixture folder.")
     p.add_argument("fixture", metavar="FIXTURE_DIR")
     p.add_argument("--out", required=True, type=Path,
                    help="calibration.toml to write; an existing file keeps its other block")
-    p.add_argument("--weighting", choices=("ls", "wls"), default="ls",
-                   help="least squares (6) or weighted least squares (3) (needs [errors])")
-    p.add_argument("--nonlinearity", choices=("auto", "estimate", "fix"), default="auto",
-                   help="estimate a3, or fix it at 0 (smaller bias error); auto: estimate for "
-                   "accelerometers, fix for gyros (a3 is not observable at Earth rate)")
+    _nonlinearity_option(p)
     p.add_argument("--max-condition", type=float, default=1e10,
                    help="largest accepted condition number of the column-scaled B^T B")
+    g = p.add_argument_group("plausibility checks (docs/calibration.md)")
+    g.add_argument("--normal-gravity-sigma", type=float, default=30.0, metavar="MGAL",
+                   help="one-sigma error of formula (9) as the site gravity when fixture.toml "
+                   "has no [site].gravity (the local anomaly) [30]")
+    g.add_argument("--gravity-warn", type=float, default=5.0, metavar="MGAL",
+                   help="warn when [site].gravity differs from normal gravity by more [5]")
+    g.add_argument("--scale-tolerance", type=float, default=0.05,
+                   help="largest relative departure of a scale factor from the output unit [0.05]")
+    g.add_argument("--a3-p", type=float, default=1e-3,
+                   help="with a3 fixed: probability of rejecting a block with a3 = 0 [1e-3]")
     return p
 
 
@@ -95,10 +115,10 @@ def _plan_parser() -> argparse.ArgumentParser:
                                 "accuracy (26)-(29), Monte Carlo of the full procedure.")
     _design_options(p, n_many=True)
     _error_options(p)
+    _nonlinearity_option(p)
     p.add_argument("--monte-carlo", type=int, default=0, metavar="TRIALS",
                    help="also run this many simulated calibrations per N")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--no-nonlinearity", action="store_true", help="fix a3 = 0")
     return p
 
 
@@ -110,10 +130,15 @@ def _simulate_parser() -> argparse.ArgumentParser:
     _error_options(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise-free", action="store_true", help="no instrument or sensor errors")
+    p.add_argument("--gravity-anomaly", type=float, metavar="MGAL",
+                   help="accel: the fixture's true gravity minus formula (9), mGal (the header "
+                   "states no [site].gravity unless --site-gravity)")
+    p.add_argument("--site-gravity", type=float, metavar="M/S2",
+                   help="accel: write this [site].gravity, m/s^2 (the estimator's reference)")
     return p
 
 
-def _errors_from_args(args, kind: str):
+def _errors_from_args(args, kind: str, magnitude: float, gravity_default: float):
     from vgrav.surveys.fixture_model import ARCSEC, source_errors
 
     base = source_errors(kind, bounds_are=args.convention)
@@ -135,6 +160,12 @@ def _errors_from_args(args, kind: str):
                 from vgrav.surveys.errors import InputError
                 raise InputError(f"--{opt.replace('_', '-')} {v!r}: expected a sigma >= 0")
             kw[name] = v * factor
+    gs = args.gravity_sigma if args.gravity_sigma is not None else gravity_default
+    if not (math.isfinite(gs) and gs >= 0):
+        from vgrav.surveys.errors import InputError
+        raise InputError(f"--gravity-sigma {gs!r}: expected a sigma >= 0 (mGal)")
+    if kind == "accel":
+        kw["magnitude"] = gs * 1e-5 / magnitude
     from dataclasses import replace
     return replace(base, **kw)
 
@@ -160,37 +191,90 @@ def _print_accuracy_line(label, kind, bias95, scale95, align95, file=None):
 # --------------------------------------------------------------------------------------------
 # The three forms
 # --------------------------------------------------------------------------------------------
+def _checks_from_args(args):
+    from vgrav.surveys.errors import InputError
+    from vgrav.surveys.fixture_checks import FixtureChecks
+
+    for opt in ("normal_gravity_sigma", "gravity_warn", "scale_tolerance", "a3_p"):
+        v = getattr(args, opt)
+        if not (math.isfinite(v) and v >= 0) or (opt == "a3_p" and not 0 < v < 1):
+            raise InputError(f"--{opt.replace('_', '-')} {v!r}: expected a number >= 0"
+                             + (" and < 1" if opt == "a3_p" else ""))
+    return FixtureChecks(normal_gravity_sigma_mgal=args.normal_gravity_sigma,
+                         gravity_warn_mgal=args.gravity_warn,
+                         scale_tolerance=args.scale_tolerance, a3_p=args.a3_p)
+
+
+def _merge_blocks(out: Path, kind: str, block, sensors, checks, warnings: list[str]):
+    """The blocks of the file to write: the other one kept (or a placeholder), checked."""
+    import numpy as np
+
+    from vgrav.surveys import calibration_file as cf
+    from vgrav.surveys.errors import InputError
+
+    other = "gyro" if kind == "accel" else "accel"
+    m = len(block.scale)
+    if not out.exists():
+        blocks = {other: cf.SensorBlockCalibration(axes=block.axes, scale=np.ones(m),
+                                                   bias=np.zeros(m), nonlinearity=np.zeros(m))}
+        note = (f"WARNING: new file: the [{other}] block is a NOMINAL placeholder (the {kind} "
+                f"axes, unit scale, zero bias); calibrate the {other} block into the same file")
+        blocks[kind] = block
+        return blocks, note
+    old = cf.read_calibration(out)
+    blocks = {"accel": old.accel, "gyro": old.gyro}
+    kept = blocks[other]
+    if len(kept) != m:
+        raise InputError(f"{out}: its [{other}] block has {len(kept)} sensors and this [{kind}] "
+                         f"block {m}: the two blocks of one calibration.toml describe one IMU "
+                         "(a redundant IMU needs at least 4 sensors in each block, a triad 3); "
+                         "write to another file")
+    prev = blocks[kind]
+    if len(prev) == m:
+        ang = np.degrees(np.arccos(np.clip(np.sum(prev.axes * block.axes, axis=1), -1, 1)))
+        dk = np.abs(block.scale / prev.scale - 1.0)
+        for i in np.flatnonzero(ang > checks.axis_change_warn_deg):
+            warnings.append(f"{out}: [{kind}] sensor {sensors[i]}: the axis moved {ang[i]:.3g} "
+                            f"deg from the existing calibration (limit "
+                            f"{checks.axis_change_warn_deg:g}): mirrored or shifted turn "
+                            "angles, or the block mounted differently?")
+        for i in np.flatnonzero(dk > checks.scale_change_warn):
+            warnings.append(f"{out}: [{kind}] sensor {sensors[i]}: the scale factor changed by "
+                            f"{dk[i] * 100:.3g} % from the existing calibration")
+    blocks[kind] = block
+    return blocks, f"kept the [{other}] block of the existing file"
+
+
 def _run_calibrate(argv: list[str]) -> int:
     import numpy as np
 
     from vgrav.pipeline.calibration.accuracy import accuracy_summary
-    from vgrav.pipeline.calibration.estimator import estimate_block
-    from vgrav.pipeline.calibration.systems import ConditioningError
+    from vgrav.pipeline.calibration.session import calibrate_session
     from vgrav.surveys import calibration_file as cf
-    from vgrav.surveys.errors import InputError
     from vgrav.surveys.fixture import TRUTH_FILE, read_fixture, read_truth
     from vgrav.surveys.fixture_model import ARCSEC
 
     args = _calibrate_parser().parse_args(argv)
-    data = read_fixture(args.fixture)
-    if args.weighting == "wls" and data.errors is None:
-        raise InputError(f"{Path(args.fixture) / 'fixture.toml'}: --weighting wls needs the "
-                         "error statistics: add an [errors] table")
-    nonlin = {"estimate": True, "fix": False, "auto": data.kind == "accel"}[args.nonlinearity]
-    try:
-        est = estimate_block(data.design, data.u0, data.u180, nonlinearity=nonlin,
-                             weighting=args.weighting, errors=data.errors,
-                             max_condition=args.max_condition)
-    except ConditioningError as exc:
-        raise InputError(f"{args.fixture}: {exc}") from None
+    checks = _checks_from_args(args)
+    data = read_fixture(args.fixture, checks=checks)
+    est, warnings = calibrate_session(data, nonlinearity=args.nonlinearity,
+                                      weighting=args.weighting, max_condition=args.max_condition,
+                                      checks=checks)
+    warnings = [*data.warnings, *warnings]
+    nonlin = est.nonlinearity
     p = est.params
     d = data.design
     f, unit = _units(d.kind)
+    block = cf.SensorBlockCalibration(axes=p.axes, scale=p.scale, bias=p.bias,
+                                      nonlinearity=p.nonlinearity)
+    blocks, note = _merge_blocks(args.out, d.kind, block, data.sensors, checks, warnings)
     print(f"vgrav calibrate: {data.path} ({d.kind}, {len(data.sensors)} sensors, "
           f"N = {d.n_turns}, alpha = {math.degrees(d.alpha):.4g} deg, "
           f"{'a3 estimated' if nonlin else 'a3 fixed at 0'}, {args.weighting.upper()})")
+    sigma = (f", sigma {data.site['gravity_sigma_mgal']:.3g} mGal "
+             f"({data.site['gravity_sigma_from']})" if d.kind == "accel" else "")
     print(f"  reference |n| = {d.magnitude:.9g} {data.input_unit} "
-          f"({data.site['magnitude_from']}); condition numbers of B^T B: "
+          f"({data.site['magnitude_from']}{sigma}); condition numbers of B^T B: "
           f"{est.condition[0]:.3g} (18), {est.condition[1]:.3g} (20)")
     print(f"  {'sensor':<10s} {'axis (body frame)':<32s} {'scale':>12s} "
           f"{'bias ' + unit:>14s} {'a3':>11s} {'rms resid':>10s}")
@@ -215,22 +299,12 @@ def _run_calibrate(argv: list[str]) -> int:
             print(f"  vs {TRUTH_FILE}: max |bias error| {np.max(np.abs(p.bias - t.bias)) / f:.3g} "
                   f"{unit}, max |scale error| {np.max(np.abs(p.scale / t.scale - 1)) * 100:.3g} "
                   f"%, max axis error {np.max(ang) / ARCSEC:.3g} arcsec")
-    block = cf.SensorBlockCalibration(axes=p.axes, scale=p.scale, bias=p.bias,
-                                      nonlinearity=p.nonlinearity)
-    other = "gyro" if d.kind == "accel" else "accel"
-    if args.out.exists():
-        old = cf.read_calibration(args.out)
-        blocks = {"accel": old.accel, "gyro": old.gyro}
-        note = f"kept the [{other}] block of the existing file"
-    else:
-        blocks = {other: cf.SensorBlockCalibration(
-            axes=p.axes, scale=np.ones(p.n_sensors), bias=np.zeros(p.n_sensors),
-            nonlinearity=np.zeros(p.n_sensors))}
-        note = (f"WARNING: new file: the [{other}] block is a NOMINAL placeholder (the {d.kind} "
-                f"axes, unit scale, zero bias); calibrate the {other} block into the same file")
-    blocks[d.kind] = block
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
     cf.write_calibration(args.out, cf.Calibration(accel=blocks["accel"], gyro=blocks["gyro"]))
     print(f"  wrote [{d.kind}] to {args.out} ({note})")
+    if warnings:
+        print(f"  {len(warnings)} warning(s): see above (stderr)")
     return 0
 
 
@@ -245,6 +319,7 @@ def _run_plan(argv: list[str]) -> int:
         source_accuracy,
     )
     from vgrav.pipeline.calibration.covariance import predicted_covariance
+    from vgrav.pipeline.calibration.estimator import resolve_nonlinearity
     from vgrav.pipeline.calibration.monte_carlo import monte_carlo
     from vgrav.pipeline.calibration.planning import optimal_alpha, optimal_alpha_numeric
     from vgrav.surveys.fixture_model import (
@@ -258,16 +333,20 @@ def _run_plan(argv: list[str]) -> int:
 
     args = _plan_parser().parse_args(argv)
     kind = args.kind
-    errors = _errors_from_args(args, kind)
     lat = SOURCE_LATITUDE_DEG if args.lat is None else args.lat
     h = SOURCE_HEIGHT_M if args.height is None else args.height
     duration = args.duration or (10.0 if kind == "accel" else 100.0)
     mag = float(fixture_gravity(lat, h)) if kind == "accel" else EARTH_RATE
-    nonlin = not args.no_nonlinearity
+    errors = _errors_from_args(args, kind, mag, PLAN_GRAVITY_SIGMA_MGAL)
+    nonlin = resolve_nonlinearity(args.nonlinearity, kind)
+    weighting = args.weighting
     truth = BlockParameters(axes=cone_axes(), scale=1.0, bias=0.0, nonlinearity=0.0)
     rng = np.random.default_rng(args.seed)
     print(f"vgrav calibrate plan: {kind}, six-sensor 54.7 deg cone, latitude {lat:g} deg, "
-          f"{duration:g} s readings, a3 {'estimated' if nonlin else 'fixed at 0'}")
+          f"{duration:g} s readings, a3 {'estimated' if nonlin else 'fixed at 0'} "
+          f"(--nonlinearity {args.nonlinearity}), {weighting.upper()}"
+          + (f", site gravity error {errors.magnitude * mag / 1e-5:.3g} mGal (--gravity-sigma)"
+             if kind == "accel" else ""))
     for n in args.n:
         if n < 5:
             from vgrav.surveys.errors import InputError
@@ -292,7 +371,8 @@ def _run_plan(argv: list[str]) -> int:
               f"alignment variance of the full covariance at {math.degrees(a_num):.2f} deg; "
               f"using alpha = {math.degrees(alpha):.2f} deg")
         axis_p = truth.axes @ design.block_to_fixture.T
-        cov = predicted_covariance(design, truth, errors, nonlinearity=nonlin)
+        cov = predicted_covariance(design, truth, errors, nonlinearity=nonlin,
+                                   weighting=weighting)
         acc = accuracy_summary(cov, truth, design)
         _print_accuracy_line("full first-order covariance, 95 %", kind, acc["bias_95"],
                              acc["scale_95"], acc["align_95"])
@@ -304,28 +384,41 @@ def _run_plan(argv: list[str]) -> int:
                                  quantile_95("angle", np.column_stack([v["align"] / 2] * 2)))
         if args.monte_carlo > 0:
             mc = monte_carlo(design, truth, errors, n_trials=args.monte_carlo, rng=rng,
-                             nonlinearity=nonlin)
+                             nonlinearity=nonlin, weighting=weighting)
             _print_accuracy_line(f"Monte Carlo, {args.monte_carlo} trials, 95 %", kind,
                                  mc.p95("bias"), mc.p95("scale"), mc.p95("align"))
     return 0
 
 
 def _run_simulate(argv: list[str]) -> int:
+    from vgrav.factors.earth.normal_gravity import fixture_gravity
     from vgrav.surveys.errors import InputError
-    from vgrav.surveys.fixture import simulate_fixture
-    from vgrav.surveys.fixture_model import SOURCE_HEIGHT_M, SOURCE_LATITUDE_DEG, FixtureErrors
+    from vgrav.surveys.fixture_model import (
+        EARTH_RATE,
+        SOURCE_HEIGHT_M,
+        SOURCE_LATITUDE_DEG,
+        FixtureErrors,
+    )
+    from vgrav.surveys.fixture_simulate import simulate_fixture
 
     args = _simulate_parser().parse_args(argv)
     if args.n < 1:
         raise InputError(f"--n {args.n}: expected a positive number of turn angles")
     if args.alpha is not None and not 0.0 < args.alpha < 90.0:
         raise InputError(f"--alpha {args.alpha}: expected 0 < alpha < 90 deg")
-    errors = FixtureErrors() if args.noise_free else _errors_from_args(args, args.kind)
     lat = SOURCE_LATITUDE_DEG if args.lat is None else args.lat
     h = SOURCE_HEIGHT_M if args.height is None else args.height
+    mag = float(fixture_gravity(lat, h)) if args.kind == "accel" else EARTH_RATE
+    errors = FixtureErrors() if args.noise_free else _errors_from_args(args, args.kind, mag, 0.0)
+    for opt in ("gravity_anomaly", "site_gravity"):
+        v = getattr(args, opt)
+        if v is not None and not math.isfinite(v):
+            raise InputError(f"--{opt.replace('_', '-')} {v!r}: expected a number")
     data, truth = simulate_fixture(args.out_dir, kind=args.kind, n_turns=args.n,
                                    alpha_deg=args.alpha, latitude_deg=lat, height_m=h,
-                                   duration=args.duration, errors=errors, seed=args.seed)
+                                   duration=args.duration, errors=errors, seed=args.seed,
+                                   gravity_anomaly_mgal=args.gravity_anomaly or 0.0,
+                                   site_gravity=args.site_gravity)
     print(f"vgrav calibrate simulate: wrote {args.out_dir} ({args.kind}, "
           f"{truth.n_sensors} sensors, N = {data.design.n_turns}, alpha = "
           f"{math.degrees(data.design.alpha):.4g} deg, seed {args.seed})")

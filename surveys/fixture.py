@@ -9,7 +9,8 @@ A fixture folder holds one calibration session of one sensor block (docs/calibra
 
 ``readings.csv`` has one row per turn-angle test j = 1..N and block orientation (0 or 180 deg);
 each sensor column holds that sensor's mean output over the reading, in ``output_unit``.
-Angles are degrees in the header and the table, fixture errors arcseconds (one sigma).
+Angles are degrees in the header and the table, fixture errors arcseconds (one sigma). The
+fixture simulator that writes such folders is :mod:`vgrav.surveys.fixture_simulate`.
 """
 
 from __future__ import annotations
@@ -26,6 +27,13 @@ import numpy as np
 from vgrav.surveys import fixture_model as fm
 from vgrav.surveys.atomic import atomic_dir
 from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.fixture_checks import (
+    MGAL,
+    FixtureChecks,
+    check_readings,
+    check_site_gravity,
+    fixture_file,
+)
 from vgrav.surveys.toml_file import load_toml
 
 __all__ = [
@@ -33,10 +41,8 @@ __all__ = [
     "READINGS_FILE",
     "TRUTH_FILE",
     "FixtureData",
-    "default_truth",
     "read_fixture",
     "read_truth",
-    "simulate_fixture",
     "write_fixture",
 ]
 
@@ -60,6 +66,7 @@ ERROR_KEYS = {
     "readout": ("readout", 1.0),
     "quantum": ("quantum", 1.0),
     "timing_s": ("timing", 1.0),
+    "gravity_mgal": ("magnitude", MGAL),   # relative to |n| once the site gravity is known
 }
 FIXTURE_KEYS = ("format_version", "kind", "alpha_deg", "n_turns", "turn_angles_deg",
                 "reading_duration_s", "output_unit", "sensors", "block_to_fixture",
@@ -73,7 +80,9 @@ class FixtureData:
 
     ``u0`` and ``u180`` (N, M) are the readings in orientation 0 and 180; ``errors`` is None when
     the header has no [errors] table. ``site`` keeps latitude_deg, height_m and the reference
-    magnitude's source ("formula (9)", "measured" or "earth rate").
+    magnitude's source ("formula (9)", "measured" or "earth rate"). ``warnings`` are the
+    plausibility findings that do not stop the calibration
+    (:mod:`vgrav.surveys.fixture_checks`), one line each.
     """
 
     design: fm.FixtureDesign
@@ -85,6 +94,7 @@ class FixtureData:
     errors: fm.FixtureErrors | None = None
     path: Path | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     @property
     def kind(self) -> str:
@@ -105,7 +115,8 @@ def _num(value: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | None:
+def _parse_header(doc: dict, display: str, errors: ErrorCollector,
+                  checks: FixtureChecks) -> dict | None:
     n_before = len(errors.messages)
     for key in doc:
         if key not in ("fixture", "site", "errors"):
@@ -139,6 +150,12 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
     if alpha is None or not 0.0 < alpha < 90.0:
         errors.add(f"{display}: [fixture].alpha_deg = {fx.get('alpha_deg')!r}: expected the "
                    "spindle tilt in degrees, 0 < alpha_deg < 90")
+    elif alpha < checks.min_alpha_deg:
+        hint = (f" ({alpha:g} rad would be {math.degrees(alpha):.4g} deg: given in radians?)"
+                if alpha < math.pi / 2 else "")
+        errors.add(f"{display}: [fixture].alpha_deg = {alpha!r}: a spindle tilt below "
+                   f"{checks.min_alpha_deg:g} deg leaves the axes' spindle components "
+                   f"undetermined{hint}; give the tilt in degrees")
     out["alpha_deg"] = alpha
     has_n, has_list = "n_turns" in fx, "turn_angles_deg" in fx
     beta = None
@@ -159,6 +176,10 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
                        "angles in degrees")
         elif len(set(vals)) != len(vals):
             errors.add(f"{display}: [fixture].turn_angles_deg: angles repeat ({raw!r})")
+        elif len(vals) >= 5 and 0.0 < max(abs(v) for v in vals) <= 2.0 * math.pi:
+            errors.add(f"{display}: [fixture].turn_angles_deg = {raw!r}: all within "
+                       f"+-{2 * math.pi:.4f}: given in radians? (expected degrees over the full "
+                       "circle)")
         else:
             beta = np.array(vals, dtype=float)
     out["beta_deg"] = beta
@@ -209,6 +230,7 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
     if _num(h) is None:
         errors.add(f"{display}: [site].height_m = {h!r}: expected metres")
     out["height_m"] = _num(h)
+    out["height_given"] = _num(h) if "height_m" in site else None
     for key, lo, hi in (("gravity", 9.7, 9.9), ("earth_rate", 7.0e-5, 7.5e-5)):
         if key in site:
             v = _num(site[key])
@@ -222,6 +244,7 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
     out["meridian_alignment"] = site.get("meridian_alignment")
     errs = doc.get("errors")
     out["errors"] = None
+    out["gravity_sigma"] = None
     if errs is not None:
         if not isinstance(errs, dict):
             errors.add(f"{display}: [errors] must be a table")
@@ -238,25 +261,41 @@ def _parse_header(doc: dict, display: str, errors: ErrorCollector) -> dict | Non
                                "value >= 0")
                     continue
                 name, factor = ERROR_KEYS[key]
+                if key == "gravity_mgal":
+                    if kind == "gyro":
+                        errors.add(f"{display}: [errors].gravity_mgal: only for accelerometer "
+                                   "fixtures (the gyro reference, the Earth rate, is exact)")
+                    out["gravity_sigma"] = v * factor       # m/s^2, made relative below
+                    continue
                 kw[name] = v * factor
-            out["errors"] = fm.FixtureErrors(**kw)
+            out["errors"] = kw
     if len(errors.messages) > n_before:
         return None
     return out
 
 
-def _read_readings(path: Path, display: str, header: dict, errors: ErrorCollector):
+def _read_readings(path: Path, display: str, header: dict, errors: ErrorCollector,
+                   limit: int):
+    import io
+
     beta_deg = header["beta_deg"]
     n_turns = beta_deg.size
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.reader(fh))
+        with open(path, "rb") as fh:
+            data = fh.read(limit + 1)
     except OSError as exc:
         errors.add(f"{display}: cannot read ({exc.strerror or exc})")
         return None
-    except UnicodeDecodeError:
-        errors.add(f"{display}: not UTF-8 text")
+    if len(data) > limit:
+        errors.add(f"{display}: more than the {limit} bytes a fixture file may have")
         return None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        errors.add(f"{display} line {line}: not UTF-8 text")
+        return None
+    rows = list(csv.reader(io.StringIO(text, newline="")))
     if not rows:
         errors.add(f"{display}: empty file (expected a header row)")
         return None
@@ -310,8 +349,10 @@ def _read_readings(path: Path, display: str, header: dict, errors: ErrorCollecto
                        "number")
             continue
         if abs((b - beta_deg[j - 1] + 180.0) % 360.0 - 180.0) > BETA_TOLERANCE_DEG:
+            rad = abs(b - math.radians(beta_deg[j - 1])) < 1e-6 and b != 0.0
             errors.add(f"{display} row {r}, column beta_deg: {b!r} differs from test {j}'s "
-                       f"turn angle {beta_deg[j - 1]:.9g} deg in fixture.toml")
+                       f"turn angle {beta_deg[j - 1]:.9g} deg in fixture.toml"
+                       + (" (it is that angle in radians: give degrees)" if rad else ""))
             continue
         seen[oi, j - 1] += 1
         for k, (name, col) in enumerate(zip(sensors, idx, strict=True)):
@@ -335,54 +376,90 @@ def _read_readings(path: Path, display: str, header: dict, errors: ErrorCollecto
     return tuple(sensors), u[0], u[1]
 
 
-def read_fixture(path: str | os.PathLike) -> FixtureData:
-    """Read a fixture folder.
+def read_fixture(path: str | os.PathLike, *, checks: FixtureChecks | None = None) -> FixtureData:
+    """Read a fixture folder and check its plausibility.
+
+    Both files must be regular files inside the folder (a link pointing out of it is an
+    error), of bounded size (``checks.max_header_bytes``, ``checks.max_readings_bytes``). The
+    plausibility checks of :mod:`vgrav.surveys.fixture_checks` run on the header and the
+    readings: what makes the calibration wrong is an error, the rest goes to
+    :attr:`FixtureData.warnings`.
 
     Raises
     ------
     InputError
         One line per problem, naming the file, the row or key, and the value.
     """
+    checks = checks or FixtureChecks()
     root = Path(path)
     errors = ErrorCollector()
+    warnings: list[str] = []
     if not root.is_dir():
         raise InputError(f"{root}: not a fixture folder (expected a directory with "
                          f"{FIXTURE_FILE} and {READINGS_FILE})")
     head_path = root / FIXTURE_FILE
-    if not head_path.is_file():
+    found = fixture_file(root, FIXTURE_FILE, checks.max_header_bytes, errors)
+    errors.raise_if_any()
+    if found is None:
         raise InputError(f"{head_path}: missing (the fixture header)")
-    doc = load_toml(head_path, str(head_path), errors)
-    header = _parse_header(doc, str(head_path), errors) if doc is not None else None
+    doc = load_toml(found, str(head_path), errors)
+    header = _parse_header(doc, str(head_path), errors, checks) if doc is not None else None
     errors.raise_if_any()
     read_path = root / READINGS_FILE
-    if not read_path.is_file():
+    found = fixture_file(root, READINGS_FILE, checks.max_readings_bytes, errors)
+    errors.raise_if_any()
+    if found is None:
         raise InputError(f"{read_path}: missing (the fixture readings)")
-    result = _read_readings(read_path, str(read_path), header, errors)
+    result = _read_readings(found, str(read_path), header, errors, checks.max_readings_bytes)
     errors.raise_if_any()
     sensors, u0, u180 = result
     kind = header["kind"]
     lat, h = header["latitude_deg"], header["height_m"]
     site = {"latitude_deg": lat, "height_m": h,
             "meridian_alignment": header.get("meridian_alignment")}
+    gravity_sigma = header["gravity_sigma"]
     if kind == "accel":
+        from vgrav.factors.earth.normal_gravity import fixture_gravity
+
+        g9 = float(fixture_gravity(lat, h))
         if header.get("gravity") is not None:
             magnitude, site["magnitude_from"] = header["gravity"], "measured ([site].gravity)"
+            site["gravity"] = header["gravity"]
+            default_sigma = checks.measured_gravity_sigma_mgal
         else:
-            from vgrav.factors.earth.normal_gravity import fixture_gravity
-
-            magnitude = float(fixture_gravity(lat, h))
+            magnitude = g9
             site["magnitude_from"] = "formula (9) at the site latitude and height"
+            default_sigma = checks.normal_gravity_sigma_mgal
+        if gravity_sigma is None:
+            gravity_sigma = default_sigma * MGAL
+            site["gravity_sigma_from"] = "default"
+        else:
+            site["gravity_sigma_from"] = "[errors].gravity_mgal"
+        note = (f"a gravity error of {gravity_sigma / MGAL:g} mGal "
+                f"({site['gravity_sigma_from']})" if header["errors"] is not None
+                else "nothing (no [errors] table)")
+        check_site_gravity(str(head_path), header.get("gravity"), lat, header["height_given"],
+                           checks, errors, warnings, g9, note)
+        site["gravity_sigma_mgal"] = gravity_sigma / MGAL
     else:
         magnitude = header.get("earth_rate") or fm.EARTH_RATE
         site["magnitude_from"] = "Earth rate"
+        gravity_sigma = 0.0
     site["magnitude"] = magnitude
-    design = fm.FixtureDesign(kind=kind, alpha=math.radians(header["alpha_deg"]),
+    fixture_errors = None
+    if header["errors"] is not None:
+        fixture_errors = fm.FixtureErrors(**header["errors"], magnitude=gravity_sigma / magnitude)
+    alpha = math.radians(header["alpha_deg"])
+    check_readings(str(read_path), kind, sensors, u0, u180, header["output_unit"], magnitude,
+                   alpha, checks, errors, warnings)
+    errors.raise_if_any()
+    design = fm.FixtureDesign(kind=kind, alpha=alpha,
                               beta=np.radians(header["beta_deg"]), magnitude=magnitude,
                               latitude=math.radians(lat), duration=header["duration"],
                               block_to_fixture=header["block_to_fixture"])
     return FixtureData(design=design, sensors=sensors, u0=u0, u180=u180,
-                       output_unit=header["output_unit"], site=site, errors=header["errors"],
-                       path=root)
+                       output_unit=header["output_unit"], site=site, errors=fixture_errors,
+                       path=root, warnings=tuple(warnings))
 
 
 # --------------------------------------------------------------------------------------------
@@ -408,9 +485,10 @@ def _header_doc(data: FixtureData) -> dict:
         site["meridian_alignment"] = data.site["meridian_alignment"]
     doc = {"fixture": fx, "site": site}
     if data.errors is not None:
-        doc["errors"] = {key: getattr(data.errors, name) / factor
-                         for key, (name, factor) in ERROR_KEYS.items()
-                         if d.kind == "gyro" or name not in ("delta_psi", "delta_phi")}
+        skip = ("delta_psi", "delta_phi") if d.kind == "accel" else ("magnitude",)
+        doc["errors"] = {key: getattr(data.errors, name) * (d.magnitude if name == "magnitude"
+                                                            else 1.0) / factor
+                         for key, (name, factor) in ERROR_KEYS.items() if name not in skip}
     return doc
 
 
@@ -461,70 +539,3 @@ def read_truth(path: str | os.PathLike) -> fm.BlockParameters:
         raise InputError(f"{p}: expected a [truth] table with axes, scale, bias, nonlinearity")
     return fm.BlockParameters(axes=np.array(t["axes"], dtype=float), scale=t["scale"],
                               bias=t["bias"], nonlinearity=t["nonlinearity"])
-
-
-# --------------------------------------------------------------------------------------------
-# Simulation
-# --------------------------------------------------------------------------------------------
-def default_truth(kind: str, rng: np.random.Generator, *, n_sensors: int = 6,
-                  misalignment: float = 0.1 * math.pi / 180) -> fm.BlockParameters:
-    """A plausible block: the 54.7 deg cone with random misalignment (rad, per component),
-    scale factors 1 +- 1e-3, biases (accel 1e-3 m/s^2, gyro 0.05 deg/h) and non-linearities
-    (accel 1e-6 per m/s^2, i.e. 1e-5 g/g^2; gyro 1 per rad/s)."""
-    axes = fm.cone_axes(n_sensors)
-    axes = axes + rng.normal(0.0, misalignment, axes.shape)
-    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    scale = 1.0 + rng.normal(0.0, 1e-3, n_sensors)
-    if kind == "accel":
-        bias, nonlin = rng.normal(0.0, 1e-3, n_sensors), rng.normal(0.0, 1e-6, n_sensors)
-    else:
-        bias = rng.normal(0.0, 0.05 * math.radians(1.0) / 3600.0, n_sensors)
-        nonlin = rng.normal(0.0, 1.0, n_sensors)
-    return fm.BlockParameters(axes=axes, scale=scale, bias=bias, nonlinearity=nonlin)
-
-
-def simulate_fixture(out_dir: str | os.PathLike | None = None, *, kind: str = "accel",
-                     n_turns: int = 12, alpha_deg: float | None = None,
-                     latitude_deg: float = fm.SOURCE_LATITUDE_DEG,
-                     height_m: float = fm.SOURCE_HEIGHT_M, duration: float | None = None,
-                     truth: fm.BlockParameters | None = None,
-                     errors: fm.FixtureErrors | None = None, seed: int = 0,
-                     write_errors: bool = True) -> tuple[FixtureData, fm.BlockParameters]:
-    """Simulate one fixture session (both orientations) and optionally write it as a folder.
-
-    Defaults are the source's conditions (:func:`vgrav.surveys.fixture_model.source_errors`,
-    alpha 40 deg for accelerometers and 39 deg for gyros, 10 s / 100 s readings). ``seed`` seeds
-    the truth (when not given) and every error draw. The header's [errors] table records the
-    one-sigma errors used (omit with ``write_errors=False``).
-    """
-    from vgrav.factors.earth.normal_gravity import fixture_gravity
-
-    if kind not in fm.KINDS:
-        raise ValueError(f"kind must be one of {fm.KINDS}, got {kind!r}")
-    rng = np.random.default_rng(seed)
-    if truth is None:
-        truth = default_truth(kind, rng)
-    if errors is None:
-        errors = fm.source_errors(kind)
-    if alpha_deg is None:
-        alpha_deg = 40.0 if kind == "accel" else 39.0
-    if duration is None:
-        duration = 10.0 if kind == "accel" else 100.0
-    magnitude = float(fixture_gravity(latitude_deg, height_m)) if kind == "accel" \
-        else fm.EARTH_RATE
-    design = fm.FixtureDesign.uniform(kind, math.radians(alpha_deg), n_turns, magnitude,
-                                      latitude=math.radians(latitude_deg), duration=duration)
-    u0, u180, realised = fm.simulate_readings(design, truth, errors, rng)
-    sensors = tuple(f"{kind}_{i + 1}" for i in range(truth.n_sensors))
-    site = {"latitude_deg": latitude_deg, "height_m": height_m}
-    if kind == "gyro":
-        site["meridian_alignment"] = "simulated: polar-aligned base"
-    data = FixtureData(design=design, sensors=sensors, u0=u0, u180=u180,
-                       output_unit=INPUT_UNITS[kind], site=site,
-                       errors=errors if write_errors else None)
-    if out_dir is not None:
-        write_fixture(out_dir, data, truth=truth, realised=realised)
-        data = FixtureData(design=design, sensors=sensors, u0=u0, u180=u180,
-                           output_unit=data.output_unit, site=site, errors=data.errors,
-                           path=Path(out_dir))
-    return data, truth

@@ -118,7 +118,11 @@ class FixtureErrors:
     (latitude) apply to gyros only. ``zero_signal`` is the zero-signal variation a0 per reading
     (input units), ``readout`` a white readout error per reading (output units), ``quantum`` the
     output pulse weight (output units times s; a reading's count error has variance 1/6 pulse^2),
-    ``timing`` the error of a reading's duration (s).
+    ``timing`` the error of a reading's duration (s). ``magnitude`` is the relative error of the
+    assumed reference magnitude ``|n|``: for accelerometers the site gravity (normal gravity of
+    (9) differs from the actual gravity by the local anomaly, tens of mGal, i.e. tens of ppm;
+    a measured ``[site].gravity`` is good to about 0.1 mGal); every scale factor takes it whole
+    (``dK/K = d|n|/|n|``). Zero for gyros (the Earth rate is known).
     """
 
     theta_x: float = 0.0
@@ -131,6 +135,7 @@ class FixtureErrors:
     readout: float = 0.0
     quantum: float = 0.0
     timing: float = 0.0
+    magnitude: float = 0.0
 
     def __post_init__(self):
         for name, value in self.__dict__.items():
@@ -265,11 +270,12 @@ def _base_direction(design: FixtureDesign, theta_x, theta_y, d_psi, d_phi) -> np
 
 def reference_inputs(design: FixtureDesign, *, theta_x: float = 0.0, theta_y: float = 0.0,
                      d_alpha: float = 0.0, d_beta=0.0, d_psi: float = 0.0,
-                     d_phi: float = 0.0) -> np.ndarray:
+                     d_phi: float = 0.0, d_mag: float = 0.0) -> np.ndarray:
     """Reference inputs n_jP in the fixture frame, shape (N, 3), exact in the errors.
 
     With all errors zero this is (8): ``n_jP = G [-cos a sin b_j, sin a, cos a cos b_j]``.
-    ``d_beta`` is a scalar or one error per turn angle.
+    ``d_beta`` is a scalar or one error per turn angle; ``d_mag`` the relative error of the
+    assumed magnitude (the true ``|n|`` is ``G (1 + d_mag)``).
     """
     b = _base_direction(design, theta_x, theta_y, d_psi, d_phi)
     a = design.alpha + d_alpha
@@ -279,7 +285,7 @@ def reference_inputs(design: FixtureDesign, *, theta_x: float = 0.0, theta_y: fl
     beta = design.beta + np.asarray(d_beta, dtype=float)
     cb, sb = np.cos(beta), np.sin(beta)
     n = np.column_stack([cb * bx - sb * bz, np.full_like(beta, by), sb * bx + cb * bz])
-    return design.magnitude * n
+    return design.magnitude * (1.0 + d_mag) * n
 
 
 # --------------------------------------------------------------------------------------------
@@ -299,6 +305,7 @@ def simulate_readings(design: FixtureDesign, truth: BlockParameters, errors: Fix
         "theta_x": rng.normal(0.0, errors.theta_x) if errors.theta_x else 0.0,
         "theta_y": rng.normal(0.0, errors.theta_y) if errors.theta_y else 0.0,
         "d_alpha": rng.normal(0.0, errors.delta_alpha) if errors.delta_alpha else 0.0,
+        "d_mag": rng.normal(0.0, errors.magnitude) if errors.magnitude else 0.0,
     }
     if design.kind == "gyro":
         common["d_psi"] = rng.normal(0.0, errors.delta_psi) if errors.delta_psi else 0.0

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import re
+
 import numpy as np
 import pytest
 
 from vgrav.pipeline import cli
+from vgrav.pipeline.calibration.session import calibrate_session
 from vgrav.surveys.calibration_file import read_calibration
 from vgrav.surveys.fixture import read_truth
+from vgrav.surveys.fixture_model import source_errors
+from vgrav.surveys.fixture_simulate import simulate_fixture
 
 
 def _run(capsys, *argv):
@@ -70,3 +77,41 @@ def test_plan_prints_optimal_tilt_and_accuracy(kind, alpha, capsys):
     for label in ("full first-order covariance", "our closed form", "source's (26)-(28)",
                   "Monte Carlo, 20 trials"):
         assert label in text
+
+
+def _plan_line(text, label):
+    line = next(ln for ln in text.splitlines() if label in ln)
+    m = re.search(r"bias\s+(\S+) .* scale\s+(\S+) %\s+alignment\s+(\S+) arcsec", line)
+    return tuple(float(v) for v in m.groups())  # bias (shown unit), scale %, alignment arcsec
+
+
+@pytest.mark.parametrize(("kind", "extra"), [("gyro", ()), ("accel", ("--gravity-sigma", "20"))])
+def test_plan_predicts_the_calibration_it_plans(kind, extra, capsys):
+    """The plan's predicted 95 % errors against a Monte Carlo of `vgrav calibrate` itself
+    (simulated sessions of the planned design, calibrated with the command's defaults).
+
+    Before issue 16 the gyro plan estimated a3 while the calibration fixed it: 0.021 deg/h
+    predicted for a calibration that gives 0.0054."""
+    alpha = "39" if kind == "gyro" else "40"
+    rc, text, _ = _run(capsys, "calibrate", "plan", "--kind", kind, "--n", "12", "--alpha",
+                       alpha, *extra)
+    assert rc == 0
+    bias95, scale95, align95 = _plan_line(text, "full first-order covariance, 95 %")
+    errors = source_errors(kind)
+    if kind == "accel":
+        errors = dataclasses.replace(errors, magnitude=20e-5 / 9.8152079)
+    f = 1e-5 * 9.80665 if kind == "accel" else math.radians(1.0) / 3600.0
+    bias, scale, align = [], [], []
+    for seed in range(150):
+        data, truth = simulate_fixture(None, kind=kind, n_turns=12, alpha_deg=float(alpha),
+                                       errors=errors, seed=seed)
+        est, _ = calibrate_session(data)          # what `vgrav calibrate FIXTURE` runs
+        p = est.params
+        bias.append((p.bias - truth.bias) / f)
+        scale.append((p.scale / truth.scale - 1.0) * 100)
+        align.append(np.degrees(np.arccos(np.clip(np.sum(p.axes * truth.axes, axis=1), -1,
+                                                  1))) * 3600)
+    for name, planned, mc in (("bias", bias95, bias), ("scale", scale95, scale),
+                              ("alignment", align95, align)):
+        got = float(np.quantile(np.abs(np.concatenate(mc)), 0.95))
+        assert got == pytest.approx(planned, rel=0.12), (name, planned, got)

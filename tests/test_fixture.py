@@ -10,6 +10,7 @@ import pytest
 from vgrav.factors.earth.normal_gravity import fixture_gravity
 from vgrav.pipeline.calibration.estimator import estimate_block
 from vgrav.surveys import fixture as fx
+from vgrav.surveys import fixture_simulate as fsim
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.fixture_model import ARCSEC, EARTH_RATE, FixtureErrors, source_errors
 
@@ -17,7 +18,7 @@ from vgrav.surveys.fixture_model import ARCSEC, EARTH_RATE, FixtureErrors, sourc
 @pytest.fixture
 def accel_dir(tmp_path):
     out = tmp_path / "accel"
-    fx.simulate_fixture(out, kind="accel", n_turns=12, seed=4)
+    fsim.simulate_fixture(out, kind="accel", n_turns=12, seed=4)
     return out
 
 
@@ -28,7 +29,7 @@ def test_round_trip_is_exact(accel_dir):
     assert data.design.n_turns == 12 and math.degrees(data.design.alpha) == pytest.approx(40.0)
     assert data.design.magnitude == pytest.approx(float(fixture_gravity(55.75, 150.0)), abs=0)
     assert data.site["magnitude_from"].startswith("formula (9)")
-    sim, truth = fx.simulate_fixture(None, kind="accel", n_turns=12, seed=4)
+    sim, truth = fsim.simulate_fixture(None, kind="accel", n_turns=12, seed=4)
     np.testing.assert_array_equal(data.u0, sim.u0)
     np.testing.assert_array_equal(data.u180, sim.u180)
     np.testing.assert_array_equal(again.u0, data.u0)
@@ -46,7 +47,7 @@ def test_round_trip_is_exact(accel_dir):
 
 def test_gyro_session_and_rows_in_any_order(tmp_path):
     out = tmp_path / "gyro"
-    data, truth = fx.simulate_fixture(out, kind="gyro", n_turns=8, seed=2,
+    data, truth = fsim.simulate_fixture(out, kind="gyro", n_turns=8, seed=2,
                                       errors=FixtureErrors())
     lines = (out / fx.READINGS_FILE).read_text().splitlines()
     (out / fx.READINGS_FILE).write_text("\n".join([lines[0], *reversed(lines[1:])]) + "\n")
@@ -117,9 +118,9 @@ def test_missing_files(tmp_path):
 
 
 def test_simulator_is_seeded(tmp_path):
-    a, ta = fx.simulate_fixture(None, kind="gyro", seed=11)
-    b, tb = fx.simulate_fixture(None, kind="gyro", seed=11)
-    c, _ = fx.simulate_fixture(None, kind="gyro", seed=12)
+    a, ta = fsim.simulate_fixture(None, kind="gyro", seed=11)
+    b, tb = fsim.simulate_fixture(None, kind="gyro", seed=11)
+    c, _ = fsim.simulate_fixture(None, kind="gyro", seed=12)
     np.testing.assert_array_equal(a.u0, b.u0)
     np.testing.assert_array_equal(ta.axes, tb.axes)
     assert not np.array_equal(a.u0, c.u0)

@@ -58,6 +58,8 @@ def quantile_95(kind: str, var, *, p: float = 0.95) -> float:
     from scipy.special import erf
 
     var = np.asarray(var, dtype=float)
+    if var.size == 0 or not np.all(np.isfinite(var)):
+        raise ValueError(f"quantile_95: variances must be finite, got {var!r}")
     if kind == "scalar":
         sig = np.sqrt(np.maximum(var, 1e-300))
 
@@ -72,6 +74,9 @@ def quantile_95(kind: str, var, *, p: float = 0.95) -> float:
         hi = 10.0 * float(np.sqrt(np.max(lam.sum(axis=1))))
     else:
         raise ValueError(f"kind must be 'scalar' or 'angle', got {kind!r}")
+    hi = max(hi, 1e-300)
+    while cdf(hi) < p:      # a mixture with one wide component: widen the bracket
+        hi *= 4.0
     return brentq(lambda x: cdf(x) - p, 0.0, hi, xtol=hi * 1e-10)
 
 
@@ -121,7 +126,8 @@ def closed_form_accuracy(design: FixtureDesign, errors: FixtureErrors, axis_p: n
                 + D_u / (N G^2) [(1 + r2^2) / c^2 + (1 - r2^2) / (2 s^2)]             (28)
 
     ``theta_y`` (and the gyro's meridian error) cancel between the two block orientations to first
-    order. ``D th`` is the variance of the total error angle of the axis.
+    order. ``D th`` is the variance of the total error angle of the axis. An error of the assumed
+    magnitude ``|n|`` (the site gravity) adds its relative variance to ``D K/K^2`` whole.
 
     Returns bias (input units^2), scale (relative^2), align (rad^2), each (M,).
     """
@@ -138,7 +144,8 @@ def closed_form_accuracy(design: FixtureDesign, errors: FixtureErrors, axis_p: n
     bias = d_u / (2 * n) + g**2 * c**2 * (1 - r2) * d_b / (4 * n)
     k = (d_e * ((1 - r2) * t - r2 / t) ** 2
          + d_b / (4 * n) * ((1 - r2) ** 2 + r2 * (1 - r2) / t**2)
-         + d_u / (n * g**2) * ((1 - r2) / c**2 + r2 / (2 * s**2)))
+         + d_u / (n * g**2) * ((1 - r2) / c**2 + r2 / (2 * s**2))
+         + errors.magnitude**2)
     th = (d_e * r2 * (1 - r2) * (t**2 + 1 / t**2 + 2)
           + d_b * (1 - r2) / (4 * n) * (3 + r2 + (1 - r2) / t**2)
           + d_u / (n * g**2) * ((1 + r2) / c**2 + (1 - r2) / (2 * s**2)))

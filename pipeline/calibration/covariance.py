@@ -45,7 +45,7 @@ def sensitivities(design, scale, axis_p, nonlin, errors, *, step: float = 1e-6):
         x = n @ e.T
         return scale * (x + nonlin * x * x)
 
-    names = ["theta_x", "theta_y", "d_alpha"]
+    names = ["theta_x", "theta_y", "d_alpha", "d_mag"]
     if design.kind == "gyro":
         names += ["d_psi", "d_phi"]
     common = {}
@@ -63,7 +63,7 @@ def sensitivities(design, scale, axis_p, nonlin, errors, *, step: float = 1e-6):
 
 
 _COMMON_SIGMA = {"theta_x": "theta_x", "theta_y": "theta_y", "d_alpha": "delta_alpha",
-                 "d_psi": "delta_psi", "d_phi": "delta_phi"}
+                 "d_psi": "delta_psi", "d_phi": "delta_phi", "d_mag": "magnitude"}
 
 
 def predicted_covariance(design: FixtureDesign, params: BlockParameters, errors: FixtureErrors,

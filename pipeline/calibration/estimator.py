@@ -25,7 +25,19 @@ from vgrav.pipeline.calibration.systems import (
 )
 from vgrav.surveys.fixture_model import BlockParameters, FixtureDesign, FixtureErrors
 
-__all__ = ["BlockEstimate", "estimate_block"]
+__all__ = ["NONLINEARITY_OPTIONS", "BlockEstimate", "estimate_block", "resolve_nonlinearity"]
+
+#: How the non-linearity a3 is treated: one option for ``vgrav calibrate`` and its ``plan``.
+NONLINEARITY_OPTIONS = ("auto", "estimate", "fix")
+
+
+def resolve_nonlinearity(option: str, kind: str) -> bool:
+    """Whether a3 is estimated: ``"auto"`` estimates it for accelerometers and fixes it at 0
+    for gyros (``a3 Omega^2`` is far below the reading noise at Earth rate, so estimating it
+    only adds its noise to the bias: 0.021 instead of 0.0054 deg/h, 95 %, N = 12)."""
+    if option not in NONLINEARITY_OPTIONS:
+        raise ValueError(f"nonlinearity must be one of {NONLINEARITY_OPTIONS}, got {option!r}")
+    return {"estimate": True, "fix": False, "auto": kind == "accel"}[option]
 
 
 @dataclass(frozen=True, eq=False)
