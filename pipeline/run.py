@@ -93,12 +93,18 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
         "settings": _jsonable(config),
         "stage_seconds": stage,
     }
+    extra = {"lines.csv": prep.lines}
+    if prep.redundant:  # redundant IMU: the fault detection's parity.csv and summary block
+        from vgrav.pipeline.preprocess.fdi_products import PARITY_CSV, fdi_summary, parity_frame
+
+        summary["fdi"] = fdi_summary(prep.redundant, config.preprocess.fdi)
+        extra[PARITY_CSV] = parity_frame(prep.redundant)
     t0 = time.perf_counter()
     write_products(out, map_product=sol.map_product, track=sol.track, sensors=sol.sensors,
                    summary=summary, ellipsoid=survey.config.survey.ellipsoid,
                    time_origin=survey.config.survey.time_origin.isoformat(),
                    residuals=sol.residuals if len(sol.residuals) else None,
-                   extra_files={"lines.csv": prep.lines})
+                   extra_files=extra)
     stage["products"] = time.perf_counter() - t0
     if report:
         try:

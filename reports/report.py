@@ -470,6 +470,8 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
                               levelling, per_line, flagged, used_thr, repeats, repeat_stats,
                               rejected, options, kinds, sel_info, figure_html, view3d_note, notes,
                               n_sigma, thresholds, crs_name, computed)
+    from vgrav.reports.fdi import fdi_sections  # redundant IMU: the fault detection
+    sections[-1:-1] = fdi_sections(directory, prod.summary, figures=figures)
     title, kicker, meta = header(prod, n_crossings)
     quality_cls = "quality" if positive else "quality warn"
     map_sigma = _map_sigma_sentence(prod)

@@ -86,6 +86,12 @@ class FixtureChecks:
     scale_tolerance : float
         After the estimation: a scale factor further than this (relative) from the declared
         unit's output per input unit is an error (a wrong alpha, unit or turn angles) [0.05].
+    alpha_warn_scale, alpha_warn_ratio : float
+        When the scale factors depart from the unit (or, for an unknown unit, from their
+        median) by more than ``alpha_warn_scale`` (relative), the tilt at which they would fit
+        is searched; if they fit ``alpha_warn_ratio`` times better there, a warning names it (a
+        wrong tilt of 1 deg moves the scale factors by about 1 % and the axes by 1 deg)
+        [0.005, 5].
     a3_p : float
         With the non-linearity fixed at 0: probability that a sensor block with a3 = 0 is
         rejected. A non-linearity estimated from the same readings beyond the two-sided
@@ -120,6 +126,8 @@ class FixtureChecks:
     dead_fraction: float = 1e-3
     saturation_fraction: float = 0.1
     scale_tolerance: float = 0.05
+    alpha_warn_scale: float = 0.005
+    alpha_warn_ratio: float = 5.0
     a3_p: float = 1e-3
     residual_p: float = 1e-6
     residual_ratio: float = 2.0

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from vgrav.pipeline.preprocess import redundant as red
+from vgrav.pipeline.preprocess.fdi import FdiConfig
 from vgrav.surveys.fixture_model import ARCSEC, cone_axes
 
 DEG_H = math.radians(1.0) / 3600.0
@@ -66,39 +67,60 @@ def test_clean_hour_has_no_false_alarm(rng):
     for density in (ARW, None):                 # given, and estimated from the parity
         r = red.combine_redundant(t, inc, cone_axes(), noise_density=density)
         assert r.events == []
-        assert r.window_statistic.size > 3500
-        assert np.max(r.window_statistic) < r.threshold[0]
-        # The statistic is chi-square with 3 degrees of freedom.
-        assert np.mean(r.window_statistic) == pytest.approx(3.0, rel=0.1)
+        tested = np.isfinite(r.window_statistic)
+        assert tested.sum() > 3500
+        assert np.max(r.window_statistic[tested]) < np.nanmin(r.threshold)
+        # the measured parity noise against the declared (or estimated) density
+        assert r.noise_scale[0] == pytest.approx(1.0, abs=0.02)
     assert r.noise_density[0] == pytest.approx(ARW, rel=0.02)
     # The parity residual is standard normal per component.
     assert np.std(r.parity[1:]) == pytest.approx(1.0, rel=0.02)
 
 
-@pytest.mark.parametrize(("kind", "size", "latency", "onset_late"), [
-    ("step", 2.0 * DEG_H, 3.0, 0.0),   # a 2 deg/h bias step: ~12 sigma of a 1 s window
-    ("ramp", 0.5 * DEG_H, 6.0, 1.0),   # drifting at 0.5 deg/h per second
+def test_noise_estimate_is_right_whatever_the_parity_mean(rng):
+    """Healthy bias errors put a mean into the parity; the estimate must not take it for noise
+    (the median of parity^2 did: 3 times too large with these biases)."""
+    t, _, inc = _gyro_hour(rng, seconds=600.0)
+    bias = rng.normal(0.0, 30.0 * ARW, 6)          # 30 sigma of a second's noise, per sensor
+    x = inc + np.r_[0.0, np.diff(t)][:, None] * bias
+    r = red.combine_redundant(t, x, cone_axes(), noise_density=None, detect=False)
+    assert r.noise_density[0] == pytest.approx(ARW, rel=0.03)
+    v = red.parity_matrix(cone_axes())
+    p = (x[1:] @ v.T) / np.sqrt(1 / FS)
+    median_estimate = np.sqrt(np.median(p * p) / 0.45493642311957283)
+    assert median_estimate > 1.5 * ARW          # the old estimate: the test can fail
+
+
+@pytest.mark.parametrize(("kind", "size", "latency"), [
+    ("step", 0.36 * DEG_H, 30.0),         # 3 sigma of a sensor's noise in a 1 s window
+    ("step", 2.0 * DEG_H, 3.0),           # 17 sigma
+    ("ramp", 0.5 * DEG_H, 6.0),           # drifting at 0.5 deg/h per second
+    ("ramp", 1.0 * DEG_H / 3600, 900.0),  # 1 deg/h per hour (was never detected below 18)
 ])
-def test_faults_detected_isolated_and_excluded(kind, size, latency, onset_late, rng):
-    t, dtheta, inc = _gyro_hour(rng, seconds=600.0)
-    t0 = 300.37
+def test_faults_detected_isolated_and_excluded(kind, size, latency, rng):
+    t, dtheta, inc = _gyro_hour(rng, seconds=2400.0)
+    t0 = 1500.37
+    ref = red.combine_redundant(t, inc, cone_axes(), noise_density=ARW, detect=False)
     for sensor in (0, 4):
         bad = red.inject_fault(t, inc, sensor, kind=kind, t0=t0, size=size)
         r = red.combine_redundant(t, bad, cone_axes(), noise_density=ARW)
         assert len(r.events) == 1, r.events
         ev = r.events[0]
         assert ev.sensor == sensor and ev.kind == "isolated"
+        assert ev.hypothesis == kind
         assert t0 < ev.t_detect < t0 + latency
-        assert t0 - 2.0 <= ev.t_onset <= t0 + onset_late
+        # excluded from before the true onset: no faulty sample enters the combination
+        assert ev.t_exclude <= t0
+        assert ev.t_onset == pytest.approx(t0, abs=3.0 if kind == "step" else 0.5 * latency)
         assert not r.active[-1, sensor] and r.active[-1].sum() == 5
-        # After the onset the remaining five give the body increment without the fault.
-        after = t > ev.t_onset
+        assert ev.magnitude == pytest.approx(size, rel=0.35)
+        # After the exclusion the remaining five give the body increment without the fault.
+        after = t > ev.t_exclude
         err = r.combined[after] - dtheta[after]
         assert np.sqrt(np.mean(err**2)) < 1.2 * ARW * math.sqrt(1 / FS)
-        # Before the onset nothing changed.
-        before = (t <= ev.t_onset) & (t > 0)
+        # Before it nothing changed.
+        before = (t <= ev.t_exclude) & (t > 0)
         assert before.sum() > 100
-        ref = red.combine_redundant(t, inc, cone_axes(), noise_density=ARW, detect=False)
         np.testing.assert_allclose(r.combined[before], ref.combined[before], atol=1e-18)
 
 
@@ -145,7 +167,9 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="increasing"):
         red.combine_redundant(t[::-1], inc, cone_axes())
     with pytest.raises(ValueError, match="window"):
-        red.combine_redundant(t, inc, cone_axes(), window=0.0, noise_density=1.0)
+        FdiConfig(window=0.0)
+    with pytest.raises(ValueError, match="confirm"):
+        FdiConfig(confirm=0)
 
 
 def test_miscalibrated_axes_in_turns_are_learned_not_alarmed(rng):
@@ -162,7 +186,8 @@ def test_miscalibrated_axes_in_turns_are_learned_not_alarmed(rng):
     x[0] = 0.0
     assert red.combine_redundant(t, x, axes_cal, noise_density=ARW).events == []
     # A constant baseline cannot follow the turns: it alarms (the test above can fail).
-    assert red.combine_redundant(t, x, axes_cal, noise_density=ARW, model_error=0.0).events
+    assert red.combine_redundant(t, x, axes_cal, noise_density=ARW,
+                                 config=FdiConfig(model_error=0.0)).events
     # And a fault inside a turn is still caught.
     bad = red.inject_fault(t, x, 1, kind="step", t0=560.3, size=2.0 * DEG_H)
     ev = red.combine_redundant(t, bad, axes_cal, noise_density=ARW).events

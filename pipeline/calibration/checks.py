@@ -45,48 +45,64 @@ def _input_unit(kind: str) -> str:
     return "m/s^2" if kind == "accel" else "rad/s"
 
 
-def check_scale(data, est: BlockEstimate, checks: FixtureChecks, errors: ErrorCollector) -> None:
-    """Scale factors against the declared output unit; name the tilt that would fit."""
-    d = data.design
-    factor = unit_factor(d.kind, data.output_unit)
-    if factor is None:
-        return
-    rel = est.params.scale / factor - 1.0
-    bad = np.flatnonzero(np.abs(rel) > checks.scale_tolerance)
-    if not bad.size:
-        return
-    names = ", ".join(f"{data.sensors[i]} {est.params.scale[i]:.5g}" for i in bad)
-    hint = _alpha_hint(data, est, factor, checks)
-    errors.add(f"{_where(data)}: scale factor(s) {names} ({data.output_unit} per "
-               f"{_input_unit(d.kind)}) differ from {factor:.6g} (output_unit = "
-               f"{data.output_unit!r}) by more than {checks.scale_tolerance:.3g} (relative): a "
-               "wrong [fixture].alpha_deg, readings in another unit than output_unit, or "
-               f"mislabelled turn angles{hint}")
+def _scale_departure(data, est_nonlinearity, alpha_deg, factor):
+    """Largest relative departure of the scale factors from ``factor`` (or, None, from their
+    median) when the same readings are calibrated with the tilt ``alpha_deg``."""
+    try:
+        e = estimate_block(replace(data.design, alpha=math.radians(alpha_deg)), data.u0,
+                           data.u180, nonlinearity=est_nonlinearity, max_condition=math.inf)
+    except (ConditioningError, ValueError, np.linalg.LinAlgError):
+        return math.inf
+    k = e.params.scale
+    ref = factor if factor is not None else float(np.median(k))
+    c = float(np.max(np.abs(k / ref - 1.0)))
+    return c if math.isfinite(c) else math.inf
 
 
-def _alpha_hint(data, est, factor, checks) -> str:
-    d = data.design
-
-    def spread(alpha_deg):
-        try:
-            e = estimate_block(replace(d, alpha=math.radians(alpha_deg)), data.u0, data.u180,
-                               nonlinearity=est.nonlinearity, max_condition=math.inf)
-        except (ConditioningError, ValueError, np.linalg.LinAlgError):
-            return math.inf
-        return float(np.max(np.abs(e.params.scale / factor - 1.0)))
-
-    grid = np.arange(1.0, 89.5, 0.5)
-    costs = [spread(a) for a in grid]
-    best = float(grid[int(np.argmin(costs))])
+def _best_alpha(data, est_nonlinearity, factor) -> tuple[float, float]:
+    """The tilt (deg) at which the scale factors depart least from the unit, and that
+    departure: a coarse grid, then a bounded search around its best."""
     from scipy.optimize import minimize_scalar
 
-    res = minimize_scalar(spread, bounds=(max(best - 0.5, 0.5), min(best + 0.5, 89.5)),
+    grid = np.arange(2.0, 88.5, 2.0)
+    costs = [_scale_departure(data, est_nonlinearity, a, factor) for a in grid]
+    best = float(grid[int(np.argmin(costs))])
+    res = minimize_scalar(lambda a: _scale_departure(data, est_nonlinearity, a, factor),
+                          bounds=(max(best - 2.0, 0.5), min(best + 2.0, 89.5)),
                           method="bounded", options={"xatol": 1e-4})
-    a, c = float(res.x), float(res.fun)
-    if c < checks.scale_tolerance / 5 and abs(a - math.degrees(d.alpha)) > 0.1:
-        return (f"; the readings fit alpha_deg = {a:.2f} (header {math.degrees(d.alpha):g}), "
-                f"where every scale factor is within {c:.2g} of {factor:.6g}")
-    return ""
+    return float(res.x), float(res.fun)
+
+
+def check_scale(data, est: BlockEstimate, checks: FixtureChecks, errors: ErrorCollector,
+                warnings: list[str]) -> None:
+    """Scale factors against the declared output unit (or their median for an unknown unit),
+    and the tilt at which they would fit: a wrong ``alpha_deg`` is absorbed exactly into the
+    scale factors and axes, with a perfect fit."""
+    d = data.design
+    factor = unit_factor(d.kind, data.output_unit)
+    ref = factor if factor is not None else float(np.median(est.params.scale))
+    rel = est.params.scale / ref - 1.0
+    c0 = float(np.max(np.abs(rel)))
+    if not c0 > checks.alpha_warn_scale:
+        return
+    alpha = math.degrees(d.alpha)
+    a_best, c_best = _best_alpha(data, est.nonlinearity, factor)
+    fits = abs(a_best - alpha) > 0.1 and c0 > checks.alpha_warn_ratio * max(c_best, 1e-6)
+    hint = (f"; the readings fit alpha_deg = {a_best:.2f} (header {alpha:g}), where every "
+            f"scale factor is within {c_best:.2g} of {ref:.6g}" if fits else "")
+    bad = np.flatnonzero(np.abs(rel) > checks.scale_tolerance)
+    if factor is not None and bad.size:
+        names = ", ".join(f"{data.sensors[i]} {est.params.scale[i]:.5g}" for i in bad)
+        errors.add(f"{_where(data)}: scale factor(s) {names} ({data.output_unit} per "
+                   f"{_input_unit(d.kind)}) differ from {factor:.6g} (output_unit = "
+                   f"{data.output_unit!r}) by more than {checks.scale_tolerance:.3g} "
+                   "(relative): a wrong [fixture].alpha_deg, readings in another unit than "
+                   f"output_unit, or mislabelled turn angles{hint}")
+    elif fits:
+        warnings.append(f"{_where(data)}: the scale factors depart from {ref:.6g} by up to "
+                        f"{c0:.2g} at the header's alpha_deg = {alpha:g}, by {c_best:.2g} at "
+                        f"{a_best:.2f}: check [fixture].alpha_deg (a wrong tilt turns the axes "
+                        "by about as much and leaves the fit perfect)")
 
 
 def _fixed_a3_variance(data, est: BlockEstimate, full: BlockEstimate) -> tuple:
@@ -307,7 +323,7 @@ def check_estimate(data, est: BlockEstimate, checks: FixtureChecks, errors: Erro
                    "turn angles (a dead, disconnected or swapped channel)")
     if bad.size:
         return
-    check_scale(data, est, checks, errors)
+    check_scale(data, est, checks, errors, warnings)
     check_spindle_rotation(data, est, checks, errors, warnings)
     # Turn angles are tested with the general model (a3 estimated, when it is identifiable), so
     # that a non-linearity fixed at 0 does not pose as a bad test, and a bad test not as a3.

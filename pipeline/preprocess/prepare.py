@@ -86,9 +86,27 @@ def _apply_triad_calibration(t, dx, block, dt):
     return y @ np.linalg.inv(np.asarray(block.axes)).T
 
 
+def _note_redundant(note, block: str, m: int, res, fdi) -> None:
+    """One log line per block: the combination, the noise check, the events."""
+    from vgrav.pipeline.preprocess.fdi_products import describe_event
+
+    scale = res.noise_scale[0] if res.noise_scale is not None and res.noise_scale.size else None
+    noise = ""
+    if scale is not None and res.noise_declared:
+        noise = f"; parity noise {scale:.3g} x the declared {'ARW' if block == 'gyro' else 'VRW'}"
+        if abs(scale - 1.0) > fdi.noise_mismatch:
+            note("IMU: %s block: the parity noise is %.3g times what survey.toml [imu] declares "
+                 "(%s): the declared figure is off, or the sensors are noisier; the fault "
+                 "test uses the measured noise", block, scale,
+                 "gyro_arw" if block == "gyro" else "accel_vrw", level=logging.WARNING)
+    note("IMU: %d %s sensors combined by least squares%s; %d fault event(s)%s", m, block, noise,
+         len(res.events), "".join(f"; {describe_event(block, e)}" for e in res.events))
+
+
 def imu_body_increments(survey, config: PreprocessConfig, note) -> tuple:
     """Body-frame (t, dtheta_b, dvel_b) from any IMU kind, calibration applied."""
     imu = survey.imu
+    sc = survey.config
     cal = survey.calibration
     t = np.asarray(imu.t, dtype=float)
     dt = np.concatenate([[0.0], np.diff(t)])
@@ -99,22 +117,25 @@ def imu_body_increments(survey, config: PreprocessConfig, note) -> tuple:
     elif imu.kind == "rates":
         dth, dv = rates_to_increments(t, imu.gyro_b, imu.accel_b)
     else:
-        from vgrav.pipeline.preprocess.redundant import combine_redundant
+        from vgrav.pipeline.preprocess.redundant import combine_redundant, declared_noise
 
         redundant = {}
         out = {}
         for block, data in (("gyro", imu.gyro), ("accel", imu.accel)):
             b = getattr(cal, block)
+            if len(b) < 4:
+                raise InputError(f"calibration.toml: [{block}] has {len(b)} sensors: a redundant "
+                                 "IMU needs at least 4 per block (a triad is [imu].kind "
+                                 '"increments" or "rates")')
+            density, walk, drift = declared_noise(sc.imu, block, config.fdi)
             res = combine_redundant(t, np.asarray(data, dtype=float), np.asarray(b.axes),
                                     scale=b.scale, bias=b.bias, nonlinearity=b.nonlinearity,
-                                    detect=config.redundant_detect)
+                                    noise_density=density, bias_walk=walk, bias_drift=drift,
+                                    detect=config.redundant_detect, config=config.fdi,
+                                    gap_factor=config.gap_factor)
             redundant[block] = res
             out[block] = np.array(res.combined, dtype=float)
-            note("IMU: %d %s sensors combined by least squares; %d fault event(s)%s",
-                 data.shape[1], block, len(res.events),
-                 "".join(f"; sensor {e.sensor + 1 if e.sensor is not None else '?'} "
-                         f"{e.kind} at t = {e.t_detect:.1f} s (excluded from "
-                         f"{e.t_onset:.1f} s)" for e in res.events))
+            _note_redundant(note, block, data.shape[1], res, config.fdi)
         dth, dv = out["gyro"], out["accel"]
         return t, dth, dv, redundant
     if cal is not None:

@@ -16,6 +16,7 @@ from vgrav.factors.earth.ellipsoids import Ellipsoid
 from vgrav.pipeline.preprocess.aiding import DEFAULT_THRESHOLD, GnssScreen
 from vgrav.pipeline.preprocess.alignment import Alignment, StationaryOptions
 from vgrav.pipeline.preprocess.dead_reckoning import DeadReckoningOptions, Trajectory
+from vgrav.pipeline.preprocess.fdi import FdiConfig
 from vgrav.pipeline.preprocess.imu_resample import DEFAULT_GAP_FACTOR, Resampled
 from vgrav.pipeline.preprocess.segmentation import SegmentationOptions
 
@@ -68,6 +69,8 @@ class PreprocessConfig:
         ... growing by this many m per s away from the anchor [0.05].
     redundant_detect : bool
         Run the fault detection of a redundant IMU [True].
+    fdi : FdiConfig
+        Its options (``[preprocess.fdi]``, :class:`~vgrav.pipeline.preprocess.fdi.FdiConfig`).
     tide : bool
         Compute the Longman tide [True].
     stationary, segmentation, dead_reckoning
@@ -89,6 +92,7 @@ class PreprocessConfig:
     gnss_track_sigma: float = 50.0
     gnss_track_drift: float = 0.05
     redundant_detect: bool = True
+    fdi: FdiConfig = field(default_factory=FdiConfig)
     tide: bool = True
     stationary: StationaryOptions = field(default_factory=StationaryOptions)
     segmentation: SegmentationOptions = field(default_factory=SegmentationOptions)

@@ -11,50 +11,56 @@ squares, and the parity vector ``p = V W^(1/2) y`` (rows of V span the left null
 whitened geometry, ``V V^T = I``) carries everything the block measures that no body-frame vector
 explains: noise and faults.
 
-Fault detection and isolation (FDI) on a sliding window: per window of ``window`` seconds the
-parity rate mean ``m_w`` is compared with a slowly adapting baseline (exponential moving average
-with time constant ``baseline_time``, which absorbs constant or slowly varying parity offsets
-from calibration errors; with ``model_error`` a regression on the body rate, which also absorbs
-offsets that follow the motion). The statistic ``|m_w - b_(w-1)|^2 / var`` is chi-square with M - 3
-degrees of freedom without a fault; an alarm needs ``confirm`` consecutive windows above the
-threshold of the per-window false-alarm probability ``false_alarm``. The failed sensor is
-isolated by the generalized likelihood ratio: for a fault in sensor i the parity moves along
-``v_i`` (column i of V), and the sensor with the largest ``(v_i . d)^2 / |v_i|^2`` is chosen.
-From the estimated onset (walking back over windows already deviating along ``v_i``, then one
-more window) the sensor is excluded, the block is re-combined with the others and monitoring
-continues (isolation needs at least five healthy sensors; with four
-only detection is possible).
+Fault detection and isolation (:mod:`vgrav.pipeline.preprocess.fdi`): a GLR test of a step or
+a ramp along each sensor's parity direction, over growing windows after every candidate onset,
+against a Kalman-filtered model of the healthy parity (level random walk from the survey's bias
+figures, any constant drift, a term that follows the motion for calibration errors), with the
+threshold of a design false-alarm rate per hour. An isolated sensor is excluded from the start
+of its onset's likelihood interval, the block is re-combined with the others and monitoring
+continues (isolation needs at least five healthy sensors; with four only detection is
+possible).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from vgrav.factors.earth.ellipsoids import MGAL
+from vgrav.pipeline.preprocess.fdi import (
+    HYPOTHESES,
+    FdiConfig,
+    glr_pass,
+    make_windows,
+    noise_scale,
+)
+
+_DEG_PER_H = math.pi / 180.0 / 3600.0        # deg/h -> rad/s
+_DEG_PER_SQRT_H = math.pi / 180.0 / 60.0     # deg/sqrt(h) -> rad/sqrt(s)
 
 __all__ = [
     "FaultEvent",
     "RedundantResult",
     "combine_redundant",
     "correct_sensors",
+    "declared_noise",
     "inject_fault",
     "parity_matrix",
 ]
-
-#: Median of the chi-square distribution with one degree of freedom.
-_CHI2_1_MEDIAN = 0.45493642311957283
-
 
 @dataclass(frozen=True)
 class FaultEvent:
     """A detected fault.
 
-    ``t_detect`` time of the confirming window's end (s); ``t_onset`` the estimated onset
-    (the sensor is excluded from here on); ``sensor`` 0-based index of the isolated sensor (None
-    when it could not be isolated); ``statistic`` the chi-square value at detection;
-    ``magnitude`` the estimated fault rate at detection (input units: rad/s or m/s^2);
-    ``kind`` "isolated" or "detected".
+    ``t_detect`` end of the confirming window (s); ``t_onset`` the estimated onset (the lag
+    that maximises the GLR); ``t_exclude`` the start of the onset's likelihood interval,
+    from where the sensor is excluded; ``sensor`` 0-based index of the isolated sensor (None
+    when it could not be isolated); ``statistic`` the GLR statistic at detection; ``magnitude``
+    the estimated fault: a step's rate (input units, rad/s or m/s^2) or a ramp's rate of change
+    (input units per s); ``kind`` "isolated" or "detected"; ``hypothesis`` "step" or "ramp".
     """
 
     t_detect: float
@@ -63,6 +69,8 @@ class FaultEvent:
     statistic: float
     magnitude: float
     kind: str
+    hypothesis: str = "step"
+    t_exclude: float = math.nan
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,11 +79,16 @@ class RedundantResult:
 
     ``combined`` (n, 3) body-frame increments (row 0 is zero: the first row only marks the
     start); ``parity`` (n, M-3) whitened parity of the full block per sample, divided by
-    ``sqrt(noise_density^2 dt)`` (standard normal without a fault); ``active`` (n, M) the
-    sensors used at each sample; ``events`` the detected faults; ``window_t`` and
-    ``window_statistic`` the end time and the test statistic of every tested window (of the
-    sensor set active there); ``threshold`` the chi-square thresholds used per window;
-    ``noise_density`` (M,) per sensor (input units per sqrt(Hz)).
+    ``sqrt(noise_density^2 dt)`` (standard normal without a fault, apart from its offset);
+    ``active`` (n, M) the sensors used at each sample; ``events`` the detected faults.
+
+    Per FDI window (``window_t`` its end time, s): ``window_parity`` (n_w, M-3) the full
+    block's whitened parity mean (NaN: no data), ``window_statistic`` the largest GLR statistic
+    of the active set there and ``threshold`` its threshold (NaN: not tested),
+    ``window_sensor`` the sensor of that statistic (-1 none), ``window_hypothesis`` 0 step /
+    1 ramp (-1 none), ``window_lag`` its onset lag (s), ``window_active`` the number of active
+    sensors. ``noise_density`` (M,) per sensor (input units per sqrt(Hz)), ``noise_declared``
+    whether it was given, ``noise_scale`` the measured parity noise over it, per FDI pass.
     """
 
     combined: np.ndarray
@@ -86,6 +99,13 @@ class RedundantResult:
     window_statistic: np.ndarray
     threshold: np.ndarray
     noise_density: np.ndarray
+    window_parity: np.ndarray | None = None
+    window_sensor: np.ndarray | None = None
+    window_hypothesis: np.ndarray | None = None
+    window_lag: np.ndarray | None = None
+    window_active: np.ndarray | None = None
+    noise_scale: np.ndarray | None = None
+    noise_declared: bool = False
 
 
 def parity_matrix(axes: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -121,109 +141,22 @@ def correct_sensors(increments: np.ndarray, dt: np.ndarray, scale, bias, nonline
     return y
 
 
-def _window_edges(t: np.ndarray, start: int, window: float) -> np.ndarray:
-    """Indices i0 < i1 < ... of window boundaries from sample ``start`` (window = (i_k, i_k+1])."""
-    t0 = t[start]
-    n_win = int(np.floor((t[-1] - t0) / window))
-    if n_win < 1:
-        return np.array([start], dtype=int)
-    edges_t = t0 + window * np.arange(n_win + 1)
-    idx = np.searchsorted(t, edges_t, side="right") - 1
-    idx[0] = start
-    return np.unique(idx)
-
-
-def _fdi_pass(t, dt, y, axes, weights, active, start, *, window, baseline_time, threshold_fn,
-              confirm, model_error, combined_rate_scale, onset_sigma):
-    """Monitor samples from ``start`` with sensor set ``active``: first event or None."""
-    from scipy.signal import lfilter
-
-    idx = np.flatnonzero(active)
-    h = axes[idx]
-    w = weights[idx]
-    v = parity_matrix(h, w)
-    dof = v.shape[0]
-    edges = _window_edges(t, start, window)
-    if edges.size < 3 or dof < 1:
-        return None, np.empty(0), np.empty(0), np.empty(0)
-    yw = y[start + 1:, idx] * np.sqrt(w)                 # whitened sensor increments
-    # Window sums of the whitened increments; parity and body rate are linear in them.
-    cy = np.vstack([np.zeros((1, idx.size)), np.cumsum(yw, axis=0)])
-    ct = np.concatenate([[0.0], np.cumsum(dt[start + 1:])])
-    rel = edges - start
-    ysum = np.diff(cy[rel], axis=0)
-    psum = ysum @ v.T
-    tsum = np.diff(ct[rel])
-    ok = tsum > 0
-    m = np.where(ok[:, None], psum / np.where(ok, tsum, 1.0)[:, None], 0.0)
-    lam = float(np.exp(-window / baseline_time))
-    base = lfilter([1.0 - lam], [1.0, -lam], m, axis=0, zi=lam * m[:1])[0]
-    k = np.arange(m.shape[0])
-    var_base = lam ** (2 * k) / tsum[0] + (1 - lam) ** 2 * (1 - lam ** (2 * k)) / (
-        (1 - lam**2) * np.median(tsum))
-    d = m[1:] - base[:-1]
-    var = 1.0 / np.where(ok[1:], tsum[1:], np.inf) + var_base[:-1]
-    if model_error > 0:
-        # Parity offsets that follow the body rate (axis and scale errors of the calibration):
-        # model each window's parity mean as b + C x (x the window's body rate) and fit (b, C)
-        # by exponentially weighted least squares over the earlier windows, with a prior sigma
-        # on C from model_error. Faults do not follow x, so they stay in the residual.
-        hw = h * np.sqrt(w)[:, None]
-        xm = ysum @ np.linalg.pinv(hw).T / np.where(ok, tsum, 1.0)[:, None]
-        sx = np.std(xm, axis=0)
-        sx = np.where(sx > 0, sx, 1.0)
-        n_w = m.shape[0]
-        u = np.column_stack([np.ones(n_w), xm / sx])
-        tw = np.where(ok, tsum, 0.0)
-        uu = (tw[:, None, None] * u[:, :, None] * u[:, None, :]).reshape(n_w, 16)
-        um = (tw[:, None, None] * u[:, :, None] * m[:, None, :]).reshape(n_w, 4 * dof)
-        a_sum = lfilter([1.0], [1.0, -lam], uu, axis=0).reshape(n_w, 4, 4)
-        b_sum = lfilter([1.0], [1.0, -lam], um, axis=0).reshape(n_w, 4, dof)
-        sig_c = model_error * combined_rate_scale * sx
-        prior = np.diag(np.concatenate([[0.0], 1.0 / sig_c**2]))
-        a_inv = np.linalg.inv(a_sum + prior)
-        theta = a_inv @ b_sum
-        d = m[1:] - np.einsum("wi,wij->wj", u[1:], theta[:-1])
-        var = (1.0 / np.where(ok[1:], tsum[1:], np.inf)
-               + np.einsum("wi,wij,wj->w", u[1:], a_inv[:-1], u[1:]))
-    stat = np.sum(d * d, axis=1) / var
-    stat[~ok[1:]] = 0.0
-    thr = threshold_fn(dof)
-    t_end = t[edges[2:]]
-    alarm = stat > thr
-    vn = v / np.linalg.norm(v, axis=0)[None, :]          # unit columns v_i / |v_i|
-    glr = (d @ vn) ** 2                                   # (windows, sensors)
-    best = np.argmax(glr, axis=1)
-    run = 0
-    for j in np.flatnonzero(alarm):
-        run = run + 1 if (j > 0 and alarm[j - 1] and best[j] == best[j - 1]) else 1
-        if run >= confirm:
-            j0 = j - confirm + 1
-            # Walk back over windows where the parity already moved the same way along the
-            # isolated sensor's direction by more than onset_sigma (a ramp starts quietly).
-            col = best[j]
-            proj = (d @ vn[:, col]) * np.sign(d[j] @ vn[:, col]) / np.sqrt(var)
-            while j0 > 0 and proj[j0 - 1] > onset_sigma:
-                j0 -= 1
-            sensor = int(idx[best[j]]) if dof >= 2 else None
-            # Fault rate (input units) along the isolated sensor: d = f sqrt(w_i) v_i.
-            mag = float(d[j] @ v[:, col] / (np.sum(v[:, col] ** 2) * np.sqrt(w[col])))
-            # Exclude from one window before the first alarm: a fault that began inside that
-            # window may not have been strong enough there to alarm.
-            ev = FaultEvent(t_detect=float(t_end[j]), t_onset=float(t[edges[j0]]),
-                            sensor=sensor, statistic=float(stat[j]), magnitude=mag,
-                            kind="isolated" if sensor is not None else "detected")
-            n_keep = j + 1
-            return ev, t_end[:n_keep], stat[:n_keep], np.full(n_keep, thr)
-    return None, t_end, stat, np.full(stat.size, thr)
+def _active_geometry(axes, weights, act):
+    """Parity matrix, unit fault directions and combination operator of an active set."""
+    idx = np.flatnonzero(act)
+    v = parity_matrix(axes[idx], weights[idx])
+    norms = np.linalg.norm(v, axis=0)
+    u = v / np.where(norms > 0, norms, 1.0)[None, :]
+    op = np.linalg.pinv(axes[idx] * np.sqrt(weights[idx])[:, None])     # (3, k)
+    return idx, v, u, norms, op
 
 
 def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *,
                       scale=1.0, bias=0.0, nonlinearity=0.0,
                       noise_density: np.ndarray | float | None = None,
-                      detect: bool = True, window: float = 1.0, baseline_time: float = 300.0,
-                      false_alarm: float = 1e-9, confirm: int = 2,
-                      model_error: float = 1e-3, onset_sigma: float = 2.0,
+                      bias_walk: np.ndarray | float = 0.0,
+                      bias_drift: np.ndarray | float | None = None,
+                      detect: bool = True, config: FdiConfig | None = None,
                       gap_factor: float = 1.5) -> RedundantResult:
     """Combine a redundant block into body-frame increments, with fault detection and isolation.
 
@@ -239,33 +172,27 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
         Calibration (calibration.toml): output per input unit, input units, per input unit.
     noise_density : float or ndarray (M,), optional
         White-noise density of each sensor, input units per sqrt(Hz) (rad/s/sqrt(Hz) =
-        rad/sqrt(s); m/s^2/sqrt(Hz)). Sets the weights and the test scale. If None the sensors
-        are weighted equally and one density is estimated robustly (median) from the parity.
+        rad/sqrt(s); m/s^2/sqrt(Hz)): the survey's ARW / VRW. Sets the weights and the test
+        scale; where the parity noise measured robustly against it (``noise_scale``) is
+        larger, the test uses the measured. If None one density is estimated robustly from
+        the parity.
+    bias_walk : float or ndarray (M,)
+        Random walk of each healthy sensor's bias, input units per s per sqrt(s) (the survey's
+        bias random walk plus ``sigma sqrt(2 / tau)`` of its instability): the parity level the
+        detector lets drift without an alarm.
+    bias_drift : float or ndarray (M,), optional
+        One sigma of each healthy sensor's constant bias drift rate, input units per s (the
+        survey's ``*_bias_drift``): the prior of the drift the detector learns; None: diffuse.
     detect : bool
         Run the FDI; False only combines.
-    window : float
-        FDI window length, s.
-    baseline_time : float
-        Time constant of the parity baseline, s.
-    false_alarm : float
-        False-alarm probability of one window's chi-square test.
-    confirm : int
-        Consecutive alarmed windows with the same isolated sensor needed for an event.
-    onset_sigma : float
-        After an alarm, earlier windows whose parity already moved along the isolated sensor's
-        direction by more than this many sigma are counted as faulty too (onset estimate).
+    config : FdiConfig, optional
+        Detector options (:class:`vgrav.pipeline.preprocess.fdi.FdiConfig`).
     gap_factor : float
         A row whose interval exceeds ``gap_factor`` times the median interval follows a gap;
         per SURVEY_FORMAT.md it holds only its own nominal interval's increment, so the median
         interval is used for its bias correction and its weight in the tests.
-    model_error : float
-        Prior sigma (rad, relative) of the calibration's axis and scale errors. With
-        ``model_error > 0`` the baseline is a regression of the parity on the body rate, so
-        parity offsets that follow the motion (a miscalibrated axis in a turn) are learned
-        instead of raising alarms; 0 uses a constant baseline (only for perfect calibrations).
     """
-    from scipy.stats import chi2
-
+    cfg = config or FdiConfig()
     t = np.asarray(t, dtype=float)
     inc = np.asarray(increments, dtype=float)
     axes = np.asarray(axes, dtype=float)
@@ -274,60 +201,91 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
         raise ValueError(f"axes must be ({m}, 3) for {m} sensors, got {axes.shape}")
     if t.shape != (n,) or n < 2 or np.any(np.diff(t) <= 0):
         raise ValueError("t must be strictly increasing with one entry per row of increments")
-    for name, val in (("window", window), ("baseline_time", baseline_time)):
-        if not val > 0:
-            raise ValueError(f"{name} must be positive, got {val!r}")
-    if not 0 < false_alarm < 1 or int(confirm) != confirm or confirm < 1:
-        raise ValueError("false_alarm must be in (0, 1) and confirm a positive integer")
     dt = np.concatenate([[np.nan], np.diff(t)])
     nominal = float(np.median(dt[1:]))
     dt[1:] = np.where(dt[1:] > gap_factor * nominal, nominal, dt[1:])
     y = np.zeros_like(inc)
     y[1:] = correct_sensors(inc[1:], dt[1:], scale, bias, nonlinearity)
-    if noise_density is None:
-        v = parity_matrix(axes)
-        p = (y[1:] @ v.T) / np.sqrt(dt[1:, None])
-        q = float(np.median(p * p) / _CHI2_1_MEDIAN)
-        density = np.full(m, np.sqrt(q))
+    declared = noise_density is not None
+    if not declared:
+        # One density for all: the robust scale of the unweighted parity (first differences:
+        # right whatever the parity's mean, which holds the healthy sensors' bias errors).
+        density = np.full(m, noise_scale(y, dt, parity_matrix(axes)))
+        density = np.where(density > 0, density, 1.0)
     else:
         density = np.broadcast_to(np.asarray(noise_density, dtype=float), (m,)).copy()
         if np.any(~(density > 0)):
             raise ValueError("noise_density must be positive")
+    walk = np.broadcast_to(np.asarray(bias_walk, dtype=float), (m,)).copy()
     weights = 1.0 / density**2
+    yw = y * np.sqrt(weights)
     v_full = parity_matrix(axes, weights)
     parity = np.zeros((n, m - 3))
-    parity[1:] = ((y[1:] * np.sqrt(weights)) @ v_full.T) / np.sqrt(dt[1:, None])
+    parity[1:] = (yw[1:] @ v_full.T) / np.sqrt(dt[1:, None])
     active = np.ones((n, m), dtype=bool)
     events: list[FaultEvent] = []
-    wt, ws, wthr = [], [], []
-    if detect:
-        start = 0
+    win = make_windows(t, dt, yw, cfg.window)
+    n_w = win.n
+    okw = win.duration > 0
+    dur_ = np.where(okw, win.duration, 1.0)[:, None]
+    w_par = np.where(okw[:, None], (win.ysum @ v_full.T) / dur_, np.nan)
+    w_stat = np.full(n_w, np.nan)
+    w_thr = np.full(n_w, np.nan)
+    w_sensor = np.full(n_w, -1)
+    w_hyp = np.full(n_w, -1)
+    w_lag = np.zeros(n_w)
+    w_nact = np.full(n_w, m)
+    scales = []
+    if detect and n_w >= 3:
+        first = 0
         act = np.ones(m, dtype=bool)
-        rate_scale = float(np.sqrt(np.max(weights)))
         while act.sum() >= 4:
-            ev, te, st, th = _fdi_pass(
-                t, dt, y, axes, weights, act, start, window=window,
-                baseline_time=baseline_time, threshold_fn=lambda k: chi2.isf(false_alarm, k),
-                confirm=int(confirm), model_error=model_error, combined_rate_scale=rate_scale,
-                onset_sigma=onset_sigma)
-            wt.append(te)
-            ws.append(st)
-            wthr.append(th)
-            if ev is None:
+            idx, v, u, norms, op = _active_geometry(axes, weights, act)
+            mw = (win.ysum[:, idx] @ v.T) / dur_
+            xw = (win.ysum[:, idx] @ op.T) / dur_
+            s = noise_scale(yw[:, idx], dt, v)
+            scales.append(s)
+            q2 = float(np.mean(walk[idx] ** 2 * weights[idx]))
+            c_sigma = cfg.model_error * float(np.sqrt(np.mean(weights[idx])))
+            rate_sigma = (None if bias_drift is None else float(np.sqrt(np.mean(
+                np.broadcast_to(np.asarray(bias_drift, float), (m,))[idx] ** 2 * weights[idx]))))
+            # The measured noise when it exceeds the declared (noisier sensors must not
+            # alarm), the declared when it is lower (quieter is no reason to test tighter).
+            noise_var = max(s * s, 1.0) if declared else max(s * s, 1e-24)
+            res, hit = glr_pass(win, mw, xw, u, first, cfg, noise_var, q2, c_sigma, rate_sigma)
+            sl = slice(first, n_w)
+            w_stat[sl] = res.stat[sl]
+            w_thr[sl] = np.where(np.isfinite(res.stat[sl]), res.threshold, np.nan)
+            w_sensor[sl] = np.where(res.sensor[sl] >= 0, idx[np.maximum(res.sensor[sl], 0)], -1)
+            w_hyp[sl] = res.hypothesis[sl]
+            w_lag[sl] = res.lag[sl] * win.length
+            w_nact[sl] = act.sum()
+            if not hit:
                 break
-            events.append(ev)
-            if ev.sensor is None:
+            k, j, hyp, th_hat, th_lo, est = hit
+            isolated = v.shape[0] >= 2
+            sensor = int(idx[j]) if isolated else None
+            # The fault along the sensor: parity shift f sqrt(w_i) |v_i| per unit fault.
+            mag = est / (np.sqrt(weights[idx[j]]) * norms[j])
+            t_onset = float(win.t_edge[th_hat + 1])
+            t_excl = float(win.t_edge[max(th_lo, 0)])
+            events.append(FaultEvent(
+                t_detect=float(win.t_edge[k + 1]), t_onset=t_onset, sensor=sensor,
+                statistic=float(res.stat[k]), magnitude=float(mag),
+                kind="isolated" if isolated else "detected",
+                hypothesis=HYPOTHESES[hyp], t_exclude=t_excl))
+            if not isolated:
                 break
-            start = int(np.searchsorted(t, ev.t_onset, side="left"))
+            # Re-test from the exclusion on with the others; windows after it are replaced.
+            first = max(th_lo, 0)
             act = act.copy()
-            act[ev.sensor] = False
-            active[start + 1:, ev.sensor] = False
-            # Windows after the onset are re-tested with the reduced set.
-            keep = wt[-1] <= ev.t_onset
-            wt[-1], ws[-1], wthr[-1] = wt[-1][keep], ws[-1][keep], wthr[-1][keep]
+            act[sensor] = False
+            start = int(np.searchsorted(t, t_excl, side="left"))
+            active[start + 1:, sensor] = False
+            w_stat[first:] = np.nan
     combined = np.zeros((n, 3))
-    # The active set only changes at event onsets: combine segment by segment.
-    cuts = sorted({1, n, *(int(np.searchsorted(t, e.t_onset, side="left")) + 1
+    # The active set only changes at the exclusions: combine segment by segment.
+    cuts = sorted({1, n, *(int(np.searchsorted(t, e.t_exclude, side="left")) + 1
                            for e in events if e.sensor is not None)})
     for a, b in itertools.pairwise(cuts):
         if b <= a:
@@ -335,12 +293,47 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
         idx = np.flatnonzero(active[a])
         hw = axes[idx] * np.sqrt(weights[idx])[:, None]
         op = np.linalg.pinv(hw)                              # (3, k): (H^T W H)^-1 H^T W^(1/2)
-        combined[a:b] = (y[a:b][:, idx] * np.sqrt(weights[idx])) @ op.T
-    def cat(a):
-        return (np.concatenate(a) if a else np.empty(0))
-    return RedundantResult(combined=combined, parity=parity, active=active, events=events,
-                           window_t=cat(wt), window_statistic=cat(ws), threshold=cat(wthr),
-                           noise_density=density)
+        combined[a:b] = yw[a:b][:, idx] @ op.T
+    return RedundantResult(
+        combined=combined, parity=parity, active=active, events=events,
+        window_t=win.t_edge[1:].copy(), window_statistic=w_stat, threshold=w_thr,
+        noise_density=density, window_parity=w_par, window_sensor=w_sensor,
+        window_hypothesis=w_hyp, window_lag=w_lag, window_active=w_nact,
+        noise_scale=np.array(scales), noise_declared=declared)
+
+
+def declared_noise(imu_cfg, block: str, fdi) -> tuple[float | None, float, float | None]:
+    """The survey's white-noise density, bias random walk and bias drift of one sensor.
+
+    ``imu_cfg`` is survey.toml's ``[imu]`` (:class:`vgrav.surveys.schema.ImuSection`) and
+    ``fdi`` the :class:`~vgrav.pipeline.preprocess.fdi.FdiConfig` (its floors). Density:
+    ``[imu].gyro_arw`` (deg/sqrt(h) -> rad/sqrt(s)) or ``accel_vrw`` (mGal/sqrt(Hz) ->
+    m/s^2/sqrt(Hz)); None (estimated from the parity) when not positive. Random walk (input
+    units per s per sqrt(s)): the declared bias random walk plus ``sigma sqrt(2 / tau)`` of the
+    instability (its short-term walk), at least the configuration's floor. Drift (input units
+    per s): ``[imu].*_bias_drift`` (deg/h per h, mGal/h), at least the floor; None when not
+    given.
+    """
+    if block == "gyro":
+        density = imu_cfg.gyro_arw * _DEG_PER_SQRT_H
+        unit = _DEG_PER_H / 60.0                              # deg/h/sqrt(h) -> rad/s/sqrt(s)
+        rw, inst, tau = (imu_cfg.gyro_bias_random_walk, imu_cfg.gyro_bias_instability,
+                         imu_cfg.gyro_bias_time)
+        floor = fdi.gyro_walk_floor * unit
+        inst_unit = _DEG_PER_H
+        drift = imu_cfg.gyro_bias_drift
+        drift = None if drift is None else max(drift, fdi.gyro_drift_floor) * _DEG_PER_H / 3600.0
+    else:
+        density = imu_cfg.accel_vrw * MGAL
+        unit = MGAL / 60.0                                    # mGal/sqrt(h) -> m/s^2/sqrt(s)
+        rw, inst, tau = (imu_cfg.accel_bias_random_walk, imu_cfg.accel_bias_instability,
+                         imu_cfg.accel_bias_time)
+        floor = fdi.accel_walk_floor * unit
+        inst_unit = MGAL
+        drift = imu_cfg.accel_bias_drift
+        drift = None if drift is None else max(drift, fdi.accel_drift_floor) * MGAL / 3600.0
+    walk2 = (rw * unit) ** 2 + (2.0 * (inst * inst_unit) ** 2 / tau if tau > 0 else 0.0)
+    return (density if density > 0 else None), float(max(np.sqrt(walk2), floor)), drift
 
 
 def inject_fault(t: np.ndarray, increments: np.ndarray, sensor: int, *, kind: str,
