@@ -92,9 +92,9 @@ def run_case(kind, seconds, seed, fault=None, config=None):
     if fault is not None:
         sensor, fkind, t0, size = fault
         inc = inject_fault(t, inc, sensor, kind=fkind, t0=t0, size=size)
-    density, walk, drift = declared_noise(spec, kind, cfg)
+    density, walk, drift, inst = declared_noise(spec, kind, cfg)
     return combine_redundant(t, inc, axes, noise_density=density, bias_walk=walk,
-                             bias_drift=drift, config=cfg), density
+                             bias_drift=drift, bias_instability=inst, config=cfg), density
 
 
 def count_alarms(stat, sensor, threshold, confirm):
@@ -206,7 +206,7 @@ def unit_sigma(kind):
         from vgrav.pipeline.preprocess.redundant import declared_noise
         from vgrav.surveys.scenario_sections import ImuSpec
 
-        density, _, _ = declared_noise(ImuSpec(), kind, FdiConfig())
+        density, _, _, _ = declared_noise(ImuSpec(), kind, FdiConfig())
         _SIGMA[kind] = density / math.sqrt(FdiConfig().window)
     return _SIGMA[kind]
 

@@ -89,9 +89,9 @@ def _block(kind, seconds, seed, spec=None):
 
 def _run(kind, t, inc, axes, spec, config=None):
     cfg = config or fdi.FdiConfig()
-    density, walk, drift = declared_noise(spec, kind, cfg)
+    density, walk, drift, inst = declared_noise(spec, kind, cfg)
     return combine_redundant(t, inc, axes, noise_density=density, bias_walk=walk,
-                             bias_drift=drift, config=cfg)
+                             bias_drift=drift, bias_instability=inst, config=cfg)
 
 
 def _episodes(stat, sensor, threshold, confirm):
@@ -163,17 +163,44 @@ def test_declared_noise_units():
                    accel_vrw=0.5, accel_bias_random_walk=2.0, accel_bias_instability=0.0,
                    accel_bias_drift=10.0, gyro_bias_drift=0.0)
     cfg = fdi.FdiConfig()
-    d, w, r = declared_noise(spec, "gyro", cfg)
+    d, w, r, inst = declared_noise(spec, "gyro", cfg)
     assert d == pytest.approx(math.radians(0.002) / 60.0)
     assert w == pytest.approx(0.01 * DEG_H / 60.0)             # deg/h/sqrt(h)
     assert r == pytest.approx(cfg.gyro_drift_floor * DEG_H / 3600.0)   # 0 -> the floor
-    d, w, r = declared_noise(spec, "accel", cfg)
+    assert inst is None
+    d, w, r, _ = declared_noise(spec, "accel", cfg)
     assert d == pytest.approx(0.5e-5) and w == pytest.approx(2.0 * MGAL / 60.0)
     assert r == pytest.approx(10.0 * MGAL / 3600.0)
-    # instability: sigma sqrt(2 / tau) per sqrt(s)
     spec = ImuSpec(accel_bias_random_walk=0.0, accel_bias_instability=3.0, accel_bias_time=600.0)
-    _, w, _ = declared_noise(spec, "accel", cfg)
-    assert w == pytest.approx(3.0 * MGAL * math.sqrt(2.0 / 600.0))
+    _, w, _, inst = declared_noise(spec, "accel", cfg)
+    assert w == pytest.approx(cfg.accel_walk_floor * MGAL / 60.0)
+    assert inst == pytest.approx((3.0 * MGAL, 600.0))
+
+
+def test_instability_factors_against_a_simulated_gauss_markov(rng):
+    """The variance of the step and ramp estimates from a Gauss-Markov bias after an onset
+    (its change since the onset): the closed-form factors against a Monte Carlo. Short lags
+    behave as a random walk of 2 sigma^2 / tau, long ones saturate."""
+    tau, step = 100.0, 1.0
+    lags = np.array([1, 10, 50, 400])
+    f_step, f_ramp = fdi._gm_factors(lags, step, tau)
+    rho = math.exp(-step / tau)
+    n_mc, top = 4000, lags.max()
+    g = np.empty((n_mc, top + 1))
+    g[:, 0] = rng.standard_normal(n_mc)
+    e = rng.standard_normal((n_mc, top)) * math.sqrt(1 - rho**2)
+    for j in range(top):
+        g[:, j + 1] = rho * g[:, j] + e[:, j]
+    d = g[:, 1:] - g[:, :1]
+    for lag, fs, fr in zip(lags, f_step, f_ramp, strict=True):
+        i = np.arange(1, lag + 1) * step
+        est_s = d[:, :lag].mean(axis=1)
+        est_r = (d[:, :lag] @ i) / np.sum(i * i)
+        assert np.var(est_s) == pytest.approx(fs, rel=0.1), lag
+        assert np.var(est_r) == pytest.approx(fr, rel=0.1), lag
+    w_step, _ = fdi._walk_factors(np.array([1, 400]), step)
+    assert f_step[0] == pytest.approx(2.0 / tau * w_step[0], rel=0.02)
+    assert f_step[-1] < 0.5 * 2.0 / tau * w_step[-1]             # saturated: far below the walk
 
 
 def test_parity_products(rng):

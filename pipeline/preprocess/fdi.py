@@ -292,6 +292,32 @@ def _walk_factors(lag: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]
     return step * s1 / (n * n), s2 / (step * s1 * s1)
 
 
+def _gm_factors(lag: np.ndarray, step: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """Variance factors of a unit-variance first-order Gauss-Markov process (correlation time
+    ``tau``) for the step and the ramp estimate after an onset, for ``lag`` regular windows:
+    the process's changes since the onset, ``Cov(g_i - g_0, g_j - g_0) = rho^|i-j| - rho^i -
+    rho^j + 1``, ``rho = exp(-step / tau)``. A random walk of ``2 sigma^2 / tau`` for short lags;
+    bounded (the instability saturates) for long ones."""
+    lag = np.asarray(lag, dtype=int)
+    top = int(lag.max()) if lag.size else 1
+    rho = math.exp(-step / tau)
+    i = np.arange(1, top + 1, dtype=float)
+    out = []
+    for w in (np.ones(top), i):
+        from scipy.signal import lfilter
+
+        c = lfilter([0.0, rho], [1.0, -rho], w)            # sum_{j<i} w_j rho^(i-j)
+        a = np.cumsum(w * (w + 2.0 * c))                    # sum_ij w_i w_j rho^|i-j|
+        b = np.cumsum(w * rho**i)
+        ws = np.cumsum(w)
+        out.append(np.maximum(a - 2.0 * b * ws + ws * ws, 0.0))
+    n = lag.astype(float)
+    s_step = out[0][lag - 1] / (n * n)
+    q = n * (n + 1) * (2 * n + 1) / 6.0
+    s_ramp = out[1][lag - 1] / (step * step * q * q)
+    return s_step, s_ramp
+
+
 @dataclass(frozen=True, eq=False)
 class PassResult:
     """GLR statistics of one pass (one active sensor set) per window.
@@ -345,8 +371,11 @@ class _Sums:
         return s_t, s_tau, s_tau2, s_m, s_taum, s_x, s_taux
 
 
-def _glr(sums, theta, k, step, state, cov, noise_var, walk_var, u):
-    """Step and ramp statistics (len, M) and estimates for onsets ``theta`` ending at ``k``."""
+def _glr(sums, theta, k, step, state, cov, noise_var, walk_var, u, gm=None):
+    """Step and ramp statistics (len, M) and estimates for onsets ``theta`` ending at ``k``.
+
+    ``walk_var`` the level random walk and ``gm`` = (variance, correlation time) of the
+    bias instability since the onset (None: none)."""
     lag = k - theta
     s_t, s_tau, s_tau2, s_m, s_taum, s_x, s_taux = sums.between(theta, k, step)
     st = state[theta]                                          # (len, 5, dof)
@@ -364,6 +393,10 @@ def _glr(sums, theta, k, step, state, cov, noise_var, walk_var, u):
     w_step, w_ramp = _walk_factors(lag, step)
     var_s = (noise_var / s_t_ + np.einsum("ni,nij,nj->n", g, cv, g) + walk_var * w_step)
     var_r = (noise_var / s_tau2_ + np.einsum("ni,nij,nj->n", h, cv, h) + walk_var * w_ramp)
+    if gm is not None and gm[0] > 0:
+        g_step, g_ramp = _gm_factors(lag, step, gm[1])
+        var_s = var_s + gm[0] * g_step
+        var_r = var_r + gm[0] * g_ramp
     f = (r0 / s_t_[:, None]) @ u                              # (len, M) along each sensor
     rho = (r1 / s_tau2_[:, None]) @ u
     lam_s = np.where(ok[:, None], f * f / var_s[:, None], 0.0)
@@ -371,53 +404,77 @@ def _glr(sums, theta, k, step, state, cov, noise_var, walk_var, u):
     return lam_s, lam_r, f, rho
 
 
-def _onset(m, x, dur, state, ref, k, k_end, step, noise_var, u_i, drop):
+def _onset(m, x, dur, state, cov, ref, k, k_end, step, noise_var, u_i, drop):
     """The onset of a fault along ``u_i`` after window ``ref``, before the detecting window
     ``k``, from the data up to ``k_end``.
 
-    The parity after ``ref`` is compared with its prediction from the state at ``ref`` (before
-    the fault); a step or a ramp starting after each candidate window is fitted to the
-    residual along ``u_i`` by weighted least squares, and the best (hypothesis, onset) and the
-    earliest onset whose statistic is within ``drop`` of the best (its likelihood interval)
-    are returned with the fault estimate: ``(hypothesis, theta_hat, theta_lo, estimate)``.
+    The parity after ``ref`` minus its prediction from the state at ``ref`` (the motion term
+    and the drift known by then) is fitted, for each candidate onset, with a correction of
+    the level and rate (what the prediction got wrong, with the state's covariance at ``ref``
+    as their prior: a free rate would take a ramp for itself) plus a step or a ramp from the
+    onset, by weighted least squares. The best (hypothesis, onset) and the
+    earliest onset at which either hypothesis is within ``drop`` of the best (the likelihood
+    interval) are returned with the fault estimate: ``(hypothesis, theta_hat, theta_lo,
+    estimate)``.
     """
     w = np.arange(ref + 1, k_end + 1)
     st = state[ref]
     tau = (w - ref) * step
     pred = st[0][None, :] + tau[:, None] * st[1][None, :] + x[w] @ st[2:5]
     r = (m[w] - pred) @ u_i
-    t_w = dur[w]
-    # suffix sums over w > theta of T, T w, T w^2, T r, T w r (w in window units)
-    idx = w.astype(float)
+    t_w = dur[w] / noise_var
+    z = (w - ref).astype(float)                      # window index from the reference
 
     def suffix(a):
         return np.concatenate([np.cumsum(a[::-1])[::-1], [0.0]])
-    s_t, s_tw, s_tww = suffix(t_w), suffix(t_w * idx), suffix(t_w * idx * idx)
-    s_tr, s_twr = suffix(t_w * r), suffix(t_w * idx * r)
-    theta = np.arange(ref, k).astype(float)              # candidate: first faulty w = theta+1
-    j = np.arange(theta.size)                              # suffix position of theta + 1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        step_num = s_tr[j]
-        step_den = s_t[j]
-        lam_s = np.where(step_den > 0, step_num**2 / (noise_var * step_den), 0.0)
-        ramp_num = step * (s_twr[j] - theta * s_tr[j])
-        ramp_den = step * step * (s_tww[j] - 2 * theta * s_tw[j] + theta * theta * s_t[j])
-        lam_r = np.where(ramp_den > 0, ramp_num**2 / (noise_var * ramp_den), 0.0)
-    hyp = STEP if lam_s.max() >= lam_r.max() else RAMP
-    lam = lam_s if hyp == STEP else lam_r
-    i_hat = int(np.argmax(lam))
-    inside = lam >= lam[i_hat] - drop
-    i_lo = i_hat
-    while i_lo > 0 and inside[i_lo - 1]:
-        i_lo -= 1
-    est = (step_num[i_hat] / step_den[i_hat] if hyp == STEP
-           else ramp_num[i_hat] / ramp_den[i_hat])
-    return hyp, int(theta[i_hat]), int(theta[i_lo]), float(est)
+    # totals over all windows (the local baseline 1, z) and suffix sums over w > theta
+    tot = {p: float(np.sum(t_w * z**p)) for p in range(3)}
+    tot_r = (float(np.sum(t_w * r)), float(np.sum(t_w * z * r)))
+    sfx = {p: suffix(t_w * z**p) for p in range(5)}
+    sfx_r = (suffix(t_w * r), suffix(t_w * z * r), suffix(t_w * z * z * r))
+    # prior information on the (level, rate per window) correction, residual units
+    p2 = cov[ref][:2, :2] * np.array([[1.0, step], [step, step * step]]) / noise_var
+    prior_info = np.linalg.inv(p2 + 1e-12 * np.eye(2) * max(np.trace(p2), 1e-30))
+    theta = np.arange(ref, k)
+    j = theta - ref                                   # suffix index of the first faulty window
+    c = (theta - ref).astype(float)                   # the onset in z units
+    lam = {}
+    est = {}
+    for hyp in (STEP, RAMP):
+        # fault regressor g: 1 (step) or (z - c) (ramp) for z > c
+        if hyp == STEP:
+            gg, g1, gz, gr = sfx[0][j], sfx[0][j], sfx[1][j], sfx_r[0][j]
+        else:
+            gg = sfx[2][j] - 2 * c * sfx[1][j] + c * c * sfx[0][j]
+            g1 = sfx[1][j] - c * sfx[0][j]
+            gz = sfx[2][j] - c * sfx[1][j]
+            gr = sfx_r[1][j] - c * sfx_r[0][j]
+        # normal equations of [1, z, g]: the fault coefficient and its variance by the Schur
+        # complement of the baseline block
+        a = np.array([[tot[0], tot[1]], [tot[1], tot[2]]]) + prior_info
+        a_inv = np.linalg.inv(a)
+        bg = np.stack([g1, gz], axis=1)                       # (n, 2)
+        schur = gg - np.einsum("ni,ij,nj->n", bg, a_inv, bg)
+        rb = np.array(tot_r)
+        num = gr - bg @ (a_inv @ rb)
+        ok = schur > 1e-12 * np.maximum(gg, 1e-300)
+        lam[hyp] = np.where(ok, num * num / np.where(ok, schur, 1.0), 0.0)
+        est[hyp] = np.where(ok, num / np.where(ok, schur, 1.0), 0.0)
+    hyp = STEP if lam[STEP].max() >= lam[RAMP].max() else RAMP
+    best = lam[hyp]
+    i_hat = int(np.argmax(best))
+    # the interval: every onset at which either hypothesis is within ``drop`` of the best (a
+    # weak ramp fits nearly as well as a later step)
+    inside = np.flatnonzero((lam[STEP] >= best[i_hat] - drop) | (lam[RAMP] >= best[i_hat] - drop))
+    i_lo = int(inside[0]) if inside.size else i_hat
+    value = est[hyp][i_hat] / (step if hyp == RAMP else 1.0)
+    return hyp, int(theta[i_hat]), int(theta[i_lo]), float(value)
 
 
 def glr_pass(win: Windows, m: np.ndarray, x: np.ndarray, u: np.ndarray, first: int,
              cfg: FdiConfig, noise_var: float, walk_var: float, c_sigma: float,
-             rate_sigma: float | None = None) -> tuple[PassResult, tuple]:
+             rate_sigma: float | None = None,
+             gm: tuple[float, float] | None = None) -> tuple[PassResult, tuple]:
     """Run the filter and the GLR tests of one active sensor set.
 
     Parameters
@@ -434,6 +491,11 @@ def glr_pass(win: Windows, m: np.ndarray, x: np.ndarray, u: np.ndarray, first: i
     cfg : FdiConfig
     noise_var, walk_var, c_sigma, rate_sigma : float
         See :func:`nuisance_filter`.
+    gm : (float, float), optional
+        Variance (whitened units^2) and correlation time (s) of the healthy bias instability.
+        The filter takes it as a level walk of ``2 variance / time`` (conservative over long
+        lags); the tests take its exact covariance since the onset (bounded: a slow ramp is
+        not hidden in a walk that the instability does not have).
 
     Returns
     -------
@@ -451,7 +513,8 @@ def glr_pass(win: Windows, m: np.ndarray, x: np.ndarray, u: np.ndarray, first: i
     centre_x = np.median(x[ok], axis=0) if ok.any() else np.zeros(3)
     mc = np.where(ok[:, None], m - centre_m, 0.0)
     xc = np.where(ok[:, None], x - centre_x, 0.0)
-    state, cov = nuisance_filter(mc, xc, dur, step, noise_var, walk_var, c_sigma, rate_sigma)
+    kf_walk = walk_var + (2.0 * gm[0] / gm[1] if gm is not None and gm[0] > 0 else 0.0)
+    state, cov = nuisance_filter(mc, xc, dur, step, noise_var, kf_walk, c_sigma, rate_sigma)
     sums = _Sums(mc, xc, dur)
     lags = onset_lags(cfg)
     n_sens = u.shape[1]
@@ -468,7 +531,8 @@ def glr_pass(win: Windows, m: np.ndarray, x: np.ndarray, u: np.ndarray, first: i
         if not k.size:
             continue
         theta = k - lag
-        lam_s, lam_r, f, rho = _glr(sums, theta, k, step, state, cov, noise_var, walk_var, u)
+        lam_s, lam_r, f, rho = _glr(sums, theta, k, step, state, cov, noise_var, walk_var, u,
+                                    gm)
         for hyp, lam, est in ((STEP, lam_s, f), (RAMP, lam_r, rho)):
             j = np.argmax(lam, axis=1)
             val = lam[np.arange(k.size), j]
@@ -497,26 +561,36 @@ def glr_pass(win: Windows, m: np.ndarray, x: np.ndarray, u: np.ndarray, first: i
         # The onset from the data after the detection too (post-mission; a ramp starts
         # quietly and at its detection its onset is poorly defined), against the baseline
         # predicted from well before the detecting onset.
-        k_end = min(n - 1, k + max(lag, round(60.0 / step)))
-        ref = max(first - 1, k - lag - int(cfg.exclusion_margin * lag) - 1, 0)
-        hyp, th_hat, th_lo, est = _onset(mc, xc, dur, state, ref, k, k_end, step, noise_var,
-                                         u[:, sensor], chi2.isf(cfg.onset_p, 1))
-        # the likelihood interval assumes the model; a margin of the detection latency on top
-        # (excluding a healthy sensor early costs a little noise, late leaves the fault in)
-        th_margin = int(th_hat - cfg.exclusion_margin * (k - th_hat))
+        k_end = min(n - 1, k + max(3 * lag, round(60.0 / step)))
+        # the reference before the onset, as far again as the detecting lag (the local
+        # baseline of the onset fit comes from the windows between)
+        ref = max(first - 1, 0, k - 2 * lag - round(60.0 / step))
+        hyp, th_hat, th_lo, est = _onset(mc, xc, dur, state, cov, ref, k, k_end, step,
+                                         noise_var, u[:, sensor], chi2.isf(cfg.onset_p, 1))
+        # the likelihood interval assumes the model; a margin of the detection latency (from
+        # the estimated onset, and from the detecting lag's) on top: excluding a healthy sensor
+        # early costs a little noise, late leaves the fault in
+        margin = cfg.exclusion_margin
+        th_margin = int(min(th_hat - margin * (k - th_hat), k - (1.0 + margin) * lag))
         th_lo = max(0, first - 1, min(th_lo, th_margin))
         return result, (int(k), sensor, hyp, th_hat, th_lo, est)
     return result, ()
 
 
-def noise_scale(yw: np.ndarray, dt: np.ndarray, v: np.ndarray) -> float:
+def noise_scale(yw: np.ndarray, dt: np.ndarray, v: np.ndarray, *,
+                max_pairs: int = 400_000) -> float:
     """Robust scale of the whitened parity per sample: 1 when the declared densities are right.
 
     From first differences of the per-sample parity (offsets and slow drifts cancel), the
     median absolute deviation scaled to a sigma: right on clean data whatever the parity's mean.
+    At most ``max_pairs`` pairs of consecutive samples, evenly spread, are used (a median does
+    not need every sample).
     """
-    p = (yw[1:] @ v.T) / np.sqrt(dt[1:, None])
-    d = np.diff(p, axis=0).ravel()
-    if d.size == 0:
+    n = yw.shape[0]
+    if n < 3:
         return 1.0
+    i = np.arange(1, n - 1, max(1, (n - 2) // max_pairs))
+    a = (yw[i] @ v.T) / np.sqrt(dt[i, None])
+    b = (yw[i + 1] @ v.T) / np.sqrt(dt[i + 1, None])
+    d = (b - a).ravel()
     return float(1.482602218505602 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))

@@ -5,9 +5,10 @@ parity.csv (docs/products.md) has one row per FDI window and block: ``t`` the wi
 ``block`` (gyro | accel), ``parity_1 .. parity_<M-3>`` the full block's whitened parity mean
 over the window (dimensionless: per component standard normal per second of data without a
 fault, apart from the healthy offset), ``statistic`` the largest GLR statistic of the sensors
-in use there and ``threshold`` its threshold (empty where not tested), ``hypothesis`` (step |
-ramp) and ``sensor`` (e.g. accel_3) of that statistic, ``lag`` its onset lag (s), ``n_active``
-the sensors in use, ``excluded`` those excluded so far (``;``-separated names).
+tested there (up to a detection, those of the detecting test) and ``threshold`` its threshold
+(empty where not tested), ``hypothesis`` (step | ramp) and ``sensor`` (e.g. accel_3) of that
+statistic, ``lag`` its onset lag (s), ``n_active`` the sensors in the combination, ``excluded``
+those left out by then (``;``-separated names).
 """
 
 from __future__ import annotations

@@ -127,10 +127,11 @@ def imu_body_increments(survey, config: PreprocessConfig, note) -> tuple:
                 raise InputError(f"calibration.toml: [{block}] has {len(b)} sensors: a redundant "
                                  "IMU needs at least 4 per block (a triad is [imu].kind "
                                  '"increments" or "rates")')
-            density, walk, drift = declared_noise(sc.imu, block, config.fdi)
+            density, walk, drift, instability = declared_noise(sc.imu, block, config.fdi)
             res = combine_redundant(t, np.asarray(data, dtype=float), np.asarray(b.axes),
                                     scale=b.scale, bias=b.bias, nonlinearity=b.nonlinearity,
                                     noise_density=density, bias_walk=walk, bias_drift=drift,
+                                    bias_instability=instability,
                                     detect=config.redundant_detect, config=config.fdi,
                                     gap_factor=config.gap_factor)
             redundant[block] = res

@@ -84,11 +84,13 @@ class RedundantResult:
 
     Per FDI window (``window_t`` its end time, s): ``window_parity`` (n_w, M-3) the full
     block's whitened parity mean (NaN: no data), ``window_statistic`` the largest GLR statistic
-    of the active set there and ``threshold`` its threshold (NaN: not tested),
+    of the sensors tested there (up to a detection those of the detecting pass) and
+    ``threshold`` its threshold (NaN: not tested),
     ``window_sensor`` the sensor of that statistic (-1 none), ``window_hypothesis`` 0 step /
-    1 ramp (-1 none), ``window_lag`` its onset lag (s), ``window_active`` the number of active
-    sensors. ``noise_density`` (M,) per sensor (input units per sqrt(Hz)), ``noise_declared``
-    whether it was given, ``noise_scale`` the measured parity noise over it, per FDI pass.
+    1 ramp (-1 none), ``window_lag`` its onset lag (s), ``window_active`` the number of sensors
+    in the combination. ``noise_density`` (M,) per sensor (input units per sqrt(Hz)),
+    ``noise_declared`` whether it was given, ``noise_scale`` the measured parity noise over it,
+    per FDI pass.
     """
 
     combined: np.ndarray
@@ -156,6 +158,7 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
                       noise_density: np.ndarray | float | None = None,
                       bias_walk: np.ndarray | float = 0.0,
                       bias_drift: np.ndarray | float | None = None,
+                      bias_instability: tuple[float, float] | None = None,
                       detect: bool = True, config: FdiConfig | None = None,
                       gap_factor: float = 1.5) -> RedundantResult:
     """Combine a redundant block into body-frame increments, with fault detection and isolation.
@@ -178,11 +181,14 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
         the parity.
     bias_walk : float or ndarray (M,)
         Random walk of each healthy sensor's bias, input units per s per sqrt(s) (the survey's
-        bias random walk plus ``sigma sqrt(2 / tau)`` of its instability): the parity level the
-        detector lets drift without an alarm.
+        bias random walk): the parity level the detector lets wander without an alarm.
     bias_drift : float or ndarray (M,), optional
         One sigma of each healthy sensor's constant bias drift rate, input units per s (the
         survey's ``*_bias_drift``): the prior of the drift the detector learns; None: diffuse.
+    bias_instability : (float, float), optional
+        The healthy bias instability: one sigma (input units) and correlation time (s) of a
+        first-order Gauss-Markov process per sensor (the survey's ``*_bias_instability`` and
+        ``*_bias_time``).
     detect : bool
         Run the FDI; False only combines.
     config : FdiConfig, optional
@@ -238,6 +244,7 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
     scales = []
     if detect and n_w >= 3:
         first = 0
+        shown = 0           # windows from here on report this pass (earlier: the detecting one)
         act = np.ones(m, dtype=bool)
         while act.sum() >= 4:
             idx, v, u, norms, op = _active_geometry(axes, weights, act)
@@ -252,14 +259,18 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
             # The measured noise when it exceeds the declared (noisier sensors must not
             # alarm), the declared when it is lower (quieter is no reason to test tighter).
             noise_var = max(s * s, 1.0) if declared else max(s * s, 1e-24)
-            res, hit = glr_pass(win, mw, xw, u, first, cfg, noise_var, q2, c_sigma, rate_sigma)
-            sl = slice(first, n_w)
+            gm = None
+            if bias_instability is not None and bias_instability[0] > 0:
+                gm = (float(np.mean(bias_instability[0] ** 2 * weights[idx])),
+                      float(bias_instability[1]))
+            res, hit = glr_pass(win, mw, xw, u, first, cfg, noise_var, q2, c_sigma, rate_sigma,
+                                gm)
+            sl = slice(shown, n_w)
             w_stat[sl] = res.stat[sl]
             w_thr[sl] = np.where(np.isfinite(res.stat[sl]), res.threshold, np.nan)
             w_sensor[sl] = np.where(res.sensor[sl] >= 0, idx[np.maximum(res.sensor[sl], 0)], -1)
             w_hyp[sl] = res.hypothesis[sl]
             w_lag[sl] = res.lag[sl] * win.length
-            w_nact[sl] = act.sum()
             if not hit:
                 break
             k, j, hyp, th_hat, th_lo, est = hit
@@ -276,13 +287,16 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
                 hypothesis=HYPOTHESES[hyp], t_exclude=t_excl))
             if not isolated:
                 break
-            # Re-test from the exclusion on with the others; windows after it are replaced.
+            # Re-test from the exclusion on with the others; the windows after the detection
+            # report the new pass (up to it, the detecting one: the evidence).
             first = max(th_lo, 0)
+            shown = k + 1
             act = act.copy()
             act[sensor] = False
             start = int(np.searchsorted(t, t_excl, side="left"))
             active[start + 1:, sensor] = False
-            w_stat[first:] = np.nan
+            w_nact[first:] = act.sum()
+            w_stat[shown:] = np.nan
     combined = np.zeros((n, 3))
     # The active set only changes at the exclusions: combine segment by segment.
     cuts = sorted({1, n, *(int(np.searchsorted(t, e.t_exclude, side="left")) + 1
@@ -302,17 +316,21 @@ def combine_redundant(t: np.ndarray, increments: np.ndarray, axes: np.ndarray, *
         noise_scale=np.array(scales), noise_declared=declared)
 
 
-def declared_noise(imu_cfg, block: str, fdi) -> tuple[float | None, float, float | None]:
-    """The survey's white-noise density, bias random walk and bias drift of one sensor.
+def declared_noise(imu_cfg, block: str, fdi) -> tuple:
+    """The survey's noise figures for one sensor of a block, in input units.
 
-    ``imu_cfg`` is survey.toml's ``[imu]`` (:class:`vgrav.surveys.schema.ImuSection`) and
-    ``fdi`` the :class:`~vgrav.pipeline.preprocess.fdi.FdiConfig` (its floors). Density:
-    ``[imu].gyro_arw`` (deg/sqrt(h) -> rad/sqrt(s)) or ``accel_vrw`` (mGal/sqrt(Hz) ->
-    m/s^2/sqrt(Hz)); None (estimated from the parity) when not positive. Random walk (input
-    units per s per sqrt(s)): the declared bias random walk plus ``sigma sqrt(2 / tau)`` of the
-    instability (its short-term walk), at least the configuration's floor. Drift (input units
-    per s): ``[imu].*_bias_drift`` (deg/h per h, mGal/h), at least the floor; None when not
-    given.
+    ``imu_cfg`` is survey.toml's ``[imu]`` (:class:`vgrav.surveys.schema.ImuSection`, or the
+    simulator's :class:`vgrav.surveys.scenario_sections.ImuSpec`) and ``fdi`` the
+    :class:`~vgrav.pipeline.preprocess.fdi.FdiConfig` (its floors). Returns ``(density, walk,
+    drift, instability)``:
+
+    * density: ``[imu].gyro_arw`` (deg/sqrt(h) -> rad/sqrt(s)) or ``accel_vrw`` (mGal/sqrt(Hz)
+      -> m/s^2/sqrt(Hz)); None (estimated from the parity) when not positive;
+    * walk, per s per sqrt(s): the declared bias random walk, at least the floor;
+    * drift, per s: ``[imu].*_bias_drift`` (deg/h per h, mGal/h), at least the floor; None when
+      not given;
+    * instability: (sigma, tau) of ``*_bias_instability`` (deg/h, mGal) and ``*_bias_time``
+      (s), or None.
     """
     if block == "gyro":
         density = imu_cfg.gyro_arw * _DEG_PER_SQRT_H
@@ -332,8 +350,8 @@ def declared_noise(imu_cfg, block: str, fdi) -> tuple[float | None, float, float
         inst_unit = MGAL
         drift = imu_cfg.accel_bias_drift
         drift = None if drift is None else max(drift, fdi.accel_drift_floor) * MGAL / 3600.0
-    walk2 = (rw * unit) ** 2 + (2.0 * (inst * inst_unit) ** 2 / tau if tau > 0 else 0.0)
-    return (density if density > 0 else None), float(max(np.sqrt(walk2), floor)), drift
+    instability = (inst * inst_unit, float(tau)) if inst > 0 and tau > 0 else None
+    return (density if density > 0 else None), float(max(rw * unit, floor)), drift, instability
 
 
 def inject_fault(t: np.ndarray, increments: np.ndarray, sensor: int, *, kind: str,
