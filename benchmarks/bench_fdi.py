@@ -1,4 +1,4 @@
-"""Benchmark: fault detection and isolation of the redundant IMU (docs/calibration.md section 8).
+"""Benchmark: fault detection and isolation of the redundant IMU (docs/calibration.md section 9).
 
 The six-gyro and six-accelerometer cone blocks are simulated with the survey simulator's own
 sensor models (:mod:`vgrav.surveys.sensor_models`: per-sensor axis and scale errors against the
@@ -36,7 +36,7 @@ from docs_section import replace_section
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "calibration.md"
-SECTION = "## 8. Fault detection benchmark"
+SECTION = "## 9. Fault detection benchmark"
 
 DEG_H = math.pi / 180.0 / 3600.0
 MGAL = 1e-5

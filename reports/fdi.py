@@ -83,8 +83,8 @@ def fdi_sections(directory: Path, summary: Mapping, *, figures: bool = True) -> 
         "onset, against a Kalman-filtered model of the healthy parity (the survey's noise, "
         "bias random walk and drift figures, calibration errors that follow the motion). The "
         "threshold is set for the design false-alarm rate below; an isolated sensor is left out "
-        "of the combination from before its estimated onset (docs/calibration.md, sections 7 "
-        "and 8).")]
+        "of the combination from before its estimated onset (docs/calibration.md, sections 8 "
+        "and 9).")]
     blocks = fdi.get("blocks") if isinstance(fdi.get("blocks"), Mapping) else {}
     rows, events = [], []
     for name, b in blocks.items():

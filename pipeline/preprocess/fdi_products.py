@@ -120,7 +120,7 @@ def fdi_summary(redundant: dict, config) -> dict:
             "events": [event_record(block, e) for e in r.events],
         }
     return {"method": "GLR of a step or ramp per sensor over growing windows, Kalman-filtered "
-                      "healthy parity (docs/calibration.md section 7)",
+                      "healthy parity (docs/calibration.md section 8)",
             "window_s": config.window, "false_alarm_rate_per_h": config.false_alarm_rate,
             "confirm": config.confirm, "max_lag_s": config.max_lag,
             "units": {PARITY_CSV: dict(UNITS)}, "blocks": blocks}
