@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from vgrav.pipeline.products.files import PARITY_CSV
 from vgrav.reports import html as H
 
 __all__ = ["fdi_sections"]
 
 log = logging.getLogger(__name__)
 
-PARITY_CSV = "parity.csv"
 _COLOURS = {"gyro": "#1b9e77", "accel": "#7570b3"}
 
 

@@ -9,13 +9,13 @@ updates the ``crossovers`` key of ``summary.json`` and writes ``report.html``, e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,9 @@ from vgrav.pipeline.crossovers.crossings import along_track_distance, find_cross
 from vgrav.pipeline.crossovers.levelling import LevellingResult, apply_levelling, level_lines
 from vgrav.reports import figures as figs
 from vgrav.reports import html as H
+from vgrav.reports import view3d as v3d
 from vgrav.reports.crossovers_csv import read_crossovers, write_crossovers
+from vgrav.reports.holdout import holdout
 from vgrav.reports.products import (
     Products,
     finite_json,
@@ -35,6 +37,7 @@ from vgrav.reports.products import (
     read_products,
     track_crs,
 )
+from vgrav.reports.quality import QAThresholds, map_sigma_sentence, quality_statement
 from vgrav.reports.sections import build_sections, header, quality_table
 from vgrav.reports.statistics import (
     coe_statistics,
@@ -46,7 +49,8 @@ from vgrav.reports.statistics import (
 from vgrav.surveys.atomic import atomic_path
 from vgrav.surveys.errors import InputError
 
-__all__ = ["ReportResult", "build_report", "quality_statement", "DEFAULT_KINDS"]
+__all__ = ["DEFAULT_KINDS", "QAThresholds", "ReportResult", "build_report",
+           "quality_statement"]
 
 log = logging.getLogger(__name__)
 
@@ -68,49 +72,6 @@ class ReportResult:
     notes: list[str] = field(default_factory=list)
 
 
-def quality_statement(stats: pd.DataFrame, n_crossings: int) -> tuple[str, bool]:
-    """The plain sentence of quality, from the adjusted (else raw) dg crossovers.
-
-    Returns the sentence and whether it is a positive statement (False: nothing to state).
-    """
-    for stage in ("adjusted", "raw"):
-        if (stage, "dg") in stats.index and stats.loc[(stage, "dg"), "n"] > 0:
-            row = stats.loc[(stage, "dg")]
-            n = int(row["n"])
-            text = f"Internal accuracy {row['internal_accuracy']:.2f} mGal from {n} crossovers"
-            extras = []
-            for comp in ("xi", "eta"):
-                if (stage, comp) in stats.index and stats.loc[(stage, comp), "n"] > 0:
-                    extras.append(f"{comp} {stats.loc[(stage, comp), 'internal_accuracy']:.2f}"
-                                  " arcsec")
-            if extras:
-                text += f" ({', '.join(extras)})"
-            if stage == "raw":
-                text += "; raw per-line values, no adjusted solution available"
-            return text + ".", True
-    if n_crossings == 0:
-        return "No crossovers: the internal accuracy cannot be estimated from this survey.", False
-    return "No finite crossover errors: the internal accuracy cannot be estimated.", False
-
-
-def _map_sigma_sentence(prod: Products) -> str:
-    """The map's own uncertainty: median 1-sigma of dg, xi, eta over the nodes with values."""
-    if prod.map is None:
-        return ""
-    parts = []
-    for comp, unit in (("dg", "mGal"), ("xi", "arcsec"), ("eta", "arcsec")):
-        sig = prod.map.bands.get(f"{comp}_sigma")
-        val = prod.map.bands.get(comp)
-        if sig is None or val is None:
-            continue
-        ok = np.isfinite(sig) & np.isfinite(val)
-        if ok.any():
-            parts.append(f"{comp} {np.median(sig[ok]):.2f} {unit}")
-    if not parts:
-        return ""
-    return f"Map 1σ (median over the mapped nodes): {', '.join(parts)}."
-
-
 def _line_kinds(prod: Products, notes: list[str]) -> pd.Series:
     """Kind of every track row (``unknown`` without lines.csv)."""
     track = prod.track
@@ -128,6 +89,14 @@ def _line_kinds(prod: Products, notes: list[str]) -> pd.Series:
     notes.append("no lines.csv found: every labelled line takes part in the crossovers "
                  "(kinds unknown)")
     return pd.Series("unknown", index=track.index)
+
+
+def _n_crossings(table: pd.DataFrame) -> int:
+    """Distinct crossings between different lines (self-crossings measure no line error)."""
+    if not len(table):
+        return 0
+    other = table["line_a"].astype(str) != table["line_b"].astype(str)
+    return int(table.loc[other, "crossing_id"].nunique())
 
 
 def _threshold_map(threshold) -> dict[str, float]:
@@ -244,7 +213,8 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
                  levelling_mode: str = "t", datum: str = "mean",
                  repeat_tolerance: float = 50.0, figures: bool = True, view3d: bool = True,
                  max_profiles: int = 3, profile_dpi: int = 80,
-                 output: str | os.PathLike | None = None) -> ReportResult:
+                 output: str | os.PathLike | None = None,
+                 qa: QAThresholds | None = None, progress=None) -> ReportResult:
     """Build the QA report of a products folder.
 
     Parameters
@@ -282,13 +252,17 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     ReportResult
     """
     t_start = time.perf_counter()
+    qa = qa or QAThresholds()
     timings: dict[str, float] = {}
     tick = [time.perf_counter()]
+    steps = ("read", "crossovers", "statistics", "figures", "profiles", "render", "html")
 
     def lap(name: str) -> None:
         now = time.perf_counter()
         timings[name] = now - tick[0]
         tick[0] = now
+        if progress is not None and name in steps:
+            progress(steps.index(name) + 1, len(steps), name)
 
     directory = Path(products_dir)
     prod = read_products(directory, lines=lines)
@@ -299,6 +273,70 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         prod.track = project_track(prod.track, crs)
     lap("read")
 
+    # figures: the ones that need no crossover statistics start drawing now, in worker
+    # processes, while the parent computes the statistics
+    pool = figs.FigurePool()
+    figure_html: list[tuple[str, bytes, str, str]] = []   # (group, png, caption, alt)
+
+    def add_fig(group: str, job, caption: str, alt: str, dpi: int = figs.DPI) -> None:
+        """``job``: PNG bytes, or ``(function name in figures, args, kwargs)``: drawn in a
+        worker process from now on (figs.FigurePool)."""
+        if isinstance(job, bytes):
+            figure_html.append((group, job, caption, alt))
+            return
+        name, args, kwargs = job
+        figure_html.append((group, pool.submit((name, args, kwargs, dpi)), caption, alt))
+
+    crs_name = ""
+    if crs is not None:
+        try:
+            crs_name = f"EPSG:{crs.to_epsg()}" if crs.to_epsg() else crs.name
+        except Exception:  # a CRS without an EPSG code keeps its name
+            crs_name = str(getattr(crs, "name", ""))
+    track_xy = None
+    if prod.track is not None:
+        # a few thousand vertices draw the same line on a map as 30 000 (and 10x faster)
+        step = max(len(prod.track) // 4000, 1)
+        track_xy = (prod.track["x"].to_numpy()[::step], prod.track["y"].to_numpy()[::step])
+    view3d_note = "3D view not requested"
+    render = None
+    if figures and view3d and prod.map is not None and prod.track is not None:
+        # the 3D view renders in a child process while the other figures are drawn
+        depth = prod.track["depth"].to_numpy(float)
+        if not np.isfinite(depth).any():
+            depth = -prod.track["h"].to_numpy(float)
+        html_dir = Path(output).parent if output is not None else directory
+        render = v3d.Render3D(prod.map, (prod.track["x"].to_numpy(),
+                                          prod.track["y"].to_numpy(), depth),
+                               vtk_path=html_dir / "view3d.vtm",
+                               reference_depth=prod.map.scalars.get("reference_depth_m",
+                                                                    float("nan")))
+    elif figures and view3d:
+        view3d_note = "3D view needs both map and track"
+    if figures:
+        if prod.map is not None:
+            mx_xy = track_xy
+            add_fig("maps", ("map_figure", (prod.map,), {"track_xy": mx_xy,
+                                                          "crs_name": crs_name}),
+                    f"Product maps from {prod.map.source}: gravity disturbance δg and deflections "
+                    "ξ, η (top), their 1σ uncertainty (bottom), with the solved track (black). "
+                    "Grey: no data.", "maps of dg, xi, eta and their sigmas")
+        if prod.sensors is not None and len(prod.sensors):
+            units = {}
+            sens = prod.summary.get("sensors")
+            if isinstance(sens, Mapping) and isinstance(sens.get("units"), Mapping):
+                units = {str(k): str(v) for k, v in sens["units"].items()}
+            add_fig("sensors", ("sensors_figure", (prod.sensors,), {"units": units}),
+                    "Estimated sensor errors over time (line) with their 1σ band. sensors.csv "
+                    "holds SI values (summary.json 'units'); accelerometer terms are shown in "
+                    "mGal, gyro terms in deg/h, misalignments in arcsec, scale factors as their "
+                    "error in ppm (K − 1 for a factor K).", "sensor bias estimates")
+        if prod.residuals is not None and len(prod.residuals):
+            add_fig("sensors", ("residuals_figure", (prod.residuals,), {}),
+                    "Normalized residuals (residual / σ) per sensor: accepted (blue) and rejected "
+                    "(red) by the robust loss, against the standard normal density.",
+                    "residual distributions")
+
     options = {"min_angle": min_angle, "min_dt": min_dt, "self_crossings": self_crossings,
                "ends": ends, "min_speed": min_speed}
     table, computed, rejected, sel_info = _read_or_find(prod, recompute=recompute, kinds=kinds,
@@ -308,7 +346,10 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
 
         lon_c = float(np.nanmean(table["lon"]))
         lat_c = float(np.nanmean(table["lat"]))
-        crs = CRS.from_epsg((32600 if lat_c >= 0 else 32700) + int((lon_c + 180) // 6) % 60 + 1)
+        from vgrav.factors.earth.geodesy import utm_epsg
+
+        crs = CRS.from_epsg(utm_epsg(lon_c, lat_c))
+        crs_name = f"EPSG:{crs.to_epsg()}"
     if crs is not None:
         table = _ensure_xy(table, crs)
     xpath = directory / "crossovers.csv"
@@ -336,11 +377,27 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         if any(len(t) for t in stages_tables) else table.iloc[:0]
     stage_order = [s for s in ("raw", "levelled", "adjusted") if (all_stages["stage"] == s).any()]
     stats = coe_statistics(all_stages, stages=stage_order)
-    n_crossings = int(table["crossing_id"].nunique()) if len(table) else 0
-    statement, positive = quality_statement(stats, n_crossings)
+    for comp, res in levelling.items():
+        if res.dof < qa.min_dof and ("levelled", comp) in stats.index:
+            # fit residuals at (nearly) no degrees of freedom: zero by construction, not shown
+            stats.loc[("levelled", comp), [c for c in stats.columns if c != "n"]] = np.nan
+    n_crossings = _n_crossings(table)
+    held = {}
+    if len(raw):
+        held = holdout(raw, mode=qa.holdout_mode, line_refs=line_refs)
+    statement, positive = quality_statement(stats, n_crossings, holdout=held, thresholds=qa)
     thresholds = _threshold_map(threshold)
-    flag_stage = adj if len(adj) else raw
-    flagged, used_thr = flag_crossovers(flag_stage, thresholds=thresholds, n_sigma=n_sigma)
+    # flags on the errors that carry information: levelled (with enough degrees of freedom),
+    # else raw; the joint solution's adjusted errors are small by construction
+    lev_ok = [t for t in stages_tables if len(t) and (t["stage"] == "levelled").all()]
+    if lev_ok and levelling and min(r.dof for r in levelling.values()) >= qa.min_dof:
+        flag_stage = lev_ok[0]
+    else:
+        flag_stage = raw if len(raw) else adj
+    flag_stage = flag_stage[flag_stage["line_a"].astype(str) != flag_stage["line_b"].astype(str)]\
+        if len(flag_stage) else flag_stage
+    flagged, used_thr = flag_crossovers(flag_stage, thresholds=thresholds, n_sigma=n_sigma,
+                                        min_count=qa.min_crossovers)
     per_line = {}
     for stage_name, stab in (("raw", raw), ("adjusted", adj)):
         if len(stab):
@@ -367,7 +424,6 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
 
     # summary.json crossovers section
     section = {
-        "generated": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "n_crossings": n_crossings,
         "n_touching": int(adj["touch"].sum()) if "touch" in adj.columns and len(adj) else 0,
         "n_self": int((adj["line_a"] == adj["line_b"]).sum()) if len(adj) else 0,
@@ -375,9 +431,17 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         "internal_accuracy": {comp: float(stats.loc[(s, comp), "internal_accuracy"])
                               for s in ("adjusted",) if s in stage_order
                               for comp in COMPONENTS},
+        "internal_accuracy_note": "rms/sqrt(2) of the adjusted crossover errors: in a joint "
+                                  "solution small by construction, not an accuracy",
+        "holdout": {c: {"n": h.n, "n_crossings": int(h.d["crossing_id"].nunique())
+                        if len(h.d) else 0, "rms": h.rms, "accuracy": h.accuracy,
+                        "n_lines": h.n_lines, "n_lines_skipped": h.n_lines_skipped,
+                        "mode": qa.holdout_mode} for c, h in held.items()},
+        "qa_thresholds": dataclasses.asdict(qa),
         "units": dict(UNITS),
         "statistics": _stats_json(stats),
-        "flagged": {"stage": "adjusted" if len(adj) else "raw", "n": len(flagged),
+        "flagged": {"stage": str(flag_stage["stage"].iloc[0]) if len(flag_stage) else None,
+                    "n": len(flagged),
                     "thresholds": used_thr},
         "levelling": _levelling_json(levelling),
         "repeat_lines": [
@@ -387,80 +451,36 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         "settings": {**options, "kinds": list(kinds) if kinds is not None else None,
                      "levelling_mode": levelling_mode, "datum": datum,
                      "computed": computed, "raw_source": prod.raw_source or None},
-        "wall_time_s": None,
     }
 
-    # figures
-    figure_html: list[tuple[str, bytes, str, str]] = []   # (group, png, caption, alt)
-
-    def add_fig(group: str, fig_or_png, caption: str, alt: str, dpi: int = 110) -> None:
-        png = fig_or_png if isinstance(fig_or_png, bytes) else figs.to_png(fig_or_png, dpi=dpi)
-        figure_html.append((group, png, caption, alt))
-
-    crs_name = ""
-    if crs is not None:
-        try:
-            crs_name = f"EPSG:{crs.to_epsg()}" if crs.to_epsg() else crs.name
-        except Exception:  # a CRS without an EPSG code keeps its name
-            crs_name = str(getattr(crs, "name", ""))
-    track_xy = None
-    if prod.track is not None:
-        # a few thousand vertices draw the same line on a map as 30 000 (and 10x faster)
-        step = max(len(prod.track) // 4000, 1)
-        track_xy = (prod.track["x"].to_numpy()[::step], prod.track["y"].to_numpy()[::step])
-    view3d_note = "3D view not requested"
-    render = None
-    if figures and view3d and prod.map is not None and prod.track is not None:
-        # the 3D view renders in a child process while the other figures are drawn
-        depth = prod.track["depth"].to_numpy(float)
-        if not np.isfinite(depth).any():
-            depth = -prod.track["h"].to_numpy(float)
-        render = figs.Render3D(prod.map, (prod.track["x"].to_numpy(),
-                                          prod.track["y"].to_numpy(), depth))
-    elif figures and view3d:
-        view3d_note = "3D view needs both map and track"
     if figures:
-        if prod.map is not None:
-            mx_xy = track_xy
-            add_fig("maps", figs.map_figure(prod.map, track_xy=mx_xy, crs_name=crs_name),
-                    f"Product maps from {prod.map.source}: gravity disturbance δg and deflections "
-                    "ξ, η (top), their 1σ uncertainty (bottom), with the solved track (black). "
-                    "Grey: no data.", "maps of dg, xi, eta and their sigmas")
         if len(table):
-            add_fig("crossovers", figs.crossover_map_figure(table, track_xy=track_xy,
-                                                            crs_name=crs_name),
+            add_fig("crossovers", ("crossover_map_figure", (table,),
+                                   {"track_xy": track_xy, "crs_name": crs_name}),
                     "Crossover errors (earlier minus later pass) at the crossing points, raw "
                     "per-line values (left) and the joint adjusted solution (right), on one "
                     "colour scale per component.", "crossover error maps")
-            add_fig("crossovers", figs.coe_histogram_figure(all_stages),
+            add_fig("crossovers", ("coe_histogram_figure", (all_stages,), {}),
                     "Distribution of the crossover errors by stage: raw per-line values, the "
                     "same after x2sys-style least-squares levelling, and the joint solution.",
                     "crossover error histograms")
-        if prod.sensors is not None and len(prod.sensors):
-            units = {}
-            sens = prod.summary.get("sensors")
-            if isinstance(sens, Mapping) and isinstance(sens.get("units"), Mapping):
-                units = {str(k): str(v) for k, v in sens["units"].items()}
-            add_fig("sensors", figs.sensors_figure(prod.sensors, units=units),
-                    "Estimated sensor errors over time (line) with their 1σ band. sensors.csv "
-                    "holds SI values; accelerometer terms are shown in mGal, gyro terms in deg/h, "
-                    "scale factors in ppm.", "sensor bias estimates")
-        if prod.residuals is not None and len(prod.residuals):
-            add_fig("sensors", figs.residuals_figure(prod.residuals),
-                    "Normalized residuals (residual / σ) per sensor: accepted (blue) and rejected "
-                    "(red) by the robust loss, against the standard normal density.",
-                    "residual distributions")
         lap("figures")
         # profiles: every line in stacked figures (one per kind), the worst lines in detail
         if prod.track is not None and sel_info is not None:
             _profiles(prod, sel_info, adj, per_line, add_fig, notes, max_profiles=max_profiles,
                       dpi=profile_dpi)
         lap("profiles")
+        pngs = pool.results()
+        figure_html[:] = [(g, pngs[p] if isinstance(p, int) else p, c, a)
+                          for g, p, c, a in figure_html]
+        lap("render")
         if render is not None:
             png, view3d_note = render.result()
             if png is not None:
                 add_fig("view3d", png, "3D view: the solved trajectory (black, depth exaggerated "
-                        "5×) above the δg map surface (height and colour ∝ δg).",
+                        "5×) above the δg map surface (height and colour ∝ δg). The same scene "
+                        "with the deflection arrows, in true coordinates, is view3d.vtm "
+                        "(ParaView: File > Open).",
                         "3D view of trajectory over the anomaly surface")
             lap("view3d_wait")
     else:
@@ -469,33 +489,35 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     sections = build_sections(prod, table, all_stages, stats, stage_order, statement,
                               levelling, per_line, flagged, used_thr, repeats, repeat_stats,
                               rejected, options, kinds, sel_info, figure_html, view3d_note, notes,
-                              n_sigma, thresholds, crs_name, computed)
+                              n_sigma, thresholds, crs_name, computed, holdout=held, qa=qa)
     from vgrav.reports.fdi import fdi_sections  # redundant IMU: the fault detection
     sections[-1:-1] = fdi_sections(directory, prod.summary, figures=figures)
     title, kicker, meta = header(prod, n_crossings)
     quality_cls = "quality" if positive else "quality warn"
-    map_sigma = _map_sigma_sentence(prod)
+    map_sigma = map_sigma_sentence(prod)
     quality_html = (f"<div class=\"{quality_cls}\"><p class=\"statement\">{H.esc(statement)}</p>"
                     + (f"<p class=\"statement\">{H.esc(map_sigma)}</p>" if map_sigma else "")
-                    + quality_table(stats, stage_order, levelling)
-                    + "<p class=\"meta\">Internal accuracy = rms of the crossover errors / √2 "
-                      "(section 5): the repeatability of the survey at its crossings, not its "
-                      "absolute accuracy. The map's 1σ includes what crossovers cannot see "
-                      "(errors common to every line, such as the absolute level).</p></div>")
+                    + quality_table(stats, stage_order, levelling, holdout=held, qa=qa)
+                    + "<p class=\"meta\">Hold-out accuracy (section 5): every crossing predicted "
+                      "from the other lines, levelled without the line itself, and the line's "
+                      "offset from its other crossings; rms / √2 of those misclosures. The "
+                      "adjusted crossover errors of the joint solution are small by "
+                      "construction (both passes read the same map nodes) and are no accuracy. "
+                      "No crossover measure sees errors common to every line (the absolute "
+                      "level): the map's level 1σ states them.</p></div>")
     versions = _versions()
-    footer = (f"Generated {H.esc(section['generated'])} by vgrav {H.esc(versions['vgrav'])} "
-              f"reports from <code>{H.esc(directory.resolve())}</code>. "
+    footer = (f"Made by vgrav {H.esc(versions['vgrav'])} reports. "
               + H.esc(", ".join(f"{k} {v}" for k, v in versions.items() if k != "vgrav")) + ".")
     doc = H.render_document(title=title, kicker=kicker, meta=meta, quality_html=quality_html,
                             sections=sections, footer=footer)
     html_path = Path(output) if output is not None else directory / "report.html"
     H.write_html(html_path, doc)
     lap("html")
-    section["wall_time_s"] = time.perf_counter() - t_start
-    summary_path = directory / "summary.json"
-    _update_summary(summary_path, section)
     timings["total"] = time.perf_counter() - t_start
-    log.info("report: %s (%d crossovers, %.1f s)", html_path, n_crossings, timings["total"])
+    summary_path = directory / "summary.json"
+    _update_summary(summary_path, section, timings)
+    log.info("report: %s (%d crossovers, %.1f s)", html_path.name, n_crossings,
+             timings["total"])
     return ReportResult(html_path=html_path, crossovers_path=xpath if xpath.exists() else None,
                         summary_path=summary_path, table=all_stages, statistics=stats,
                         quality_statement=statement, crossovers_section=section,
@@ -531,9 +553,10 @@ def _profiles(prod: Products, sel_info, adj: pd.DataFrame, per_line: Mapping, ad
                 # fractional row position of each crossover along the line
                 marks[line] = np.interp(d, ls["dist"].to_numpy(), np.arange(len(ls)))
     for kind, kind_lines in groups.items():
-        add_fig("profiles", figs.stacked_profiles_figure(
-            [(n, per_line_df[n]) for n in kind_lines], raw=raw_df or None, crossings=marks,
-            title=f"{kind} lines"),
+        add_fig("profiles", ("stacked_profiles_figure",
+                             ([(n, per_line_df[n]) for n in kind_lines],),
+                             {"raw": raw_df or None, "crossings": marks,
+                              "title": f"{kind} lines"}),
             f"Profiles of all {len(kind_lines)} {kind} line(s), stacked in time order (bottom "
             "first), each relative to the median of its adjusted values: adjusted (green), raw "
             "per-line (orange, same reference: its separation is the raw line's error), "
@@ -550,9 +573,9 @@ def _profiles(prod: Products, sel_info, adj: pd.DataFrame, per_line: Mapping, ad
         crossing_marks = pd.DataFrame({"dist": np.interp(marks.get(line, []),
                                                          np.arange(len(ls)),
                                                          ls["dist"].to_numpy())})
-        add_fig("profiles", figs.profile_figure(ls, raw=raw_df.get(line),
-                                                crossings=crossing_marks,
-                                                title=f"line {line} ({kind})"),
+        add_fig("profiles", ("profile_figure", (ls,),
+                             {"raw": raw_df.get(line), "crossings": crossing_marks,
+                              "title": f"line {line} ({kind})"}),
                 f"Along-track profiles of line {line} ({kind}), one of the lines with the "
                 f"largest {stage} crossover errors: adjusted values with 1σ band, raw per-line "
                 "values for comparison; dotted lines mark crossovers.",
@@ -563,8 +586,9 @@ def _profiles(prod: Products, sel_info, adj: pd.DataFrame, per_line: Mapping, ad
                      "the stacked profiles")
 
 
-def _update_summary(path: Path, section: dict) -> None:
-    """Replace the ``crossovers`` key of summary.json atomically, keeping every other key."""
+def _update_summary(path: Path, section: dict, timings: dict) -> None:
+    """Replace the ``crossovers`` key of summary.json atomically, keeping every other key; the
+    report's wall times go to the ``timing`` block (the only part that differs on a rerun)."""
     data = {}
     if path.exists():
         try:
@@ -574,6 +598,9 @@ def _update_summary(path: Path, section: dict) -> None:
         if not isinstance(data, dict):
             raise InputError(f"{path}: expected a JSON object at the top level")
     data["crossovers"] = finite_json(section)
+    timing = data.get("timing") if isinstance(data.get("timing"), dict) else {}
+    timing["report_seconds"] = finite_json(dict(timings))
+    data["timing"] = timing
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         make_readable(tmp)

@@ -13,6 +13,7 @@ import pytest
 from vgrav.pipeline.preprocess import fdi
 from vgrav.pipeline.preprocess.fdi_products import fdi_summary, parity_frame
 from vgrav.pipeline.preprocess.redundant import combine_redundant, declared_noise, inject_fault
+from vgrav.pipeline.products.units import table_units
 from vgrav.surveys.scenario_sections import ImuSpec
 from vgrav.surveys.sensor_models import cone_axes, imu_block, measure_block
 
@@ -227,3 +228,8 @@ def test_parity_products(rng):
     assert summary["blocks"]["accel"]["events"] == []
     assert summary["blocks"]["gyro"]["max_statistic_healthy"] < summary["blocks"]["gyro"][
         "threshold"]
+    # every parity.csv column has a unit in the products' registry (summary.json units)
+    units = table_units(frame.columns)
+    assert None not in units.values(), units
+    assert units["t"] == units["lag"] == "s" and units["parity_3"] == units["statistic"] == "1"
+    assert units["sensor"] == units["excluded"] == units["block"] == ""

@@ -39,7 +39,8 @@ def products(tmp_path_factory):
 
 def test_both_faults_are_isolated_and_excluded_from_their_onset(products):
     out, sc = products
-    fdi = json.loads((out / "summary.json").read_text())["fdi"]
+    summary = json.loads((out / "summary.json").read_text())
+    fdi = summary["fdi"]
     found = {}
     for block in ("gyro", "accel"):
         (ev,) = fdi["blocks"][block]["events"]
@@ -53,7 +54,11 @@ def test_both_faults_are_isolated_and_excluded_from_their_onset(products):
         assert ev["t_exclude"] <= fault.t_start < ev["t_detect"] < fault.t_start + 10.0
         assert ev["t_onset"] == pytest.approx(fault.t_start, abs=2.0)
         assert ev["magnitude"] == pytest.approx(fault.magnitude, rel=0.15)
-    assert fdi["units"]["parity.csv"]["t"] == "s"
+    units = summary["units"]["parity.csv"]  # with every other CSV's, from the registry
+    assert units == {"t": "s", "block": "", "parity_1": "1", "parity_2": "1", "parity_3": "1",
+                     "statistic": "1", "threshold": "1", "hypothesis": "", "sensor": "",
+                     "lag": "s", "n_active": "1", "excluded": ""}
+    assert "parity.csv" in summary["files"]
 
 
 def test_parity_csv(products):

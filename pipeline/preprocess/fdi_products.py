@@ -8,7 +8,8 @@ fault, apart from the healthy offset), ``statistic`` the largest GLR statistic o
 tested there (up to a detection, those of the detecting test) and ``threshold`` its threshold
 (empty where not tested), ``hypothesis`` (step | ramp) and ``sensor`` (e.g. accel_3) of that
 statistic, ``lag`` its onset lag (s), ``n_active`` the sensors in the combination, ``excluded``
-those left out by then (``;``-separated names).
+those left out by then (``;``-separated names). The columns' units are in summary.json
+``units["parity.csv"]`` with every other CSV's (:mod:`vgrav.pipeline.products.units`).
 """
 
 from __future__ import annotations
@@ -19,17 +20,12 @@ import numpy as np
 import pandas as pd
 
 from vgrav.pipeline.preprocess.fdi import HYPOTHESES
+from vgrav.pipeline.products.files import PARITY_CSV
 
 __all__ = ["PARITY_CSV", "describe_event", "event_record", "fdi_summary", "parity_frame"]
 
-PARITY_CSV = "parity.csv"
 _DEG_H = math.pi / 180.0 / 3600.0
 _MGAL = 1e-5
-
-#: Units of the parity.csv columns (summary.json ``fdi.units``).
-UNITS = {"t": "s", "block": "", "parity_k": "1 (whitened: sigma per sqrt(s))", "statistic": "1",
-         "threshold": "1", "hypothesis": "", "sensor": "", "lag": "s", "n_active": "",
-         "excluded": ""}
 
 
 def _size(block: str, event) -> tuple[float, str]:
@@ -123,4 +119,4 @@ def fdi_summary(redundant: dict, config) -> dict:
                       "healthy parity (docs/calibration.md section 8)",
             "window_s": config.window, "false_alarm_rate_per_h": config.false_alarm_rate,
             "confirm": config.confirm, "max_lag_s": config.max_lag,
-            "units": {PARITY_CSV: dict(UNITS)}, "blocks": blocks}
+            "blocks": blocks}
