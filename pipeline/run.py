@@ -274,6 +274,7 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
         "preprocess_log": list(prep.log),
         "lines_source": prep.lines_source,
         "settings": _jsonable(config),
+        "field_model": getattr(sol, "field_model", {}),
         "stage_order": [*clock.seconds, *sol.stage_seconds, "products",
                         *(["report"] if report else []), "survey.gpkg"],
     }
