@@ -1,7 +1,8 @@
 """Simulate a survey from a scenario and write the survey folder, with its exact truth.
 
 SCENARIO is a scenario TOML file or the name of a bundled scenario (``demo``,
-``tsl-reference``, ``high-latitude``; ``surveys/demo.toml`` also names the bundled demo). The
+``demo-redundant``: the demo with a six-sensor redundant IMU and a gyro fault, ``tsl-reference``,
+``high-latitude``; ``surveys/demo.toml`` also names the bundled demo). The
 folder follows SURVEY_FORMAT.md and holds truth/ (trajectory, field along the track, the map at
 the reference depth, the sensor errors). Scenario keys: docs/scenarios.md.
 """
