@@ -51,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"products:    {products}")
     for name in ("map.tif", "map.nc", "map.csv", "track.csv", "sensors.csv", "crossovers.csv",
                  "survey.gpkg", "summary.json", "evaluation.json", "report.html", "view3d.vtm",
-                 "vgrav.log"):
+                 "vgrav.log", "parity.csv"):
         if (products / name).exists():
             print(f"  {name:<15} {products / name}")
     ev = json.loads((products / "evaluation.json").read_text())

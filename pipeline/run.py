@@ -278,12 +278,18 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
         "stage_order": [*clock.seconds, *sol.stage_seconds, "products",
                         *(["report"] if report else []), "survey.gpkg"],
     }
+    extra = {"lines.csv": prep.lines}
+    if prep.redundant:  # redundant IMU: the fault detection's parity.csv and summary block
+        from vgrav.pipeline.preprocess.fdi_products import PARITY_CSV, fdi_summary, parity_frame
+
+        summary["fdi"] = fdi_summary(prep.redundant, config.preprocess.fdi)
+        extra[PARITY_CSV] = parity_frame(prep.redundant)
     origin = survey.config.survey.time_origin.isoformat()
     prepared = prepare_products(map_product=sol.map_product, track=sol.track,
                                 sensors=sol.sensors, summary=summary,
                                 ellipsoid=survey.config.survey.ellipsoid, time_origin=origin,
                                 residuals=sol.residuals if len(sol.residuals) else None,
-                                extra_files={"lines.csv": prep.lines})
+                                extra_files=extra)
     stage = {**clock.seconds, **{k: v for k, v in sol.stage_seconds.items()}}
     timing = {"started": started, "stage_seconds": stage, "solver": solver_times}
     write_set(out, prepared, lines=prep.lines, ties=_ties_frame(survey), report=report,

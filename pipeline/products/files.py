@@ -37,6 +37,7 @@ __all__ = [
     "MAP_CSV",
     "MAP_NC",
     "MAP_TIF",
+    "PARITY_CSV",
     "REPORT_HTML",
     "RESIDUALS",
     "RESIDUALS_CSV",
@@ -68,11 +69,13 @@ REPORT_HTML = "report.html"
 SURVEY_GPKG = "survey.gpkg"
 LOG_FILE = "vgrav.log"
 EVALUATION_JSON = "evaluation.json"
+#: the redundant IMU's fault detection (vgrav.pipeline.preprocess.fdi_products)
+PARITY_CSV = "parity.csv"
 
 #: every name a vgrav command writes into a products folder (a rerun replaces these and keeps
 #: everything else: :mod:`vgrav.pipeline.products.transaction`)
 VGRAV_FILES = (*STANDARD_FILES, LINES_CSV, CROSSOVERS_CSV, REPORT_HTML, SURVEY_GPKG, LOG_FILE,
-               EVALUATION_JSON, "view3d.vtm", "view3d", "view3d.html")
+               EVALUATION_JSON, PARITY_CSV, "view3d.vtm", "view3d", "view3d.html")
 
 
 #: Columns of residuals.csv.

@@ -10,7 +10,10 @@ unit without a new entry:
   ``coe_``) arcsec;
 - sensors.csv: ``accel_bias_*`` m/s^2, ``gyro_bias_*`` rad/s, ``*scale*`` dimensionless
   (``"1"``, the CF spelling), ``*misalignment*`` rad;
-- text columns (``line_id``, ``kind``, ``stage``, ``sensor``) have the unit ``""``.
+- parity.csv (redundant IMU): ``parity_<k>``, ``statistic``, ``threshold`` dimensionless (the
+  parity is whitened), ``lag`` s, ``n_active`` a count;
+- text columns (``line_id``, ``kind``, ``stage``, ``sensor``, ``block``, ``hypothesis``,
+  ``excluded``) have the unit ``""``.
 
 :func:`display_unit` gives the unit a person reads a sensors.csv column in (mGal, deg/h, ppm,
 arcsec) with the conversion from SI, for the report and the CLI.
@@ -27,7 +30,8 @@ __all__ = ["DIMENSIONLESS", "EXACT", "RESIDUAL_UNITS", "TEXT_COLUMNS", "column_u
 DIMENSIONLESS = "1"
 
 #: text columns: no unit
-TEXT_COLUMNS = frozenset({"line_id", "line_a", "line_b", "kind", "stage", "sensor"})
+TEXT_COLUMNS = frozenset({"line_id", "line_a", "line_b", "kind", "stage", "sensor", "block",
+                          "hypothesis", "excluded"})
 
 #: columns whose unit is fixed by the contract (after the ``_sigma`` rule)
 EXACT: dict[str, str] = {
@@ -39,6 +43,9 @@ EXACT: dict[str, str] = {
     "sigma_east": "m", "sigma_north": "m", "sigma_up": "m",
     "dist_a": "m", "dist_b": "m", "touch": DIMENSIONLESS, "crossing_id": DIMENSIONLESS,
     "normalized": DIMENSIONLESS, "rejected": DIMENSIONLESS,
+    # parity.csv: the whitened parity's test statistic, its threshold, the onset lag
+    "statistic": DIMENSIONLESS, "threshold": DIMENSIONLESS, "lag": "s",
+    "n_active": DIMENSIONLESS,
     # residuals.csv: in the unit of the row's sensor (RESIDUAL_UNITS)
     "residual": "unit of the row's sensor (see residual_units)",
 }
@@ -48,7 +55,8 @@ RESIDUAL_UNITS = {"depth": "m", "dvl_x": "m/s", "dvl_y": "m/s", "dvl_z": "m/s",
                   "gnss_east": "m", "gnss_north": "m", "gnss_up": "m"}
 
 _FIELD_PREFIX = (("coe_dg", "mGal"), ("coe_xi", "arcsec"), ("coe_eta", "arcsec"),
-                 ("dg", "mGal"), ("xi", "arcsec"), ("eta", "arcsec"))
+                 ("dg", "mGal"), ("xi", "arcsec"), ("eta", "arcsec"),
+                 ("parity", DIMENSIONLESS))
 _SENSOR_RULES = (("accel_bias", "m/s^2"), ("gyro_bias", "rad/s"), ("misalignment", "rad"),
                  ("scale", DIMENSIONLESS))
 
