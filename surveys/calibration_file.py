@@ -26,7 +26,7 @@ import numpy as np
 
 from vgrav.surveys.atomic import atomic_path
 from vgrav.surveys.errors import ErrorCollector
-from vgrav.surveys.toml_file import load_toml
+from vgrav.surveys.toml_file import MAX_TOML_BYTES, load_toml
 
 __all__ = ["SensorBlockCalibration", "Calibration", "read_calibration", "write_calibration"]
 
@@ -145,10 +145,13 @@ def _block(name: str, body: Any, display: str, errors: ErrorCollector,
 
 
 def load_calibration(path: Path, errors: ErrorCollector, *, display: str | None = None,
-                     axis_tolerance: float = 1e-3) -> Calibration | None:
-    """Like :func:`read_calibration`, adding problems to ``errors`` instead of raising."""
+                     axis_tolerance: float = 1e-3,
+                     max_bytes: int = MAX_TOML_BYTES) -> Calibration | None:
+    """Like :func:`read_calibration`, adding problems to ``errors`` instead of raising.
+
+    Only a regular file of at most ``max_bytes`` bytes is read (:func:`load_toml`)."""
     display = display or Path(path).name
-    doc = load_toml(Path(path), display, errors)
+    doc = load_toml(Path(path), display, errors, max_bytes=max_bytes)
     if doc is None:
         return None
     n_before = len(errors.messages)

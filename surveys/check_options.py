@@ -7,10 +7,44 @@ Used by the schema (:mod:`vgrav.surveys.schema`), the value checks
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Literal
 
-__all__ = ["CheckOptions", "Finding"]
+__all__ = ["CheckOptions", "Finding", "KEY_RANGES"]
+
+#: Plausible ranges of the survey.toml numbers that have no option of their own:
+#: ``"section.key": (low, high, unit)``, both ends included. Wide on purpose: a value outside
+#: is no instrument's (or no survey's) figure but a wrong unit, a typo or a placeholder. Lever
+#: arms, the water density, the sea surface height and the tie gravity have their own fields
+#: below; ``[dvl].rotation`` applies to each of its three angles.
+KEY_RANGES: Mapping[str, tuple[float, float, str]] = {
+    "survey.reference_depth": (0.0, 11500.0, "m, positive down"),
+    # from the best ring-laser and fibre-optic gyros to consumer MEMS
+    "imu.gyro_arw": (1e-5, 10.0, "deg/sqrt(h)"),
+    "imu.gyro_bias_sigma": (1e-5, 1e4, "deg/h"),
+    "imu.gyro_bias_instability": (1e-5, 1e4, "deg/h"),
+    "imu.gyro_bias_time": (1.0, 1e8, "s"),
+    "imu.accel_vrw": (1e-3, 1e5, "mGal/sqrt(Hz)"),
+    "imu.accel_bias_sigma": (1e-3, 1e6, "mGal"),  # 1e6 mGal is about 1 g
+    "imu.accel_bias_instability": (1e-3, 1e6, "mGal"),
+    "imu.accel_bias_time": (1.0, 1e8, "s"),
+    "imu.accel_scale_sigma": (1e-3, 1e5, "ppm"),  # 1e5 ppm = 10 %
+    "imu.gyro_bias_random_walk": (0.0, 1e3, "deg/h/sqrt(h)"),
+    "imu.gyro_bias_drift": (0.0, 1e3, "deg/h/h"),
+    "imu.accel_bias_random_walk": (0.0, 1e6, "mGal/sqrt(h)"),
+    "imu.accel_bias_drift": (0.0, 1e6, "mGal/h"),
+    "depth.sigma": (1e-5, 100.0, "m (dbar for pressure)"),
+    "dvl.rotation": (-360.0, 360.0, "deg"),
+    "dvl.sigma": (1e-5, 10.0, "m/s"),
+    "dvl.scale_sigma": (1e-6, 0.5, "relative"),
+    "gravity_tie.sigma": (1e-4, 1e3, "mGal"),
+    "gravity_tie.h": (-11500.0, 9000.0, "m"),
+    "gravity_tie.xi": (-300.0, 300.0, "arcsec"),  # the largest deflections are 1-2 arcmin
+    "gravity_tie.eta": (-300.0, 300.0, "arcsec"),
+    "gravity_tie.deflection_sigma": (1e-4, 300.0, "arcsec"),
+    "products.grid_spacing": (1.0, 1e5, "m"),
+}
 
 
 @dataclass(frozen=True)
@@ -64,6 +98,70 @@ class CheckOptions:
     gravity_range_mgal : (float, float)
         mGal: absolute gravity of a tie (m/s^2 given as mGal is 1e5 times too small).
         Default (970000, 990000).
+    key_ranges : mapping
+        ``"section.key": (low, high, unit)``: plausible ranges of the other numeric survey.toml
+        keys. Default :data:`KEY_RANGES`.
+
+    Value limits of the table columns (checked row by row; the rows outside are named):
+
+    max_specific_force : float
+        m/s^2 per axis: a larger specific force (``accel_*``, or ``dvel_*`` over the nominal
+        interval) is beyond the input range of navigation accelerometers (about 20 g and
+        more): not a reading. Default 200.
+    max_angular_rate : float
+        rad/s per axis (``gyro_*``, or ``dtheta_*`` over the nominal interval): beyond the
+        input range of navigation gyros (400-1000 deg/s). Default 10.
+    min_sea_pressure : float
+        dbar (for depth: m): sea pressure cannot be below a vacuum at the sensor, about
+        -10.13 dbar (10.1 m of water). Default -10.5.
+    max_velocity : float
+        m/s per component, DVL ``vx, vy, vz`` and GNSS ``v_east, v_north``: beyond the range
+        of any DVL and any AUV. Default 50.
+    max_gnss_height : float
+        m: a fix with a larger |h| is no antenna at the sea surface. Default 10000.
+    max_position_sigma : float
+        m: GNSS ``sigma_*`` limit. Default 10000.
+    max_velocity_sigma : float
+        m/s: DVL ``sigma`` and GNSS ``sigma_v`` limit. Default 10.
+    max_depth_sigma : float
+        m (dbar): depth.csv ``sigma`` limit. Default 100.
+
+    Time plausibility across the tables (errors: the processing cannot use the survey):
+
+    min_imu_rows : int
+        Fewer IMU rows give no sample interval, no units check and no alignment. Default 10.
+    max_survey_duration : float
+        s: the IMU span (first to last row) must not be longer; the processing lays keyframes
+        over the whole span. Default 30 days (2592000).
+    outlier_max_rows : int
+        At most this many rows at either end of the IMU table, separated from the rest by a
+        step longer than ``outlier_gap_factor`` times the rest's span, are time-stamp outliers
+        (an error naming them). Default 10.
+    outlier_gap_factor : float
+        See ``outlier_max_rows``. Default 1.
+    max_time_outside_imu : float
+        s: depth, DVL and GNSS rows, lines and gravity ties further than this before the IMU's
+        first or after its last row are wrong time stamps (an error); nearer ones are unused
+        (a warning). Default 86400 (a receiver logging the whole day is fine).
+    coverage_window : float
+        s: the IMU span is cut into windows of this length for the coverage checks; only
+        windows that hold IMU rows count. Default 10.
+    min_depth_coverage : float
+        Fraction of those windows that must hold a depth sample. Default 0.5 (about one sample
+        every 20 s at least).
+    min_dvl_coverage : float
+        Fraction of those windows that must hold a DVL row with bottom lock (``valid = 1``).
+        Default 0.25 (long stretches without bottom lock are normal; a survey without any is
+        not one the processing can navigate).
+
+    Limits of the reading itself:
+
+    max_toml_bytes : int
+        Bytes: a larger survey.toml or calibration.toml is refused unread. Default 1 MiB.
+    max_table_bytes : int
+        Bytes: a larger table file is refused unread. Default 16 GiB (an 8-hour 200 Hz IMU
+        table is 0.85 GB as CSV).
+
     max_reported : int
         Rows listed per file and problem before the rest are counted. Default 5.
     units_sample_rows : int
@@ -87,6 +185,26 @@ class CheckOptions:
     max_lever_arm: float = 30.0
     max_abs_ssh: float = 200.0
     gravity_range_mgal: tuple[float, float] = (970000.0, 990000.0)
+    key_ranges: Mapping[str, tuple[float, float, str]] = field(
+        default_factory=lambda: dict(KEY_RANGES), hash=False)
+    max_specific_force: float = 200.0
+    max_angular_rate: float = 10.0
+    min_sea_pressure: float = -10.5
+    max_velocity: float = 50.0
+    max_gnss_height: float = 10000.0
+    max_position_sigma: float = 10000.0
+    max_velocity_sigma: float = 10.0
+    max_depth_sigma: float = 100.0
+    min_imu_rows: int = 10
+    max_survey_duration: float = 30 * 86400.0
+    outlier_max_rows: int = 10
+    outlier_gap_factor: float = 1.0
+    max_time_outside_imu: float = 86400.0
+    coverage_window: float = 10.0
+    min_depth_coverage: float = 0.5
+    min_dvl_coverage: float = 0.25
+    max_toml_bytes: int = 2**20
+    max_table_bytes: int = 16 * 2**30
     max_reported: int = 5
     units_sample_rows: int = 200_000
 

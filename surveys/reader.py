@@ -18,6 +18,7 @@ from vgrav.surveys import validate as V
 from vgrav.surveys.calibration_file import Calibration, load_calibration
 from vgrav.surveys.check_options import CheckOptions, Finding
 from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.folder_files import folder_problem, inspect
 from vgrav.surveys.schema import SurveyConfig, parse_config
 from vgrav.surveys.table_reader import resolve_file
 from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, LinesTable
@@ -91,13 +92,11 @@ def load_survey(path: str | os.PathLike, *, strict: bool = True,
         Every problem found, one line each.
     """
     folder = Path(path)
-    if folder.name == TOML_NAME and folder.is_file():
+    if folder.name == TOML_NAME and os.path.lexists(folder) and not folder.is_dir():
         folder = folder.parent
-    if not folder.exists():
-        raise InputError(f"{path}: no such survey folder")
-    if not folder.is_dir():
-        raise InputError(f"{path}: not a folder (give the survey folder that holds "
-                         f"{TOML_NAME})")
+    why = folder_problem(folder)
+    if why is not None:
+        raise InputError(f"{path}: {why}")
     try:
         return _load(folder, strict, options or CheckOptions())
     except OSError as exc:  # unreadable file (permissions, I/O error)
@@ -111,12 +110,15 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     findings: list[Finding] = []
     mr = opts.max_reported
 
-    toml_path = folder / TOML_NAME
     doc = None
-    if not toml_path.is_file():
+    entry = inspect(folder, TOML_NAME)
+    if entry.state == "absent":
         errors.add(f"{TOML_NAME}: missing file (every survey folder has one)")
+    elif entry.state == "problem":
+        errors.add(f"{TOML_NAME}: {entry.problem}")
     else:
-        doc = load_toml(toml_path, TOML_NAME, errors)
+        assert entry.path is not None
+        doc = load_toml(entry.path, TOML_NAME, errors, max_bytes=opts.max_toml_bytes)
     if doc is not None:
         config, part = parse_config(doc, errors=errors, doubts=doubts, options=opts)
     else:
@@ -151,9 +153,13 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
             doubts += V.sea_surface_problems(ssh, opts)
 
     calibration = None
-    if (folder / CALIBRATION_NAME).exists():
-        calibration = load_calibration(folder / CALIBRATION_NAME, errors,
-                                       display=CALIBRATION_NAME)
+    entry = inspect(folder, CALIBRATION_NAME)
+    if entry.state == "problem":
+        errors.add(f"{CALIBRATION_NAME}: {entry.problem}")
+    elif entry.state == "file":
+        assert entry.path is not None
+        calibration = load_calibration(entry.path, errors, display=CALIBRATION_NAME,
+                                       max_bytes=opts.max_toml_bytes)
     _check_calibration(wanted("imu", "kind"), imu, calibration, errors)
 
     # plausibility and time checks of what loaded

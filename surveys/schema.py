@@ -30,6 +30,7 @@ from typing import Any, Literal
 
 from vgrav.surveys.check_options import CheckOptions
 from vgrav.surveys.errors import ErrorCollector
+from vgrav.surveys.folder_files import name_problem
 
 __all__ = [
     "ELLIPSOID_NAMES", "IMU_KINDS", "DEPTH_QUANTITIES",
@@ -194,18 +195,33 @@ class _Bad(Exception):
 _MISSING = object()
 
 
-def _show(value: Any) -> str:
+#: Characters of a survey.toml string shown in a message.
+_SHOW_MAX = 80
+
+
+def _show(value: Any, depth: int = 0) -> str:
     """The value as the user wrote it in TOML (strings quoted)."""
     if isinstance(value, str):
+        if len(value) > _SHOW_MAX:  # a long string is shown by its start and length
+            return f"{json.dumps(value[:_SHOW_MAX - 20], ensure_ascii=False)}... " \
+                   f"({len(value)} characters)"
         return json.dumps(value, ensure_ascii=False)  # escapes quotes and newlines
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, _dt.datetime | _dt.date | _dt.time):
         return value.isoformat()
     if isinstance(value, list):
-        return "[" + ", ".join(_show(v) for v in value) + "]"
+        if depth > 2:
+            return "[...]"
+        if len(value) > 6:
+            return "[" + ", ".join(_show(v, depth + 1) for v in value[:3]) + \
+                f", ... ({len(value)} items)]"
+        return "[" + ", ".join(_show(v, depth + 1) for v in value) + "]"
     if isinstance(value, dict):
         return "{...}"
+    if isinstance(value, int) and abs(value) >= 10**21:  # no 4000-digit integers in a message
+        digits = str(abs(value))
+        return f"{'-' * (value < 0)}{digits[:6]}... ({len(digits)} digits)"
     return repr(value)
 
 
@@ -265,11 +281,19 @@ def _choice(choices: tuple[str, ...]) -> Callable[[Any], str]:
     return parse
 
 
+def _inside(name: str) -> str:
+    """``name`` if it can name a file inside the survey folder (no absolute path, no "..")."""
+    why = name_problem(name)
+    if why is not None:
+        raise _Bad(why)
+    return name
+
+
 def _table_file(value: Any) -> str:
     name = _text(value)
     if Path(name).suffix.lower() not in TABLE_SUFFIXES:
         raise _Bad("expected a .csv or .parquet file name")
-    return name
+    return _inside(name)
 
 
 def _vec3(unit: str) -> Callable[[Any], Vec3]:
@@ -302,7 +326,7 @@ def _sea_surface_height(value: Any) -> float | Path:
         name = _text(value)
         if Path(name).suffix.lower() not in TABLE_SUFFIXES:
             raise _Bad("expected a number (m) or a .csv/.parquet file with lon, lat, ssh")
-        return Path(name)
+        return Path(_inside(name))
     return _number(value, "m, or a CSV path with lon, lat, ssh")
 
 
@@ -469,6 +493,7 @@ def _plausibility(values: Mapping[str, dict[str, Any]], ties: list[dict[str, Any
         if arm is not None and max(abs(a) for a in arm) > opts.max_lever_arm:
             doubts.append(f"{SOURCE}: [{section}].lever_arm = {_show(list(arm))}: a component "
                           f"above {opts.max_lever_arm:g} m is implausible (lever arms are in m)")
+    _key_ranges(values, ties, opts, doubts)
     glo, ghi = opts.gravity_range_mgal
     for i, tie in enumerate(ties, start=1):
         g = tie.get("gravity")
@@ -476,6 +501,25 @@ def _plausibility(values: Mapping[str, dict[str, Any]], ties: list[dict[str, Any
             hint = " (looks like m/s^2; give mGal)" if 9.0 < g < 10.5 else ""
             doubts.append(f"{SOURCE}: [[gravity_tie]][{i}].gravity = {g!r}: outside the "
                           f"plausible range [{glo:g}, {ghi:g}] mGal{hint}")
+
+
+def _key_ranges(values: Mapping[str, dict[str, Any]], ties: list[dict[str, Any]],
+                opts: CheckOptions, doubts: list[str]) -> None:
+    """Every numeric key within its plausible range (``CheckOptions.key_ranges``); a vector
+    key (``[dvl].rotation``) component by component."""
+    for dotted, (lo, hi, unit) in opts.key_ranges.items():
+        section, _, key = dotted.partition(".")
+        if section == "gravity_tie":
+            bodies = [(f"[[gravity_tie]][{i}]", tie) for i, tie in enumerate(ties, start=1)]
+        else:
+            bodies = [(f"[{section}]", values.get(section) or {})]
+        for label, body in bodies:
+            value = body.get(key)
+            parts = value if isinstance(value, tuple) else (value,)
+            if any(isinstance(v, float) and not lo <= v <= hi for v in parts):
+                shown = _show(list(value)) if isinstance(value, tuple) else repr(value)
+                doubts.append(f"{SOURCE}: {label}.{key} = {shown}: outside the plausible "
+                              f"range [{lo:g}, {hi:g}] {unit}")
 
 
 def _check_ties(ties: list[dict[str, Any]], errors: ErrorCollector) -> None:

@@ -30,12 +30,16 @@ import numpy as np
 
 from vgrav.surveys import columns as C
 from vgrav.surveys.errors import ErrorCollector
+from vgrav.surveys.folder_files import inspect, name_problem
 
 __all__ = ["Column", "RawTable", "check_increasing", "check_positive", "check_range",
            "fmt_number", "read_raw", "report_rows", "resolve_file"]
 
 #: At most this many rows are listed per file and problem; the rest are counted.
 MAX_REPORTED = 5
+#: Bytes: a larger table is refused before it is read (the default of
+#: :attr:`~vgrav.surveys.check_options.CheckOptions.max_table_bytes`).
+MAX_TABLE_BYTES = 16 * 2**30
 #: The pure-Python fallback parser stops after this many bad cells in one file.
 MAX_PARSE_ERRORS = 20
 
@@ -44,6 +48,11 @@ _NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*(?:[eE][+-]?[0-9]+)?|\.[0-9]+(?:[e
 #: The same grammar for pyarrow's RE2 (a cell may also be empty: a missing value).
 _NUMBER_RE2 = (r"^\s*([+-]?([0-9]+\.?[0-9]*([eE][+-]?[0-9]+)?|\.[0-9]+([eE][+-]?[0-9]+)?"
                r"|(?i:nan|inf|infinity)))?\s*$")
+#: What a header cell must look like to be quoted in a message: a name that someone could
+#: have meant as a column (letters, digits, and ``_ -.()[]/`` and spaces, at most 40
+#: characters). Anything else (a line of another file, binary data) is reported by its position
+#: and length only, so that no file's content is echoed.
+_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_ .()\[\]/-]{0,39}")
 _HAS_UNIT = re.compile(r"[+-]?[0-9.]+(?:[eE][+-]?[0-9]+)?\s*[A-Za-z/%°]+")
 
 
@@ -83,6 +92,11 @@ class RawTable:
             return f"row {i + 1}"
         return f"row {i + 1} (line {self._line(i)})"
 
+    def locator(self) -> Callable[[int], str]:
+        """:meth:`where` of a copy without the columns: a typed table keeps it to name rows in
+        later checks without keeping the raw arrays alive."""
+        return RawTable(self.file, self.path, self.fmt, self.n_rows, {}).where
+
     def _line(self, i: int) -> int:
         if self._no_blank_lines is None:
             self._no_blank_lines = not _has_blank_lines(self.path, self.n_rows)
@@ -117,37 +131,46 @@ def _nonblank_lines(path: Path) -> np.ndarray:
 
 
 def resolve_file(folder: Path, name: str, errors: ErrorCollector, *,
-                 required: bool = True) -> tuple[Path, str] | None:
+                 required: bool = True,
+                 max_bytes: int = MAX_TABLE_BYTES) -> tuple[Path, str] | None:
     """Find ``name`` in ``folder``, or the same table in the other format (.csv <-> .parquet).
 
-    Returns (path, display name relative to the folder) or None (an error is recorded unless the
-    file is optional and absent).
+    The boundary rules of :mod:`vgrav.surveys.folder_files` apply: the name must lead to a
+    regular file inside the (resolved) folder, of at most ``max_bytes`` bytes; anything else
+    that is there (a link out, a link loop, a directory, a named pipe, a device) is an error
+    saying what it is, and is never opened.
+
+    Returns (resolved path, display name relative to the folder) or None (an error is recorded
+    unless the file is optional and absent).
     """
-    given = folder / name
+    why = name_problem(name)
+    if why is not None:
+        errors.add(f"{name}: {why}")
+        return None
+    given = Path(name)
     suffix = given.suffix.lower()
     other = given.with_suffix(".parquet" if suffix == ".csv" else ".csv")
-    present = [p for p in (given, other) if p.exists()]
-    display = _display(folder, given)
-    if len(present) == 2:
-        errors.add(f"{display}: both {display} and {_display(folder, other)} exist "
+    found = [(n.as_posix(), e) for n in (given, other)
+             if (e := inspect(folder, n.as_posix())).state != "absent"]
+    display, other_display = given.as_posix(), other.as_posix()
+    if len(found) == 2:
+        errors.add(f"{display}: both {display} and {other_display} exist "
                    "(the same table in two formats): keep one")
         return None
-    if not present:
+    if not found:
         if required:
-            errors.add(f"{display}: missing file (also looked for {_display(folder, other)})")
+            errors.add(f"{display}: missing file (also looked for {other_display})")
         return None
-    path = present[0]
-    if not path.is_file():
-        errors.add(f"{_display(folder, path)}: not a regular file")
+    shown, entry = found[0]
+    if entry.state == "problem":
+        errors.add(f"{shown}: {entry.problem}")
         return None
-    return path, _display(folder, path)
-
-
-def _display(folder: Path, path: Path) -> str:
-    try:
-        return path.relative_to(folder).as_posix()
-    except ValueError:
-        return str(path)
+    assert entry.path is not None
+    if entry.size > max_bytes:
+        errors.add(f"{shown}: {entry.size} bytes is larger than the limit of {max_bytes} bytes "
+                   "for a table: refused")
+        return None
+    return entry.path, shown
 
 
 def fmt_number(x: float) -> str:
@@ -211,7 +234,11 @@ def _check_header(names: Sequence[str], spec: Sequence[Column], display: str,
             ok = False
         elif name not in allowed:
             hint = hints.get(name, f"expected columns: {', '.join(allowed)}")
-            errors.add(f"{display}: unknown column {_cell(name)} ({hint})")
+            if _COLUMN_NAME.fullmatch(name):
+                errors.add(f"{display}: unknown column {name!r} ({hint})")
+            else:  # not a column name: the file's content is not echoed
+                errors.add(f"{display}: header column {k} is not a column name ({len(name)} "
+                           f"characters; expected columns: {', '.join(allowed)})")
             ok = False
         seen.add(name)
     for c in spec:
@@ -223,8 +250,8 @@ def _check_header(names: Sequence[str], spec: Sequence[Column], display: str,
 
 def read_raw(folder: Path, name: str, spec: Sequence[Column] | Callable[..., Sequence[Column]],
              errors: ErrorCollector, *, required: bool = True, allow_empty: bool = False,
-             hints: dict[str, str] | None = None,
-             max_reported: int = MAX_REPORTED) -> RawTable | None:
+             hints: dict[str, str] | None = None, max_reported: int = MAX_REPORTED,
+             max_bytes: int = MAX_TABLE_BYTES) -> RawTable | None:
     """Read one table (CSV or Parquet) and check its header and cell values.
 
     Parameters
@@ -235,13 +262,14 @@ def read_raw(folder: Path, name: str, spec: Sequence[Column] | Callable[..., Seq
     required : a missing file is an error (otherwise None is returned silently).
     allow_empty : a header without data rows is accepted.
     hints : extra text for an unknown column (e.g. a depth/pressure mix-up).
+    max_bytes : a larger file is refused unread.
 
     Returns
     -------
     RawTable or None
         None when the file could not be read; every problem is in ``errors``.
     """
-    found = resolve_file(folder, name, errors, required=required)
+    found = resolve_file(folder, name, errors, required=required, max_bytes=max_bytes)
     if found is None:
         return None
     path, display = found

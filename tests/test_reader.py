@@ -475,14 +475,16 @@ def test_parquet_errors(tmp_path):
 
 
 def test_unreadable_file_is_an_input_error(tmp_path, monkeypatch):
-    folder = copy_small(tmp_path)
-    real = Path.read_bytes
+    import os
 
-    def deny(self):
-        if self.name == "survey.toml":
-            raise PermissionError(13, "Permission denied", str(self))
-        return real(self)
-    monkeypatch.setattr(Path, "read_bytes", deny)
+    folder = copy_small(tmp_path)
+    real = os.open
+
+    def deny(path, *args, **kwargs):
+        if Path(path).name == "survey.toml":
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, *args, **kwargs)
+    monkeypatch.setattr(os, "open", deny)
     msgs = errors_of(folder)
     assert msgs == [f"{folder / 'survey.toml'}: cannot read (Permission denied)"]
 
