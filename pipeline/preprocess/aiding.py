@@ -80,10 +80,7 @@ def _nearest_key(t_meas: np.ndarray, t_key: np.ndarray, half_window: float):
     lo = np.clip(j - 1, 0, len(t_key) - 1)
     hi = np.clip(j, 0, len(t_key) - 1)
     pick = np.where(np.abs(t_meas - t_key[lo]) <= np.abs(t_key[hi] - t_meas), lo, hi)
-    # within the keyframe span too: a bin's mean time beyond the first or last keyframe
-    # could not be interpolated onto the trajectory (a DVL ping just after the IMU's last row)
-    inside = ((np.abs(t_meas - t_key[pick]) <= half_window) & (t_meas >= t_key[0])
-              & (t_meas <= t_key[-1]))
+    inside = np.abs(t_meas - t_key[pick]) <= half_window
     return pick, inside
 
 
@@ -161,8 +158,7 @@ def bin_measurements(t_meas, values, t_key, *, half_window: float, robust: bool 
     t_key : array_like, shape (p,)
         Keyframe times, s, increasing.
     half_window : float, keyword-only
-        A sample belongs to its nearest keyframe if it lies within this many seconds of it
-        and within the keyframe span (``t_key[0] .. t_key[-1]``).
+        A sample belongs to its nearest keyframe if it lies within this many seconds of it.
     robust : bool, keyword-only
         Reject spikes (default True).
     threshold : float, keyword-only

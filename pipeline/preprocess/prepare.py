@@ -251,6 +251,9 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     dvl = survey.dvl
     v_t = np.asarray(dvl.t, dtype=float)
     usable = np.asarray(dvl.valid, bool) & np.all(np.isfinite(dvl.vel_d), axis=1)
+    # a ping beyond the first or last keyframe has no attitude to rotate it with (it would be
+    # interpolated outside the trajectory): not used, as the check's coverage warning says
+    usable &= (v_t >= t_key[0]) & (v_t <= t_key[-1])
     note("DVL: %d of %d pings with bottom lock", int(usable.sum()), len(v_t))
     v_sigma = _sigma_column(dvl.sigma, sc.dvl.sigma, len(v_t))
     vel = np.where(usable[:, None], np.asarray(dvl.vel_d, dtype=float), np.nan)
