@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vgrav.surveys import tables as T
+from vgrav.surveys import time_checks as TC
 from vgrav.surveys import validate as V
 from vgrav.surveys.calibration_file import Calibration, load_calibration
 from vgrav.surveys.check_options import CheckOptions, Finding
@@ -163,9 +164,11 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     _check_calibration(wanted("imu", "kind"), imu, calibration, errors)
 
     # plausibility and time checks of what loaded
+    absolute_imu_time = False
     for table in (imu, depth, dvl, gnss):
         if table is not None:
-            doubts += V.time_scale_problems(table.t, table.file, opts)
+            doubts += (found := V.time_scale_problems(table.t, table.file, opts))
+            absolute_imu_time |= table is imu and bool(found)
     if imu is not None:
         doubts += V.imu_problems(imu, calibration, opts)
     if depth is not None:
@@ -177,6 +180,9 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     if strict:
         for d in doubts:
             errors.add(d)
+    if imu is not None and not absolute_imu_time:  # else the IMU span says nothing
+        for problem in _time_problems(imu, depth, dvl, gnss, lines, part["gravity_tie"], opts):
+            errors.add(problem)
     errors.raise_if_any()
     assert config is not None and imu is not None and depth is not None
     assert dvl is not None and gnss is not None
@@ -206,6 +212,25 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
         config = dataclasses.replace(
             config, survey=dataclasses.replace(config.survey, sea_surface_height=ssh))
     return Survey(folder, config, imu, depth, dvl, gnss, lines, calibration, tuple(findings))
+
+
+def _time_problems(imu: ImuTable, depth: DepthTable | None, dvl: DvlTable | None,
+                   gnss: GnssTable | None, lines: LinesTable | None, ties: list[dict],
+                   opts: CheckOptions) -> list[str]:
+    """The tables' time stamps against the IMU's (:mod:`vgrav.surveys.time_checks`); when the
+    IMU's own are unusable its span is not used to judge the others."""
+    out = TC.imu_time_problems(imu, opts)
+    if out:
+        return out
+    t0, t1 = TC.imu_span(imu)
+    for table in (depth, dvl, gnss):
+        if table is not None:
+            out += TC.table_time_problems(table, t0, t1, opts)
+    if lines is not None:
+        out += TC.lines_time_problems(lines, t0, t1, opts)
+    out += TC.tie_time_problems(ties, t0, t1, opts, source=TOML_NAME)
+    out += TC.coverage_problems(imu, depth, dvl, opts)
+    return out
 
 
 def _check_calibration(kind: str | None, imu: ImuTable | None, cal: Calibration | None,

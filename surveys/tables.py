@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import itertools
 import re
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
@@ -31,8 +31,12 @@ from vgrav.surveys.table_reader import (
     report_rows,
 )
 
+#: ``locate(i)`` -> "row N (line L)" for the 0-based data row ``i`` of a table's file: how the
+#: later checks name a row (None for a table built in code).
+RowLocator = Callable[[int], str]
+
 __all__ = [
-    "ImuIncrements", "ImuRates", "ImuRedundant", "ImuTable", "DepthTable", "DvlTable",
+    "RowLocator", "ImuIncrements", "ImuRates", "ImuRedundant", "ImuTable", "DepthTable", "DvlTable",
     "GnssTable", "LinesTable", "SeaSurfaceTable",
 ]
 
@@ -65,6 +69,7 @@ class ImuIncrements:
     dtheta_b: np.ndarray
     dvel_b: np.ndarray
     file: str = "imu.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
     kind: ClassVar[str] = "increments"
 
     def __len__(self) -> int:
@@ -80,6 +85,7 @@ class ImuRates:
     gyro_b: np.ndarray
     accel_b: np.ndarray
     file: str = "imu.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
     kind: ClassVar[str] = "rates"
 
     def __len__(self) -> int:
@@ -95,6 +101,7 @@ class ImuRedundant:
     gyro: np.ndarray
     accel: np.ndarray
     file: str = "imu.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
     kind: ClassVar[str] = "redundant"
 
     def __len__(self) -> int:
@@ -116,6 +123,7 @@ class DepthTable:
     pressure: np.ndarray | None
     sigma: np.ndarray | None
     file: str = "depth.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     @property
     def values(self) -> np.ndarray:
@@ -136,6 +144,7 @@ class DvlTable:
     valid: np.ndarray
     sigma: np.ndarray | None
     file: str = "dvl.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -155,6 +164,7 @@ class GnssTable:
     vel_en: np.ndarray | None = None
     sigma_v: np.ndarray | None = None
     file: str = "gnss.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -184,6 +194,7 @@ class SeaSurfaceTable:
     lat: np.ndarray
     ssh: np.ndarray
     file: str = ""
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.ssh)
@@ -250,12 +261,13 @@ def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
 
     if kind == "increments":
         return ImuIncrements(t, stack(C.IMU_INCREMENTS[1:4]), stack(C.IMU_INCREMENTS[4:7]),
-                             file=raw.file)
+                             file=raw.file, locate=raw.locator())
     if kind == "rates":
-        return ImuRates(t, stack(C.IMU_RATES[1:4]), stack(C.IMU_RATES[4:7]), file=raw.file)
+        return ImuRates(t, stack(C.IMU_RATES[1:4]), stack(C.IMU_RATES[4:7]), file=raw.file,
+                        locate=raw.locator())
     gyro = sorted((n for n in names if n.startswith("gyro_")), key=lambda s: int(s[5:]))
     accel = sorted((n for n in names if n.startswith("accel_")), key=lambda s: int(s[6:]))
-    return ImuRedundant(t, stack(gyro), stack(accel), file=raw.file)
+    return ImuRedundant(t, stack(gyro), stack(accel), file=raw.file, locate=raw.locator())
 
 
 def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *,
@@ -279,7 +291,8 @@ def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *
     return DepthTable(_frozen(raw.columns[C.T]), quantity,
                       values if quantity == "depth" else None,
                       values if quantity == "pressure" else None,
-                      None if sigma is None else _frozen(sigma), file=raw.file)
+                      None if sigma is None else _frozen(sigma), file=raw.file,
+                      locate=raw.locator())
 
 
 def load_dvl(folder: Path, name: str, errors: ErrorCollector, *,
@@ -306,7 +319,7 @@ def load_dvl(folder: Path, name: str, errors: ErrorCollector, *,
     sigma = raw.columns.get("sigma")
     vel = np.column_stack([raw.columns[n] for n in ("vx", "vy", "vz")])
     return DvlTable(_frozen(raw.columns[C.T]), _frozen(vel), _frozen(ok, dtype=bool),
-                    None if sigma is None else _frozen(sigma), file=raw.file)
+                    None if sigma is None else _frozen(sigma), file=raw.file, locate=raw.locator())
 
 
 def load_gnss(folder: Path, name: str, errors: ErrorCollector, *,
@@ -346,7 +359,8 @@ def load_gnss(folder: Path, name: str, errors: ErrorCollector, *,
         return None
     sig = np.column_stack([cols[n] for n in ("sigma_east", "sigma_north", "sigma_up")])
     return GnssTable(_frozen(cols[C.T]), _frozen(cols["lat"]), _frozen(cols["lon"]),
-                     _frozen(cols["h"]), _frozen(sig), vel, sig_v, file=raw.file)
+                     _frozen(cols["h"]), _frozen(sig), vel, sig_v, file=raw.file,
+                     locate=raw.locator())
 
 
 def load_lines(folder: Path, name: str, errors: ErrorCollector, *,
@@ -403,4 +417,4 @@ def load_sea_surface(folder: Path, name: str, errors: ErrorCollector, *,
         return None
     c = raw.columns
     return SeaSurfaceTable(_frozen(c["lon"]), _frozen(c["lat"]), _frozen(c["ssh"]),
-                           file=raw.file)
+                           file=raw.file, locate=raw.locator())

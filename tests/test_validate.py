@@ -52,6 +52,18 @@ def _pressure(offset):
     return edit
 
 
+def _shift_times(offset):
+    """Every time stamp of the survey moved by ``offset`` s: the tables, lines.csv and the tie."""
+    def edit(folder):
+        for name in ("imu.csv", "depth.csv", "dvl.csv", "gnss.csv"):
+            map_column(folder / name, "t", lambda v: v + offset)
+        for c in ("t_start", "t_end"):
+            map_column(folder / "lines.csv", c, lambda v: v + offset)
+        set_toml(folder / "survey.toml", "gravity_tie", "t_start", repr(0.0 + offset))
+        set_toml(folder / "survey.toml", "gravity_tie", "t_end", repr(8.0 + offset))
+    return edit
+
+
 def _radians(folder):
     for c in ("lat", "lon"):
         map_column(folder / "gnss.csv", c, math.radians)
@@ -103,7 +115,7 @@ CASES = [
     ("gnss h in mm", _scale("gnss.csv", ["h"], 1000.0),
      ["gnss.csv: median |h| = 19", "wrong units, or depth given as h?"],
      CheckOptions(max_gnss_abs_h=1e5)),
-    ("unix time", _shift("imu.csv", "t", 1.78e9),
+    ("unix time", _shift_times(1.78e9),
      ["imu.csv: t starts at 1780000000 s after [survey].time_origin: looks like absolute time "
       "stamps"], CheckOptions(max_start_time=1e10)),
     ("ssh file in radians and metres", lambda f: [
