@@ -86,30 +86,33 @@ def _median_norm(v: np.ndarray) -> float:
 
 def imu_problems(imu: ImuTable, calibration: Calibration | None,
                  opts: CheckOptions) -> list[str]:
-    """Increments that look like rates (or the reverse), angles that look like degrees."""
+    """Increments that look like rates (or the reverse), angles that look like degrees, and
+    rows beyond what a navigation accelerometer or gyro can read (:func:`imu_row_problems`)."""
     if len(imu.t) < 3:
         return []
     # medians of an evenly strided sample: the same verdict at a fraction of the cost
     rows = np.arange(1, len(imu.t), max(1, len(imu.t) // opts.units_sample_rows))
     dt = float(np.median(imu.t[rows] - imu.t[rows - 1]))
     r = opts.increment_ratio
-    out: list[str] = []
+    accel_units: list[str] = []
+    gyro_units: list[str] = []
     if imu.kind == "rates":
         f_mag = _median_norm(imu.accel_b[rows])
         w_mag = _median_norm(imu.gyro_b[rows])
         if f_mag < G0 / r:
-            out.append(f"{imu.file}: median |accel| = {f_mag:.4g} m/s^2, expected about "
-                       f"{G0:g} m/s^2 for specific force: these look like velocity increments "
-                       f'(about g*dt = {G0 * dt:.3g} m/s per row); [imu].kind = "increments"?')
+            accel_units.append(f"{imu.file}: median |accel| = {f_mag:.4g} m/s^2, expected about "
+                               f"{G0:g} m/s^2 for specific force: these look like velocity "
+                               f"increments (about g*dt = {G0 * dt:.3g} m/s per row); "
+                               '[imu].kind = "increments"?')
         elif f_mag > G0 * r:
-            out.append(f"{imu.file}: median |accel| = {f_mag:.4g} m/s^2, expected about "
-                       f"{G0:g} m/s^2: wrong units (cm/s^2, mGal?)")
+            accel_units.append(f"{imu.file}: median |accel| = {f_mag:.4g} m/s^2, expected about "
+                               f"{G0:g} m/s^2: wrong units (cm/s^2, mGal?)")
     else:
         if imu.kind == "increments":
             dvel, dtheta = imu.dvel_b[rows], imu.dtheta_b[rows]
         else:
             if calibration is None:
-                return out
+                return imu_row_problems(imu, dt, opts)
             # sensor outputs along their own axes -> body vector by least squares
             dvel = imu.accel[rows] @ np.linalg.pinv(calibration.accel.axes).T
             dtheta = imu.gyro[rows] @ np.linalg.pinv(calibration.gyro.axes).T
@@ -117,21 +120,93 @@ def imu_problems(imu: ImuTable, calibration: Calibration | None,
         w_mag = _median_norm(dtheta) / dt
         expected = G0 * dt
         if dv_mag > expected * r:
-            out.append(f"{imu.file}: median |dvel| = {dv_mag:.4g} m/s per row, expected about "
-                       f"g*dt = {expected:.3g} m/s at a {dt:.4g} s interval: these look like "
-                       f'specific force in m/s^2 (rates); [imu].kind = "rates"?')
+            accel_units.append(f"{imu.file}: median |dvel| = {dv_mag:.4g} m/s per row, expected "
+                               f"about g*dt = {expected:.3g} m/s at a {dt:.4g} s interval: these "
+                               'look like specific force in m/s^2 (rates); [imu].kind = "rates"?')
         elif dv_mag < expected / r:
-            out.append(f"{imu.file}: median |dvel| = {dv_mag:.4g} m/s per row, expected about "
-                       f"g*dt = {expected:.3g} m/s at a {dt:.4g} s interval: wrong units?")
+            accel_units.append(f"{imu.file}: median |dvel| = {dv_mag:.4g} m/s per row, expected "
+                               f"about g*dt = {expected:.3g} m/s at a {dt:.4g} s interval: wrong "
+                               "units?")
     if w_mag > opts.max_median_turn_rate:
-        out.append(f"{imu.file}: median angular rate {w_mag:.4g} rad/s is implausible for an "
-                   f"AUV (above {opts.max_median_turn_rate:g} rad/s): degrees instead of "
-                   "radians?")
+        gyro_units.append(f"{imu.file}: median angular rate {w_mag:.4g} rad/s is implausible for "
+                          f"an AUV (above {opts.max_median_turn_rate:g} rad/s): degrees instead "
+                          "of radians?")
+    return accel_units + gyro_units + imu_row_problems(
+        imu, dt, opts, accel=not accel_units, gyro=not gyro_units)
+
+
+def imu_row_problems(imu: ImuTable, dt: float, opts: CheckOptions, *, accel: bool = True,
+                     gyro: bool = True) -> list[str]:
+    """Rows beyond the input range of navigation sensors, column by column.
+
+    A specific force above ``opts.max_specific_force`` (m/s^2) or an angular rate above
+    ``opts.max_angular_rate`` (rad/s) is no reading. Increments are divided by the nominal
+    interval ``dt`` (s; after a gap an increment still covers only its own nominal interval).
+    Data row 1 (the start marker) is not checked. ``accel``/``gyro`` False skips a block whose
+    units are already in doubt (one problem, one message).
+    """
+    out: list[str] = []
+    if imu.kind == "increments":
+        blocks = [("dvel", imu.dvel_b, "xyz", True), ("dtheta", imu.dtheta_b, "xyz", False)]
+    elif imu.kind == "rates":
+        blocks = [("accel", imu.accel_b, "xyz", True), ("gyro", imu.gyro_b, "xyz", False)]
+    else:
+        blocks = [("accel", imu.accel, None, True), ("gyro", imu.gyro, None, False)]
+    for prefix, data, axes, is_accel in blocks:
+        if not (accel if is_accel else gyro):
+            continue
+        limit = opts.max_specific_force if is_accel else opts.max_angular_rate
+        unit = "m/s^2" if is_accel else "rad/s"
+        what = "an accelerometer" if is_accel else "a gyro"
+        per_row = imu.kind != "rates"  # increments: value per row, over the interval dt
+        bound = limit * dt if per_row else limit
+        a = np.asarray(data)
+        for k in range(a.shape[1]):
+            name = f"{prefix}_{axes[k] if axes else k + 1}"
+            col = a[1:, k]
+            bad = np.flatnonzero(np.abs(col) > bound) + 1
+            for i in bad[:opts.max_reported]:
+                v = float(a[i, k])
+                value = (f"{name} = {v:.6g} {'m/s' if is_accel else 'rad'} over the {dt:.3g} s "
+                         f"interval is {abs(v) / dt:.4g} {unit}" if per_row else
+                         f"{name} = {v:.6g} {unit}")
+                out.append(f"{imu.file} {_where(imu, int(i))}: {value}, beyond the {limit:g} "
+                           f"{unit} {what} of a navigation IMU can read: not a reading")
+            if len(bad) > opts.max_reported:
+                out.append(f"{imu.file}: ... and {len(bad) - opts.max_reported} more rows with "
+                           f"|{name}| beyond {limit:g} {unit}")
     return out
 
 
+def _where(table, i: int) -> str:
+    """'row N (line L)' of the table's file, or 'row N' for a table built in code."""
+    locate = getattr(table, "locate", None)
+    return locate(i) if locate is not None else f"row {i + 1}"
+
+
+def _beyond(table, name: str, values: np.ndarray, bad: np.ndarray, limit_text: str,
+            unit: str, opts: CheckOptions) -> list[str]:
+    """One message per row in ``bad`` (at most ``opts.max_reported``, then a count)."""
+    out = [f"{table.file} {_where(table, int(i))}: {name} = {float(values[i]):.6g} {unit} "
+           f"{limit_text}" for i in bad[:opts.max_reported]]
+    if len(bad) > opts.max_reported:
+        out.append(f"{table.file}: ... and {len(bad) - opts.max_reported} more rows with {name} "
+                   "beyond its limit")
+    return out
+
+
+def _sigma_rows(table, name: str, sigma: np.ndarray | None, limit: float, unit: str,
+                opts: CheckOptions) -> list[str]:
+    if sigma is None:
+        return []
+    bad = np.flatnonzero(np.asarray(sigma) > limit)  # NaN (use the toml sigma) passes
+    return _beyond(table, name, sigma, bad, f"is beyond {limit:g} {unit}: no 1-sigma of this "
+                   "sensor", unit, opts)
+
+
 def depth_problems(depth: DepthTable, gnss: GnssTable | None, opts: CheckOptions) -> list[str]:
-    """Wrong sign, impossible depth, absolute pressure (or an offset) at the surface."""
+    """Wrong sign, impossible depth, absolute pressure (or an offset) at the surface, and rows
+    below a vacuum at the sensor or beyond the deepest ocean."""
     v = depth.values
     name, unit = (("depth", "m") if depth.quantity == "depth" else ("pressure", "dbar"))
     out: list[str] = []
@@ -140,11 +215,20 @@ def depth_problems(depth: DepthTable, gnss: GnssTable | None, opts: CheckOptions
         out.append(f"{depth.file}: {100 * neg:.0f}% of the {name} values are below "
                    f"-{opts.depth_negative_tolerance:g} {unit} (min {np.min(v):.6g}): "
                    f"{name} is positive down")
-    vmax = float(np.max(np.abs(v)))
-    if vmax > opts.max_depth:
+    else:
+        below = np.flatnonzero(v < opts.min_sea_pressure)
+        out += _beyond(depth, name, v, below, f"is below {opts.min_sea_pressure:g} {unit}: "
+                       "sea pressure cannot be below a vacuum at the sensor (about -10.13 dbar)",
+                       unit, opts)
+    deep = np.flatnonzero(np.abs(v) > opts.max_depth)
+    if len(deep) > opts.max_reported:  # many rows: a unit
         hint = "Pa, hPa or mbar instead of dbar?" if name == "pressure" else "cm or mm?"
-        out.append(f"{depth.file}: |{name}| up to {vmax:.6g} {unit} is beyond the deepest ocean "
-                   f"({hint})")
+        out.append(f"{depth.file}: |{name}| up to {float(np.max(np.abs(v))):.6g} {unit} is "
+                   f"beyond the deepest ocean ({hint})")
+    else:  # a few rows: name them
+        out += _beyond(depth, name, v, deep, f"is beyond the deepest ocean ({opts.max_depth:g} "
+                       f"{unit})", unit, opts)
+    out += _sigma_rows(depth, "sigma", depth.sigma, opts.max_depth_sigma, unit, opts)
     if gnss is not None and len(gnss.t):
         inside = (gnss.t >= depth.t[0]) & (gnss.t <= depth.t[-1])
         if np.any(inside):
@@ -159,14 +243,22 @@ def depth_problems(depth: DepthTable, gnss: GnssTable | None, opts: CheckOptions
 
 
 def dvl_problems(dvl: DvlTable, opts: CheckOptions) -> list[str]:
-    if not np.any(dvl.valid):
-        return []
-    speed = float(np.median(np.linalg.norm(dvl.vel_d[dvl.valid], axis=1)))
-    if speed > opts.max_dvl_speed:
-        return [f"{dvl.file}: median speed over ground {speed:.4g} m/s (valid rows) is "
-                f"implausible for an AUV (above {opts.max_dvl_speed:g} m/s): cm/s or mm/s "
-                "instead of m/s?"]
-    return []
+    """Velocities in cm/s or mm/s (the median speed), and rows beyond any DVL's range."""
+    out: list[str] = []
+    if np.any(dvl.valid):
+        speed = float(np.median(np.linalg.norm(dvl.vel_d[dvl.valid], axis=1)))
+        if speed > opts.max_dvl_speed:
+            out.append(f"{dvl.file}: median speed over ground {speed:.4g} m/s (valid rows) is "
+                       f"implausible for an AUV (above {opts.max_dvl_speed:g} m/s): cm/s or "
+                       "mm/s instead of m/s?")
+    if not out:
+        vel = np.asarray(dvl.vel_d)
+        for k, name in enumerate(("vx", "vy", "vz")):
+            bad = np.flatnonzero(np.abs(vel[:, k]) > opts.max_velocity)
+            out += _beyond(dvl, name, vel[:, k], bad, f"is beyond {opts.max_velocity:g} m/s: "
+                           "faster than any DVL reads or any AUV moves", "m/s", opts)
+    out += _sigma_rows(dvl, "sigma", dvl.sigma, opts.max_velocity_sigma, "m/s", opts)
+    return out
 
 
 def _radians(lat: np.ndarray, lon: np.ndarray, file: str, opts: CheckOptions) -> list[str]:
@@ -179,6 +271,7 @@ def _radians(lat: np.ndarray, lon: np.ndarray, file: str, opts: CheckOptions) ->
 
 
 def gnss_problems(gnss: GnssTable, opts: CheckOptions) -> list[str]:
+    """Radians, heights in the wrong unit, and rows beyond what a fix at the surface can be."""
     if not len(gnss.t):
         return []
     out = _radians(gnss.lat, gnss.lon, gnss.file, opts)
@@ -186,6 +279,20 @@ def gnss_problems(gnss: GnssTable, opts: CheckOptions) -> list[str]:
     if h > opts.max_gnss_abs_h:
         out.append(f"{gnss.file}: median |h| = {h:.6g} m: the antenna is near the sea surface "
                    f"(|h| within {opts.max_gnss_abs_h:g} m): wrong units, or depth given as h?")
+    else:
+        bad = np.flatnonzero(np.abs(gnss.h) > opts.max_gnss_height)
+        out += _beyond(gnss, "h", gnss.h, bad, f"is beyond +-{opts.max_gnss_height:g} m: no "
+                       "antenna at the sea surface", "m", opts)
+    sig = np.asarray(gnss.sigma_enu)
+    for k, name in enumerate(("sigma_east", "sigma_north", "sigma_up")):
+        out += _sigma_rows(gnss, name, sig[:, k], opts.max_position_sigma, "m", opts)
+    if gnss.vel_en is not None:
+        for k, name in enumerate(("v_east", "v_north")):
+            v = np.asarray(gnss.vel_en)[:, k]
+            bad = np.flatnonzero(np.abs(v) > opts.max_velocity)
+            out += _beyond(gnss, name, v, bad, f"is beyond {opts.max_velocity:g} m/s: faster "
+                           "than any AUV moves", "m/s", opts)
+        out += _sigma_rows(gnss, "sigma_v", gnss.sigma_v, opts.max_velocity_sigma, "m/s", opts)
     return out
 
 

@@ -72,7 +72,8 @@ def _radians(folder):
 DVEL = ("dvel_x", "dvel_y", "dvel_z")
 DTHETA = ("dtheta_x", "dtheta_y", "dtheta_z")
 
-#: (id, edit, message fragments, CheckOptions that accept the folder)
+#: (id, edit, message fragments, CheckOptions that accept the folder: the unit check's threshold
+#: and, where the wrong unit also takes rows beyond a physical limit, that limit)
 CASES = [
     ("increments look like rates", _scale("imu.csv", DVEL, 10.0),
      ["imu.csv: median |dvel| = 9.819 m/s per row, expected about g*dt = 0.981 m/s",
@@ -94,7 +95,7 @@ CASES = [
       "like radians; give decimal degrees"], CheckOptions(check_radians=False)),
     ("depth wrong sign", _scale("depth.csv", ["depth"], -1.0),
      ["depth.csv: ", "% of the depth values are below -1 m (min -15.", "depth is positive down"],
-     CheckOptions(depth_negative_fraction=0.95)),
+     CheckOptions(depth_negative_fraction=0.95, min_sea_pressure=-100)),
     ("depth in mm", _scale("depth.csv", ["depth"], 1000.0),
      ["depth.csv: |depth| up to 150", "m is beyond the deepest ocean (cm or mm?)"],
      CheckOptions(max_depth=1e6, surface_depth_max=1e3)),
@@ -111,10 +112,10 @@ CASES = [
       "instead of dbar?)"], CheckOptions(max_depth=1e9, surface_depth_max=1e9)),
     ("dvl in cm/s", _scale("dvl.csv", ["vx", "vy", "vz"], 100.0),
      ["dvl.csv: median speed over ground 1", "m/s (valid rows) is implausible for an AUV",
-      "cm/s or mm/s instead of m/s?"], CheckOptions(max_dvl_speed=1000)),
+      "cm/s or mm/s instead of m/s?"], CheckOptions(max_dvl_speed=1000, max_velocity=1e4)),
     ("gnss h in mm", _scale("gnss.csv", ["h"], 1000.0),
      ["gnss.csv: median |h| = 19", "wrong units, or depth given as h?"],
-     CheckOptions(max_gnss_abs_h=1e5)),
+     CheckOptions(max_gnss_abs_h=1e5, max_gnss_height=1e6)),
     ("unix time", _shift_times(1.78e9),
      ["imu.csv: t starts at 1780000000 s after [survey].time_origin: looks like absolute time "
       "stamps"], CheckOptions(max_start_time=1e10)),
