@@ -5,13 +5,15 @@ Sections map one to one to the stage option dataclasses: ``[preprocess]`` ->
 :class:`~vgrav.pipeline.joint.graph.GraphConfig`, ``[solver]`` ->
 :class:`~vgrav.pipeline.joint.solver.SolverConfig`, ``[map]`` -> :class:`MapConfig`, ``[staged]`` ->
 :class:`~vgrav.pipeline.staged.config.StagedConfig` (the staged method, ``vgrav run --method
-staged``). Unknown keys and values of the wrong type are errors naming the key (a typo must not be
+staged``). Unknown keys, values of the wrong type and values out of range (negative,
+non-finite, a zero sigma, an unknown choice) are errors naming the key (a typo must not be
 silently ignored).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,8 +23,13 @@ from vgrav.pipeline.joint.solver import SolverConfig
 from vgrav.pipeline.preprocess.prepared import PreprocessConfig
 from vgrav.pipeline.staged.config import StagedConfig
 from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.folder_files import read_bounded
 
-__all__ = ["MapConfig", "RunConfig", "load_run_config"]
+__all__ = ["MAX_CONFIG_BYTES", "MapConfig", "RunConfig", "load_run_config"]
+
+#: Bytes: a larger configuration file is refused unread (the example of docs/processing.md is
+#: 200 bytes, every option set is about 5 kB).
+MAX_CONFIG_BYTES = 2**20
 
 
 @dataclass(frozen=True)
@@ -67,7 +74,63 @@ class RunConfig:
     staged: StagedConfig = field(default_factory=StagedConfig)
 
 
-def _override(obj, table: dict, label: str, errors: ErrorCollector):
+#: Choices of the string options (the stage modules raise on anything else, late).
+_CHOICES = {
+    "solver.linear_solver": ("ldl", "auto", "cholesky", "qr"),
+    "graph.dvl_loss.kind": ("none", "huber", "cauchy"),
+    "graph.depth_loss.kind": ("none", "huber", "cauchy"),
+    "graph.gnss_loss.kind": ("none", "huber", "cauchy"),
+    "staged.levelling_mode": ("c", "t", "d", "none"),
+    "staged.along_track.lines": ("survey", "all"),
+}
+
+#: Options whose range is narrower than "zero or positive": (low, high, low allowed), units as
+#: in the dataclass docstrings.
+_RANGES = {
+    "preprocess.keyframe_interval": (0.0, 3600.0, False),  # s
+    "preprocess.resample_rate": (0.0, 1e4, False),  # Hz
+    "preprocess.gap_factor": (1.0, 1e6, False),  # a gap is longer than the nominal step
+    "map.constrained_fraction": (0.0, 1.0, False),
+    "solver.max_iterations": (1, 10_000, True),
+    "graph.bias_epoch": (0.0, 1e8, False),  # s
+    "graph.dvl_loss.k": (0.0, 1e3, False),  # sigmas
+    "graph.depth_loss.k": (0.0, 1e3, False),
+    "graph.gnss_loss.k": (0.0, 1e3, False),
+    "staged.ekf.gate": (0.0, 1e6, False),  # sigmas
+    "staged.sensors_interval": (0.0, 1e8, False),  # s
+}
+
+
+def _check_range(path: str, name: str, default, value, errors: ErrorCollector,
+                 label: str) -> bool:
+    """The value of a numeric option: finite, zero or positive (every option is a magnitude, a
+    count or a threshold), positive for a sigma whose default is (a zero sigma is an infinitely
+    sure prior; ``*drift_sigma`` may be 0: no drift), and within :data:`_RANGES`."""
+    if not math.isfinite(value):
+        errors.add(f"{label}: must be finite, got {value!r}")
+        return False
+    if path in _RANGES:
+        lo, hi, closed = _RANGES[path]
+        if not ((lo <= value if closed else lo < value) and value <= hi):
+            errors.add(f"{label}: must be in {'[' if closed else '('}{lo:g}, {hi:g}], got "
+                       f"{value!r}")
+            return False
+        return True
+    if value < 0:
+        errors.add(f"{label}: must be zero or positive, got {value!r}")
+        return False
+    if "sigma" in name and "drift" not in name and default > 0 and value == 0:
+        errors.add(f"{label}: must be positive (a sigma of 0 is a prior without any "
+                   f"uncertainty), got {value!r}")
+        return False
+    return True
+
+
+def _number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _override(obj, table: dict, label: str, errors: ErrorCollector, path: str = ""):
     fields = {f.name: f for f in dataclasses.fields(obj)}
     changes = {}
     for key, value in table.items():
@@ -75,49 +138,90 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector):
             errors.add(f"{label}: unknown key {key!r} (known: {', '.join(sorted(fields))})")
             continue
         current = getattr(obj, key)
+        dotted = f"{path}.{key}" if path else key
+        where = f"{label}.{key}"
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
-                errors.add(f"{label}.{key}: expected a table, got {value!r}")
+                errors.add(f"{where}: expected a table, got {value!r}")
                 continue
-            changes[key] = _override(current, value, f"{label}.{key}", errors)
+            changes[key] = _override(current, value, where, errors, dotted)
         elif isinstance(current, tuple):
-            if not isinstance(value, list) or len(value) != len(current):
-                errors.add(f"{label}.{key}: expected a list of {len(current)} numbers, got "
+            if not isinstance(value, list) or len(value) != len(current) or \
+                    not all(_number(v) for v in value):
+                errors.add(f"{where}: expected a list of {len(current)} numbers, got "
                            f"{value!r}")
                 continue
-            changes[key] = tuple(float(v) for v in value)
+            if all(_check_range(dotted, key, d, float(v), errors, where)
+                   for d, v in zip(current, value, strict=True)):
+                changes[key] = tuple(float(v) for v in value)
         elif isinstance(current, bool):
             if not isinstance(value, bool):
-                errors.add(f"{label}.{key}: expected true or false, got {value!r}")
+                errors.add(f"{where}: expected true or false, got {value!r}")
                 continue
             changes[key] = value
-        elif isinstance(current, (int, float)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                errors.add(f"{label}.{key}: expected a number, got {value!r}")
+        elif isinstance(current, int):
+            if not _number(value) or (isinstance(value, float) and not value.is_integer()):
+                errors.add(f"{where}: expected an integer, got {value!r}")
                 continue
-            changes[key] = type(current)(value)
+            if isinstance(value, float) and not math.isfinite(value):
+                errors.add(f"{where}: must be finite, got {value!r}")
+                continue
+            if _check_range(dotted, key, current, int(value), errors, where):
+                changes[key] = int(value)
+        elif isinstance(current, float):
+            if not _number(value):
+                errors.add(f"{where}: expected a number, got {value!r}")
+                continue
+            try:
+                number = float(value)
+            except OverflowError:  # an integer beyond the float range
+                number = math.inf
+            if _check_range(dotted, key, current, number, errors, where):
+                changes[key] = number
         elif isinstance(current, str):
             if not isinstance(value, str):
-                errors.add(f"{label}.{key}: expected a string, got {value!r}")
+                errors.add(f"{where}: expected a string, got {value!r}")
+                continue
+            choices = _CHOICES.get(dotted)
+            if choices is not None and value not in choices:
+                errors.add(f"{where}: expected one of {', '.join(choices)}, got {value!r}")
                 continue
             changes[key] = value
         else:
-            errors.add(f"{label}.{key}: cannot be set from a configuration file")
+            errors.add(f"{where}: cannot be set from a configuration file")
     return dataclasses.replace(obj, **changes) if changes else obj
 
 
 def load_run_config(path: str | Path | None) -> RunConfig:
-    """Defaults, overridden by the TOML file at ``path`` (if given)."""
+    """Defaults, overridden by the TOML file at ``path`` (if given).
+
+    The file must be a regular file of at most :data:`MAX_CONFIG_BYTES` (a named pipe or a
+    device is never read from); every key must exist, have the type of its default, be finite,
+    and lie in its range: zero or positive, a sigma positive, the ranges of :data:`_RANGES` and
+    the choices of :data:`_CHOICES`. Every problem is reported, one line each.
+
+    Raises
+    ------
+    InputError
+    """
     config = RunConfig()
     if path is None:
         return config
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        data, why = read_bounded(path, MAX_CONFIG_BYTES)
     except FileNotFoundError:
         raise InputError(f"{path}: configuration file not found") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if data is None:
+        raise InputError(f"{path}: {why}")
+    try:
+        doc = tomllib.loads(data.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from None
+    except (RecursionError, ValueError) as exc:  # deep nesting, a 5000-digit integer
+        raise InputError(f"{path}: not valid TOML: {type(exc).__name__}") from None
     errors = ErrorCollector()
     config = _override(config, doc, str(path), errors)
     errors.raise_if_any()

@@ -110,6 +110,7 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     doubts: list[str] = []
     findings: list[Finding] = []
     mr = opts.max_reported
+    limits = {"max_reported": mr, "max_bytes": opts.max_table_bytes}
 
     doc = None
     entry = inspect(folder, TOML_NAME)
@@ -132,24 +133,24 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
 
     imu = depth = dvl = gnss = None
     if wanted("imu") and wanted("imu", "kind"):
-        imu = T.load_imu(folder, wanted("imu"), wanted("imu", "kind"), errors, max_reported=mr)
+        imu = T.load_imu(folder, wanted("imu"), wanted("imu", "kind"), errors, **limits)
     elif wanted("imu"):
-        resolve_file(folder, wanted("imu"), errors)
+        resolve_file(folder, wanted("imu"), errors, max_bytes=opts.max_table_bytes)
     if wanted("depth") and wanted("depth", "quantity"):
         depth = T.load_depth(folder, wanted("depth"), wanted("depth", "quantity"), errors,
-                             max_reported=mr)
+                             **limits)
     elif wanted("depth"):
-        resolve_file(folder, wanted("depth"), errors)
+        resolve_file(folder, wanted("depth"), errors, max_bytes=opts.max_table_bytes)
     if wanted("dvl"):
-        dvl = T.load_dvl(folder, wanted("dvl"), errors, max_reported=mr)
+        dvl = T.load_dvl(folder, wanted("dvl"), errors, **limits)
     if wanted("gnss"):
-        gnss = T.load_gnss(folder, wanted("gnss"), errors, max_reported=mr)
-    lines = T.load_lines(folder, LINES_NAME, errors, max_reported=mr)
+        gnss = T.load_gnss(folder, wanted("gnss"), errors, **limits)
+    lines = T.load_lines(folder, LINES_NAME, errors, **limits)
 
     ssh = None
     ssh_name = wanted("survey", "sea_surface_height")
     if isinstance(ssh_name, Path):
-        ssh = T.load_sea_surface(folder, ssh_name.as_posix(), errors, max_reported=mr)
+        ssh = T.load_sea_surface(folder, ssh_name.as_posix(), errors, **limits)
         if ssh is not None:
             doubts += V.sea_surface_problems(ssh, opts)
 

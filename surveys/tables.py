@@ -23,6 +23,7 @@ from vgrav.surveys import columns as C
 from vgrav.surveys.errors import ErrorCollector
 from vgrav.surveys.table_reader import (
     MAX_REPORTED,
+    MAX_TABLE_BYTES,
     Column,
     check_positive,
     check_range,
@@ -236,7 +237,8 @@ def _numbered(names: Sequence[str], prefix: str, display: str,
 
 
 def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
-             max_reported: int = MAX_REPORTED) -> ImuTable | None:
+             max_reported: int = MAX_REPORTED,
+             max_bytes: int = MAX_TABLE_BYTES) -> ImuTable | None:
     """imu.csv / imu.parquet of the given ``[imu].kind``."""
     hints = {}
     if kind != "increments":
@@ -245,7 +247,7 @@ def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
     if kind != "rates":
         hints.update(dict.fromkeys(C.IMU_RATES[1:], 'a rates column: [imu].kind = "rates"?'))
     raw = read_raw(folder, name, lambda n, d, e: _imu_columns(kind, n, d, e), errors,
-                   hints=hints, max_reported=max_reported)
+                   hints=hints, max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     cols = raw.columns
@@ -271,7 +273,8 @@ def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
 
 
 def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *,
-               max_reported: int = MAX_REPORTED) -> DepthTable | None:
+               max_reported: int = MAX_REPORTED,
+               max_bytes: int = MAX_TABLE_BYTES) -> DepthTable | None:
     """depth.csv: ``t`` plus ``depth`` (m) or ``pressure`` (dbar) per ``[depth].quantity``."""
     fixed = C.DEPTH_DEPTH if quantity == "depth" else C.DEPTH_PRESSURE
     other = "pressure" if quantity == "depth" else "depth"
@@ -279,7 +282,8 @@ def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *
                                          for n in C.DEPTH_OPTIONAL]
     hint = (f'[depth].quantity is "{quantity}"; set quantity = "{other}" if the file holds '
             f"{'sea pressure in dbar' if other == 'pressure' else 'depth in m'}")
-    raw = read_raw(folder, name, spec, errors, hints={other: hint}, max_reported=max_reported)
+    raw = read_raw(folder, name, spec, errors, hints={other: hint}, max_reported=max_reported,
+                   max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -296,11 +300,12 @@ def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *
 
 
 def load_dvl(folder: Path, name: str, errors: ErrorCollector, *,
-             max_reported: int = MAX_REPORTED) -> DvlTable | None:
+             max_reported: int = MAX_REPORTED,
+             max_bytes: int = MAX_TABLE_BYTES) -> DvlTable | None:
     """dvl.csv: velocity fields may be empty where ``valid`` = 0, never where it is 1."""
     spec = [Column(C.T), *(Column(n, nan="always") for n in ("vx", "vy", "vz")),
             Column("valid"), Column("sigma", required=False, nan="always")]
-    raw = read_raw(folder, name, spec, errors, max_reported=max_reported)
+    raw = read_raw(folder, name, spec, errors, max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -323,11 +328,13 @@ def load_dvl(folder: Path, name: str, errors: ErrorCollector, *,
 
 
 def load_gnss(folder: Path, name: str, errors: ErrorCollector, *,
-              max_reported: int = MAX_REPORTED) -> GnssTable | None:
+              max_reported: int = MAX_REPORTED,
+              max_bytes: int = MAX_TABLE_BYTES) -> GnssTable | None:
     """gnss.csv: fixes with sigmas (may be empty apart from its header)."""
     spec = [Column(n) for n in C.GNSS] + [Column(n, required=False, nan="always")
                                           for n in C.GNSS_OPTIONAL]
-    raw = read_raw(folder, name, spec, errors, allow_empty=True, max_reported=max_reported)
+    raw = read_raw(folder, name, spec, errors, allow_empty=True, max_reported=max_reported,
+                   max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -364,12 +371,13 @@ def load_gnss(folder: Path, name: str, errors: ErrorCollector, *,
 
 
 def load_lines(folder: Path, name: str, errors: ErrorCollector, *,
-               max_reported: int = MAX_REPORTED) -> LinesTable | None:
+               max_reported: int = MAX_REPORTED,
+               max_bytes: int = MAX_TABLE_BYTES) -> LinesTable | None:
     """lines.csv (optional): returns None when absent or bad (see ``errors``)."""
     spec = [Column("line_id", text=True), Column("t_start"), Column("t_end"),
             Column("kind", text=True)]
     raw = read_raw(folder, name, spec, errors, required=False, allow_empty=True,
-                   max_reported=max_reported)
+                   max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -404,10 +412,11 @@ def load_lines(folder: Path, name: str, errors: ErrorCollector, *,
 
 
 def load_sea_surface(folder: Path, name: str, errors: ErrorCollector, *,
-                     max_reported: int = MAX_REPORTED) -> SeaSurfaceTable | None:
+                     max_reported: int = MAX_REPORTED,
+                     max_bytes: int = MAX_TABLE_BYTES) -> SeaSurfaceTable | None:
     """The ``[survey].sea_surface_height`` file: ``lon, lat, ssh`` (deg, deg, m)."""
     raw = read_raw(folder, name, [Column("lon"), Column("lat"), Column("ssh")], errors,
-                   max_reported=max_reported)
+                   max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
