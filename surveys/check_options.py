@@ -20,6 +20,9 @@ __all__ = ["CheckOptions", "Finding", "KEY_RANGES"]
 #: below; ``[dvl].rotation`` applies to each of its three angles.
 KEY_RANGES: Mapping[str, tuple[float, float, str]] = {
     "survey.reference_depth": (0.0, 11500.0, "m, positive down"),
+    # SURVEY_FORMAT.md v1.1 (the key arrives with the reference field): a correlation length
+    # from 10 m (finer than any product grid) to 10000 km (the whole Earth)
+    "survey.reference_field_length": (10.0, 1e7, "m"),
     # from the best ring-laser and fibre-optic gyros to consumer MEMS
     "imu.gyro_arw": (1e-5, 10.0, "deg/sqrt(h)"),
     "imu.gyro_bias_sigma": (1e-5, 1e4, "deg/h"),

@@ -165,8 +165,9 @@ def tie_time_problems(ties: Sequence[Mapping[str, Any]], t0: float, t1: float,
         if b < t0 - opts.max_time_outside_imu or a > t1 + opts.max_time_outside_imu:
             key = "t_end" if b < t0 else "t_start"
             out.append(f"{source}: [[gravity_tie]][{i}].{key} = {tie[key]!r}: the tie "
-                       f"({a:g} .. {b:g} s) lies more than {_duration(opts.max_time_outside_imu)}"
-                       f" outside the IMU time span ({_t(t0)} .. {_t(t1)} s): a wrong time?")
+                       f"({_t(a)} .. {_t(b)} s) lies more than "
+                       f"{_duration(opts.max_time_outside_imu)} outside the IMU time span "
+                       f"({_t(t0)} .. {_t(t1)} s): a wrong time?")
     return out
 
 

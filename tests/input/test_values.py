@@ -1,0 +1,212 @@
+"""Value plausibility: every table column and every numeric survey.toml key has a range with a
+unit; so do the options of the processing configuration.
+
+Issue 13's cases: one velocity increment of 1e300 m/s (``check`` 0, ``run`` exit 1 with a vague
+message), ``[imu].accel_scale_sigma = 1e300`` (accepted). Table limits and toml ranges are
+plausibility problems: errors by default, warnings with ``--lenient``, each threshold a
+CheckOptions field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from input_cli import assert_input_error, check_and_run, vgrav
+from survey_edits import SMALL_SURVEY, copy_small, set_cell, set_toml
+
+from vgrav.pipeline.config import load_run_config
+from vgrav.surveys.check_options import KEY_RANGES, CheckOptions
+from vgrav.surveys.errors import InputError
+from vgrav.surveys.reader import load_survey
+from vgrav.surveys.schema import SECTION_KEYS
+
+#: (id, file, data row, column, value, message, CheckOptions that accept it)
+CELLS = [
+    ("dvel 1e300", "imu.csv", 300, "dvel_y", "1e300",
+     "imu.csv row 300 (line 301): dvel_y = 1e+300 m/s over the 0.1 s interval is 1e+301 "
+     "m/s^2, beyond the 200 m/s^2 an accelerometer of a navigation IMU can read",
+     CheckOptions(max_specific_force=1e302)),
+    ("dvel 30 m/s per row", "imu.csv", 12, "dvel_x", "-30",
+     "imu.csv row 12 (line 13): dvel_x = -30 m/s over the 0.1 s interval is 300 m/s^2",
+     CheckOptions(max_specific_force=400)),
+    ("dtheta 2 rad per row", "imu.csv", 40, "dtheta_z", "2.0",
+     "imu.csv row 40 (line 41): dtheta_z = 2 rad over the 0.1 s interval is 20 rad/s, beyond "
+     "the 10 rad/s a gyro of a navigation IMU can read", CheckOptions(max_angular_rate=30)),
+    ("depth below a vacuum", "depth.csv", 60, "depth", "-50",
+     "depth.csv row 60 (line 61): depth = -50 m is below -10.5 m: sea pressure cannot be below "
+     "a vacuum at the sensor", CheckOptions(min_sea_pressure=-60)),
+    ("one depth beyond the ocean", "depth.csv", 61, "depth", "1e300",
+     "depth.csv row 61 (line 62): depth = 1e+300 m is beyond the deepest ocean (11500 m)",
+     CheckOptions(max_depth=1e301)),
+    ("DVL velocity 1e6", "dvl.csv", 30, "vx", "1e6",
+     "dvl.csv row 30 (line 31): vx = 1e+06 m/s is beyond 50 m/s: faster than any DVL reads",
+     CheckOptions(max_velocity=2e6)),
+    ("DVL sigma", "dvl.csv", 3, "sigma", "1e4",
+     "dvl.csv row 3 (line 4): sigma = 10000 m/s is beyond 10 m/s: no 1-sigma of this sensor",
+     CheckOptions(max_velocity_sigma=1e5)),
+    ("GNSS height", "gnss.csv", 5, "h", "1e7",
+     "gnss.csv row 5 (line 6): h = 1e+07 m is beyond +-10000 m: no antenna at the sea surface",
+     CheckOptions(max_gnss_height=1e8)),
+    ("GNSS sigma", "gnss.csv", 2, "sigma_up", "1e100",
+     "gnss.csv row 2 (line 3): sigma_up = 1e+100 m is beyond 10000 m",
+     CheckOptions(max_position_sigma=1e101)),
+    ("GNSS velocity", "gnss.csv", 4, "v_north", "-300",
+     "gnss.csv row 4 (line 5): v_north = -300 m/s is beyond 50 m/s",
+     CheckOptions(max_velocity=500)),
+    ("GNSS velocity sigma", "gnss.csv", 4, "sigma_v", "1e3",
+     "gnss.csv row 4 (line 5): sigma_v = 1000 m/s is beyond 10 m/s",
+     CheckOptions(max_velocity_sigma=1e4)),
+]
+
+
+@pytest.mark.parametrize("file, row, column, value, message, accepting",
+                         [c[1:] for c in CELLS], ids=[c[0] for c in CELLS])
+def test_a_cell_beyond_its_limit_names_the_row(tmp_path, file, row, column, value, message,
+                                               accepting):
+    folder = copy_small(tmp_path)
+    set_cell(folder / file, row, column, value)
+    check, run = check_and_run(folder, tmp_path / "products")
+    for result in (check, run):
+        assert_input_error(result, message, files=(file,))
+        assert len(result.errors) == 1
+    # a plausibility problem: a warning with --lenient, and its threshold turns it off
+    survey = load_survey(folder, strict=False)
+    warnings = [str(w) for w in survey.warnings if w.code == "plausibility"]
+    assert len(warnings) == 1 and warnings[0].startswith(message)
+    survey = load_survey(folder, options=accepting)
+    assert not [w for w in survey.warnings if w.code == "plausibility"]
+
+
+def test_many_rows_beyond_the_ocean_are_a_unit_problem_not_a_list(tmp_path):
+    folder = copy_small(tmp_path)
+    for row in range(50, 70):
+        set_cell(folder / "depth.csv", row, "depth", "15000")
+    with pytest.raises(InputError) as info:
+        load_survey(folder)
+    assert info.value.messages == ["depth.csv: |depth| up to 15000 m is beyond the deepest ocean "
+                                   "(cm or mm?)"]
+
+
+def test_rows_beyond_a_limit_are_counted_after_five(tmp_path):
+    folder = copy_small(tmp_path)
+    for row in range(10, 18):
+        set_cell(folder / "dvl.csv", row, "sigma", "20")
+    with pytest.raises(InputError) as info:
+        load_survey(folder)
+    assert len(info.value.messages) == 6
+    assert info.value.messages[-1] == "dvl.csv: ... and 3 more rows with sigma beyond its limit"
+
+
+def test_a_unit_doubt_is_not_repeated_row_by_row(tmp_path):
+    """DVL in cm/s: the median says so once; the rows beyond 50 m/s are not listed."""
+    folder = copy_small(tmp_path)
+    from survey_edits import map_column
+    for c in ("vx", "vy", "vz"):
+        map_column(folder / "dvl.csv", c, lambda v: v * 100)
+    with pytest.raises(InputError) as info:
+        load_survey(folder)
+    assert len(info.value.messages) == 1 and "cm/s or mm/s" in info.value.messages[0]
+
+
+def _toml_value(key: str, lo: float, hi: float) -> str:
+    """A TOML value beyond the range, by a wide margin."""
+    if key == "dvl.rotation":
+        return "[0.0, 0.0, 400.0]"
+    return repr(hi * 10.0 + 1.0)
+
+
+@pytest.mark.parametrize("dotted", sorted(KEY_RANGES))
+def test_every_ranged_toml_key_refuses_a_value_beyond_it(tmp_path, dotted):
+    lo, hi, unit = KEY_RANGES[dotted]
+    section, _, key = dotted.partition(".")
+    if key not in {k.name for k in SECTION_KEYS[section]}:
+        pytest.skip(f"{dotted} is not in this schema yet")
+    folder = copy_small(tmp_path)
+    value = _toml_value(dotted, lo, hi)
+    if section == "gravity_tie" and key in ("xi", "eta", "deflection_sigma"):
+        for k in ("xi", "eta", "deflection_sigma"):
+            set_toml(folder / "survey.toml", section, k, "1.0")
+    set_toml(folder / "survey.toml", section, key, value)
+    label = "[[gravity_tie]][1]" if section == "gravity_tie" else f"[{section}]"
+    with pytest.raises(InputError) as info:
+        load_survey(folder)
+    assert info.value.messages == [f"survey.toml: {label}.{key} = {value}: outside the "
+                                   f"plausible range [{lo:g}, {hi:g}] {unit}"]
+    # the documented range is an option
+    wide = CheckOptions(key_ranges={**KEY_RANGES, dotted: (lo, hi * 100.0, unit)})
+    load_survey(folder, options=wide)
+
+
+def test_the_issue_case_accel_scale_sigma_1e300(tmp_path):
+    folder = copy_small(tmp_path)
+    set_toml(folder / "survey.toml", "imu", "accel_scale_sigma", "1e300")
+    assert_input_error(vgrav("check", folder), "survey.toml: [imu].accel_scale_sigma = 1e+300: "
+                       "outside the plausible range [0.001, 100000] ppm")
+
+
+def test_every_numeric_toml_key_has_a_range():
+    """A new numeric key must come with a range (here, or an option of its own)."""
+    own = {"survey.water_density", "survey.sea_surface_height", "depth.lever_arm",
+           "dvl.lever_arm", "gnss.lever_arm", "gravity_tie.gravity", "gravity_tie.lat",
+           "gravity_tie.lon", "gravity_tie.t_start", "gravity_tie.t_end"}
+    text = {"survey.name", "survey.time_origin", "survey.ellipsoid", "survey.reference_field",
+            "imu.file", "imu.kind", "depth.file", "depth.quantity", "dvl.file", "gnss.file",
+            "products.crs"}
+    keys = {f"{section}.{k.name}" for section, ks in SECTION_KEYS.items() for k in ks}
+    assert keys - text - own - set(KEY_RANGES) == set()
+    arriving = {"survey.reference_field_length"}  # v1.1, added to the schema in parallel
+    assert set(KEY_RANGES) - arriving <= keys
+
+
+def test_small_survey_values_are_within_every_range():
+    survey = load_survey(SMALL_SURVEY)
+    assert not survey.warnings
+
+
+# ---------------------------------------------------------------------------------------------
+# the processing configuration
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[graph]\nzupt_sigma = 0.0\n", "graph.zupt_sigma: must be positive (a sigma of 0 is a "
+     "prior without any uncertainty), got 0.0"),
+    ("[graph]\nmap_sigma_diff = [3.0, -1.0, 3.0]\n", "graph.map_sigma_diff: must be zero or "
+     "positive, got -1.0"),
+    ("[graph]\nmap_sigma_diff = [3.0, \"x\", 3.0]\n", "graph.map_sigma_diff: expected a list of "
+     "3 numbers, got [3.0, 'x', 3.0]"),
+    ("[solver]\nmax_iterations = 2.5\n", "solver.max_iterations: expected an integer, got 2.5"),
+    ("[solver]\nmax_iterations = 0\n", "solver.max_iterations: must be in [1, 10000], got 0"),
+    ("[solver]\nlinear_solver = \"lu\"\n", "solver.linear_solver: expected one of ldl, auto, "
+     "cholesky, qr, got 'lu'"),
+    ("[preprocess]\nkeyframe_interval = nan\n", "preprocess.keyframe_interval: must be finite, "
+     "got nan"),
+    ("[preprocess]\ngap_factor = 1.0\n", "preprocess.gap_factor: must be in (1, 1e+06], got "
+     "1.0"),
+    ("[map]\nconstrained_fraction = 1.5\n", "map.constrained_fraction: must be in (0, 1], got "
+     "1.5"),
+    ("[graph.gnss_loss]\nkind = \"l1\"\n", "graph.gnss_loss.kind: expected one of none, huber, "
+     "cauchy, got 'l1'"),
+    ("[staged]\nlevelling_mode = \"x\"\n", "staged.levelling_mode: expected one of c, t, d, "
+     "none, got 'x'"),
+    ("[staged.ekf]\ninitial_tilt_sigma = 1e400\n", "staged.ekf.initial_tilt_sigma: must be "
+     "finite, got inf"),
+])
+def test_config_values_out_of_range(tmp_path, text, message):
+    path = tmp_path / "run.toml"
+    path.write_text(text)
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert info.value.messages == [f"{path}.{message}"]
+
+
+def test_config_zero_where_zero_means_off(tmp_path):
+    """Zero is accepted where the default is zero (off) and for a drift sigma (no drift)."""
+    path = tmp_path / "run.toml"
+    path.write_text("[graph]\nmap_sigma_curvature = [0.0, 0.0, 0.0]\n[map]\n"
+                    "accel_drift_sigma = 0.0\n[staged]\ncv_splits = 0\nspline_damping = 0\n"
+                    "[solver]\nmax_iterations = 3\n")
+    cfg = load_run_config(path)
+    assert cfg.map.accel_drift_sigma == 0.0 and cfg.staged.cv_splits == 0
+    assert cfg.solver.max_iterations == 3 and isinstance(cfg.solver.max_iterations, int)
+    assert dataclasses.replace(cfg, solver=cfg.solver).graph.map_sigma_curvature == (0, 0, 0)
