@@ -109,11 +109,12 @@ class CheckOptions:
 
     max_specific_force : float
         m/s^2 per axis: a larger specific force (``accel_*``, or ``dvel_*`` over the nominal
-        interval) is beyond the input range of navigation accelerometers (about 20 g and
-        more): not a reading. Default 200.
+        interval) is more than an AUV's motion produces, in the water (where it cannot
+        sustain 2 g) or in launch and recovery: not a reading. Default 100 (about 10 g).
     max_angular_rate : float
-        rad/s per axis (``gyro_*``, or ``dtheta_*`` over the nominal interval): beyond the
-        input range of navigation gyros (400-1000 deg/s). Default 10.
+        rad/s per axis (``gyro_*``, or ``dtheta_*`` over the nominal interval): more than an
+        AUV turns, rolls in surface waves or swings on a crane (tens of deg/s). Default 3
+        (172 deg/s).
     min_sea_pressure : float
         dbar (for depth: m): sea pressure cannot be below a vacuum at the sensor, about
         -10.13 dbar (10.1 m of water). Default -10.5.
@@ -190,8 +191,8 @@ class CheckOptions:
     gravity_range_mgal: tuple[float, float] = (970000.0, 990000.0)
     key_ranges: Mapping[str, tuple[float, float, str]] = field(
         default_factory=lambda: dict(KEY_RANGES), hash=False)
-    max_specific_force: float = 200.0
-    max_angular_rate: float = 10.0
+    max_specific_force: float = 100.0
+    max_angular_rate: float = 3.0
     min_sea_pressure: float = -10.5
     max_velocity: float = 50.0
     max_gnss_height: float = 10000.0

@@ -137,7 +137,7 @@ def imu_problems(imu: ImuTable, calibration: Calibration | None,
 
 def imu_row_problems(imu: ImuTable, dt: float, opts: CheckOptions, *, accel: bool = True,
                      gyro: bool = True) -> list[str]:
-    """Rows beyond the input range of navigation sensors, column by column.
+    """Rows beyond what an AUV's motion gives its IMU, column by column.
 
     A specific force above ``opts.max_specific_force`` (m/s^2) or an angular rate above
     ``opts.max_angular_rate`` (rad/s) is no reading. Increments are divided by the nominal
@@ -170,8 +170,8 @@ def imu_row_problems(imu: ImuTable, dt: float, opts: CheckOptions, *, accel: boo
                 value = (f"{name} = {v:.6g} {'m/s' if is_accel else 'rad'} over the {dt:.3g} s "
                          f"interval is {abs(v) / dt:.4g} {unit}" if per_row else
                          f"{name} = {v:.6g} {unit}")
-                out.append(f"{imu.file} {_where(imu, int(i))}: {value}, beyond the {limit:g} "
-                           f"{unit} {what} of a navigation IMU can read: not a reading")
+                out.append(f"{imu.file} {_where(imu, int(i))}: {value}, beyond {limit:g} "
+                           f"{unit}, more than an AUV's motion gives {what}: not a reading")
             if len(bad) > opts.max_reported:
                 out.append(f"{imu.file}: ... and {len(bad) - opts.max_reported} more rows with "
                            f"|{name}| beyond {limit:g} {unit}")

@@ -175,6 +175,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     linear_solver = config.linear_solver
     ldl = _LdlStepper(builtin, families, values) if linear_solver == "ldl" else None
     custom = None
+    why = ""  # what the sparse L D L^T found, for the message if QR fails too
     result = SolveResult(values=values, converged=False, iterations=0, initial_cost=cost,
                          final_cost=cost, families=families)
     log.info("solve: %d built-in factors, %d vectorised rows in %d families, cost %.6g",
@@ -192,12 +193,21 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
                 log.warning("sparse L D L^T failed (%s); eliminating with GTSAM's QR from now "
                             "on", exc)
                 linear_solver = "qr"
+                why = f" ({exc})"
         if delta is None:
             if custom is None:
                 custom = _custom_graph(families)
             gfg = builtin.linearize(values)
             gfg.push_back(custom.linearize(values))
-            delta, linear_solver = _solve_gtsam(gfg, linear_solver)
+            try:
+                delta, linear_solver = _solve_gtsam(gfg, linear_solver)
+            except RuntimeError as exc:  # GTSAM's QR too: a processing failure, no traceback
+                if "Indeterminate" not in str(exc):
+                    raise
+                result.message = (f"iteration {it}: the linear system is indeterminate"
+                                  f"{why}; stopping")
+                log.warning(result.message)
+                break
         t_solve = time.perf_counter() - t0 - t_lin
         step = 1.0
         for _ in range(config.max_step_halvings + 1):

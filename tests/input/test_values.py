@@ -25,14 +25,16 @@ from vgrav.surveys.schema import SECTION_KEYS
 CELLS = [
     ("dvel 1e300", "imu.csv", 300, "dvel_y", "1e300",
      "imu.csv row 300 (line 301): dvel_y = 1e+300 m/s over the 0.1 s interval is 1e+301 "
-     "m/s^2, beyond the 200 m/s^2 an accelerometer of a navigation IMU can read",
+     "m/s^2, beyond 100 m/s^2, more than an AUV's motion gives an accelerometer: not a "
+     "reading",
      CheckOptions(max_specific_force=1e302)),
-    ("dvel 30 m/s per row", "imu.csv", 12, "dvel_x", "-30",
-     "imu.csv row 12 (line 13): dvel_x = -30 m/s over the 0.1 s interval is 300 m/s^2",
-     CheckOptions(max_specific_force=400)),
-    ("dtheta 2 rad per row", "imu.csv", 40, "dtheta_z", "2.0",
-     "imu.csv row 40 (line 41): dtheta_z = 2 rad over the 0.1 s interval is 20 rad/s, beyond "
-     "the 10 rad/s a gyro of a navigation IMU can read", CheckOptions(max_angular_rate=30)),
+    ("dvel 15 m/s per row", "imu.csv", 12, "dvel_x", "-15",
+     "imu.csv row 12 (line 13): dvel_x = -15 m/s over the 0.1 s interval is 150 m/s^2",
+     CheckOptions(max_specific_force=200)),
+    ("dtheta 0.5 rad per row", "imu.csv", 40, "dtheta_z", "0.5",
+     "imu.csv row 40 (line 41): dtheta_z = 0.5 rad over the 0.1 s interval is 5 rad/s, beyond "
+     "3 rad/s, more than an AUV's motion gives a gyro: not a reading",
+     CheckOptions(max_angular_rate=10)),
     ("depth below a vacuum", "depth.csv", 60, "depth", "-50",
      "depth.csv row 60 (line 61): depth = -50 m is below -10.5 m: sea pressure cannot be below "
      "a vacuum at the sensor", CheckOptions(min_sea_pressure=-60)),
