@@ -222,8 +222,12 @@ def _read_header(path: Path, display: str, expected: Sequence[str],
 
 def _check_header(names: Sequence[str], spec: Sequence[Column], display: str,
                   errors: ErrorCollector, hints: dict[str, str]) -> bool:
-    ok = True
     allowed = [c.name for c in spec]
+    unknown = [(k, n) for k, n in enumerate(names, start=1) if n and n not in allowed]
+    if len(unknown) >= 3 and 2 * len(unknown) > len(names):
+        _other_table(names, spec, unknown, display, errors, hints)
+        return False
+    ok = True
     seen: set[str] = set()
     for k, name in enumerate(names, start=1):
         if not name:
@@ -246,6 +250,20 @@ def _check_header(names: Sequence[str], spec: Sequence[Column], display: str,
             errors.add(f"{display}: missing column {c.name!r}")
             ok = False
     return ok
+
+
+def _other_table(names: Sequence[str], spec: Sequence[Column], unknown: list[tuple[int, str]],
+                 display: str, errors: ErrorCollector, hints: dict[str, str]) -> None:
+    """Most of the header is unknown: one line for the whole header (the file of another
+    table, or of another kind), not one per column."""
+    shown = [n if _COLUMN_NAME.fullmatch(n) else f"<column {k}>" for k, n in unknown]
+    listed = ", ".join(shown[:4]) + (f", ... ({len(shown)} in all)" if len(shown) > 4 else "")
+    missing = [c.name for c in spec if c.required and c.name not in names]
+    told = {hints.get(n) for _, n in unknown}
+    hint = told.pop() if len(told) == 1 and None not in told else "the file of another table?"
+    errors.add(f"{display}: {len(unknown)} of the {len(names)} header columns are unknown "
+               f"({listed})" + (f" and {', '.join(missing)} missing" if missing else "")
+               + f": {hint} (expected columns: {', '.join(c.name for c in spec)})")
 
 
 def read_raw(folder: Path, name: str, spec: Sequence[Column] | Callable[..., Sequence[Column]],
