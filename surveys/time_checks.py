@@ -171,11 +171,14 @@ def tie_time_problems(ties: Sequence[Mapping[str, Any]], t0: float, t1: float,
     return out
 
 
-def _windows(t: np.ndarray, t0: float, width: float, n: int) -> np.ndarray:
-    """The distinct numbers of the ``n`` windows of ``width`` s from ``t0`` that hold one of the
-    (sorted) times ``t``; the last window ends at the span's end, however short."""
-    w = np.clip(np.floor((t - t0) / width), 0, n - 1).astype(np.int64)
-    return w[np.concatenate(([True], w[1:] != w[:-1]))] if len(w) else w
+def _occupied(t: np.ndarray, t0: float, width: float, n: int) -> np.ndarray:
+    """Which of the ``n`` windows of ``width`` s from ``t0`` hold one of the sorted times ``t``
+    (all within the span; the last window ends at the span's end, however short). By
+    searchsorted on the window edges: no pass over an 8-hour 200 Hz table."""
+    edges = t0 + width * np.arange(n + 1, dtype=float)
+    edges[-1] = np.inf
+    idx = np.searchsorted(t, edges, side="left")
+    return idx[1:] > idx[:-1]
 
 
 def coverage_problems(imu: ImuTable, depth: DepthTable | None, dvl: DvlTable | None,
@@ -183,7 +186,7 @@ def coverage_problems(imu: ImuTable, depth: DepthTable | None, dvl: DvlTable | N
     """Depth samples and bottom-locked DVL rows must cover the windows that hold IMU rows."""
     t0, t1 = imu_span(imu)
     n = max(1, int(np.ceil((t1 - t0) / opts.coverage_window)))
-    imu_w = _windows(np.asarray(imu.t), t0, opts.coverage_window, n)
+    imu_w = _occupied(np.asarray(imu.t), t0, opts.coverage_window, n)
     out = []
     checks = []
     if depth is not None:
@@ -196,10 +199,11 @@ def coverage_problems(imu: ImuTable, depth: DepthTable | None, dvl: DvlTable | N
         if len(table.t) and not np.any((table.t >= t0) & (table.t <= t1)):
             continue  # wholly outside: reported by table_time_problems
         t = t[(t >= t0) & (t <= t1)]
-        have = int(np.isin(_windows(t, t0, opts.coverage_window, n), imu_w).sum())
-        frac = have / len(imu_w)
+        have = int(np.sum(_occupied(t, t0, opts.coverage_window, n) & imu_w))
+        total = int(imu_w.sum())
+        frac = have / total
         if frac < need:
-            out.append(f"{table.file}: {what} in {have} of the {len(imu_w)} "
+            out.append(f"{table.file}: {what} in {have} of the {total} "
                        f"{opts.coverage_window:g}-s windows of the IMU time span "
                        f"({_t(t0)} .. {_t(t1)} s), {100 * frac:.0f} %; the processing needs "
                        f"them in at least {100 * need:.0f} %")
