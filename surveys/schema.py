@@ -31,6 +31,7 @@ from typing import Any, Literal
 from vgrav.surveys.check_options import CheckOptions
 from vgrav.surveys.errors import ErrorCollector
 from vgrav.surveys.folder_files import name_problem
+from vgrav.surveys.validate import key_range_problems
 
 __all__ = [
     "ELLIPSOID_NAMES", "IMU_KINDS", "DEPTH_QUANTITIES",
@@ -493,7 +494,7 @@ def _plausibility(values: Mapping[str, dict[str, Any]], ties: list[dict[str, Any
         if arm is not None and max(abs(a) for a in arm) > opts.max_lever_arm:
             doubts.append(f"{SOURCE}: [{section}].lever_arm = {_show(list(arm))}: a component "
                           f"above {opts.max_lever_arm:g} m is implausible (lever arms are in m)")
-    _key_ranges(values, ties, opts, doubts)
+    doubts += key_range_problems(values, ties, opts, source=SOURCE)
     glo, ghi = opts.gravity_range_mgal
     for i, tie in enumerate(ties, start=1):
         g = tie.get("gravity")
@@ -501,25 +502,6 @@ def _plausibility(values: Mapping[str, dict[str, Any]], ties: list[dict[str, Any
             hint = " (looks like m/s^2; give mGal)" if 9.0 < g < 10.5 else ""
             doubts.append(f"{SOURCE}: [[gravity_tie]][{i}].gravity = {g!r}: outside the "
                           f"plausible range [{glo:g}, {ghi:g}] mGal{hint}")
-
-
-def _key_ranges(values: Mapping[str, dict[str, Any]], ties: list[dict[str, Any]],
-                opts: CheckOptions, doubts: list[str]) -> None:
-    """Every numeric key within its plausible range (``CheckOptions.key_ranges``); a vector
-    key (``[dvl].rotation``) component by component."""
-    for dotted, (lo, hi, unit) in opts.key_ranges.items():
-        section, _, key = dotted.partition(".")
-        if section == "gravity_tie":
-            bodies = [(f"[[gravity_tie]][{i}]", tie) for i, tie in enumerate(ties, start=1)]
-        else:
-            bodies = [(f"[{section}]", values.get(section) or {})]
-        for label, body in bodies:
-            value = body.get(key)
-            parts = value if isinstance(value, tuple) else (value,)
-            if any(isinstance(v, float) and not lo <= v <= hi for v in parts):
-                shown = _show(list(value)) if isinstance(value, tuple) else repr(value)
-                doubts.append(f"{SOURCE}: {label}.{key} = {shown}: outside the plausible "
-                              f"range [{lo:g}, {hi:g}] {unit}")
 
 
 def _check_ties(ties: list[dict[str, Any]], errors: ErrorCollector) -> None:

@@ -31,6 +31,7 @@ import numpy as np
 from vgrav.surveys import columns as C
 from vgrav.surveys.errors import ErrorCollector
 from vgrav.surveys.folder_files import inspect, name_problem
+from vgrav.surveys.table_header import check_header, read_header
 
 __all__ = ["Column", "RawTable", "check_increasing", "check_positive", "check_range",
            "fmt_number", "read_raw", "report_rows", "resolve_file"]
@@ -48,11 +49,6 @@ _NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*(?:[eE][+-]?[0-9]+)?|\.[0-9]+(?:[e
 #: The same grammar for pyarrow's RE2 (a cell may also be empty: a missing value).
 _NUMBER_RE2 = (r"^\s*([+-]?([0-9]+\.?[0-9]*([eE][+-]?[0-9]+)?|\.[0-9]+([eE][+-]?[0-9]+)?"
                r"|(?i:nan|inf|infinity)))?\s*$")
-#: What a header cell must look like to be quoted in a message: a name that someone could
-#: have meant as a column (letters, digits, and ``_ -.()[]/`` and spaces, at most 40
-#: characters). Anything else (a line of another file, binary data) is reported by its position
-#: and length only, so that no file's content is echoed.
-_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_ .()\[\]/-]{0,39}")
 _HAS_UNIT = re.compile(r"[+-]?[0-9.]+(?:[eE][+-]?[0-9]+)?\s*[A-Za-z/%°]+")
 
 
@@ -191,81 +187,6 @@ def _not_a_number(display: str, where: str, col: str, text: str) -> str:
     return f"{display} {where}: {col} = {_cell(text)} is not a number{hint}"
 
 
-def _read_header(path: Path, display: str, expected: Sequence[str],
-                 errors: ErrorCollector) -> list[str] | None:
-    with open(path, "rb") as f:
-        first = f.readline(1 << 20)
-    if not first.strip(b"\r\n\t "):
-        what = "empty file" if not first else "line 1 (the header) is empty"
-        errors.add(f"{display}: {what}; expected a header row with columns "
-                   f"{', '.join(expected)}")
-        return None
-    if first.startswith(b"\xef\xbb\xbf"):
-        first = first[3:]
-    try:
-        text = first.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        errors.add(f"{display} line 1: not UTF-8 text (byte 0x{first[exc.start]:02x} at "
-                   f"position {exc.start + 1})")
-        return None
-    if any(ord(ch) < 32 and ch not in "\t\r\n" for ch in text):
-        errors.add(f"{display} line 1: binary data, not a CSV header (expected "
-                   f"{', '.join(expected)})")
-        return None
-    try:
-        names = next(csv.reader([text.rstrip("\r\n")]), [])
-    except csv.Error as exc:
-        errors.add(f"{display} line 1: cannot parse the header ({exc})")
-        return None
-    return [n.strip() for n in names]
-
-
-def _check_header(names: Sequence[str], spec: Sequence[Column], display: str,
-                  errors: ErrorCollector, hints: dict[str, str]) -> bool:
-    allowed = [c.name for c in spec]
-    unknown = [(k, n) for k, n in enumerate(names, start=1) if n and n not in allowed]
-    if len(unknown) >= 3 and 2 * len(unknown) > len(names):
-        _other_table(names, spec, unknown, display, errors, hints)
-        return False
-    ok = True
-    seen: set[str] = set()
-    for k, name in enumerate(names, start=1):
-        if not name:
-            errors.add(f"{display}: header column {k} has no name")
-            ok = False
-        elif name in seen:
-            errors.add(f"{display}: column {name!r} appears twice in the header")
-            ok = False
-        elif name not in allowed:
-            hint = hints.get(name, f"expected columns: {', '.join(allowed)}")
-            if _COLUMN_NAME.fullmatch(name):
-                errors.add(f"{display}: unknown column {name!r} ({hint})")
-            else:  # not a column name: the file's content is not echoed
-                errors.add(f"{display}: header column {k} is not a column name ({len(name)} "
-                           f"characters; expected columns: {', '.join(allowed)})")
-            ok = False
-        seen.add(name)
-    for c in spec:
-        if c.required and c.name not in seen:
-            errors.add(f"{display}: missing column {c.name!r}")
-            ok = False
-    return ok
-
-
-def _other_table(names: Sequence[str], spec: Sequence[Column], unknown: list[tuple[int, str]],
-                 display: str, errors: ErrorCollector, hints: dict[str, str]) -> None:
-    """Most of the header is unknown: one line for the whole header (the file of another
-    table, or of another kind), not one per column."""
-    shown = [n if _COLUMN_NAME.fullmatch(n) else f"<column {k}>" for k, n in unknown]
-    listed = ", ".join(shown[:4]) + (f", ... ({len(shown)} in all)" if len(shown) > 4 else "")
-    missing = [c.name for c in spec if c.required and c.name not in names]
-    told = {hints.get(n) for _, n in unknown}
-    hint = told.pop() if len(told) == 1 and None not in told else "the file of another table?"
-    errors.add(f"{display}: {len(unknown)} of the {len(names)} header columns are unknown "
-               f"({listed})" + (f" and {', '.join(missing)} missing" if missing else "")
-               + f": {hint} (expected columns: {', '.join(c.name for c in spec)})")
-
-
 def read_raw(folder: Path, name: str, spec: Sequence[Column] | Callable[..., Sequence[Column]],
              errors: ErrorCollector, *, required: bool = True, allow_empty: bool = False,
              hints: dict[str, str] | None = None, max_reported: int = MAX_REPORTED,
@@ -295,13 +216,15 @@ def read_raw(folder: Path, name: str, spec: Sequence[Column] | Callable[..., Seq
     n_before = len(errors.messages)
     if fmt == "csv":
         expected = [c.name for c in spec if c.required] if not callable(spec) else ["t", "..."]
-        names = _read_header(path, display, expected, errors)
+        names = read_header(path, display, expected, errors)
     else:
         names = _parquet_names(path, display, errors)
     if names is None:
         return None
     cols = spec(names, display, errors) if callable(spec) else spec
-    if cols is None or not _check_header(names, cols, display, errors, hints or {}):
+    if cols is None or not check_header(names, [c.name for c in cols],
+                                        [c.name for c in cols if c.required], display, errors,
+                                        hints or {}):
         return None
     by_name = {c.name: c for c in cols}
     present = [by_name[n] for n in names]

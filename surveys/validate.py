@@ -5,14 +5,17 @@ of values that are well-formed but probably wrong: increments given as rates, la
 radians, depth with the wrong sign, absolute instead of sea pressure, velocities in cm/s,
 absolute time stamps instead of seconds since the time origin. Each threshold is a field of
 :class:`~vgrav.surveys.check_options.CheckOptions` with a documented default. The reader
-reports these problems as errors in strict mode and as warnings otherwise. The summary that
+reports these problems as errors in strict mode and as warnings otherwise. Also here: the row
+limits of every table column (:func:`imu_row_problems` and the table functions) and the
+plausible ranges of the survey.toml numbers (:func:`key_range_problems`). The summary that
 ``vgrav check`` prints is :func:`vgrav.surveys.summary.summarize`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,8 +26,8 @@ if TYPE_CHECKING:
     from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, SeaSurfaceTable
 
 __all__ = ["coverage_findings", "gap_findings", "nominal_interval", "time_scale_problems",
-           "imu_problems", "depth_problems", "dvl_problems", "gnss_problems",
-           "sea_surface_problems"]
+           "imu_problems", "imu_row_problems", "depth_problems", "dvl_problems", "gnss_problems",
+           "sea_surface_problems", "key_range_problems"]
 
 #: Standard gravity (m/s^2): the scale of the specific force an AUV's accelerometers see.
 G0 = 9.80665
@@ -307,4 +310,37 @@ def sea_surface_problems(ssh: SeaSurfaceTable, opts: CheckOptions) -> list[str]:
     if big > opts.max_abs_ssh:
         out.append(f"{ssh.file}: |ssh| up to {big:.6g} m is implausible (above "
                    f"{opts.max_abs_ssh:g} m above the ellipsoid)")
+    return out
+
+
+def key_range_problems(values: Mapping[str, Mapping[str, Any]],
+                       ties: Sequence[Mapping[str, Any]], opts: CheckOptions, *,
+                       source: str = "survey.toml") -> list[str]:
+    """survey.toml numbers outside their plausible range (``opts.key_ranges``).
+
+    Parameters
+    ----------
+    values : mapping
+        Section name -> {key: parsed value or None}, as the schema parsed them.
+    ties : sequence of mapping
+        The parsed ``[[gravity_tie]]`` tables, numbered from 1 in the messages.
+
+    A vector key (``[dvl].rotation``) is checked component by component; keys that did not
+    parse (None) or are not numbers are skipped.
+    """
+    out = []
+    for dotted, (lo, hi, unit) in opts.key_ranges.items():
+        section, _, key = dotted.partition(".")
+        if section == "gravity_tie":
+            bodies = [(f"[[gravity_tie]][{i}]", tie) for i, tie in enumerate(ties, start=1)]
+        else:
+            bodies = [(f"[{section}]", values.get(section) or {})]
+        for label, body in bodies:
+            value = body.get(key)
+            parts = value if isinstance(value, tuple) else (value,)
+            if any(isinstance(v, float) and not lo <= v <= hi for v in parts):
+                shown = ("[" + ", ".join(repr(v) for v in value) + "]"
+                         if isinstance(value, tuple) else repr(value))
+                out.append(f"{source}: {label}.{key} = {shown}: outside the plausible range "
+                           f"[{lo:g}, {hi:g}] {unit}")
     return out
