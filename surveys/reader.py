@@ -42,7 +42,10 @@ class Survey:
         The survey folder.
     config : SurveyConfig
         survey.toml, one frozen dataclass per section; ``config.survey.sea_surface_height`` is
-        a float or a loaded :class:`~vgrav.surveys.tables.SeaSurfaceTable`.
+        a float or a loaded :class:`~vgrav.surveys.tables.SeaSurfaceTable` (``lon, lat, ssh``)
+        or :class:`~vgrav.surveys.tables.SeaSurfaceSeries` (``t, ssh``);
+        ``config.survey.reference_field`` is None or a loaded
+        :class:`~vgrav.surveys.tables.ReferenceFieldTable`.
     imu : ImuIncrements | ImuRates | ImuRedundant
     depth, dvl, gnss : the sensor tables.
     lines : LinesTable or None
@@ -147,12 +150,7 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
         gnss = T.load_gnss(folder, wanted("gnss"), errors, **limits)
     lines = T.load_lines(folder, LINES_NAME, errors, **limits)
 
-    ssh = None
-    ssh_name = wanted("survey", "sea_surface_height")
-    if isinstance(ssh_name, Path):
-        ssh = T.load_sea_surface(folder, ssh_name.as_posix(), errors, **limits)
-        if ssh is not None:
-            doubts += V.sea_surface_problems(ssh, opts)
+    ssh, reference = _load_survey_files(folder, part["survey"], errors, doubts, opts)
 
     calibration = None
     entry = inspect(folder, CALIBRATION_NAME)
@@ -182,7 +180,8 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
         for d in doubts:
             errors.add(d)
     if imu is not None and not absolute_imu_time:  # else the IMU span says nothing
-        for problem in _time_problems(imu, depth, dvl, gnss, lines, part["gravity_tie"], opts):
+        for problem in _time_problems(imu, depth, dvl, gnss, lines, ssh, part["gravity_tie"],
+                                      opts):
             errors.add(problem)
     errors.raise_if_any()
     assert config is not None and imu is not None and depth is not None
@@ -208,15 +207,18 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
                                     f"is not within the IMU time span ({t0:.6g} .. {t1:.6g} s)"))
     for table in (imu, depth, dvl):
         findings += V.gap_findings(table.t, table.file, opts)
+    if isinstance(ssh, T.SeaSurfaceSeries):
+        findings += V.sea_series_coverage(ssh, t0, t1)
 
-    if ssh is not None:
-        config = dataclasses.replace(
-            config, survey=dataclasses.replace(config.survey, sea_surface_height=ssh))
+    loaded = {k: v for k, v in (("sea_surface_height", ssh), ("reference_field", reference))
+              if v is not None}
+    if loaded:
+        config = dataclasses.replace(config, survey=dataclasses.replace(config.survey, **loaded))
     return Survey(folder, config, imu, depth, dvl, gnss, lines, calibration, tuple(findings))
 
 
 def _time_problems(imu: ImuTable, depth: DepthTable | None, dvl: DvlTable | None,
-                   gnss: GnssTable | None, lines: LinesTable | None, ties: list[dict],
+                   gnss: GnssTable | None, lines: LinesTable | None, ssh, ties: list[dict],
                    opts: CheckOptions) -> list[str]:
     """The tables' time stamps against the IMU's (:mod:`vgrav.surveys.time_checks`); when the
     IMU's own are unusable its span is not used to judge the others."""
@@ -229,9 +231,34 @@ def _time_problems(imu: ImuTable, depth: DepthTable | None, dvl: DvlTable | None
             out += TC.table_time_problems(table, t0, t1, opts)
     if lines is not None:
         out += TC.lines_time_problems(lines, t0, t1, opts)
+    if isinstance(ssh, T.SeaSurfaceSeries):
+        out += TC.series_time_problems(ssh, t0, t1)
     out += TC.tie_time_problems(ties, t0, t1, opts, source=TOML_NAME)
     out += TC.coverage_problems(imu, depth, dvl, opts)
     return out
+
+
+def _load_survey_files(folder: Path, survey: dict, errors: ErrorCollector, doubts: list[str],
+                       opts: CheckOptions):
+    """The tables [survey] names: the sea-surface file (a surface or a series) and the v1.1
+    reference field; their plausibility problems go to ``doubts``."""
+    limits = {"max_reported": opts.max_reported, "max_bytes": opts.max_table_bytes}
+    ssh = reference = None
+    name = survey.get("sea_surface_height")
+    if isinstance(name, Path):
+        ssh = T.load_sea_surface(folder, name.as_posix(), errors, **limits)
+        if isinstance(ssh, T.SeaSurfaceSeries):
+            doubts += V.sea_series_problems(ssh, opts)
+        elif ssh is not None:
+            doubts += V.sea_surface_problems(ssh, opts)
+    name = survey.get("reference_field")
+    if isinstance(name, Path):
+        reference = T.load_reference_field(folder, name.as_posix(),
+                                           survey.get("reference_field_length"), errors,
+                                           **limits)
+        if reference is not None:
+            doubts += V.reference_field_problems(reference, opts)
+    return ssh, reference
 
 
 def _check_calibration(kind: str | None, imu: ImuTable | None, cal: Calibration | None,

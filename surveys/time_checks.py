@@ -8,7 +8,8 @@ tables are checked against the IMU, whose span (first to last row) is the survey
   ``max_survey_duration``;
 - every non-empty depth, DVL and GNSS table and lines.csv has rows within the IMU span (a
   table wholly outside it is on another time base), and nothing lies further outside than
-  ``max_time_outside_imu`` (nor do the gravity ties);
+  ``max_time_outside_imu`` (nor do the gravity ties); a ``t, ssh`` sea-level series overlaps
+  the span or brackets it;
 - depth and bottom-locked DVL rows cover the IMU span: of the ``coverage_window`` windows that
   hold IMU rows, at least ``min_depth_coverage`` (``min_dvl_coverage``) hold a sample.
 
@@ -29,7 +30,8 @@ from vgrav.surveys.check_options import CheckOptions
 if TYPE_CHECKING:
     from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, LinesTable
 
-__all__ = ["imu_time_problems", "table_time_problems", "lines_time_problems",
+__all__ = ["imu_time_problems", "table_time_problems", "series_time_problems",
+           "lines_time_problems",
            "tie_time_problems", "coverage_problems", "imu_span"]
 
 
@@ -132,6 +134,20 @@ def table_time_problems(table: DepthTable | DvlTable | GnssTable, t0: float, t1:
         out.append(f"{table.file}: ... and {len(far) - opts.max_reported} more rows far outside "
                    "the IMU time span")
     return out
+
+
+def series_time_problems(series: Any, t0: float, t1: float) -> list[str]:
+    """A ``t, ssh`` sea-level series must have a row within the IMU span [t0, t1] (s). It may
+    reach far beyond it (a month of tide gauge data is fine); a series wholly outside is on
+    another time base. Partial cover is a warning (``validate.sea_series_coverage``)."""
+    t = np.asarray(series.t)
+    if len(t) and np.searchsorted(t, t0, side="left") >= np.searchsorted(t, t1, side="right"):
+        # no row inside; a series that brackets the span (a row before, one after) covers it
+        if not (t[0] < t0 and t[-1] > t1):
+            return [f"{series.file}: no row within the IMU time span ({_t(t0)} .. {_t(t1)} s):"
+                    f" its t runs {_t(t[0])} .. {_t(t[-1])} s; a different time base? (t is "
+                    "seconds since [survey].time_origin in every file)"]
+    return []
 
 
 def lines_time_problems(lines: LinesTable, t0: float, t1: float,

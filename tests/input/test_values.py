@@ -122,13 +122,15 @@ def _toml_value(key: str, lo: float, hi: float) -> str:
 def test_every_ranged_toml_key_refuses_a_value_beyond_it(tmp_path, dotted):
     lo, hi, unit = KEY_RANGES[dotted]
     section, _, key = dotted.partition(".")
-    if key not in {k.name for k in SECTION_KEYS[section]}:
-        pytest.skip(f"{dotted} is not in this schema yet")
     folder = copy_small(tmp_path)
     value = _toml_value(dotted, lo, hi)
     if section == "gravity_tie" and key in ("xi", "eta", "deflection_sigma"):
         for k in ("xi", "eta", "deflection_sigma"):
             set_toml(folder / "survey.toml", section, k, "1.0")
+    if dotted == "survey.reference_field_length":  # comes with the file it describes
+        (folder / "ref.csv").write_text("lon,lat,dg,xi,eta,dg_sigma,xi_sigma,eta_sigma\n"
+                                        "29.5,59.95,1.0,,,0.5,,\n")
+        set_toml(folder / "survey.toml", "survey", "reference_field", '"ref.csv"')
     set_toml(folder / "survey.toml", section, key, value)
     label = "[[gravity_tie]][1]" if section == "gravity_tie" else f"[{section}]"
     with pytest.raises(InputError) as info:
@@ -157,8 +159,7 @@ def test_every_numeric_toml_key_has_a_range():
             "products.crs"}
     keys = {f"{section}.{k.name}" for section, ks in SECTION_KEYS.items() for k in ks}
     assert keys - text - own - set(KEY_RANGES) == set()
-    arriving = {"survey.reference_field_length"}  # v1.1, added to the schema in parallel
-    assert set(KEY_RANGES) - arriving <= keys
+    assert set(KEY_RANGES) <= keys
 
 
 def test_small_survey_values_are_within_every_range():
