@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from vgrav.reports import figures as F
+from vgrav.reports import view3d as V
 from vgrav.reports.products import MapGrid
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -132,7 +133,17 @@ def test_profile_sensors_residuals(rng):
     # SI accelerometer bias shown in mGal: 5e-5 m/s^2 is 5 mGal at t = 0
     ax = next(a for a in fig.axes if a.get_title(loc="left") == "accel_bias_x")
     assert ax.lines[0].get_ydata()[0] == pytest.approx(5.0)
-    assert F.sensor_display("gyro_bias_x") == pytest.approx((206264.80624709636, "deg/h"))
+    assert F.sensor_display("gyro_bias_x") == (0.0, pytest.approx(206264.80624709636), "deg/h")
+    # a scale factor K = 1 + 100 ppm is shown as its error, 100 ppm (not 1000100 ppm); a
+    # misalignment in rad in arcsec; its sigma without the offset
+    offset, factor, unit = F.sensor_display("dvl_scale", median=1.0001)
+    assert (1.0001 - offset) * factor == pytest.approx(100.0) and unit == "ppm"
+    assert F.sensor_display("dvl_scale_sigma", median=1e-5)[:2] == (0.0, 1e6)
+    assert F.sensor_display("accel_scale_x", median=2e-5) == (0.0, 1e6, "ppm")
+    assert F.sensor_display("dvl_misalignment_z")[2] == "arcsec"
+    assert F.colour_map("dg", np.array([5.0, 12.0, 20.0])) == F.SEQUENTIAL_CMAP
+    assert F.colour_map("dg", np.array([-5.0, 12.0, 20.0])) == "RdBu_r"
+    assert F.colour_map("dg_sigma", np.array([0.1, 0.2])) == "viridis"
     _png_ok(F.to_png(fig))
 
     z = rng.normal(0, 1, 2000)
@@ -148,22 +159,49 @@ def test_profile_sensors_residuals(rng):
 
 
 def test_3d_view_without_pyvista_is_a_note(monkeypatch, rng):
-    monkeypatch.setattr(F, "pyvista_available", lambda: False)
-    png, note = F.render_3d(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)))
+    monkeypatch.setattr(V, "pyvista_available", lambda: False)
+    png, note = V.render_3d(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)))
     assert png is None and "pyvista is not installed" in note
 
 
-@pytest.mark.skipif(not F.pyvista_available(), reason="pyvista not installed (optional extra)")
+@pytest.mark.skipif(not V.pyvista_available(), reason="pyvista not installed (optional extra)")
 def test_3d_view_renders_off_screen(rng):
     grid = _grid(rng)
     n = 300
     track = (np.linspace(grid.x[2], grid.x[-3], n), np.full(n, grid.y[12]), np.full(n, 300.0))
-    job = F.Render3D(grid, track, window=(600, 400))
+    job = V.Render3D(grid, track, window=(600, 400))
     png, note = job.result()
     # a scene that cannot be built is our bug; a graphics stack that cannot render (no
     # off-screen OpenGL: an error, a crash by signal or a hang) is the machine's
-    assert job.returncode != F.EXIT_SCENE, note
+    assert job.returncode != V.EXIT_SCENE, note
     if png is None:
         pytest.skip(f"pyvista installed but no working off-screen OpenGL here: {note}")
     img = _png_ok(png)
     assert img.shape[:2] == (400, 600)
+
+
+@pytest.mark.skipif(not V.pyvista_available(), reason="pyvista is not installed")
+def test_scene_vtk_for_paraview(tmp_path):
+    import pyvista as pv
+
+    x = 500_000.0 + 100.0 * np.arange(6)
+    y = 4_800_000.0 + 100.0 * np.arange(4)
+    xx, _yy = np.meshgrid(x, y)
+    dg = 0.01 * (xx - x[0]) - 3.0
+    dg[0, 0] = np.nan
+    npz = tmp_path / "scene.npz"
+    np.savez(npz, x=x, y=y, v=dg, xi=np.full_like(dg, 2.0), eta=np.full_like(dg, -1.0),
+             tx=np.linspace(x[0], x[-1], 50), ty=np.full(50, y[1]), tz=np.full(50, 120.0),
+             window=np.array([400, 300]), vex=5.0, ref_depth=120.0, vtk="")
+    path = V.write_scene_vtk(npz, tmp_path / "view3d.vtm")
+    scene = pv.read(path)
+    assert list(scene.keys()) == ["map", "track", "deflection"]
+    surface = scene["map"]
+    assert surface.n_points == dg.size and surface.bounds[4] == pytest.approx(-120.0)
+    np.testing.assert_allclose(surface["dg (mGal)"], dg.ravel(order="F"))
+    assert scene["track"].n_points == 50
+    # arrows along (eta east, xi north) = (-1, 2): towards the north-west of the nodes
+    arrows = scene["deflection"]
+    assert arrows.n_points > 0
+    direction = arrows.points.mean(axis=0) - np.array([x.mean(), y.mean(), -120.0])
+    assert direction[0] < 0 < direction[1]
