@@ -215,6 +215,7 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     """
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.products.transaction import check_writable
+    from vgrav.surveys.reader import survey_folder
 
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -228,7 +229,10 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     try:
         wall = time.perf_counter()
         config = load_run_config(config_path)
-        out = Path(out) if out is not None else Path(survey_dir) / "products"
+        # the survey folder before the products folder inside it: a missing folder or a link
+        # loop is named as such (and never created by the writability probe)
+        folder = survey_folder(survey_dir)
+        out = Path(out) if out is not None else folder / "products"
         check_writable(out)  # before hours of processing
         with StageClock(show=progress) as clock:
             return _run(survey_dir, out, config, clock, buffer, report=report, method=method,

@@ -25,7 +25,7 @@ from vgrav.surveys.table_reader import resolve_file
 from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, LinesTable
 from vgrav.surveys.toml_file import load_toml
 
-__all__ = ["Survey", "load_survey"]
+__all__ = ["Survey", "load_survey", "survey_folder"]
 
 TOML_NAME = "survey.toml"
 LINES_NAME = "lines.csv"
@@ -95,17 +95,29 @@ def load_survey(path: str | os.PathLike, *, strict: bool = True,
     InputError
         Every problem found, one line each.
     """
+    folder = survey_folder(path)
+    try:
+        return _load(folder, strict, options or CheckOptions())
+    except OSError as exc:  # unreadable file (permissions, I/O error)
+        raise InputError(f"{exc.filename or folder}: cannot read ({exc.strerror or exc})") \
+            from None
+
+
+def survey_folder(path: str | os.PathLike) -> Path:
+    """The survey folder named by ``path`` (the folder or its survey.toml), checked to be a
+    folder (not missing, a link loop, a broken link or a file); nothing is created or read.
+
+    Raises
+    ------
+    InputError
+    """
     folder = Path(path)
     if folder.name == TOML_NAME and os.path.lexists(folder) and not folder.is_dir():
         folder = folder.parent
     why = folder_problem(folder)
     if why is not None:
         raise InputError(f"{path}: {why}")
-    try:
-        return _load(folder, strict, options or CheckOptions())
-    except OSError as exc:  # unreadable file (permissions, I/O error)
-        raise InputError(f"{exc.filename or folder}: cannot read ({exc.strerror or exc})") \
-            from None
+    return folder
 
 
 def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:

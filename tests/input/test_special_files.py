@@ -134,6 +134,16 @@ def test_the_survey_folder_itself(tmp_path, name, make, what):
     make(path)
     for command in ("check", "run"):
         assert_input_error(vgrav(command, path), f"{path}: {what}")
+    # the products folder's writability probe comes after the survey folder's check: it
+    # neither creates a missing survey folder nor names the products of a link loop
+    assert sorted(p.name for p in tmp_path.iterdir()) == ([] if name == "absent" else [name])
+
+
+def test_run_on_survey_toml_writes_the_folder_products(tmp_path):
+    folder = copy_small(tmp_path)
+    result = vgrav("run", folder / "survey.toml", "--no-report")
+    assert result.code == 0, result.err
+    assert (folder / "products" / "summary.json").is_file()
 
 
 @pytest.mark.parametrize("make, what", [
