@@ -36,12 +36,15 @@ from vgrav.pipeline.staged.config import StagedConfig
 from vgrav.surveys.errors import ErrorCollector, InputError
 from vgrav.surveys.folder_files import read_bounded
 
-__all__ = ["MAX_CONFIG_BYTES", "MapConfig", "RunConfig", "add_arguments", "config_toml",
-           "load_run_config", "main", "template"]
+__all__ = ["MAX_CONFIG_BYTES", "MAX_SUMMARY_BYTES", "MapConfig", "RunConfig", "add_arguments",
+           "config_toml", "load_run_config", "main", "template"]
 
-#: Bytes: a larger configuration file is refused unread (the example of docs/processing.md is
-#: 200 bytes, every option set is about 5 kB, a run's summary.json MEASURE).
+#: Bytes: a larger TOML configuration file is refused unread (the example of docs/processing.md
+#: is 200 bytes, every option set is about 5 kB).
 MAX_CONFIG_BYTES = 2**20
+#: Bytes: the same for a JSON one, a run's summary.json, which grows with the lines, gaps and
+#: solver iterations (12 kB for the small survey, 24 kB for the demo).
+MAX_SUMMARY_BYTES = 16 * 2**20
 
 
 @dataclass(frozen=True)
@@ -162,7 +165,9 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector, path: str = 
             if not isinstance(value, dict) or not all(isinstance(v, str) for v in value.values()):
                 errors.add(f"{where}: expected a table of strings, got {value!r}")
                 continue
-            changes[key] = {**current, **{str(k): v for k, v in value.items()}}
+            merged = {**current, **{str(k): v for k, v in value.items()}}
+            if _check_formats(current, value, merged, errors, where):
+                changes[key] = merged
             continue
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
@@ -216,6 +221,35 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector, path: str = 
     return dataclasses.replace(obj, **changes) if changes else obj
 
 
+def _check_formats(current: dict, value: dict, merged: dict, errors: ErrorCollector,
+                   label: str) -> bool:
+    """A table of id formats (``preprocess.segmentation.ids``): known keys only, each a
+    ``str.format`` pattern of the 1-based number of at most 64 characters giving distinct ids
+    (``"T"`` would name every tack alike, ``"{x}"`` fail late, ``"{:999999999d}"`` take 1 GB)."""
+    ok = True
+    for k, v in value.items():
+        if k not in current:
+            errors.add(f"{label}: unknown key {k!r} (known: {', '.join(sorted(current))})")
+            ok = False
+            continue
+        first = second = None
+        if len(v) <= 64 and not re.search(r"\{[^}]*\d{3}", v):  # no '{:999999999d}'
+            try:
+                first, second = v.format(1), v.format(2)
+            except (IndexError, KeyError, ValueError, AttributeError, TypeError):
+                pass
+        if first is None or first == second or not first.strip() or len(first) > 64:
+            errors.add(f"{label}.{k}: expected a pattern of the line number such as "
+                       f"{current[k]!r}, got {v!r}")
+            ok = False
+    if ok:
+        firsts = [v.format(1) for v in merged.values()]
+        if len(set(firsts)) < len(firsts):
+            errors.add(f"{label}: two kinds give the same id ({', '.join(firsts)})")
+            ok = False
+    return ok
+
+
 def _optional(f: dataclasses.Field) -> bool:
     return "None" in str(f.type)
 
@@ -225,7 +259,8 @@ def load_run_config(path: str | Path | None) -> RunConfig:
 
     A ``.json`` file is a run's summary.json (its ``settings`` block is used) or a JSON object
     of the tables; anything else is read as TOML. The file must be a regular file of at most
-    :data:`MAX_CONFIG_BYTES` (a named pipe or a device is never read from); every key must
+    :data:`MAX_CONFIG_BYTES` (JSON: :data:`MAX_SUMMARY_BYTES`; a named pipe or a device is
+    never read from); every key must
     exist, have the type of its default, be finite, and lie in its range: zero or positive, a
     sigma positive, the ranges of :data:`_RANGES` and the choices of :data:`_CHOICES`. Every
     problem is reported, one line each.
@@ -239,7 +274,8 @@ def load_run_config(path: str | Path | None) -> RunConfig:
         return config
     path = Path(path)
     try:
-        data, why = read_bounded(path, MAX_CONFIG_BYTES)
+        data, why = read_bounded(path, MAX_SUMMARY_BYTES if path.suffix.lower() == ".json"
+                                 else MAX_CONFIG_BYTES)
     except FileNotFoundError:
         raise InputError(f"{path}: configuration file not found") from None
     except OSError as exc:

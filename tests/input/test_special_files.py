@@ -154,8 +154,13 @@ def test_run_on_survey_toml_writes_the_folder_products(tmp_path):
     (lambda p: p.write_text("# x\n" * 300_000), "is larger than the limit of 1048576 bytes"),
     (lambda p: None, "configuration file not found"),
 ])
-def test_the_processing_configuration_file(tmp_path, make, what):
-    path = tmp_path / "run.toml"
+@pytest.mark.parametrize("name", ["run.toml", "summary.json"])
+def test_the_processing_configuration_file(tmp_path, make, what, name):
+    """TOML and JSON (a run's summary.json) alike; the JSON limit is 16 MiB."""
+    path = tmp_path / name
+    if name.endswith(".json") and "larger" in what:
+        make = lambda p: p.write_bytes(b" " * (16 * 2**20 + 1))  # noqa: E731
+        what = "is larger than the limit of 16777216 bytes"
     make(path)
     with pytest.raises(InputError) as info:
         load_run_config(path)

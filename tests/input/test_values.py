@@ -213,3 +213,85 @@ def test_config_zero_where_zero_means_off(tmp_path):
     assert cfg.map.accel_drift_sigma == 0.0 and cfg.staged.cv_splits == 0
     assert cfg.solver.max_iterations == 3 and isinstance(cfg.solver.max_iterations, int)
     assert dataclasses.replace(cfg, solver=cfg.solver).graph.map_sigma_curvature == (0, 0, 0)
+
+
+@pytest.mark.parametrize("pattern, message", [
+    ("T", "expected a pattern of the line number such as 'T{:02d}', got 'T'"),
+    ("{x}", "expected a pattern of the line number such as 'T{:02d}', got '{x}'"),
+    ("{:999999999d}", "expected a pattern of the line number such as 'T{:02d}', got "
+     "'{:999999999d}'"),
+])
+def test_config_line_id_patterns(tmp_path, pattern, message):
+    """The id patterns of detected lines (main's table of strings) format the line number:
+    an id without the number, a field that fails late or a 1 GB id are refused."""
+    path = tmp_path / "run.toml"
+    path.write_text(f'[preprocess.segmentation.ids]\ntack = "{pattern}"\n')
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert info.value.messages == [f"{path}.preprocess.segmentation.ids.tack: {message}"]
+
+
+def test_config_line_id_patterns_known_and_distinct(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text('[preprocess.segmentation.ids]\ntack = "L{:03d}"\ntie = "L{}"\n'
+                    'ferry = "F{}"\n')
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert info.value.messages == [
+        f"{path}.preprocess.segmentation.ids: unknown key 'ferry' (known: surface, tack, tie, "
+        "transit, turn)"]
+    path.write_text('[preprocess.segmentation.ids]\ntack = "L{:03d}"\ntie = "L{:03d}"\n')
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert info.value.messages[0].startswith(f"{path}.preprocess.segmentation.ids: two kinds "
+                                             "give the same id (L001, L001,")
+    path.write_text('[preprocess.segmentation.ids]\ntack = "L{:03d}"\n')
+    assert load_run_config(path).preprocess.segmentation.ids["tack"] == "L{:03d}"
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"settings": {"graph": {"zupt_sigma": 0}}}', "graph.zupt_sigma: must be positive"),
+    ('{"solver": {"max_iterations": 1.5}}', "solver.max_iterations: expected an integer"),
+    ('{"map": {"margin": NaN}}', "map.margin: must be finite, got nan"),
+    ('{"map": {"margin": -Infinity}}', "map.margin: must be finite, got -inf"),
+])
+def test_config_json_is_checked_as_toml(tmp_path, text, message):
+    """A JSON configuration (a run's summary.json, main's round trip) passes the same checks."""
+    path = tmp_path / "summary.json"
+    path.write_text(text)
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert len(info.value.messages) == 1
+    assert info.value.messages[0].startswith(f"{path}.{message}")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[" * 100_000, "not valid JSON: RecursionError"),
+    ("1" * 5000, "not valid JSON: ValueError"),
+    ('"settings"', "expected a JSON object of configuration tables"),
+    ("{", "line 1: not valid JSON"),
+])
+def test_config_json_pathological(tmp_path, text, message):
+    path = tmp_path / "summary.json"
+    path.write_text(text)
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert len(info.value.messages) == 1 and message in info.value.messages[0]
+
+
+def test_template_and_summary_json_pass_the_checks(tmp_path):
+    """``vgrav config --template`` writes only values the checks accept; a run of the small
+    survey with it, and a rerun with ``--config`` its summary.json, both process."""
+    import json
+
+    template = tmp_path / "run.toml"
+    assert vgrav("config", "--template", "--out", template).code == 0
+    folder = copy_small(tmp_path)
+    first = vgrav("run", folder, "--out", tmp_path / "p1", "--no-report", "--config", template)
+    assert first.code == 0, first.err
+    summary = tmp_path / "p1" / "summary.json"
+    second = vgrav("run", folder, "--out", tmp_path / "p2", "--no-report", "--config", summary)
+    assert second.code == 0, second.err
+    settings = [json.loads((tmp_path / p / "summary.json").read_text())["settings"]
+                for p in ("p1", "p2")]
+    assert settings[0] == settings[1]
