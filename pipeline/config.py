@@ -113,7 +113,41 @@ _RANGES = {
     "graph.gnss_loss.k": (0.0, 1e3, False),
     "staged.ekf.gate": (0.0, 1e6, False),  # sigmas
     "staged.sensors_interval": (0.0, 1e8, False),  # s
+    # the sea-level process (a damped oscillator): a period and a quality factor divide; a
+    # knot per second at most (a step of 1 ms is 3.6 million knots an hour)
+    "graph.sea_level_period": (0.0, 1e8, False),  # s
+    "graph.sea_level_quality": (0.0, 1e6, False),
+    "graph.sea_level_step": (1.0, 1e6, True),  # s
+    # [field], in product-grid spacings: each layer's (spacing, depth); a depth of 0 puts a
+    # source at the deepest datum (an infinite kernel); the spacing's lower end is checked
+    # by _check_layers
+    "field.source_layers": (0.0, 100.0, False),
+    "field.source_margin": (0.0, 100.0, True),  # layer depths
+    # knots: 1/100 of the grid spacing already makes 25 times the default's knots and dense
+    # kernel rows
+    "field.knot_spacing": (0.01, 100.0, True),
+    "field.white_density": (0.0, 1e3, False),  # mGal sqrt(s): a zero slack is singular
+    "field.residual_length": (0.0, 1e3, False),  # shallowest layer depths
+    "field.hyper_log_sigma": (0.0, 100.0, False),  # natural log
+    "field.first_solve_iterations": (1, 10_000, True),
+    # the fit holds a few dense n x n matrices (5000: 200 MB each) and costs n^3 per step
+    "field.max_fit_knots": (2, 5000, True),
+    "field.reference_max_points": (1, 100_000, True),
 }
+
+#: Sigmas whose 0 means "off" although the default is positive (the sea-level process is left
+#: out of the graph).
+_ZERO_MEANS_OFF = {"graph.sea_level_sigma", "graph.sea_level_series_sigma"}
+
+#: Lists of any length (at most the second number): the field model's layers, flattened
+#: (spacing, depth) pairs, and one source sigma per layer; their agreement is checked by
+#: :func:`_check_layers`.
+_VARIABLE_LENGTH = {"field.source_layers": 2 * 8, "field.source_sigma": 8}
+
+#: Source layers no finer than this many product-grid spacings: the count of sources (and the
+#: dense kernel, knots x 3 x sources) grows with the inverse square of the spacing, 100-fold
+#: at a tenth of the grid.
+MIN_SOURCE_SPACING = 0.1
 
 
 def _check_range(path: str, name: str, default, value, errors: ErrorCollector,
@@ -134,7 +168,8 @@ def _check_range(path: str, name: str, default, value, errors: ErrorCollector,
     if value < 0:
         errors.add(f"{label}: must be zero or positive, got {value!r}")
         return False
-    if "sigma" in name and "drift" not in name and default > 0 and value == 0:
+    if "sigma" in name and "drift" not in name and default > 0 and value == 0 and \
+            path not in _ZERO_MEANS_OFF:
         errors.add(f"{label}: must be positive (a sigma of 0 is a prior without any "
                    f"uncertainty), got {value!r}")
         return False
@@ -145,9 +180,37 @@ def _number(value) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+def _float(value) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # an integer beyond the float range
+        return math.inf
+
+
+def _check_layers(field, where: str, errors: ErrorCollector) -> None:
+    """``[field]``: ``source_layers`` is (spacing, depth) pairs, flattened, each spacing at
+    least :data:`MIN_SOURCE_SPACING` grid spacings, and ``source_sigma`` has one sigma per
+    layer (both lists may be set apart, so they are compared after the override)."""
+    layers, sigmas = field.source_layers, field.source_sigma
+    if len(layers) % 2:
+        errors.add(f"{where}.source_layers: expected (spacing, depth) pairs, flattened: an even "
+                   f"count of numbers, got {list(layers)!r}")
+        return
+    fine = [s for s in layers[::2] if s < MIN_SOURCE_SPACING]
+    if fine:
+        errors.add(f"{where}.source_layers: a layer spacing must be at least "
+                   f"{MIN_SOURCE_SPACING:g} grid spacings (the sources grow with its inverse "
+                   f"square), got {fine[0]!r}")
+    if len(sigmas) != len(layers) // 2:
+        errors.add(f"{where}.source_sigma: expected one sigma per source layer "
+                   f"({len(layers) // 2} in source_layers {list(layers)!r}), got "
+                   f"{list(sigmas)!r}")
+
+
 def _override(obj, table: dict, label: str, errors: ErrorCollector, path: str = ""):
     fields = {f.name: f for f in dataclasses.fields(obj)}
     changes = {}
+    n_before = len(errors.messages)
     for key, value in table.items():
         if key not in fields:
             errors.add(f"{label}: unknown key {key!r} (known: {', '.join(sorted(fields))})")
@@ -175,13 +238,21 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector, path: str = 
                 continue
             changes[key] = _override(current, value, where, errors, dotted)
         elif isinstance(current, tuple):
-            if not isinstance(value, list) or len(value) != len(current) or \
+            most = _VARIABLE_LENGTH.get(dotted)
+            if most is not None:
+                if not isinstance(value, list) or not 1 <= len(value) <= most or \
+                        not all(_number(v) for v in value):
+                    errors.add(f"{where}: expected a list of 1 to {most} numbers, got "
+                               f"{value!r}")
+                    continue
+            elif not isinstance(value, list) or len(value) != len(current) or \
                     not all(_number(v) for v in value):
                 errors.add(f"{where}: expected a list of {len(current)} numbers, got "
                            f"{value!r}")
                 continue
-            if all(_check_range(dotted, key, d, float(v), errors, where)
-                   for d, v in zip(current, value, strict=True)):
+            # a longer list (source_layers) takes the last default's rule for the rest
+            if all(_check_range(dotted, key, current[min(i, len(current) - 1)], _float(v),
+                                errors, where) for i, v in enumerate(value)):
                 changes[key] = tuple(float(v) for v in value)
         elif isinstance(current, bool):
             if not isinstance(value, bool):
@@ -201,10 +272,7 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector, path: str = 
             if not _number(value):
                 errors.add(f"{where}: expected a number, got {value!r}")
                 continue
-            try:
-                number = float(value)
-            except OverflowError:  # an integer beyond the float range
-                number = math.inf
+            number = _float(value)
             if _check_range(dotted, key, current, number, errors, where):
                 changes[key] = number
         elif isinstance(current, str):
@@ -218,7 +286,10 @@ def _override(obj, table: dict, label: str, errors: ErrorCollector, path: str = 
             changes[key] = value
         else:
             errors.add(f"{where}: cannot be set from a configuration file")
-    return dataclasses.replace(obj, **changes) if changes else obj
+    out = dataclasses.replace(obj, **changes) if changes else obj
+    if path == "field" and len(errors.messages) == n_before:
+        _check_layers(out, label, errors)
+    return out
 
 
 def _check_formats(current: dict, value: dict, merged: dict, errors: ErrorCollector,

@@ -174,10 +174,10 @@ def test_small_survey_values_are_within_every_range():
 @pytest.mark.parametrize("text, message", [
     ("[graph]\nzupt_sigma = 0.0\n", "graph.zupt_sigma: must be positive (a sigma of 0 is a "
      "prior without any uncertainty), got 0.0"),
-    ("[graph]\nmap_sigma_diff = [3.0, -1.0, 3.0]\n", "graph.map_sigma_diff: must be zero or "
+    ("[field]\nlevel_sigma = [50.0, -1.0, 50.0]\n", "field.level_sigma: must be zero or "
      "positive, got -1.0"),
-    ("[graph]\nmap_sigma_diff = [3.0, \"x\", 3.0]\n", "graph.map_sigma_diff: expected a list of "
-     "3 numbers, got [3.0, 'x', 3.0]"),
+    ("[field]\nlevel_sigma = [50.0, \"x\", 50.0]\n", "field.level_sigma: expected a list of "
+     "3 numbers, got [50.0, 'x', 50.0]"),
     ("[solver]\nmax_iterations = 2.5\n", "solver.max_iterations: expected an integer, got 2.5"),
     ("[solver]\nmax_iterations = 0\n", "solver.max_iterations: must be in [1, 10000], got 0"),
     ("[solver]\nlinear_solver = \"lu\"\n", "solver.linear_solver: expected one of ldl, auto, "
@@ -206,13 +206,14 @@ def test_config_values_out_of_range(tmp_path, text, message):
 def test_config_zero_where_zero_means_off(tmp_path):
     """Zero is accepted where the default is zero (off) and for a drift sigma (no drift)."""
     path = tmp_path / "run.toml"
-    path.write_text("[graph]\nmap_sigma_curvature = [0.0, 0.0, 0.0]\n[map]\n"
+    path.write_text("[graph]\nsea_level_sigma = 0.0\nsea_level_series_sigma = 0\n[map]\n"
                     "accel_drift_sigma = 0.0\n[staged]\ncv_splits = 0\nspline_damping = 0\n"
                     "[solver]\nmax_iterations = 3\n")
     cfg = load_run_config(path)
     assert cfg.map.accel_drift_sigma == 0.0 and cfg.staged.cv_splits == 0
     assert cfg.solver.max_iterations == 3 and isinstance(cfg.solver.max_iterations, int)
-    assert dataclasses.replace(cfg, solver=cfg.solver).graph.map_sigma_curvature == (0, 0, 0)
+    # the sea-level process off (0: none, although the default is positive)
+    assert cfg.graph.sea_level_sigma == 0.0 and cfg.graph.sea_level_series_sigma == 0.0
 
 
 @pytest.mark.parametrize("pattern, message", [
@@ -295,3 +296,148 @@ def test_template_and_summary_json_pass_the_checks(tmp_path):
     settings = [json.loads((tmp_path / p / "summary.json").read_text())["settings"]
                 for p in ("p1", "p2")]
     assert settings[0] == settings[1]
+
+
+# ---------------------------------------------------------------------------------------------
+# the field model's options ([field], main's field-model branch) and the sea-level process
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[field]\nsource_layers = [1.0, 1.0, 4.0]\n", "field.source_layers: expected (spacing, "
+     "depth) pairs, flattened: an even count of numbers, got [1.0, 1.0, 4.0]"),
+    ("[field]\nsource_layers = [1.0, 0.0]\nsource_sigma = [10.0]\n", "field.source_layers: "
+     "must be in (0, 100], got 0.0"),
+    ("[field]\nsource_layers = [0.01, 1.0]\nsource_sigma = [10.0]\n", "field.source_layers: a "
+     "layer spacing must be at least 0.1 grid spacings (the sources grow with its inverse "
+     "square), got 0.01"),
+    ("[field]\nsource_layers = []\n", "field.source_layers: expected a list of 1 to 16 "
+     "numbers, got []"),
+    ("[field]\nsource_layers = [1.0, 1.0]\n", "field.source_sigma: expected one sigma per "
+     "source layer (1 in source_layers [1.0, 1.0]), got [10.0, 10.0]"),
+    ("[field]\nsource_sigma = [10.0, 0.0]\n", "field.source_sigma: must be positive (a sigma "
+     "of 0 is a prior without any uncertainty), got 0.0"),
+    ("[field]\nlevel_sigma = [50.0, 50.0]\n", "field.level_sigma: expected a list of 3 "
+     "numbers, got [50.0, 50.0]"),
+    ("[field]\nknot_spacing = 0.0\n", "field.knot_spacing: must be in [0.01, 100], got 0.0"),
+    ("[field]\nwhite_density = 0.0\n", "field.white_density: must be in (0, 1000], got 0.0"),
+    ("[field]\nresidual_length = -1.0\n", "field.residual_length: must be in (0, 1000], got "
+     "-1.0"),
+    ("[field]\noutside_sigma = 0\n", "field.outside_sigma: must be positive"),
+    ("[field]\ngradient_sigma = inf\n", "field.gradient_sigma: must be finite, got inf"),
+    ("[field]\nfit_statistics = 1\n", "field.fit_statistics: expected true or false, got 1"),
+    ("[field]\nfirst_solve_iterations = 0\n", "field.first_solve_iterations: must be in [1, "
+     "10000], got 0"),
+    ("[field]\nmax_fit_knots = 1000000\n", "field.max_fit_knots: must be in [2, 5000], got "
+     "1000000"),
+    ("[field]\nreference_max_points = 2.5\n", "field.reference_max_points: expected an "
+     "integer, got 2.5"),
+    ("[field]\nsource_spacing = 1.0\n", "field: unknown key 'source_spacing' (known: "
+     "first_solve_iterations, fit_statistics, gradient_sigma, hyper_log_sigma, knot_noise_sigma,"
+     " knot_spacing, level_sigma, max_fit_knots, outside_sigma, reference_max_points, "
+     "residual_length, residual_sigma, source_layers, source_margin, source_sigma, "
+     "white_density)"),
+    ("field = 3\n", "field: expected a table, got 3"),
+    ("[graph]\nsea_level_step = 0.001\n", "graph.sea_level_step: must be in [1, 1e+06], got "
+     "0.001"),
+    ("[graph]\nsea_level_period = 0.0\n", "graph.sea_level_period: must be in (0, 1e+08], got "
+     "0.0"),
+    ("[graph]\nsea_level_quality = -1.0\n", "graph.sea_level_quality: must be in (0, 1e+06], "
+     "got -1.0"),
+    ("[graph]\nzupt_vertical_sigma = 0.0\n", "graph.zupt_vertical_sigma: must be positive"),
+    # keys the field model removed are unknown now (a typo must not be silently ignored)
+    ("[graph]\nfield_sigma_enu = [1.0, 1.0, 1.0]\n", "graph: unknown key 'field_sigma_enu'"),
+    ("[map]\ndepth_tolerance = 20.0\n", "map: unknown key 'depth_tolerance'"),
+])
+def test_field_model_options_out_of_range(tmp_path, text, message):
+    path = tmp_path / "run.toml"
+    path.write_text(text)
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert len(info.value.messages) == 1, info.value.messages
+    assert info.value.messages[0].startswith(f"{path}.{message}"), info.value.messages
+
+
+def test_field_layers_of_any_count(tmp_path):
+    """One layer, or three, each with its sigma; the lists are compared only when both are
+    valid (a bad source_layers is one message, not a second one about source_sigma)."""
+    path = tmp_path / "run.toml"
+    path.write_text("[field]\nsource_layers = [2, 1.5]\nsource_sigma = [5]\n")
+    cfg = load_run_config(path).field
+    assert cfg.source_layers == (2.0, 1.5) and cfg.source_sigma == (5.0,)
+    assert cfg.layer_specs(250.0) == [(500.0, 375.0)]
+    path.write_text("[field]\nsource_layers = [1, 1, 2, 2, 4, 4]\nsource_sigma = [10, 8, 6]\n")
+    assert len(load_run_config(path).field.layer_specs(100.0)) == 3
+    path.write_text("[field]\nsource_layers = [1, 1, -4, 4]\nsource_sigma = [10]\n")
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert info.value.messages == [f"{path}.field.source_layers: must be in (0, 100], got -4.0"]
+
+
+def test_field_options_in_json(tmp_path):
+    """summary.json's settings hold the lists as JSON arrays: the same checks."""
+    path = tmp_path / "summary.json"
+    path.write_text('{"settings": {"field": {"source_layers": [1, 1, 4, 4, 8, 8], '
+                    '"source_sigma": [10, 10]}}}')
+    with pytest.raises(InputError) as info:
+        load_run_config(path)
+    assert info.value.messages == [f"{path}.field.source_sigma: expected one sigma per source "
+                                   "layer (3 in source_layers [1.0, 1.0, 4.0, 4.0, 8.0, 8.0]), "
+                                   "got [10.0, 10.0]"]
+
+
+def _numeric_leaves(obj, prefix=""):
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        dotted = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            yield from _numeric_leaves(value, dotted + ".")
+        elif isinstance(value, tuple) or (isinstance(value, int | float)
+                                          and not isinstance(value, bool)):
+            yield dotted, value
+
+
+def _leaf_toml(dotted: str, value) -> str:
+    *tables, key = dotted.split(".")
+    return f"[{'.'.join(tables)}]\n{key} = {value}\n"
+
+
+LEAVES = list(_numeric_leaves(load_run_config(None)))
+
+
+@pytest.mark.parametrize("dotted, default", LEAVES, ids=[d for d, _ in LEAVES])
+def test_every_numeric_option_refuses_negative_and_nan(tmp_path, dotted, default):
+    """Every numeric option of every section ([field] included) is checked: a negative value
+    and NaN are errors naming the key; its default passes."""
+    path = tmp_path / "run.toml"
+    n = len(default) if isinstance(default, tuple) else None
+    for bad in ("-1", "nan"):
+        if n is not None:
+            value = "[" + ", ".join([bad] * n) + "]"
+        elif isinstance(default, int) and bad == "nan":
+            continue  # an integer option refuses a float as such (test above)
+        else:
+            value = bad
+        path.write_text(_leaf_toml(dotted, value))
+        with pytest.raises(InputError) as info:
+            load_run_config(path)
+        assert any(m.startswith(f"{path}.{dotted}: ") for m in info.value.messages), \
+            info.value.messages
+    text = ("[" + ", ".join(map(repr, default)) + "]") if n is not None else repr(default)
+    path.write_text(_leaf_toml(dotted, text))
+    load_run_config(path)
+
+
+def test_template_holds_every_field_key_at_its_default(tmp_path):
+    """``vgrav config --template`` writes [field] with every key; it loads back as the
+    defaults."""
+    import tomllib
+
+    from vgrav.pipeline.config import RunConfig, template
+    from vgrav.pipeline.joint.field_setup import FieldConfig
+
+    text = template()
+    doc = tomllib.loads(text)
+    assert set(doc["field"]) == {f.name for f in dataclasses.fields(FieldConfig)}
+    path = tmp_path / "run.toml"
+    path.write_text(text)
+    assert load_run_config(path) == RunConfig()
