@@ -108,6 +108,11 @@ class CheckOptions:
     max_abs_reference_deflection : float
         arcsec: |xi|, |eta| of a reference field above this is implausible (the largest
         deflections are about 100"; radians or degrees are far off). Default 300.
+    min_reference_dg_sigma, min_reference_deflection_sigma : float
+        mGal, arcsec: a reference field's ``dg_sigma`` (``xi_sigma``, ``eta_sigma``) below
+        this is implausible (a tie's gravity is known to about 0.01 mGal; a sigma of 1e-30
+        made the reference rows 1e30 times the data and the solve fail). Default 1e-4 (the
+        lower end of ``[[gravity_tie]]`` sigma and deflection_sigma).
     gravity_range_mgal : (float, float)
         mGal: absolute gravity of a tie (m/s^2 given as mGal is 1e5 times too small).
         Default (970000, 990000).
@@ -201,6 +206,8 @@ class CheckOptions:
     max_ssh_rate: float = 10.0
     max_abs_reference_dg: float = 1000.0
     max_abs_reference_deflection: float = 300.0
+    min_reference_dg_sigma: float = 1e-4
+    min_reference_deflection_sigma: float = 1e-4
     gravity_range_mgal: tuple[float, float] = (970000.0, 990000.0)
     key_ranges: Mapping[str, tuple[float, float, str]] = field(
         default_factory=lambda: dict(KEY_RANGES), hash=False)

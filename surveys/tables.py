@@ -215,6 +215,7 @@ class SeaSurfaceSeries:
     t: np.ndarray
     ssh: np.ndarray
     file: str = ""
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -239,6 +240,7 @@ class ReferenceFieldTable:
     eta_sigma: np.ndarray
     length: float | None = None
     file: str = ""
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.lon)
@@ -483,7 +485,7 @@ def load_sea_surface(folder: Path, name: str, errors: ErrorCollector, *,
                        "(it is interpolated linearly in t)")
             return None
         return SeaSurfaceSeries(_frozen(raw.columns[C.T]), _frozen(raw.columns["ssh"]),
-                                file=raw.file)
+                                file=raw.file, locate=raw.locator())
     check_range(raw, "lat", -90.0, 90.0, "deg", errors, max_reported)
     check_range(raw, "lon", -180.0, 360.0, "deg", errors, max_reported)
     if len(errors.messages) > n_before:
@@ -530,4 +532,4 @@ def load_reference_field(folder: Path, name: str, length: float | None, errors: 
         return None
     return ReferenceFieldTable(*(_frozen(cols[n]) for n in
                                  ("lon", "lat", *comps, *(f"{c}_sigma" for c in comps))),
-                               length=length, file=raw.file)
+                               length=length, file=raw.file, locate=raw.locator())

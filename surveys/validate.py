@@ -313,27 +313,27 @@ def gnss_problems(gnss: GnssTable, opts: CheckOptions) -> list[str]:
     return out
 
 
-def sea_surface_problems(ssh: SeaSurfaceTable, opts: CheckOptions) -> list[str]:
-    out = _radians(ssh.lat, ssh.lon, ssh.file, opts)
-    big = float(np.max(np.abs(ssh.ssh)))
+def _ssh_height(table, opts: CheckOptions) -> list[str]:
+    i = int(np.argmax(np.abs(table.ssh)))
+    big = float(abs(table.ssh[i]))
     if big > opts.max_abs_ssh:
-        out.append(f"{ssh.file}: |ssh| up to {big:.6g} m is implausible (above "
-                   f"{opts.max_abs_ssh:g} m above the ellipsoid)")
-    return out
+        return [f"{table.file} {_where(table, i)}: |ssh| up to {big:.6g} m is implausible "
+                f"(above {opts.max_abs_ssh:g} m above the ellipsoid)"]
+    return []
+
+
+def sea_surface_problems(ssh: SeaSurfaceTable, opts: CheckOptions) -> list[str]:
+    return _radians(ssh.lat, ssh.lon, ssh.file, opts) + _ssh_height(ssh, opts)
 
 
 def sea_series_problems(series: SeaSurfaceSeries, opts: CheckOptions) -> list[str]:
     """A ``t, ssh`` sea-level series: absolute time stamps, implausible heights or rates."""
-    out = time_scale_problems(series.t, series.file, opts)
-    big = float(np.max(np.abs(series.ssh)))
-    if big > opts.max_abs_ssh:
-        out.append(f"{series.file}: |ssh| up to {big:.6g} m is implausible (above "
-                   f"{opts.max_abs_ssh:g} m above the ellipsoid)")
+    out = time_scale_problems(series.t, series.file, opts) + _ssh_height(series, opts)
     rate = np.abs(np.diff(series.ssh)) / np.diff(series.t) * 3600.0
     if len(rate) and float(np.max(rate)) > opts.max_ssh_rate:
         i = int(np.argmax(rate))
-        out.append(f"{series.file} row {i + 2}: ssh changes by {rate[i]:.4g} m/h from row "
-                   f"{i + 1} (t {series.t[i]:.6g} .. {series.t[i + 1]:.6g} s): above "
+        out.append(f"{series.file} {_where(series, i + 1)}: ssh changes by {rate[i]:.4g} m/h "
+                   f"from row {i + 1} (t {series.t[i]:.6g} .. {series.t[i + 1]:.6g} s): above "
                    f"{opts.max_ssh_rate:g} m/h is implausible for a sea level (ssh in m? "
                    "t in s?)")
     return out
@@ -356,16 +356,25 @@ def sea_series_coverage(series: SeaSurfaceSeries, t0: float, t1: float) -> list[
 
 
 def reference_field_problems(ref: ReferenceFieldTable, opts: CheckOptions) -> list[str]:
-    """Radians for degrees, and values far beyond any real field (wrong units)."""
+    """Radians for degrees, values far beyond any real field (wrong units), and sigmas below
+    what any gravity model or survey knows (a near-infinite weight: the solve breaks down, or
+    the field is forced through the reference)."""
     out = _radians(ref.lat, ref.lon, ref.file, opts)
-    for name, limit, unit in (("dg", opts.max_abs_reference_dg, "mGal"),
-                              ("xi", opts.max_abs_reference_deflection, "arcsec"),
-                              ("eta", opts.max_abs_reference_deflection, "arcsec")):
+    for name, limit, least, unit in (
+            ("dg", opts.max_abs_reference_dg, opts.min_reference_dg_sigma, "mGal"),
+            ("xi", opts.max_abs_reference_deflection, opts.min_reference_deflection_sigma,
+             "arcsec"),
+            ("eta", opts.max_abs_reference_deflection, opts.min_reference_deflection_sigma,
+             "arcsec")):
         v = getattr(ref, name)
         if np.any(np.isfinite(v)) and float(np.nanmax(np.abs(v))) > limit:
             i = int(np.nanargmax(np.abs(v)))
-            out.append(f"{ref.file} row {i + 1}: {name} = {v[i]:.6g}: |{name}| above {limit:g} "
-                       f"{unit} is implausible (units? {name} is in {unit})")
+            out.append(f"{ref.file} {_where(ref, i)}: {name} = {v[i]:.6g}: |{name}| above "
+                       f"{limit:g} {unit} is implausible (units? {name} is in {unit})")
+        sigma = getattr(ref, f"{name}_sigma")
+        small = np.flatnonzero(sigma < least)  # NaN (component not given) passes
+        out += _beyond(ref, f"{name}_sigma", sigma, small, f"is below {least:g} {unit}: no "
+                       "reference field is known that well (units?)", unit, opts)
     return out
 
 

@@ -88,7 +88,8 @@ def test_series_not_covering_the_imu_span_says_which_part(tmp_path):
 @pytest.mark.parametrize(("t", "ssh", "fragments"), [
     ([0.0], [18.5], ("ssh.csv: 1 row", "at least two")),
     ([0.0, 60.0, 30.0], [18.5, 18.5, 18.5], ("ssh.csv row 3", "t = 30", "before row 2")),
-    ([0.0, 60.0], [18500.0, 18500.0], ("ssh.csv: |ssh| up to 18500 m", "implausible")),
+    ([0.0, 60.0], [18500.0, 18500.0], ("ssh.csv row 1 (line 2): |ssh| up to 18500 m",
+                                       "implausible")),
     ([0.0, 60.0, 120.0], [18.5, 19.5, 18.5], ("ssh.csv row 2", "60 m/h", "implausible")),
 ])
 def test_bad_series_is_one_error_naming_file_and_row(tmp_path, t, ssh, fragments):

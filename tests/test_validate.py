@@ -122,7 +122,8 @@ CASES = [
     ("ssh file in radians and metres", lambda f: [
         (f / "ssh.csv").write_text("lon,lat,ssh\n0.51,1.04,1840\n0.52,1.05,1860\n"),
         set_toml(f / "survey.toml", "survey", "sea_surface_height", '"ssh.csv"')],
-     ["ssh.csv: every lat is within +-pi/2", "ssh.csv: |ssh| up to 1860 m is implausible"],
+     ["ssh.csv: every lat is within +-pi/2",
+      "ssh.csv row 2 (line 3): |ssh| up to 1860 m is implausible"],
      CheckOptions(check_radians=False, max_abs_ssh=1e4)),
 ]
 
