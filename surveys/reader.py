@@ -14,16 +14,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vgrav.surveys import tables as T
+from vgrav.surveys import time_checks as TC
 from vgrav.surveys import validate as V
 from vgrav.surveys.calibration_file import Calibration, load_calibration
 from vgrav.surveys.check_options import CheckOptions, Finding
 from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.folder_files import folder_problem, inspect
 from vgrav.surveys.schema import SurveyConfig, parse_config
 from vgrav.surveys.table_reader import resolve_file
 from vgrav.surveys.tables import DepthTable, DvlTable, GnssTable, ImuTable, LinesTable
 from vgrav.surveys.toml_file import load_toml
 
-__all__ = ["Survey", "load_survey"]
+__all__ = ["Survey", "load_survey", "survey_folder"]
 
 TOML_NAME = "survey.toml"
 LINES_NAME = "lines.csv"
@@ -93,14 +95,7 @@ def load_survey(path: str | os.PathLike, *, strict: bool = True,
     InputError
         Every problem found, one line each.
     """
-    folder = Path(path)
-    if folder.name == TOML_NAME and folder.is_file():
-        folder = folder.parent
-    if not folder.exists():
-        raise InputError(f"{path}: no such survey folder")
-    if not folder.is_dir():
-        raise InputError(f"{path}: not a folder (give the survey folder that holds "
-                         f"{TOML_NAME})")
+    folder = survey_folder(path)
     try:
         return _load(folder, strict, options or CheckOptions())
     except OSError as exc:  # unreadable file (permissions, I/O error)
@@ -108,18 +103,39 @@ def load_survey(path: str | os.PathLike, *, strict: bool = True,
             from None
 
 
+def survey_folder(path: str | os.PathLike) -> Path:
+    """The survey folder named by ``path`` (the folder or its survey.toml), checked to be a
+    folder (not missing, a link loop, a broken link or a file); nothing is created or read.
+
+    Raises
+    ------
+    InputError
+    """
+    folder = Path(path)
+    if folder.name == TOML_NAME and os.path.lexists(folder) and not folder.is_dir():
+        folder = folder.parent
+    why = folder_problem(folder)
+    if why is not None:
+        raise InputError(f"{path}: {why}")
+    return folder
+
+
 def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     errors = ErrorCollector()
     doubts: list[str] = []
     findings: list[Finding] = []
     mr = opts.max_reported
+    limits = {"max_reported": mr, "max_bytes": opts.max_table_bytes}
 
-    toml_path = folder / TOML_NAME
     doc = None
-    if not toml_path.is_file():
+    entry = inspect(folder, TOML_NAME)
+    if entry.state == "absent":
         errors.add(f"{TOML_NAME}: missing file (every survey folder has one)")
+    elif entry.state == "problem":
+        errors.add(f"{TOML_NAME}: {entry.problem}")
     else:
-        doc = load_toml(toml_path, TOML_NAME, errors)
+        assert entry.path is not None
+        doc = load_toml(entry.path, TOML_NAME, errors, max_bytes=opts.max_toml_bytes)
     if doc is not None:
         config, part = parse_config(doc, errors=errors, doubts=doubts, options=opts)
     else:
@@ -132,32 +148,38 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
 
     imu = depth = dvl = gnss = None
     if wanted("imu") and wanted("imu", "kind"):
-        imu = T.load_imu(folder, wanted("imu"), wanted("imu", "kind"), errors, max_reported=mr)
+        imu = T.load_imu(folder, wanted("imu"), wanted("imu", "kind"), errors, **limits)
     elif wanted("imu"):
-        resolve_file(folder, wanted("imu"), errors)
+        resolve_file(folder, wanted("imu"), errors, max_bytes=opts.max_table_bytes)
     if wanted("depth") and wanted("depth", "quantity"):
         depth = T.load_depth(folder, wanted("depth"), wanted("depth", "quantity"), errors,
-                             max_reported=mr)
+                             **limits)
     elif wanted("depth"):
-        resolve_file(folder, wanted("depth"), errors)
+        resolve_file(folder, wanted("depth"), errors, max_bytes=opts.max_table_bytes)
     if wanted("dvl"):
-        dvl = T.load_dvl(folder, wanted("dvl"), errors, max_reported=mr)
+        dvl = T.load_dvl(folder, wanted("dvl"), errors, **limits)
     if wanted("gnss"):
-        gnss = T.load_gnss(folder, wanted("gnss"), errors, max_reported=mr)
-    lines = T.load_lines(folder, LINES_NAME, errors, max_reported=mr)
+        gnss = T.load_gnss(folder, wanted("gnss"), errors, **limits)
+    lines = T.load_lines(folder, LINES_NAME, errors, **limits)
 
     ssh, reference = _load_survey_files(folder, part["survey"], errors, doubts, opts)
 
     calibration = None
-    if (folder / CALIBRATION_NAME).exists():
-        calibration = load_calibration(folder / CALIBRATION_NAME, errors,
-                                       display=CALIBRATION_NAME)
+    entry = inspect(folder, CALIBRATION_NAME)
+    if entry.state == "problem":
+        errors.add(f"{CALIBRATION_NAME}: {entry.problem}")
+    elif entry.state == "file":
+        assert entry.path is not None
+        calibration = load_calibration(entry.path, errors, display=CALIBRATION_NAME,
+                                       max_bytes=opts.max_toml_bytes)
     _check_calibration(wanted("imu", "kind"), imu, calibration, errors)
 
     # plausibility and time checks of what loaded
+    absolute_imu_time = False
     for table in (imu, depth, dvl, gnss):
         if table is not None:
-            doubts += V.time_scale_problems(table.t, table.file, opts)
+            doubts += (found := V.time_scale_problems(table.t, table.file, opts))
+            absolute_imu_time |= table is imu and bool(found)
     if imu is not None:
         doubts += V.imu_problems(imu, calibration, opts)
     if depth is not None:
@@ -169,6 +191,10 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     if strict:
         for d in doubts:
             errors.add(d)
+    if imu is not None and not absolute_imu_time:  # else the IMU span says nothing
+        for problem in _time_problems(imu, depth, dvl, gnss, lines, ssh, part["gravity_tie"],
+                                      opts):
+            errors.add(problem)
     errors.raise_if_any()
     assert config is not None and imu is not None and depth is not None
     assert dvl is not None and gnss is not None
@@ -203,15 +229,36 @@ def _load(folder: Path, strict: bool, opts: CheckOptions) -> Survey:
     return Survey(folder, config, imu, depth, dvl, gnss, lines, calibration, tuple(findings))
 
 
+def _time_problems(imu: ImuTable, depth: DepthTable | None, dvl: DvlTable | None,
+                   gnss: GnssTable | None, lines: LinesTable | None, ssh, ties: list[dict],
+                   opts: CheckOptions) -> list[str]:
+    """The tables' time stamps against the IMU's (:mod:`vgrav.surveys.time_checks`); when the
+    IMU's own are unusable its span is not used to judge the others."""
+    out = TC.imu_time_problems(imu, opts)
+    if out:
+        return out
+    t0, t1 = TC.imu_span(imu)
+    for table in (depth, dvl, gnss):
+        if table is not None:
+            out += TC.table_time_problems(table, t0, t1, opts)
+    if lines is not None:
+        out += TC.lines_time_problems(lines, t0, t1, opts)
+    if isinstance(ssh, T.SeaSurfaceSeries):
+        out += TC.series_time_problems(ssh, t0, t1)
+    out += TC.tie_time_problems(ties, t0, t1, opts, source=TOML_NAME)
+    out += TC.coverage_problems(imu, depth, dvl, opts)
+    return out
+
+
 def _load_survey_files(folder: Path, survey: dict, errors: ErrorCollector, doubts: list[str],
                        opts: CheckOptions):
     """The tables [survey] names: the sea-surface file (a surface or a series) and the v1.1
     reference field; their plausibility problems go to ``doubts``."""
-    mr = opts.max_reported
+    limits = {"max_reported": opts.max_reported, "max_bytes": opts.max_table_bytes}
     ssh = reference = None
     name = survey.get("sea_surface_height")
     if isinstance(name, Path):
-        ssh = T.load_sea_surface(folder, name.as_posix(), errors, max_reported=mr)
+        ssh = T.load_sea_surface(folder, name.as_posix(), errors, **limits)
         if isinstance(ssh, T.SeaSurfaceSeries):
             doubts += V.sea_series_problems(ssh, opts)
         elif ssh is not None:
@@ -220,7 +267,7 @@ def _load_survey_files(folder: Path, survey: dict, errors: ErrorCollector, doubt
     if isinstance(name, Path):
         reference = T.load_reference_field(folder, name.as_posix(),
                                            survey.get("reference_field_length"), errors,
-                                           max_reported=mr)
+                                           **limits)
         if reference is not None:
             doubts += V.reference_field_problems(reference, opts)
     return ssh, reference

@@ -32,6 +32,8 @@ from typing import Any, Literal
 
 from vgrav.surveys.check_options import CheckOptions
 from vgrav.surveys.errors import ErrorCollector
+from vgrav.surveys.folder_files import name_problem
+from vgrav.surveys.validate import key_range_problems
 
 __all__ = [
     "ELLIPSOID_NAMES", "IMU_KINDS", "DEPTH_QUANTITIES",
@@ -205,18 +207,33 @@ class _Bad(Exception):
 _MISSING = object()
 
 
-def _show(value: Any) -> str:
+#: Characters of a survey.toml string shown in a message.
+_SHOW_MAX = 80
+
+
+def _show(value: Any, depth: int = 0) -> str:
     """The value as the user wrote it in TOML (strings quoted)."""
     if isinstance(value, str):
+        if len(value) > _SHOW_MAX:  # a long string is shown by its start and length
+            return f"{json.dumps(value[:_SHOW_MAX - 20], ensure_ascii=False)}... " \
+                   f"({len(value)} characters)"
         return json.dumps(value, ensure_ascii=False)  # escapes quotes and newlines
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, _dt.datetime | _dt.date | _dt.time):
         return value.isoformat()
     if isinstance(value, list):
-        return "[" + ", ".join(_show(v) for v in value) + "]"
+        if depth > 2:
+            return "[...]"
+        if len(value) > 6:
+            return "[" + ", ".join(_show(v, depth + 1) for v in value[:3]) + \
+                f", ... ({len(value)} items)]"
+        return "[" + ", ".join(_show(v, depth + 1) for v in value) + "]"
     if isinstance(value, dict):
         return "{...}"
+    if isinstance(value, int) and abs(value) >= 10**21:  # no 4000-digit integers in a message
+        digits = str(abs(value))
+        return f"{'-' * (value < 0)}{digits[:6]}... ({len(digits)} digits)"
     return repr(value)
 
 
@@ -276,11 +293,19 @@ def _choice(choices: tuple[str, ...]) -> Callable[[Any], str]:
     return parse
 
 
+def _inside(name: str) -> str:
+    """``name`` if it can name a file inside the survey folder (no absolute path, no "..")."""
+    why = name_problem(name)
+    if why is not None:
+        raise _Bad(why)
+    return name
+
+
 def _table_file(value: Any) -> str:
     name = _text(value)
     if Path(name).suffix.lower() not in TABLE_SUFFIXES:
         raise _Bad("expected a .csv or .parquet file name")
-    return name
+    return _inside(name)
 
 
 def _vec3(unit: str) -> Callable[[Any], Vec3]:
@@ -314,7 +339,7 @@ def _sea_surface_height(value: Any) -> float | Path:
         if Path(name).suffix.lower() not in TABLE_SUFFIXES:
             raise _Bad("expected a number (m) or a .csv/.parquet file with lon, lat, ssh or "
                        "t, ssh")
-        return Path(name)
+        return Path(_inside(name))
     return _number(value, "m, or a CSV path with lon, lat, ssh or t, ssh")
 
 
@@ -323,7 +348,7 @@ def _reference_field(value: Any) -> Path:
     if Path(name).suffix.lower() not in TABLE_SUFFIXES:
         raise _Bad("expected a .csv or .parquet file with lon, lat, dg, xi, eta, dg_sigma, "
                    "xi_sigma, eta_sigma")
-    return Path(name)
+    return Path(_inside(name))
 
 
 def _reference_depth(value: Any) -> float | str:
@@ -491,6 +516,7 @@ def _plausibility(values: Mapping[str, dict[str, Any]], ties: list[dict[str, Any
         if arm is not None and max(abs(a) for a in arm) > opts.max_lever_arm:
             doubts.append(f"{SOURCE}: [{section}].lever_arm = {_show(list(arm))}: a component "
                           f"above {opts.max_lever_arm:g} m is implausible (lever arms are in m)")
+    doubts += key_range_problems(values, ties, opts, source=SOURCE)
     glo, ghi = opts.gravity_range_mgal
     for i, tie in enumerate(ties, start=1):
         g = tie.get("gravity")

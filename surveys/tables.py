@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import itertools
 import re
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
@@ -23,6 +23,7 @@ from vgrav.surveys import columns as C
 from vgrav.surveys.errors import ErrorCollector
 from vgrav.surveys.table_reader import (
     MAX_REPORTED,
+    MAX_TABLE_BYTES,
     Column,
     check_positive,
     check_range,
@@ -31,10 +32,14 @@ from vgrav.surveys.table_reader import (
     report_rows,
 )
 
+#: ``locate(i)`` -> "row N (line L)" for the 0-based data row ``i`` of a table's file: how the
+#: later checks name a row (None for a table built in code).
+RowLocator = Callable[[int], str]
+
 __all__ = [
-    "ImuIncrements", "ImuRates", "ImuRedundant", "ImuTable", "DepthTable", "DvlTable",
-    "GnssTable", "LinesTable", "SeaSurfaceTable", "SeaSurfaceSeries", "ReferenceFieldTable",
-    "REFERENCE_FIELD_COMPONENTS",
+    "RowLocator", "ImuIncrements", "ImuRates", "ImuRedundant", "ImuTable", "DepthTable",
+    "DvlTable", "GnssTable", "LinesTable", "SeaSurfaceTable", "SeaSurfaceSeries",
+    "ReferenceFieldTable", "REFERENCE_FIELD_COMPONENTS",
 ]
 
 #: The field components of a reference field file, each with its ``<component>_sigma``.
@@ -69,6 +74,7 @@ class ImuIncrements:
     dtheta_b: np.ndarray
     dvel_b: np.ndarray
     file: str = "imu.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
     kind: ClassVar[str] = "increments"
 
     def __len__(self) -> int:
@@ -84,6 +90,7 @@ class ImuRates:
     gyro_b: np.ndarray
     accel_b: np.ndarray
     file: str = "imu.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
     kind: ClassVar[str] = "rates"
 
     def __len__(self) -> int:
@@ -99,6 +106,7 @@ class ImuRedundant:
     gyro: np.ndarray
     accel: np.ndarray
     file: str = "imu.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
     kind: ClassVar[str] = "redundant"
 
     def __len__(self) -> int:
@@ -120,6 +128,7 @@ class DepthTable:
     pressure: np.ndarray | None
     sigma: np.ndarray | None
     file: str = "depth.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     @property
     def values(self) -> np.ndarray:
@@ -140,6 +149,7 @@ class DvlTable:
     valid: np.ndarray
     sigma: np.ndarray | None
     file: str = "dvl.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -159,6 +169,7 @@ class GnssTable:
     vel_en: np.ndarray | None = None
     sigma_v: np.ndarray | None = None
     file: str = "gnss.csv"
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -188,6 +199,7 @@ class SeaSurfaceTable:
     lat: np.ndarray
     ssh: np.ndarray
     file: str = ""
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.ssh)
@@ -203,6 +215,7 @@ class SeaSurfaceSeries:
     t: np.ndarray
     ssh: np.ndarray
     file: str = ""
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -227,6 +240,7 @@ class ReferenceFieldTable:
     eta_sigma: np.ndarray
     length: float | None = None
     file: str = ""
+    locate: RowLocator | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.lon)
@@ -268,7 +282,8 @@ def _numbered(names: Sequence[str], prefix: str, display: str,
 
 
 def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
-             max_reported: int = MAX_REPORTED) -> ImuTable | None:
+             max_reported: int = MAX_REPORTED,
+             max_bytes: int = MAX_TABLE_BYTES) -> ImuTable | None:
     """imu.csv / imu.parquet of the given ``[imu].kind``."""
     hints = {}
     if kind != "increments":
@@ -277,7 +292,7 @@ def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
     if kind != "rates":
         hints.update(dict.fromkeys(C.IMU_RATES[1:], 'a rates column: [imu].kind = "rates"?'))
     raw = read_raw(folder, name, lambda n, d, e: _imu_columns(kind, n, d, e), errors,
-                   hints=hints, max_reported=max_reported)
+                   hints=hints, max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     cols = raw.columns
@@ -293,16 +308,18 @@ def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
 
     if kind == "increments":
         return ImuIncrements(t, stack(C.IMU_INCREMENTS[1:4]), stack(C.IMU_INCREMENTS[4:7]),
-                             file=raw.file)
+                             file=raw.file, locate=raw.locator())
     if kind == "rates":
-        return ImuRates(t, stack(C.IMU_RATES[1:4]), stack(C.IMU_RATES[4:7]), file=raw.file)
+        return ImuRates(t, stack(C.IMU_RATES[1:4]), stack(C.IMU_RATES[4:7]), file=raw.file,
+                        locate=raw.locator())
     gyro = sorted((n for n in names if n.startswith("gyro_")), key=lambda s: int(s[5:]))
     accel = sorted((n for n in names if n.startswith("accel_")), key=lambda s: int(s[6:]))
-    return ImuRedundant(t, stack(gyro), stack(accel), file=raw.file)
+    return ImuRedundant(t, stack(gyro), stack(accel), file=raw.file, locate=raw.locator())
 
 
 def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *,
-               max_reported: int = MAX_REPORTED) -> DepthTable | None:
+               max_reported: int = MAX_REPORTED,
+               max_bytes: int = MAX_TABLE_BYTES) -> DepthTable | None:
     """depth.csv: ``t`` plus ``depth`` (m) or ``pressure`` (dbar) per ``[depth].quantity``."""
     fixed = C.DEPTH_DEPTH if quantity == "depth" else C.DEPTH_PRESSURE
     other = "pressure" if quantity == "depth" else "depth"
@@ -310,7 +327,8 @@ def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *
                                          for n in C.DEPTH_OPTIONAL]
     hint = (f'[depth].quantity is "{quantity}"; set quantity = "{other}" if the file holds '
             f"{'sea pressure in dbar' if other == 'pressure' else 'depth in m'}")
-    raw = read_raw(folder, name, spec, errors, hints={other: hint}, max_reported=max_reported)
+    raw = read_raw(folder, name, spec, errors, hints={other: hint}, max_reported=max_reported,
+                   max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -322,15 +340,17 @@ def load_depth(folder: Path, name: str, quantity: str, errors: ErrorCollector, *
     return DepthTable(_frozen(raw.columns[C.T]), quantity,
                       values if quantity == "depth" else None,
                       values if quantity == "pressure" else None,
-                      None if sigma is None else _frozen(sigma), file=raw.file)
+                      None if sigma is None else _frozen(sigma), file=raw.file,
+                      locate=raw.locator())
 
 
 def load_dvl(folder: Path, name: str, errors: ErrorCollector, *,
-             max_reported: int = MAX_REPORTED) -> DvlTable | None:
+             max_reported: int = MAX_REPORTED,
+             max_bytes: int = MAX_TABLE_BYTES) -> DvlTable | None:
     """dvl.csv: velocity fields may be empty where ``valid`` = 0, never where it is 1."""
     spec = [Column(C.T), *(Column(n, nan="always") for n in ("vx", "vy", "vz")),
             Column("valid"), Column("sigma", required=False, nan="always")]
-    raw = read_raw(folder, name, spec, errors, max_reported=max_reported)
+    raw = read_raw(folder, name, spec, errors, max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -349,15 +369,17 @@ def load_dvl(folder: Path, name: str, errors: ErrorCollector, *,
     sigma = raw.columns.get("sigma")
     vel = np.column_stack([raw.columns[n] for n in ("vx", "vy", "vz")])
     return DvlTable(_frozen(raw.columns[C.T]), _frozen(vel), _frozen(ok, dtype=bool),
-                    None if sigma is None else _frozen(sigma), file=raw.file)
+                    None if sigma is None else _frozen(sigma), file=raw.file, locate=raw.locator())
 
 
 def load_gnss(folder: Path, name: str, errors: ErrorCollector, *,
-              max_reported: int = MAX_REPORTED) -> GnssTable | None:
+              max_reported: int = MAX_REPORTED,
+              max_bytes: int = MAX_TABLE_BYTES) -> GnssTable | None:
     """gnss.csv: fixes with sigmas (may be empty apart from its header)."""
     spec = [Column(n) for n in C.GNSS] + [Column(n, required=False, nan="always")
                                           for n in C.GNSS_OPTIONAL]
-    raw = read_raw(folder, name, spec, errors, allow_empty=True, max_reported=max_reported)
+    raw = read_raw(folder, name, spec, errors, allow_empty=True, max_reported=max_reported,
+                   max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -389,16 +411,18 @@ def load_gnss(folder: Path, name: str, errors: ErrorCollector, *,
         return None
     sig = np.column_stack([cols[n] for n in ("sigma_east", "sigma_north", "sigma_up")])
     return GnssTable(_frozen(cols[C.T]), _frozen(cols["lat"]), _frozen(cols["lon"]),
-                     _frozen(cols["h"]), _frozen(sig), vel, sig_v, file=raw.file)
+                     _frozen(cols["h"]), _frozen(sig), vel, sig_v, file=raw.file,
+                     locate=raw.locator())
 
 
 def load_lines(folder: Path, name: str, errors: ErrorCollector, *,
-               max_reported: int = MAX_REPORTED) -> LinesTable | None:
+               max_reported: int = MAX_REPORTED,
+               max_bytes: int = MAX_TABLE_BYTES) -> LinesTable | None:
     """lines.csv (optional): returns None when absent or bad (see ``errors``)."""
     spec = [Column("line_id", text=True), Column("t_start"), Column("t_end"),
             Column("kind", text=True)]
     raw = read_raw(folder, name, spec, errors, required=False, allow_empty=True,
-                   max_reported=max_reported)
+                   max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -445,12 +469,13 @@ def _sea_surface_columns(names: Sequence[str], display: str,
 
 
 def load_sea_surface(folder: Path, name: str, errors: ErrorCollector, *,
-                     max_reported: int = MAX_REPORTED
+                     max_reported: int = MAX_REPORTED, max_bytes: int = MAX_TABLE_BYTES
                      ) -> SeaSurfaceTable | SeaSurfaceSeries | None:
     """The ``[survey].sea_surface_height`` file: ``lon, lat, ssh`` (deg, deg, m) as a
     :class:`SeaSurfaceTable`, or ``t, ssh`` (s, m) as a :class:`SeaSurfaceSeries` (which one
     the header says)."""
-    raw = read_raw(folder, name, _sea_surface_columns, errors, max_reported=max_reported)
+    raw = read_raw(folder, name, _sea_surface_columns, errors, max_reported=max_reported,
+                   max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -460,18 +485,19 @@ def load_sea_surface(folder: Path, name: str, errors: ErrorCollector, *,
                        "(it is interpolated linearly in t)")
             return None
         return SeaSurfaceSeries(_frozen(raw.columns[C.T]), _frozen(raw.columns["ssh"]),
-                                file=raw.file)
+                                file=raw.file, locate=raw.locator())
     check_range(raw, "lat", -90.0, 90.0, "deg", errors, max_reported)
     check_range(raw, "lon", -180.0, 360.0, "deg", errors, max_reported)
     if len(errors.messages) > n_before:
         return None
     c = raw.columns
     return SeaSurfaceTable(_frozen(c["lon"]), _frozen(c["lat"]), _frozen(c["ssh"]),
-                           file=raw.file)
+                           file=raw.file, locate=raw.locator())
 
 
 def load_reference_field(folder: Path, name: str, length: float | None, errors: ErrorCollector,
-                         *, max_reported: int = MAX_REPORTED) -> ReferenceFieldTable | None:
+                         *, max_reported: int = MAX_REPORTED,
+                         max_bytes: int = MAX_TABLE_BYTES) -> ReferenceFieldTable | None:
     """The ``[survey].reference_field`` file: ``lon, lat`` (deg) and per component (dg mGal,
     xi and eta arcsec) its value and ``<component>_sigma``: both given or both empty in a
     row, sigmas positive, at least one value in the file. An earlier survey's map.csv is read
@@ -482,7 +508,7 @@ def load_reference_field(folder: Path, name: str, length: float | None, errors: 
     # an earlier survey's map.csv as it is: its projected coordinates and relative sigmas are
     # read and ignored
     spec += [Column(c, required=False, nan="always") for c in ("x", "y", *C.MAP_RELATIVE)]
-    raw = read_raw(folder, name, spec, errors, max_reported=max_reported)
+    raw = read_raw(folder, name, spec, errors, max_reported=max_reported, max_bytes=max_bytes)
     if raw is None:
         return None
     n_before = len(errors.messages)
@@ -506,4 +532,4 @@ def load_reference_field(folder: Path, name: str, length: float | None, errors: 
         return None
     return ReferenceFieldTable(*(_frozen(cols[n]) for n in
                                  ("lon", "lat", *comps, *(f"{c}_sigma" for c in comps))),
-                               length=length, file=raw.file)
+                               length=length, file=raw.file, locate=raw.locator())
