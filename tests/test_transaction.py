@@ -87,7 +87,10 @@ def test_sigkill_leaves_the_old_or_the_new_set(sets, tmp_path, when):
     killed = False
     while time.monotonic() < deadline and proc.poll() is None:
         staging = [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
-        inside = {q.name for q in staging[0].iterdir()} if staging else set()
+        try:
+            inside = {q.name for q in staging[0].iterdir()} if staging else set()
+        except FileNotFoundError:  # swapped in (or cleaned up) between the two looks
+            inside = set()
         if ((when == "staging" and staging) or (when == "map.tif" and "map.tif" in inside)
                 or (when == "report" and "crossovers.csv" in inside)
                 or (when == "gpkg" and "survey.gpkg" in inside)
