@@ -202,7 +202,8 @@ def field_setup(config: FieldConfig, *, ellipsoid, t_key: np.ndarray, pos_e: np.
                 origin_lonlat: tuple[float, float], h_ref: float, reference_depth: float,
                 ssh_interval: np.ndarray, water: float,
                 sea_level: SeaLevelModel | None,
-                tide_interval: np.ndarray | None = None) -> FieldSetup:
+                tide_interval: np.ndarray | None = None,
+                layer: SourceLayer | None = None) -> FieldSetup:
     """Place the source layers and the knots.
 
     Parameters
@@ -215,14 +216,23 @@ def field_setup(config: FieldConfig, *, ellipsoid, t_key: np.ndarray, pos_e: np.
         Keyframes on tack and tie lines: the layers cover them.
     grid : MapGrid
         The product grid (CRS, spacing, node alignment).
+    layer : SourceLayer, optional
+        Given source layers (a campaign's, shared by its surveys:
+        :func:`vgrav.pipeline.joint.layout.shared_layout`); by default they are placed over
+        this survey's lines, below its deepest data.
     """
-    lat, lon, h = ecef_to_geodetic(pos_e, ellipsoid)
-    x, y = grid.to_xy(lon, lat)
-    h_deep = min(float(np.min(h[used_key])), h_ref)
     specs = config.layer_specs(grid.spacing)
-    layer = SourceLayer.build(grid, x[line_mask], y[line_mask], h_deep, specs,
-                              margin_factor=config.source_margin, origin_lonlat=origin_lonlat,
-                              origin_h=h_ref, ellipsoid=ellipsoid)
+    if layer is None:
+        lat, lon, h = ecef_to_geodetic(pos_e, ellipsoid)
+        x, y = grid.to_xy(lon, lat)
+        h_deep = min(float(np.min(h[used_key])), h_ref)
+        layer = SourceLayer.build(grid, x[line_mask], y[line_mask], h_deep, specs,
+                                  margin_factor=config.source_margin,
+                                  origin_lonlat=origin_lonlat, origin_h=h_ref,
+                                  ellipsoid=ellipsoid)
+    else:
+        # the height the layers hang from (for the log line)
+        h_deep = float(ecef_to_geodetic(layer.pos_e[:1], ellipsoid)[2][0] + layer.depth[0])
     knots = place_knots(t_key, pos_e, config.knot_spacing * grid.spacing)
     kernel = source_kernel(knots.pos_e, layer)
     lat_n, lon_n, _ = ecef_to_geodetic(knots.pos_e, ellipsoid)

@@ -13,17 +13,17 @@ import logging
 import numpy as np
 
 from vgrav.factors.earth.ellipsoids import ARCSEC, MGAL
-from vgrav.factors.earth.geodesy import ecef_to_geodetic, geodetic_to_ecef, product_crs
+from vgrav.factors.earth.geodesy import ecef_to_geodetic, geodetic_to_ecef
 from vgrav.factors.earth.water import water_layer_gradient
-from vgrav.factors.grid import MapGrid
 from vgrav.factors.imu_factor import ImuNoise
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.joint.field_setup import field_setup, reference_setup, sea_level_model
 from vgrav.pipeline.joint.graph import BiasModel, GraphInputs, TieRows, bias_epochs
+from vgrav.pipeline.joint.layout import FieldLayout, SurveyExtent, shared_layout
 from vgrav.pipeline.preprocess.prepared import Prepared
 from vgrav.pipeline.preprocess.sea_surface import sea_surface
 
-__all__ = ["epoch_specific_force", "graph_inputs"]
+__all__ = ["epoch_specific_force", "graph_inputs", "survey_extent"]
 
 log = logging.getLogger(__name__)
 
@@ -31,49 +31,77 @@ _DEG_H = np.radians(1.0) / 3600.0  # rad/s per deg/h
 _DEG_SQRT_H = np.radians(1.0) / 60.0  # rad/sqrt(s) per deg/sqrt(h)
 
 
-def _reference(survey, depth_k: np.ndarray, ssh_k: np.ndarray, tack_mask: np.ndarray):
-    """Reference depth of the map (m, positive down) and its ellipsoidal height h_ref (m).
+def _tack_mask(prep: Prepared) -> np.ndarray:
+    line_kind = dict(zip(prep.lines.line_id, prep.lines.kind, strict=False))
+    kinds = np.array([line_kind.get(lid, "") for lid in prep.key_line])
+    tack_mask = np.isin(kinds, ("tack", "tie"))
+    if not tack_mask.any():
+        tack_mask = np.ones(prep.t_key.size, bool)
+        log.warning("no tack or tie lines: the map covers the whole track")
+    return tack_mask
 
-    ``reference_depth = "mean"`` is the mean depth of the tack and tie keyframes; h_ref uses the
-    mean sea-surface height there (the map surface is one height).
+
+def _imu_intervals(prep: Prepared) -> np.ndarray:
+    n_key = prep.t_key.size
+    valid_by_interval = np.ones(n_key - 1, bool)
+    np.logical_and.at(valid_by_interval, prep.sample_interval, prep.imu.valid)
+    has_samples = np.bincount(prep.sample_interval, minlength=n_key - 1) > 0
+    return np.flatnonzero(valid_by_interval & has_samples)
+
+
+def survey_extent(prep: Prepared, survey) -> SurveyExtent:
+    """What of the survey decides its field layout (:mod:`~vgrav.pipeline.joint.layout`):
+    its tack and tie keyframes, their depth and sea surface, its deepest data, its grid
+    settings.
+
+    ``reference_depth = "mean"`` is the mean depth of the tack and tie keyframes; h_ref uses
+    the mean sea-surface height there (the map surface is one height).
     """
-    ref = survey.config.survey.reference_depth
-    ref_depth = float(np.mean(depth_k[tack_mask])) if ref == "mean" else float(ref)
-    return ref_depth, float(np.mean(ssh_k[tack_mask])) - ref_depth
+    sc = survey.config
+    lat_k, lon_k, h_k = ecef_to_geodetic(prep.trajectory.pos_e, prep.ellipsoid)
+    tack_mask = _tack_mask(prep)
+    surface = sea_surface(sc.survey.sea_surface_height)
+    depth_k = surface.at(lat_k, lon_k, prep.t_key) - h_k  # of the IMU reference point
+    imu_int = _imu_intervals(prep)
+    used = np.zeros(prep.t_key.size, bool)
+    used[imu_int] = used[imu_int + 1] = True
+    return SurveyExtent(lon=lon_k[tack_mask], lat=lat_k[tack_mask], depth=depth_k[tack_mask],
+                        ssh=(depth_k + h_k)[tack_mask], h_deepest=float(np.min(h_k[used])),
+                        reference_depth=sc.survey.reference_depth, crs=sc.products.crs,
+                        spacing=float(sc.products.grid_spacing), ellipsoid=prep.ellipsoid.name)
 
 
-def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs, dict]:
-    """Arrange the preprocessed survey for :func:`~vgrav.pipeline.joint.graph.build_graph`."""
+def graph_inputs(prep: Prepared, survey, config: RunConfig, *,
+                 layout: FieldLayout | None = None) -> tuple[GraphInputs, dict]:
+    """Arrange the preprocessed survey for :func:`~vgrav.pipeline.joint.graph.build_graph`.
+
+    ``layout``: the field's grid, frame, reference surface and source layers (a campaign's,
+    shared by its surveys); by default the survey's own (:func:`survey_extent`).
+    """
     ell = prep.ellipsoid
     sc = survey.config
     traj = prep.trajectory
     t_key = prep.t_key
     n_key = t_key.size
-    lat_k, lon_k, h_k = ecef_to_geodetic(traj.pos_e, ell)
-    line_kind = dict(zip(prep.lines.line_id, prep.lines.kind, strict=False))
-    kinds = np.array([line_kind.get(lid, "") for lid in prep.key_line])
-    tack_mask = np.isin(kinds, ("tack", "tie"))
-    if not tack_mask.any():
-        tack_mask = np.ones(n_key, bool)
-        log.warning("no tack or tie lines: the map covers the whole track")
+    lat_k, lon_k, _ = ecef_to_geodetic(traj.pos_e, ell)
+    tack_mask = _tack_mask(prep)
     surface = sea_surface(sc.survey.sea_surface_height)
     ssh_at = surface.static
-    depth_k = surface.at(lat_k, lon_k, t_key) - h_k  # of the IMU reference point
-    ref_depth, h_ref = _reference(survey, depth_k, depth_k + h_k, tack_mask)
-    lat_c, lon_c = float(np.mean(lat_k[tack_mask])), float(np.mean(lon_k[tack_mask]))
-    crs = product_crs(sc.products.crs, lon_c, lat_c)
-    grid0 = MapGrid(crs, 0.0, 0.0, 1.0, 2, 2)
-    x_k, y_k = grid0.to_xy(lon_k, lat_k)
-    grid = MapGrid.covering(crs, x_k[tack_mask], y_k[tack_mask],
-                            spacing=sc.products.grid_spacing, margin=config.map.margin)
+    if layout is None:
+        layout = shared_layout([survey_extent(prep, survey)], config.field,
+                               margin=config.map.margin, ellipsoid=ell)
+    elif layout.ellipsoid != ell.name:
+        raise ValueError(f"the survey's ellipsoid is {ell.name}, the layout's "
+                         f"{layout.ellipsoid}")
+    grid = layout.grid
+    ref_depth, h_ref = layout.reference_depth, layout.h_ref
+    lon_c, lat_c = layout.origin_lonlat
+    x_k, y_k = grid.to_xy(lon_k, lat_k)
     log.info("map grid: %d x %d nodes at %.0f m in %s; reference depth %.1f m",
-             grid.nx, grid.ny, grid.spacing, crs.name, ref_depth)
+             grid.nx, grid.ny, grid.spacing, grid.crs.name, ref_depth)
 
     imu = prep.imu
-    valid_by_interval = np.ones(n_key - 1, bool)
-    np.logical_and.at(valid_by_interval, prep.sample_interval, imu.valid)
-    has_samples = np.bincount(prep.sample_interval, minlength=n_key - 1) > 0
-    imu_int = np.flatnonzero(valid_by_interval & has_samples)
+    imu_int = _imu_intervals(prep)
     keep = imu.valid
     bias_index, t_bias = bias_epochs(t_key, config.graph.bias_epoch)
     force = epoch_specific_force(imu.dvel_b[keep], imu.dt[keep],
@@ -138,7 +166,8 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig) -> tuple[GraphInputs
                      line_mask=tack_mask, grid=grid, origin_lonlat=(lon_c, lat_c), h_ref=h_ref,
                      reference_depth=ref_depth, ssh_interval=ssh_at(lat_m, lon_m),
                      water=-water_layer_gradient(sc.survey.water_density), sea_level=sea,
-                     tide_interval=surface.tide(0.5 * (t_key[:-1] + t_key[1:])))
+                     tide_interval=surface.tide(0.5 * (t_key[:-1] + t_key[1:])),
+                     layer=layout.layer)
     ref_table = sc.survey.reference_field
     if ref_table is not None:
         fs.reference = reference_setup(ref_table, fs, grid, ell,

@@ -36,7 +36,7 @@ from vgrav.pipeline.preprocess.sea_surface import sea_surface
 from vgrav.pipeline.solution import Solution, SolveFailed
 from vgrav.pipeline.staged.line_values import line_values
 
-__all__ = ["run_joint"]
+__all__ = ["JointSolve", "run_joint", "solve_joint"]
 
 log = logging.getLogger(__name__)
 
@@ -168,6 +168,37 @@ def _covariances(graph, result: SolveResult) -> dict:
             "dvl_misalignment": np.sqrt(np.diag(sel.blocks[int(A(0))]))}
 
 
+@dataclasses.dataclass
+class JointSolve:
+    """The solved graph of one survey: its inputs, graph, solver result and field statistics."""
+
+    inputs: object  # GraphInputs
+    info: dict
+    graph: object  # SurveyGraph
+    result: SolveResult
+    stats: object | None
+
+
+def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, notify=None,
+                layout=None) -> JointSolve:
+    """Build the survey's graph (on ``layout``, a campaign's shared field layout, if given)
+    and solve it: a first solve, the field statistics from it, and the final solve."""
+    notify = notify or (lambda name: None)
+    notify("build_graph")
+    inputs, info = graph_inputs(prep, survey, config, layout=layout)
+    # the DVL scale prior is the survey's own figure
+    graph_cfg = dataclasses.replace(config.graph,
+                                    dvl_scale_sigma=survey.config.dvl.scale_sigma)
+    graph = build_graph(inputs, graph_cfg)
+    notify("solve")
+    first = config.field.first_solve_iterations if config.field.fit_statistics else None
+    result = _solve(graph, graph.values, config, progress, max_iterations=first)
+    stats = None
+    if config.field.fit_statistics:
+        inputs, graph, result, stats = _refit(inputs, graph, result, config, progress)
+    return JointSolve(inputs=inputs, info=info, graph=graph, result=result, stats=stats)
+
+
 def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
               on_stage=None) -> Solution:
     """Solve the survey jointly and assemble the product tables.
@@ -177,22 +208,18 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
     """
     stage = {}
     notify = on_stage or (lambda name: None)
-    notify("build_graph")
-    t0 = time.perf_counter()
-    inputs, info = graph_inputs(prep, survey, config)
-    # the DVL scale prior is the survey's own figure
-    graph_cfg = dataclasses.replace(config.graph,
-                                    dvl_scale_sigma=survey.config.dvl.scale_sigma)
-    graph = build_graph(inputs, graph_cfg)
-    stage["build_graph"] = time.perf_counter() - t0
-    notify("solve")
-    t1 = time.perf_counter()
-    first = config.field.first_solve_iterations if config.field.fit_statistics else None
-    result = _solve(graph, graph.values, config, progress, max_iterations=first)
-    stats = None
-    if config.field.fit_statistics:
-        inputs, graph, result, stats = _refit(inputs, graph, result, config, progress)
-    stage["solve"] = time.perf_counter() - t1
+    clock = {}
+
+    def timed(name: str) -> None:
+        now = time.perf_counter()
+        if clock:
+            stage[clock["name"]] = now - clock["t"]
+        clock.update(name=name, t=now)
+        notify(name)
+
+    js = solve_joint(prep, survey, config, progress=progress, notify=timed)
+    stage["solve"] = time.perf_counter() - clock["t"]
+    inputs, info, graph, result, stats = js.inputs, js.info, js.graph, js.result, js.stats
     notify("covariance")
     t2 = time.perf_counter()
     try:
