@@ -40,7 +40,7 @@ from vgrav.pipeline.solution import MapProduct
 from vgrav.surveys.columns import MAP_BANDS, TRACK
 
 __all__ = ["PreparedProducts", "map_bands", "map_scalars", "prepare_products", "summary_text",
-           "write_product_files", "write_products"]
+           "write_map_files", "write_product_files", "write_products"]
 
 
 # printf formats per column: fixed decimals chosen well below each quantity's accuracy
@@ -237,6 +237,30 @@ def write_product_files(directory: str | os.PathLike, prepared: PreparedProducts
                                     encoding="utf-8")
     names.append(SUMMARY_JSON)
     return names
+
+
+def write_map_files(directory: str | os.PathLike, map_product: MapProduct,
+                    summary: Mapping[str, Any], *, ellipsoid: str, time_origin: str) -> list[str]:
+    """A map-only set into ``directory`` (a staging folder): map.tif, map.nc, map.csv and
+    summary.json, written as by :func:`write_product_files` (a campaign's merged map, which has
+    no track of its own). Returns the names written, summary.json last."""
+    ellipsoid, time_origin = _check_metadata(ellipsoid, time_origin)
+    if not isinstance(map_product, MapProduct):
+        raise ValueError(f"map_product must be a MapProduct, got {type(map_product).__name__}")
+    tmp = Path(directory)
+    bands = map_bands(map_product)
+    _write_map_tif(tmp / MAP_TIF, map_product, bands, ellipsoid=ellipsoid,
+                   time_origin=time_origin)
+    _write_map_nc(tmp / MAP_NC, map_product, bands, ellipsoid=ellipsoid, time_origin=time_origin)
+    frame = map_product.to_frame()
+    flat = np.flatnonzero(map_product.constrained.ravel())
+    for name in bands:
+        if name not in frame.columns:
+            frame[name] = bands[name].ravel()[flat]
+    _write_csv(tmp / MAP_CSV, frame, {**{n: _FMT_FIELD for n in bands}, **_MAP_FORMATS})
+    (tmp / SUMMARY_JSON).write_text(summary_text(summary, {MAP_CSV: list(frame.columns)},
+                                                 bands), encoding="utf-8")
+    return [MAP_TIF, MAP_NC, MAP_CSV, SUMMARY_JSON]
 
 
 def map_bands(product: MapProduct) -> dict[str, np.ndarray]:

@@ -1,0 +1,44 @@
+"""Merge several surveys of one region into one map (a campaign).
+
+vgrav campaign DIR --out OUT [--scheduler ADDRESS] [--config FILE]
+vgrav campaign SURVEY SURVEY ... --out OUT
+
+DIR holds a campaign.toml (name, members, optional reference depth and a fixed [layout]:
+docs/campaign.md), or the arguments are survey folders. Every survey's joint graph is solved
+on one shared field layout and its own variables are eliminated onto the field's sources and
+level (its information contribution, saved as OUT/surveys/NAME/contribution.npz); the
+contributions are summed with one prior and solved for the merged map and its sigmas,
+written as OUT/products/map.tif, map.nc, map.csv and summary.json. The per-survey solves run
+as dask tasks: on an in-process cluster, or on the one at --scheduler. A rerun solves only
+the surveys whose files, configuration or layout changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("paths", nargs="+", type=Path, metavar="DIR",
+                        help="a campaign folder (campaign.toml) or several survey folders")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="a running dask scheduler (tcp://host:port); default: an "
+                             "in-process cluster")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="processing configuration (TOML), as for 'vgrav run'")
+
+
+def main(args: argparse.Namespace) -> int:
+    from vgrav.pipeline.campaign.run import run_campaign
+    from vgrav.pipeline.campaign.spec import load_campaign
+
+    spec = load_campaign(args.paths)
+    res = run_campaign(spec, args.out, config_path=args.config, scheduler=args.scheduler)
+    lvl = res.level.as_dict()
+    print(f"campaign {spec.name}: {len(spec.members)} surveys (solved "
+          f"{', '.join(res.solved) or 'none'}; reused {', '.join(res.reused) or 'none'}), "
+          f"{res.layout.grid.nx} x {res.layout.grid.ny} nodes, dg level sigma "
+          f"{lvl['dg']['sigma']:.2f} mGal; products: {args.out / 'products'}")
+    return 0

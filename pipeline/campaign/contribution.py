@@ -1,0 +1,195 @@
+"""One survey's information on the campaign's field: the Schur complement at its solution.
+
+The survey's joint graph is solved on the campaign's layout
+(:func:`vgrav.pipeline.joint.method.solve_joint`). At the solution the whitened system is
+linearised and its information matrix ``H = J^T J`` factorised by the sparse ``L D L^T`` of
+:mod:`vgrav.pipeline.joint.sparse_ldl` in the solve's METIS order with the field's columns
+(sources ``q 0``, level ``l 0``) moved last. The trailing block of that factor is the Schur
+complement ``H_S = H_qq - H_qn H_nn^-1 H_nq``: the survey's own variables (trajectory, biases,
+knots, sea level, DVL terms) eliminated. With ``g = J^T b`` the gradient,
+``g_S = g_q - H_qn H_nn^-1 g_n = H_S x_q`` with ``x = H^-1 g``.
+
+The field's prior (built-in factors, zero mean, diagonal) is taken out, so that the campaign
+counts one prior:
+
+    H_d = H_S - P,   eta = H_d q_hat + g_S + P q_hat
+
+``(H_d, eta)`` is the information form of what the survey's data say about the field,
+linearised at its own solution ``q_hat``: its cost in the field is
+``1/2 q^T H_d q - eta^T q + const``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vgrav.factors.state import L, Q
+from vgrav.pipeline.joint.linear_system import LinearSystem
+from vgrav.pipeline.joint.sparse_ldl import inverse_permutation, ldl_factor
+
+__all__ = ["Contribution", "schur_complement", "survey_contribution"]
+
+log = logging.getLogger(__name__)
+
+#: format version of contribution.npz
+FORMAT = 1
+
+
+@dataclasses.dataclass
+class Contribution:
+    """A survey's information on the field (sources then level, in the layout's order).
+
+    Attributes
+    ----------
+    name : str
+    key : str
+        Hash of the survey folder, the configuration and the layout it was computed for.
+    info : (n, n)
+        ``H_d``: the data's information on the field, prior removed.
+    eta : (n,)
+        Its information vector (``H_d q_hat`` plus the gradient left at the solution).
+    theta : (n,)
+        The survey's own solution of the field.
+    prior_sigma : (n,)
+        The prior it was solved with (per source, then level and gradient).
+    gradient : (n,)
+        ``g_S``, the Schur gradient at the solution (a measure of convergence).
+    line_xy : (m, 2)
+        Product-CRS positions of its tack and tie keyframes (m), for the covered nodes.
+    statistics : dict
+        Fitted field statistics (``source_sigma`` per layer, ``residual_sigma``,
+        ``gradient_sigma``) and the water-layer constant ``water``.
+    meta : dict
+        Solver figures for summary.json.
+    """
+
+    name: str
+    key: str
+    info: np.ndarray
+    eta: np.ndarray
+    theta: np.ndarray
+    prior_sigma: np.ndarray
+    gradient: np.ndarray
+    line_xy: np.ndarray
+    statistics: dict
+    meta: dict
+
+    def save(self, path: Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, info=self.info, eta=self.eta, theta=self.theta,
+                 prior_sigma=self.prior_sigma, gradient=self.gradient, line_xy=self.line_xy,
+                 header=np.array(json.dumps({"format": FORMAT, "name": self.name,
+                                             "key": self.key, "statistics": self.statistics,
+                                             "meta": self.meta})))
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> Contribution:
+        with np.load(path) as z:
+            head = json.loads(str(z["header"]))
+            if head.get("format") != FORMAT:
+                raise ValueError(f"{path}: contribution format {head.get('format')}, "
+                                 f"expected {FORMAT}")
+            return cls(name=head["name"], key=head["key"], info=z["info"], eta=z["eta"],
+                       theta=z["theta"], prior_sigma=z["prior_sigma"], gradient=z["gradient"],
+                       line_xy=z["line_xy"], statistics=head["statistics"], meta=head["meta"])
+
+
+def schur_complement(system: LinearSystem, keep: np.ndarray, order: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``H_S`` and ``g_S`` of the normal equations of ``system`` on the columns ``keep``.
+
+    Parameters
+    ----------
+    keep : (k,) int
+        The columns kept (in the order of the result).
+    order : (n,) int
+        A fill-reducing elimination order of all columns; ``keep`` is moved to its end.
+    """
+    n = system.layout.n
+    keep = np.asarray(keep, np.int64)
+    is_keep = np.zeros(n, bool)
+    is_keep[keep] = True
+    order = np.asarray(order, np.int64)
+    perm = np.r_[order[~is_keep[order]], keep]
+    inv = inverse_permutation(perm)
+    hess, grad = system.normal_equations(inv)
+    fac = ldl_factor(hess, perm, permuted=True)
+    m, k = n - keep.size, keep.size
+    # the trailing block of the unit lower L (its columns m.. have rows >= m only)
+    counts = np.diff(fac.lp[m:])
+    cols = np.repeat(np.arange(k), counts)
+    rows = fac.li[fac.lp[m]:fac.lp[n]] - m
+    l_kk = np.eye(k)
+    l_kk[rows, cols] = fac.lx[fac.lp[m]:fac.lp[n]]
+    s = fac.scale[keep]
+    h_s = ((l_kk * fac.d[m:]) @ l_kk.T) / np.outer(s, s)
+    h_s = 0.5 * (h_s + h_s.T)
+    x = fac.solve(grad[inv])
+    return h_s, h_s @ x[keep]
+
+
+def field_columns(system: LinearSystem) -> np.ndarray:
+    """The sources' then the level's columns."""
+    return system.layout.columns([int(Q(0)), int(L(0))])
+
+
+def contribution_from_solve(js, *, name: str, key: str, line_xy: np.ndarray,
+                            meta: dict | None = None) -> Contribution:
+    """The contribution of a solved survey (:class:`~vgrav.pipeline.joint.method.JointSolve`)."""
+    graph, result = js.graph, js.result
+    system = result.linearize(graph.builtin)
+    h_s, g_s = schur_complement(system, field_columns(system), result.order)
+    est = graph.to_estimate(result.values)
+    theta = np.r_[est.sources, est.level]
+    fs = js.inputs.field_setup
+    prior_sigma = np.r_[fs.source_sigma, fs.config.level_prior_sigma()]
+    p = 1.0 / prior_sigma**2
+    info = h_s - np.diag(p)
+    eta = info @ theta + g_s + p * theta
+    cfg = fs.config
+    stats = {"source_sigma": [float(v) for v in cfg.source_sigma],
+             "residual_sigma": float(cfg.residual_sigma),
+             "gradient_sigma": float(cfg.gradient_sigma), "water": float(fs.water)}
+    return Contribution(name=name, key=key, info=info, eta=eta, theta=theta,
+                        prior_sigma=prior_sigma, gradient=g_s, line_xy=line_xy,
+                        statistics=stats, meta=dict(meta or {}))
+
+
+def survey_contribution(survey_dir: str | Path, *, name: str, cache_key: str, config, layout,
+                        path: str | Path | None = None) -> Contribution:
+    """Load, preprocess and solve one survey on ``layout``; its contribution (saved to
+    ``path`` when given). This is the campaign's per-survey task."""
+    from vgrav.pipeline.joint.method import solve_joint
+    from vgrav.pipeline.preprocess.prepare import prepare
+    from vgrav.surveys.reader import load_survey
+
+    t0 = time.perf_counter()
+    survey = load_survey(Path(survey_dir))
+    prep = prepare(survey, config.preprocess)
+    js = solve_joint(prep, survey, config, layout=layout)
+    on_lines = np.isin(prep.key_line,
+                       prep.lines.line_id[prep.lines.kind.isin(("tack", "tie"))])
+    line_xy = np.column_stack([js.info["x_k"][on_lines], js.info["y_k"][on_lines]])
+    res = js.result
+    meta = {"survey": survey.config.survey.name, "folder": str(survey_dir),
+            "converged": bool(res.converged), "iterations": int(res.iterations),
+            "final_cost": float(res.final_cost), "n_keyframes": int(js.graph.n_key),
+            "time_origin": survey.config.survey.time_origin.isoformat(),
+            "ellipsoid": survey.config.survey.ellipsoid}
+    contrib = contribution_from_solve(js, name=name, key=cache_key, line_xy=line_xy,
+                                      meta=meta)
+    contrib.meta["solve_seconds"] = time.perf_counter() - t0
+    log.info("campaign: %s solved in %.1f s (%d iterations), |g_S| %.2e", name,
+             contrib.meta["solve_seconds"], res.iterations, float(np.linalg.norm(contrib.gradient)))
+    if path is not None:
+        contrib.save(Path(path))
+    return contrib

@@ -1,0 +1,124 @@
+"""The merged field: the surveys' contributions summed with one prior, solved, and mapped.
+
+``(P + sum_s H_s) q = sum_s eta_s`` (:mod:`vgrav.pipeline.campaign.contribution`) with P the
+campaign's prior on the sources and the level, counted once; the covariance of the merged
+field is the inverse of that matrix. The map and its sigmas come from
+:func:`vgrav.pipeline.joint.field_products.map_product`, as for one survey.
+
+The campaign's field statistics (per-layer source sigma, unrepresented-field sigma, gradient
+sigma) are the geometric means of the surveys' fitted ones: with one survey, its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.linalg as sla
+
+from vgrav.factors.earth.ellipsoids import ELLIPSOIDS
+from vgrav.pipeline.joint.field_products import map_product, nodes_near_lines
+from vgrav.pipeline.joint.field_setup import FieldConfig, FieldSetup
+from vgrav.pipeline.joint.layout import FieldLayout
+
+__all__ = ["MergedField", "campaign_statistics", "field_map", "merge"]
+
+
+@dataclasses.dataclass
+class MergedField:
+    """The merged field (sources then level), its covariance and the prior used."""
+
+    theta: np.ndarray
+    cov: np.ndarray
+    prior_sigma: np.ndarray
+    statistics: dict
+
+
+def campaign_statistics(contribs: Sequence, field_config: FieldConfig) -> dict:
+    """Geometric means of the surveys' fitted statistics (and the mean water constant)."""
+    def gmean(values):
+        return float(np.exp(np.mean(np.log(np.asarray(values, float)))))
+
+    src = np.array([c.statistics["source_sigma"] for c in contribs], float)
+    return {"source_sigma": [gmean(src[:, i]) for i in range(src.shape[1])],
+            "residual_sigma": gmean([c.statistics["residual_sigma"] for c in contribs]),
+            "gradient_sigma": gmean([c.statistics["gradient_sigma"] for c in contribs]),
+            "water": float(np.mean([c.statistics["water"] for c in contribs]))}
+
+
+def campaign_config(field_config: FieldConfig, stats: dict) -> FieldConfig:
+    return dataclasses.replace(field_config, source_sigma=tuple(stats["source_sigma"]),
+                               residual_sigma=stats["residual_sigma"],
+                               gradient_sigma=stats["gradient_sigma"])
+
+
+def prior_sigma(layout: FieldLayout, config: FieldConfig) -> np.ndarray:
+    """Per-parameter prior sigma: each source by its layer, then level and gradient."""
+    return np.r_[np.asarray(config.source_sigma, float)[layout.layer.layer],
+                 config.level_prior_sigma()]
+
+
+def solve_information(info: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``info^-1 eta`` and ``info^-1`` by Cholesky (Jacobi-scaled: the level's and the
+    sources' information differ by orders of magnitude)."""
+    s = 1.0 / np.sqrt(np.diag(info))
+    fac = sla.cho_factor(info * np.outer(s, s), lower=True)
+    theta = s * sla.cho_solve(fac, s * eta)
+    cov = sla.cho_solve(fac, np.eye(info.shape[0])) * np.outer(s, s)
+    return theta, 0.5 * (cov + cov.T)
+
+
+def merge(contribs: Sequence, layout: FieldLayout, field_config: FieldConfig,
+          *, prior: np.ndarray | None = None) -> MergedField:
+    """The merged field of the ``contribs`` with the campaign prior (``prior``: sigmas to use
+    instead of the campaign statistics')."""
+    stats = campaign_statistics(contribs, field_config)
+    sig = prior if prior is not None else prior_sigma(layout, campaign_config(field_config,
+                                                                              stats))
+    info = np.diag(1.0 / sig**2)
+    eta = np.zeros(sig.size)
+    for c in contribs:
+        if c.info.shape != info.shape:
+            raise ValueError(f"survey {c.name}: contribution of {c.info.shape[0]} field "
+                             f"parameters, the layout has {info.shape[0]}")
+        info = info + c.info
+        eta = eta + c.eta
+    theta, cov = solve_information(info, eta)
+    return MergedField(theta=theta, cov=cov, prior_sigma=sig, statistics=stats)
+
+
+def _field_setup(layout: FieldLayout, config: FieldConfig, water: float) -> FieldSetup:
+    """The parts of a FieldSetup the map products read (no knots)."""
+    empty = np.zeros(0)
+    return FieldSetup(layer=layout.layer, knots=None, kernel=np.zeros((0, 3, 0)),
+                      basis=np.zeros((0, 3, 8)), inside=np.zeros(0, bool), residual_length=0.0,
+                      ssh_interval=empty, tide_interval=empty, water=water,
+                      h_ref=layout.h_ref, reference_depth=layout.reference_depth,
+                      sea_level=None, config=config,
+                      source_sigma=np.asarray(config.source_sigma, float)[layout.layer.layer])
+
+
+def covered_nodes(layout: FieldLayout, line_xy: Sequence[np.ndarray]) -> np.ndarray:
+    """Nodes within 0.75 grid spacing of any survey's tack and tie keyframes."""
+    grid = layout.grid
+    pts = np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in line_xy])
+    if not pts.size:
+        return np.zeros(grid.n_nodes, bool)
+    return nodes_near_lines(grid, pts[:, 0], pts[:, 1], 0.75 * grid.spacing)
+
+
+def field_map(layout: FieldLayout, field_config: FieldConfig, stats: dict, theta: np.ndarray,
+              cov: np.ndarray, covered: np.ndarray, *, constrained_fraction: float):
+    """Map product and level of a field solution on the layout's grid."""
+    cfg = campaign_config(field_config, stats)
+    fs = _field_setup(layout, cfg, stats["water"])
+    n_src = layout.layer.n
+    return map_product(fs, ELLIPSOIDS[layout.ellipsoid], layout.grid, theta[:n_src],
+                       theta[n_src:], cov, covered, constrained_fraction=constrained_fraction)
+
+
+def survey_alone(contrib, prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One survey's field and covariance on the campaign layout with the prior ``prior``."""
+    info = contrib.info + np.diag(1.0 / prior**2)
+    return solve_information(info, contrib.eta)

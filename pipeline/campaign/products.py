@@ -1,0 +1,53 @@
+"""The merged map's products: map.tif, map.nc, map.csv and summary.json in the campaign's
+output folder's ``products/``, one transaction (:mod:`vgrav.pipeline.products.transaction`);
+the saved contributions are beside it in ``surveys/``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["campaign_summary", "write_campaign_products"]
+
+
+def campaign_summary(result, config) -> dict:
+    from vgrav.pipeline.campaign.fingerprint import _plain
+
+    lay = result.layout
+    g = lay.grid
+    first = result.contributions[0].meta
+    return {
+        "campaign": result.spec.name,
+        "method": "campaign",
+        "source": result.spec.source,
+        "time_origin": first.get("time_origin"),
+        "members": list(result.spec.members),
+        "solved": result.solved,
+        "reused": result.reused,
+        "layout": {"crs": g.crs.to_string(), "x0": g.x0, "y0": g.y0, "spacing": g.spacing,
+                   "nx": g.nx, "ny": g.ny, "origin_lonlat": list(lay.origin_lonlat),
+                   "h_ref": lay.h_ref, "reference_depth_m": lay.reference_depth,
+                   "h_deep": lay.h_deep, "sources": lay.layer.n, "fingerprint": lay.fingerprint(),
+                   "fixed": result.spec.layout is not None},
+        "field_model": {"statistics": result.merged.statistics, "level": result.level.as_dict(),
+                        "covered_nodes": int(np.sum(result.covered))},
+        "surveys": result.surveys,
+        "settings": _plain(config),
+        "timing": {"stage_seconds": result.seconds},
+    }
+
+
+def write_campaign_products(out: Path, result, config, *, wall: float) -> list[str]:
+    from vgrav.pipeline.products.transaction import products_transaction
+    from vgrav.pipeline.products.writer import write_map_files
+
+    summary = campaign_summary(result, config)
+    summary["timing"]["stage_seconds"]["total"] = time.perf_counter() - wall
+    first = result.contributions[0].meta
+    with products_transaction(Path(out)) as tmp:
+        names = write_map_files(tmp, result.map_product, summary,
+                                ellipsoid=first.get("ellipsoid", result.layout.ellipsoid),
+                                time_origin=first["time_origin"])
+    return names

@@ -1,0 +1,164 @@
+"""A campaign from its member surveys to the merged products.
+
+1. the layout: fixed by campaign.toml ``[layout]``, else over the union of the members'
+   lines (one preprocessing task per survey gives its extent);
+2. each member's contribution (:mod:`~vgrav.pipeline.campaign.contribution`) as a dask task,
+   unless ``OUT/surveys/NAME/contribution.npz`` holds one for the same survey files,
+   configuration and layout;
+3. the merge (:mod:`~vgrav.pipeline.campaign.merge`) and the merged map;
+4. the products (map.tif, map.nc, map.csv, summary.json with each survey's figures) in
+   OUT/products, written as one transaction through :mod:`vgrav.pipeline.products`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vgrav.factors.earth.ellipsoids import ELLIPSOIDS
+from vgrav.pipeline.campaign.contribution import Contribution, survey_contribution
+from vgrav.pipeline.campaign.fingerprint import config_hash, contribution_key, folder_hash
+from vgrav.pipeline.campaign.merge import covered_nodes, field_map, merge, survey_alone
+from vgrav.pipeline.campaign.spec import CampaignSpec
+from vgrav.pipeline.campaign.tasks import dask_client, extent_task
+from vgrav.pipeline.joint.layout import FieldLayout, fixed_layout, shared_layout
+from vgrav.surveys.errors import InputError
+
+__all__ = ["CampaignResult", "campaign_layout", "run_campaign"]
+
+log = logging.getLogger(__name__)
+
+SURVEYS_DIR = "surveys"
+PRODUCTS_DIR = "products"
+CONTRIBUTION = "contribution.npz"
+
+
+class CampaignResult:
+    """What :func:`run_campaign` did: the layout, the contributions, the merged field, the map
+    and which surveys were solved (``solved``) or taken from their saved contribution
+    (``reused``)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def campaign_layout(spec: CampaignSpec, config, client) -> FieldLayout:
+    """The campaign's shared field layout (fixed, or over the union of the members)."""
+    if spec.layout is not None:
+        lay = spec.layout
+        return fixed_layout(config.field, crs=lay.crs, bounds=lay.bounds, spacing=lay.spacing,
+                            reference_depth=lay.reference_depth, max_depth=lay.max_depth,
+                            sea_surface_height=lay.sea_surface_height,
+                            ellipsoid=ELLIPSOIDS[lay.ellipsoid])
+    futures = client.map(extent_task, [str(p) for p in spec.members.values()],
+                         config=config, pure=False)
+    extents = client.gather(futures)
+    names = {e.ellipsoid for e in extents}
+    if len(names) > 1:
+        raise InputError(f"{spec.source}: the members use different ellipsoids "
+                         f"({', '.join(sorted(names))}); one campaign needs one")
+    return shared_layout(extents, config.field, margin=config.map.margin,
+                         ellipsoid=ELLIPSOIDS[extents[0].ellipsoid],
+                         reference_depth=spec.reference_depth)
+
+
+def _saved(path: Path, key: str) -> Contribution | None:
+    if not path.is_file():
+        return None
+    try:
+        c = Contribution.load(path)
+    except (OSError, ValueError, KeyError) as exc:
+        log.warning("campaign: %s unreadable (%s); solving again", path, exc)
+        return None
+    return c if c.key == key else None
+
+
+def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = None,
+                 scheduler: str | None = None, write: bool = True) -> CampaignResult:
+    """Solve the campaign and (``write``) write its products into ``out``."""
+    from vgrav.pipeline.config import load_run_config
+    from vgrav.pipeline.products.transaction import check_writable
+
+    wall = time.perf_counter()
+    config = load_run_config(config_path)
+    out = Path(out)
+    if write:
+        check_writable(out / PRODUCTS_DIR)
+    cfg_hash = config_hash(config)
+    with dask_client(scheduler, len(spec.members)) as client:
+        t0 = time.perf_counter()
+        layout = campaign_layout(spec, config, client)
+        t_layout = time.perf_counter() - t0
+        fp = layout.fingerprint()
+        log.info("campaign %s: %d members, grid %d x %d at %.0f m, %d sources, layout %s",
+                 spec.name, len(spec.members), layout.grid.nx, layout.grid.ny,
+                 layout.grid.spacing, layout.layer.n, fp)
+        contribs: dict[str, Contribution] = {}
+        futures, reused = {}, []
+        for name, folder in spec.members.items():
+            key = contribution_key(folder_hash(folder), cfg_hash, fp)
+            path = out / SURVEYS_DIR / name / CONTRIBUTION
+            saved = _saved(path, key)
+            if saved is not None:
+                contribs[name] = saved
+                reused.append(name)
+                continue
+            futures[name] = client.submit(survey_contribution, str(folder), name=name,
+                                          cache_key=key,
+                                          config=config, layout=layout, path=str(path),
+                                          pure=False, key=f"contribution-{name}-{key[-16:]}")
+        t1 = time.perf_counter()
+        for name, fut in futures.items():
+            contribs[name] = fut.result()
+        t_solve = time.perf_counter() - t1
+    ordered = [contribs[n] for n in spec.members]
+    t2 = time.perf_counter()
+    merged = merge(ordered, layout, config.field)
+    covered = covered_nodes(layout, [c.line_xy for c in ordered])
+    frac = config.map.constrained_fraction
+    product, level = field_map(layout, config.field, merged.statistics, merged.theta,
+                               merged.cov, covered, constrained_fraction=frac)
+    surveys = _per_survey(ordered, layout, config, merged, product, frac)
+    t_merge = time.perf_counter() - t2
+    result = CampaignResult(spec=spec, layout=layout, contributions=ordered, merged=merged,
+                            map_product=product, level=level, covered=covered,
+                            solved=list(futures), reused=reused, surveys=surveys,
+                            seconds={"layout": t_layout, "surveys": t_solve, "merge": t_merge})
+    if write:
+        from vgrav.pipeline.campaign.products import write_campaign_products
+
+        write_campaign_products(out / PRODUCTS_DIR, result, config, wall=wall)
+    return result
+
+
+def _per_survey(contribs, layout, config, merged, product, frac) -> dict:
+    """Each survey alone (its data with the campaign prior) against the merged map."""
+    out = {}
+    n_src = layout.layer.n
+    for c in contribs:
+        theta, cov = survey_alone(c, merged.prior_sigma)
+        cov_nodes = covered_nodes(layout, [c.line_xy])
+        alone, lvl = field_map(layout, config.field, merged.statistics, theta, cov, cov_nodes,
+                               constrained_fraction=frac)
+        entry = {"folder": c.meta.get("folder"), "survey": c.meta.get("survey"),
+                 "converged": c.meta.get("converged"), "iterations": c.meta.get("iterations"),
+                 "n_keyframes": c.meta.get("n_keyframes"),
+                 "solve_s": c.meta.get("solve_seconds"), "covered_nodes": int(cov_nodes.sum()),
+                 "schur_gradient_norm": float(np.linalg.norm(c.gradient)),
+                 "field_statistics": c.statistics, "level": lvl.as_dict()}
+        if cov_nodes.any():
+            m = cov_nodes.reshape(product.dg.shape)
+            rel = {}
+            for comp in ("dg", "xi", "eta"):
+                diff = getattr(alone, comp)[m] - getattr(product, comp)[m]
+                ratio = getattr(product, f"{comp}_sigma")[m] / getattr(alone, f"{comp}_sigma")[m]
+                rel[comp] = {"mean_minus_campaign": float(np.mean(diff)),
+                             "rms_minus_campaign": float(np.sqrt(np.mean(diff**2))),
+                             "sigma_ratio_median": float(np.median(ratio))}
+            entry["relative_to_campaign"] = rel
+        entry["level_parameters_mgal"] = [float(v) for v in theta[n_src:n_src + 3]]
+        out[c.name] = entry
+    return out

@@ -1,0 +1,59 @@
+"""The per-survey work as dask.distributed tasks.
+
+By default an in-process ``LocalCluster`` (threads: the solves hold the GIL in GTSAM's
+linearisation but keep a worker busy each, and nothing has to be started); ``scheduler``
+connects to a running cluster instead (``dask scheduler`` + ``dask worker``, or a
+``LocalCluster`` of another process), whose workers must have vgrav installed and see the
+survey folders and the output folder at the same paths.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Iterator
+
+from vgrav.surveys.errors import InputError
+
+__all__ = ["dask_client", "extent_task"]
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None, n_tasks: int) -> Iterator:
+    """A ``distributed.Client``: of ``scheduler`` (an address), else of an in-process
+    LocalCluster with one thread per survey up to the machine's cores."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            log.info("campaign: dask scheduler %s, %d workers", scheduler,
+                     len(client.scheduler_info().get("workers", {})))
+            yield client
+        finally:
+            client.close()
+        return
+    threads = max(1, min(os.cpu_count() or 1, n_tasks))
+    with LocalCluster(n_workers=1, threads_per_worker=threads, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        log.info("campaign: in-process dask cluster, %d threads", threads)
+        yield client
+
+
+def extent_task(survey_dir: str, config):
+    """Load and preprocess a survey; its layout extent
+    (:func:`vgrav.pipeline.joint.inputs.survey_extent`)."""
+    from pathlib import Path
+
+    from vgrav.pipeline.joint.inputs import survey_extent
+    from vgrav.pipeline.preprocess.prepare import prepare
+    from vgrav.surveys.reader import load_survey
+
+    survey = load_survey(Path(survey_dir))
+    return survey_extent(prepare(survey, config.preprocess), survey)
