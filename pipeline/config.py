@@ -107,6 +107,8 @@ _RANGES = {
     "preprocess.gap_factor": (1.0, 1e6, False),  # a gap is longer than the nominal step
     "map.constrained_fraction": (0.0, 1.0, False),
     "solver.max_iterations": (1, 10_000, True),
+    # above 1 a step predicted to miss the tolerance would skip its factorisation
+    "solver.reuse_factor_fraction": (0.0, 1.0, True),
     "graph.bias_epoch": (0.0, 1e8, False),  # s
     "graph.dvl_loss.k": (0.0, 1e3, False),  # sigmas
     "graph.depth_loss.k": (0.0, 1e3, False),

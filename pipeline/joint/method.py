@@ -66,7 +66,8 @@ def _solve(graph, values, config: RunConfig, progress, *, max_iterations: int | 
         solver_cfg = dataclasses.replace(
             solver_cfg, max_iterations=min(max_iterations, solver_cfg.max_iterations))
     result = solve(graph.builtin, graph.families, values, graph.to_estimate,
-                   config=solver_cfg, progress=progress, order=order)
+                   config=solver_cfg, progress=progress, order=order,
+                   predict_convergence=max_iterations is None)
     if not result.converged and (max_iterations is None or result.failed):
         raise SolveFailed(f"the solve did not converge: {result.message}")
     return result
@@ -101,6 +102,9 @@ def _refit(inputs, graph, result: SolveResult, config: RunConfig, progress):
     # only the field factors change: the IMU, bias and aiding factors and the elimination
     # order are the first solve's
     graph2 = with_field(graph, inputs)
+    # the first solve's linear system and factor are not the final graph's: freed before the
+    # second solve builds its own (about 0.5 GB on an 8 h survey)
+    result.last_system = result.last_factor = None
     result2 = _solve(graph2, result.values, config, progress, order=result.order)
     result2.history = [*result.history, *result2.history]
     result2.initial_cost = result.initial_cost

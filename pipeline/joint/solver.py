@@ -63,6 +63,11 @@ class SolverConfig:
         Step halvings tried before an iteration is declared failed.
     linear_solver : {"ldl", "auto", "cholesky", "qr"}
         Factorisation of the linearised system (see the module docstring).
+    reuse_factor_fraction : float
+        With ``ldl``: an iteration whose step, computed with the previous iteration's factor,
+        lowers the cost by less than this fraction of the convergence tolerance takes that
+        step without factorising again (near the solution: one factorisation of about 4 s
+        saved on an 8 h survey). 0 factorises at every iteration.
     """
 
     max_iterations: int = 20
@@ -70,6 +75,7 @@ class SolverConfig:
     absolute_tolerance: float = 1e-3
     max_step_halvings: int = 8
     linear_solver: str = "ldl"  # ldl | cholesky | qr | auto (GTSAM Cholesky, QR when it fails)
+    reuse_factor_fraction: float = 0.25
 
 
 @dataclass
@@ -150,16 +156,32 @@ class _LdlStepper:
         self.inv = inverse_permutation(self.order)
         self.cache: dict = {}
         self.last: tuple | None = None
+        #: the cost decrease the last convergence test predicted
+        self.predicted: float | None = None
 
-    def step(self, values) -> gtsam.VectorValues:
+    def step(self, values, stop_below: float | None = None
+             ) -> tuple[gtsam.VectorValues, bool]:
+        """The Gauss-Newton step at ``values``, and whether the previous factor gave it.
+
+        With ``stop_below``, the step is first computed with the previous iteration's factor;
+        if it would lower the cost by less than ``stop_below`` (``g^T H^-1 g / 2``), it is
+        returned as it is: that close to the solution the linearisation point and the robust
+        weights have barely moved, a new factorisation would mostly confirm convergence, and
+        the previous factor stays the one the covariances reuse.
+        """
         system = assemble(self.builtin, self.families, values, self.layout, cache=self.cache)
         system.order = self.order
         hess, grad = system.normal_equations(self.inv)
+        g = grad[self.inv]
+        if stop_below is not None and self.last is not None:
+            x = self.last[1].solve(g)
+            self.predicted = 0.5 * float(g @ x)
+            if self.predicted <= stop_below:
+                return to_vector_values(x, self.layout), True
         self.last = None
         factor = ldl_factor(hess, self.order, permuted=True)
         self.last = (system, factor)
-        x = factor.solve(grad[self.inv])
-        return to_vector_values(x, self.layout)
+        return to_vector_values(factor.solve(g), self.layout), False
 
 
 def _cost(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily], values, est):
@@ -170,7 +192,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
           values: gtsam.Values, to_estimate: Callable[[gtsam.Values], object], *,
           config: SolverConfig = SolverConfig(),
           progress: Callable[[int, float], None] | None = None,
-          order: np.ndarray | None = None) -> SolveResult:
+          order: np.ndarray | None = None, predict_convergence: bool = True) -> SolveResult:
     """Minimise the total cost of ``builtin`` plus ``families`` starting from ``values``.
 
     Parameters
@@ -182,6 +204,10 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     order : ndarray, optional
         An elimination order of the scalar columns to use (an earlier solve's of the same
         variables); by default METIS computes one.
+    predict_convergence : bool
+        With the ``ldl`` solver, stop without factorising again when the previous factor
+        predicts that the next step would lower the cost by less than the tolerances (a
+        solve that is meant to run a fixed number of iterations passes False).
     """
     if config.linear_solver not in ("ldl", "auto", "cholesky", "qr"):
         raise ValueError(f"unknown linear solver {config.linear_solver!r}")
@@ -203,9 +229,19 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
             fam.update(est)
         t_lin = time.perf_counter() - t0
         delta = None
+        last_step = False
         if linear_solver == "ldl":
+            # from the second iteration on, a step that the previous factor predicts to lower
+            # the cost by well below the tolerance is taken without a new factorisation; the
+            # convergence test is the same, on the decrease it brings
+            stop_below = (config.reuse_factor_fraction * max(
+                config.absolute_tolerance, config.relative_tolerance * cost)
+                if it > 1 and predict_convergence and config.reuse_factor_fraction > 0 else None)
             try:
-                delta = ldl.step(values)
+                delta, last_step = ldl.step(values, stop_below=stop_below)
+                if last_step:
+                    log.info("iteration %d: step with the previous factor (it predicts a "
+                             "decrease of %.3g, below %.3g)", it, ldl.predicted, stop_below)
             except NotPositiveDefinite as exc:
                 log.warning("sparse L D L^T failed (%s); eliminating with GTSAM's QR from now "
                             "on", exc)
@@ -235,6 +271,9 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
                 break
             step *= 0.5
         else:
+            if last_step:  # already converged: the last step is below the cost's rounding
+                result.converged = True
+                break
             result.message = (f"iteration {it}: no step lowered the cost "
                               f"({cost:.6g}); stopping")
             log.warning(result.message)
