@@ -417,6 +417,12 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
     if not deep.all():
         note("DVL: %d of %d rows near the surface (depth < %.1f m) not used by the processing",
              int((~deep).sum()), deep.size, cfg.dvl_min_depth)
+    # a ping inside an IMU gap has no body rate for its lever-arm term (NaN): not used
+    in_gap = deep & ~np.isfinite(rate).all(axis=1)
+    if in_gap.any():
+        note("DVL: %d row(s) inside IMU gaps not used (no body rate for the lever arm), "
+             "first at t = %.3f s", int(in_gap.sum()), float(v_bin.t_mean[in_gap][0]))
+        deep = deep & ~in_gap
     dvl_rows = AidingRows(
         key_index=kv[deep], dt=(v_bin.t_mean - t_key[kv])[deep], t=v_bin.t_mean[deep],
         data={"vel_d": v_bin.mean[deep], "sigma": v_bin.sigma_of_mean[deep],

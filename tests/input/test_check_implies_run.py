@@ -130,10 +130,29 @@ def test_check_accepts_exactly_what_run_processes(tmp_path, case):
         assert not out.exists()
 
 
+def test_dvl_rows_inside_an_imu_gap_are_not_used(tmp_path):
+    """A DVL ping inside an IMU gap has no body rate for its lever-arm term: it was a NaN row
+    that made the whole solve 'indeterminate' (13 variables without information)."""
+    import numpy as np
+
+    from vgrav.pipeline.config import RunConfig
+    from vgrav.pipeline.preprocess.prepare import prepare
+    from vgrav.surveys.reader import load_survey
+
+    folder = copy_small(tmp_path)
+    rows_where("imu.csv", lambda r: not 25.0 < float(r[0]) < 30.0)(folder)
+    prep = prepare(load_survey(folder), RunConfig().preprocess)
+    assert np.isfinite(prep.dvl.data["rate_eb_b"]).all()
+    assert not ((prep.dvl.t > 25.0) & (prep.dvl.t < 30.0)).any()
+    assert any("inside IMU gaps not used" in line for line in prep.log)
+
+
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="estimator: an IMU gap across a line boundary leaves 13 variables "
-                          "without information (exit 1, 'the linear system is indeterminate'; "
-                          "before issue 13 a GTSAM RuntimeError traceback)")
+                   reason="estimator: across a 5 s IMU gap in the turn between two lines the "
+                          "attitude is held only by the loose gap links; the solve creeps "
+                          "(step 0.25) and is not converged after 20 iterations (exit 1). "
+                          "Before: a NaN DVL row in the gap, 'indeterminate'; before issue 13 "
+                          "a GTSAM RuntimeError traceback")
 def test_an_imu_gap_across_a_line_boundary_is_processed(tmp_path):
     """A 5 s IMU gap from 25 to 30 s, where the transit D1 ends and the tack L1 begins: check
     accepts it (gaps are part of the format) and run should process it, as it does the same gap
