@@ -50,6 +50,9 @@ class SolverConfig:
     Parameters
     ----------
     max_iterations : int
+        Gauss-Newton iterations before the solve is declared not converged (exit 1). A
+        survey converges in 5-10; a gap in the IMU during a turn, held only by the loose gap
+        links, creeps for about 30 (tests/input/test_check_implies_run.py).
     relative_tolerance : float
         Stop when the cost decreases by less than this fraction. The default 1e-4 stops when
         an iteration lowers the cost (half chi-square) of an 8 h survey, about 7e4, by less
@@ -70,7 +73,7 @@ class SolverConfig:
         saved on an 8 h survey). 0 factorises at every iteration.
     """
 
-    max_iterations: int = 20
+    max_iterations: int = 50
     relative_tolerance: float = 1e-4
     absolute_tolerance: float = 1e-3
     max_step_halvings: int = 8

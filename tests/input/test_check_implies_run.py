@@ -147,16 +147,13 @@ def test_dvl_rows_inside_an_imu_gap_are_not_used(tmp_path):
     assert any("inside IMU gaps not used" in line for line in prep.log)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="estimator: across a 5 s IMU gap in the turn between two lines the "
-                          "attitude is held only by the loose gap links; the solve creeps "
-                          "(step 0.25) and is not converged after 20 iterations (exit 1). "
-                          "Before: a NaN DVL row in the gap, 'indeterminate'; before issue 13 "
-                          "a GTSAM RuntimeError traceback")
 def test_an_imu_gap_across_a_line_boundary_is_processed(tmp_path):
     """A 5 s IMU gap from 25 to 30 s, where the transit D1 ends and the tack L1 begins: check
-    accepts it (gaps are part of the format) and run should process it, as it does the same gap
-    within the tack. A traceback here is a real failure (raises=AssertionError)."""
+    accepts it (gaps are part of the format) and run processes it, as it does the same gap
+    within the tack. It failed twice: a NaN DVL row inside the gap made the system
+    'indeterminate' (before issue 13 a GTSAM traceback), then the solve, with the attitude
+    across the turn held only by the loose gap links, needed about 30 iterations (the limit was
+    20)."""
     folder = copy_small(tmp_path)
     rows_where("imu.csv", lambda r: not 25.0 < float(r[0]) < 30.0)(folder)
     check, run = check_and_run(folder, tmp_path / "products")
