@@ -1,10 +1,13 @@
 """Simulate the bundled demo survey, process it, evaluate it against its truth, report it.
 
 vgrav demo [--workdir DIR] [--seed N]
+vgrav demo --campaign [--workdir DIR] [--seed N]
 
 The whole product in one command: ``vgrav simulate demo``, ``vgrav run`` (with the QA report)
 and ``vgrav evaluate``, in a work folder (default ``./vgrav-work``), then a list of where
-everything is.
+everything is. With ``--campaign``: ``vgrav simulate demo-campaign`` (three surveys of the demo
+area), ``vgrav campaign`` (the merged map), the merged map and each survey alone against the
+truth (``evaluation.json`` beside the merged products), then where everything is.
 """
 
 from __future__ import annotations
@@ -22,7 +25,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="work folder (default: ./vgrav-work)")
     parser.add_argument("--seed", type=int, default=None, help="simulation seed")
     parser.add_argument("--scenario", default="demo",
-                        help="bundled scenario name or scenario file (default: demo)")
+                        help="bundled scenario name or scenario file (default: demo; with "
+                             "--campaign: demo-campaign)")
+    parser.add_argument("--campaign", action="store_true",
+                        help="the campaign demo: three surveys simulated, merged and evaluated")
+    parser.add_argument("--duration-scale", type=float, default=1.0, metavar="X",
+                        help=argparse.SUPPRESS)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -31,6 +39,8 @@ def main(args: argparse.Namespace) -> int:
     from vgrav.pipeline.solution import SolveFailed
     from vgrav.surveys.simulate import simulate
 
+    if args.campaign:
+        return _campaign(args)
     t0 = time.perf_counter()
     survey_dir = args.workdir / Path(str(args.scenario)).stem
     print(f"[1/3] simulating {args.scenario} into {survey_dir} ...", flush=True)
@@ -63,5 +73,54 @@ def main(args: argparse.Namespace) -> int:
     stages = summary.get("timing", {}).get("stage_seconds", {})
     print(f"solver: {summary['solver']['iterations']} iterations; stage times "
           + ", ".join(f"{k} {v:.1f} s" for k, v in stages.items()))
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from vgrav.pipeline.campaign.evaluation import evaluate_campaign, evaluation_lines
+    from vgrav.pipeline.campaign.run import PRODUCTS_DIR, run_campaign
+    from vgrav.pipeline.campaign.spec import load_campaign
+    from vgrav.pipeline.config import load_run_config
+    from vgrav.pipeline.solution import SolveFailed
+    from vgrav.surveys.atomic import atomic_path
+    from vgrav.surveys.campaign_scenario import simulate_campaign
+
+    t0 = time.perf_counter()
+    scenario = "demo-campaign" if args.scenario == "demo" else args.scenario
+    folder = args.workdir / Path(str(scenario)).stem
+    out = args.workdir / f"{Path(str(scenario)).stem}-merged"
+    print(f"[1/3] simulating {scenario} into {folder} ...", flush=True)
+    sims = simulate_campaign(scenario, folder, seed=args.seed, overwrite=True,
+                             duration_scale=args.duration_scale)
+    for r in sims:
+        print(f"      {r.path.name}: {r.duration / 60:.1f} min, {r.imu_rows} IMU rows, "
+              f"seed {r.seed}", flush=True)
+    print(f"[2/3] merging the {len(sims)} surveys (one joint solve each, dask) ...", flush=True)
+    spec = load_campaign([folder])
+    try:
+        res = run_campaign(spec, out)
+    except SolveFailed as exc:
+        print(f"error: {exc}; no products written")
+        from vgrav.pipeline.run import EXIT_NOT_CONVERGED
+
+        return EXIT_NOT_CONVERGED
+    print("[3/3] evaluating the merged map and each survey alone against the truth ...",
+          flush=True)
+    ev = evaluate_campaign(res, load_run_config(None))
+    products = out / PRODUCTS_DIR
+    with atomic_path(products / "evaluation.json") as tmp:
+        tmp.write_text(json.dumps(ev, indent=2) + "\n", encoding="utf-8")
+    print()
+    print(f"campaign:    {folder} (campaign.toml, {', '.join(spec.members)})")
+    print(f"products:    {products}")
+    for name in ("map.tif", "map.nc", "map.csv", "summary.json", "evaluation.json"):
+        print(f"  {name:<15} {products / name}")
+    print(f"contributions: {out / 'surveys'}")
+    for line in evaluation_lines(ev):
+        print(line)
+    sec = res.seconds
+    print(f"stage times: layout {sec['layout']:.1f} s, surveys {sec['surveys']:.1f} s, "
+          f"merge {sec['merge']:.1f} s")
     print(f"done in {time.perf_counter() - t0:.0f} s")
     return 0

@@ -5,6 +5,10 @@ SCENARIO is a scenario TOML file or the name of a bundled scenario (``demo``,
 ``high-latitude``; ``surveys/demo.toml`` also names the bundled demo). The
 folder follows SURVEY_FORMAT.md and holds truth/ (trajectory, field along the track, the map at
 the reference depth, the sensor errors). Scenario keys: docs/scenarios.md.
+
+A campaign scenario (``demo-campaign``, or a TOML file with a ``[campaign]`` table) writes a
+campaign folder instead: campaign.toml and one survey folder per member, each with its truth/
+(``vgrav campaign OUT_DIR --out ...`` merges them; --seed N gives member i the seed N + i).
 """
 
 from __future__ import annotations
@@ -47,6 +51,10 @@ def main(args: argparse.Namespace) -> int:
         raise InputError(f"--seed {args.seed}: expected a non-negative integer")
     if not args.duration_scale > 0:
         raise InputError(f"--duration-scale {args.duration_scale}: expected a positive number")
+    from vgrav.surveys.campaign_scenario import is_campaign_scenario
+
+    if is_campaign_scenario(args.scenario):
+        return _simulate_campaign(args)
     console = Console(stderr=True)
     quiet = args.no_progress or logging.getLogger().getEffectiveLevel() > logging.INFO
     t0 = time.perf_counter()
@@ -65,4 +73,24 @@ def main(args: argparse.Namespace) -> int:
     print(f"wrote {res.path}: {res.duration / 3600:.2f} h, {res.imu_rows} IMU rows, "
           f"seed {res.seed}, reference depth {res.reference_depth:.2f} m, "
           f"{time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _simulate_campaign(args: argparse.Namespace) -> int:
+    import time
+
+    from vgrav.surveys.campaign_scenario import simulate_campaign
+    from vgrav.surveys.errors import InputError
+
+    if args.noise_only:
+        raise InputError(f"--noise-only: not available for the campaign scenario "
+                         f"{args.scenario!r}")
+    t0 = time.perf_counter()
+    results = simulate_campaign(args.scenario, args.out_dir, seed=args.seed,
+                                duration_scale=args.duration_scale, overwrite=args.force)
+    for r in results:
+        print(f"wrote {r.path}: {r.duration / 3600:.2f} h, {r.imu_rows} IMU rows, seed {r.seed}")
+    print(f"wrote {args.out_dir}/campaign.toml: {len(results)} surveys, reference depth "
+          f"{results[0].reference_depth:.2f} m, {time.perf_counter() - t0:.1f} s "
+          f"(merge: vgrav campaign {args.out_dir} --out OUT)")
     return 0

@@ -110,6 +110,11 @@ class Lines:
     tie_depths: tuple[float, ...] = _key(None, "m", "IMU depth of the tie lines, cycled over "
                                          "them (X01, X02, ...); empty: [motion] depth",
                                          factory=tuple, positive=True)
+    offset_east: float = _key(0.0, "m", "east offset of the line pattern's centre from the area "
+                              "centre (the field stays with the area: several surveys of one "
+                              "field, docs/campaign.md)")
+    offset_north: float = _key(0.0, "m", "north offset of the line pattern's centre from the "
+                               "area centre")
 
 
 @dataclass(frozen=True)

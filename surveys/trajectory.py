@@ -305,9 +305,13 @@ def _plan_lines(sc) -> list[Line]:
     h_t = math.radians(ln.tack_heading)
     fwd = np.array([math.sin(h_t), math.cos(h_t)])
     right = np.array([math.cos(h_t), -math.sin(h_t)])
+    offset = np.array([ln.offset_east, ln.offset_north])
+    shift = bool(offset.any())          # no offset: the pattern exactly as before it existed
     tacks = []
     for i in range(ln.tack_count):
         centre = (i - (ln.tack_count - 1) / 2.0) * ln.tack_spacing * right
+        if shift:
+            centre = centre + offset
         heading = h_t if i % 2 == 0 else h_t + math.pi
         u = fwd if i % 2 == 0 else -fwd
         start = centre - 0.5 * ln.tack_length * u
@@ -316,6 +320,8 @@ def _plan_lines(sc) -> list[Line]:
     ties = []
     for j in range(ln.tie_count):
         centre = (j - (ln.tie_count - 1) / 2.0) * ln.tie_spacing * fwd
+        if shift:
+            centre = centre + offset
         ties.append((centre, j))
 
     def tie_lines(from_point, first_dir: int | None = None):

@@ -1,0 +1,117 @@
+"""A simulated campaign's merged map against the truth, and each survey alone against it.
+
+The truth at the grid nodes is each member's ``truth/map.csv`` (docs/scenarios.md)
+interpolated there: the members of a simulated campaign map one field, so where several truth
+maps cover a node they agree (their largest difference is reported) and their mean is used.
+
+For the merged map: error statistics (:func:`vgrav.pipeline.evaluation.metrics.error_stats`:
+mean, rms, max, and z = rms(error / sigma)) over its covered nodes. For each survey: the same
+over the survey's own covered nodes for the survey alone (its data with the campaign's prior,
+as in summary.json's ``surveys``) and for the merged map on those nodes, and the same two over
+the ``shared`` nodes (covered by this survey and at least one other).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vgrav.pipeline.campaign.merge import covered_nodes, field_map, survey_alone
+from vgrav.pipeline.evaluation.metrics import error_stats
+from vgrav.pipeline.evaluation.truth import read_truth
+from vgrav.surveys.errors import InputError
+
+__all__ = ["campaign_truth", "evaluate_campaign"]
+
+COMPONENTS = ("dg", "xi", "eta")
+#: largest allowed distance between a truth map's x/y and its lon/lat in the campaign CRS (m)
+CRS_TOLERANCE_M = 1.0
+
+
+def campaign_truth(grid, folders: list[Path]) -> tuple[dict[str, np.ndarray], float]:
+    """The truth at the grid's nodes (flat, NaN where no member's truth map reaches) and the
+    largest difference between two members' truth there (mGal or arcsec)."""
+    xn, yn = grid.node_xy()
+    stacks = {c: [] for c in COMPONENTS}
+    for folder in folders:
+        tm = read_truth(Path(folder) / "truth").map
+        px, py = grid.to_xy(tm.lon.ravel(), tm.lat.ravel())
+        xx, yy = np.meshgrid(tm.x, tm.y)
+        worst = float(np.nanmax(np.hypot(np.asarray(px) - xx.ravel(),
+                                          np.asarray(py) - yy.ravel())))
+        if not worst <= CRS_TOLERANCE_M:
+            raise InputError(f"{folder / 'truth' / 'map.csv'}: x/y differ from lon/lat in the "
+                             f"campaign CRS ({grid.crs.name}) by {worst:.3f} m; the truth map "
+                             "must be in the campaign's CRS")
+        at = tm.interpolate(xn, yn)
+        for c in COMPONENTS:
+            stacks[c].append(at[c])
+    truth, spread = {}, 0.0
+    for c in COMPONENTS:
+        s = np.vstack(stacks[c])
+        n = np.sum(np.isfinite(s), axis=0)
+        if np.any(n > 1):
+            spread = max(spread, float(np.nanmax(np.nanmax(s[:, n > 1], axis=0)
+                                                 - np.nanmin(s[:, n > 1], axis=0))))
+        with np.errstate(invalid="ignore"):
+            truth[c] = np.where(n > 0, np.nansum(np.where(np.isfinite(s), s, 0.0), axis=0)
+                                / np.maximum(n, 1), np.nan)
+    return truth, spread
+
+
+def _stats(product, truth: dict, mask: np.ndarray) -> dict[str, Any]:
+    out: dict[str, Any] = {"n_nodes": int(mask.sum())}
+    for c in COMPONENTS:
+        err = getattr(product, c).ravel()[mask] - truth[c][mask]
+        out[c] = error_stats(err, getattr(product, f"{c}_sigma").ravel()[mask])
+    return out
+
+
+def evaluate_campaign(result, config, folders: list[Path] | None = None) -> dict[str, Any]:
+    """The merged map and every survey alone against the members' truth (a dict for
+    evaluation.json; ``result`` from :func:`vgrav.pipeline.campaign.run.run_campaign`)."""
+    folders = list(result.spec.members.values()) if folders is None else folders
+    layout, product = result.layout, result.map_product
+    truth, spread = campaign_truth(layout.grid, folders)
+    has_truth = np.isfinite(truth["dg"])
+    merged_mask = result.covered & product.constrained.ravel() & has_truth
+    own = [covered_nodes(layout, [c.line_xy]) for c in result.contributions]
+    count = np.sum(own, axis=0)
+    out: dict[str, Any] = {"truth_spread": spread,
+                           "merged": _stats(product, truth, merged_mask),
+                           "surveys": {}}
+    frac = config.map.constrained_fraction
+    for c, mask in zip(result.contributions, own, strict=True):
+        theta, cov = survey_alone(c, result.merged.prior_sigma)
+        alone, _ = field_map(layout, config.field, result.merged.statistics, theta, cov, mask,
+                             constrained_fraction=frac)
+        use = mask & alone.constrained.ravel() & product.constrained.ravel() & has_truth
+        shared = use & (count > 1)
+        out["surveys"][c.name] = {
+            "covered": {"alone": _stats(alone, truth, use), "merged": _stats(product, truth, use)},
+            "shared": {"alone": _stats(alone, truth, shared),
+                       "merged": _stats(product, truth, shared)},
+        }
+    return out
+
+
+def evaluation_lines(ev: dict[str, Any]) -> list[str]:
+    """A few lines for the terminal: rms error and z of the merged map and of each survey."""
+    def fmt(s: dict) -> str:
+        parts = []
+        for c, unit in (("dg", "mGal"), ("xi", '"'), ("eta", '"')):
+            st = s[c]
+            if st["rms"] is None:
+                return "no nodes"
+            z = st["rms_normalized"]
+            parts.append(f"{c} {st['rms']:.2f}{'' if unit == chr(34) else ' '}{unit}"
+                         f" z {z:.2f}" if z is not None else f"{c} {st['rms']:.2f}")
+        return ", ".join(parts) + f" ({s['n_nodes']} nodes)"
+
+    lines = [f"merged map error: {fmt(ev['merged'])}"]
+    for name, s in ev["surveys"].items():
+        lines.append(f"  {name} alone {fmt(s['covered']['alone'])}")
+        lines.append(f"  {name:<{len(name)}} merged there {fmt(s['covered']['merged'])}")
+    return lines

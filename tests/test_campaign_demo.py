@@ -1,0 +1,123 @@
+"""Campaign scenarios (``vgrav simulate demo-campaign``), the merged map against the truth and
+``vgrav demo --campaign`` (issue 18).
+
+One run of the campaign demo at a reduced duration (three surveys of about 15 minutes) serves
+the end-to-end tests; the scenario parsing and the line offset are checked without simulating.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from vgrav.pipeline.campaign.spec import load_campaign
+from vgrav.pipeline.cli import main
+from vgrav.surveys.campaign_scenario import (
+    bundled_campaigns,
+    is_campaign_scenario,
+    load_campaign_scenario,
+)
+from vgrav.surveys.errors import InputError
+from vgrav.surveys.scenario import resolve_scenario
+from vgrav.surveys.trajectory import _plan_lines
+
+#: x the scenario's own 0.5: surveys of about 15 minutes
+SCALE = "0.5"
+
+
+def test_bundled_campaign_scenario():
+    assert "demo-campaign" in bundled_campaigns()
+    assert is_campaign_scenario("demo-campaign") and not is_campaign_scenario("demo")
+    cs = load_campaign_scenario("demo-campaign")
+    names = [m[0] for m in cs.members]
+    assert names == ["day1", "day2", "day3"]
+    scs = [m[2] for m in cs.members]
+    assert [m[1] for m in cs.members] == [1, 2, 3] == [s.scenario.seed for s in scs]
+    assert len({s.lines.tack_heading for s in scs}) == 3
+    assert len({s.scenario.time_origin for s in scs}) == 3
+    assert scs[2].imu.accel_vrw > scs[0].imu.accel_vrw == scs[1].imu.accel_vrw
+    # one field and one area for all, the tide given in ssh.csv
+    assert all(s.field == scs[0].field and s.area == scs[0].area for s in scs)
+    assert all(s.sea.tides and s.sea.ssh_file == "series" for s in scs)
+
+
+def test_campaign_scenario_errors(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[campaign]\nbase = "demo"\n[[member]]\nname = "a"\n'
+                   'area = {lat = 10.0}\n', encoding="utf-8")
+    with pytest.raises(InputError, match=r"member\]\] #1 \[area\]"):
+        load_campaign_scenario(bad)
+    bad.write_text('[campaign]\nbase = "demo"\nspeed = 1\n[[member]]\nname = "a"\n',
+                   encoding="utf-8")
+    with pytest.raises(InputError, match=r"unknown key.*speed"):
+        load_campaign_scenario(bad)
+    bad.write_text('[campaign]\nbase = "demo"\n[[member]]\nname = "a"\n'
+                   'lines = {tack_count = 0}\n', encoding="utf-8")
+    with pytest.raises(InputError, match=r"member a.*tack_count"):
+        load_campaign_scenario(bad)
+    assert main(["simulate", str(bad), str(tmp_path / "out")]) == 2
+
+
+def test_line_offset_moves_the_pattern_only():
+    sc = resolve_scenario("demo")
+    moved = sc.replace(lines={"offset_east": 80.0, "offset_north": -60.0})
+    for a, b in zip(_plan_lines(sc), _plan_lines(moved), strict=True):
+        assert (a.line_id, a.heading, a.length) == (b.line_id, b.heading, b.length)
+        assert math.isclose(b.start[0] - a.start[0], 80.0, abs_tol=1e-9)
+        assert math.isclose(b.start[1] - a.start[1], -60.0, abs_tol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    import contextlib
+    import io
+
+    work = tmp_path_factory.mktemp("campaign-demo")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["-q", "demo", "--campaign", "--workdir", str(work),
+                     "--duration-scale", SCALE])
+    return code, buf.getvalue(), work
+
+
+def test_campaign_demo_runs(demo_run):
+    code, text, work = demo_run
+    assert code == 0, text
+    folder = work / "demo-campaign"
+    spec = load_campaign([folder])
+    assert list(spec.members) == ["day1", "day2", "day3"]
+    for m in spec.members.values():
+        assert (m / "truth" / "map.csv").is_file() and (m / "ssh.csv").is_file()
+    products = work / "demo-campaign-merged" / "products"
+    for name in ("map.tif", "map.csv", "summary.json", "evaluation.json"):
+        assert (products / name).is_file(), name
+        assert str(products / name) in text
+    assert "merged map error: dg" in text
+    summary = json.loads((products / "summary.json").read_text())
+    assert summary["solved"] == ["day1", "day2", "day3"]
+
+
+def test_merged_map_against_truth(demo_run):
+    _, _, work = demo_run
+    ev = json.loads((work / "demo-campaign-merged" / "products" / "evaluation.json").read_text())
+    # one field: the members' truth maps agree wherever two reach a node
+    assert ev["truth_spread"] < 1e-9
+    merged = ev["merged"]
+    assert merged["n_nodes"] >= 10
+    assert merged["dg"]["rms"] < 1.0 and merged["xi"]["rms"] < 1.5
+    for comp in ("dg", "xi", "eta"):
+        assert 0.1 < merged[comp]["rms_normalized"] < 3.0, comp
+    shared = 0
+    for name, s in ev["surveys"].items():
+        cov = s["covered"]
+        assert cov["alone"]["n_nodes"] == cov["merged"]["n_nodes"] > 0, name
+        shared += s["shared"]["alone"]["n_nodes"]
+        # the merged map is better than the survey alone on its own nodes, on average over
+        # the components (each survey's data are in it)
+        ratio = np.mean([cov["merged"][c]["rms"] / cov["alone"][c]["rms"]
+                         for c in ("dg", "xi", "eta")])
+        assert ratio < 1.5, (name, ratio)
+    assert shared > 0
