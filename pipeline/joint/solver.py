@@ -15,7 +15,10 @@ Linear solvers (``[solver] linear_solver``):
 - ``"cholesky"``, ``"qr"``, ``"auto"``: GTSAM's multifrontal elimination (COLAMD) of the graph
   with one ``CustomFactor`` per family row (``"auto"``: Cholesky, QR from the first failure on).
 
-On tsl-reference one ``ldl`` iteration costs about 4 s against 10-13 s for GTSAM's QR.
+On tsl-reference one ``ldl`` iteration costs about 4 s against 10-13 s for GTSAM's QR. Near the
+solution a step is first computed with the previous iteration's factor; if it predicts a
+decrease below ``[solver] reuse_factor_fraction`` of the tolerance it is taken without a new
+factorisation (the convergence test is unchanged).
 """
 
 from __future__ import annotations
@@ -208,9 +211,10 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         An elimination order of the scalar columns to use (an earlier solve's of the same
         variables); by default METIS computes one.
     predict_convergence : bool
-        With the ``ldl`` solver, stop without factorising again when the previous factor
-        predicts that the next step would lower the cost by less than the tolerances (a
-        solve that is meant to run a fixed number of iterations passes False).
+        With the ``ldl`` solver, take a step with the previous iteration's factor (no new
+        factorisation) when that factor predicts a decrease of the cost below
+        ``config.reuse_factor_fraction`` of the convergence tolerance (a solve meant to run
+        a fixed number of iterations passes False).
     """
     if config.linear_solver not in ("ldl", "auto", "cholesky", "qr"):
         raise ValueError(f"unknown linear solver {config.linear_solver!r}")
@@ -232,7 +236,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
             fam.update(est)
         t_lin = time.perf_counter() - t0
         delta = None
-        last_step = False
+        reused = False
         if linear_solver == "ldl":
             # from the second iteration on, a step that the previous factor predicts to lower
             # the cost by well below the tolerance is taken without a new factorisation; the
@@ -241,8 +245,8 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
                 config.absolute_tolerance, config.relative_tolerance * cost)
                 if it > 1 and predict_convergence and config.reuse_factor_fraction > 0 else None)
             try:
-                delta, last_step = ldl.step(values, stop_below=stop_below)
-                if last_step:
+                delta, reused = ldl.step(values, stop_below=stop_below)
+                if reused:
                     log.info("iteration %d: step with the previous factor (it predicts a "
                              "decrease of %.3g, below %.3g)", it, ldl.predicted, stop_below)
             except NotPositiveDefinite as exc:
@@ -274,7 +278,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
                 break
             step *= 0.5
         else:
-            if last_step:  # already converged: the last step is below the cost's rounding
+            if reused:  # a predicted decrease below the tolerance that rounding undid
                 result.converged = True
                 break
             result.message = (f"iteration {it}: no step lowered the cost "
