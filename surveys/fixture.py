@@ -34,6 +34,7 @@ from vgrav.surveys.fixture_checks import (
     check_site_gravity,
     fixture_file,
 )
+from vgrav.surveys.folder_files import read_bounded
 from vgrav.surveys.toml_file import load_toml
 
 __all__ = [
@@ -281,13 +282,12 @@ def _read_readings(path: Path, display: str, header: dict, errors: ErrorCollecto
     beta_deg = header["beta_deg"]
     n_turns = beta_deg.size
     try:
-        with open(path, "rb") as fh:
-            data = fh.read(limit + 1)
+        data, why = read_bounded(path, limit)
     except OSError as exc:
         errors.add(f"{display}: cannot read ({exc.strerror or exc})")
         return None
-    if len(data) > limit:
-        errors.add(f"{display}: more than the {limit} bytes a fixture file may have")
+    if data is None:
+        errors.add(f"{display}: {why}")
         return None
     try:
         text = data.decode("utf-8-sig")

@@ -14,14 +14,13 @@ unit, the non-linearity test, residuals against the turn angles) are in
 from __future__ import annotations
 
 import math
-import os
-import stat
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from vgrav.surveys.errors import ErrorCollector
+from vgrav.surveys.folder_files import inspect
 
 __all__ = [
     "MGAL",
@@ -140,7 +139,7 @@ class FixtureChecks:
 
 
 # --------------------------------------------------------------------------------------------
-# Folder boundary (no helper for it on main yet: the same rules as the survey folder)
+# Folder boundary: the survey folder's rules (vgrav.surveys.folder_files)
 # --------------------------------------------------------------------------------------------
 def fixture_file(root: Path, name: str, limit: int, errors: ErrorCollector) -> Path | None:
     """``root / name`` if it is a regular file inside ``root`` of at most ``limit`` bytes.
@@ -150,26 +149,21 @@ def fixture_file(root: Path, name: str, limit: int, errors: ErrorCollector) -> P
     error (the caller says what it is for).
     """
     path = root / name
-    if not os.path.lexists(path):
+    entry = inspect(root, name)
+    if entry.state == "absent":
         return None
-    try:
-        target = path.resolve(strict=True)
-    except (OSError, RuntimeError):
-        errors.add(f"{path}: a broken or circular link")
+    if entry.outside is not None:
+        errors.add(f"{path}: a link pointing outside the fixture folder (to {entry.outside}); "
+                   "copy the file into the folder")
         return None
-    if not target.is_relative_to(root.resolve()):
-        errors.add(f"{path}: a link pointing outside the fixture folder (to {target}); copy "
-                   "the file into the folder")
+    if entry.state == "problem":
+        errors.add(f"{path}: {entry.problem}")
         return None
-    st = os.stat(target)
-    if not stat.S_ISREG(st.st_mode):
-        errors.add(f"{path}: not a regular file")
+    if entry.size > limit:
+        errors.add(f"{path}: {entry.size} bytes, more than the {limit} bytes a fixture file "
+                   "may have")
         return None
-    if st.st_size > limit:
-        errors.add(f"{path}: {st.st_size} bytes, more than the {limit} bytes a fixture file may "
-                   "have")
-        return None
-    return target
+    return entry.path
 
 
 # --------------------------------------------------------------------------------------------

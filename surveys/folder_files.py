@@ -82,6 +82,8 @@ class Entry:
     state: Literal["absent", "file", "problem"]
     path: Path | None = None
     size: int = 0
+    #: where a link leading out of the folder points (the problem is then containment)
+    outside: Path | None = None
     problem: str | None = None
 
 
@@ -129,7 +131,7 @@ def inspect(folder: Path, name: str) -> Entry:
         return Entry("problem", problem=why or "the survey folder cannot be resolved")
     if not real.is_relative_to(root):
         return Entry("problem", problem=f"a link that leads outside the survey folder (to "
-                                        f"{real}): {INSIDE_RULE}")
+                                        f"{real}): {INSIDE_RULE}", outside=real)
     try:
         st = os.stat(real)
     except OSError as exc:
