@@ -243,7 +243,8 @@ def test_cli_survey_folders_default_cluster(surveys, tmp_path):
     ('name = "x"\nmembers = ["A"]\ncolour = 1\n', "unknown key(s) colour"),
     ('name = "x"\nmembers = ["A"]\n[layout]\ncrs = 32637\n', "[layout] missing key(s)"),
     ('name = "x"\nmembers = ["A"]\nreference_depth = "deep"\n', "reference_depth = 'deep'"),
-    ('name = "x"\nmembers = [\n', "not valid TOML"),
+    ('name = "x"\nmembers = [\n', "TOML syntax error"),
+    ("#" * (2**20 + 1) + "\n", "larger than the limit"),  # bounded read, as survey.toml
 ])
 def test_bad_campaign_toml_exit_2(surveys, tmp_path, capsys, text, needle):
     camp = tmp_path / "camp"

@@ -22,11 +22,11 @@ surveys already solved keep their contributions.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from vgrav.surveys.errors import InputError
+from vgrav.surveys.errors import ErrorCollector, InputError
+from vgrav.surveys.toml_file import load_toml
 
 __all__ = ["CampaignSpec", "LayoutSpec", "load_campaign"]
 
@@ -144,10 +144,10 @@ def load_campaign(paths: list[Path]) -> CampaignSpec:
 
 def _from_toml(path: Path) -> CampaignSpec:
     src = str(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{src}: not valid TOML ({exc})") from None
+    # the survey folder's reader of TOML: a regular file only, bounded, every problem named
+    errors = ErrorCollector()
+    data = load_toml(path, src, errors)
+    errors.raise_if_any()
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise InputError(f"{src}: unknown key(s) {', '.join(unknown)} (known: "
