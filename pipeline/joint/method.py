@@ -63,11 +63,13 @@ def _solve(graph, values, config: RunConfig, progress, *, max_iterations: int | 
     """Solve; with ``max_iterations`` (a first solve) running out of iterations is fine."""
     solver_cfg = config.solver
     if max_iterations is not None:
+        # a first solve runs its iterations to move the track for the field statistics: each
+        # of them factorises (no step with a reused factor)
         solver_cfg = dataclasses.replace(
-            solver_cfg, max_iterations=min(max_iterations, solver_cfg.max_iterations))
+            solver_cfg, max_iterations=min(max_iterations, solver_cfg.max_iterations),
+            reuse_factor_fraction=0.0)
     result = solve(graph.builtin, graph.families, values, graph.to_estimate,
-                   config=solver_cfg, progress=progress, order=order,
-                   predict_convergence=max_iterations is None)
+                   config=solver_cfg, progress=progress, order=order)
     if not result.converged and (max_iterations is None or result.failed):
         raise SolveFailed(f"the solve did not converge: {result.message}")
     return result

@@ -198,7 +198,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
           values: gtsam.Values, to_estimate: Callable[[gtsam.Values], object], *,
           config: SolverConfig = SolverConfig(),
           progress: Callable[[int, float], None] | None = None,
-          order: np.ndarray | None = None, predict_convergence: bool = True) -> SolveResult:
+          order: np.ndarray | None = None) -> SolveResult:
     """Minimise the total cost of ``builtin`` plus ``families`` starting from ``values``.
 
     Parameters
@@ -210,11 +210,6 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     order : ndarray, optional
         An elimination order of the scalar columns to use (an earlier solve's of the same
         variables); by default METIS computes one.
-    predict_convergence : bool
-        With the ``ldl`` solver, take a step with the previous iteration's factor (no new
-        factorisation) when that factor predicts a decrease of the cost below
-        ``config.reuse_factor_fraction`` of the convergence tolerance (a solve meant to run
-        a fixed number of iterations passes False).
     """
     if config.linear_solver not in ("ldl", "auto", "cholesky", "qr"):
         raise ValueError(f"unknown linear solver {config.linear_solver!r}")
@@ -243,7 +238,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
             # convergence test is the same, on the decrease it brings
             stop_below = (config.reuse_factor_fraction * max(
                 config.absolute_tolerance, config.relative_tolerance * cost)
-                if it > 1 and predict_convergence and config.reuse_factor_fraction > 0 else None)
+                if it > 1 and config.reuse_factor_fraction > 0 else None)
             try:
                 delta, reused = ldl.step(values, stop_below=stop_below)
                 if reused:
