@@ -19,12 +19,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from bench_run import time_v
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,19 +40,11 @@ def _run(survey: Path, out: Path, pythonpath: str | None) -> dict:
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
     code = "import sys; from vgrav.pipeline.cli import main; sys.exit(main())"
-    cmd = ["/usr/bin/time", "-v", sys.executable, "-c", code, "run", "-q", "--no-report",
-           str(survey), "--out", str(out)]
     load0 = _load()
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise SystemExit(f"run failed ({proc.returncode}): {proc.stderr[-2000:]}")
-    wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (\S+)", proc.stderr)
-    rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)
-    parts = [float(p) for p in wall.group(1).split(":")]
-    seconds = sum(p * 60 ** i for i, p in enumerate(reversed(parts)))
+    wall, peak_gb, _ = time_v([sys.executable, "-c", code, "run", "-q", "--no-report",
+                               str(survey), "--out", str(out)], env=env)
     summary = json.loads((out / "summary.json").read_text())
-    stages = summary["timing"]["stage_seconds"]
-    return {"wall": seconds, "rss_gb": int(rss.group(1)) / 1e6, "stages": stages,
+    return {"wall": wall, "rss_gb": peak_gb, "stages": summary["timing"]["stage_seconds"],
             "iterations": summary["solver"]["iterations"], "load": (load0, _load())}
 
 
@@ -69,41 +62,46 @@ def main() -> int:
     if not tree.exists():
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree),
                         args.commit], check=True, capture_output=True)
-    (work / "old-pkg").mkdir(exist_ok=True)
-    link = work / "old-pkg" / "vgrav"
-    if not link.exists():
-        link.symlink_to(tree)
-    survey = work / "survey"
-    if not (survey / "survey.toml").exists():
-        sim = ["simulate", "-q", args.scenario, str(survey), "--force"]
-        if args.seed is not None:
-            sim += ["--seed", str(args.seed)]
-        subprocess.run([sys.executable, "-c", "import sys; from vgrav.pipeline.cli import main;"
-                        " sys.exit(main())", *sim], check=True)
-    # one untimed run each: numba caches of both trees
-    _run(survey, work / "warm-old", str(work / "old-pkg"))
-    _run(survey, work / "warm-new", None)
-    rows = {"old": [], "new": []}
-    for rep in range(args.repeat):
-        for name, path in (("old", str(work / "old-pkg")), ("new", None)):
-            r = _run(survey, work / f"{name}-{rep}", path)
-            rows[name].append(r)
-            st = " ".join(f"{k}={v:.1f}" for k, v in r["stages"].items())
-            print(f"{name} {rep}: wall {r['wall']:.1f} s, peak {r['rss_gb']:.2f} GB, "
-                  f"{r['iterations']} iterations, load {r['load'][0]} -> {r['load'][1]}; {st}",
-                  flush=True)
-    head = ["code", "wall (s)", "solve", "covariance", "line_values", "stage total",
-            "peak RSS (GB)"]
-    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
-    for name, label in (("old", args.commit), ("new", "this checkout")):
-        rs = rows[name]
+    try:
+        (work / "old-pkg").mkdir(exist_ok=True)
+        link = work / "old-pkg" / "vgrav"
+        if not link.exists():
+            link.symlink_to(tree)
+        survey = work / "survey"
+        if not (survey / "survey.toml").exists():
+            sim = ["simulate", "-q", args.scenario, str(survey), "--force"]
+            if args.seed is not None:
+                sim += ["--seed", str(args.seed)]
+            subprocess.run([sys.executable, "-c", "import sys; from vgrav.pipeline.cli import main;"
+                            " sys.exit(main())", *sim], check=True)
+        # one untimed run each: numba caches of both trees
+        _run(survey, work / "warm-old", str(work / "old-pkg"))
+        _run(survey, work / "warm-new", None)
+        rows = {"old": [], "new": []}
+        for rep in range(args.repeat):
+            for name, path in (("old", str(work / "old-pkg")), ("new", None)):
+                r = _run(survey, work / f"{name}-{rep}", path)
+                rows[name].append(r)
+                st = " ".join(f"{k}={v:.1f}" for k, v in r["stages"].items())
+                print(f"{name} {rep}: wall {r['wall']:.1f} s, peak {r['rss_gb']:.2f} GB, "
+                      f"{r['iterations']} iterations, load {r['load'][0]} -> {r['load'][1]}; {st}",
+                      flush=True)
+        head = ["code", "wall (s)", "solve", "covariance", "line_values", "stage total",
+                "peak RSS (GB)"]
+        print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+        for name, label in (("old", args.commit), ("new", "this checkout")):
+            rs = rows[name]
 
-        def med(key, rs=rs):
-            return statistics.median(r["stages"].get(key, float("nan")) for r in rs)
+            def med(key, rs=rs):
+                return statistics.median(r["stages"].get(key, float("nan")) for r in rs)
 
-        print(f"| {label} | {statistics.median(r['wall'] for r in rs):.1f} | {med('solve'):.1f}"
-              f" | {med('covariance'):.1f} | {med('line_values'):.1f} | {med('total'):.1f} | "
-              f"{max(r['rss_gb'] for r in rs):.2f} |")
+            print(f"| {label} | {statistics.median(r['wall'] for r in rs):.1f} | {med('solve'):.1f}"
+                  f" | {med('covariance'):.1f} | {med('line_values'):.1f} | {med('total'):.1f} | "
+                  f"{max(r['rss_gb'] for r in rs):.2f} |")
+    finally:
+        if args.work is None:  # a temporary tree: not left registered in the repository
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
+                            str(tree)], check=False, capture_output=True)
     return 0
 
 

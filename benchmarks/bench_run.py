@@ -97,7 +97,7 @@ def simulate(case: Case, folder: Path) -> dict:
         return pool.submit(_simulate_child, case, str(folder)).result()
 
 
-def _time_v(cmd: list[str], env: dict | None = None) -> tuple[float, float, str]:
+def time_v(cmd: list[str], env: dict | None = None) -> tuple[float, float, str]:
     """Run ``cmd`` under /usr/bin/time -v: wall (s), peak RSS (GB), its stdout."""
     out = subprocess.run(["/usr/bin/time", "-v", *cmd], capture_output=True, text=True,
                          env=env)
@@ -110,23 +110,15 @@ def _time_v(cmd: list[str], env: dict | None = None) -> tuple[float, float, str]
 
 
 def graph_size(solver: dict) -> tuple[int, int]:
-    """Variables and scalar unknowns of the joint graph from summary.json's solver counts.
-
-    Mirrors pipeline/joint/graph.py: per keyframe a pose X (6) and a velocity V (3); per IMU
-    interval a gravitation G (3); per bias epoch B (6); per map node M (3); one each of the
-    bias model C (12), DVL misalignment A (3) and DVL scale S (1). Checked against
-    ``gtsam.Values.size()`` and the tangent dimensions of the demo graph (8,083 variables,
-    32,293 unknowns on 2026-12-14).
-    """
-    k, g = solver["n_keyframes"], solver["n_imu_intervals"]
-    b, m = solver["n_bias_epochs"], solver["n_map_nodes"]
-    return 2 * k + g + b + m + 3, 9 * k + 3 * g + 6 * b + 3 * m + 16
+    """Variables and scalar unknowns of the joint graph (summary.json ``solver.n_variables``,
+    ``n_unknowns``: the graph's own counts)."""
+    return int(solver["n_variables"]), int(solver["n_unknowns"])
 
 
 def run(folder: Path) -> dict:
     """One ``vgrav run --no-report``: wall, peak RSS, stage times, graph size, load."""
     load_before = os.getloadavg()[0]
-    wall, peak, _ = _time_v([*VGRAV, "-q", "run", str(folder), "--no-report"])
+    wall, peak, _ = time_v([*VGRAV, "-q", "run", str(folder), "--no-report"])
     summary = json.loads((folder / "products" / "summary.json").read_text())
     solver = summary["solver"]
     n_var, n_unk = graph_size(solver)
@@ -143,7 +135,7 @@ def cold_start(tmp: Path) -> dict:
     for label in ("cold", "warm"):
         workdir = tmp / f"demo-{label}"
         load_before = os.getloadavg()[0]
-        wall, peak, _ = _time_v([*VGRAV, "demo", "--workdir", str(workdir)], env=env)
+        wall, peak, _ = time_v([*VGRAV, "demo", "--workdir", str(workdir)], env=env)
         summary = json.loads((workdir / "demo" / "products" / "summary.json").read_text())
         out[label] = {"wall": wall, "peak_gb": peak, "stages": summary["timing"]["stage_seconds"],
                       "load": (load_before, os.getloadavg()[0])}

@@ -273,6 +273,7 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
                   "n_keyframes": graph.n_key, "n_bias_epochs": int(graph.t_bias.size),
                   "n_map_nodes": grid.n_nodes, "n_imu_intervals": info["n_imu_intervals"],
                   "n_builtin_factors": int(graph.builtin.size()),
+                  "n_variables": int(graph.values.size()), "n_unknowns": int(graph.values.dim()),
                   "families": {f.name: f.size for f in graph.families}}
     sol.field_model = {
         "sources": fs.layer.n, "layers": fs.config.layer_specs(grid.spacing),
