@@ -187,7 +187,8 @@ def _ties_frame(survey):
 
 
 def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path | None = None,
-               report: bool = True, progress: bool = False, method: str = "joint") -> Path:
+               report: bool = True, progress: bool = False, method: str = "joint",
+               config=None, hooks=None, summary_extra: dict | None = None) -> Path:
     """Run the joint (or staged) method on ``survey_dir``; return the products folder.
 
     Parameters
@@ -202,6 +203,13 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     progress : bool
         Show live progress lines (rich) for stages over :data:`PROGRESS_AFTER_S` seconds.
     method : {"joint", "staged"}
+    config : RunConfig, optional
+        The configuration itself (instead of ``config_path``).
+    hooks : JointHooks, optional
+        Additions to the joint solve (:class:`vgrav.pipeline.joint.method.JointHooks`): a
+        campaign's shared layout and the other surveys' information.
+    summary_extra : dict, optional
+        Blocks added to summary.json (a campaign's ``campaign`` block).
 
     Raises
     ------
@@ -228,7 +236,7 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     vlog.setLevel(min(vlog.getEffectiveLevel(), logging.INFO))
     try:
         wall = time.perf_counter()
-        config = load_run_config(config_path)
+        config = config if config is not None else load_run_config(config_path)
         # the survey folder before the products folder inside it: a missing folder or a link
         # loop is named as such (and never created by the writability probe)
         folder = survey_folder(survey_dir)
@@ -236,14 +244,15 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
         check_writable(out)  # before hours of processing
         with StageClock(show=progress) as clock:
             return _run(survey_dir, out, config, clock, buffer, report=report, method=method,
-                        wall=wall)
+                        wall=wall, hooks=hooks, summary_extra=summary_extra)
     finally:
         vlog.removeHandler(buffer)
         vlog.setLevel(level)
 
 
 def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuffer, *,
-         report: bool, method: str, wall: float) -> Path:
+         report: bool, method: str, wall: float, hooks=None,
+         summary_extra: dict | None = None) -> Path:
     from datetime import UTC, datetime
 
     from vgrav.pipeline.joint.method import run_joint
@@ -266,7 +275,7 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
         with clock.stage("staged"):
             sol = run_staged(prep, survey, config)
     else:
-        sol = _joint(run_joint, prep, survey, config, clock)
+        sol = _joint(run_joint, prep, survey, config, clock, hooks)
     log.info("%s method: %.2f s", method, time.perf_counter() - t0)
     solver, solver_times = split_timing(_jsonable(sol.solver))
     summary = {
@@ -281,6 +290,7 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
         "field_model": getattr(sol, "field_model", {}),
         "stage_order": [*clock.seconds, *sol.stage_seconds, "products",
                         *(["report"] if report else []), "survey.gpkg"],
+        **(summary_extra or {}),
     }
     extra = {"lines.csv": prep.lines}
     if prep.redundant:  # redundant IMU: the fault detection's parity.csv and summary block
@@ -347,7 +357,7 @@ def write_set(out: Path, prepared, *, lines, ties, report: bool, clock: StageClo
         _finish_summary(tmp / SUMMARY_JSON, timing, sorted({*names, *_listing(tmp)}))
 
 
-def _joint(run_joint, prep, survey, config, clock: StageClock):
+def _joint(run_joint, prep, survey, config, clock: StageClock, hooks=None):
     """The joint method with a progress line per stage (graph, solve, covariance, line values)."""
     current = {}
 
@@ -366,7 +376,8 @@ def _joint(run_joint, prep, survey, config, clock: StageClock):
             update(text=f"iteration {iteration}, cost {cost:.6g}")
 
     try:
-        sol = run_joint(prep, survey, config, progress=solver_progress, on_stage=on_stage)
+        sol = run_joint(prep, survey, config, progress=solver_progress, on_stage=on_stage,
+                        hooks=hooks)
     finally:
         on_stage("")
     for name in ("build_graph", "solve", "covariance", "line_values"):

@@ -217,7 +217,11 @@ def test_cli_rerun_solves_only_the_new_survey(surveys, tmp_path):
         _write_campaign(camp, [str(surveys / "A"), str(surveys / "B")], layout=True)
         assert main(["campaign", str(camp), "--out", str(out), "--scheduler",
                      cluster.scheduler_address, "-q"]) == 0
-    summary = json.loads((out / "products" / "summary.json").read_text())
+        summary = json.loads((out / "products" / "summary.json").read_text())
+        # a third run with nothing changed solves nothing, not even a back-substitution
+        assert main(["campaign", str(camp), "--out", str(out), "--scheduler",
+                     cluster.scheduler_address, "-q"]) == 0
+        third = json.loads((out / "products" / "summary.json").read_text())
     assert summary["solved"] == ["B"] and summary["reused"] == ["A"]
     assert saved.stat().st_mtime_ns == stamp
     assert set(summary["surveys"]) == {"A", "B"}
@@ -225,15 +229,51 @@ def test_cli_rerun_solves_only_the_new_survey(surveys, tmp_path):
         assert (out / "products" / name).is_file()
     rel = summary["surveys"]["B"]["relative_to_campaign"]["dg"]
     assert rel["sigma_ratio_median"] < 1.0
+    # B changes what A sees: both back-substituted on the second run, neither on the third
+    assert summary["back_substitution"]["updated"] == ["A", "B"]
+    assert third["solved"] == [] and third["back_substitution"]["updated"] == []
+    assert third["back_substitution"]["iterations"] == summary["back_substitution"]["iterations"]
+    _check_back_substitution(out, ["A", "B"], summary)
+
+
+def _check_back_substitution(out, members, summary):
+    """Each survey's back-substituted products hold the merged map: its own solve with the
+    other survey's information gives the campaign's field (to the second merge's step)."""
+    import pandas as pd
+
+    merged = pd.read_csv(out / "products" / "map.csv", comment="#")
+    step = summary["back_substitution"]["iterations"][-1]
+    assert step["max_change_sigma"] < 0.25, step
+    for name in members:
+        products = out / "surveys" / name / "products"
+        own = json.loads((products / "summary.json").read_text())
+        assert own["campaign"]["member"] == name
+        assert own["field_model"]["statistics_fitted"] is False
+        track = pd.read_csv(products / "track.csv", comment="#")
+        assert {"dg", "dg_line", "lat", "lon"} <= set(track.columns)
+        mine = pd.read_csv(products / "map.csv", comment="#")
+        both = merged.merge(mine, on=["x", "y"], suffixes=("", "_own"))
+        assert len(both) >= 0.9 * len(merged)
+        for comp, tol in (("dg", 0.1), ("xi", 0.02), ("eta", 0.02)):
+            diff = np.abs(both[comp] - both[f"{comp}_own"])
+            sig = both[f"{comp}_sigma"]
+            assert np.max(diff / sig) < 0.25, (name, comp, float(np.max(diff)))
+            assert np.max(diff) < tol * max(1.0, float(np.max(np.abs(both[comp])))), comp
+            ratio = both[f"{comp}_sigma_own"] / sig
+            assert np.all(np.abs(ratio - 1.0) < 0.1), (name, comp, float(ratio.min()),
+                                                        float(ratio.max()))
 
 
 def test_cli_survey_folders_default_cluster(surveys, tmp_path):
     out = tmp_path / "out"
     assert main(["campaign", str(surveys / "A"), str(surveys / "B"), "--out", str(out),
-                 "-q"]) == 0
+                 "-q", "--no-tracks"]) == 0
     summary = json.loads((out / "products" / "summary.json").read_text())
     assert summary["solved"] == ["A", "B"]
     assert summary["layout"]["fixed"] is False
+    assert summary["back_substitution"] == {"done": False, "updated": [], "products": {},
+                                            "iterations": []}
+    assert not (out / "surveys" / "A" / "products").exists()
 
 
 @pytest.mark.parametrize(("text", "needle"), [

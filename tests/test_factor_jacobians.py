@@ -335,3 +335,33 @@ def test_robust_weights_follow_loss_derivative():
         eps = 1e-6
         drho = (loss.rho(r + eps) - loss.rho(r - eps)) / (2 * eps)
         np.testing.assert_allclose(loss.weights(r), drho / r, rtol=1e-6)
+
+
+def test_field_information_factor(problem):
+    """The other surveys' information as rows: Jacobians, and its cost equals
+    ``1/2 x^T H x - eta^T x`` up to a constant for a rank-deficient H."""
+    from vgrav.factors.field_information import FieldInformation, field_information_family
+
+    grid, values, rng = problem
+    n_src = _layer().n
+    n = n_src + N_LEVEL
+    a = rng.normal(size=(n - 3, n))  # rank n - 3: directions without information
+    info = a.T @ a
+    eta = info @ rng.normal(size=n)  # an information vector lies in the range of H
+    fi = FieldInformation.from_information(info, eta)
+    assert fi.root.shape[0] == n - 3
+    fam = field_information_family(fi, n_src)
+    _check(fam, values, grid, rtol=1e-6, atol=1e-6)
+
+    def cost_difference(x):
+        est = _estimate(values, grid)
+        est = dataclasses.replace(est, sources=x[:n_src], level=x[n_src:])
+        r = fam.evaluate(est).residual[0]
+        return 0.5 * r @ r - (0.5 * x @ info @ x - eta @ x)
+
+    c0 = cost_difference(np.zeros(n))
+    for _ in range(3):
+        x = rng.normal(size=n) * 3.0
+        assert abs(cost_difference(x) - c0) < 1e-8 * (1.0 + abs(x @ info @ x))
+    np.testing.assert_allclose(fi.information, info, atol=1e-9 * np.abs(info).max())
+    np.testing.assert_allclose(fi.vector, eta, atol=1e-9 * np.abs(eta).max())

@@ -1,6 +1,6 @@
 """Merge several surveys of one region into one map (a campaign).
 
-vgrav campaign DIR --out OUT [--scheduler ADDRESS] [--config FILE]
+vgrav campaign DIR --out OUT [--scheduler ADDRESS] [--config FILE] [--no-tracks]
 vgrav campaign SURVEY SURVEY ... --out OUT
 
 DIR holds a campaign.toml (name, members, optional reference depth and a fixed [layout]:
@@ -9,8 +9,15 @@ on one shared field layout and its own variables are eliminated onto the field's
 level (its information contribution, saved as OUT/surveys/NAME/contribution.npz); the
 contributions are summed with one prior and solved for the merged map and its sigmas,
 written as OUT/products/map.tif, map.nc, map.csv and summary.json. The per-survey solves run
-as dask tasks: on an in-process cluster, or on the one at --scheduler. A rerun solves only
-the surveys whose files, configuration or layout changed.
+as dask tasks: on a local cluster started for the run, or on the one at --scheduler. A rerun
+solves only the surveys whose files, configuration or layout changed.
+
+Then every survey is back-substituted (unless --no-tracks): solved again with the other
+surveys' information on the field, which updates its trajectory, sensors and line values from
+the merged map and writes its products to OUT/surveys/NAME/products; the refreshed
+contributions are merged once more for the final map. Adding a survey changes what the others
+see, so every survey's back-substitution runs again; with --no-tracks only the new survey is
+solved.
 """
 
 from __future__ import annotations
@@ -28,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "in-process cluster")
     parser.add_argument("--config", type=Path, default=None,
                         help="processing configuration (TOML), as for 'vgrav run'")
+    parser.add_argument("--no-tracks", action="store_true",
+                        help="the merged map only: no back-substitution of the surveys' "
+                             "tracks and sensors (OUT/surveys/NAME/products)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -35,10 +45,14 @@ def main(args: argparse.Namespace) -> int:
     from vgrav.pipeline.campaign.spec import load_campaign
 
     spec = load_campaign(args.paths)
-    res = run_campaign(spec, args.out, config_path=args.config, scheduler=args.scheduler)
+    res = run_campaign(spec, args.out, config_path=args.config, scheduler=args.scheduler,
+                       tracks=not args.no_tracks)
     lvl = res.level.as_dict()
     print(f"campaign {spec.name}: {len(spec.members)} surveys (solved "
           f"{', '.join(res.solved) or 'none'}; reused {', '.join(res.reused) or 'none'}), "
           f"{res.layout.grid.nx} x {res.layout.grid.ny} nodes, dg level sigma "
           f"{lvl['dg']['sigma']:.2f} mGal; products: {args.out / 'products'}")
+    if res.tracks:
+        print(f"back-substituted {', '.join(res.updated) or 'none'} (the others unchanged); "
+              f"each survey's products: {args.out / 'surveys'}/NAME/products")
     return 0

@@ -143,8 +143,12 @@ def field_columns(system: LinearSystem) -> np.ndarray:
 
 
 def contribution_from_solve(js, *, name: str, key: str, line_xy: np.ndarray,
-                            meta: dict | None = None) -> Contribution:
-    """The contribution of a solved survey (:class:`~vgrav.pipeline.joint.method.JointSolve`)."""
+                            meta: dict | None = None, minus=None) -> Contribution:
+    """The contribution of a solved survey (:class:`~vgrav.pipeline.joint.method.JointSolve`).
+
+    ``minus`` (:class:`~vgrav.factors.field_information.FieldInformation`): information that
+    the graph held besides the survey's own (the other surveys', in a back-substitution),
+    taken out again."""
     graph, result = js.graph, js.result
     system = result.linearize(graph.builtin)
     h_s, g_s = schur_complement(system, field_columns(system), result.order)
@@ -155,6 +159,9 @@ def contribution_from_solve(js, *, name: str, key: str, line_xy: np.ndarray,
     p = 1.0 / prior_sigma**2
     info = h_s - np.diag(p)
     eta = info @ theta + g_s + p * theta
+    if minus is not None:
+        info = info - minus.information
+        eta = eta - minus.vector
     cfg = fs.config
     stats = {"source_sigma": [float(v) for v in cfg.source_sigma],
              "residual_sigma": float(cfg.residual_sigma),

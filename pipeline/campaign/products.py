@@ -34,6 +34,11 @@ def campaign_summary(result, config) -> dict:
         "field_model": {"statistics": result.merged.statistics, "level": result.level.as_dict(),
                         "covered_nodes": int(np.sum(result.covered))},
         "surveys": result.surveys,
+        "back_substitution": {
+            "done": result.tracks, "updated": result.updated,
+            "products": {n: f"../surveys/{n}/products" for n in result.spec.members}
+            if result.tracks else {},
+            "iterations": result.iterations},
         "settings": _plain(config),
         "timing": {"stage_seconds": result.seconds},
     }

@@ -77,8 +77,11 @@ def _saved(path: Path, key: str) -> Contribution | None:
 
 
 def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = None,
-                 scheduler: str | None = None, write: bool = True) -> CampaignResult:
-    """Solve the campaign and (``write``) write its products into ``out``."""
+                 scheduler: str | None = None, write: bool = True,
+                 tracks: bool = True) -> CampaignResult:
+    """Solve the campaign and (``write``) write its products into ``out``; with ``tracks``,
+    back-substitute every survey (:mod:`~vgrav.pipeline.campaign.backsub`: its products in
+    ``out/surveys/NAME/products``) and merge once more from the refreshed contributions."""
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.products.transaction import check_writable
 
@@ -114,24 +117,88 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
         for name, fut in futures.items():
             contribs[name] = fut.result()
         t_solve = time.perf_counter() - t1
-    ordered = [contribs[n] for n in spec.members]
+        ordered = [contribs[n] for n in spec.members]
+        t2 = time.perf_counter()
+        merged = merge(ordered, layout, config.field)
+        t_merge = time.perf_counter() - t2
+        updated, iterations, t_update = [], [], 0.0
+        if tracks:
+            t3 = time.perf_counter()
+            updated = _back_substitute(client, spec, out, ordered, merged, layout, config,
+                                       write=write)
+            t_update = time.perf_counter() - t3
+            second = merge([u for u, _ in updated], layout, config.field)
+            iterations = _iteration_record(merged, second, layout, ordered)
+            log.info("campaign: second merge from the back-substituted surveys: largest "
+                     "change of a source %.2e of its sigma", iterations[-1]["max_change_sigma"])
+            ordered, merged = [u for u, _ in updated], second
     t2 = time.perf_counter()
-    merged = merge(ordered, layout, config.field)
     covered = covered_nodes(layout, [c.line_xy for c in ordered])
     frac = config.map.constrained_fraction
     product, level = field_map(layout, config.field, merged.statistics, merged.theta,
                                merged.cov, covered, constrained_fraction=frac)
     surveys = _per_survey(ordered, layout, config, merged, product, frac)
-    t_merge = time.perf_counter() - t2
+    t_merge += time.perf_counter() - t2
+    seconds = {"layout": t_layout, "surveys": t_solve, "merge": t_merge}
+    if tracks:
+        seconds["back_substitution"] = t_update
     result = CampaignResult(spec=spec, layout=layout, contributions=ordered, merged=merged,
                             map_product=product, level=level, covered=covered,
                             solved=list(futures), reused=reused, surveys=surveys,
-                            seconds={"layout": t_layout, "surveys": t_solve, "merge": t_merge})
+                            updated=[n for (_, done), n in zip(updated, spec.members,
+                                                               strict=False) if done],
+                            iterations=iterations, tracks=tracks, seconds=seconds)
     if write:
         from vgrav.pipeline.campaign.products import write_campaign_products
 
         write_campaign_products(out / PRODUCTS_DIR, result, config, wall=wall)
     return result
+
+
+def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, layout, config,
+                     *, write: bool) -> list[tuple[Contribution, bool]]:
+    """Every survey's back-substitution as dask tasks (each saved beside its products and
+    reused when its key matches); (refreshed contribution, solved now) per member."""
+    from vgrav.pipeline.campaign.backsub import (
+        UPDATED,
+        others_information,
+        update_key,
+        update_survey,
+    )
+
+    results: list = [None] * len(contribs)
+    futures = {}
+    for i, (name, folder) in enumerate(spec.members.items()):
+        c = contribs[i]
+        others = others_information(contribs, i)
+        key = update_key(c, *others, merged.statistics)
+        path = out / SURVEYS_DIR / name / UPDATED
+        products = out / SURVEYS_DIR / name / PRODUCTS_DIR
+        saved = _saved(path, key) if (products / "summary.json").is_file() else None
+        if saved is not None:
+            results[i] = (saved, False)
+            continue
+        futures[i] = client.submit(update_survey, str(folder), contrib=c, others=others,
+                                   config=config, statistics=merged.statistics, layout=layout,
+                                   products=str(products), cache_key=key,
+                                   path=str(path) if write else None, pure=False,
+                                   key=f"update-{name}-{key[-16:]}")
+    for i, fut in futures.items():
+        results[i] = (fut.result(), True)
+    return results
+
+
+def _iteration_record(first, second, layout, contribs) -> list[dict]:
+    """How far the second merge moved the field: per parameter in its own sigma, and the
+    level parameters in mGal."""
+    d = second.theta - first.theta
+    sig = np.sqrt(np.clip(np.diag(second.cov), 1e-300, None))
+    n_src = layout.layer.n
+    return [{"merge": 1, "max_change_sigma": None},
+            {"merge": 2, "max_change_sigma": float(np.max(np.abs(d) / sig)),
+             "level_change_mgal": [float(v) for v in d[n_src:n_src + 3]],
+             "max_schur_gradient_norm": float(max(np.linalg.norm(c.gradient)
+                                                  for c in contribs))}]
 
 
 def _per_survey(contribs, layout, config, merged, product, frac) -> dict:

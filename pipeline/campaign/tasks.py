@@ -1,7 +1,8 @@
 """The per-survey work as dask.distributed tasks.
 
-By default an in-process ``LocalCluster`` (threads: the solves hold the GIL in GTSAM's
-linearisation but keep a worker busy each, and nothing has to be started); ``scheduler``
+By default a ``LocalCluster`` of worker processes started for the run (one single-threaded
+worker per core, at most one per survey: the solves hold the GIL in GTSAM's linearisation,
+and HDF5, under map.nc, is not thread-safe), so nothing has to be started; ``scheduler``
 connects to a running cluster instead (``dask scheduler`` + ``dask worker``, or a
 ``LocalCluster`` of another process), whose workers must have vgrav installed and see the
 survey folders and the output folder at the same paths.
@@ -23,8 +24,8 @@ log = logging.getLogger(__name__)
 
 @contextlib.contextmanager
 def dask_client(scheduler: str | None, n_tasks: int) -> Iterator:
-    """A ``distributed.Client``: of ``scheduler`` (an address), else of an in-process
-    LocalCluster with one thread per survey up to the machine's cores."""
+    """A ``distributed.Client``: of ``scheduler`` (an address), else of a LocalCluster of
+    single-threaded worker processes, one per survey up to the machine's cores."""
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -39,10 +40,10 @@ def dask_client(scheduler: str | None, n_tasks: int) -> Iterator:
         finally:
             client.close()
         return
-    threads = max(1, min(os.cpu_count() or 1, n_tasks))
-    with LocalCluster(n_workers=1, threads_per_worker=threads, processes=False,
+    workers = max(1, min(os.cpu_count() or 1, n_tasks))
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
-        log.info("campaign: in-process dask cluster, %d threads", threads)
+        log.info("campaign: local dask cluster, %d worker processes", workers)
         yield client
 
 

@@ -36,7 +36,7 @@ from vgrav.pipeline.preprocess.sea_surface import sea_surface
 from vgrav.pipeline.solution import Solution, SolveFailed
 from vgrav.pipeline.staged.line_values import line_values
 
-__all__ = ["JointSolve", "run_joint", "solve_joint"]
+__all__ = ["JointHooks", "JointSolve", "run_joint", "solve_joint"]
 
 log = logging.getLogger(__name__)
 
@@ -185,10 +185,32 @@ class JointSolve:
     stats: object | None
 
 
+@dataclasses.dataclass(frozen=True)
+class JointHooks:
+    """What a caller adds to one survey's joint solve (a campaign's back-substitution).
+
+    Attributes
+    ----------
+    layout : FieldLayout, optional
+        A shared field layout (the campaign's) instead of the survey's own.
+    extra_families : tuple of FactorFamily
+        Factors appended to the survey's graph (after the field's: a refit keeps them), e.g.
+        the other surveys' information on the field.
+    on_solved : callable, optional
+        ``on_solved(js)`` with the :class:`JointSolve` once the final solve is done, before
+        the covariance.
+    """
+
+    layout: object | None = None
+    extra_families: tuple = ()
+    on_solved: object | None = None
+
+
 def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, notify=None,
-                layout=None) -> JointSolve:
-    """Build the survey's graph (on ``layout``, a campaign's shared field layout, if given)
-    and solve it: a first solve, the field statistics from it, and the final solve."""
+                layout=None, extra_families=()) -> JointSolve:
+    """Build the survey's graph (on ``layout``, a campaign's shared field layout, if given;
+    with ``extra_families`` appended) and solve it: a first solve, the field statistics from
+    it, and the final solve."""
     notify = notify or (lambda name: None)
     notify("build_graph")
     inputs, info = graph_inputs(prep, survey, config, layout=layout)
@@ -196,6 +218,8 @@ def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, not
     graph_cfg = dataclasses.replace(config.graph,
                                     dvl_scale_sigma=survey.config.dvl.scale_sigma)
     graph = build_graph(inputs, graph_cfg)
+    if extra_families:
+        graph = dataclasses.replace(graph, families=[*graph.families, *extra_families])
     notify("solve")
     first = config.field.first_solve_iterations if config.field.fit_statistics else None
     result = _solve(graph, graph.values, config, progress, max_iterations=first)
@@ -206,12 +230,14 @@ def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, not
 
 
 def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
-              on_stage=None) -> Solution:
+              on_stage=None, hooks: JointHooks | None = None) -> Solution:
     """Solve the survey jointly and assemble the product tables.
 
     ``progress(iteration, cost)`` is called after every solver iteration, ``on_stage(name)``
-    when a stage (``build_graph``, ``solve``, ``covariance``, ``line_values``) begins.
+    when a stage (``build_graph``, ``solve``, ``covariance``, ``line_values``) begins;
+    ``hooks`` adds a shared layout, factors and a callback (:class:`JointHooks`).
     """
+    hooks = hooks or JointHooks()
     stage = {}
     notify = on_stage or (lambda name: None)
     clock = {}
@@ -223,8 +249,11 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
         clock.update(name=name, t=now)
         notify(name)
 
-    js = solve_joint(prep, survey, config, progress=progress, notify=timed)
+    js = solve_joint(prep, survey, config, progress=progress, notify=timed,
+                     layout=hooks.layout, extra_families=tuple(hooks.extra_families))
     stage["solve"] = time.perf_counter() - clock["t"]
+    if hooks.on_solved is not None:
+        hooks.on_solved(js)
     inputs, info, graph, result, stats = js.inputs, js.info, js.graph, js.result, js.stats
     notify("covariance")
     t2 = time.perf_counter()

@@ -21,6 +21,7 @@ holds no time stamp: writing the same map twice gives the same bytes.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -36,6 +37,10 @@ LONG_NAMES = {
     "xi": "north-south deflection of the vertical (positive: zenith north of the normal)",
     "eta": "east-west deflection of the vertical (positive: zenith east of the normal)",
 }
+
+#: the HDF5 library under netCDF4 is not thread-safe: two threads of one process writing
+#: map.nc at once (a campaign's surveys on a threaded dask worker) fail with "HDF error"
+_HDF5_LOCK = threading.Lock()
 
 
 def long_name(band: str) -> str:
@@ -73,7 +78,7 @@ def write_map_nc(path: str | Path, *, bands: Mapping[str, np.ndarray], x: np.nda
     import netCDF4
 
     ny, nx = len(y), len(x)
-    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+    with _HDF5_LOCK, netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
         nc.setncattr("Conventions", "CF-1.8")
         nc.setncattr("title", "vgrav gravity disturbance and deflection map")
         nc.setncattr("source", source)

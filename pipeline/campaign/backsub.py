@@ -1,0 +1,110 @@
+"""Back-substitution: each survey's trajectory, sensors and products from the merged field.
+
+After the merge, each survey's joint graph is solved again with the *other* surveys'
+information on the field added as one linear factor
+(:mod:`vgrav.factors.field_information`) and with the campaign's field statistics (the merged
+map's prior) in place of its own fit. Its solution is then the campaign's joint solution
+restricted to this survey: the field is the merged one (up to this survey's own nonlinearity)
+and the trajectory, biases, scale factors and line terms are those the merged map implies, with
+sigmas that include the merged map's uncertainty. The solve writes the survey's complete
+products set (``OUT/surveys/NAME/products``: track.csv, sensors.csv, residuals.csv, the map,
+summary.json with a ``campaign`` block), as ``vgrav run`` does.
+
+The same solve also gives the survey's contribution at its new linearisation point (the other
+surveys' factor taken out again), so a second merge of these refreshed contributions is one
+Gauss-Newton step of the whole campaign: the change of the merged map between the two merges
+measures what the linearisation left (summary.json ``campaign.iterations``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vgrav.factors.field_information import FieldInformation, field_information_family
+from vgrav.pipeline.campaign.contribution import Contribution, contribution_from_solve
+
+__all__ = ["UPDATED", "campaign_run_config", "others_information", "update_key",
+           "update_survey"]
+
+log = logging.getLogger(__name__)
+
+#: the refreshed contribution beside the survey's back-substituted products
+UPDATED = "updated.npz"
+
+
+def campaign_run_config(config, statistics: dict):
+    """The run configuration of a back-substitution: the campaign's field statistics, fixed."""
+    from vgrav.pipeline.campaign.merge import campaign_config
+
+    field = dataclasses.replace(campaign_config(config.field, statistics), fit_statistics=False)
+    return dataclasses.replace(config, field=field)
+
+
+def others_information(contribs, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """The summed information ``(H, eta)`` of every contribution but ``contribs[index]``."""
+    n = contribs[index].info.shape[0]
+    info, eta = np.zeros((n, n)), np.zeros(n)
+    for j, c in enumerate(contribs):
+        if j != index:
+            info += c.info
+            eta += c.eta
+    return info, eta
+
+
+def update_key(contrib: Contribution, info: np.ndarray, eta: np.ndarray,
+               statistics: dict) -> str:
+    """What a back-substitution depends on: the survey's own key, the others' information and
+    the campaign statistics."""
+    h = hashlib.sha256(contrib.key.encode())
+    h.update(np.ascontiguousarray(info).tobytes())
+    h.update(np.ascontiguousarray(eta).tobytes())
+    h.update(repr(sorted(statistics.items())).encode())
+    return f"{contrib.key} update {h.hexdigest()[:16]}"
+
+
+def update_survey(survey_dir: str, *, contrib: Contribution, others: tuple, config,
+                  statistics: dict, layout, products: str, cache_key: str,
+                  path: str | None = None, report: bool = False) -> Contribution:
+    """Solve one survey with the other surveys' information; write its products into
+    ``products``; return its refreshed contribution (saved to ``path`` when given). This is
+    the campaign's back-substitution task."""
+    from vgrav.pipeline.joint.method import JointHooks
+    from vgrav.pipeline.run import run_survey
+
+    t0 = time.perf_counter()
+    fi = FieldInformation.from_information(*others)
+    if fi.dropped_negative > 1e-8:
+        log.warning("campaign: %s: the other surveys' information has a negative eigenvalue "
+                    "of %.1e of its largest (dropped)", contrib.name, fi.dropped_negative)
+    n_src = layout.layer.n
+    held = {}
+
+    def on_solved(js) -> None:
+        res = js.result
+        meta = {**contrib.meta, "converged": bool(res.converged),
+                "iterations": int(res.iterations), "final_cost": float(res.final_cost),
+                "back_substitution": True}
+        held["contribution"] = contribution_from_solve(
+            js, name=contrib.name, key=cache_key, line_xy=contrib.line_xy, meta=meta, minus=fi)
+
+    hooks = JointHooks(layout=layout, extra_families=(field_information_family(fi, n_src),),
+                       on_solved=on_solved)
+    block = {"campaign": {"member": contrib.name, "back_substitution": True,
+                          "field_statistics": statistics,
+                          "other_information_rank": int(fi.root.shape[0])}}
+    run_survey(Path(survey_dir), out=Path(products), config=campaign_run_config(config,
+                                                                                statistics),
+               hooks=hooks, report=report, summary_extra=block)
+    updated = held["contribution"]
+    updated.meta["update_seconds"] = time.perf_counter() - t0
+    log.info("campaign: %s back-substituted in %.1f s", contrib.name,
+             updated.meta["update_seconds"])
+    if path is not None:
+        updated.save(Path(path))
+    return updated
