@@ -114,13 +114,15 @@ def _campaign(args: argparse.Namespace) -> int:
     print()
     print(f"campaign:    {folder} (campaign.toml, {', '.join(spec.members)})")
     print(f"products:    {products}")
-    for name in ("map.tif", "map.nc", "map.csv", "summary.json", "evaluation.json"):
+    for name in ("map.tif", "map.nc", "map.csv", "summary.json", "evaluation.json",
+                 "report.html", "crossovers.csv"):
         print(f"  {name:<15} {products / name}")
-    print(f"contributions: {out / 'surveys'}")
+    print(f"each survey (contribution, back-substituted products): {out / 'surveys'}")
     for line in evaluation_lines(ev):
         print(line)
     sec = res.seconds
     print(f"stage times: layout {sec['layout']:.1f} s, surveys {sec['surveys']:.1f} s, "
-          f"merge {sec['merge']:.1f} s")
+          f"merge {sec['merge']:.1f} s, back-substitution "
+          f"{sec.get('back_substitution', 0.0):.1f} s")
     print(f"done in {time.perf_counter() - t0:.0f} s")
     return 0

@@ -234,6 +234,47 @@ def test_cli_rerun_solves_only_the_new_survey(surveys, tmp_path):
     assert third["solved"] == [] and third["back_substitution"]["updated"] == []
     assert third["back_substitution"]["iterations"] == summary["back_substitution"]["iterations"]
     _check_back_substitution(out, ["A", "B"], summary)
+    _check_report(out, summary)
+
+
+def _check_report(out, summary):
+    """The campaign report: crossovers between the two surveys, raw and adjusted, and each
+    survey's offset against the other (equal and opposite for a pair)."""
+    import pandas as pd
+
+    products = out / "products"
+    assert (products / "report.html").is_file()
+    table = pd.read_csv(products / "crossovers.csv")
+    between = table[table["survey_a"] != table["survey_b"]]
+    assert set(between["stage"]) == {"raw", "adjusted"} and len(between) >= 2
+    block = summary["crossovers"]
+    assert block["n_between"] == len(between) // 2
+    off = {(r["survey"], r["stage"]): r for r in block["survey_offsets"]}
+    for stage in ("raw", "adjusted"):
+        assert off[("A", stage)]["dg_mean"] == pytest.approx(-off[("B", stage)]["dg_mean"])
+    # the merge brings the surveys' line values together at their crossings
+    rms = {st: float(np.sqrt(np.mean(between.loc[between["stage"] == st, "coe_dg"] ** 2)))
+           for st in ("raw", "adjusted")}
+    assert rms["adjusted"] < rms["raw"], rms
+    html = (products / "report.html").read_text(encoding="utf-8")
+    assert "between surveys" in html and "Each survey against the others" in html
+
+
+def test_pair_statistics_signs():
+    """A pair's mean is survey_a minus survey_b whichever order the crossing lists them."""
+    import pandas as pd
+
+    from vgrav.reports.campaign import pair_statistics, survey_offsets
+
+    table = pd.DataFrame({"stage": ["raw"] * 3, "survey_a": ["A", "B", "A"],
+                          "survey_b": ["B", "A", "A"], "coe_dg": [1.0, -3.0, 0.5],
+                          "coe_xi": [0.0] * 3, "coe_eta": [0.0] * 3})
+    pairs = pair_statistics(table).set_index(["survey_a", "survey_b"])
+    assert pairs.loc[("A", "B"), "dg_mean"] == pytest.approx(2.0)
+    assert pairs.loc[("A", "B"), "n"] == 2 and pairs.loc[("A", "A"), "kind"] == "within"
+    off = survey_offsets(table, ["A", "B"]).set_index("survey")
+    assert off.loc["A", "dg_mean"] == pytest.approx(2.0)
+    assert off.loc["B", "dg_mean"] == pytest.approx(-2.0)
 
 
 def _check_back_substitution(out, members, summary):

@@ -15,9 +15,11 @@ solves only the surveys whose files, configuration or layout changed.
 Then every survey is back-substituted (unless --no-tracks): solved again with the other
 surveys' information on the field, which updates its trajectory, sensors and line values from
 the merged map and writes its products to OUT/surveys/NAME/products; the refreshed
-contributions are merged once more for the final map. Adding a survey changes what the others
-see, so every survey's back-substitution runs again; with --no-tracks only the new survey is
-solved.
+contributions are merged once more for the final map. The campaign report
+(OUT/products/report.html, crossovers.csv) has the crossovers within and between surveys and
+each survey's level against the others and against the merged map. Adding a survey changes
+what the others see, so every survey's back-substitution runs again; with --no-tracks only
+the new survey is solved.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "in-process cluster")
     parser.add_argument("--config", type=Path, default=None,
                         help="processing configuration (TOML), as for 'vgrav run'")
+    parser.add_argument("--no-report", action="store_true",
+                        help="no report.html and crossovers.csv (the report needs the "
+                             "back-substituted tracks)")
     parser.add_argument("--no-tracks", action="store_true",
                         help="the merged map only: no back-substitution of the surveys' "
                              "tracks and sensors (OUT/surveys/NAME/products)")
@@ -46,13 +51,13 @@ def main(args: argparse.Namespace) -> int:
 
     spec = load_campaign(args.paths)
     res = run_campaign(spec, args.out, config_path=args.config, scheduler=args.scheduler,
-                       tracks=not args.no_tracks)
+                       tracks=not args.no_tracks, report=not args.no_report)
     lvl = res.level.as_dict()
     print(f"campaign {spec.name}: {len(spec.members)} surveys (solved "
           f"{', '.join(res.solved) or 'none'}; reused {', '.join(res.reused) or 'none'}), "
           f"{res.layout.grid.nx} x {res.layout.grid.ny} nodes, dg level sigma "
           f"{lvl['dg']['sigma']:.2f} mGal; products: {args.out / 'products'}")
     if res.tracks:
-        print(f"back-substituted {', '.join(res.updated) or 'none'} (the others unchanged); "
+        print(f"back-substituted {', '.join(res.updated) or 'none (all reused)'}; "
               f"each survey's products: {args.out / 'surveys'}/NAME/products")
     return 0

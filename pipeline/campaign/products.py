@@ -4,6 +4,7 @@ the saved contributions are beside it in ``surveys/``."""
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -44,15 +45,36 @@ def campaign_summary(result, config) -> dict:
     }
 
 
-def write_campaign_products(out: Path, result, config, *, wall: float) -> list[str]:
+def write_campaign_products(out: Path, result, config, *, wall: float,
+                            report: bool = True) -> list[str]:
+    """The merged map's files and summary.json; with ``report`` and back-substituted surveys,
+    also the campaign report (:mod:`vgrav.reports.campaign`: crossovers.csv, report.html)
+    from their products beside ``out`` (``out/../surveys``)."""
     from vgrav.pipeline.products.transaction import products_transaction
     from vgrav.pipeline.products.writer import write_map_files
 
     summary = campaign_summary(result, config)
-    summary["timing"]["stage_seconds"]["total"] = time.perf_counter() - wall
     first = result.contributions[0].meta
-    with products_transaction(Path(out)) as tmp:
+    out = Path(out)
+    with products_transaction(out) as tmp:
         names = write_map_files(tmp, result.map_product, summary,
                                 ellipsoid=first.get("ellipsoid", result.layout.ellipsoid),
                                 time_origin=first["time_origin"])
+        if report and result.tracks:
+            from vgrav.reports.campaign import build_campaign_report
+
+            t0 = time.perf_counter()
+            build_campaign_report(tmp, out.parent / "surveys")
+            _set_times(tmp / "summary.json", {"report": time.perf_counter() - t0,
+                                              "total": time.perf_counter() - wall})
+            names = [*names, "crossovers.csv", "report.html"]
+        else:
+            _set_times(tmp / "summary.json", {"total": time.perf_counter() - wall})
     return names
+
+
+def _set_times(path: Path, seconds: dict) -> None:
+    summary = json.loads(path.read_text(encoding="utf-8"))
+    summary["timing"]["stage_seconds"].update(seconds)
+    path.write_text(json.dumps(summary, indent=2, ensure_ascii=False, allow_nan=False) + "\n",
+                    encoding="utf-8")

@@ -78,10 +78,11 @@ def _saved(path: Path, key: str) -> Contribution | None:
 
 def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = None,
                  scheduler: str | None = None, write: bool = True,
-                 tracks: bool = True) -> CampaignResult:
+                 tracks: bool = True, report: bool = True) -> CampaignResult:
     """Solve the campaign and (``write``) write its products into ``out``; with ``tracks``,
     back-substitute every survey (:mod:`~vgrav.pipeline.campaign.backsub`: its products in
-    ``out/surveys/NAME/products``) and merge once more from the refreshed contributions."""
+    ``out/surveys/NAME/products``) and merge once more from the refreshed contributions;
+    with ``report`` (and ``tracks``), the campaign report (:mod:`vgrav.reports.campaign`)."""
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.products.transaction import check_writable
 
@@ -151,7 +152,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
     if write:
         from vgrav.pipeline.campaign.products import write_campaign_products
 
-        write_campaign_products(out / PRODUCTS_DIR, result, config, wall=wall)
+        write_campaign_products(out / PRODUCTS_DIR, result, config, wall=wall, report=report)
     return result
 
 
