@@ -1,16 +1,24 @@
-"""Benchmark: the demo campaign (three surveys, issue 18) with 1 and 2 dask workers, and the
-merged map against each survey alone over several seeds.
+"""Benchmark: a simulated campaign (issue 18) with 1 and 2 dask workers, the merged map
+against each survey alone over several seeds, and the cost of adding a survey.
 
-For each seed N (members N, N+1, N+2) the bundled ``demo-campaign`` is simulated once; then
-``run_campaign`` runs it on a fresh ``LocalCluster`` of W worker processes (one thread each),
-for W = 1 and 2, each into its own output folder (nothing reused). Per run: the wall time,
-the stage times (layout, surveys, merge) and the merge's share of the wall time, and the peak
-RSS of each worker process (``ru_maxrss`` asked of the workers after the run). The merged maps
-of the two runs are compared (they must agree), then the merged map and each survey alone are
-evaluated against the truth (:func:`vgrav.pipeline.campaign.evaluation.evaluate_campaign`).
-Usage::
+For each seed N (members N, N+1, ...) the campaign scenario (``--scenario``: the bundled
+``demo-campaign``, three 0.5 h surveys, or ``six-surveys``, six 2.2 h surveys) is simulated
+once; then ``run_campaign`` runs it on a fresh ``LocalCluster`` of W worker processes (one
+thread each), for each W of ``--workers``, each into its own output folder (nothing reused),
+with the back-substitution and the report unless ``--no-tracks``. Per run: the wall time, the
+stage times (layout, surveys, merge, back-substitution, report) and the merge's share of the
+wall time, and the peak RSS of each worker process (``ru_maxrss`` asked of the workers after
+the run). The merged maps of the runs are compared (they must agree), then the merged map
+and each survey alone are evaluated against the truth
+(:func:`vgrav.pipeline.campaign.evaluation.evaluate_campaign`).
 
-    nice .venv/bin/python benchmarks/bench_campaign.py [--seeds 1 11 21] [--workers 1 2]
+``--add-last``: the campaign is also run on a fixed layout (the union layout of all members,
+written as campaign.toml ``[layout]``) first without its last member and then with it, into
+one output folder with the most workers: the second run's solved surveys and stage times are
+the cost of adding a survey. Usage::
+
+    nice .venv/bin/python benchmarks/bench_campaign.py [--scenario six-surveys]
+        [--seeds 1 11 21] [--workers 1 2] [--no-tracks] [--add-last]
         [--duration-scale 1.0] [--work DIR] [--json FILE]
 
 Prints one line per run and the markdown tables of docs/benchmarks.md, "Campaign (issue 18)".
@@ -40,7 +48,7 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_once(folder: Path, out: Path, workers: int) -> dict:
+def run_once(folder: Path, out: Path, workers: int, *, tracks: bool = True) -> dict:
     from distributed import Client, LocalCluster
 
     from vgrav.pipeline.campaign.run import run_campaign
@@ -52,12 +60,61 @@ def run_once(folder: Path, out: Path, workers: int) -> dict:
                       dashboard_address=None) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
         t0 = time.perf_counter()
-        res = run_campaign(spec, out, scheduler=cluster.scheduler_address)
+        res = run_campaign(spec, out, scheduler=cluster.scheduler_address, tracks=tracks)
         wall = time.perf_counter() - t0
         rss = sorted(client.run(_peak_rss_mb).values())
     sec = res.seconds
     return {"workers": workers, "wall_s": wall, "load": load, "seconds": sec,
             "merge_share": sec["merge"] / wall, "worker_peak_rss_mb": rss, "result": res}
+
+
+def _fixed_layout_toml(folder: Path, members: list[str]) -> str:
+    """campaign.toml text for ``members`` on the union layout of every member of ``folder``."""
+    from vgrav.pipeline.campaign.run import campaign_layout
+    from vgrav.pipeline.campaign.spec import load_campaign
+    from vgrav.pipeline.campaign.tasks import dask_client
+    from vgrav.pipeline.config import load_run_config
+
+    spec = load_campaign([folder])
+    with dask_client(None, len(spec.members)) as client:
+        lay = campaign_layout(spec, load_run_config(None), client)
+    g = lay.grid
+    bounds = [g.x0, g.y0, g.x0 + (g.nx - 1) * g.spacing, g.y0 + (g.ny - 1) * g.spacing]
+    epsg = g.crs.to_epsg()
+    max_depth = lay.h_ref - lay.h_deep + lay.reference_depth
+    return (f'name = "{spec.name}-fixed"\nmembers = {json.dumps(members)}\n[layout]\n'
+            f"crs = {epsg}\nbounds = {json.dumps(bounds)}\nspacing = {g.spacing}\n"
+            f"reference_depth = {lay.reference_depth}\nmax_depth = {max_depth}\n"
+            f"sea_surface_height = {lay.h_ref + lay.reference_depth}\n"
+            f'ellipsoid = "{lay.ellipsoid}"\n')
+
+
+def add_last(folder: Path, out: Path, workers: int, *, tracks: bool) -> dict:
+    """The campaign on a fixed layout without its last member, then with it (one output
+    folder): what adding a survey costs."""
+    import shutil
+
+    from vgrav.pipeline.campaign.spec import load_campaign
+
+    names = list(load_campaign([folder]).members)
+    fixed = out / "campaign"
+    fixed.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        link = fixed / n
+        if not link.exists():
+            link.symlink_to((folder / n).resolve())
+    out_run = out / "out"
+    shutil.rmtree(out_run, ignore_errors=True)
+    result = {"added": names[-1]}
+    for label, members in (("first", names[:-1]), ("second", names)):
+        (fixed / "campaign.toml").write_text(_fixed_layout_toml(folder, members),
+                                             encoding="utf-8")
+        r = run_once(fixed, out_run, workers, tracks=tracks)
+        res = r.pop("result")
+        result[label] = {"solved": res.solved, "reused": res.reused,
+                         "updated": getattr(res, "updated", []), "wall_s": r["wall_s"],
+                         "seconds": r["seconds"], "load": r["load"]}
+    return result
 
 
 def _err(stats: dict) -> tuple[float, float]:
@@ -68,6 +125,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 11, 21])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--scenario", default="demo-campaign")
+    ap.add_argument("--no-tracks", action="store_true")
+    ap.add_argument("--add-last", action="store_true")
     ap.add_argument("--duration-scale", type=float, default=1.0)
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
@@ -83,13 +143,13 @@ def main() -> int:
     for seed in args.seeds:
         folder = work / f"seed{seed}"
         t0 = time.perf_counter()
-        sims = simulate_campaign("demo-campaign", folder, seed=seed, overwrite=True,
+        sims = simulate_campaign(args.scenario, folder, seed=seed, overwrite=True,
                                  duration_scale=args.duration_scale)
         print(f"seed {seed}: simulated {len(sims)} surveys of {sims[0].duration / 60:.1f} min "
               f"in {time.perf_counter() - t0:.1f} s", flush=True)
         first = None
         for w in args.workers:
-            r = run_once(folder, work / f"seed{seed}-w{w}", w)
+            r = run_once(folder, work / f"seed{seed}-w{w}", w, tracks=not args.no_tracks)
             res = r.pop("result")
             if first is None:
                 first = res
@@ -104,14 +164,21 @@ def main() -> int:
             runs.append(r)
             s = r["seconds"]
             print(f"  {w} worker(s): wall {r['wall_s']:.1f} s (layout {s['layout']:.1f}, "
-                  f"surveys {s['surveys']:.1f}, merge {s['merge']:.2f}), worker peak RSS "
+                  f"surveys {s['surveys']:.1f}, merge {s['merge']:.2f}, back-substitution "
+                  f"{s.get('back_substitution', 0.0):.1f}), worker peak RSS "
                   f"{', '.join(f'{m:.0f}' for m in r['worker_peak_rss_mb'])} MB, load "
                   f"{r['load']}" + (f", map diff {r['max_map_difference']:.1e}"
                                     if "max_map_difference" in r else ""), flush=True)
 
-    print("\n| workers | wall (s, median) | layout | surveys | merge | merge share | "
-          "peak RSS per worker (MB) |")
-    print("|---|---|---|---|---|---|---|")
+        if args.add_last:
+            added = add_last(folder, work / f"seed{seed}-add", max(args.workers),
+                             tracks=not args.no_tracks)
+            runs.append({"seed": seed, "add_last": added})
+
+    print("\n| workers | wall (s, median) | layout | surveys | merge | back-substitution | "
+          "merge share | peak RSS per worker (MB) |")
+    print("|---|---|---|---|---|---|---|---|")
+    runs_all, runs = runs, [r for r in runs if "add_last" not in r]
     for w in args.workers:
         rs = [r for r in runs if r["workers"] == w]
 
@@ -119,8 +186,9 @@ def main() -> int:
             return statistics.median(r["seconds"][key] for r in rs)
 
         rss = max(m for r in rs for m in r["worker_peak_rss_mb"])
+        bsub = statistics.median(r["seconds"].get("back_substitution", 0.0) for r in rs)
         print(f"| {w} | {statistics.median(r['wall_s'] for r in rs):.1f} | {med('layout'):.1f} "
-              f"| {med('surveys'):.1f} | {med('merge'):.2f} | "
+              f"| {med('surveys'):.1f} | {med('merge'):.2f} | {bsub:.1f} | "
               f"{100 * statistics.median(r['merge_share'] for r in rs):.1f} % | {rss:.0f} |")
 
     print("\n| seed | map | nodes | dg rms mGal (z) | xi rms \" (z) | eta rms \" (z) |")
@@ -152,8 +220,15 @@ def main() -> int:
                 parts.append(f"{rms:.2f} ({z:.2f})")
             cells.append(" / ".join(parts))
         print(f"| {label} | " + " | ".join(cells) + " |")
+    for r in runs_all:
+        if "add_last" in r:
+            a = r["add_last"]
+            print(f"\nseed {r['seed']}, adding {a['added']}: first run solved "
+                  f"{a['first']['solved']} in {a['first']['wall_s']:.1f} s; the second solved "
+                  f"{a['second']['solved']} and back-substituted {a['second']['updated']} in "
+                  f"{a['second']['wall_s']:.1f} s ({json.dumps(a['second']['seconds'])})")
     if args.json:
-        args.json.write_text(json.dumps({"runs": runs, "evaluations": evals}, indent=2,
+        args.json.write_text(json.dumps({"runs": runs_all, "evaluations": evals}, indent=2,
                                         default=float), encoding="utf-8")
     print(f"\nwork folder: {work}")
     return 0

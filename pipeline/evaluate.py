@@ -158,9 +158,13 @@ def _sensor_display_unit(name: str) -> tuple[str, float]:
 
 
 def main(args: argparse.Namespace) -> int:
+    from vgrav.pipeline.campaign.evaluation import is_campaign_output
     from vgrav.pipeline.products.reader import read_products
     from vgrav.surveys.atomic import atomic_path
 
+    campaign = is_campaign_output(Path(args.target)) if Path(args.target).is_dir() else None
+    if campaign is not None:
+        return _campaign(campaign, args)
     products_dir, truth_dir, json_out, survey = resolve_inputs(args.target, args.truth,
                                                                args.json_path)
     products = read_products(products_dir)
@@ -170,5 +174,27 @@ def main(args: argparse.Namespace) -> int:
     with atomic_path(json_out) as tmp:
         tmp.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     _print_table(result)
+    print(f"evaluation written to {json_out}")
+    return 0
+
+
+def _campaign(products: Path, args: argparse.Namespace) -> int:
+    """A campaign's output: the merged map against the members' truth, and each member's
+    back-substituted products against its own (``--truth`` does not apply)."""
+    from vgrav.pipeline.campaign.evaluation import (
+        campaign_evaluation_lines,
+        evaluate_campaign_products,
+    )
+    from vgrav.surveys.atomic import atomic_path
+
+    if args.truth is not None:
+        raise InputError(f"--truth {args.truth}: a campaign is evaluated against each member "
+                         "survey's own truth/ folder; leave --truth out")
+    result = evaluate_campaign_products(products)
+    json_out = Path(args.json_path) if args.json_path else products / EVALUATION_JSON
+    with atomic_path(json_out) as tmp:
+        tmp.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    for line in campaign_evaluation_lines(result):
+        print(line)
     print(f"evaluation written to {json_out}")
     return 0

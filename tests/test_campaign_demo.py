@@ -121,3 +121,24 @@ def test_merged_map_against_truth(demo_run):
                          for c in ("dg", "xi", "eta")])
         assert ratio < 1.5, (name, ratio)
     assert shared > 0
+
+
+def test_evaluate_campaign_output(demo_run, capsys):
+    """`vgrav evaluate` on a campaign's output folder: the merged map against the members'
+    truth and each back-substituted survey against its own; the campaign report is there."""
+    _, _, work = demo_run
+    out = work / "demo-campaign-merged"
+    assert (out / "products" / "report.html").is_file()
+    assert (out / "products" / "crossovers.csv").is_file()
+    capsys.readouterr()
+    assert main(["evaluate", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "merged map error" in text and "day3 back-substituted" in text
+    ev = json.loads((out / "products" / "evaluation.json").read_text())
+    assert ev["merged"]["n_nodes"] >= 10 and ev["merged"]["dg"]["rms"] < 1.0
+    for name in ("day1", "day2", "day3"):
+        s = ev["surveys"][name]
+        # the back-substituted track carries the merged field: its dg error is the map's
+        assert s["track"]["field"]["dg"]["rms"] < 1.0, name
+        assert 0.2 < s["track"]["field"]["dg"]["rms_normalized"] < 3.0, name
+    assert main(["evaluate", str(out / "products"), "--truth", str(work)]) == 2

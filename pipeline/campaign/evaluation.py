@@ -115,3 +115,114 @@ def evaluation_lines(ev: dict[str, Any]) -> list[str]:
         lines.append(f"  {name} alone {fmt(s['covered']['alone'])}")
         lines.append(f"  {name:<{len(name)}} merged there {fmt(s['covered']['merged'])}")
     return lines
+
+
+def is_campaign_output(target: Path) -> Path | None:
+    """The campaign's products folder if ``target`` is a ``vgrav campaign`` output folder
+    (it holds ``products/summary.json`` of method ``campaign``) or that products folder."""
+    import json
+
+    target = Path(target)
+    for products in (target, target / "products"):
+        path = products / "summary.json"
+        if path.is_file():
+            try:
+                method = json.loads(path.read_text(encoding="utf-8")).get("method")
+            except (OSError, ValueError):
+                return None
+            return products if method == "campaign" else None
+    return None
+
+
+def evaluate_campaign_products(products_dir: Path) -> dict[str, Any]:
+    """The merged map of a written campaign against its members' truth, and each member's
+    back-substituted products (``../surveys/NAME/products``) against its own truth.
+
+    The merged map is read from map.nc (NaN where not constrained); its covered nodes are
+    those near any member's tack and tie keyframes (the saved contributions' ``line_xy``).
+    Each member's products are evaluated as ``vgrav evaluate`` evaluates one survey
+    (:func:`vgrav.pipeline.evaluation.metrics.evaluate`: map, track, sensors).
+    """
+    import json
+    import types
+
+    from vgrav.factors.grid import MapGrid
+    from vgrav.pipeline.campaign.contribution import Contribution
+    from vgrav.pipeline.campaign.run import CONTRIBUTION, SURVEYS_DIR
+    from vgrav.pipeline.evaluation.metrics import evaluate
+    from vgrav.pipeline.products.api import open_map
+    from vgrav.pipeline.products.reader import read_products
+
+    products_dir = Path(products_dir)
+    summary = json.loads((products_dir / "summary.json").read_text(encoding="utf-8"))
+    lay = summary["layout"]
+    import pyproj
+
+    grid = MapGrid(pyproj.CRS.from_user_input(lay["crs"]), float(lay["x0"]), float(lay["y0"]),
+                   float(lay["spacing"]), int(lay["nx"]), int(lay["ny"]))
+    ds = open_map(products_dir)
+    product = types.SimpleNamespace(**{k: np.asarray(ds[k].values, float)
+                                       for c in COMPONENTS for k in (c, f"{c}_sigma")})
+    constrained = np.isfinite(product.dg).ravel()
+    surveys_dir = products_dir.parent / SURVEYS_DIR
+    folders, line_xy = {}, []
+    for name, entry in summary.get("surveys", {}).items():
+        folder = Path(entry.get("folder") or "")
+        if not folder.is_dir():
+            raise InputError(f"{products_dir / 'summary.json'}: survey {name}: folder "
+                             f"{str(folder)!r} not found (evaluate from where the campaign "
+                             "ran, or with the survey folders in place)")
+        folders[name] = folder
+        path = surveys_dir / name / CONTRIBUTION
+        if path.is_file():
+            line_xy.append(Contribution.load(path).line_xy)
+    truth, spread = campaign_truth(grid, list(folders.values()))
+    has_truth = np.isfinite(truth["dg"])
+    pts = np.concatenate(line_xy) if line_xy else np.zeros((0, 2))
+    from vgrav.pipeline.joint.field_products import nodes_near_lines
+
+    covered = (nodes_near_lines(grid, pts[:, 0], pts[:, 1], 0.75 * grid.spacing)
+               if pts.size else np.ones(grid.n_nodes, bool))
+    out: dict[str, Any] = {"campaign": summary.get("campaign"), "truth_spread": spread,
+                           "merged": _stats(product, truth, covered & constrained & has_truth),
+                           "surveys": {}}
+    for name, folder in folders.items():
+        prod = surveys_dir / name / "products"
+        if not (prod / "summary.json").is_file():
+            continue
+        from vgrav.pipeline.evaluation.truth import read_truth
+
+        ev = evaluate(read_products(prod), read_truth(folder / "truth"),
+                      lines=_lines(prod))
+        out["surveys"][name] = {"products": str(prod), "map": ev["map"], "track": ev["track"],
+                                "sensors": ev["sensors"]}
+    return out
+
+
+def _lines(products: Path):
+    from vgrav.pipeline.evaluation.truth import read_table
+    from vgrav.surveys.columns import LINES
+
+    return read_table(products, "lines", LINES, required=False, sorted_t=False,
+                      text_columns=("line_id", "kind"))
+
+
+def campaign_evaluation_lines(ev: dict[str, Any]) -> list[str]:
+    """Terminal lines of :func:`evaluate_campaign_products`."""
+    def part(s, c):
+        z = s["rms_normalized"]
+        unit = " mGal" if c == "dg" else '"'
+        return (f"{c} {s['rms']:.2f}{unit}" + (f" z {z:.2f}" if z is not None else "")
+                if s["rms"] is not None else f"{c} -")
+
+    m = ev["merged"]
+    lines = [f"merged map error ({m['n_nodes']} covered nodes): "
+             + ", ".join(part(m[c], c) for c in COMPONENTS)]
+    for name, s in ev["surveys"].items():
+        cov = s["map"]["covered"]
+        tr = s["track"]
+        lines.append(f"  {name} back-substituted: map " + ", ".join(
+            part(cov[c], c) for c in COMPONENTS) + "; track " + ", ".join(
+            part(tr["field"][c], c) for c in COMPONENTS)
+            + f"; position {tr['position']['horizontal']['rms']:.2f} m")
+    return lines

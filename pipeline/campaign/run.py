@@ -110,7 +110,8 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
                 contribs[name] = saved
                 reused.append(name)
                 continue
-            futures[name] = client.submit(survey_contribution, str(folder), name=name,
+            futures[name] = client.submit(survey_contribution, str(Path(folder).resolve()),
+                                          name=name,
                                           cache_key=key,
                                           config=config, layout=layout, path=str(path),
                                           pure=False, key=f"contribution-{name}-{key[-16:]}")
