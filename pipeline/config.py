@@ -69,6 +69,11 @@ class MapConfig:
         Also write each line's own along-track values to track.csv (``dg_raw``... from the
         staged method's navigation, ``dg_line``... with the joint solution's biases and attitude;
         :mod:`vgrav.pipeline.staged.line_values`) for the crossover QA.
+    parallel_line_values : bool
+        Compute the raw line values (the filter, the smoother and the along-track stage) in a
+        forked child process beside the joint solve, on a second core (on a first run it also
+        compiles the filter's kernels there). Off, or where fork is not available, they are
+        computed after the solve.
     """
 
     margin: float = 250.0
@@ -76,6 +81,7 @@ class MapConfig:
     accel_drift_sigma: float = 1e-4
     gyro_drift_sigma: float = 1e-3
     line_values: bool = True
+    parallel_line_values: bool = True
 
 
 @dataclass(frozen=True)

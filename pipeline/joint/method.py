@@ -34,7 +34,7 @@ from vgrav.pipeline.joint.tables import residual_table, sensor_table, track_tabl
 from vgrav.pipeline.preprocess.prepared import Prepared
 from vgrav.pipeline.preprocess.sea_surface import sea_surface
 from vgrav.pipeline.solution import Solution, SolveFailed
-from vgrav.pipeline.staged.line_values import line_values
+from vgrav.pipeline.staged.line_values import RawStage, line_values
 
 __all__ = ["JointHooks", "JointSolve", "run_joint", "solve_joint"]
 
@@ -249,6 +249,19 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
         clock.update(name=name, t=now)
         notify(name)
 
+    # the raw line values need only the preprocessed survey: on the second core meanwhile
+    raw_stage = (RawStage(prep, survey, config.staged, parallel=config.map.parallel_line_values)
+                 if config.map.line_values else None)
+    try:
+        return _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hooks,
+                          raw_stage)
+    finally:
+        if raw_stage is not None:  # a failed run leaves no child behind
+            raw_stage.close()
+
+
+def _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hooks,
+               raw_stage) -> Solution:
     js = solve_joint(prep, survey, config, progress=progress, notify=timed,
                      layout=hooks.layout, extra_families=tuple(hooks.extra_families))
     stage["solve"] = time.perf_counter() - clock["t"]
@@ -293,7 +306,8 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
         notify("line_values")
         t3 = time.perf_counter()
         lines = line_values(prep, survey, config.staged, bias_e=est.bias,
-                            bias_index=graph.bias_index, rot_eb=est.rot_eb)
+                            bias_index=graph.bias_index, rot_eb=est.rot_eb,
+                            raw_stage=raw_stage)
         sol.track = pd.concat([sol.track, lines], axis=1)
         stage["line_values"] = time.perf_counter() - t3
     sol.solver = {"converged": result.converged, "iterations": result.iterations,

@@ -33,7 +33,7 @@ import pandas as pd
 if TYPE_CHECKING:
     from vgrav.pipeline.staged.config import StagedConfig
 
-__all__ = ["LINE_VALUE_COLUMNS", "line_values"]
+__all__ = ["LINE_VALUE_COLUMNS", "RawStage", "line_values"]
 
 log = logging.getLogger(__name__)
 
@@ -42,8 +42,114 @@ LINE_VALUE_COLUMNS = ("dg_raw", "xi_raw", "eta_raw", "dg_raw_sigma", "xi_raw_sig
                       "eta_raw_sigma", "dg_line", "xi_line", "eta_line")
 
 
+def _raw_stage(prep, survey, config: StagedConfig):
+    """The filter's navigation and the raw along-track values (nav, raw, seconds)."""
+    from vgrav.pipeline.preprocess.ekf.run import run_ekf
+    from vgrav.pipeline.staged.along_track import along_track_gravity
+
+    t0 = time.perf_counter()
+    nav = run_ekf(prep, survey, config.ekf)
+    t_nav = time.perf_counter() - t0
+    raw = along_track_gravity(prep, survey, config.along_track, navigation=nav)
+    return nav, raw, t_nav
+
+
+class _Collector(logging.Handler):
+    """Log records of the child, sent to the parent to be logged there."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.records: list[tuple[str, int, str]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append((record.name, record.levelno, record.getMessage()))
+
+
+def _child(conn, prep, survey, config) -> None:
+    root, vlog = logging.getLogger(), logging.getLogger("vgrav")
+    for lg in (root, vlog):  # the parent's terminal and log file are not the child's
+        for h in list(lg.handlers):
+            lg.removeHandler(h)
+    collector = _Collector()
+    vlog.addHandler(collector)
+    vlog.setLevel(logging.INFO)
+    try:
+        nav, raw, t_nav = _raw_stage(prep, survey, config)
+        conn.send(("ok", (nav, raw, t_nav), collector.records))
+    except BaseException as exc:  # reported to the parent, which falls back
+        conn.send(("error", f"{type(exc).__name__}: {exc}", collector.records))
+    finally:
+        conn.close()
+
+
+class RawStage:
+    """The raw stage (the filter's navigation and the raw along-track values) in a forked
+    child process, started before the joint solve so that the two use both cores; on a
+    machine without fork, with one core, or inside a daemonic process (a dask worker) it runs
+    here when asked for. The child also compiles the filter's kernels into numba's cache on a
+    first run, while the parent solves.
+    """
+
+    def __init__(self, prep, survey, config: StagedConfig, *, parallel: bool = True) -> None:
+        import multiprocessing as mp
+        import os
+
+        self._args = (prep, survey, config)
+        self._proc = self._conn = None
+        self._t0 = time.perf_counter()
+        if not (parallel and (os.cpu_count() or 1) > 1
+                and "fork" in mp.get_all_start_methods()
+                and not mp.current_process().daemon):
+            return
+        ctx = mp.get_context("fork")
+        recv, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_child, args=(send, prep, survey, config), daemon=True)
+        try:
+            proc.start()
+        except OSError as exc:  # no memory for the fork, a process limit: run it here
+            log.info("line values: no child process (%s); the raw stage runs after the solve",
+                     exc)
+            recv.close()
+            send.close()
+            return
+        send.close()
+        self._proc, self._conn = proc, recv
+        log.info("line values: the raw stage (filter, smoother, along-track) runs in process "
+                 "%d beside the solve", proc.pid)
+
+    def result(self):
+        """(nav, raw, filter seconds); waits for the child (re-logging its records), or
+        computes here if there is none or it failed."""
+        if self._proc is not None:
+            try:
+                status, payload, records = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                status, payload, records = "error", f"no result ({exc})", []
+            finally:
+                self._conn.close()
+                self._proc.join()
+                self._proc = None
+            for name, level, msg in records:
+                logging.getLogger(name).log(level, "%s", msg)
+            if status == "ok":
+                log.info("line values: raw stage from the child, %.1f s after it started",
+                         time.perf_counter() - self._t0)
+                return payload
+            log.warning("line values: the child process failed (%s); computing here", payload)
+        return _raw_stage(*self._args)
+
+    def close(self) -> None:
+        """Stop a child whose result is no longer wanted (a failed solve)."""
+        if self._proc is not None:
+            self._proc.terminate()
+            self._proc.join()
+            self._conn.close()
+            self._proc = None
+
+
 def line_values(prep, survey, config: StagedConfig, *, bias_e: np.ndarray,
-                bias_index: np.ndarray, rot_eb: np.ndarray | None = None) -> pd.DataFrame:
+                bias_index: np.ndarray, rot_eb: np.ndarray | None = None,
+                raw_stage: RawStage | None = None) -> pd.DataFrame:
     """Raw and joint-calibrated along-track values at ``prep.t_key``.
 
     Parameters
@@ -60,19 +166,19 @@ def line_values(prep, survey, config: StagedConfig, *, bias_e: np.ndarray,
     rot_eb : array (K, 3, 3), optional
         The joint solution's attitude at the keyframes; when given it replaces the filter's
         too (the platform tilt is the deflections' share of the calibration).
+    raw_stage : RawStage, optional
+        The raw stage started earlier (in a child process); default: computed here.
 
     Returns
     -------
     pandas.DataFrame
         :data:`LINE_VALUE_COLUMNS` (mGal, arcsec), one row per keyframe; ``attrs["seconds"]``.
     """
-    from vgrav.pipeline.preprocess.ekf.run import run_ekf
     from vgrav.pipeline.staged.along_track import along_track_gravity
 
     t0 = time.perf_counter()
-    nav = run_ekf(prep, survey, config.ekf)
-    t_nav = time.perf_counter() - t0
-    raw = along_track_gravity(prep, survey, config.along_track, navigation=nav)
+    stage = raw_stage or RawStage(prep, survey, config, parallel=False)
+    nav, raw, t_nav = stage.result()
     # the graph's bias of each keyframe: that of the interval it starts (the last keyframe
     # takes the last interval's)
     idx = np.asarray(bias_index, int)
