@@ -187,8 +187,10 @@ def test_merged_sigma_below_each_survey(pair):
         assert np.median(merged_map.dg_sigma[m] / alone.dg_sigma[m]) < 0.95
 
 
-def _write_campaign(folder, members, layout: bool):
+def _write_campaign(folder, members, layout: bool, tolerance: float | None = None):
     text = f'name = "demo-pair"\nmembers = {json.dumps(members)}\n'
+    if tolerance is not None:
+        text += f"update_tolerance = {tolerance}\n"
     if layout:
         # the demo area in UTM 37N, wide enough for both surveys
         text += ('[layout]\ncrs = "EPSG:32637"\nbounds = [411900.0, 4938300.0, 413500.0, '
@@ -214,27 +216,34 @@ def test_cli_rerun_solves_only_the_new_survey(surveys, tmp_path):
         assert first["solved"] == ["A"] and first["reused"] == []
         saved = out / "surveys" / "A" / "contribution.npz"
         stamp = saved.stat().st_mtime_ns
-        _write_campaign(camp, [str(surveys / "A"), str(surveys / "B")], layout=True)
-        assert main(["campaign", str(camp), "--out", str(out), "--scheduler",
-                     cluster.scheduler_address, "-q"]) == 0
-        summary = json.loads((out / "products" / "summary.json").read_text())
-        # a third run with nothing changed solves nothing, not even a back-substitution
-        assert main(["campaign", str(camp), "--out", str(out), "--scheduler",
-                     cluster.scheduler_address, "-q"]) == 0
-        third = json.loads((out / "products" / "summary.json").read_text())
-    assert summary["solved"] == ["B"] and summary["reused"] == ["A"]
+        both = [str(surveys / "A"), str(surveys / "B")]
+
+        def rerun(tolerance):
+            _write_campaign(camp, both, layout=True, tolerance=tolerance)
+            assert main(["campaign", str(camp), "--out", str(out), "--scheduler",
+                         cluster.scheduler_address, "-q"]) == 0
+            return json.loads((out / "products" / "summary.json").read_text())
+
+        # B added; a tolerance nothing reaches keeps A's back-substitution of A alone
+        loose = rerun(1e9)
+        # B changes A's map by sigmas: with no tolerance A is back-substituted again
+        summary = rerun(0.0)
+        # nothing changed: nothing solved, not even a back-substitution
+        third = rerun(None)
+    assert loose["solved"] == ["B"] and loose["reused"] == ["A"]
     assert saved.stat().st_mtime_ns == stamp
+    assert loose["back_substitution"]["updated"] == ["B"]
+    assert loose["back_substitution"]["kept"]["A"] > 0.5  # B moved A's map by sigmas
+    assert summary["solved"] == [] and summary["back_substitution"]["updated"] == ["A"]
     assert set(summary["surveys"]) == {"A", "B"}
     for name in ("map.tif", "map.nc", "map.csv"):
         assert (out / "products" / name).is_file()
     rel = summary["surveys"]["B"]["relative_to_campaign"]["dg"]
     assert rel["sigma_ratio_median"] < 1.0
-    # B changes what A sees: both back-substituted on the second run, neither on the third
-    assert summary["back_substitution"]["updated"] == ["A", "B"]
     assert third["solved"] == [] and third["back_substitution"]["updated"] == []
-    assert third["back_substitution"]["iterations"] == summary["back_substitution"]["iterations"]
-    _check_back_substitution(out, ["A", "B"], summary)
-    _check_report(out, summary)
+    assert third["back_substitution"]["kept"] == {"A": 0.0, "B": 0.0}
+    _check_back_substitution(out, ["A", "B"], third)
+    _check_report(out, third)
 
 
 def _check_report(out, summary):
@@ -312,7 +321,8 @@ def test_cli_survey_folders_default_cluster(surveys, tmp_path):
     summary = json.loads((out / "products" / "summary.json").read_text())
     assert summary["solved"] == ["A", "B"]
     assert summary["layout"]["fixed"] is False
-    assert summary["back_substitution"] == {"done": False, "updated": [], "products": {},
+    assert summary["back_substitution"] == {"done": False, "updated": [], "kept": {},
+                                            "update_tolerance_sigma": 0.1, "products": {},
                                             "iterations": []}
     assert not (out / "surveys" / "A" / "products").exists()
 
@@ -324,6 +334,7 @@ def test_cli_survey_folders_default_cluster(surveys, tmp_path):
     ('name = "x"\nmembers = ["A"]\ncolour = 1\n', "unknown key(s) colour"),
     ('name = "x"\nmembers = ["A"]\n[layout]\ncrs = 32637\n', "[layout] missing key(s)"),
     ('name = "x"\nmembers = ["A"]\nreference_depth = "deep"\n', "reference_depth = 'deep'"),
+    ('name = "x"\nmembers = ["A"]\nupdate_tolerance = -1\n', "update_tolerance = -1.0"),
     ('name = "x"\nmembers = [\n', "TOML syntax error"),
     ("#" * (2**20 + 1) + "\n", "larger than the limit"),  # bounded read, as survey.toml
 ])

@@ -29,8 +29,10 @@ import numpy as np
 from vgrav.factors.field_information import FieldInformation, field_information_family
 from vgrav.pipeline.campaign.contribution import Contribution, contribution_from_solve
 
-__all__ = ["UPDATED", "campaign_run_config", "others_information", "update_key",
-           "update_survey"]
+__all__ = ["UPDATED", "campaign_run_config", "node_sigmas", "others_information", "staleness",
+           "update_key", "update_survey"]
+
+COMPONENTS = ("dg", "xi", "eta")
 
 log = logging.getLogger(__name__)
 
@@ -70,10 +72,12 @@ def update_key(contrib: Contribution, info: np.ndarray, eta: np.ndarray,
 
 def update_survey(survey_dir: str, *, contrib: Contribution, others: tuple, config,
                   statistics: dict, layout, products: str, cache_key: str,
-                  path: str | None = None, report: bool = False) -> Contribution:
+                  path: str | None = None, report: bool = False,
+                  extra_meta: dict | None = None) -> Contribution:
     """Solve one survey with the other surveys' information; write its products into
     ``products``; return its refreshed contribution (saved to ``path`` when given). This is
-    the campaign's back-substitution task."""
+    the campaign's back-substitution task. ``extra_meta`` goes into the refreshed
+    contribution's meta (the merged map's sigmas it was made with)."""
     from vgrav.pipeline.joint.method import JointHooks
     from vgrav.pipeline.run import run_survey
 
@@ -89,7 +93,7 @@ def update_survey(survey_dir: str, *, contrib: Contribution, others: tuple, conf
         res = js.result
         meta = {**contrib.meta, "converged": bool(res.converged),
                 "iterations": int(res.iterations), "final_cost": float(res.final_cost),
-                "back_substitution": True}
+                "back_substitution": True, **(extra_meta or {})}
         held["contribution"] = contribution_from_solve(
             js, name=contrib.name, key=cache_key, line_xy=contrib.line_xy, meta=meta, minus=fi)
 
@@ -108,3 +112,35 @@ def update_survey(survey_dir: str, *, contrib: Contribution, others: tuple, conf
     if path is not None:
         updated.save(Path(path))
     return updated
+
+
+def node_sigmas(product, mask: np.ndarray) -> dict[str, list[float]]:
+    """The map's sigmas on the nodes ``mask`` (flat), per component."""
+    m = mask.reshape(product.dg.shape)
+    return {c: [float(v) for v in getattr(product, f"{c}_sigma")[m]] for c in COMPONENTS}
+
+
+def staleness(saved: Contribution, now, then, mask: np.ndarray, statistics: dict) -> float:
+    """How far the merged map ``now`` has moved from what a saved back-substitution was made
+    with, in sigmas of ``now`` on the survey's nodes ``mask``: the largest of the change of
+    the field (``then``: the map of the saved solution's field) and of the relative change of
+    the sigmas and of the campaign statistics. ``inf`` when the saved one does not say."""
+    old_sig = saved.meta.get("node_sigma")
+    old_stats = saved.meta.get("campaign_statistics")
+    if old_sig is None or old_stats is None:
+        return float("inf")
+    m = mask.reshape(now.dg.shape)
+    worst = 0.0
+    for c in COMPONENTS:
+        sig = getattr(now, f"{c}_sigma")[m]
+        if len(old_sig[c]) != sig.size:
+            return float("inf")
+        worst = max(worst, float(np.max(np.abs(getattr(now, c)[m] - getattr(then, c)[m]) / sig,
+                                        initial=0.0)),
+                    float(np.max(np.abs(np.asarray(old_sig[c]) / sig - 1.0), initial=0.0)))
+    for k in ("source_sigma", "residual_sigma", "gradient_sigma"):
+        a, b = np.atleast_1d(old_stats[k]), np.atleast_1d(statistics[k])
+        if a.shape != b.shape:
+            return float("inf")
+        worst = max(worst, float(np.max(np.abs(a / b - 1.0))))
+    return worst

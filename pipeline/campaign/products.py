@@ -36,7 +36,8 @@ def campaign_summary(result, config) -> dict:
                         "covered_nodes": int(np.sum(result.covered))},
         "surveys": result.surveys,
         "back_substitution": {
-            "done": result.tracks, "updated": result.updated,
+            "done": result.tracks, "updated": result.updated, "kept": result.kept,
+            "update_tolerance_sigma": result.spec.update_tolerance,
             "products": {n: f"../surveys/{n}/products" for n in result.spec.members}
             if result.tracks else {},
             "iterations": result.iterations},

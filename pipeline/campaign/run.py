@@ -129,11 +129,12 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
             updated = _back_substitute(client, spec, out, ordered, merged, layout, config,
                                        write=write)
             t_update = time.perf_counter() - t3
-            second = merge([u for u, _ in updated], layout, config.field)
-            iterations = _iteration_record(merged, second, layout, ordered)
+            refreshed = [u for u, _, _ in updated]
+            second = merge(refreshed, layout, config.field)
+            iterations = _iteration_record(merged, second, layout, refreshed)
             log.info("campaign: second merge from the back-substituted surveys: largest "
                      "change of a source %.2e of its sigma", iterations[-1]["max_change_sigma"])
-            ordered, merged = [u for u, _ in updated], second
+            ordered, merged = refreshed, second
     t2 = time.perf_counter()
     covered = covered_nodes(layout, [c.line_xy for c in ordered])
     frac = config.map.constrained_fraction
@@ -147,8 +148,10 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
     result = CampaignResult(spec=spec, layout=layout, contributions=ordered, merged=merged,
                             map_product=product, level=level, covered=covered,
                             solved=list(futures), reused=reused, surveys=surveys,
-                            updated=[n for (_, done), n in zip(updated, spec.members,
-                                                               strict=False) if done],
+                            updated=[n for (_, done, _), n in zip(updated, spec.members,
+                                                                  strict=False) if done],
+                            kept={n: moved for (_, done, moved), n in zip(
+                                updated, spec.members, strict=False) if not done},
                             iterations=iterations, tracks=tracks, seconds=seconds)
     if write:
         from vgrav.pipeline.campaign.products import write_campaign_products
@@ -158,16 +161,26 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
 
 
 def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, layout, config,
-                     *, write: bool) -> list[tuple[Contribution, bool]]:
-    """Every survey's back-substitution as dask tasks (each saved beside its products and
-    reused when its key matches); (refreshed contribution, solved now) per member."""
+                     *, write: bool) -> list[tuple[Contribution, bool, float | None]]:
+    """Every survey's back-substitution as dask tasks; (refreshed contribution, solved now,
+    staleness of the kept one) per member.
+
+    A saved back-substitution (``updated.npz`` beside the survey's products) is kept when its
+    key still holds (nothing changed), or when the merged map has moved by less than
+    ``spec.update_tolerance`` of its sigmas on the survey's nodes since it was made
+    (:func:`~vgrav.pipeline.campaign.backsub.staleness`): a survey added far away, or one
+    that adds little there, does not make every other survey solve again.
+    """
     from vgrav.pipeline.campaign.backsub import (
         UPDATED,
+        node_sigmas,
         others_information,
+        staleness,
         update_key,
         update_survey,
     )
 
+    frac = config.map.constrained_fraction
     results: list = [None] * len(contribs)
     futures = {}
     for i, (name, folder) in enumerate(spec.members.items()):
@@ -176,17 +189,41 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
         key = update_key(c, *others, merged.statistics)
         path = out / SURVEYS_DIR / name / UPDATED
         products = out / SURVEYS_DIR / name / PRODUCTS_DIR
-        saved = _saved(path, key) if (products / "summary.json").is_file() else None
-        if saved is not None:
-            results[i] = (saved, False)
-            continue
-        futures[i] = client.submit(update_survey, str(folder), contrib=c, others=others,
-                                   config=config, statistics=merged.statistics, layout=layout,
+        mask = covered_nodes(layout, [c.line_xy])
+        now, _ = field_map(layout, config.field, merged.statistics, merged.theta, merged.cov,
+                           mask, constrained_fraction=frac)
+        saved = None
+        if (products / "summary.json").is_file() and path.is_file():
+            try:
+                saved = Contribution.load(path)
+            except (OSError, ValueError, KeyError) as exc:
+                log.warning("campaign: %s unreadable (%s); back-substituting again", path, exc)
+        if saved is not None and saved.key.split(" update ")[0] == c.key:
+            if saved.key == key:
+                results[i] = (saved, False, 0.0)
+                continue
+            then, _ = field_map(layout, config.field, merged.statistics, saved.theta,
+                                merged.cov, mask, constrained_fraction=frac)
+            moved = staleness(saved, now, then, mask, merged.statistics)
+            if moved < spec.update_tolerance:
+                log.info("campaign: %s: the merged map moved by %.3f sigma on its nodes since "
+                         "its back-substitution (tolerance %.3f): kept", name, moved,
+                         spec.update_tolerance)
+                results[i] = (saved, False, moved)
+                continue
+            log.info("campaign: %s: the merged map moved by %.3f sigma on its nodes "
+                     "(tolerance %.3f): back-substituting again", name, moved,
+                     spec.update_tolerance)
+        meta = {"node_sigma": node_sigmas(now, mask),
+                "campaign_statistics": merged.statistics}
+        futures[i] = client.submit(update_survey, str(Path(folder).resolve()), contrib=c,
+                                   others=others, config=config,
+                                   statistics=merged.statistics, layout=layout,
                                    products=str(products), cache_key=key,
-                                   path=str(path) if write else None, pure=False,
-                                   key=f"update-{name}-{key[-16:]}")
+                                   path=str(path) if write else None, extra_meta=meta,
+                                   pure=False, key=f"update-{name}-{key[-16:]}")
     for i, fut in futures.items():
-        results[i] = (fut.result(), True)
+        results[i] = (fut.result(), True, None)
     return results
 
 

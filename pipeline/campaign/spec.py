@@ -5,6 +5,9 @@
     name = "black-sea-2026"
     members = ["survey-a", "survey-b"]      # survey folders, relative to the campaign folder
     reference_depth = 30.0                  # optional (m); default: the first member's setting
+    update_tolerance = 0.1                  # optional: keep a survey's back-substitution while
+                                            # the merged map moved by less than this many of
+                                            # its sigmas on the survey's nodes (0: always redo)
 
     [layout]                                # optional: fixes the grid and the source layers
     crs = "EPSG:32637"
@@ -31,7 +34,9 @@ from vgrav.surveys.toml_file import load_toml
 __all__ = ["CampaignSpec", "LayoutSpec", "load_campaign"]
 
 CAMPAIGN_TOML = "campaign.toml"
-_TOP_KEYS = {"name", "members", "reference_depth", "layout"}
+_TOP_KEYS = {"name", "members", "reference_depth", "layout", "update_tolerance"}
+#: default of campaign.toml ``update_tolerance`` (sigmas of the merged map)
+UPDATE_TOLERANCE = 0.1
 _LAYOUT_KEYS = {"crs", "bounds", "spacing", "reference_depth", "max_depth",
                 "sea_surface_height", "ellipsoid"}
 
@@ -56,6 +61,7 @@ class CampaignSpec:
     reference_depth: float | None = None
     layout: LayoutSpec | None = None
     source: str = ""
+    update_tolerance: float = UPDATE_TOLERANCE
 
 
 def _number(value, where: str, *, positive: bool = False) -> float:
@@ -167,5 +173,10 @@ def _from_toml(path: Path) -> CampaignSpec:
     ref = data.get("reference_depth")
     ref_depth = None if ref is None else _number(ref, f"{src}: reference_depth")
     layout = _layout(data["layout"], src) if "layout" in data else None
+    tol = data.get("update_tolerance", UPDATE_TOLERANCE)
+    tol = _number(tol, f"{src}: update_tolerance")
+    if tol < 0:
+        raise InputError(f"{src}: update_tolerance = {tol!r}: expected a number >= 0")
     return CampaignSpec(name=name.strip(), members=_member_names(folders),
-                        reference_depth=ref_depth, layout=layout, source=src)
+                        reference_depth=ref_depth, layout=layout, source=src,
+                        update_tolerance=tol)
