@@ -96,9 +96,16 @@ def update_survey(survey_dir: str, *, contrib: Contribution, others: tuple, conf
                 "back_substitution": True, **(extra_meta or {})}
         held["contribution"] = contribution_from_solve(
             js, name=contrib.name, key=cache_key, line_xy=contrib.line_xy, meta=meta, minus=fi)
+        held["iterations"] = int(res.iterations)
 
+    start = None
+    if contrib.values:
+        import gtsam
+
+        start = gtsam.Values()
+        start.deserialize(contrib.values)
     hooks = JointHooks(layout=layout, extra_families=(field_information_family(fi, n_src),),
-                       on_solved=on_solved)
+                       on_solved=on_solved, initial_values=start)
     block = {"campaign": {"member": contrib.name, "back_substitution": True,
                           "field_statistics": statistics,
                           "other_information_rank": int(fi.root.shape[0])}}

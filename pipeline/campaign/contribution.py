@@ -37,8 +37,8 @@ __all__ = ["Contribution", "schur_complement", "survey_contribution"]
 
 log = logging.getLogger(__name__)
 
-#: format version of contribution.npz
-FORMAT = 1
+#: format version of contribution.npz (2: with the solution's values)
+FORMAT = 2
 
 
 @dataclasses.dataclass
@@ -67,6 +67,9 @@ class Contribution:
         ``gradient_sigma``) and the water-layer constant ``water``.
     meta : dict
         Solver figures for summary.json.
+    values : str
+        The survey's solution (``gtsam.Values.serialize``): the starting point of its
+        back-substitution.
     """
 
     name: str
@@ -79,6 +82,7 @@ class Contribution:
     line_xy: np.ndarray
     statistics: dict
     meta: dict
+    values: str = ""
 
     def save(self, path: Path) -> None:
         path = Path(path)
@@ -86,6 +90,7 @@ class Contribution:
         tmp = path.with_suffix(".tmp.npz")
         np.savez(tmp, info=self.info, eta=self.eta, theta=self.theta,
                  prior_sigma=self.prior_sigma, gradient=self.gradient, line_xy=self.line_xy,
+                 values=np.array(self.values),
                  header=np.array(json.dumps({"format": FORMAT, "name": self.name,
                                              "key": self.key, "statistics": self.statistics,
                                              "meta": self.meta})))
@@ -100,7 +105,8 @@ class Contribution:
                                  f"expected {FORMAT}")
             return cls(name=head["name"], key=head["key"], info=z["info"], eta=z["eta"],
                        theta=z["theta"], prior_sigma=z["prior_sigma"], gradient=z["gradient"],
-                       line_xy=z["line_xy"], statistics=head["statistics"], meta=head["meta"])
+                       line_xy=z["line_xy"], statistics=head["statistics"], meta=head["meta"],
+                       values=str(z["values"]))
 
 
 def schur_complement(system: LinearSystem, keep: np.ndarray, order: np.ndarray
@@ -168,7 +174,8 @@ def contribution_from_solve(js, *, name: str, key: str, line_xy: np.ndarray,
              "gradient_sigma": float(cfg.gradient_sigma), "water": float(fs.water)}
     return Contribution(name=name, key=key, info=info, eta=eta, theta=theta,
                         prior_sigma=prior_sigma, gradient=g_s, line_xy=line_xy,
-                        statistics=stats, meta=dict(meta or {}))
+                        statistics=stats, meta=dict(meta or {}),
+                        values=result.values.serialize())
 
 
 def survey_contribution(survey_dir: str | Path, *, name: str, cache_key: str, config, layout,

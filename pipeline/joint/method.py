@@ -199,15 +199,19 @@ class JointHooks:
     on_solved : callable, optional
         ``on_solved(js)`` with the :class:`JointSolve` once the final solve is done, before
         the covariance.
+    initial_values : gtsam.Values, optional
+        The starting point of the solve (an earlier solution of the same graph) instead of
+        the dead-reckoned one; ignored unless it has exactly the graph's variables.
     """
 
     layout: object | None = None
     extra_families: tuple = ()
     on_solved: object | None = None
+    initial_values: object | None = None
 
 
 def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, notify=None,
-                layout=None, extra_families=()) -> JointSolve:
+                layout=None, extra_families=(), initial_values=None) -> JointSolve:
     """Build the survey's graph (on ``layout``, a campaign's shared field layout, if given;
     with ``extra_families`` appended) and solve it: a first solve, the field statistics from
     it, and the final solve."""
@@ -222,7 +226,16 @@ def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, not
         graph = dataclasses.replace(graph, families=[*graph.families, *extra_families])
     notify("solve")
     first = config.field.first_solve_iterations if config.field.fit_statistics else None
-    result = _solve(graph, graph.values, config, progress, max_iterations=first)
+    start = graph.values
+    if initial_values is not None:
+        if set(initial_values.keys()) == set(graph.values.keys()):
+            start = initial_values
+            log.info("solve: from the given starting point (%d variables)", start.size())
+        else:
+            log.warning("solve: the given starting point has other variables than the graph "
+                        "(%d against %d); starting from dead reckoning", initial_values.size(),
+                        graph.values.size())
+    result = _solve(graph, start, config, progress, max_iterations=first)
     stats = None
     if config.field.fit_statistics:
         inputs, graph, result, stats = _refit(inputs, graph, result, config, progress)
@@ -263,7 +276,8 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
 def _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hooks,
                raw_stage) -> Solution:
     js = solve_joint(prep, survey, config, progress=progress, notify=timed,
-                     layout=hooks.layout, extra_families=tuple(hooks.extra_families))
+                     layout=hooks.layout, extra_families=tuple(hooks.extra_families),
+                     initial_values=hooks.initial_values)
     stage["solve"] = time.perf_counter() - clock["t"]
     if hooks.on_solved is not None:
         hooks.on_solved(js)
