@@ -142,3 +142,15 @@ def test_evaluate_campaign_output(demo_run, capsys):
         assert s["track"]["field"]["dg"]["rms"] < 1.0, name
         assert 0.2 < s["track"]["field"]["dg"]["rms_normalized"] < 3.0, name
     assert main(["evaluate", str(out / "products"), "--truth", str(work)]) == 2
+
+
+def test_six_surveys_scenario():
+    """Issue 18's benchmark campaign: six surveys of about 2 h, one field, six days."""
+    cs = load_campaign_scenario("six-surveys")
+    scs = [m[2] for m in cs.members]
+    assert [m[0] for m in cs.members] == [f"day{i}" for i in range(1, 7)]
+    assert len({s.lines.tack_heading for s in scs}) == 6
+    assert len({s.scenario.time_origin for s in scs}) == 6
+    assert all(s.lines.tack_count == 6 and s.lines.tie_count == 2 for s in scs)
+    assert sum(s.imu.accel_vrw > scs[0].imu.accel_vrw for s in scs) == 2
+    assert all(s.field == scs[0].field and s.area == scs[0].area for s in scs)
