@@ -4,10 +4,14 @@ A Python ``CustomFactor`` inside GTSAM's C++ optimisers is slow (DESIGN.md: the 
 custom factors x variables). vgrav therefore drives the Gauss-Newton loop itself: every family of
 non-built-in factors (field, depth, DVL, GNSS, bias model, map prior...) is a
 :class:`FactorFamily` whose residuals and Jacobians are computed for *all* its rows at once with
-numpy, from the current estimate held in :class:`~vgrav.factors.state.State`-like arrays. The
-family then hands GTSAM one ``CustomFactor`` per row whose callback only returns the cached row,
-so ``graph.linearize`` produces the ``JacobianFactor`` s in C++ and GTSAM's multifrontal solver
-does the linear algebra.
+numpy, from the current estimate held in :class:`~vgrav.factors.state.Estimate` arrays. The
+default solver takes the rows from there straight into one sparse whitened Jacobian
+(:mod:`vgrav.pipeline.joint.linear_system`, beside GTSAM's linearisation of the built-in
+factors) and factorises its normal equations itself (:mod:`vgrav.pipeline.joint.sparse_ldl`).
+For GTSAM's own elimination (``[solver] linear_solver`` ``"qr"``, ``"cholesky"``, ``"auto"``)
+and the QR fallback, a family hands GTSAM one ``CustomFactor`` per row whose callback only
+returns the cached row (:meth:`FactorFamily.gtsam_factors`), so ``graph.linearize`` produces
+the ``JacobianFactor`` s in C++.
 
 Conventions
 -----------

@@ -125,11 +125,14 @@ def _custom_graph(families: list[FactorFamily]) -> gtsam.NonlinearFactorGraph:
 
 
 def _solve_gtsam(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.VectorValues, str]:
-    """Multifrontal elimination (COLAMD); QR when Cholesky meets a near-singular pivot.
+    """Multifrontal elimination (COLAMD); QR when GTSAM's Cholesky gives up.
 
-    GTSAM's Cholesky works on the information matrix, squaring the condition number of the
-    whitened Jacobian; QR works on the Jacobian itself and survives the scale spread of a
-    navigation-grade IMU (relative rotations known to 1e-7 rad, absolute heading to 1e-3).
+    GTSAM's partial Cholesky of a frontal block reports an indeterminate system when the
+    binary exponents of the last two diagonal entries of its factor differ by 12 or more
+    (``choleskyPartial``'s underconstrained check, GTSAM 4.x), not only for a non-positive
+    pivot: the scale spread of a navigation-grade IMU (relative rotations known to 1e-7 rad,
+    absolute heading to 1e-3, positions to metres) trips it although the system is determined.
+    QR works on the Jacobian itself and has no such check.
 
     Returns the solution and the method to use from now on (``auto`` turns into ``qr`` after
     the first failure, so that later iterations do not try Cholesky again).
@@ -141,7 +144,8 @@ def _solve_gtsam(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.Vec
     except RuntimeError as exc:
         if "Indeterminate" not in str(exc) or method != "auto":
             raise
-        log.info("Cholesky met a near-singular pivot; eliminating with QR from now on")
+        log.info("GTSAM's Cholesky reported an indeterminate system (its underconstrained "
+                 "check on the factor's diagonal); eliminating with QR from now on")
         return gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize(), "qr"
 
 

@@ -1,9 +1,14 @@
 """Sparse L D L^T factorisation of a symmetric positive definite matrix (compiled, numba).
 
 The Gauss-Newton step and the covariances of ``vgrav run`` both need the information matrix
-``H = J^T J`` of the whitened Jacobian factorised. GTSAM's multifrontal Cholesky meets
-non-positive pivots on survey graphs (the variables span 1e-7 rad to kilometres: the diagonal of
-H spans 1e-1 to 1e25) and its QR is slow; scipy's SuperLU computes a full LU. Here:
+``H = J^T J`` of the whitened Jacobian factorised. GTSAM's multifrontal Cholesky refuses survey
+graphs, although their pivots are positive: its partial Cholesky of each frontal block
+(gtsam/base/cholesky.cpp ``choleskyPartial``, GTSAM 4.x) reports failure - an "indeterminate
+linear system" - when the binary exponents of the last two diagonal entries of the block's
+factor differ by 12 or more (a ratio of 4096: ``underconstrainedExponentDifference``), a
+heuristic for an underconstrained variable, and on these graphs the variables span 1e-7 rad to
+kilometres (the diagonal of H spans 1e-1 to 1e25), so neighbouring frontal variables differ by
+far more. Its QR is slow; scipy's SuperLU computes a full LU. Here:
 
 - the matrix is Jacobi-scaled inside the factorisation (``D H D``, ``D = diag(H)^-1/2``), which
   keeps every pivot positive on the survey graphs (measured: smallest scaled pivot 2e-12);
