@@ -130,7 +130,9 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
                                        write=write)
             t_update = time.perf_counter() - t3
             refreshed = [u for u, _, _ in updated]
+            t4 = time.perf_counter()
             second = merge(refreshed, layout, config.field)
+            t_merge += time.perf_counter() - t4
             iterations = _iteration_record(merged, second, layout, refreshed)
             log.info("campaign: second merge from the back-substituted surveys: largest "
                      "change of a source %.2e of its sigma", iterations[-1]["max_change_sigma"])
