@@ -78,6 +78,25 @@ def _render_job(job) -> bytes:
     return to_png(globals()[name](*args, **kwargs), dpi=dpi)
 
 
+def _forked_pool(n: int):
+    """A pool of ``n`` forked workers whose inherited objects the garbage collector never scans.
+
+    A worker inherits the report's whole heap (pandas, scipy, pyproj: ~140 000 objects); every
+    full collection in a worker, which matplotlib's many small artists trigger several times
+    per figure, would walk all of it (20-30 % of the drawing time). ``gc.freeze`` before the
+    fork moves those objects to the permanent generation, in the children (and keeps their
+    memory pages shared); the parent unfreezes at once, so it collects as before.
+    """
+    import gc
+    import multiprocessing as mp
+
+    gc.freeze()
+    try:
+        return mp.get_context("fork").Pool(n)
+    finally:
+        gc.unfreeze()
+
+
 def render_figures(jobs: Sequence[tuple], *, processes: int | None = None) -> list[bytes]:
     """Draw figures on several cores: ``jobs`` are ``(function name, args, kwargs, dpi)`` of
     this module's figure functions; returns their PNGs in order.
@@ -92,7 +111,7 @@ def render_figures(jobs: Sequence[tuple], *, processes: int | None = None) -> li
         return [_render_job(j) for j in jobs]
     # the slowest (largest) figures first, so that the two workers finish together
     order = sorted(range(len(jobs)), key=lambda i: -_cost(jobs[i]))
-    with mp.get_context("fork").Pool(n) as pool:
+    with _forked_pool(n) as pool:
         done = pool.map(_render_job, [jobs[i] for i in order], chunksize=1)
     out: list[bytes] = [b""] * len(jobs)
     for i, png in zip(order, done, strict=True):
@@ -122,9 +141,7 @@ class FigurePool:
             self._pending.append(_render_job(job))
         else:
             if self._pool is None:
-                import multiprocessing as mp
-
-                self._pool = mp.get_context("fork").Pool(self._n)
+                self._pool = _forked_pool(self._n)
             self._pending.append(self._pool.apply_async(_render_job, (job,)))
         return len(self._pending) - 1
 
