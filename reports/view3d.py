@@ -1,8 +1,10 @@
 """The 3D view of the QA report (pyvista): the solved track above the map surface.
 
-:class:`Render3D` renders off-screen in a child process (``python -m vgrav.reports.view3d``),
-so that a broken OpenGL stack can only cost the figure, never the report; the child also
-writes the scene in true coordinates for ParaView (:func:`write_scene_vtk`, ``view3d.vtm``).
+:class:`Render3D` renders off-screen in a child process, so that a broken OpenGL stack can
+only cost the figure, never the report; the child also writes the scene in true coordinates for
+ParaView (:func:`write_scene_vtk`, ``view3d.vtm``). The child is forked from the report where
+the platform can fork (it then starts with numpy and matplotlib imported, a third of its CPU
+time), else started as ``python -m vgrav.reports.view3d``.
 """
 
 from __future__ import annotations
@@ -63,12 +65,8 @@ class Render3D:
                  xi=grid.bands.get("xi", nan), eta=grid.bands.get("eta", nan),
                  ref_depth=reference_depth,
                  vtk=str(self.vtk_path) if self.vtk_path is not None else "")
-        env = dict(os.environ)
-        env.setdefault("PYVISTA_OFF_SCREEN", "true")
-        self._proc = subprocess.Popen([sys.executable, "-m", "vgrav.reports.view3d",
-                                       "--render-3d", str(npz), str(self._png)],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      text=True, env=env)
+        self._err = Path(self._tmp.name) / "stderr.txt"
+        self._proc = _start_child(npz, self._png, self._err)
         # if the report fails before collecting the view, the child does not outlive it
         weakref.finalize(self, _kill, self._proc)
 
@@ -78,18 +76,16 @@ class Render3D:
             return None, self._note
         try:
             left = max(self.timeout - (time.monotonic() - self._start), 0.1)
-            try:
-                _, err = self._proc.communicate(timeout=left)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.communicate()
+            code = _wait(self._proc, left)
+            if code is None:
+                _kill(self._proc)
                 return None, f"the 3D rendering did not finish in {self.timeout:g} s"
             png = self._png
-            self.returncode = self._proc.returncode
-            if self._proc.returncode != 0 or not png.exists() or png.stat().st_size == 0:
-                last = (err or "").strip().splitlines()[-1:] or ["no message"]
-                return None, (f"the 3D rendering failed (exit {self._proc.returncode}): "
-                              f"{last[0][:200]}")
+            self.returncode = code
+            if code != 0 or not png.exists() or png.stat().st_size == 0:
+                err = self._err.read_text(errors="replace") if self._err.exists() else ""
+                last = err.strip().splitlines()[-1:] or ["no message"]
+                return None, f"the 3D rendering failed (exit {code}): {last[0][:200]}"
             note = "pyvista off-screen rendering"
             if self.vtk_path is not None and self.vtk_path.is_file():
                 note += f"; the scene for ParaView: {self.vtk_path.name}"
@@ -101,10 +97,69 @@ class Render3D:
             self._proc = None
 
 
-def _kill(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
+def _start_child(npz: Path, png: Path, err: Path):
+    """The rendering child: a forked process where the platform has fork, else a new Python.
+
+    Forked, the child starts with numpy and matplotlib already imported (pyvista imports
+    pyplot): about 0.4 s of its ~1.7 s of CPU time. It is still a process of its own (a crash
+    of the OpenGL stack costs only the figure), its stderr goes to ``err`` (VTK's C++ messages
+    included), and it is forked with the report's heap frozen (see
+    :func:`vgrav.reports.figures._forked_pool`).
+    """
+    import multiprocessing as mp
+
+    if "fork" in mp.get_all_start_methods():
+        import gc
+
+        proc = mp.get_context("fork").Process(target=_child_main, args=(str(npz), str(png),
+                                                                         str(err)),
+                                              name="vgrav-view3d", daemon=True)
+        gc.freeze()
+        try:
+            proc.start()
+        finally:
+            gc.unfreeze()
+        return proc
+    env = dict(os.environ)
+    env.setdefault("PYVISTA_OFF_SCREEN", "true")
+    with open(err, "wb") as stderr:
+        return subprocess.Popen([sys.executable, "-m", "vgrav.reports.view3d", "--render-3d",
+                                 str(npz), str(png)], stdout=subprocess.DEVNULL, stderr=stderr,
+                                env=env)
+
+
+def _child_main(npz: str, png: str, err: str) -> None:
+    """Entry of the forked child: stdout to /dev/null, stderr (file descriptor 2, so that
+    VTK's messages go there too) to ``err``; exits with :func:`_render_3d_main`'s status."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+    os.dup2(os.open(err, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600), 2)
+    os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+    code = _render_3d_main(npz, png)
+    sys.stderr.flush()
+    sys.exit(code)
+
+
+def _wait(proc, timeout: float) -> int | None:
+    """Exit status of the child (negative: killed by that signal), None after ``timeout`` s."""
+    if isinstance(proc, subprocess.Popen):
+        try:
+            return proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+    proc.join(timeout)
+    return proc.exitcode
+
+
+def _kill(proc) -> None:
+    if isinstance(proc, subprocess.Popen):
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    elif proc.is_alive():
         proc.kill()
-        proc.wait()
+        proc.join()
 
 
 def render_3d(grid, track_xyz: Sequence[np.ndarray], **kwargs) -> tuple[bytes | None, str]:
