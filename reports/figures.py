@@ -171,11 +171,18 @@ def _cost(job) -> int:
     return weight * max(size, 1)
 
 
+#: zlib level of the PNGs: on the report's figures (flat colours, lines) level 3 encodes in two
+#: thirds of the time of the default 6 (which is a tenth of a figure's drawing time), the files
+#: 2-3 % larger; the pixels are the same
+PNG_COMPRESS_LEVEL = 3
+
+
 def to_png(fig: Figure, *, dpi: int = DPI) -> bytes:
     """Render a figure to PNG bytes."""
     buf = io.BytesIO()
     with mpl.rc_context(STYLE):
-        fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
+        fig.savefig(buf, format="png", dpi=dpi, facecolor="white",
+                    pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return buf.getvalue()
 
 
