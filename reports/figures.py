@@ -559,11 +559,13 @@ def residuals_figure(residuals: pd.DataFrame, *, limit: float = 6.0) -> Figure:
             acc = z[ok & ~rej]
             bad = z[ok & rej]
             width = bins[1] - bins[0]
-            ax.hist(np.clip(acc, -limit, limit), bins=bins, color="#377eb8", alpha=0.7,
-                    label="accepted")
+            # one filled outline per histogram, not one rectangle per bin (ax.hist's 48
+            # patches per panel cost a third of this figure's drawing time)
+            ax.stairs(np.histogram(np.clip(acc, -limit, limit), bins=bins)[0], bins,
+                      fill=True, color="#377eb8", alpha=0.7, lw=0, label="accepted")
             if bad.size:
-                ax.hist(np.clip(bad, -limit, limit), bins=bins, color="#e41a1c", alpha=0.8,
-                        label="rejected")
+                ax.stairs(np.histogram(np.clip(bad, -limit, limit), bins=bins)[0], bins,
+                          fill=True, color="#e41a1c", alpha=0.8, lw=0, label="rejected")
             ax.plot(grid, pdf * acc.size * width, color="black", lw=1.0, label="N(0, 1)")
             rms = float(np.sqrt(np.mean(acc ** 2))) if acc.size else np.nan
             n = int(ok.sum())
