@@ -21,7 +21,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator, NullLocator
+from matplotlib.ticker import MaxNLocator, NullLocator, ScalarFormatter
 
 __all__ = ["DPI", "FigurePool", "QUANTITIES", "SEQUENTIAL_CMAP", "STAGE_COLOURS", "STYLE",
            "colour_map", "render_figures", "to_png", "map_figure",
@@ -506,6 +506,22 @@ def sensor_display(name: str, units: Mapping[str, str] | None = None,
     return display_unit(name, median)
 
 
+class _MathOffsetFormatter(ScalarFormatter):
+    """:class:`~matplotlib.ticker.ScalarFormatter` whose offset text keeps its mathtext
+    ("×10⁻³", with ``useMathText``) but whose tick labels are plain text: with mathtext every
+    tick label of every panel is parsed by pyparsing (a quarter of the sensors figure's
+    drawing time), for digits that plain text draws the same."""
+
+    _MATH = ("$\\mathdefault{", "}$")
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        head, tail = self._MATH
+        if label.startswith(head) and label.endswith(tail):
+            return label[len(head):-len(tail)]
+        return label
+
+
 def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = None,
                    ncols: int = 3) -> Figure:
     """Sensor error estimates over time with 1-sigma bands (``<name>_sigma`` columns).
@@ -532,6 +548,7 @@ def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = N
             ax.plot(t_h, v, color="#377eb8", lw=1.0)
             ax.set_title(name if offset == 0.0 else f"{name} − 1", loc="left", fontsize=9)
             ax.set_ylabel(unit)
+            ax.yaxis.set_major_formatter(_MathOffsetFormatter())
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
         for ax in axes[-1]:
             ax.set_xlabel("time since first estimate (h)")
