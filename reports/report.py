@@ -79,7 +79,7 @@ def _line_kinds(prod: Products, notes: list[str]) -> pd.Series:
         kinds = dict(zip(prod.lines["line_id"].astype(str), prod.lines["kind"].astype(str),
                          strict=True))
         out = track["line_id"].astype("string").map(kinds)
-        missing = sorted(set(track["line_id"].dropna().astype(str)) - set(kinds))
+        missing = sorted(set(pd.unique(track["line_id"].dropna().astype(str))) - set(kinds))
         if missing:
             notes.append(f"line(s) {', '.join(missing[:10])} of track.csv are not in "
                          f"{prod.lines_source}; they take no part in the crossovers")
@@ -416,8 +416,9 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
             stage_tracks = {"adjusted": sel_track}
             raw_xy = _raw_with_xy(prod, crs)
             if raw_xy is not None:
-                stage_tracks = {"raw": raw_xy[raw_xy["line_id"].isin(sel_track["line_id"])],
-                                **stage_tracks}
+                # isin against the few line names, not every row's (0.15 s on an 8 h track)
+                keep = raw_xy["line_id"].isin(pd.unique(sel_track["line_id"]))
+                stage_tracks = {"raw": raw_xy[keep], **stage_tracks}
             repeat_stats = repeat_line_statistics(repeats, stage_tracks,
                                                   tolerance=repeat_tolerance)
     lap("statistics")
