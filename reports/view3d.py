@@ -135,6 +135,10 @@ def _child_main(npz: str, png: str, err: str) -> None:
     sys.stderr.flush()
     os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
     os.dup2(os.open(err, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600), 2)
+    # the parent's sys.stdout/stderr may be other objects (a logging or test capture): the
+    # child's Python messages (tracebacks) go to the same file descriptors as VTK's
+    sys.stdout = open(1, "w", closefd=False)
+    sys.stderr = open(2, "w", buffering=1, errors="backslashreplace", closefd=False)
     os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
     code = _render_3d_main(npz, png)
     sys.stderr.flush()

@@ -158,6 +158,50 @@ def test_profile_sensors_residuals(rng):
     _png_ok(F.to_png(fig))
 
 
+def test_sensor_ticks_plain_offset_mathtext():
+    # tick labels are plain text (no mathtext parse per label); the offset keeps "×10⁻⁷"
+    t = np.arange(200.0)
+    fig = F.sensors_figure(pd.DataFrame({"t": t, "tiny": 1e-7 * np.sin(t / 20)}))
+    _png_ok(F.to_png(fig))
+    ax = fig.axes[0]
+    labels = [lab.get_text() for lab in ax.get_yticklabels() if lab.get_text()]
+    assert labels and not any("$" in lab for lab in labels)
+    assert ax.yaxis.get_offset_text().get_text().startswith("$\\times")
+
+
+@pytest.mark.skipif(not V.pyvista_available(), reason="pyvista not installed (optional extra)")
+@pytest.mark.parametrize("how", ["raise", "signal", "hang"])
+def test_3d_child_failure_costs_only_the_figure(monkeypatch, rng, how):
+    import os
+    import signal
+    import time
+
+    def broken(npz, png):
+        if how == "raise":
+            print("vtk says no", file=sys.stderr)
+            return V.EXIT_RENDER
+        if how == "signal":
+            os.kill(os.getpid(), signal.SIGKILL)
+        time.sleep(30)
+
+    # the child is forked: it runs the patched function (without fork: the real rendering)
+    monkeypatch.setattr(V, "_render_3d_main", broken)
+    import multiprocessing as mp
+
+    if "fork" not in mp.get_all_start_methods():
+        pytest.skip("the 3D child is forked only where the platform can fork")
+    job = V.Render3D(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)), timeout=2.0)
+    png, note = job.result()
+    assert png is None
+    if how == "raise":
+        assert job.returncode == V.EXIT_RENDER
+        assert note == f"the 3D rendering failed (exit {V.EXIT_RENDER}): vtk says no"
+    elif how == "signal":
+        assert job.returncode == -signal.SIGKILL and "failed" in note
+    else:
+        assert note == "the 3D rendering did not finish in 2 s"
+
+
 def test_3d_view_without_pyvista_is_a_note(monkeypatch, rng):
     monkeypatch.setattr(V, "pyvista_available", lambda: False)
     png, note = V.render_3d(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)))
