@@ -95,7 +95,7 @@ def main() -> int:
     print("|---|---|---|---|")
     print(f"| crossover detection, 1 Hz (tack/tie states) | {rows1} | {n1} | {det1:.3f} |")
     print(f"| crossover detection, 10 Hz | {rows10} | {n10} | {det10:.3f} |")
-    for key in ("read", "crossovers", "statistics", "figures", "profiles", "render",
+    for key in ("read", "crossovers", "statistics", "figures", "profiles", "holdout", "render",
                 "view3d_wait", "html"):
         if key in best:
             print(f"| report: {key} | | | {best[key]:.2f} |")

@@ -255,7 +255,8 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     qa = qa or QAThresholds()
     timings: dict[str, float] = {}
     tick = [time.perf_counter()]
-    steps = ("read", "crossovers", "statistics", "figures", "profiles", "render", "html")
+    steps = ("read", "crossovers", "statistics", "figures", "profiles", "holdout", "render",
+             "html")
 
     def lap(name: str) -> None:
         now = time.perf_counter()
@@ -382,11 +383,44 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
             # fit residuals at (nearly) no degrees of freedom: zero by construction, not shown
             stats.loc[("levelled", comp), [c for c in stats.columns if c != "n"]] = np.nan
     n_crossings = _n_crossings(table)
+    thresholds = _threshold_map(threshold)
+    per_line = {}
+    for stage_name, stab in (("raw", raw), ("adjusted", adj)):
+        if len(stab):
+            per_line[stage_name] = {
+                comp: line_statistics(stab, component=comp, mode=levelling_mode,
+                                      line_refs=line_refs,
+                                      levelling=levelling.get(comp) if stage_name == "raw"
+                                      else None)
+                for comp in COMPONENTS if np.isfinite(stab[f"coe_{comp}"]).any()}
+    lap("statistics")
+
+    # the figures that need the crossover statistics go to the workers now; the hold-out, the
+    # flags and the repeat lines (which no figure needs) are computed while they draw: on a
+    # loaded machine the report process gets a fraction of a core, and workers that wait for
+    # their next figure give their share away
+    if figures:
+        if len(table):
+            add_fig("crossovers", ("crossover_map_figure", (table,),
+                                   {"track_xy": track_xy, "crs_name": crs_name}),
+                    "Crossover errors (earlier minus later pass) at the crossing points, raw "
+                    "per-line values (left) and the joint adjusted solution (right), on one "
+                    "colour scale per component.", "crossover error maps")
+            add_fig("crossovers", ("coe_histogram_figure", (all_stages,), {}),
+                    "Distribution of the crossover errors by stage: raw per-line values, the "
+                    "same after x2sys-style least-squares levelling, and the joint solution.",
+                    "crossover error histograms")
+        lap("figures")
+        # profiles: every line in stacked figures (one per kind), the worst lines in detail
+        if prod.track is not None and sel_info is not None:
+            _profiles(prod, sel_info, adj, per_line, add_fig, notes, max_profiles=max_profiles,
+                      dpi=profile_dpi)
+        lap("profiles")
+
     held = {}
     if len(raw):
         held = holdout(raw, mode=qa.holdout_mode, line_refs=line_refs)
     statement, positive = quality_statement(stats, n_crossings, holdout=held, thresholds=qa)
-    thresholds = _threshold_map(threshold)
     # flags on the errors that carry information: levelled (with enough degrees of freedom),
     # else raw; the joint solution's adjusted errors are small by construction
     lev_ok = [t for t in stages_tables if len(t) and (t["stage"] == "levelled").all()]
@@ -398,15 +432,6 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
         if len(flag_stage) else flag_stage
     flagged, used_thr = flag_crossovers(flag_stage, thresholds=thresholds, n_sigma=n_sigma,
                                         min_count=qa.min_crossovers)
-    per_line = {}
-    for stage_name, stab in (("raw", raw), ("adjusted", adj)):
-        if len(stab):
-            per_line[stage_name] = {
-                comp: line_statistics(stab, component=comp, mode=levelling_mode,
-                                      line_refs=line_refs,
-                                      levelling=levelling.get(comp) if stage_name == "raw"
-                                      else None)
-                for comp in COMPONENTS if np.isfinite(stab[f"coe_{comp}"]).any()}
     repeats = pd.DataFrame()
     repeat_stats = pd.DataFrame()
     if prod.track is not None and sel_info is not None:
@@ -421,7 +446,7 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
                 stage_tracks = {"raw": raw_xy[keep], **stage_tracks}
             repeat_stats = repeat_line_statistics(repeats, stage_tracks,
                                                   tolerance=repeat_tolerance)
-    lap("statistics")
+    lap("holdout")
 
     # summary.json crossovers section
     section = {
@@ -455,22 +480,6 @@ def build_report(products_dir: str | os.PathLike, *, threshold: float | Mapping 
     }
 
     if figures:
-        if len(table):
-            add_fig("crossovers", ("crossover_map_figure", (table,),
-                                   {"track_xy": track_xy, "crs_name": crs_name}),
-                    "Crossover errors (earlier minus later pass) at the crossing points, raw "
-                    "per-line values (left) and the joint adjusted solution (right), on one "
-                    "colour scale per component.", "crossover error maps")
-            add_fig("crossovers", ("coe_histogram_figure", (all_stages,), {}),
-                    "Distribution of the crossover errors by stage: raw per-line values, the "
-                    "same after x2sys-style least-squares levelling, and the joint solution.",
-                    "crossover error histograms")
-        lap("figures")
-        # profiles: every line in stacked figures (one per kind), the worst lines in detail
-        if prod.track is not None and sel_info is not None:
-            _profiles(prod, sel_info, adj, per_line, add_fig, notes, max_profiles=max_profiles,
-                      dpi=profile_dpi)
-        lap("profiles")
         pngs = pool.results()
         figure_html[:] = [(g, pngs[p] if isinstance(p, int) else p, c, a)
                           for g, p, c, a in figure_html]
