@@ -123,43 +123,88 @@ class FigurePool:
     """Figures drawn in worker processes as soon as they are submitted (the report computes
     its statistics meanwhile): ``i = pool.submit(job)``, then ``pool.results()[i]``.
 
-    ``job`` is ``(function name in this module, args, kwargs, dpi)``. With one core, or where
-    fork is unavailable, :meth:`submit` draws in this process.
+    ``job`` is ``(function name in this module, args, kwargs, dpi)``. Each worker holds one job
+    at a time; the others wait here, in submission order, and the next goes out when a worker
+    returns one. :meth:`results` draws the waiting ones in this process too, last first,
+    instead of idling until the workers are done (on a loaded machine a waiting process gives
+    its share of the cores away). With one core, or where fork is unavailable, :meth:`submit`
+    draws in this process.
     """
 
     def __init__(self, processes: int | None = None) -> None:
         import multiprocessing as mp
+        import threading
 
         self._n = min(processes or PROCESSES, os.cpu_count() or 1)
         if "fork" not in mp.get_all_start_methods():
             self._n = 1
         self._pool = None
-        self._pending: list = []
+        self._jobs: list[tuple] = []
+        self._pending: list = []          # per job: PNG bytes, an AsyncResult, or None (waiting)
+        self._waiting: list[int] = []     # jobs not yet given to a worker, in submission order
+        self._busy = 0                    # jobs the workers hold
+        # the pool's result thread hands out the next job while this thread computes
+        self._lock = threading.Lock()
 
     def submit(self, job: tuple) -> int:
+        i = len(self._jobs)
+        self._jobs.append(job)
         if self._n <= 1:
             self._pending.append(_render_job(job))
-        else:
-            if self._pool is None:
-                self._pool = _forked_pool(self._n)
-            self._pending.append(self._pool.apply_async(_render_job, (job,)))
-        return len(self._pending) - 1
+            return i
+        if self._pool is None:
+            self._pool = _forked_pool(self._n)
+        self._pending.append(None)
+        with self._lock:
+            self._waiting.append(i)
+            self._dispatch()
+        return i
+
+    def _dispatch(self) -> None:
+        """Give waiting jobs to idle workers (with the lock held)."""
+        while self._waiting and self._busy < self._n and self._pool is not None:
+            i = self._waiting.pop(0)
+            self._busy += 1
+            self._pending[i] = self._pool.apply_async(_render_job, (self._jobs[i],),
+                                                      callback=self._returned,
+                                                      error_callback=self._returned)
+
+    def _returned(self, _result) -> None:
+        with self._lock:
+            self._busy -= 1
+            self._dispatch()
 
     def results(self) -> list[bytes]:
         """Every PNG in submission order (waits for the workers; re-raises their errors)."""
+        import gc
+
         try:
+            while True:
+                with self._lock:
+                    if not self._waiting:
+                        break
+                    i = self._waiting.pop()
+                # this process's heap is the whole report: frozen, its collections skip it
+                gc.freeze()
+                try:
+                    self._pending[i] = _render_job(self._jobs[i])
+                finally:
+                    gc.unfreeze()
             return [p if isinstance(p, bytes) else p.get() for p in self._pending]
         finally:
             self.close()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        with self._lock:
+            self._waiting.clear()
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.terminate()
+            pool.join()
 
     def __del__(self) -> None:  # a report that fails before results() leaves no workers
-        self.close()
+        if hasattr(self, "_lock"):
+            self.close()
 
 
 def _cost(job) -> int:
