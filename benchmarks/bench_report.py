@@ -102,10 +102,10 @@ def main() -> int:
     print(f"| **report total** (best of {args.repeat}) | {len(survey.track)} | "
           f"{result.crossovers_section['n_crossings']} | **{best['total']:.2f}** |")
     print()
-    print(f"CPU time of that run: {best['cpu']:.2f} s in the report process, "
-          f"{best['cpu_3d']:.2f} s in its child processes (the two figure workers and the 3D "
-          f"view, all beside the statistics); load average {best['load']:.1f} on "
-          f"{os.cpu_count()} cores")
+    print(f"CPU time of that run: {best['cpu']:.2f} s in the report process (statistics, and "
+          f"the figures it draws instead of waiting), {best['cpu_3d']:.2f} s in its child "
+          f"processes (the two figure workers and the 3D view, all beside the statistics); "
+          f"load average {best['load']:.1f} on {os.cpu_count()} cores")
     print(f"report.html {html.stat().st_size / 1e6:.2f} MB, {result.quality_statement}")
     print("wall totals of all runs: " + ", ".join(f"{r['total']:.2f}" for r in runs)
           + "; load averages: " + ", ".join(f"{r['load']:.1f}" for r in runs))
