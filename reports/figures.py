@@ -127,8 +127,8 @@ class FigurePool:
     at a time; the others wait here, in submission order, and the next goes out when a worker
     returns one. :meth:`results` draws the waiting ones in this process too, last first,
     instead of idling until the workers are done (on a loaded machine a waiting process gives
-    its share of the cores away). With one core, or where fork is unavailable, :meth:`submit`
-    draws in this process.
+    its share of the cores away). With one core, where fork is unavailable, or inside a daemonic
+    process, :meth:`submit` draws in this process.
     """
 
     def __init__(self, processes: int | None = None) -> None:
@@ -136,7 +136,8 @@ class FigurePool:
         import threading
 
         self._n = min(processes or PROCESSES, os.cpu_count() or 1)
-        if "fork" not in mp.get_all_start_methods():
+        if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+            # a daemonic process (a dask worker) may not have multiprocessing children
             self._n = 1
         self._pool = None
         self._jobs: list[tuple] = []

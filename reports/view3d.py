@@ -98,7 +98,8 @@ class Render3D:
 
 
 def _start_child(npz: Path, png: Path, err: Path):
-    """The rendering child: a forked process where the platform has fork, else a new Python.
+    """The rendering child: a forked process where the platform has fork (and this process may
+    have multiprocessing children), else a new Python.
 
     Forked, the child starts with numpy and matplotlib already imported (pyvista imports
     pyplot): about 0.4 s of its ~1.7 s of CPU time. It is still a process of its own (a crash
@@ -108,7 +109,8 @@ def _start_child(npz: Path, png: Path, err: Path):
     """
     import multiprocessing as mp
 
-    if "fork" in mp.get_all_start_methods():
+    # a daemonic process (a dask worker) may not have multiprocessing children: a new Python
+    if "fork" in mp.get_all_start_methods() and not mp.current_process().daemon:
         import gc
 
         proc = mp.get_context("fork").Process(target=_child_main, args=(str(npz), str(png),

@@ -202,6 +202,33 @@ def test_3d_child_failure_costs_only_the_figure(monkeypatch, rng, how):
         assert note == "the 3D rendering did not finish in 2 s"
 
 
+def _pool_in_daemon(queue) -> None:
+    pool = F.FigurePool()
+    res = pd.DataFrame({"sensor": ["a"] * 50, "normalized": np.linspace(-2, 2, 50),
+                        "rejected": np.zeros(50, bool)})
+    ids = [pool.submit(("residuals_figure", (res,), {}, 40)) for _ in range(3)]
+    pngs = pool.results()
+    queue.put([pngs[i][:8] for i in ids])
+
+
+def test_figure_pool_inside_a_daemonic_process():
+    # a daemonic process (a dask worker) may not fork multiprocessing children: the figures
+    # are drawn in the process itself
+    import multiprocessing as mp
+
+    if "fork" not in mp.get_all_start_methods():
+        pytest.skip("needs fork")
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_pool_in_daemon, args=(queue,), daemon=True)
+    proc.start()
+    try:
+        assert queue.get(timeout=30) == [b"\x89PNG\r\n\x1a\n"] * 3
+    finally:
+        proc.join(10)
+    assert proc.exitcode == 0
+
+
 def test_3d_view_without_pyvista_is_a_note(monkeypatch, rng):
     monkeypatch.setattr(V, "pyvista_available", lambda: False)
     png, note = V.render_3d(_grid(rng), (np.zeros(3), np.zeros(3), np.zeros(3)))
