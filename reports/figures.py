@@ -21,7 +21,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator, NullLocator
+from matplotlib.ticker import MaxNLocator, NullLocator, ScalarFormatter
 
 __all__ = ["DPI", "FigurePool", "QUANTITIES", "SEQUENTIAL_CMAP", "STAGE_COLOURS", "STYLE",
            "colour_map", "render_figures", "to_png", "map_figure",
@@ -78,6 +78,25 @@ def _render_job(job) -> bytes:
     return to_png(globals()[name](*args, **kwargs), dpi=dpi)
 
 
+def _forked_pool(n: int):
+    """A pool of ``n`` forked workers whose inherited objects the garbage collector never scans.
+
+    A worker inherits the report's whole heap (pandas, scipy, pyproj: ~140 000 objects); every
+    full collection in a worker, which matplotlib's many small artists trigger several times
+    per figure, would walk all of it (20-30 % of the drawing time). ``gc.freeze`` before the
+    fork moves those objects to the permanent generation, in the children (and keeps their
+    memory pages shared); the parent unfreezes at once, so it collects as before.
+    """
+    import gc
+    import multiprocessing as mp
+
+    gc.freeze()
+    try:
+        return mp.get_context("fork").Pool(n)
+    finally:
+        gc.unfreeze()
+
+
 def render_figures(jobs: Sequence[tuple], *, processes: int | None = None) -> list[bytes]:
     """Draw figures on several cores: ``jobs`` are ``(function name, args, kwargs, dpi)`` of
     this module's figure functions; returns their PNGs in order.
@@ -92,7 +111,7 @@ def render_figures(jobs: Sequence[tuple], *, processes: int | None = None) -> li
         return [_render_job(j) for j in jobs]
     # the slowest (largest) figures first, so that the two workers finish together
     order = sorted(range(len(jobs)), key=lambda i: -_cost(jobs[i]))
-    with mp.get_context("fork").Pool(n) as pool:
+    with _forked_pool(n) as pool:
         done = pool.map(_render_job, [jobs[i] for i in order], chunksize=1)
     out: list[bytes] = [b""] * len(jobs)
     for i, png in zip(order, done, strict=True):
@@ -104,45 +123,89 @@ class FigurePool:
     """Figures drawn in worker processes as soon as they are submitted (the report computes
     its statistics meanwhile): ``i = pool.submit(job)``, then ``pool.results()[i]``.
 
-    ``job`` is ``(function name in this module, args, kwargs, dpi)``. With one core, or where
-    fork is unavailable, :meth:`submit` draws in this process.
+    ``job`` is ``(function name in this module, args, kwargs, dpi)``. Each worker holds one job
+    at a time; the others wait here, in submission order, and the next goes out when a worker
+    returns one. :meth:`results` draws the waiting ones in this process too, last first,
+    instead of idling until the workers are done (on a loaded machine a waiting process gives
+    its share of the cores away). With one core, where fork is unavailable, or inside a daemonic
+    process, :meth:`submit` draws in this process.
     """
 
     def __init__(self, processes: int | None = None) -> None:
         import multiprocessing as mp
+        import threading
 
         self._n = min(processes or PROCESSES, os.cpu_count() or 1)
-        if "fork" not in mp.get_all_start_methods():
+        if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+            # a daemonic process (a dask worker) may not have multiprocessing children
             self._n = 1
         self._pool = None
-        self._pending: list = []
+        self._jobs: list[tuple] = []
+        self._pending: list = []          # per job: PNG bytes, an AsyncResult, or None (waiting)
+        self._waiting: list[int] = []     # jobs not yet given to a worker, in submission order
+        self._busy = 0                    # jobs the workers hold
+        # the pool's result thread hands out the next job while this thread computes
+        self._lock = threading.Lock()
 
     def submit(self, job: tuple) -> int:
+        i = len(self._jobs)
+        self._jobs.append(job)
         if self._n <= 1:
             self._pending.append(_render_job(job))
-        else:
-            if self._pool is None:
-                import multiprocessing as mp
+            return i
+        if self._pool is None:
+            self._pool = _forked_pool(self._n)
+        self._pending.append(None)
+        with self._lock:
+            self._waiting.append(i)
+            self._dispatch()
+        return i
 
-                self._pool = mp.get_context("fork").Pool(self._n)
-            self._pending.append(self._pool.apply_async(_render_job, (job,)))
-        return len(self._pending) - 1
+    def _dispatch(self) -> None:
+        """Give waiting jobs to idle workers (with the lock held)."""
+        while self._waiting and self._busy < self._n and self._pool is not None:
+            i = self._waiting.pop(0)
+            self._busy += 1
+            self._pending[i] = self._pool.apply_async(_render_job, (self._jobs[i],),
+                                                      callback=self._returned,
+                                                      error_callback=self._returned)
+
+    def _returned(self, _result) -> None:
+        with self._lock:
+            self._busy -= 1
+            self._dispatch()
 
     def results(self) -> list[bytes]:
         """Every PNG in submission order (waits for the workers; re-raises their errors)."""
+        import gc
+
         try:
+            while True:
+                with self._lock:
+                    if not self._waiting:
+                        break
+                    i = self._waiting.pop()
+                # this process's heap is the whole report: frozen, its collections skip it
+                gc.freeze()
+                try:
+                    self._pending[i] = _render_job(self._jobs[i])
+                finally:
+                    gc.unfreeze()
             return [p if isinstance(p, bytes) else p.get() for p in self._pending]
         finally:
             self.close()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        with self._lock:
+            self._waiting.clear()
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.terminate()
+            pool.join()
 
     def __del__(self) -> None:  # a report that fails before results() leaves no workers
-        self.close()
+        if hasattr(self, "_lock"):
+            self.close()
 
 
 def _cost(job) -> int:
@@ -154,11 +217,18 @@ def _cost(job) -> int:
     return weight * max(size, 1)
 
 
+#: zlib level of the PNGs: on the report's figures (flat colours, lines) level 3 encodes in two
+#: thirds of the time of the default 6 (which is a tenth of a figure's drawing time), the files
+#: 2-3 % larger; the pixels are the same
+PNG_COMPRESS_LEVEL = 3
+
+
 def to_png(fig: Figure, *, dpi: int = DPI) -> bytes:
     """Render a figure to PNG bytes."""
     buf = io.BytesIO()
     with mpl.rc_context(STYLE):
-        fig.savefig(buf, format="png", dpi=dpi, facecolor="white")
+        fig.savefig(buf, format="png", dpi=dpi, facecolor="white",
+                    pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return buf.getvalue()
 
 
@@ -482,6 +552,22 @@ def sensor_display(name: str, units: Mapping[str, str] | None = None,
     return display_unit(name, median)
 
 
+class _MathOffsetFormatter(ScalarFormatter):
+    """:class:`~matplotlib.ticker.ScalarFormatter` whose offset text keeps its mathtext
+    ("×10⁻³", with ``useMathText``) but whose tick labels are plain text: with mathtext every
+    tick label of every panel is parsed by pyparsing (a quarter of the sensors figure's
+    drawing time), for digits that plain text draws the same."""
+
+    _MATH = ("$\\mathdefault{", "}$")
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        head, tail = self._MATH
+        if label.startswith(head) and label.endswith(tail):
+            return label[len(head):-len(tail)]
+        return label
+
+
 def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = None,
                    ncols: int = 3) -> Figure:
     """Sensor error estimates over time with 1-sigma bands (``<name>_sigma`` columns).
@@ -508,6 +594,7 @@ def sensors_figure(sensors: pd.DataFrame, *, units: Mapping[str, str] | None = N
             ax.plot(t_h, v, color="#377eb8", lw=1.0)
             ax.set_title(name if offset == 0.0 else f"{name} − 1", loc="left", fontsize=9)
             ax.set_ylabel(unit)
+            ax.yaxis.set_major_formatter(_MathOffsetFormatter())
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
         for ax in axes[-1]:
             ax.set_xlabel("time since first estimate (h)")
@@ -535,11 +622,13 @@ def residuals_figure(residuals: pd.DataFrame, *, limit: float = 6.0) -> Figure:
             acc = z[ok & ~rej]
             bad = z[ok & rej]
             width = bins[1] - bins[0]
-            ax.hist(np.clip(acc, -limit, limit), bins=bins, color="#377eb8", alpha=0.7,
-                    label="accepted")
+            # one filled outline per histogram, not one rectangle per bin (ax.hist's 48
+            # patches per panel cost a third of this figure's drawing time)
+            ax.stairs(np.histogram(np.clip(acc, -limit, limit), bins=bins)[0], bins,
+                      fill=True, color="#377eb8", alpha=0.7, lw=0, label="accepted")
             if bad.size:
-                ax.hist(np.clip(bad, -limit, limit), bins=bins, color="#e41a1c", alpha=0.8,
-                        label="rejected")
+                ax.stairs(np.histogram(np.clip(bad, -limit, limit), bins=bins)[0], bins,
+                          fill=True, color="#e41a1c", alpha=0.8, lw=0, label="rejected")
             ax.plot(grid, pdf * acc.size * width, color="black", lw=1.0, label="N(0, 1)")
             rms = float(np.sqrt(np.mean(acc ** 2))) if acc.size else np.nan
             n = int(ok.sum())
