@@ -218,8 +218,10 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
                      spec.update_tolerance)
         meta = {"node_sigma": node_sigmas(now, mask),
                 "campaign_statistics": merged.statistics}
-        futures[i] = client.submit(update_survey, str(Path(folder).resolve()), contrib=c,
-                                   others=others, config=config,
+        # the dense information matrices go to the workers as data, not inside the task graph
+        c_f, others_f = client.scatter([c, others], hash=False)
+        futures[i] = client.submit(update_survey, str(Path(folder).resolve()), contrib=c_f,
+                                   others=others_f, config=config,
                                    statistics=merged.statistics, layout=layout,
                                    products=str(products), cache_key=key,
                                    path=str(path) if write else None, extra_meta=meta,
