@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -104,6 +105,11 @@ class RawStage:
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_child, args=(send, prep, survey, config), daemon=True)
+        for stream in (sys.stdout, sys.stderr):  # the child must not write the parent's
+            try:                                   # buffered output a second time
+                stream.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
         try:
             proc.start()
         except OSError as exc:  # no memory for the fork, a process limit: run it here
