@@ -105,8 +105,9 @@ class RawStage:
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_child, args=(send, prep, survey, config), daemon=True)
-        for stream in (sys.stdout, sys.stderr):  # the child must not write the parent's
-            try:                                   # buffered output a second time
+        # the child must not write the parent's buffered output a second time
+        for stream in (sys.stdout, sys.stderr):
+            try:
                 stream.flush()
             except (AttributeError, OSError, ValueError):
                 pass
