@@ -51,8 +51,8 @@ def _peak_rss_mb() -> float:
 def run_once(folder: Path, out: Path, workers: int, *, tracks: bool = True) -> dict:
     from distributed import Client, LocalCluster
 
-    from vgrav.pipeline.campaign.run import run_campaign
     from vgrav.pipeline.campaign.spec import load_campaign
+    from vgrav.pipeline.campaign_command import campaign
 
     spec = load_campaign([folder])
     load = _load()
@@ -60,7 +60,7 @@ def run_once(folder: Path, out: Path, workers: int, *, tracks: bool = True) -> d
                       dashboard_address=None) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
         t0 = time.perf_counter()
-        res = run_campaign(spec, out, scheduler=cluster.scheduler_address, tracks=tracks)
+        res = campaign(spec, out, scheduler=cluster.scheduler_address, tracks=tracks)
         wall = time.perf_counter() - t0
         rss = sorted(client.run(_peak_rss_mb).values())
     sec = res.seconds

@@ -29,7 +29,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("check", "vgrav.pipeline.check", "validate a survey folder and print its summary"),
     ("simulate", "vgrav.pipeline.simulate", "simulate a survey folder with exact truth"),
     ("run", "vgrav.pipeline.run", "process a survey with the joint factor graph"),
-    ("campaign", "vgrav.pipeline.campaign.command",
+    ("campaign", "vgrav.pipeline.campaign_command",
      "merge several surveys of one region into one map (dask)"),
     ("demo", "vgrav.pipeline.demo", "simulate, process, evaluate and report the demo survey"),
     ("evaluate", "vgrav.pipeline.evaluate", "compare products with a simulated survey's truth"),

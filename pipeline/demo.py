@@ -79,8 +79,9 @@ def main(args: argparse.Namespace) -> int:
 
 def _campaign(args: argparse.Namespace) -> int:
     from vgrav.pipeline.campaign.evaluation import evaluate_campaign, evaluation_lines
-    from vgrav.pipeline.campaign.run import PRODUCTS_DIR, run_campaign
+    from vgrav.pipeline.campaign.run import PRODUCTS_DIR
     from vgrav.pipeline.campaign.spec import load_campaign
+    from vgrav.pipeline.campaign_command import campaign
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.solution import SolveFailed
     from vgrav.surveys.atomic import atomic_path
@@ -99,7 +100,7 @@ def _campaign(args: argparse.Namespace) -> int:
     print(f"[2/3] merging the {len(sims)} surveys (one joint solve each, dask) ...", flush=True)
     spec = load_campaign([folder])
     try:
-        res = run_campaign(spec, out)
+        res = campaign(spec, out)
     except SolveFailed as exc:
         print(f"error: {exc}; no products written")
         from vgrav.pipeline.run import EXIT_NOT_CONVERGED

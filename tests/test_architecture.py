@@ -40,7 +40,7 @@ MAY_IMPORT = {
 #: pipeline/'s top-level modules: shared stage code, and the commands with the run orchestration.
 PIPELINE_SHARED = {"config", "solution"}
 PIPELINE_CLI = {"cli", "run", "check", "demo", "simulate", "report", "evaluate", "calibrate",
-                "export"}
+                "export", "campaign_command"}
 NO_GTSAM = ("factors.earth", "surveys")
 
 

@@ -70,16 +70,17 @@ def update_key(contrib: Contribution, info: np.ndarray, eta: np.ndarray,
     return f"{contrib.key} update {h.hexdigest()[:16]}"
 
 
-def update_survey(survey_dir: str, *, contrib: Contribution, others: tuple, config,
+def update_survey(survey_dir: str, *, runner, contrib: Contribution, others: tuple, config,
                   statistics: dict, layout, products: str, cache_key: str,
                   path: str | None = None, report: bool = False,
                   extra_meta: dict | None = None) -> Contribution:
     """Solve one survey with the other surveys' information; write its products into
     ``products``; return its refreshed contribution (saved to ``path`` when given). This is
-    the campaign's back-substitution task. ``extra_meta`` goes into the refreshed
-    contribution's meta (the merged map's sigmas it was made with)."""
+    the campaign's back-substitution task. ``runner`` is ``vgrav run``'s
+    :func:`vgrav.pipeline.run.run_survey` (given by the command, a layer above the stages);
+    ``extra_meta`` goes into the refreshed contribution's meta (the merged map's sigmas it was
+    made with)."""
     from vgrav.pipeline.joint.method import JointHooks
-    from vgrav.pipeline.run import run_survey
 
     t0 = time.perf_counter()
     fi = FieldInformation.from_information(*others)
@@ -109,9 +110,8 @@ def update_survey(survey_dir: str, *, contrib: Contribution, others: tuple, conf
     block = {"campaign": {"member": contrib.name, "back_substitution": True,
                           "field_statistics": statistics,
                           "other_information_rank": int(fi.root.shape[0])}}
-    run_survey(Path(survey_dir), out=Path(products), config=campaign_run_config(config,
-                                                                                statistics),
-               hooks=hooks, report=report, summary_extra=block)
+    runner(Path(survey_dir), out=Path(products), config=campaign_run_config(config, statistics),
+           hooks=hooks, report=report, summary_extra=block)
     updated = held["contribution"]
     updated.meta["update_seconds"] = time.perf_counter() - t0
     log.info("campaign: %s back-substituted in %.1f s", contrib.name,

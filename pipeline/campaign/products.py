@@ -47,10 +47,11 @@ def campaign_summary(result, config) -> dict:
 
 
 def write_campaign_products(out: Path, result, config, *, wall: float,
-                            report: bool = True) -> list[str]:
-    """The merged map's files and summary.json; with ``report`` and back-substituted surveys,
-    also the campaign report (:mod:`vgrav.reports.campaign`: crossovers.csv, report.html)
-    from their products beside ``out`` (``out/../surveys``)."""
+                            reporter=None) -> list[str]:
+    """The merged map's files and summary.json; with ``reporter``
+    (:func:`vgrav.reports.campaign.build_campaign_report`, given by the command layer) also the
+    campaign report (crossovers.csv, report.html) from the back-substituted surveys' products
+    beside ``out`` (``out/../surveys``)."""
     from vgrav.pipeline.products.transaction import products_transaction
     from vgrav.pipeline.products.writer import write_map_files
 
@@ -61,11 +62,9 @@ def write_campaign_products(out: Path, result, config, *, wall: float,
         names = write_map_files(tmp, result.map_product, summary,
                                 ellipsoid=first.get("ellipsoid", result.layout.ellipsoid),
                                 time_origin=first["time_origin"])
-        if report and result.tracks:
-            from vgrav.reports.campaign import build_campaign_report
-
+        if reporter is not None:
             t0 = time.perf_counter()
-            build_campaign_report(tmp, out.parent / "surveys")
+            reporter(tmp, out.parent / "surveys")
             _set_times(tmp / "summary.json", {"report": time.perf_counter() - t0,
                                               "total": time.perf_counter() - wall})
             names = [*names, "crossovers.csv", "report.html"]

@@ -78,11 +78,16 @@ def _saved(path: Path, key: str) -> Contribution | None:
 
 def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = None,
                  scheduler: str | None = None, write: bool = True,
-                 tracks: bool = True, report: bool = True) -> CampaignResult:
-    """Solve the campaign and (``write``) write its products into ``out``; with ``tracks``,
-    back-substitute every survey (:mod:`~vgrav.pipeline.campaign.backsub`: its products in
-    ``out/surveys/NAME/products``) and merge once more from the refreshed contributions;
-    with ``report`` (and ``tracks``), the campaign report (:mod:`vgrav.reports.campaign`)."""
+                 runner=None, reporter=None) -> CampaignResult:
+    """Solve the campaign and (``write``) write its products into ``out``.
+
+    With ``runner`` (``vgrav run``'s :func:`vgrav.pipeline.run.run_survey`), every survey is
+    back-substituted (:mod:`~vgrav.pipeline.campaign.backsub`: its products in
+    ``out/surveys/NAME/products``) and the refreshed contributions are merged once more; with
+    ``reporter`` too (:func:`vgrav.reports.campaign.build_campaign_report`), the campaign
+    report is written with the products. Both come from the command layer
+    (:mod:`vgrav.pipeline.campaign_command`), which sits above the stages and the reports."""
+    tracks = runner is not None
     from vgrav.pipeline.config import load_run_config
     from vgrav.pipeline.products.transaction import check_writable
 
@@ -127,7 +132,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
         if tracks:
             t3 = time.perf_counter()
             updated = _back_substitute(client, spec, out, ordered, merged, layout, config,
-                                       write=write)
+                                       write=write, runner=runner)
             t_update = time.perf_counter() - t3
             refreshed = [u for u, _, _ in updated]
             t4 = time.perf_counter()
@@ -158,12 +163,13 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
     if write:
         from vgrav.pipeline.campaign.products import write_campaign_products
 
-        write_campaign_products(out / PRODUCTS_DIR, result, config, wall=wall, report=report)
+        write_campaign_products(out / PRODUCTS_DIR, result, config, wall=wall,
+                                reporter=reporter if tracks else None)
     return result
 
 
 def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, layout, config,
-                     *, write: bool) -> list[tuple[Contribution, bool, float | None]]:
+                     *, write: bool, runner) -> list[tuple[Contribution, bool, float | None]]:
     """Every survey's back-substitution as dask tasks; (refreshed contribution, solved now,
     staleness of the kept one) per member.
 
@@ -220,7 +226,8 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
                 "campaign_statistics": merged.statistics}
         # the dense information matrices go to the workers as data, not inside the task graph
         c_f, others_f = client.scatter([c, others], hash=False)
-        futures[i] = client.submit(update_survey, str(Path(folder).resolve()), contrib=c_f,
+        futures[i] = client.submit(update_survey, str(Path(folder).resolve()), runner=runner,
+                                   contrib=c_f,
                                    others=others_f, config=config,
                                    statistics=merged.statistics, layout=layout,
                                    products=str(products), cache_key=key,

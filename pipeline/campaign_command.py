@@ -28,6 +28,17 @@ import argparse
 from pathlib import Path
 
 
+def campaign(spec, out: Path, *, tracks: bool = True, report: bool = True, **kw):
+    """:func:`vgrav.pipeline.campaign.run.run_campaign` with ``vgrav run``'s survey runner for
+    the back-substitution (``tracks``) and the campaign report (``report``)."""
+    from vgrav.pipeline.campaign.run import run_campaign
+    from vgrav.pipeline.run import run_survey
+    from vgrav.reports.campaign import build_campaign_report
+
+    return run_campaign(spec, out, runner=run_survey if tracks else None,
+                        reporter=build_campaign_report if tracks and report else None, **kw)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("paths", nargs="+", type=Path, metavar="DIR",
                         help="a campaign folder (campaign.toml) or several survey folders")
@@ -46,12 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from vgrav.pipeline.campaign.run import run_campaign
     from vgrav.pipeline.campaign.spec import load_campaign
 
     spec = load_campaign(args.paths)
-    res = run_campaign(spec, args.out, config_path=args.config, scheduler=args.scheduler,
-                       tracks=not args.no_tracks, report=not args.no_report)
+    res = campaign(spec, args.out, config_path=args.config, scheduler=args.scheduler,
+                   tracks=not args.no_tracks, report=not args.no_report)
     lvl = res.level.as_dict()
     print(f"campaign {spec.name}: {len(spec.members)} surveys (solved "
           f"{', '.join(res.solved) or 'none'}; reused {', '.join(res.reused) or 'none'}), "
