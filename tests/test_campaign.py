@@ -357,3 +357,23 @@ def test_bad_scheduler_exit_2(surveys, tmp_path, capsys):
     assert main(["campaign", str(surveys / "A"), "--out", str(tmp_path / "o"), "--scheduler",
                  "tcp://127.0.0.1:9", "-q"]) == 2
     assert "--scheduler tcp://127.0.0.1:9: cannot connect" in capsys.readouterr().err
+
+
+def test_bad_member_exit_2_names_it(surveys, tmp_path, capfd):
+    """A member with a bad cell: exit 2, one line naming the member, its folder and the cell,
+    no traceback (not even the workers'), no products."""
+    import shutil
+
+    bad = tmp_path / "B"
+    shutil.copytree(surveys / "B", bad)
+    lines = (bad / "depth.csv").read_text(encoding="utf-8").splitlines()
+    t = lines[4].split(",")[0]
+    lines[4] = f"{t},abc"
+    (bad / "depth.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["campaign", str(surveys / "A"), str(bad), "--out", str(out), "-q"]) == 2
+    captured = capfd.readouterr()  # the file descriptors: the worker processes' output too
+    err = captured.err + captured.out
+    assert "campaign member B" in err and "depth.csv row 4" in err and "'abc'" in err
+    assert "Traceback" not in err and "Compute Failed" not in err
+    assert not (out / "products").exists()

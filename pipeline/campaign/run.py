@@ -23,7 +23,7 @@ from vgrav.pipeline.campaign.contribution import Contribution, survey_contributi
 from vgrav.pipeline.campaign.fingerprint import config_hash, contribution_key, folder_hash
 from vgrav.pipeline.campaign.merge import covered_nodes, field_map, merge, survey_alone
 from vgrav.pipeline.campaign.spec import CampaignSpec
-from vgrav.pipeline.campaign.tasks import dask_client, extent_task
+from vgrav.pipeline.campaign.tasks import dask_client, extent_task, member_results
 from vgrav.pipeline.joint.layout import FieldLayout, fixed_layout, shared_layout
 from vgrav.surveys.errors import InputError
 
@@ -53,9 +53,9 @@ def campaign_layout(spec: CampaignSpec, config, client) -> FieldLayout:
                             reference_depth=lay.reference_depth, max_depth=lay.max_depth,
                             sea_surface_height=lay.sea_surface_height,
                             ellipsoid=ELLIPSOIDS[lay.ellipsoid])
-    futures = client.map(extent_task, [str(p) for p in spec.members.values()],
-                         config=config, pure=False)
-    extents = client.gather(futures)
+    futures = {name: client.submit(extent_task, str(p), config=config, pure=False)
+               for name, p in spec.members.items()}
+    extents = list(member_results(futures, "layout: load and preprocess", spec.members).values())
     names = {e.ellipsoid for e in extents}
     if len(names) > 1:
         raise InputError(f"{spec.source}: the members use different ellipsoids "
@@ -121,8 +121,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
                                           config=config, layout=layout, path=str(path),
                                           pure=False, key=f"contribution-{name}-{key[-16:]}")
         t1 = time.perf_counter()
-        for name, fut in futures.items():
-            contribs[name] = fut.result()
+        contribs.update(member_results(futures, "solve", spec.members))
         t_solve = time.perf_counter() - t1
         ordered = [contribs[n] for n in spec.members]
         t2 = time.perf_counter()
@@ -233,8 +232,11 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
                                    products=str(products), cache_key=key,
                                    path=str(path) if write else None, extra_meta=meta,
                                    pure=False, key=f"update-{name}-{key[-16:]}")
-    for i, fut in futures.items():
-        results[i] = (fut.result(), True, None)
+    names = list(spec.members)
+    done = member_results({names[i]: fut for i, fut in futures.items()}, "back-substitution",
+                          spec.members)
+    for i in futures:
+        results[i] = (done[names[i]], True, None)
     return results
 
 

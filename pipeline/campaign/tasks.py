@@ -17,7 +17,7 @@ from collections.abc import Iterator
 
 from vgrav.surveys.errors import InputError
 
-__all__ = ["dask_client", "extent_task"]
+__all__ = ["dask_client", "extent_task", "member_results"]
 
 log = logging.getLogger(__name__)
 
@@ -41,10 +41,43 @@ def dask_client(scheduler: str | None, n_tasks: int) -> Iterator:
             client.close()
         return
     workers = max(1, min(os.cpu_count() or 1, n_tasks))
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
-        log.info("campaign: local dask cluster, %d worker processes", workers)
-        yield client
+    # dask's own INFO lines (scheduler, nannies, connections) are not the user's business, and
+    # a failing task is reported here, naming its survey: the workers log nothing below
+    # CRITICAL (their "Compute Failed" would print the task's traceback)
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(max(logging.WARNING, quiet.getEffectiveLevel()))
+    try:
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None, silence_logs=logging.CRITICAL) as cluster, \
+                Client(cluster) as client:
+            log.info("campaign: local dask cluster, %d worker processes", workers)
+            yield client
+    finally:
+        quiet.setLevel(level)
+
+
+def member_results(futures: dict, what: str, folders: dict | None = None) -> dict:
+    """The results of per-member futures (name -> future), in order. A member's failure is
+    raised as the same kind of error with the member named: bad input as
+    :class:`~vgrav.surveys.errors.InputError`, a solve that failed as
+    :class:`~vgrav.pipeline.solution.SolveFailed`."""
+    from vgrav.pipeline.solution import SolveFailed
+
+    out = {}
+    for name, fut in futures.items():
+        where = f"campaign member {name}"
+        if folders and name in folders:
+            where += f" ({folders[name]}, {what})"
+        else:
+            where += f" ({what})"
+        try:
+            out[name] = fut.result()
+        except InputError as exc:
+            raise InputError([f"{where}: {m}" for m in exc.messages]) from None
+        except SolveFailed as exc:
+            raise SolveFailed(f"{where}: {exc}") from None
+    return out
 
 
 def extent_task(survey_dir: str, config):
