@@ -62,8 +62,15 @@ def member_results(futures: dict, what: str, folders: dict | None = None) -> dic
     raised as the same kind of error with the member named: bad input as
     :class:`~vgrav.surveys.errors.InputError`, a solve that failed as
     :class:`~vgrav.pipeline.solution.SolveFailed`."""
+    from distributed import as_completed
+
     from vgrav.pipeline.solution import SolveFailed
 
+    # progress as the members finish (a campaign of long surveys runs for minutes)
+    names = {fut.key: name for name, fut in futures.items()}
+    for k, fut in enumerate(as_completed(list(futures.values())), start=1):
+        if fut.status == "finished":
+            log.info("campaign: %s: %s done (%d of %d)", names[fut.key], what, k, len(futures))
     out = {}
     for name, fut in futures.items():
         where = f"campaign member {name}"
