@@ -335,6 +335,8 @@ def test_cli_survey_folders_default_cluster(surveys, tmp_path):
     ('name = "x"\nmembers = ["A"]\n[layout]\ncrs = 32637\n', "[layout] missing key(s)"),
     ('name = "x"\nmembers = ["A"]\nreference_depth = "deep"\n', "reference_depth = 'deep'"),
     ('name = "x"\nmembers = ["A"]\nupdate_tolerance = -1\n', "update_tolerance = -1.0"),
+    ('name = "x"\nmembers = ["A"]\nmax_merge_rounds = 0\n', "max_merge_rounds = 0"),
+    ('name = "x"\nmembers = ["A"]\nmerge_tolerance = "a"\n', "merge_tolerance = 'a'"),
     ('name = "x"\nmembers = [\n', "TOML syntax error"),
     ("#" * (2**20 + 1) + "\n", "larger than the limit"),  # bounded read, as survey.toml
 ])
@@ -377,3 +379,22 @@ def test_bad_member_exit_2_names_it(surveys, tmp_path, capfd):
     assert "campaign member B" in err and "depth.csv row 4" in err and "'abc'" in err
     assert "Traceback" not in err and "Compute Failed" not in err
     assert not (out / "products").exists()
+
+
+def test_iterated_merge_converges(surveys, tmp_path):
+    """Back-substitution and merge repeated (tolerances 0, two rounds): each round is a
+    Gauss-Newton step of the whole campaign, the second moves the field far less than the
+    first."""
+    camp = tmp_path / "camp"
+    camp.mkdir()
+    (camp / "campaign.toml").write_text(
+        f'name = "iter"\nmembers = {json.dumps([str(surveys / "A"), str(surveys / "B")])}\n'
+        "merge_tolerance = 0.0\nupdate_tolerance = 0.0\nmax_merge_rounds = 2\n",
+        encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["campaign", str(camp), "--out", str(out), "-q", "--no-report"]) == 0
+    steps = json.loads((out / "products" / "summary.json").read_text())[
+        "back_substitution"]["iterations"]
+    assert [s["merge"] for s in steps] == [1, 2, 3]
+    first, second = steps[1]["max_change_sigma"], steps[2]["max_change_sigma"]
+    assert first < 0.5 and second < 0.2 * first, (first, second)

@@ -29,8 +29,8 @@ import numpy as np
 from vgrav.factors.field_information import FieldInformation, field_information_family
 from vgrav.pipeline.campaign.contribution import Contribution, contribution_from_solve
 
-__all__ = ["UPDATED", "campaign_run_config", "node_sigmas", "others_information", "staleness",
-           "update_key", "update_survey"]
+__all__ = ["UPDATED", "base_key", "campaign_run_config", "node_sigmas", "others_information",
+           "staleness", "update_key", "update_survey"]
 
 COMPONENTS = ("dg", "xi", "eta")
 
@@ -59,15 +59,21 @@ def others_information(contribs, index: int) -> tuple[np.ndarray, np.ndarray]:
     return info, eta
 
 
+def base_key(contrib: Contribution) -> str:
+    """The survey's own key (files, configuration, layout) of a contribution, refreshed or
+    not."""
+    return contrib.key.split(" update ")[0]
+
+
 def update_key(contrib: Contribution, info: np.ndarray, eta: np.ndarray,
                statistics: dict) -> str:
     """What a back-substitution depends on: the survey's own key, the others' information and
     the campaign statistics."""
-    h = hashlib.sha256(contrib.key.encode())
+    h = hashlib.sha256(base_key(contrib).encode())
     h.update(np.ascontiguousarray(info).tobytes())
     h.update(np.ascontiguousarray(eta).tobytes())
     h.update(repr(sorted(statistics.items())).encode())
-    return f"{contrib.key} update {h.hexdigest()[:16]}"
+    return f"{base_key(contrib)} update {h.hexdigest()[:16]}"
 
 
 def update_survey(survey_dir: str, *, runner, contrib: Contribution, others: tuple, config,

@@ -127,20 +127,30 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
         t2 = time.perf_counter()
         merged = merge(ordered, layout, config.field)
         t_merge = time.perf_counter() - t2
-        updated, iterations, t_update = [], [], 0.0
-        if tracks:
+        updated, iterations, t_update = [], [{"merge": 1, "max_change_sigma": None}], 0.0
+        solved_now: set[str] = set()
+        while tracks:
+            # back-substitute every member at the current merged field, merge the refreshed
+            # contributions: one Gauss-Newton step of the whole campaign per round
             t3 = time.perf_counter()
             updated = _back_substitute(client, spec, out, ordered, merged, layout, config,
                                        write=write, runner=runner)
-            t_update = time.perf_counter() - t3
+            t_update += time.perf_counter() - t3
+            solved_now |= {n for (_, done, _), n in zip(updated, spec.members, strict=True)
+                           if done}
             refreshed = [u for u, _, _ in updated]
             t4 = time.perf_counter()
-            second = merge(refreshed, layout, config.field)
+            step = merge(refreshed, layout, config.field)
             t_merge += time.perf_counter() - t4
-            iterations = _iteration_record(merged, second, layout, refreshed)
-            log.info("campaign: second merge from the back-substituted surveys: largest "
-                     "change of a source %.2e of its sigma", iterations[-1]["max_change_sigma"])
-            ordered, merged = refreshed, second
+            iterations.append(_iteration_record(merged, step, layout, refreshed,
+                                                len(iterations) + 1))
+            moved = iterations[-1]["max_change_sigma"]
+            log.info("campaign: merge %d from the back-substituted surveys: largest change "
+                     "of a field parameter %.3f of its sigma (tolerance %.3f)",
+                     len(iterations), moved, spec.merge_tolerance)
+            ordered, merged = refreshed, step
+            if moved < spec.merge_tolerance or len(iterations) > spec.max_merge_rounds:
+                break
     t2 = time.perf_counter()
     covered = covered_nodes(layout, [c.line_xy for c in ordered])
     frac = config.map.constrained_fraction
@@ -154,11 +164,12 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
     result = CampaignResult(spec=spec, layout=layout, contributions=ordered, merged=merged,
                             map_product=product, level=level, covered=covered,
                             solved=list(futures), reused=reused, surveys=surveys,
-                            updated=[n for (_, done, _), n in zip(updated, spec.members,
-                                                                  strict=False) if done],
+                            updated=[n for n in spec.members if n in solved_now],
                             kept={n: moved for (_, done, moved), n in zip(
-                                updated, spec.members, strict=False) if not done},
-                            iterations=iterations, tracks=tracks, seconds=seconds)
+                                updated, spec.members, strict=False)
+                                if not done and n not in solved_now},
+                            iterations=iterations if tracks else [], tracks=tracks,
+                            seconds=seconds)
     if write:
         from vgrav.pipeline.campaign.products import write_campaign_products
 
@@ -180,6 +191,7 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
     """
     from vgrav.pipeline.campaign.backsub import (
         UPDATED,
+        base_key,
         node_sigmas,
         others_information,
         staleness,
@@ -205,7 +217,7 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
                 saved = Contribution.load(path)
             except (OSError, ValueError, KeyError) as exc:
                 log.warning("campaign: %s unreadable (%s); back-substituting again", path, exc)
-        if saved is not None and saved.key.split(" update ")[0] == c.key:
+        if saved is not None and base_key(saved) == base_key(c):
             if saved.key == key:
                 results[i] = (saved, False, 0.0)
                 continue
@@ -240,17 +252,16 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
     return results
 
 
-def _iteration_record(first, second, layout, contribs) -> list[dict]:
-    """How far the second merge moved the field: per parameter in its own sigma, and the
-    level parameters in mGal."""
-    d = second.theta - first.theta
-    sig = np.sqrt(np.clip(np.diag(second.cov), 1e-300, None))
+def _iteration_record(before, after, layout, contribs, number: int) -> dict:
+    """How far merge ``number`` moved the field from the one before: the largest change of a
+    parameter in its own sigma, and the level parameters' change in mGal."""
+    d = after.theta - before.theta
+    sig = np.sqrt(np.clip(np.diag(after.cov), 1e-300, None))
     n_src = layout.layer.n
-    return [{"merge": 1, "max_change_sigma": None},
-            {"merge": 2, "max_change_sigma": float(np.max(np.abs(d) / sig)),
-             "level_change_mgal": [float(v) for v in d[n_src:n_src + 3]],
-             "max_schur_gradient_norm": float(max(np.linalg.norm(c.gradient)
-                                                  for c in contribs))}]
+    return {"merge": number, "max_change_sigma": float(np.max(np.abs(d) / sig)),
+            "level_change_mgal": [float(v) for v in d[n_src:n_src + 3]],
+            "max_schur_gradient_norm": float(max(np.linalg.norm(c.gradient)
+                                                 for c in contribs))}
 
 
 def _per_survey(contribs, layout, config, merged, product, frac) -> dict:

@@ -8,6 +8,9 @@
     update_tolerance = 0.1                  # optional: keep a survey's back-substitution while
                                             # the merged map moved by less than this many of
                                             # its sigmas on the survey's nodes (0: always redo)
+    merge_tolerance = 0.1                   # optional: back-substitute and merge again until a
+    max_merge_rounds = 3                    # merge moves no field parameter by more than this
+                                            # many of its sigmas, at most this many rounds
 
     [layout]                                # optional: fixes the grid and the source layers
     crs = "EPSG:32637"
@@ -34,9 +37,13 @@ from vgrav.surveys.toml_file import load_toml
 __all__ = ["CampaignSpec", "LayoutSpec", "load_campaign"]
 
 CAMPAIGN_TOML = "campaign.toml"
-_TOP_KEYS = {"name", "members", "reference_depth", "layout", "update_tolerance"}
+_TOP_KEYS = {"name", "members", "reference_depth", "layout", "update_tolerance",
+             "merge_tolerance", "max_merge_rounds"}
 #: default of campaign.toml ``update_tolerance`` (sigmas of the merged map)
 UPDATE_TOLERANCE = 0.1
+#: defaults of ``merge_tolerance`` (sigmas of a field parameter) and ``max_merge_rounds``
+MERGE_TOLERANCE = 0.1
+MAX_MERGE_ROUNDS = 3
 _LAYOUT_KEYS = {"crs", "bounds", "spacing", "reference_depth", "max_depth",
                 "sea_surface_height", "ellipsoid"}
 
@@ -62,6 +69,8 @@ class CampaignSpec:
     layout: LayoutSpec | None = None
     source: str = ""
     update_tolerance: float = UPDATE_TOLERANCE
+    merge_tolerance: float = MERGE_TOLERANCE
+    max_merge_rounds: int = MAX_MERGE_ROUNDS
 
 
 def _number(value, where: str, *, positive: bool = False) -> float:
@@ -177,6 +186,14 @@ def _from_toml(path: Path) -> CampaignSpec:
     tol = _number(tol, f"{src}: update_tolerance")
     if tol < 0:
         raise InputError(f"{src}: update_tolerance = {tol!r}: expected a number >= 0")
+    mtol = _number(data.get("merge_tolerance", MERGE_TOLERANCE), f"{src}: merge_tolerance")
+    if mtol < 0:
+        raise InputError(f"{src}: merge_tolerance = {mtol!r}: expected a number >= 0")
+    rounds = data.get("max_merge_rounds", MAX_MERGE_ROUNDS)
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or not 1 <= rounds <= 20:
+        raise InputError(f"{src}: max_merge_rounds = {rounds!r}: expected a whole number "
+                         "from 1 to 20")
     return CampaignSpec(name=name.strip(), members=_member_names(folders),
                         reference_depth=ref_depth, layout=layout, source=src,
-                        update_tolerance=tol)
+                        update_tolerance=tol, merge_tolerance=mtol,
+                        max_merge_rounds=rounds)
