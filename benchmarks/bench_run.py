@@ -11,7 +11,7 @@ and the peak RSS of that run alone); the stage times come from products/summary.
 run first compiles (or loads) the numba kernels and is not timed. Usage::
 
     .venv/bin/python benchmarks/bench_run.py [--cases demo scaling cold-start]
-        [--hours 1 2 4 8] [--repeat N] [--write-docs]
+        [--hours 1 2 4 8 [24]] [--repeat N] [--write-docs]
 
 With ``--write-docs`` the results replace the ``## vgrav run`` section of docs/benchmarks.md.
 Targets (issue 4): tsl-reference <= 120 s wall and <= 6 GB peak, demo <= 60 s; issue 7:
@@ -75,6 +75,9 @@ SCALING: dict[int, Case] = {
     8: Case("tsl-reference (8 h)", BASE, {},
             "tsl-reference as bundled: 6 tacks x 2.6 km, 2 ties x 2.5 km, surfacing every 3 "
             "tacks"),
+    # issue 14's linear-cost check: three times the lines of the 8 h survey and more
+    24: Case("24 h", BASE, {"lines": {"tack_count": 25, "tie_length": 7600.0}},
+             "25 tacks x 2.6 km, 2 ties x 7.6 km across them, surfacing every 3 tacks"),
 }
 DEMO = Case("demo", "demo", {}, "bundled demo")
 
@@ -305,7 +308,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", nargs="*", default=["demo", "scaling", "cold-start"],
                         choices=["demo", "scaling", "cold-start"])
-    parser.add_argument("--hours", nargs="*", type=int, default=list(SCALING),
+    parser.add_argument("--hours", nargs="*", type=int, default=[1, 2, 4, 8],
                         choices=list(SCALING), help="points of the scaling series")
     parser.add_argument("--repeat", type=int, default=1, help="runs per case")
     parser.add_argument("--no-warmup", action="store_true",
