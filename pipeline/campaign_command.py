@@ -44,8 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a campaign folder (campaign.toml) or several survey folders")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="a running dask scheduler (tcp://host:port); default: an "
-                             "in-process cluster")
+                        help="a running dask scheduler (tcp://host:port); default: a "
+                             "local cluster of one worker process per core")
     parser.add_argument("--config", type=Path, default=None,
                         help="processing configuration (TOML), as for 'vgrav run'")
     parser.add_argument("--no-report", action="store_true",

@@ -11,9 +11,10 @@ products set (``OUT/surveys/NAME/products``: track.csv, sensors.csv, residuals.c
 summary.json with a ``campaign`` block), as ``vgrav run`` does.
 
 The same solve also gives the survey's contribution at its new linearisation point (the other
-surveys' factor taken out again), so a second merge of these refreshed contributions is one
-Gauss-Newton step of the whole campaign: the change of the merged map between the two merges
-measures what the linearisation left (summary.json ``campaign.iterations``).
+surveys' factor taken out again), so a merge of these refreshed contributions is one more
+Gauss-Newton step of the whole campaign; :func:`vgrav.pipeline.campaign.run.run_campaign`
+repeats the two until a merge moves the field by less than the tolerance (summary.json
+``back_substitution.iterations``).
 """
 
 from __future__ import annotations
