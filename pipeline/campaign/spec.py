@@ -8,7 +8,7 @@
     update_tolerance = 0.1                  # optional: keep a survey's back-substitution while
                                             # the merged map moved by less than this many of
                                             # its sigmas on the survey's nodes (0: always redo)
-    merge_tolerance = 0.1                   # optional: back-substitute and merge again until a
+    merge_tolerance = 0.25                  # optional: back-substitute and merge again until a
     max_merge_rounds = 3                    # merge moves no field parameter by more than this
                                             # many of its sigmas, at most this many rounds
 
@@ -42,7 +42,7 @@ _TOP_KEYS = {"name", "members", "reference_depth", "layout", "update_tolerance",
 #: default of campaign.toml ``update_tolerance`` (sigmas of the merged map)
 UPDATE_TOLERANCE = 0.1
 #: defaults of ``merge_tolerance`` (sigmas of a field parameter) and ``max_merge_rounds``
-MERGE_TOLERANCE = 0.1
+MERGE_TOLERANCE = 0.25
 MAX_MERGE_ROUNDS = 3
 _LAYOUT_KEYS = {"crs", "bounds", "spacing", "reference_depth", "max_depth",
                 "sea_surface_height", "ellipsoid"}
