@@ -104,7 +104,6 @@ def update_survey(survey_dir: str, *, runner, contrib: Contribution, others: tup
                 "back_substitution": True, **(extra_meta or {})}
         held["contribution"] = contribution_from_solve(
             js, name=contrib.name, key=cache_key, line_xy=contrib.line_xy, meta=meta, minus=fi)
-        held["iterations"] = int(res.iterations)
 
     start = None
     if contrib.values:
