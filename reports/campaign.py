@@ -20,7 +20,6 @@ between-survey raw means show how far the surveys' own levels disagree before th
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from collections.abc import Mapping
@@ -32,7 +31,15 @@ import pandas as pd
 from vgrav.pipeline.crossovers.coe import COMPONENTS, crossover_errors
 from vgrav.pipeline.crossovers.crossings import find_crossings
 from vgrav.reports import html as H
-from vgrav.reports.products import project_track, read_lines, read_map, read_track
+from vgrav.reports.products import (
+    _stage_track,
+    project_track,
+    read_lines,
+    read_map,
+    read_summary,
+    read_track,
+)
+from vgrav.reports.report import _update_summary
 from vgrav.reports.statistics import summarize
 
 __all__ = ["CampaignReport", "build_campaign_report", "campaign_tracks", "pair_statistics"]
@@ -53,16 +60,6 @@ class CampaignReport:
 
     def __init__(self, **kw):
         self.__dict__.update(kw)
-
-
-def _stage(track: pd.DataFrame, suffix: str) -> pd.DataFrame | None:
-    cols = [f"{c}_{suffix}" for c in COMPONENTS]
-    if not all(c in track.columns for c in cols):
-        return None
-    out = track[["t", "line_id"]].copy()
-    for c in COMPONENTS:
-        out[c] = track[f"{c}_{suffix}"]
-    return out
 
 
 def campaign_tracks(surveys_dir: Path, members: list[str], crs) -> dict[str, pd.DataFrame]:
@@ -156,7 +153,7 @@ def find_campaign_crossovers(tracks: Mapping[str, pd.DataFrame], options: Mappin
         offset = float(t["t"].max()) + 1e6
         parts.append(t)
         for suffix, acc in (("raw", stages_raw), ("line", stages_adj)):
-            st = _stage(t, suffix)
+            st, _ = _stage_track(t, suffix, "track.csv")
             if st is not None:
                 acc.append(st)
     all_rows = pd.concat(parts, ignore_index=True)
@@ -234,13 +231,14 @@ def build_campaign_report(products_dir: str | Path, surveys_dir: str | Path, *,
 
     ``options`` are :func:`~vgrav.pipeline.crossovers.crossings.find_crossings` options
     (default: its own). With ``write_summary`` the statistics are added to summary.json as
-    ``crossovers``.
+    ``crossovers`` and the report's time as ``timing.report_seconds``, as
+    :func:`vgrav.reports.report.build_report` does for one survey.
     """
     from vgrav.pipeline.products.files import CROSSOVERS_CSV
 
     t0 = time.perf_counter()
     products_dir = Path(products_dir)
-    summary = json.loads((products_dir / "summary.json").read_text(encoding="utf-8"))
+    summary = read_summary(products_dir / "summary.json")
     grid = read_map(products_dir)
     crs = grid.crs if grid is not None else summary["layout"]["crs"]
     members = list(summary.get("members", []))
@@ -287,15 +285,10 @@ def build_campaign_report(products_dir: str | Path, surveys_dir: str | Path, *,
     H.write_html(products_dir / "report.html", text)
     seconds = time.perf_counter() - t0
     block = {"n": n_all, "n_between": n_between,
-             "pairs": json.loads(pairs.to_json(orient="records")) if len(pairs) else [],
-             "survey_offsets": (json.loads(offsets.to_json(orient="records"))
-                                if len(offsets) else []),
-             "report_seconds": seconds}
-    if write_summary:
-        summary["crossovers"] = block
-        (products_dir / "summary.json").write_text(
-            json.dumps(summary, indent=2, ensure_ascii=False, allow_nan=False) + "\n",
-            encoding="utf-8")
+             "pairs": pairs.to_dict(orient="records"),
+             "survey_offsets": offsets.to_dict(orient="records")}
+    if write_summary:  # as the single survey's report: crossovers and timing.report_seconds
+        _update_summary(products_dir / "summary.json", block, {"total": seconds})
     log.info("campaign report: %d crossovers (%d between surveys) in %.1f s", n_all,
              n_between, seconds)
     return CampaignReport(table=table, pairs=pairs, offsets=offsets, block=block,
