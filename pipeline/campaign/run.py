@@ -65,15 +65,17 @@ def campaign_layout(spec: CampaignSpec, config, client) -> FieldLayout:
                          reference_depth=spec.reference_depth)
 
 
-def _saved(path: Path, key: str) -> Contribution | None:
+def _saved(path: Path, key: str | None = None) -> Contribution | None:
+    """The contribution saved at ``path`` (with ``key``: only if it was made for that key);
+    None if there is none or it cannot be read (then it is made again)."""
     if not path.is_file():
         return None
     try:
         c = Contribution.load(path)
     except (OSError, ValueError, KeyError) as exc:
-        log.warning("campaign: %s unreadable (%s); solving again", path, exc)
+        log.warning("campaign: %s unreadable (%s); making it again", path, exc)
         return None
-    return c if c.key == key else None
+    return c if key is None or c.key == key else None
 
 
 def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = None,
@@ -152,7 +154,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, config_path: Path | None = No
             if moved < spec.merge_tolerance or len(iterations) > spec.max_merge_rounds:
                 break
     t2 = time.perf_counter()
-    covered = covered_nodes(layout, [c.line_xy for c in ordered])
+    covered = covered_nodes(layout.grid, [c.line_xy for c in ordered])
     frac = config.map.constrained_fraction
     product, level = field_map(layout, config.field, merged.statistics, merged.theta,
                                merged.cov, covered, constrained_fraction=frac)
@@ -208,15 +210,10 @@ def _back_substitute(client, spec: CampaignSpec, out: Path, contribs, merged, la
         key = update_key(c, *others, merged.statistics)
         path = out / SURVEYS_DIR / name / UPDATED
         products = out / SURVEYS_DIR / name / PRODUCTS_DIR
-        mask = covered_nodes(layout, [c.line_xy])
+        mask = covered_nodes(layout.grid, [c.line_xy])
         now, _ = field_map(layout, config.field, merged.statistics, merged.theta, merged.cov,
                            mask, constrained_fraction=frac)
-        saved = None
-        if (products / "summary.json").is_file() and path.is_file():
-            try:
-                saved = Contribution.load(path)
-            except (OSError, ValueError, KeyError) as exc:
-                log.warning("campaign: %s unreadable (%s); back-substituting again", path, exc)
+        saved = _saved(path) if (products / "summary.json").is_file() else None
         if saved is not None and base_key(saved) == base_key(c):
             if saved.key == key:
                 results[i] = (saved, False, 0.0)
@@ -270,7 +267,7 @@ def _per_survey(contribs, layout, config, merged, product, frac) -> dict:
     n_src = layout.layer.n
     for c in contribs:
         theta, cov = survey_alone(c, merged.prior_sigma)
-        cov_nodes = covered_nodes(layout, [c.line_xy])
+        cov_nodes = covered_nodes(layout.grid, [c.line_xy])
         alone, lvl = field_map(layout, config.field, merged.statistics, theta, cov, cov_nodes,
                                constrained_fraction=frac)
         entry = {"folder": c.meta.get("folder"), "survey": c.meta.get("survey"),
