@@ -14,14 +14,11 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from vgrav.pipeline.evaluation.metrics import UNITS, evaluate
-from vgrav.pipeline.evaluation.truth import read_table, read_truth
+from vgrav.pipeline.evaluation.truth import read_lines, read_truth
 from vgrav.surveys.errors import InputError
-
-if TYPE_CHECKING:
-    import pandas as pd
 
 __all__ = ["EVALUATION_JSON", "add_arguments", "main", "resolve_inputs"]
 
@@ -71,19 +68,6 @@ def resolve_inputs(target: str | os.PathLike, truth: str | os.PathLike | None = 
             raise InputError(f"--truth {truth_dir}: no such folder")
     out = Path(json_path) if json_path is not None else products / EVALUATION_JSON
     return products, truth_dir, out, survey
-
-
-def _read_lines(products: Path, survey: Path | None) -> pd.DataFrame | None:
-    from vgrav.surveys.columns import LINES
-
-    for folder in (products, survey):
-        if folder is None:
-            continue
-        frame = read_table(folder, "lines", LINES, required=False, sorted_t=False,
-                           text_columns=("line_id", "kind"))
-        if frame is not None:
-            return frame
-    return None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -169,7 +153,7 @@ def main(args: argparse.Namespace) -> int:
                                                                args.json_path)
     products = read_products(products_dir)
     truth = read_truth(truth_dir)
-    lines = _read_lines(products_dir, survey)
+    lines = read_lines(products_dir, survey)
     result = evaluate(products, truth, cover_distance_m=args.cover_distance, lines=lines)
     with atomic_path(json_out) as tmp:
         tmp.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")

@@ -89,7 +89,7 @@ def test_one_survey_equals_run(surveys):
     merged = merge([contrib], layout, config.field)
     assert np.array_equal(merged.prior_sigma, contrib.prior_sigma)
     product, _ = field_map(layout, config.field, merged.statistics, merged.theta, merged.cov,
-                           covered_nodes(layout, [xy]),
+                           covered_nodes(layout.grid, [xy]),
                            constrained_fraction=config.map.constrained_fraction)
     ref = sol.map_product
     assert product.grid == ref.grid
@@ -171,7 +171,7 @@ def test_merged_sigma_below_each_survey(pair):
     contribs = [c for _, c in solved]
     merged = merge(contribs, layout, config.field)
     frac = config.map.constrained_fraction
-    covers = [covered_nodes(layout, [c.line_xy]) for c in contribs]
+    covers = [covered_nodes(layout.grid, [c.line_xy]) for c in contribs]
     both = covers[0] & covers[1]
     assert both.sum() >= 4
     merged_map, _ = field_map(layout, config.field, merged.statistics, merged.theta, merged.cov,

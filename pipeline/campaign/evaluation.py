@@ -20,7 +20,7 @@ import numpy as np
 
 from vgrav.pipeline.campaign.merge import covered_nodes, field_map, survey_alone
 from vgrav.pipeline.evaluation.metrics import error_stats
-from vgrav.pipeline.evaluation.truth import read_truth
+from vgrav.pipeline.evaluation.truth import read_lines, read_truth
 from vgrav.surveys.errors import InputError
 
 __all__ = ["campaign_truth", "evaluate_campaign"]
@@ -77,7 +77,7 @@ def evaluate_campaign(result, config, folders: list[Path] | None = None) -> dict
     truth, spread = campaign_truth(layout.grid, folders)
     has_truth = np.isfinite(truth["dg"])
     merged_mask = result.covered & product.constrained.ravel() & has_truth
-    own = [covered_nodes(layout, [c.line_xy]) for c in result.contributions]
+    own = [covered_nodes(layout.grid, [c.line_xy]) for c in result.contributions]
     count = np.sum(own, axis=0)
     out: dict[str, Any] = {"truth_spread": spread,
                            "merged": _stats(product, truth, merged_mask),
@@ -97,18 +97,21 @@ def evaluate_campaign(result, config, folders: list[Path] | None = None) -> dict
     return out
 
 
+def _part(st: dict, comp: str) -> str:
+    """``dg 0.18 mGal z 0.54`` (``xi 0.50" z 1.18``) of one component's error statistics."""
+    if st["rms"] is None:
+        return f"{comp} -"
+    unit = " mGal" if comp == "dg" else '"'
+    z = st["rms_normalized"]
+    return f"{comp} {st['rms']:.2f}{unit}" + (f" z {z:.2f}" if z is not None else "")
+
+
 def evaluation_lines(ev: dict[str, Any]) -> list[str]:
     """A few lines for the terminal: rms error and z of the merged map and of each survey."""
     def fmt(s: dict) -> str:
-        parts = []
-        for c, unit in (("dg", "mGal"), ("xi", '"'), ("eta", '"')):
-            st = s[c]
-            if st["rms"] is None:
-                return "no nodes"
-            z = st["rms_normalized"]
-            parts.append(f"{c} {st['rms']:.2f}{'' if unit == chr(34) else ' '}{unit}"
-                         f" z {z:.2f}" if z is not None else f"{c} {st['rms']:.2f}")
-        return ", ".join(parts) + f" ({s['n_nodes']} nodes)"
+        if any(s[c]["rms"] is None for c in COMPONENTS):
+            return "no nodes"
+        return ", ".join(_part(s[c], c) for c in COMPONENTS) + f" ({s['n_nodes']} nodes)"
 
     lines = [f"merged map error: {fmt(ev['merged'])}"]
     for name, s in ev["surveys"].items():
@@ -146,6 +149,8 @@ def evaluate_campaign_products(products_dir: Path) -> dict[str, Any]:
     import json
     import types
 
+    import pyproj
+
     from vgrav.factors.grid import MapGrid
     from vgrav.pipeline.campaign.contribution import Contribution
     from vgrav.pipeline.campaign.run import CONTRIBUTION, SURVEYS_DIR
@@ -156,8 +161,6 @@ def evaluate_campaign_products(products_dir: Path) -> dict[str, Any]:
     products_dir = Path(products_dir)
     summary = json.loads((products_dir / "summary.json").read_text(encoding="utf-8"))
     lay = summary["layout"]
-    import pyproj
-
     grid = MapGrid(pyproj.CRS.from_user_input(lay["crs"]), float(lay["x0"]), float(lay["y0"]),
                    float(lay["spacing"]), int(lay["nx"]), int(lay["ny"]))
     ds = open_map(products_dir)
@@ -178,11 +181,7 @@ def evaluate_campaign_products(products_dir: Path) -> dict[str, Any]:
             line_xy.append(Contribution.load(path).line_xy)
     truth, spread = campaign_truth(grid, list(folders.values()))
     has_truth = np.isfinite(truth["dg"])
-    pts = np.concatenate(line_xy) if line_xy else np.zeros((0, 2))
-    from vgrav.pipeline.joint.field_products import nodes_near_lines
-
-    covered = (nodes_near_lines(grid, pts[:, 0], pts[:, 1], 0.75 * grid.spacing)
-               if pts.size else np.ones(grid.n_nodes, bool))
+    covered = covered_nodes(grid, line_xy) if line_xy else np.ones(grid.n_nodes, bool)
     out: dict[str, Any] = {"campaign": summary.get("campaign"), "truth_spread": spread,
                            "merged": _stats(product, truth, covered & constrained & has_truth),
                            "surveys": {}}
@@ -190,31 +189,16 @@ def evaluate_campaign_products(products_dir: Path) -> dict[str, Any]:
         prod = surveys_dir / name / "products"
         if not (prod / "summary.json").is_file():
             continue
-        from vgrav.pipeline.evaluation.truth import read_truth
-
         ev = evaluate(read_products(prod), read_truth(folder / "truth"),
-                      lines=_lines(prod))
+                      lines=read_lines(prod))
         out["surveys"][name] = {"products": str(prod), "map": ev["map"], "track": ev["track"],
                                 "sensors": ev["sensors"]}
     return out
 
 
-def _lines(products: Path):
-    from vgrav.pipeline.evaluation.truth import read_table
-    from vgrav.surveys.columns import LINES
-
-    return read_table(products, "lines", LINES, required=False, sorted_t=False,
-                      text_columns=("line_id", "kind"))
-
-
 def campaign_evaluation_lines(ev: dict[str, Any]) -> list[str]:
     """Terminal lines of :func:`evaluate_campaign_products`."""
-    def part(s, c):
-        z = s["rms_normalized"]
-        unit = " mGal" if c == "dg" else '"'
-        return (f"{c} {s['rms']:.2f}{unit}" + (f" z {z:.2f}" if z is not None else "")
-                if s["rms"] is not None else f"{c} -")
-
+    part = _part
     m = ev["merged"]
     lines = [f"merged map error ({m['n_nodes']} covered nodes): "
              + ", ".join(part(m[c], c) for c in COMPONENTS)]

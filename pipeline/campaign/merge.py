@@ -18,6 +18,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from vgrav.factors.earth.ellipsoids import ELLIPSOIDS
+from vgrav.factors.grid import MapGrid
 from vgrav.pipeline.joint.field_products import map_product, nodes_near_lines
 from vgrav.pipeline.joint.field_setup import FieldConfig, FieldSetup
 from vgrav.pipeline.joint.layout import FieldLayout
@@ -99,9 +100,9 @@ def _field_setup(layout: FieldLayout, config: FieldConfig, water: float) -> Fiel
                       source_sigma=np.asarray(config.source_sigma, float)[layout.layer.layer])
 
 
-def covered_nodes(layout: FieldLayout, line_xy: Sequence[np.ndarray]) -> np.ndarray:
-    """Nodes within 0.75 grid spacing of any survey's tack and tie keyframes."""
-    grid = layout.grid
+def covered_nodes(grid: MapGrid, line_xy: Sequence[np.ndarray]) -> np.ndarray:
+    """Nodes of ``grid`` (flat) within 0.75 grid spacing of any survey's tack and tie
+    keyframes (``line_xy``: product-CRS positions per survey)."""
     pts = np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in line_xy])
     if not pts.size:
         return np.zeros(grid.n_nodes, bool)

@@ -16,7 +16,7 @@ from vgrav.surveys.errors import InputError
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["Truth", "TruthMap", "read_table", "read_truth"]
+__all__ = ["Truth", "TruthMap", "read_lines", "read_table", "read_truth"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,3 +153,18 @@ def read_truth(truth_dir: str | os.PathLike) -> Truth:
     sensors = read_table(directory, "sensors", ("t",), required=False)
     return Truth(directory=directory, trajectory=trajectory, track_field=track_field,
                  map=truth_map, sensors=sensors)
+
+
+def read_lines(*folders: Path | None) -> pd.DataFrame | None:
+    """lines.csv (or .parquet) of the first of ``folders`` that has one (a products folder,
+    then its survey folder); None if none has."""
+    from vgrav.surveys.columns import LINES
+
+    for folder in folders:
+        if folder is None:
+            continue
+        frame = read_table(folder, "lines", LINES, required=False, sorted_t=False,
+                           text_columns=("line_id", "kind"))
+        if frame is not None:
+            return frame
+    return None
