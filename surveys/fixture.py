@@ -34,7 +34,7 @@ from vgrav.surveys.fixture_checks import (
     check_site_gravity,
     fixture_file,
 )
-from vgrav.surveys.folder_files import read_bounded
+from vgrav.surveys.folder_files import read_bounded_text
 from vgrav.surveys.toml_file import load_toml
 
 __all__ = [
@@ -282,18 +282,11 @@ def _read_readings(path: Path, display: str, header: dict, errors: ErrorCollecto
     beta_deg = header["beta_deg"]
     n_turns = beta_deg.size
     try:
-        data, why = read_bounded(path, limit)
+        text = read_bounded_text(path, limit, display, errors)
     except OSError as exc:
         errors.add(f"{display}: cannot read ({exc.strerror or exc})")
         return None
-    if data is None:
-        errors.add(f"{display}: {why}")
-        return None
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        errors.add(f"{display} line {line}: not UTF-8 text")
+    if text is None:
         return None
     rows = list(csv.reader(io.StringIO(text, newline="")))
     if not rows:

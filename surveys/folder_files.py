@@ -28,7 +28,7 @@ from pathlib import Path, PurePath
 from typing import Literal
 
 __all__ = ["Entry", "describe_mode", "folder_problem", "inspect", "name_problem",
-           "read_bounded"]
+           "read_bounded", "read_bounded_text"]
 
 #: The text every containment problem ends with.
 INSIDE_RULE = "files named in survey.toml must be inside the survey folder"
@@ -212,3 +212,23 @@ def read_bounded(path: Path, max_bytes: int) -> tuple[bytes | None, str | None]:
 
 def _too_large(size: int, limit: int) -> str:
     return f"{size} bytes is larger than the limit of {limit} bytes for this file: refused"
+
+
+def read_bounded_text(path: Path, max_bytes: int, display: str, errors) -> str | None:
+    """A whole regular UTF-8 text file of at most ``max_bytes`` (:func:`read_bounded`; a
+    leading BOM, as some Windows editors write, dropped), or None with the problem added to
+    ``errors`` (an :class:`~vgrav.surveys.errors.ErrorCollector`) as one line starting with
+    ``display``: not a regular file, too large, not UTF-8 (line and byte). A file that
+    cannot be opened raises :class:`OSError`, as :func:`read_bounded`: its caller names it."""
+    data, why = read_bounded(Path(path), max_bytes)
+    if data is None:
+        errors.add(f"{display}: {why}")
+        return None
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        errors.add(f"{display} line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x})")
+        return None

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from vgrav.surveys.errors import ErrorCollector
-from vgrav.surveys.folder_files import read_bounded
+from vgrav.surveys.folder_files import read_bounded_text
 
 __all__ = ["MAX_TOML_BYTES", "load_toml"]
 
@@ -29,17 +29,8 @@ def load_toml(path: Path, display: str, errors: ErrorCollector, *,
     file) go to ``errors``, one line each starting with ``display``."""
     import tomllib
 
-    data, why = read_bounded(Path(path), max_bytes)
-    if data is None:
-        errors.add(f"{display}: {why}")
-        return None
-    if data.startswith(b"\xef\xbb\xbf"):  # a BOM, as some Windows editors write
-        data = data[3:]
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        errors.add(f"{display} line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x})")
+    text = read_bounded_text(path, max_bytes, display, errors)
+    if text is None:
         return None
     if not text.strip():
         errors.add(f"{display}: empty file")
