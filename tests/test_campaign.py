@@ -20,7 +20,7 @@ from vgrav.pipeline.cli import main
 from vgrav.pipeline.config import load_run_config
 from vgrav.pipeline.joint.inputs import survey_extent
 from vgrav.pipeline.joint.layout import shared_layout
-from vgrav.pipeline.joint.method import run_joint, solve_joint
+from vgrav.pipeline.joint.method import JointHooks, run_joint, solve_joint
 from vgrav.pipeline.preprocess.prepare import prepare
 from vgrav.surveys.reader import load_survey
 from vgrav.surveys.simulate import simulate
@@ -83,7 +83,7 @@ def test_one_survey_equals_run(surveys):
     sol = run_joint(prep, survey, config)
     layout = shared_layout([survey_extent(prep, survey)], config.field, margin=config.map.margin,
                            ellipsoid=prep.ellipsoid)
-    js = solve_joint(prep, survey, config, layout=layout)
+    js = solve_joint(prep, survey, config, hooks=JointHooks(layout=layout))
     xy = _line_xy(prep, js)
     contrib = contribution_from_solve(js, name="A", key="", line_xy=xy)
     merged = merge([contrib], layout, config.field)
@@ -111,7 +111,7 @@ def pair(surveys):
                            margin=config.map.margin, ellipsoid=loaded[0][1].ellipsoid)
     out = []
     for name, (survey, prep) in zip(("A", "B"), loaded, strict=True):
-        js = solve_joint(prep, survey, config, layout=layout)
+        js = solve_joint(prep, survey, config, hooks=JointHooks(layout=layout))
         out.append((js, contribution_from_solve(js, name=name, key="",
                                                 line_xy=_line_xy(prep, js))))
     return config, layout, out

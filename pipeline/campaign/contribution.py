@@ -182,14 +182,14 @@ def survey_contribution(survey_dir: str | Path, *, name: str, cache_key: str, co
                         path: str | Path | None = None) -> Contribution:
     """Load, preprocess and solve one survey on ``layout``; its contribution (saved to
     ``path`` when given). This is the campaign's per-survey task."""
-    from vgrav.pipeline.joint.method import solve_joint
+    from vgrav.pipeline.joint.method import JointHooks, solve_joint
     from vgrav.pipeline.preprocess.prepare import prepare
     from vgrav.surveys.reader import load_survey
 
     t0 = time.perf_counter()
     survey = load_survey(Path(survey_dir))
     prep = prepare(survey, config.preprocess)
-    js = solve_joint(prep, survey, config, layout=layout)
+    js = solve_joint(prep, survey, config, hooks=JointHooks(layout=layout))
     on_lines = np.isin(prep.key_line,
                        prep.lines.line_id[prep.lines.kind.isin(("tack", "tie"))])
     line_xy = np.column_stack([js.info["x_k"][on_lines], js.info["y_k"][on_lines]])

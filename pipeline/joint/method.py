@@ -211,22 +211,23 @@ class JointHooks:
 
 
 def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, notify=None,
-                layout=None, extra_families=(), initial_values=None) -> JointSolve:
-    """Build the survey's graph (on ``layout``, a campaign's shared field layout, if given;
-    with ``extra_families`` appended) and solve it: a first solve, the field statistics from
-    it, and the final solve."""
+                hooks: JointHooks | None = None) -> JointSolve:
+    """Build the survey's graph (with ``hooks``: on a campaign's shared layout, with extra
+    factors, from a given starting point) and solve it: a first solve, the field statistics
+    from it, and the final solve."""
+    hooks = hooks or JointHooks()
     notify = notify or (lambda name: None)
     notify("build_graph")
-    inputs, info = graph_inputs(prep, survey, config, layout=layout)
+    inputs, info = graph_inputs(prep, survey, config, layout=hooks.layout)
     # the DVL scale prior is the survey's own figure
     graph_cfg = dataclasses.replace(config.graph,
                                     dvl_scale_sigma=survey.config.dvl.scale_sigma)
     graph = build_graph(inputs, graph_cfg)
-    if extra_families:
-        graph = dataclasses.replace(graph, families=[*graph.families, *extra_families])
+    if hooks.extra_families:
+        graph = dataclasses.replace(graph, families=[*graph.families, *hooks.extra_families])
     notify("solve")
     first = config.field.first_solve_iterations if config.field.fit_statistics else None
-    start = graph.values
+    start, initial_values = graph.values, hooks.initial_values
     if initial_values is not None:
         if set(initial_values.keys()) == set(graph.values.keys()):
             start = initial_values
@@ -275,9 +276,7 @@ def run_joint(prep: Prepared, survey, config: RunConfig, *, progress=None,
 
 def _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hooks,
                raw_stage) -> Solution:
-    js = solve_joint(prep, survey, config, progress=progress, notify=timed,
-                     layout=hooks.layout, extra_families=tuple(hooks.extra_families),
-                     initial_values=hooks.initial_values)
+    js = solve_joint(prep, survey, config, progress=progress, notify=timed, hooks=hooks)
     stage["solve"] = time.perf_counter() - clock["t"]
     if hooks.on_solved is not None:
         hooks.on_solved(js)
