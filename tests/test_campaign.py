@@ -18,6 +18,7 @@ from vgrav.pipeline.campaign.contribution import contribution_from_solve, schur_
 from vgrav.pipeline.campaign.merge import covered_nodes, field_map, merge, survey_alone
 from vgrav.pipeline.cli import main
 from vgrav.pipeline.config import load_run_config
+from vgrav.pipeline.joint.field_products import line_keyframes_xy
 from vgrav.pipeline.joint.inputs import survey_extent
 from vgrav.pipeline.joint.layout import shared_layout
 from vgrav.pipeline.joint.method import JointHooks, run_joint, solve_joint
@@ -49,8 +50,7 @@ def _load(folder, config):
 
 
 def _line_xy(prep, js):
-    on = np.isin(prep.key_line, prep.lines.line_id[prep.lines.kind.isin(("tack", "tie"))])
-    return np.column_stack([js.info["x_k"][on], js.info["y_k"][on]])
+    return line_keyframes_xy(prep, js.info)
 
 
 def test_schur_complement_matches_dense():

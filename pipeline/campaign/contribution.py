@@ -182,6 +182,7 @@ def survey_contribution(survey_dir: str | Path, *, name: str, cache_key: str, co
                         path: str | Path | None = None) -> Contribution:
     """Load, preprocess and solve one survey on ``layout``; its contribution (saved to
     ``path`` when given). This is the campaign's per-survey task."""
+    from vgrav.pipeline.joint.field_products import line_keyframes_xy
     from vgrav.pipeline.joint.method import JointHooks, solve_joint
     from vgrav.pipeline.preprocess.prepare import prepare
     from vgrav.surveys.reader import load_survey
@@ -190,9 +191,7 @@ def survey_contribution(survey_dir: str | Path, *, name: str, cache_key: str, co
     survey = load_survey(Path(survey_dir))
     prep = prepare(survey, config.preprocess)
     js = solve_joint(prep, survey, config, hooks=JointHooks(layout=layout))
-    on_lines = np.isin(prep.key_line,
-                       prep.lines.line_id[prep.lines.kind.isin(("tack", "tie"))])
-    line_xy = np.column_stack([js.info["x_k"][on_lines], js.info["y_k"][on_lines]])
+    line_xy = line_keyframes_xy(prep, js.info)
     res = js.result
     meta = {"survey": survey.config.survey.name, "folder": str(survey_dir),
             "converged": bool(res.converged), "iterations": int(res.iterations),

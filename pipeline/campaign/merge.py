@@ -18,12 +18,11 @@ import numpy as np
 import scipy.linalg as sla
 
 from vgrav.factors.earth.ellipsoids import ELLIPSOIDS
-from vgrav.factors.grid import MapGrid
-from vgrav.pipeline.joint.field_products import map_product, nodes_near_lines
+from vgrav.pipeline.joint.field_products import covered_nodes, map_product
 from vgrav.pipeline.joint.field_setup import FieldConfig, FieldSetup
 from vgrav.pipeline.joint.layout import FieldLayout
 
-__all__ = ["MergedField", "campaign_statistics", "field_map", "merge"]
+__all__ = ["MergedField", "campaign_statistics", "covered_nodes", "field_map", "merge"]
 
 
 @dataclasses.dataclass
@@ -98,15 +97,6 @@ def _field_setup(layout: FieldLayout, config: FieldConfig, water: float) -> Fiel
                       h_ref=layout.h_ref, reference_depth=layout.reference_depth,
                       sea_level=None, config=config,
                       source_sigma=np.asarray(config.source_sigma, float)[layout.layer.layer])
-
-
-def covered_nodes(grid: MapGrid, line_xy: Sequence[np.ndarray]) -> np.ndarray:
-    """Nodes of ``grid`` (flat) within 0.75 grid spacing of any survey's tack and tie
-    keyframes (``line_xy``: product-CRS positions per survey)."""
-    pts = np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in line_xy])
-    if not pts.size:
-        return np.zeros(grid.n_nodes, bool)
-    return nodes_near_lines(grid, pts[:, 0], pts[:, 1], 0.75 * grid.spacing)
 
 
 def field_map(layout: FieldLayout, field_config: FieldConfig, stats: dict, theta: np.ndarray,

@@ -31,7 +31,8 @@ from vgrav.factors.field_sources import level_basis, source_kernel
 from vgrav.pipeline.joint.field_setup import FieldSetup
 from vgrav.pipeline.solution import MapProduct
 
-__all__ = ["FieldLevel", "map_product", "nodes_near_lines", "reference_departure",
+__all__ = ["FieldLevel", "covered_nodes", "line_keyframes_xy", "map_product",
+           "nodes_near_lines", "reference_departure",
            "track_field"]
 
 COMPONENTS = ("dg", "xi", "eta")
@@ -58,6 +59,22 @@ def _local_from_o(lat, lon, rot_eo) -> np.ndarray:
 def _components(dist_enu_mgal, lat, lon, h, ell):
     gamma = normal_gravity_enu(lat, lon, h, ell)
     return disturbance_to_components(dist_enu_mgal * MGAL, gamma), np.linalg.norm(gamma, axis=-1)
+
+
+def line_keyframes_xy(prep, info: dict) -> np.ndarray:
+    """(m, 2) product-CRS positions of the keyframes on tack and tie lines (``info``: the
+    graph inputs' ``x_k, y_k``)."""
+    on = np.isin(prep.key_line, prep.lines.line_id[prep.lines.kind.isin(("tack", "tie"))])
+    return np.column_stack([info["x_k"][on], info["y_k"][on]])
+
+
+def covered_nodes(grid, line_xy) -> np.ndarray:
+    """Nodes of ``grid`` (flat) within 0.75 grid spacing of the tack and tie keyframes of one
+    or more surveys (``line_xy``: a sequence of (m, 2) product-CRS positions)."""
+    pts = np.concatenate([np.asarray(p, float).reshape(-1, 2) for p in line_xy])
+    if not pts.size:
+        return np.zeros(grid.n_nodes, bool)
+    return nodes_near_lines(grid, pts[:, 0], pts[:, 1], 0.75 * grid.spacing)
 
 
 def nodes_near_lines(grid, x_line: np.ndarray, y_line: np.ndarray, distance: float) -> np.ndarray:

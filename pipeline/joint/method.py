@@ -21,8 +21,9 @@ from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.joint.covariance import IndeterminateSystem, selected_covariance
 from vgrav.pipeline.joint.field_prior import fit_field_statistics
 from vgrav.pipeline.joint.field_products import (
+    covered_nodes,
+    line_keyframes_xy,
     map_product,
-    nodes_near_lines,
     reference_departure,
     track_field,
 )
@@ -295,10 +296,7 @@ def _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hook
     fs = inputs.field_setup
     ell = inputs.ellipsoid
     grid = inputs.grid
-    on_lines = np.isin(prep.key_line, prep.lines.line_id[prep.lines.kind.isin(("tack", "tie"))])
-    x_k, y_k = info["x_k"], info["y_k"]
-    covered = (nodes_near_lines(grid, x_k[on_lines], y_k[on_lines], 0.75 * grid.spacing)
-               if on_lines.any() else np.zeros(grid.n_nodes, bool))
+    covered = covered_nodes(grid, [line_keyframes_xy(prep, info)])
     product, level = map_product(fs, ell, grid, est.sources, est.level, cov["map"], covered,
                                  constrained_fraction=config.map.constrained_fraction)
     from vgrav.factors.earth.geodesy import ecef_to_geodetic
