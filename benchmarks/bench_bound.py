@@ -537,31 +537,49 @@ def observations(plan: Plan, sen: Sensors, *, tie_deflection: bool | float = Tru
                         cov[np.ix_(use, use)], design[use], np.asarray(var), names)
 
 
+class Collocation:
+    """The reduced model's estimator: least-squares collocation of (dg, xi, eta) at ``nodes``
+    (n, 3) from the observations, the fixed effects eliminated with their Gaussian priors
+    (universal kriging). Rows of the node vectors: [dg of every node, xi..., eta...]."""
+
+    def __init__(self, obs: Observations, layers: Sequence[Layer], nodes: np.ndarray):
+        n = nodes.shape[0]
+        pn = np.tile(nodes, (3, 1))
+        cn = np.repeat(np.arange(3), n)
+        self.obs = obs
+        self.c_nn = field_cov(pn, cn, pn, cn, layers)
+        self.c_no = field_cov(pn, cn, obs.pos, obs.comp, layers)
+        s = field_cov(obs.pos, obs.comp, obs.pos, obs.comp, layers) + obs.cov
+        f = obs.design
+        # the level columns are the fixed effects that also reach the nodes
+        self.f_n = np.zeros((3 * n, f.shape[1]))
+        for c, name in enumerate(COMPONENTS):
+            if f"level {name}" in obs.names:
+                self.f_n[c * n:(c + 1) * n, obs.names.index(f"level {name}")] = 1.0
+        self.fac = sla.cho_factor(s, lower=True)
+        self.k_f = sla.cho_solve(self.fac, f)
+        self.m = np.diag(1.0 / obs.beta_var) + f.T @ self.k_f
+
+    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior and prior covariance of the node values."""
+        k_on = sla.cho_solve(self.fac, self.c_no.T)
+        e = self.f_n - self.c_no @ self.k_f
+        post = self.c_nn - self.c_no @ k_on + e @ np.linalg.solve(self.m, e.T)
+        prior = self.c_nn + (self.f_n * self.obs.beta_var) @ self.f_n.T
+        return 0.5 * (post + post.T), prior
+
+    def estimate(self, y: np.ndarray) -> np.ndarray:
+        """The node values (3n,) from observations ``y`` (rows of ``obs``; dg mGal, arcsec)."""
+        f = self.obs.design
+        beta = np.linalg.solve(self.m, f.T @ sla.cho_solve(self.fac, y))
+        return self.c_no @ sla.cho_solve(self.fac, y - f @ beta) + self.f_n @ beta
+
+
 def posterior(obs: Observations, layers: Sequence[Layer], nodes: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
     """Posterior and prior covariance of (dg, xi, eta) at ``nodes`` (n, 3), rows ordered
     [dg of every node, xi..., eta...]."""
-    n = nodes.shape[0]
-    pn = np.tile(nodes, (3, 1))
-    cn = np.repeat(np.arange(3), n)
-    c_nn = field_cov(pn, cn, pn, cn, layers)
-    c_no = field_cov(pn, cn, obs.pos, obs.comp, layers)
-    s = field_cov(obs.pos, obs.comp, obs.pos, obs.comp, layers) + obs.cov
-    f = obs.design
-    # the level columns are the fixed effects that also reach the nodes
-    f_n = np.zeros((3 * n, f.shape[1]))
-    for c, name in enumerate(COMPONENTS):
-        if f"level {name}" in obs.names:
-            f_n[c * n:(c + 1) * n, obs.names.index(f"level {name}")] = 1.0
-    fac = sla.cho_factor(s, lower=True)
-    k_on = sla.cho_solve(fac, c_no.T)
-    k_f = sla.cho_solve(fac, f)
-    e = f_n - c_no @ k_f
-    m = np.diag(1.0 / obs.beta_var) + f.T @ k_f
-    post = c_nn - c_no @ k_on + e @ np.linalg.solve(m, e.T)
-    post = 0.5 * (post + post.T)
-    prior = c_nn + (f_n * obs.beta_var) @ f_n.T
-    return post, prior
+    return Collocation(obs, layers, nodes).posterior()
 
 
 def summarize(cov: np.ndarray, mask: np.ndarray) -> dict[str, dict[str, float]]:
@@ -578,6 +596,124 @@ def summarize(cov: np.ndarray, mask: np.ndarray) -> dict[str, dict[str, float]]:
         out[name] = {"rms": float(np.sqrt(np.mean(np.diag(p)))),
                      "level": float(np.sqrt(max(p.sum(), 0.0)) / m),
                      "relative": float(np.sqrt(max(np.mean(np.diag(rel)), 0.0)))}
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# the estimator on the true field: is the bound achieved, and what an honest z looks like
+
+
+def _jittered_cholesky(cov: np.ndarray) -> np.ndarray:
+    scale = float(np.mean(np.diag(cov)))
+    return np.linalg.cholesky(cov + np.eye(cov.shape[0]) * (1e-12 * scale))
+
+
+def realised(est: Collocation, post: np.ndarray, fld, nodes: np.ndarray, mask: np.ndarray, *,
+             draws: int = 400, seed: int = 0) -> dict[str, dict[str, float]]:
+    """The reduced model's estimator applied to the TRUE field (the simulator's prisms, not a
+    draw of the fitted covariance) plus sensor errors drawn from the model (the stochastic
+    part and the fixed effects from their priors), ``draws`` times.
+
+    Per component over the nodes ``mask``: the rms level error against the level sigma, the
+    level error with no sensor error at all (what the field's departure from the fitted
+    covariance costs), the rms relative error against the relative sigma, and the per-draw
+    z = rms(error / sigma) as bench_consistency computes it per survey: pooled, the fraction
+    of draws inside its per-survey band, its 5-95 % range and the fraction of 12-draw pools
+    inside the pooled band. So it shows whether the bound is achieved on this field, and what
+    the z of an estimator whose sigma is exact looks like."""
+    from bench_consistency import Z_POOLED, Z_SURVEY
+
+    obs = est.obs
+    n = nodes.shape[0]
+    rows = np.arange(obs.comp.size)
+    truth_obs = truth_components(fld, obs.pos)[rows, obs.comp]
+    truth_nodes = truth_components(fld, nodes).T.ravel()
+    chol = _jittered_cholesky(obs.cov)
+    sensor = np.array([not nm.startswith("level") for nm in obs.names])
+    sd_beta = np.where(sensor, np.sqrt(obs.beta_var), 0.0)
+    sigma = np.sqrt(np.maximum(np.diag(post), 0.0))
+    rng = np.random.default_rng(seed)
+    field_only = est.estimate(truth_obs) - truth_nodes
+    levels = np.zeros((draws, 3))
+    rel = np.zeros((draws, 3))
+    z = np.zeros((draws, 3))
+    for d in range(draws):
+        y = (truth_obs + chol @ rng.standard_normal(rows.size)
+             + obs.design @ (sd_beta * rng.standard_normal(sd_beta.size)))
+        err = est.estimate(y) - truth_nodes
+        for c in range(3):
+            e = err[c * n:(c + 1) * n][mask]
+            levels[d, c] = e.mean()
+            rel[d, c] = np.sqrt(np.mean((e - e.mean()) ** 2))
+            z[d, c] = np.sqrt(np.mean((e / sigma[c * n:(c + 1) * n][mask]) ** 2))
+    claimed = summarize(post, mask)
+    out = {}
+    pools = draws // 12
+    for c, name in enumerate(COMPONENTS):
+        zc = z[:, c]
+        pooled12 = np.sqrt(np.mean(zc[:pools * 12].reshape(pools, 12) ** 2, axis=1))
+        out[name] = {
+            "level_sigma": claimed[name]["level"],
+            "level_rms": float(np.sqrt(np.mean(levels[:, c] ** 2))),
+            "field_level": float(field_only[c * n:(c + 1) * n][mask].mean()),
+            "relative_sigma": claimed[name]["relative"],
+            "relative_rms": float(np.sqrt(np.mean(rel[:, c] ** 2))),
+            "z_pooled": float(np.sqrt(np.mean(zc ** 2))),
+            "z_in_survey_band": float(np.mean((zc >= Z_SURVEY[0]) & (zc <= Z_SURVEY[1]))),
+            "z_p05": float(np.percentile(zc, 5)), "z_p95": float(np.percentile(zc, 95)),
+            "pooled12_in_band": float(np.mean((pooled12 >= Z_POOLED[0])
+                                              & (pooled12 <= Z_POOLED[1]))),
+            "draws": draws}
+    return out
+
+
+def true_vertical_error(folder: Path, t_mid: np.ndarray, dt: float) -> np.ndarray:
+    """The simulated survey's own vertical accelerometer error (mGal) averaged over the
+    observation steps ``t_mid`` +- dt/2: from its truth/sensors.csv (FRD body axes: the
+    up specific force reads ``scale_z g - b_z``, so dg reads too high by
+    ``(scale_z - 1) g - b_z``)."""
+    import pandas as pd
+
+    tab = pd.read_csv(folder / "truth" / "sensors.csv",
+                      usecols=["t", "accel_bias_z", "accel_scale_z"])
+    t = tab["t"].to_numpy(float)
+    err = ((tab["accel_scale_z"].to_numpy(float) - 1.0) * G0
+           - tab["accel_bias_z"].to_numpy(float)) / 1e-5
+    csum = np.r_[0.0, np.cumsum(err)]
+    lo = np.searchsorted(t, t_mid - 0.5 * dt)
+    hi = np.maximum(np.searchsorted(t, t_mid + 0.5 * dt), lo + 1)
+    hi = np.minimum(hi, t.size)
+    lo = np.minimum(lo, hi - 1)
+    return (csum[hi] - csum[lo]) / (hi - lo)
+
+
+def oracle_levels(name: str, sc, plan: Plan, layers: Sequence[Layer], nodes: np.ndarray,
+                  mask: np.ndarray, work: Path, log=print) -> dict[int, dict[str, float]]:
+    """Per simulated survey of ``work`` (bench_consistency's ``--work``: WORK/NAME/seed-NNN):
+    the dg level error over ``mask`` of the reduced estimator (dg rows and ties; the
+    horizontal rows left out) given that survey's own true field and vertical accelerometer
+    error: what an efficient estimator makes of the same sensor realisation the joint graph
+    saw. The plan's times are the noise-free plan's (``build_trajectory`` with seed 0)."""
+    folders = sorted((work / name).glob("seed-*"))
+    folders = [f for f in folders if (f / "truth" / "sensors.csv").is_file()]
+    if not folders:
+        return {}
+    sen = Sensors.from_scenario(sc)
+    obs = observations(plan, sen, horizontal=False)
+    est = Collocation(obs, layers, nodes)
+    n = nodes.shape[0]
+    k = np.flatnonzero(plan.keep)
+    out = {}
+    fixed = sc.field.random.count == 0
+    shared = truth_fields(sc, (1,))[0] if fixed else None
+    for folder in folders:
+        seed = int(folder.name.split("-")[1])
+        fld = shared if fixed else truth_fields(sc, (seed,))[0]
+        y = truth_components(fld, obs.pos)[np.arange(obs.comp.size), obs.comp]
+        y[:k.size] += true_vertical_error(folder, plan.t[k], plan.dt)
+        err = (est.estimate(y) - truth_components(fld, nodes)[:, 0])[:n]
+        out[seed] = {"level": float(err[mask].mean())}
+    log(f"  oracle: {len(out)} survey(s) of {work / name}")
     return out
 
 
@@ -638,7 +774,8 @@ def node_grid(sc, plan: Plan, fld):
 def scenario_bound(name: str, *, seeds: Sequence[int] = (1, 2, 3), dt: float = 30.0,
                    n_layers: int = 2, fit_points: int = 200,
                    level_sigma: tuple[float, float] = (100.0, 10.0),
-                   tilt_sigma: float = 3600.0, log=print) -> dict[str, Any]:
+                   tilt_sigma: float = 3600.0, draws: int = 400, work: Path | None = None,
+                   log=print) -> dict[str, Any]:
     """Fit the field of scenario ``name`` and compute the bound for its plan and variants."""
     t0 = time.perf_counter()
     sc = load(name)
@@ -702,12 +839,18 @@ def scenario_bound(name: str, *, seeds: Sequence[int] = (1, 2, 3), dt: float = 3
             # nodes equals the true field's variation there
             scale = (pattern["dg"] / rows[0]["prior"]["dg"]["relative"]) ** 2
         layers = tuple(Layer(lay.u_layer, lay.amplitude * scale) for lay in fit.layers)
-        post, prior = posterior(obs, layers, nodes)
+        est = Collocation(obs, layers, nodes)
+        post, prior = est.posterior()
         row = {"key": key, "variant": label, "hours": vplan.hours, "line_km": vplan.line_km,
                "field_variance_scale": scale,
                "n_covered": int(covered.sum()), "n_evaluate": int(evaluate.sum()),
                "covered": summarize(post, covered), "evaluate": summarize(post, evaluate),
                "prior": summarize(prior, covered), "n_obs": int(obs.pos.shape[0])}
+        if key == "bundled" and draws:
+            row["realised"] = realised(est, post, fields[0], nodes, evaluate, draws=draws)
+            if work is not None:
+                row["oracle"] = oracle_levels(name, sc, vplan, layers, nodes, evaluate, work,
+                                              log=log)
         rows.append(row)
         b = row["covered"]
         log(f"  {label}: " + ", ".join(
@@ -896,6 +1039,78 @@ def read_consistency(path: Path) -> dict[str, dict] | None:
     return {r["scenario"]: r for r in rows if r.get("method") == "joint" and r.get("ok")}
 
 
+def read_joint_levels(path: Path) -> dict[str, dict[int, float]]:
+    """The joint method's dg level error (mean error over the covered nodes) per scenario and
+    seed, from a bench_consistency JSON or the evaluation.json files of its ``--work``."""
+    out: dict[str, dict[int, float]] = {}
+    if path.is_dir():
+        import bench_consistency as bc
+
+        for ev in sorted(path.glob("*/seed-*/products-joint/evaluation.json")):
+            try:
+                level = bc.metrics_from_evaluation(json.loads(ev.read_text()))["dg"]["level"]
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+            if level is not None:
+                out.setdefault(ev.parents[2].name, {})[
+                    int(ev.parents[1].name.split("-")[1])] = float(level)
+        return out
+    try:
+        surveys = json.loads(path.read_text()).get("surveys", [])
+    except (OSError, ValueError, AttributeError):
+        return out
+    for r in surveys:
+        level = (r.get("dg") or {}).get("level") if r.get("method") == "joint" else None
+        if level is not None:
+            out.setdefault(r["scenario"], {})[int(r["seed"])] = float(level)
+    return out
+
+
+def realised_table(results: Sequence[dict]) -> str:
+    """The reduced estimator on the true field with sensor errors drawn from the model."""
+    lines = _head(["scenario", "quantity", "level sigma", "level rms error",
+                   "level error from the field alone", "relative sigma", "relative rms error",
+                   "z pooled", "z 5-95 %", "surveys with z in [0.8, 1.25]",
+                   "12-survey pools with z in [0.9, 1.1]"])
+    for r in results:
+        real = r["variants"][0].get("realised")
+        if not real:
+            continue
+        for c in COMPONENTS:
+            v = real[c]
+            lines.append(_row([
+                r["scenario"], f"{c} ({UNITS[c]})", _f(v["level_sigma"]), _f(v["level_rms"]),
+                f"{v['field_level']:+.2f}", _f(v["relative_sigma"]), _f(v["relative_rms"]),
+                _f(v["z_pooled"]), f"{v['z_p05']:.2f} .. {v['z_p95']:.2f}",
+                f"{100 * v['z_in_survey_band']:.0f} %", f"{100 * v['pooled12_in_band']:.0f} %"]))
+    return "\n".join(lines)
+
+
+def oracle_table(results: Sequence[dict], joint: dict[str, dict[int, float]]) -> str:
+    """Per scenario: the reduced estimator's dg level error given each survey's own sensor
+    realisation against the joint graph's on the same survey."""
+    lines = _head(["scenario", "surveys", "reduced: level rms", "level sigma", "z",
+                   "joint: level rms", "correlation", "rms(joint - reduced)", "per seed "
+                   "(reduced / joint)"])
+    for r in results:
+        oracle = r["variants"][0].get("oracle") or {}
+        levels = joint.get(r["scenario"], {})
+        seeds = sorted(set(oracle) & set(levels))
+        if not seeds:
+            continue
+        a = np.array([oracle[s]["level"] for s in seeds])
+        b = np.array([levels[s] for s in seeds])
+        sig = r["variants"][0]["evaluate"]["dg"]["level"]
+        corr = float(np.corrcoef(a, b)[0, 1]) if len(seeds) > 2 else float("nan")
+        rms_a = float(np.sqrt(np.mean(a * a)))
+        lines.append(_row([
+            r["scenario"], str(len(seeds)), _f(rms_a), _f(sig), _f(rms_a / sig),
+            _f(float(np.sqrt(np.mean(b * b)))), _f(corr),
+            _f(float(np.sqrt(np.mean((b - a) ** 2)))),
+            " ".join(f"{s}: {x:+.2f}/{y:+.2f}" for s, x, y in zip(seeds, a, b, strict=True))]))
+    return "\n".join(lines)
+
+
 def ratio_table(results: Sequence[dict], joint: dict[str, dict]) -> str:
     lines = _head(["scenario", "joint runs", "bound dg, xi, eta", "joint rms dg, xi, eta",
                    "ratio dg", "ratio xi", "ratio eta", "bound relative xi, eta",
@@ -963,8 +1178,26 @@ LEVEL_TEXT = (
     "The relative pattern comes from the data.")
 
 
+REALISED_TEXT = (
+    "Is the bound achieved, and what does an exact sigma's z look like? The reduced model's "
+    "own estimator (collocation with the fitted covariance) applied to the TRUE field, not a "
+    "draw of its covariance, plus sensor errors drawn from the model (400 draws; over `vgrav "
+    "evaluate`'s covered nodes). 'From the field alone' is the level error with no sensor "
+    "error at all: what the field's departure from a stationary Gaussian field costs. The z "
+    "columns are those bench_consistency computes per survey (rms(error / sigma) over the "
+    "nodes), for an estimator whose sigma is exact by construction:")
+
+ORACLE_TEXT = (
+    "The same estimator given each simulated survey's own truth (bench_consistency's "
+    "`--work` folders: the survey's field and its true vertical accelerometer error from "
+    "truth/sensors.csv; dg rows and ties, the horizontal rows left out), against the joint "
+    "graph's dg level error on that survey: the level errors of the joint graph are the ones "
+    "an efficient estimator makes of the same sensor realisation, not a defect of its own.")
+
+
 def docs_text(results: Sequence[dict], command: str, seconds: float,
-              ratios: str | None, consistency: str | None, load: str = "") -> str:
+              ratios: str | None, consistency: str | None, load: str = "",
+              oracle: str | None = None) -> str:
     when = f"{seconds / 60:.0f} min" if seconds >= 60 else f"{seconds:.0f} s"
     load = f", load average {load}" if load else ""
     parts = [SECTION, "", f"Regenerate with `{command}` ({when} on the shared 2-core machine"
@@ -976,6 +1209,11 @@ def docs_text(results: Sequence[dict], command: str, seconds: float,
              "field's variance scaled so that its relative dg sigma over the covered nodes "
              "equals the truth's (the fit's sensitivity):", "", source_table(results), "",
              "The fitted field:", "", fit_table(results)]
+    real = realised_table(results)
+    if real.count("\n") > 1:
+        parts += ["", REALISED_TEXT, "", real]
+    if oracle:
+        parts += ["", ORACLE_TEXT, "", oracle]
     if ratios:
         parts += ["", f"The joint method against the bound ({consistency}: its pooled rms "
                   "errors over the seeds, over `vgrav evaluate`'s covered nodes, one grid "
@@ -1006,6 +1244,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--layers", type=int, default=2, help="source layers in the fit")
     parser.add_argument("--consistency", type=Path, default=None,
                         help="bench_consistency JSON: add joint/bound ratios")
+    parser.add_argument("--draws", type=int, default=400,
+                        help="Monte Carlo draws of the estimator on the true field (0: none)")
+    parser.add_argument("--surveys", type=Path, default=None,
+                        help="bench_consistency --work folder: the estimator on each "
+                             "survey's own sensor realisation, against the joint graph")
     parser.add_argument("--json", type=Path, default=None, help="write every number here")
     parser.add_argument("--no-write", action="store_true", help="print only")
     parser.add_argument("--self-test", action="store_true",
@@ -1021,8 +1264,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1 if bad else 0
     t0 = time.perf_counter()
     with _one_blas_thread():
-        results = [scenario_bound(name, seeds=args.seeds, dt=args.dt, n_layers=args.layers)
+        results = [scenario_bound(name, seeds=args.seeds, dt=args.dt, n_layers=args.layers,
+                                  draws=args.draws, work=args.surveys)
                    for name in args.scenario]
+    oracle = None
+    if args.surveys is not None:
+        oracle = oracle_table(results, read_joint_levels(args.consistency or args.surveys))
     ratios = None
     if args.consistency is not None:
         joint = read_consistency(args.consistency)
@@ -1037,7 +1284,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = " ".join(["python benchmarks/bench_bound.py", *shown])
     load = " ".join(f"{x:.2f}" for x in os.getloadavg())
     text = docs_text(results, command, seconds, ratios,
-                     None if args.consistency is None else args.consistency.name, load)
+                     None if args.consistency is None else args.consistency.name, load,
+                     oracle=oracle)
     print(text)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=1) + "\n")

@@ -7,11 +7,14 @@ every seed, the survey is simulated (``vgrav simulate``), processed by each meth
 --method M --no-report``) and compared with its truth (``vgrav evaluate``), each step in its own
 process through the command line, so a crash or a bad exit is one failed run with its message.
 Per survey: over the map nodes the tacks cover, the rms error of dg, xi and eta, their
-consistency z = rms(error / sigma), the mean error (the level) and the rms about it (demeaned),
-and the horizontal position rms and z. Per scenario and method: the pooled z
-``sqrt(mean over seeds of z^2)``, the range of the per-survey z, the errors pooled the same way,
-and how many surveys lie outside [0.8, 1.25]. A z outside [0.8, 1.25] (a survey) or
-[0.9, 1.1] (pooled) is marked. The tables go into docs/benchmarks.md under
+consistency z = rms(error / sigma), the mean error (the level) and the rms about it
+(demeaned), the level's z against the products' level sigma and the relative z of the
+level-removed errors against their relative sigma, and the horizontal position rms and z.
+Per scenario and method: the pooled z ``sqrt(mean over seeds of z^2)``, the range of the
+per-survey z, the errors pooled the same way, and how many surveys lie outside [0.8, 1.25];
+the pooled level z against the interval an exact sigma gives for that many seeds. A z
+outside [0.8, 1.25] (a survey) or [0.9, 1.1] (pooled) is marked. The tables go into
+docs/benchmarks.md under
 ``## Consistency on independent simulations`` (that section only), every number into a JSON
 file. Usage::
 
@@ -140,12 +143,29 @@ def metrics_from_evaluation(ev: dict[str, Any]) -> dict[str, Any]:
         rms, mean = s.get("rms"), s.get("mean")
         demeaned = (math.sqrt(max(rms * rms - mean * mean, 0.0))
                     if rms is not None and mean is not None else None)
+        rel = s.get("relative") or {}
         out[comp] = {"n": s.get("n"), "rms": rms, "z": s.get("rms_normalized"), "level": mean,
-                     "demeaned": demeaned}
+                     "demeaned": demeaned, "level_sigma": s.get("level_sigma"),
+                     "level_z": s.get("level_z"), "relative_z": rel.get("rms_normalized")}
     pos = ev["track"]["position"]["horizontal"]
     out["pos"] = {"n": pos.get("n"), "rms": pos.get("rms"), "z": pos.get("rms_normalized"),
                   "level": None, "demeaned": None}
     return out
+
+
+def honest_interval(n: int, coverage: float = 0.95) -> tuple[float, float] | None:
+    """The central ``coverage`` interval of a pooled z = sqrt(mean of n squared standard
+    normal draws): what an honest sigma gives for n independent values (sqrt(chi2_n / n)).
+
+    A map error that is mostly one level per survey is one such draw per survey, so its
+    pooled z over 12 seeds lies within [0.9, 1.1] only about a third of the time even when
+    the sigma is exact (docs/benchmarks.md)."""
+    if n < 1:
+        return None
+    from scipy.stats import chi2
+
+    tail = 0.5 * (1.0 - coverage)
+    return (math.sqrt(chi2.ppf(tail, n) / n), math.sqrt(chi2.ppf(1.0 - tail, n) / n))
 
 
 def _values(runs: Iterable[dict], quantity: str, key: str) -> list[float]:
@@ -190,6 +210,21 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "level_mean": _mean(_values(ok, q, "level")),
                 "demeaned": _pooled(_values(ok, q, "demeaned")),
             }
+            if q == "pos":
+                continue
+            lz = _values(ok, q, "level_z")
+            rz = _values(ok, q, "relative_z")
+            interval = honest_interval(len(lz))
+            row[q].update({
+                "level_z_pooled": _pooled(lz), "n_level_z": len(lz),
+                "level_z_interval": interval,
+                "level_sigma": _pooled(_values(ok, q, "level_sigma")),
+                "relative_z_pooled": _pooled(rz),
+                "relative_z_min": min(rz) if rz else None,
+                "relative_z_max": max(rz) if rz else None,
+                "relative_z_outside": sum(not Z_SURVEY[0] <= v <= Z_SURVEY[1] for v in rz),
+                "n_relative_z": len(rz),
+            })
         out.append(row)
     order = {s: i for i, s in enumerate(SCENARIOS)}
     out.sort(key=lambda r: (order.get(r["scenario"], len(order)), r["scenario"],
@@ -207,6 +242,11 @@ def _mark(v: float | None, bounds: tuple[float, float]) -> str:
     if v is not None and not bounds[0] <= v <= bounds[1]:
         return f"**{text}!**"
     return text
+
+
+#: Columns of the level / relative table.
+SPLIT_HEAD = ["method", "quantity", "level sigma", "level z", "honest 95 % interval",
+              "relative z", "relative z range", "relative outside [0.8, 1.25]"]
 
 
 def table_markdown(summary: Sequence[dict[str, Any]]) -> str:
@@ -229,6 +269,22 @@ def table_markdown(summary: Sequence[dict[str, Any]]) -> str:
                 lines.append("| " + " | ".join([
                     r["method"], f"{q} ({unit})", _mark(s["z_pooled"], Z_POOLED), rng, outside,
                     _fmt(s["rms"]), _fmt(s["level"]), _fmt(s["demeaned"])]) + " |")
+        split = [(r, q, unit) for r in rows for q, unit in QUANTITIES[:3]
+                 if r[q].get("n_level_z")]
+        if split:
+            lines += ["", "The level (mean error over the nodes, against the products' level "
+                      "sigma) and the level-removed (relative) values apart:", "",
+                      "| " + " | ".join(SPLIT_HEAD) + " |", "|" + "---|" * len(SPLIT_HEAD)]
+            for r, q, unit in split:
+                s = r[q]
+                lo_hi = s["level_z_interval"]
+                rng = (f"{_mark(s['relative_z_min'], Z_SURVEY)} .. "
+                       f"{_mark(s['relative_z_max'], Z_SURVEY)}")
+                lines.append("| " + " | ".join([
+                    r["method"], f"{q} ({unit})", _fmt(s["level_sigma"]),
+                    _mark(s["level_z_pooled"], lo_hi), f"{lo_hi[0]:.2f} .. {lo_hi[1]:.2f}",
+                    _mark(s["relative_z_pooled"], Z_POOLED), rng,
+                    f"{s['relative_z_outside']}/{s['n_relative_z']}"]) + " |")
         for r in rows:
             for f in r["failures"]:
                 lines.append(f"\nFailed: {r['method']} seed {f['seed']}: {f['error']}")
@@ -298,8 +354,41 @@ def docs_text(summary: Sequence[dict], *, command: str, seeds: Sequence[int],
         "demeaned (the rms about it) pooled as root mean squares over the seeds; pos the "
         "horizontal position along the track. Bold with ! marks a per-survey z outside "
         f"[{Z_SURVEY[0]}, {Z_SURVEY[1]}] or a pooled z outside [{Z_POOLED[0]}, {Z_POOLED[1]}]."
-        " Every number, per survey too, is in benchmarks/results/consistency.json.")
+        " The second table of each scenario splits the map error as the products split "
+        "the sigma: the level z is the mean error over the nodes divided by the level sigma "
+        "(summary.json field_model.level), pooled as sqrt(mean z^2) over the seeds, and "
+        "marked when it lies outside the central 95 % interval an exact sigma gives for that "
+        "many seeds (sqrt(chi2_n / n)); the relative z is rms(level-removed error / relative "
+        "sigma) per survey (map.csv *_rel_sigma), pooled and ranged as above. A per-survey z "
+        "of an error that is mostly one level per survey is one normal draw: with an exact "
+        "sigma it lies in [0.8, 1.25] a fifth to a third of the time (docs/benchmarks.md, "
+        "'Reduced-model bound'), so the level is judged over the seeds and the pattern per "
+        "survey. Every number, per survey too, is in benchmarks/results/consistency.json.")
     return f"{SECTION}\n\n{intro}\n\n{table_markdown(summary)}"
+
+
+def _from_json(path: Path, *, write: bool) -> int:
+    """Summarize the surveys of a saved JSON again and write its tables (its own command)."""
+    try:
+        saved = json.loads(path.read_text())
+        records, command = saved["surveys"], saved["command"]
+        seeds, wall_total = saved["seeds"], float(saved["wall_total_s"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SystemExit(f"{path}: not a bench_consistency JSON ({exc})") from None
+    for r in records:               # re-derive each survey's figures where its file kept them
+        r.pop("summary", None)
+    summary = summarize(records)
+    text = docs_text(summary, command=command, seeds=seeds, wall_total=wall_total)
+    print(text)
+    if write:
+        from docs_section import DOC, replace_section
+
+        saved["summary"] = summary
+        RESULTS_JSON.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS_JSON.write_text(json.dumps(saved, indent=1) + "\n")
+        replace_section(text, SECTION)
+        print(f"written to {DOC} ({SECTION}) and {RESULTS_JSON}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -317,9 +406,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "--no-write: WORK/consistency.json, or none)")
     parser.add_argument("--timeout", type=float, default=None, help="s per run (default none)")
     parser.add_argument("--no-write", action="store_true", help="do not touch docs/benchmarks.md")
+    parser.add_argument("--from-json", type=Path, default=None,
+                        help="no runs: the tables of a saved JSON of this benchmark (its "
+                             "surveys summarized again) into docs/benchmarks.md")
     parser.add_argument("--no-warmup", action="store_true",
                         help="skip the untimed run that compiles the numba kernels first")
     args = parser.parse_args(argv)
+    if args.from_json is not None:
+        return _from_json(args.from_json, write=not args.no_write)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:

@@ -16,10 +16,15 @@ import bench_consistency as bc  # noqa: E402
 from docs_section import replace_section  # noqa: E402
 
 
-def _evaluation(z_dg: float, rms_dg: float, mean_dg: float, z_pos: float = 1.0) -> dict:
+def _evaluation(z_dg: float, rms_dg: float, mean_dg: float, z_pos: float = 1.0,
+                level_sigma: float | None = 0.5, rel_z: float | None = 1.0) -> dict:
     def stats(z, rms, mean):
-        return {"n": 40, "mean": mean, "rms": rms, "max_abs": None if rms is None else 2 * rms,
-                "rms_normalized": z, "n_normalized": 40}
+        out = {"n": 40, "mean": mean, "rms": rms, "max_abs": None if rms is None else 2 * rms,
+               "rms_normalized": z, "n_normalized": 40}
+        if level_sigma is not None and mean is not None:
+            out.update(level_error=mean, level_sigma=level_sigma, level_z=mean / level_sigma,
+                       relative={"n": 40, "rms_normalized": rel_z})
+        return out
     covered = {"dg": stats(z_dg, rms_dg, mean_dg), "xi": stats(1.0, 0.5, 0.3),
                "eta": stats(None, None, None)}
     return {"map": {"covered": covered},
@@ -44,7 +49,10 @@ def _records() -> list[dict]:
 def test_metrics_from_an_evaluation():
     m = bc.metrics_from_evaluation(_evaluation(1.3, 0.5, 0.3))
     assert m["dg"] == {"n": 40, "rms": 0.5, "z": 1.3, "level": 0.3,
-                       "demeaned": pytest.approx(0.4)}
+                       "demeaned": pytest.approx(0.4), "level_sigma": 0.5,
+                       "level_z": pytest.approx(0.6), "relative_z": 1.0}
+    staged = bc.metrics_from_evaluation(_evaluation(1.3, 0.5, 0.3, level_sigma=None))
+    assert staged["dg"]["level_z"] is None and staged["dg"]["relative_z"] is None
     assert m["eta"]["rms"] is None and m["eta"]["demeaned"] is None
     assert m["pos"]["rms"] == 0.4 and m["pos"]["z"] == 1.0 and m["pos"]["level"] is None
 
@@ -64,6 +72,10 @@ def test_summary_pools_over_the_seeds_and_keeps_failures():
     assert dg["level_mean"] == pytest.approx(-0.2 / 3)
     assert dg["demeaned"] == pytest.approx(math.sqrt((0.64 + 0.36 + 4.0) / 3))
     assert joint["eta"]["z_pooled"] is None and joint["eta"]["n_z"] == 0
+    # the level against its sigma over the seeds: levels 0.6, -0.8, 0.0 at a sigma of 0.5
+    assert dg["level_z_pooled"] == pytest.approx(math.sqrt((1.44 + 2.56) / 3))
+    assert dg["n_level_z"] == 3 and dg["relative_z_pooled"] == pytest.approx(1.0)
+    assert dg["relative_z_outside"] == 0 and joint["eta"]["n_level_z"] == 0
     staged = rows[1]
     assert staged["runs"] == 2 and staged["ok"] == 1
     assert staged["failures"] == [{"seed": 2, "error": "run exited 1: error: solve: the "
@@ -85,6 +97,34 @@ def test_table_marks_z_outside_the_ranges_and_lists_failures():
     eta = next(ln for ln in lines if ln.startswith("| joint | eta (arcsec)"))
     assert "| - | - | - |" in eta
     assert "Failed: staged seed 2: run exited 1: error: solve: the system is singular" in table
+
+
+def test_honest_interval_is_the_chi_square_quantile_of_a_pooled_z():
+    lo, hi = bc.honest_interval(12)
+    # chi2 quantiles of 12 degrees of freedom: 4.404 and 23.337 (tables)
+    assert lo == pytest.approx(math.sqrt(4.4038 / 12), rel=1e-4)
+    assert hi == pytest.approx(math.sqrt(23.3367 / 12), rel=1e-4)
+    assert bc.honest_interval(0) is None
+    # a Monte Carlo of honest surveys: the pooled z of 12 normal draws falls inside 95 % of
+    # the time, and inside [0.9, 1.1] far less often
+    import numpy as np
+
+    z = np.sqrt(np.mean(np.random.default_rng(3).standard_normal((20000, 12)) ** 2, axis=1))
+    assert np.mean((z >= lo) & (z <= hi)) == pytest.approx(0.95, abs=0.01)
+    assert np.mean((z >= 0.9) & (z <= 1.1)) < 0.45
+
+
+def test_level_table_marks_a_level_outside_its_interval():
+    recs = [{"scenario": "seamount", "seed": s, "method": "joint", "wall": 1.0,
+             **bc.metrics_from_evaluation(_evaluation(2.0, 1.0, 1.0, rel_z=rz))}
+            for s, rz in ((1, 0.9), (2, 1.4), (3, 1.0))]
+    table = bc.table_markdown(bc.summarize(recs))
+    dg = [ln for ln in table.splitlines() if ln.startswith("| joint | dg (mGal)")][1]
+    cells = [c.strip() for c in dg.strip("|").split("|")]
+    lo, hi = bc.honest_interval(3)
+    assert cells[2] == "0.50" and cells[3] == "**2.00!**"      # level 1.0 at sigma 0.5
+    assert cells[4] == f"{lo:.2f} .. {hi:.2f}"
+    assert cells[5] == "**1.12!**" and cells[6] == "0.90 .. **1.40!**" and cells[7] == "1/3"
 
 
 def test_docs_section_and_command(tmp_path):
