@@ -378,10 +378,14 @@ class Sensors:
     tie_deflection_sigma: float = 0.0      # 0: the ties give no deflection
 
     @classmethod
-    def from_scenario(cls, sc) -> Sensors:
+    def from_scenario(cls, sc, *, declared: bool = False) -> Sensors:
+        """The scenario's true figures, or with ``declared`` those survey.toml states
+        (``[imu.declared]`` over the true ones: what the processor is told)."""
         imu, gt = sc.imu, sc.gravity_ties
         keys = {k: float(getattr(imu, k)) for k in cls.__dataclass_fields__
                 if hasattr(imu, k)}
+        if declared:
+            keys.update({k: float(v) for k, v in (imu.declared or {}).items() if k in keys})
         defl = gt.deflection_sigma if gt.deflection and gt.deflection_sigma > 0 else 0.0
         return cls(**keys, tie_sigma=max(gt.sigma, 1e-3), tie_deflection_sigma=defl)
 
@@ -609,7 +613,8 @@ def _jittered_cholesky(cov: np.ndarray) -> np.ndarray:
 
 
 def realised(est: Collocation, post: np.ndarray, fld, nodes: np.ndarray, mask: np.ndarray, *,
-             draws: int = 400, seed: int = 0) -> dict[str, dict[str, float]]:
+             draws: int = 400, seed: int = 0, truth: Observations | None = None
+             ) -> dict[str, dict[str, float]]:
     """The reduced model's estimator applied to the TRUE field (the simulator's prisms, not a
     draw of the fitted covariance) plus sensor errors drawn from the model (the stochastic
     part and the fixed effects from their priors), ``draws`` times.
@@ -620,32 +625,45 @@ def realised(est: Collocation, post: np.ndarray, fld, nodes: np.ndarray, mask: n
     z = rms(error / sigma) as bench_consistency computes it per survey: pooled, the fraction
     of draws inside its per-survey band, its 5-95 % range and the fraction of 12-draw pools
     inside the pooled band. So it shows whether the bound is achieved on this field, and what
-    the z of an estimator whose sigma is exact looks like."""
+    the z of an estimator whose sigma is exact looks like.
+
+    ``truth``: draw the sensor errors from these observations' model instead (the same rows;
+    the true sensor figures where ``est`` was built with the declared ones)."""
     from bench_consistency import Z_POOLED, Z_SURVEY
 
     obs = est.obs
+    src = truth if truth is not None else obs
     n = nodes.shape[0]
     rows = np.arange(obs.comp.size)
     truth_obs = truth_components(fld, obs.pos)[rows, obs.comp]
     truth_nodes = truth_components(fld, nodes).T.ravel()
-    chol = _jittered_cholesky(obs.cov)
-    sensor = np.array([not nm.startswith("level") for nm in obs.names])
-    sd_beta = np.where(sensor, np.sqrt(obs.beta_var), 0.0)
+    chol = _jittered_cholesky(src.cov)
+    sensor = np.array([not nm.startswith("level") for nm in src.names])
+    sd_beta = np.where(sensor, np.sqrt(src.beta_var), 0.0)
     sigma = np.sqrt(np.maximum(np.diag(post), 0.0))
     rng = np.random.default_rng(seed)
     field_only = est.estimate(truth_obs) - truth_nodes
     levels = np.zeros((draws, 3))
     rel = np.zeros((draws, 3))
     z = np.zeros((draws, 3))
+    z_rel = np.zeros((draws, 3))
+    # the per-node sigma of the level-removed values over the mask (as map.csv *_rel_sigma)
+    m_idx = np.flatnonzero(mask)
+    centre = np.eye(m_idx.size) - 1.0 / m_idx.size
+    rel_sigma = []
+    for c in range(3):
+        blk = post[np.ix_(c * n + m_idx, c * n + m_idx)]
+        rel_sigma.append(np.sqrt(np.maximum(np.diag(centre @ blk @ centre), 1e-30)))
     for d in range(draws):
         y = (truth_obs + chol @ rng.standard_normal(rows.size)
-             + obs.design @ (sd_beta * rng.standard_normal(sd_beta.size)))
+             + src.design @ (sd_beta * rng.standard_normal(sd_beta.size)))
         err = est.estimate(y) - truth_nodes
         for c in range(3):
             e = err[c * n:(c + 1) * n][mask]
             levels[d, c] = e.mean()
             rel[d, c] = np.sqrt(np.mean((e - e.mean()) ** 2))
             z[d, c] = np.sqrt(np.mean((e / sigma[c * n:(c + 1) * n][mask]) ** 2))
+            z_rel[d, c] = np.sqrt(np.mean(((e - e.mean()) / rel_sigma[c]) ** 2))
     claimed = summarize(post, mask)
     out = {}
     pools = draws // 12
@@ -663,6 +681,11 @@ def realised(est: Collocation, post: np.ndarray, fld, nodes: np.ndarray, mask: n
             "z_p05": float(np.percentile(zc, 5)), "z_p95": float(np.percentile(zc, 95)),
             "pooled12_in_band": float(np.mean((pooled12 >= Z_POOLED[0])
                                               & (pooled12 <= Z_POOLED[1]))),
+            "relative_z_pooled": float(np.sqrt(np.mean(z_rel[:, c] ** 2))),
+            "relative_z_p05": float(np.percentile(z_rel[:, c], 5)),
+            "relative_z_p95": float(np.percentile(z_rel[:, c], 95)),
+            "relative_z_in_survey_band": float(np.mean((z_rel[:, c] >= Z_SURVEY[0])
+                                                       & (z_rel[:, c] <= Z_SURVEY[1]))),
             "draws": draws}
     return out
 
@@ -711,7 +734,7 @@ def oracle_levels(name: str, sc, plan: Plan, layers: Sequence[Layer], nodes: np.
         fld = shared if fixed else truth_fields(sc, (seed,))[0]
         y = truth_components(fld, obs.pos)[np.arange(obs.comp.size), obs.comp]
         y[:k.size] += true_vertical_error(folder, plan.t[k], plan.dt)
-        err = (est.estimate(y) - truth_components(fld, nodes)[:, 0])[:n]
+        err = est.estimate(y)[:n] - truth_components(fld, nodes)[:, 0]
         out[seed] = {"level": float(err[mask].mean())}
     log(f"  oracle: {len(out)} survey(s) of {work / name}")
     return out
@@ -851,6 +874,18 @@ def scenario_bound(name: str, *, seeds: Sequence[int] = (1, 2, 3), dt: float = 3
             if work is not None:
                 row["oracle"] = oracle_levels(name, sc, vplan, layers, nodes, evaluate, work,
                                               log=log)
+            if sc.imu.declared:
+                # what an efficient estimator told survey.toml's sensor figures achieves on the
+                # true sensors: the fair measure for a processor given those figures
+                obs_d = observations(vplan, Sensors.from_scenario(sc, declared=True),
+                                     tie_deflection=defl, level_sigma=level_sigma,
+                                     tilt_sigma=tilt_sigma)
+                est_d = Collocation(obs_d, layers, nodes)
+                post_d, _ = est_d.posterior()
+                row["declared"] = {
+                    "evaluate": summarize(post_d, evaluate),
+                    "realised": realised(est_d, post_d, fields[0], nodes, evaluate,
+                                         draws=draws, truth=obs)}
         rows.append(row)
         b = row["covered"]
         log(f"  {label}: " + ", ".join(
@@ -1071,7 +1106,8 @@ def realised_table(results: Sequence[dict]) -> str:
     lines = _head(["scenario", "quantity", "level sigma", "level rms error",
                    "level error from the field alone", "relative sigma", "relative rms error",
                    "z pooled", "z 5-95 %", "surveys with z in [0.8, 1.25]",
-                   "12-survey pools with z in [0.9, 1.1]"])
+                   "12-survey pools with z in [0.9, 1.1]", "relative z 5-95 %",
+                   "surveys with relative z in [0.8, 1.25]"])
     for r in results:
         real = r["variants"][0].get("realised")
         if not real:
@@ -1082,7 +1118,9 @@ def realised_table(results: Sequence[dict]) -> str:
                 r["scenario"], f"{c} ({UNITS[c]})", _f(v["level_sigma"]), _f(v["level_rms"]),
                 f"{v['field_level']:+.2f}", _f(v["relative_sigma"]), _f(v["relative_rms"]),
                 _f(v["z_pooled"]), f"{v['z_p05']:.2f} .. {v['z_p95']:.2f}",
-                f"{100 * v['z_in_survey_band']:.0f} %", f"{100 * v['pooled12_in_band']:.0f} %"]))
+                f"{100 * v['z_in_survey_band']:.0f} %", f"{100 * v['pooled12_in_band']:.0f} %",
+                f"{v['relative_z_p05']:.2f} .. {v['relative_z_p95']:.2f}",
+                f"{100 * v['relative_z_in_survey_band']:.0f} %"]))
     return "\n".join(lines)
 
 
@@ -1111,10 +1149,24 @@ def oracle_table(results: Sequence[dict], joint: dict[str, dict[int, float]]) ->
     return "\n".join(lines)
 
 
+def _declared_cell(bundled: dict, joint: dict) -> str:
+    """The rms error the reduced estimator told the declared sensor figures achieves on the
+    true sensors (level and relative combined), and the joint graph's dg against it."""
+    d = bundled.get("declared")
+    if not d:
+        return "-"
+    real = d["realised"]
+    rms = {c: math.hypot(real[c]["level_rms"], real[c]["relative_rms"]) for c in COMPONENTS}
+    jdg = joint["dg"].get("rms")
+    ratio = "-" if jdg is None else _f(jdg / rms["dg"])
+    return ", ".join(_f(rms[c]) for c in COMPONENTS) + f"; {ratio}"
+
+
 def ratio_table(results: Sequence[dict], joint: dict[str, dict]) -> str:
     lines = _head(["scenario", "joint runs", "bound dg, xi, eta", "joint rms dg, xi, eta",
                    "ratio dg", "ratio xi", "ratio eta", "bound relative xi, eta",
-                   "joint demeaned xi, eta", "ratio demeaned / relative xi, eta"])
+                   "joint demeaned xi, eta", "ratio demeaned / relative xi, eta",
+                   "declared sensors: achieved dg, xi, eta; ratio dg"])
     for r in results:
         j = joint.get(r["scenario"])
         if j is None:
@@ -1135,7 +1187,8 @@ def ratio_table(results: Sequence[dict], joint: dict[str, dict]) -> str:
             *(mark(ratio(c)) for c in COMPONENTS),
             ", ".join(_f(b[c]["relative"]) for c in ("xi", "eta")),
             ", ".join(_f(j[c].get("demeaned")) for c in ("xi", "eta")),
-            ", ".join(mark(ratio(c, "demeaned", "relative")) for c in ("xi", "eta"))]))
+            ", ".join(mark(ratio(c, "demeaned", "relative")) for c in ("xi", "eta")),
+            _declared_cell(r["variants"][0], j)]))
     return "\n".join(lines)
 
 

@@ -335,7 +335,7 @@ def _command_line(argv: Sequence[str]) -> str:
         if arg in ("--work", "--json"):
             skip = True
             continue
-        if not arg.startswith(("--work=", "--json=")):
+        if arg != "--no-write" and not arg.startswith(("--work=", "--json=")):
             shown.append(arg)
     return " ".join(["python benchmarks/bench_consistency.py", *shown]).strip()
 
@@ -375,8 +375,7 @@ def _from_json(path: Path, *, write: bool) -> int:
         seeds, wall_total = saved["seeds"], float(saved["wall_total_s"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise SystemExit(f"{path}: not a bench_consistency JSON ({exc})") from None
-    for r in records:               # re-derive each survey's figures where its file kept them
-        r.pop("summary", None)
+    command = " ".join(a for a in command.split() if a != "--no-write")
     summary = summarize(records)
     text = docs_text(summary, command=command, seeds=seeds, wall_total=wall_total)
     print(text)

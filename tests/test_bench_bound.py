@@ -83,7 +83,7 @@ def test_one_layer_dg_posterior_against_hand_gls():
 @pytest.fixture(scope="module")
 def demo_bound():
     with bb._one_blas_thread():
-        return bb.scenario_bound("demo", seeds=(1,), log=lambda *_: None)
+        return bb.scenario_bound("demo", seeds=(1,), draws=200, log=lambda *_: None)
 
 
 def test_withheld_tie_deflections_lose_the_level(demo_bound):
@@ -104,3 +104,32 @@ def test_withheld_tie_deflections_lose_the_level(demo_bound):
     text = bb.docs_text([demo_bound], "python benchmarks/bench_bound.py", 1.0, None, None)
     assert text.startswith(bb.SECTION)
     assert "tie deflections withheld" in text and "| demo |" in bb.source_table([demo_bound])
+
+
+def test_the_estimator_on_the_true_field_achieves_its_deflection_level_sigma(demo_bound):
+    """The Monte Carlo of the reduced estimator: where the level comes from the ties'
+    deflections (1"), its rms level error over 200 draws equals its claimed level sigma (MC
+    error about 5 %), and the table says so."""
+    real = demo_bound["variants"][0]["realised"]
+    for c in ("xi", "eta"):
+        assert real[c]["draws"] == 200
+        assert 0.85 < real[c]["level_rms"] / real[c]["level_sigma"] < 1.15
+        assert 0.85 < real[c]["z_pooled"] < 1.15
+        assert 0.0 <= real[c]["z_in_survey_band"] <= 1.0
+    assert "| demo | xi (\") |" in bb.realised_table([demo_bound])
+
+
+def test_true_vertical_error_reads_the_simulated_sensor(tmp_path):
+    """FRD axes: the up specific force reads scale_z g - b_z, so dg reads (scale_z - 1) g - b_z
+    too high; step averages over +-dt/2."""
+    import pandas as pd
+
+    t = np.arange(0.0, 100.0, 1.0)
+    b = 1e-5 * (2.0 + 0.1 * t)                      # 2 mGal + 0.1 mGal/s, in m/s^2
+    (tmp_path / "truth").mkdir()
+    pd.DataFrame({"t": t, "accel_bias_z": b, "accel_scale_z": 1.0 + 3e-6}).to_csv(
+        tmp_path / "truth" / "sensors.csv", index=False)
+    got = bb.true_vertical_error(tmp_path, np.array([20.0, 50.0]), 10.0)
+    scale = 3e-6 * bb.G0 / 1e-5
+    # the mean of 15..24 s and of 45..54 s: the bias at 19.5 and 49.5 s
+    np.testing.assert_allclose(got, scale - (2.0 + 0.1 * np.array([19.5, 49.5])), rtol=1e-9)
