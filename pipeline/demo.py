@@ -41,7 +41,11 @@ def main(args: argparse.Namespace) -> int:
 
     if args.campaign:
         return _campaign(args)
+    from vgrav.pipeline.staged import kernel_warmup
+
     t0 = time.perf_counter()
+    # on a first run numba compiles the line values' kernels meanwhile (the run's defaults)
+    kernel_warmup.start()
     survey_dir = args.workdir / Path(str(args.scenario)).stem
     print(f"[1/3] simulating {args.scenario} into {survey_dir} ...", flush=True)
     res = simulate(args.scenario, survey_dir, seed=args.seed, overwrite=True)

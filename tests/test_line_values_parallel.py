@@ -64,3 +64,68 @@ def test_close_stops_the_child(small):
     proc = stage._proc
     stage.close()
     assert not proc.is_alive() and stage._proc is None
+
+
+def test_kernel_warmup_types_are_the_ones_a_run_uses(small):
+    """The warm-up compiles what the raw stage then calls: the recorded argument types of
+    every kernel are among those a real raw stage compiles (or loads) for them."""
+    from vgrav.pipeline.staged import kernel_warmup as kw
+
+    prep, survey, config, _, _ = small
+    lv._raw_stage(prep, survey, config.staged)
+    for path, recorded in kw.KERNELS.items():
+        used = kw._dispatcher(path).signatures
+        assert kw.signature(recorded) in used, (
+            f"{path}: the run uses {[kw.codes(s) for s in used]}, KERNELS records {recorded!r}")
+        assert kw.codes(kw.signature(recorded)) == " ".join(recorded.split())
+
+
+def test_kernel_warmup_process_compiles_once_and_the_stage_waits(small, monkeypatch):
+    import os
+
+    from vgrav.pipeline.staged import kernel_warmup as kw
+
+    assert kw.compile_kernels() == []
+    monkeypatch.setattr(kw, "_active", None)
+    kw.start(enabled=False)
+    assert kw._active is None and kw.wait() == 0.0
+    kw.start()
+    first = list(kw._active)
+    assert len(first) == (len(kw.GROUPS) if (os.cpu_count() or 1) >= 3 else 1)
+    assert sorted(k for g in kw.GROUPS for k in g) == sorted(kw.KERNELS)
+    kw.start()                                  # one warm-up per process tree
+    assert kw._active == first
+    assert kw.wait(120.0) >= 0.0
+    for proc, conn in first:
+        assert conn.poll(0) and conn.recv() == []   # every kernel compiled or loaded
+        proc.join(30.0)
+        assert proc.exitcode == 0
+    assert kw.wait(0.1) < 0.1                   # the ended pipes: no waiting after that
+    # a raw stage forked now waits for nothing and gives the same values as before
+    prep, survey, config, _, _ = small
+    stage = lv.RawStage(prep, survey, config.staged, parallel=True)
+    np.testing.assert_array_equal(_values(small, stage).to_numpy(),
+                                  _values(small, None).to_numpy())
+
+
+def test_a_dead_kernel_warmup_does_not_hold_the_stage(small, monkeypatch):
+    """A warm-up process that dies without a word (killed, crashed) ends its pipe: a wait
+    returns at once instead of at its timeout."""
+    import multiprocessing as mp
+    import os
+    import signal
+    import time
+
+    from vgrav.pipeline.staged import kernel_warmup as kw
+
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=time.sleep, args=(60,), daemon=True)
+    proc.start()
+    send.close()  # as start() does: the child holds the only write end (inherited)
+    monkeypatch.setattr(kw, "_active", [(proc, recv)])
+    os.kill(proc.pid, signal.SIGKILL)
+    t0 = time.perf_counter()
+    kw.wait(30.0)
+    assert time.perf_counter() - t0 < 5.0
+    proc.join(5.0)

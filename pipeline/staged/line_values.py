@@ -46,8 +46,13 @@ LINE_VALUE_COLUMNS = ("dg_raw", "xi_raw", "eta_raw", "dg_raw_sigma", "xi_raw_sig
 def _raw_stage(prep, survey, config: StagedConfig):
     """The filter's navigation and the raw along-track values (nav, raw, seconds)."""
     from vgrav.pipeline.preprocess.ekf.run import run_ekf
+    from vgrav.pipeline.staged import kernel_warmup
     from vgrav.pipeline.staged.along_track import along_track_gravity
 
+    waited = kernel_warmup.wait()  # its compiled kernels, not a second compilation here
+    if waited > 0.5:
+        log.info("line values: waited %.1f s for the kernel warm-up (first use: numba "
+                 "compiles the filter once into its cache)", waited)
     t0 = time.perf_counter()
     nav = run_ekf(prep, survey, config.ekf)
     t_nav = time.perf_counter() - t0

@@ -1,0 +1,168 @@
+"""Compile the raw line values' numba kernels ahead, in a forked process, on a first run.
+
+On a fresh install numba compiles the filter, the smoother and the along-track kernels the first
+time they run: 7-19 s of type inference and LLVM on this 2-core machine (docs/benchmarks.md "Cold
+start"). The raw stage (:class:`~vgrav.pipeline.staged.line_values.RawStage`) runs them in a
+child forked after the preprocessing, and the joint solve is done long before that child has
+compiled them. :func:`start` forks a process at the very start of ``vgrav run`` (or of
+``vgrav demo``, before the survey is simulated) that only compiles these kernels, from the
+argument types recorded here, into numba's on-disk cache; the raw stage's child waits for it
+(:func:`wait`) and then loads the compiled code instead of compiling it again. The filter's
+kernel (the longest) and the others compile in two processes where there are three cores or
+more (:data:`GROUPS`).
+
+With a warm cache every compile is a cache load (well under a second). Where the cache cannot be
+written (a read-only install without a writable ``NUMBA_CACHE_DIR``) the warm-up's work is lost
+and the child compiles as before: slower, never wrong. A kernel whose arguments change gets a
+new specialisation at its first real call, as without the warm-up;
+tests/test_line_values_parallel.py checks that the recorded types are the ones a run uses.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import sys
+import time
+
+__all__ = ["KERNELS", "codes", "compile_kernels", "signature", "start", "wait"]
+
+log = logging.getLogger(__name__)
+
+#: the raw stage's top-level kernels and their argument types, one code per argument:
+#: ``f1``/``f2``/``f3`` C-contiguous float64 arrays of that many dimensions, ``i1`` int64 and
+#: ``b1`` bool 1-D arrays, ``f`` a float64 scalar
+KERNELS: dict[str, str] = {
+    "vgrav.pipeline.preprocess.ekf.filter:_filter_kernel":
+        "f1 f1 f2 f2 f2 b1 i1 f2 f3 f2 f3 f1 f1 f1 f2 f2 f1 i1 f1 f1 f1 f1 i1 f1 f2 f2 f2 f2 f1 "
+        "i1 f1 f2 f3 f2 f1 f1 i1 f2 f1 f f f2 f1",
+    "vgrav.pipeline.preprocess.ekf.smoother:_smoother_kernel": "f3 f3 f3 f2",
+    "vgrav.pipeline.staged.along_track:_difference_kernel":
+        "f1 f2 f2 f3 f2 f2 f1 f2 f2 f2 b1 i1 f2 f3 f2 f1 f2 f",
+    "vgrav.pipeline.staged.along_track:_gauss_kernel": "f1 f2 b1 f1 f f",
+    "vgrav.pipeline.staged.along_track:_velocity_term_kernel": "f1 f1 b1 f1 f f f2",
+}
+
+#: the kernels each warm-up process compiles on a machine of three cores or more: the
+#: filter's alone (the longest), the rest in a second process. With two cores one process
+#: compiles them all on the core the parent leaves free (a second one slowed the parent's own
+#: compilation as much as it gained: docs/benchmarks.md "Cold start").
+GROUPS: tuple[tuple[str, ...], ...] = (
+    ("vgrav.pipeline.preprocess.ekf.filter:_filter_kernel",),
+    tuple(k for k in KERNELS if not k.endswith(":_filter_kernel")),
+)
+
+#: the warm-ups of this process tree: [(process, read end of its pipe)], or None. A pipe ends
+#: when its warm-up process does, however it ends, so a wait can never outlive it.
+_active = None
+
+
+def signature(codes: str) -> tuple:
+    """The numba argument types of a :data:`KERNELS` code string."""
+    from numba import types
+
+    scalar = {"f": types.float64}
+    dtype = {"f": types.float64, "i": types.int64, "b": types.boolean}
+    out = []
+    for code in codes.split():
+        if code in scalar:
+            out.append(scalar[code])
+        else:
+            out.append(types.Array(dtype[code[0]], int(code[1:]), "C"))
+    return tuple(out)
+
+
+def codes(sig: tuple) -> str:
+    """The :data:`KERNELS` code string of numba argument types (the inverse of
+    :func:`signature`; for updating :data:`KERNELS` when a kernel's arguments change)."""
+    from numba import types
+
+    out = []
+    for t in sig:
+        if isinstance(t, types.Array):
+            kind = {types.float64: "f", types.int64: "i", types.boolean: "b"}.get(t.dtype, "?")
+            out.append(f"{kind}{t.ndim}" + ("" if t.layout == "C" else f"({t.layout})"))
+        else:
+            out.append("f" if t == types.float64 else f"?{t}")
+    return " ".join(out)
+
+
+def _dispatcher(path: str):
+    module, name = path.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def compile_kernels(paths=None) -> list[str]:
+    """Compile (or load from numba's cache) the kernels ``paths`` (default: all of
+    :data:`KERNELS`); the names of those that failed (their real first call compiles them)."""
+    failed = []
+    for path in paths if paths is not None else KERNELS:
+        try:
+            _dispatcher(path).compile(signature(KERNELS[path]))
+        except Exception:  # a warm-up is an optimisation: never a failure of the run
+            failed.append(path)
+    return failed
+
+
+def _main(send, paths) -> None:
+    # quiet: the parent owns the terminal; numba's "cannot cache" warning is the parent's too
+    import warnings
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    warnings.simplefilter("ignore")
+    try:
+        send.send(compile_kernels(paths))
+    finally:
+        send.close()
+
+
+def start(enabled: bool = True) -> None:
+    """Fork the warm-up process unless one runs already, ``enabled`` is false, the machine has
+    one core, fork is unavailable, or this is a daemonic process (a dask worker)."""
+    global _active
+    import multiprocessing as mp
+
+    if (_active is not None or not enabled or (os.cpu_count() or 1) < 2
+            or "fork" not in mp.get_all_start_methods() or mp.current_process().daemon):
+        return
+    ctx = mp.get_context("fork")
+    for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
+        try:
+            stream.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    started = []
+    for paths in GROUPS if (os.cpu_count() or 1) >= 3 else (tuple(KERNELS),):
+        recv, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_main, args=(send, paths), daemon=True,
+                           name="vgrav-kernel-warmup")
+        try:
+            proc.start()
+        except OSError as exc:  # no memory or process slot: the child compiles instead
+            log.info("kernel warm-up: not started (%s)", exc)
+            recv.close()
+            send.close()
+            break
+        send.close()  # only the warm-up holds the write end: its exit ends the pipe
+        started.append((proc, recv))
+    if started:
+        _active = started
+        log.debug("kernel warm-up: compiling the line-value kernels in process(es) %s",
+                  ", ".join(str(p.pid) for p, _ in started))
+
+
+def wait(timeout: float = 300.0) -> float:
+    """Wait (at most ``timeout`` s) until the warm-up has compiled or ended; the seconds
+    waited (0 if there is none). Its result stays in the pipe for every other waiter."""
+    if _active is None:
+        return 0.0
+    t0 = time.perf_counter()
+    for _proc, conn in _active:
+        try:  # True on its message or on the end of the pipe
+            conn.poll(max(timeout - (time.perf_counter() - t0), 0.0))
+        except (OSError, ValueError):  # a closed pipe: nothing to wait for
+            pass
+    return time.perf_counter() - t0
