@@ -88,11 +88,12 @@ def _forked_pool(n: int):
     memory pages shared); the parent unfreezes at once, so it collects as before.
     """
     import gc
-    import multiprocessing as mp
+
+    from vgrav.pipeline.forking import fork_context
 
     gc.freeze()
     try:
-        return mp.get_context("fork").Pool(n)
+        return fork_context().Pool(n)
     finally:
         gc.unfreeze()
 
@@ -104,10 +105,10 @@ def render_figures(jobs: Sequence[tuple], *, processes: int | None = None) -> li
     Worker processes are forked (the figures need no state but their arguments); with one
     core, one job, or where fork is unavailable, they are drawn in this process.
     """
-    import multiprocessing as mp
+    from vgrav.pipeline.forking import fork_context
 
     n = min(processes or PROCESSES, os.cpu_count() or 1, len(jobs))
-    if n <= 1 or "fork" not in mp.get_all_start_methods():
+    if n <= 1 or fork_context() is None:
         return [_render_job(j) for j in jobs]
     # the slowest (largest) figures first, so that the two workers finish together
     order = sorted(range(len(jobs)), key=lambda i: -_cost(jobs[i]))
@@ -132,12 +133,12 @@ class FigurePool:
     """
 
     def __init__(self, processes: int | None = None) -> None:
-        import multiprocessing as mp
         import threading
 
+        from vgrav.pipeline.forking import fork_context
+
         self._n = min(processes or PROCESSES, os.cpu_count() or 1)
-        if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
-            # a daemonic process (a dask worker) may not have multiprocessing children
+        if fork_context() is None:  # no fork, or a daemonic process (a dask worker)
             self._n = 1
         self._pool = None
         self._jobs: list[tuple] = []

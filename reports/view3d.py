@@ -107,15 +107,15 @@ def _start_child(npz: Path, png: Path, err: Path):
     included), and it is forked with the report's heap frozen (see
     :func:`vgrav.reports.figures._forked_pool`).
     """
-    import multiprocessing as mp
+    from vgrav.pipeline.forking import fork_context
 
     # a daemonic process (a dask worker) may not have multiprocessing children: a new Python
-    if "fork" in mp.get_all_start_methods() and not mp.current_process().daemon:
+    ctx = fork_context()
+    if ctx is not None:
         import gc
 
-        proc = mp.get_context("fork").Process(target=_child_main, args=(str(npz), str(png),
-                                                                         str(err)),
-                                              name="vgrav-view3d", daemon=True)
+        proc = ctx.Process(target=_child_main, args=(str(npz), str(png), str(err)),
+                           name="vgrav-view3d", daemon=True)
         gc.freeze()
         try:
             proc.start()

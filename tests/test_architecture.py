@@ -38,7 +38,7 @@ MAY_IMPORT = {
     "cli": set(LAYERS),
 }
 #: pipeline/'s top-level modules: shared stage code, and the commands with the run orchestration.
-PIPELINE_SHARED = {"config", "solution"}
+PIPELINE_SHARED = {"config", "forking", "solution"}
 PIPELINE_CLI = {"cli", "run", "check", "demo", "simulate", "report", "evaluate", "calibrate",
                 "export", "campaign_command"}
 NO_GTSAM = ("factors.earth", "surveys")

@@ -23,7 +23,6 @@ from __future__ import annotations
 import importlib
 import logging
 import os
-import sys
 import time
 
 __all__ = ["KERNELS", "codes", "compile_kernels", "signature", "start", "wait"]
@@ -123,17 +122,14 @@ def start(enabled: bool = True) -> None:
     """Fork the warm-up process unless one runs already, ``enabled`` is false, the machine has
     one core, fork is unavailable, or this is a daemonic process (a dask worker)."""
     global _active
-    import multiprocessing as mp
+    from vgrav.pipeline.forking import flush_standard_streams, fork_context
 
-    if (_active is not None or not enabled or (os.cpu_count() or 1) < 2
-            or "fork" not in mp.get_all_start_methods() or mp.current_process().daemon):
+    if _active is not None or not enabled or (os.cpu_count() or 1) < 2:
         return
-    ctx = mp.get_context("fork")
-    for stream in (sys.stdout, sys.stderr):  # nothing buffered is written twice
-        try:
-            stream.flush()
-        except (AttributeError, OSError, ValueError):
-            pass
+    ctx = fork_context()
+    if ctx is None:
+        return
+    flush_standard_streams()
     started = []
     for paths in GROUPS if (os.cpu_count() or 1) >= 3 else (tuple(KERNELS),):
         recv, send = ctx.Pipe(duplex=False)

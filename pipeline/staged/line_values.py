@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -97,25 +96,19 @@ class RawStage:
     """
 
     def __init__(self, prep, survey, config: StagedConfig, *, parallel: bool = True) -> None:
-        import multiprocessing as mp
         import os
+
+        from vgrav.pipeline.forking import flush_standard_streams, fork_context
 
         self._args = (prep, survey, config)
         self._proc = self._conn = None
         self._t0 = time.perf_counter()
-        if not (parallel and (os.cpu_count() or 1) > 1
-                and "fork" in mp.get_all_start_methods()
-                and not mp.current_process().daemon):
+        ctx = fork_context() if parallel and (os.cpu_count() or 1) > 1 else None
+        if ctx is None:
             return
-        ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_child, args=(send, prep, survey, config), daemon=True)
-        # the child must not write the parent's buffered output a second time
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (AttributeError, OSError, ValueError):
-                pass
+        flush_standard_streams()
         try:
             proc.start()
         except OSError as exc:  # no memory for the fork, a process limit: run it here
