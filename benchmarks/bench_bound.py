@@ -1049,53 +1049,47 @@ def fit_table(results: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
-def read_consistency(path: Path) -> dict[str, dict] | None:
-    """The joint method's pooled rows by scenario from a bench_consistency JSON, or from the
-    per-survey evaluation.json files of its ``--work`` folder (a run still in progress), or
-    None when there is nothing to read."""
-    if path.is_dir():
-        import bench_consistency as bc
+def joint_records(path: Path) -> list[dict] | None:
+    """The joint method's per-survey records of a bench_consistency run: its JSON's
+    ``surveys``, or, for its ``--work`` folder (a run still in progress), the records of the
+    evaluation.json files there; None when there is nothing to read."""
+    import bench_consistency as bc
 
-        records = []
-        for ev in sorted(path.glob("*/seed-*/products-joint/evaluation.json")):
-            try:
-                metrics = bc.metrics_from_evaluation(json.loads(ev.read_text()))
-            except (OSError, ValueError, KeyError, TypeError):
-                continue
-            records.append({"scenario": ev.parents[2].name,
-                            "seed": int(ev.parents[1].name.split("-")[1]),
-                            "method": "joint", "wall": 0.0, **metrics})
-        rows = bc.summarize(records)
-    else:
+    if not path.is_dir():
         try:
-            rows = json.loads(path.read_text()).get("summary", [])
+            surveys = json.loads(path.read_text()).get("surveys", [])
         except (OSError, ValueError, AttributeError):
             return None
-    return {r["scenario"]: r for r in rows if r.get("method") == "joint" and r.get("ok")}
+        return [r for r in surveys if r.get("method") == "joint"]
+    records = []
+    for ev in sorted(path.glob("*/seed-*/products-joint/evaluation.json")):
+        try:
+            metrics = bc.metrics_from_evaluation(json.loads(ev.read_text()))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        records.append({"scenario": ev.parents[2].name,
+                        "seed": int(ev.parents[1].name.split("-")[1]),
+                        "method": "joint", "wall": 0.0, **metrics})
+    return records
+
+
+def read_consistency(path: Path) -> dict[str, dict] | None:
+    """The joint method's pooled rows by scenario (:func:`joint_records` summarized), or None
+    when there is nothing to read."""
+    import bench_consistency as bc
+
+    records = joint_records(path)
+    if records is None:
+        return None
+    return {r["scenario"]: r for r in bc.summarize(records) if r.get("ok")}
 
 
 def read_joint_levels(path: Path) -> dict[str, dict[int, float]]:
     """The joint method's dg level error (mean error over the covered nodes) per scenario and
-    seed, from a bench_consistency JSON or the evaluation.json files of its ``--work``."""
+    seed (:func:`joint_records`)."""
     out: dict[str, dict[int, float]] = {}
-    if path.is_dir():
-        import bench_consistency as bc
-
-        for ev in sorted(path.glob("*/seed-*/products-joint/evaluation.json")):
-            try:
-                level = bc.metrics_from_evaluation(json.loads(ev.read_text()))["dg"]["level"]
-            except (OSError, ValueError, KeyError, TypeError):
-                continue
-            if level is not None:
-                out.setdefault(ev.parents[2].name, {})[
-                    int(ev.parents[1].name.split("-")[1])] = float(level)
-        return out
-    try:
-        surveys = json.loads(path.read_text()).get("surveys", [])
-    except (OSError, ValueError, AttributeError):
-        return out
-    for r in surveys:
-        level = (r.get("dg") or {}).get("level") if r.get("method") == "joint" else None
+    for r in joint_records(path) or []:
+        level = (r.get("dg") or {}).get("level")
         if level is not None:
             out.setdefault(r["scenario"], {})[int(r["seed"])] = float(level)
     return out

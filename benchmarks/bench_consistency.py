@@ -341,8 +341,9 @@ def _command_line(argv: Sequence[str]) -> str:
 
 
 def docs_text(summary: Sequence[dict], *, command: str, seeds: Sequence[int],
-              wall_total: float) -> str:
-    when = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+              wall_total: float, when: str | None = None) -> str:
+    """The docs section; ``when`` the run's end (default: now)."""
+    when = when or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     intro = (
         f"Regenerate with `{command}` ({when}, {platform.machine()}, shared 2-core machine; "
         f"seeds {' '.join(map(str, seeds))}; {wall_total / 60:.0f} min in all). The scenarios "
@@ -367,6 +368,32 @@ def docs_text(summary: Sequence[dict], *, command: str, seeds: Sequence[int],
     return f"{SECTION}\n\n{intro}\n\n{table_markdown(summary)}"
 
 
+def _publish(records: list[dict], *, command: str, seeds: Sequence[int],
+             methods: Sequence[str], wall_total: float, json_path: Path | None,
+             write_docs: bool, when: str | None = None) -> None:
+    """Summarize the surveys, print the tables, write every number to ``json_path`` (if
+    given) and, with ``write_docs``, the tables into docs/benchmarks.md. ``when``: the run's
+    end (default: now)."""
+    when = when or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    summary = summarize(records)
+    text = docs_text(summary, command=command, seeds=seeds, wall_total=wall_total, when=when)
+    print(text)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps({
+            "command": command, "when": when, "seeds": list(seeds), "methods": list(methods),
+            "z_survey": Z_SURVEY, "z_pooled": Z_POOLED, "wall_total_s": wall_total,
+            "summary": summary,
+            "surveys": sorted(records, key=lambda r: (r["scenario"], r["seed"], r["method"])),
+        }, indent=1) + "\n")
+        print(f"numbers written to {json_path}")
+    if write_docs:
+        from docs_section import DOC, replace_section
+
+        replace_section(text, SECTION)
+        print(f"written to {DOC} ({SECTION})")
+
+
 def _from_json(path: Path, *, write: bool) -> int:
     """Summarize the surveys of a saved JSON again and write its tables (its own command)."""
     try:
@@ -375,18 +402,14 @@ def _from_json(path: Path, *, write: bool) -> int:
         seeds, wall_total = saved["seeds"], float(saved["wall_total_s"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise SystemExit(f"{path}: not a bench_consistency JSON ({exc})") from None
+    # a JSON written before _command_line dropped --no-write still names it
     command = " ".join(a for a in command.split() if a != "--no-write")
-    summary = summarize(records)
-    text = docs_text(summary, command=command, seeds=seeds, wall_total=wall_total)
-    print(text)
-    if write:
-        from docs_section import DOC, replace_section
-
-        saved["summary"] = summary
-        RESULTS_JSON.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS_JSON.write_text(json.dumps(saved, indent=1) + "\n")
-        replace_section(text, SECTION)
-        print(f"written to {DOC} ({SECTION}) and {RESULTS_JSON}")
+    methods = saved.get("methods") or sorted({r["method"] for r in records})
+    # when the run ended: recorded since --from-json exists, else the file's time
+    when = saved.get("when") or _dt.datetime.fromtimestamp(
+        path.stat().st_mtime, _dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    _publish(records, command=command, seeds=seeds, methods=methods, wall_total=wall_total,
+             json_path=RESULTS_JSON if write else None, write_docs=write, when=when)
     return 0
 
 
@@ -451,26 +474,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                           flush=True)
                 records.extend(recs)
     wall_total = time.perf_counter() - t_start
-    summary = summarize(records)
-    command = _command_line(argv)
-    text = docs_text(summary, command=command, seeds=args.seeds, wall_total=wall_total)
-    print(text)
     json_path = args.json or (RESULTS_JSON if not args.no_write else
                                args.work / "consistency.json" if args.work else None)
-    if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps({
-            "command": command, "seeds": list(args.seeds), "methods": methods,
-            "z_survey": Z_SURVEY, "z_pooled": Z_POOLED, "wall_total_s": wall_total,
-            "summary": summary,
-            "surveys": sorted(records, key=lambda r: (r["scenario"], r["seed"], r["method"])),
-        }, indent=1) + "\n")
-        print(f"numbers written to {json_path}")
-    if not args.no_write:
-        from docs_section import DOC, replace_section
-
-        replace_section(text, SECTION)
-        print(f"written to {DOC} ({SECTION})")
+    _publish(records, command=_command_line(argv), seeds=args.seeds, methods=methods,
+             wall_total=wall_total, json_path=json_path, write_docs=not args.no_write)
     return 0
 
 

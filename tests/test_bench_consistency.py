@@ -140,6 +140,10 @@ def test_docs_section_and_command(tmp_path):
     out = doc.read_text()
     assert out.count(bc.SECTION) == 1 and "## Other\n\nkept" in out
     assert f"`{command}`" in out and "### seamount" in out
+    # a re-rendered run keeps the time it was made
+    again = bc.docs_text(bc.summarize(_records()), command=command, seeds=[1, 2],
+                         wall_total=600.0, when="2026-01-02 03:04 UTC")
+    assert "(2026-01-02 03:04 UTC, " in again
 
 
 def test_every_benchmark_scenario_parses():
