@@ -12,7 +12,20 @@ scale error k_a (``K = 1 + k_a``, variable ``k 0``) measures ``(1 + k_a) f + b``
 preintegration is the bias ``b + k_a f`` (first order; k_a f is 2e-4 m/s^2 for 20 ppm of g).
 With ``f_j`` the epoch's mean measured specific force (body frame)::
 
-    b_j = B_j - diag(f_j) k_a          (accelerometer rows; gyro rows have no scale term)
+    b_j = B_j - diag(f_j) k_a          (accelerometer rows)
+
+and likewise a gyro triad with scale errors and axis misalignments, ``w_m = (I + E) w + b``
+(``E`` 3 x 3: the scale errors on its diagonal, each axis' tilt towards the others off it;
+variable ``m 0``, the 9 entries in :data:`GYRO_ERROR_INDEX` order), has the effective bias
+``b + E w``; with ``w_j`` the epoch's mean measured angular rate::
+
+    b_j = B_j - E w_j                  (gyro rows)
+
+Why the gyro terms matter for gravity: in a turn of 180 degrees an axis tilted by 20 arcsec
+towards the vertical one turns the attitude by about 60 arcsec, a horizontal specific-force
+error of 3e-3 m/s^2 the graph must explain. Left unmodelled, the equivalent sources took it as
+a horizontal field and, one potential field for all components, put several mGal into dg
+(tide-given seed 22: dg 5.4 mGal; the same survey simulated without the misalignment 1.4).
 
 and between epochs (exact discretisation of the first-order Gauss-Markov process)::
 
@@ -32,9 +45,14 @@ from __future__ import annotations
 import numpy as np
 
 from vgrav.factors.batch import FactorFamily, Linearization, stack_keys
-from vgrav.factors.state import B, C, K
+from vgrav.factors.state import B, C, K, M
 
-__all__ = ["bias_chain_family", "bias_initial_family", "physical_bias"]
+__all__ = ["GYRO_ERROR_INDEX", "bias_chain_family", "bias_initial_family", "gyro_error_matrix",
+           "gyro_rows", "physical_bias"]
+
+#: (row, column) of E of each entry of the gyro error variable ``m 0``: the three scale errors,
+#: then the six cross-axis terms (rad)
+GYRO_ERROR_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 
 def _phi_q(dt: np.ndarray, tau: np.ndarray, sigma: np.ndarray, random_walk: np.ndarray):
@@ -53,17 +71,40 @@ def _scale_rows(force_b: np.ndarray) -> np.ndarray:
     return out
 
 
-def physical_bias(bias_eff: np.ndarray, force_b: np.ndarray, accel_scale: np.ndarray
+def gyro_rows(rate_b: np.ndarray) -> np.ndarray:
+    """(n, 6, 9): d b_j / d e = -d (E w_j) / d e on the gyro rows."""
+    out = np.zeros((rate_b.shape[0], 6, 9))
+    for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
+        out[:, 3 + row, k] = -rate_b[:, col]
+    return out
+
+
+def gyro_error_matrix(gyro_error: np.ndarray) -> np.ndarray:
+    """E (3, 3) from the 9 entries of ``m 0``."""
+    e = np.zeros((3, 3))
+    for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
+        e[row, col] = gyro_error[k]
+    return e
+
+
+def physical_bias(bias_eff: np.ndarray, force_b: np.ndarray | None, accel_scale: np.ndarray,
+                  rate_b: np.ndarray | None = None, gyro_error: np.ndarray | None = None
                   ) -> np.ndarray:
-    """b_j = B_j - diag(f_j) k_a: the bias without the scale-error part (n, 6)."""
+    """b_j = B_j - diag(f_j) k_a (accelerometers), B_j - E w_j (gyros): the bias without the
+    scale-error and misalignment parts (n, 6). ``force_b`` or ``rate_b`` None: that part
+    is not modelled."""
     out = np.array(bias_eff, float, copy=True)
-    out[:, :3] -= force_b * np.asarray(accel_scale, float)[None, :]
+    if force_b is not None:
+        out[:, :3] -= force_b * np.asarray(accel_scale, float)[None, :]
+    if rate_b is not None and gyro_error is not None:
+        out[:, 3:] -= rate_b @ gyro_error_matrix(gyro_error).T
     return out
 
 
 def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
                       sigma: np.ndarray, random_walk: np.ndarray | None = None, *,
-                      t0: float = 0.0, force_b: np.ndarray | None = None) -> FactorFamily:
+                      t0: float = 0.0, force_b: np.ndarray | None = None,
+                      rate_b: np.ndarray | None = None) -> FactorFamily:
     """Gauss-Markov rows between epoch pairs ``(i, j)``.
 
     Parameters
@@ -83,6 +124,9 @@ def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
     force_b : array (n_epoch, 3), optional
         Mean measured specific force of each epoch (m/s^2, body frame); with it the rows use
         the physical bias and depend on the scale errors ``k 0``.
+    rate_b : array (n_epoch, 3), optional
+        Mean measured angular rate of each epoch (rad/s, body frame); with it the gyro rows
+        depend on the gyro errors ``m 0``.
     """
     pairs = np.asarray(pairs, int)
     n = pairs.shape[0]
@@ -104,10 +148,16 @@ def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
         d_j = _scale_rows(force_b[pairs[:, 1]])
         jacs.append(inv_q[:, :, None] * (d_j - phi[:, :, None] * d_i))
         keys.append(np.full(n, K(0), dtype=np.uint64))
+    if rate_b is not None:
+        rate_b = np.asarray(rate_b, float)
+        g_i = gyro_rows(rate_b[pairs[:, 0]])
+        g_j = gyro_rows(rate_b[pairs[:, 1]])
+        jacs.append(inv_q[:, :, None] * (g_j - phi[:, :, None] * g_i))
+        keys.append(np.full(n, M(0), dtype=np.uint64))
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]
-        b = est.bias if force_b is None else physical_bias(est.bias, force_b, est.accel_scale)
+        b = physical_bias(est.bias, force_b, est.accel_scale, rate_b, est.gyro_error)
         mi = b[pairs[:, 0]] - c - d * ti[:, None]
         mj = b[pairs[:, 1]] - c - d * tj[:, None]
         r = (mj - phi * mi) * inv_q
@@ -118,11 +168,12 @@ def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
 
 
 def bias_initial_family(t_first: float, sigma: np.ndarray, *, t0: float = 0.0,
-                        key_index: int = 0, force_b: np.ndarray | None = None
-                        ) -> FactorFamily:
+                        key_index: int = 0, force_b: np.ndarray | None = None,
+                        rate_b: np.ndarray | None = None) -> FactorFamily:
     """The Gauss-Markov part at the first epoch: ``b_0 - c - d (t_first - t0) ~ N(0, sigma^2)``.
 
-    ``force_b`` (3,) is the first epoch's mean specific force (see :func:`bias_chain_family`).
+    ``force_b`` and ``rate_b`` (3,) are the first epoch's mean specific force and angular rate
+    (see :func:`bias_chain_family`).
     """
     inv = 1.0 / np.asarray(sigma, float)
     dt = float(t_first) - float(t0)
@@ -136,12 +187,15 @@ def bias_initial_family(t_first: float, sigma: np.ndarray, *, t0: float = 0.0,
         force_b = np.asarray(force_b, float).reshape(1, 3)
         jacs.append(inv[None, :, None] * _scale_rows(force_b))
         keys.append([K(0)])
+    if rate_b is not None:
+        rate_b = np.asarray(rate_b, float).reshape(1, 3)
+        jacs.append(inv[None, :, None] * gyro_rows(rate_b))
+        keys.append([M(0)])
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]
-        b = est.bias[key_index:key_index + 1]
-        if force_b is not None:
-            b = physical_bias(b, force_b, est.accel_scale)
+        b = physical_bias(est.bias[key_index:key_index + 1], force_b, est.accel_scale,
+                          rate_b, est.gyro_error)
         r = (b[0] - c - d * dt) * inv
         return Linearization(residual=r[None], jacobians=jacs)
 

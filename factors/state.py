@@ -15,6 +15,8 @@ symbol    variable                        type / units
                                           [gxx, gxy, gxz, gyy, gyz] mGal/km
 ``w i``   sea-level offset at knot i      [level (m), rate (m/s)] from the survey's ssh
 ``k 0``   accelerometer scale errors      K - 1 per axis (dimensionless), 3-vector
+``m 0``   gyro scale and misalignment     E of w_m = (I + E) w + b, 9-vector (factors/
+                                          bias_model.GYRO_ERROR_INDEX; rad, dimensionless)
 ``s 0``   DVL scale error                 relative (dimensionless), 1-vector
 ``a 0``   DVL mounting misalignment       rotation vector (rad) of the DVL frame, 3-vector
 ``c 0``   bias model                      [accel const (3), gyro const (3),
@@ -29,7 +31,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-__all__ = ["A", "B", "C", "F", "G", "K", "L", "Q", "S", "V", "W", "X", "Estimate", "keys"]
+__all__ = ["A", "B", "C", "F", "G", "K", "L", "M", "Q", "S", "V", "W", "X", "Estimate", "keys"]
 
 
 def _symbol_fn(char: str):
@@ -51,6 +53,7 @@ Q = _symbol_fn("q")
 L = _symbol_fn("l")
 W = _symbol_fn("w")
 K = _symbol_fn("k")
+M = _symbol_fn("m")
 S = _symbol_fn("s")
 C = _symbol_fn("c")
 A = _symbol_fn("a")
@@ -77,6 +80,7 @@ class Estimate:
     level : (8,)  level (mGal, O frame) and regional gradient (mGal/km)
     sea_level : (n_sea, 2)  m, m/s
     accel_scale : (3,)  K - 1
+    gyro_error : (9,)  the gyro triad's scale errors and misalignments (``m 0``)
     dvl_scale : float
     bias_model : (12,)
     dvl_misalignment : (3,)  rad
@@ -95,6 +99,7 @@ class Estimate:
     level: np.ndarray = field(default_factory=lambda: np.zeros(8))
     sea_level: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_error: np.ndarray = field(default_factory=lambda: np.zeros(9))
 
     @classmethod
     def from_values(cls, values: gtsam.Values, *, n_key: int, grav_index: np.ndarray,
@@ -127,4 +132,5 @@ class Estimate:
                    dvl_scale=float(vec(S(0), np.zeros(1))[0]),
                    bias_model=vec(C(0), np.zeros(12)), dvl_misalignment=vec(A(0), np.zeros(3)),
                    knots=knots, sources=vec(Q(0), np.zeros(0)), level=vec(L(0), np.zeros(8)),
-                   sea_level=sea, accel_scale=vec(K(0), np.zeros(3)))
+                   sea_level=sea, accel_scale=vec(K(0), np.zeros(3)),
+                   gyro_error=vec(M(0), np.zeros(9)))

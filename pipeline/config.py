@@ -98,6 +98,7 @@ class RunConfig:
 #: Choices of the string options (the stage modules raise on anything else, late).
 _CHOICES = {
     "solver.linear_solver": ("ldl", "auto", "cholesky", "qr"),
+    "field.statistics_from": ("evidence", "knots"),
     "graph.dvl_loss.kind": ("none", "huber", "cauchy"),
     "graph.depth_loss.kind": ("none", "huber", "cauchy"),
     "graph.gnss_loss.kind": ("none", "huber", "cauchy"),
@@ -116,6 +117,7 @@ _RANGES = {
     # above 1 a step predicted to miss the tolerance would skip its factorisation
     "solver.reuse_factor_fraction": (0.0, 1.0, True),
     "graph.bias_epoch": (0.0, 1e8, False),  # s
+    "graph.epoch_turn": (0.0, 360.0, False),  # deg
     "graph.dvl_loss.k": (0.0, 1e3, False),  # sigmas
     "graph.depth_loss.k": (0.0, 1e3, False),
     "graph.gnss_loss.k": (0.0, 1e3, False),
@@ -145,7 +147,8 @@ _RANGES = {
 
 #: Sigmas whose 0 means "off" although the default is positive (the sea-level process is left
 #: out of the graph).
-_ZERO_MEANS_OFF = {"graph.sea_level_sigma", "graph.sea_level_series_sigma"}
+_ZERO_MEANS_OFF = {"graph.sea_level_sigma", "graph.sea_level_series_sigma",
+                   "graph.gyro_scale_sigma", "graph.gyro_misalignment_sigma"}
 
 #: Lists of any length (at most the second number): the field model's layers, flattened
 #: (spacing, depth) pairs, and one source sigma per layer; their agreement is checked by

@@ -14,10 +14,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from vgrav.factors.state import L, Q
-from vgrav.pipeline.campaign.contribution import contribution_from_solve, schur_complement
+from vgrav.pipeline.campaign.contribution import contribution_from_solve
 from vgrav.pipeline.campaign.merge import covered_nodes, field_map, merge, survey_alone
 from vgrav.pipeline.cli import main
 from vgrav.pipeline.config import load_run_config
+from vgrav.pipeline.joint.field_block import schur_complement
 from vgrav.pipeline.joint.field_products import line_keyframes_xy
 from vgrav.pipeline.joint.inputs import survey_extent
 from vgrav.pipeline.joint.layout import shared_layout

@@ -28,7 +28,7 @@ from vgrav.factors.gnss_factor import gnss_family
 from vgrav.factors.grid import MapGrid
 from vgrav.factors.knot_factor import knot_gravitation_family, knot_source_families, place_knots
 from vgrav.factors.sea_level import SeaLevelModel, sea_level_families
-from vgrav.factors.state import A, B, C, Estimate, F, G, L, Q, S, V, W, X
+from vgrav.factors.state import A, B, C, Estimate, F, G, L, M, Q, S, V, W, X
 from vgrav.factors.state import K as KS
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 
@@ -69,6 +69,7 @@ def problem():
     for i in range(3):
         values.insert(W(i), np.array([0.3, 2e-5]) * rng.normal(size=2))
     values.insert(KS(0), rng.normal(size=3) * 3e-5)
+    values.insert(M(0), rng.normal(size=9) * 1e-4)  # gyro scale errors and misalignments
     values.insert(S(0), np.array([0.003]))
     values.insert(A(0), np.array([0.004, -0.006, 0.009]))
     values.insert(C(0), rng.normal(size=12) * 1e-4)
@@ -107,7 +108,7 @@ def _step(key, dim):
     char = chr(gtsam.Symbol(key).chr())
     # ECEF coordinates are ~6.4e6 m: steps must be large enough for the rounding of p + dp
     return {"x": 1e-3, "v": 1e-3, "b": 1e-6, "g": 1e-6, "f": 1e-2, "q": 1e-2, "l": 1e-2,
-            "w": 1e-4, "k": 1e-7, "s": 1e-5, "c": 1e-6, "a": 1e-5}[char]
+            "w": 1e-4, "k": 1e-7, "m": 1e-7, "s": 1e-5, "c": 1e-6, "a": 1e-5}[char]
 
 
 def _residual_at(family, values, grid, key, d):
@@ -305,12 +306,16 @@ def test_bias_model_factors(problem):
     rw = np.array([2e-5] * 3 + [1e-9] * 3)
     force = np.array([[0.01, -0.02, -9.81], [0.03, 0.01, -9.80], [-0.2, 0.05, -9.79],
                       [0.0, 0.0, -9.81]])
-    for f in (None, force):
+    # mean angular rates of the epochs: level, in a turn, pitching (rad/s)
+    rate = np.array([[1e-4, -2e-4, 3e-5], [2e-3, 1e-3, 1.05e-2], [-3e-3, 4e-3, -1e-2],
+                     [5e-4, 2e-3, 1e-4]])
+    for f, w in ((None, None), (force, None), (None, rate), (force, rate)):
         chain = bias_chain_family(t_key + 1e4, np.array([[0, 1], [1, 2], [2, 3]]), tau, sigma,
-                                  rw, t0=1e4 - 3.0, force_b=f)
+                                  rw, t0=1e4 - 3.0, force_b=f, rate_b=w)
         _check(chain, values, grid, rtol=1e-5, atol=1e-2)
         init = bias_initial_family(1e4 + 1.0, sigma, t0=1e4 - 3.0,
-                                   force_b=None if f is None else f[0])
+                                   force_b=None if f is None else f[0],
+                                   rate_b=None if w is None else w[0])
         _check(init, values, grid, rtol=1e-5, atol=1e-2)
 
 

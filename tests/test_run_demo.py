@@ -131,3 +131,36 @@ def test_map_beats_the_per_line_solution(demo_products):
     assert rms["xi"][0] < 0.6 * rms["xi"][1] and rms["eta"][0] < 0.6 * rms["eta"][1], rms
     # the joint calibration brings the lines' own values together at the crossings
     assert np.isfinite(track["dg_line"][ok]).all()
+
+
+def test_statistics_uncertainty_widens_sigmas_not_values(demo_products, tmp_path):
+    """The fitted field statistics' own uncertainty (summary.json field_model) adds to the
+    map's sigmas and leaves its values alone; switched off, the plug-in sigmas come back."""
+    import dataclasses
+
+    import pandas as pd
+
+    from vgrav.pipeline.config import load_run_config
+
+    survey, out = demo_products
+    summary = json.loads((out / "summary.json").read_text())
+    info = summary["field_model"]["statistics_uncertainty"]
+    n_layer = len(summary["field_model"]["source_sigma_mgal"])
+    assert len(info["log_sigma_factor"]) == n_layer + 2
+    assert all(f > 1.0 for f in info["log_sigma_factor"])
+    assert 0.0 <= info["variance_increase_median"] <= info["variance_increase_max"]
+    config = load_run_config(None)
+    plain = dataclasses.replace(config, field=dataclasses.replace(
+        config.field, statistics_uncertainty=False))
+    out_plain = run_survey(survey, out=tmp_path / "plain", report=False, config=plain)
+    assert json.loads((out_plain / "summary.json").read_text())["field_model"][
+        "statistics_uncertainty"] is None
+    with_u = pd.read_csv(out / "map.csv", comment="#")
+    without = pd.read_csv(out_plain / "map.csv", comment="#")
+    both = with_u.merge(without, on=["x", "y"], suffixes=("", "_plain"))
+    assert len(both) >= 0.9 * len(without)
+    for comp in ("dg", "xi", "eta"):
+        np.testing.assert_array_equal(both[comp], both[f"{comp}_plain"])
+        assert np.all(both[f"{comp}_sigma"] >= both[f"{comp}_sigma_plain"] - 1e-9), comp
+        assert np.all(both[f"{comp}_rel_sigma"] >= both[f"{comp}_rel_sigma_plain"] - 1e-9)
+    assert np.any(both["dg_sigma"] > both["dg_sigma_plain"] * 1.001)

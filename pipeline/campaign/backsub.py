@@ -103,7 +103,8 @@ def update_survey(survey_dir: str, *, runner, contrib: Contribution, others: tup
                 "iterations": int(res.iterations), "final_cost": float(res.final_cost),
                 "back_substitution": True, **(extra_meta or {})}
         held["contribution"] = contribution_from_solve(
-            js, name=contrib.name, key=cache_key, line_xy=contrib.line_xy, meta=meta, minus=fi)
+            js, name=contrib.name, key=cache_key, line_xy=contrib.line_xy, meta=meta, minus=fi,
+            log_sigma_covariance=contrib.statistics.get("log_sigma_covariance"))
 
     start = None
     if contrib.values:
@@ -112,7 +113,8 @@ def update_survey(survey_dir: str, *, runner, contrib: Contribution, others: tup
         start = gtsam.Values()
         start.deserialize(contrib.values)
     hooks = JointHooks(layout=layout, extra_families=(field_information_family(fi, n_src),),
-                       on_solved=on_solved, initial_values=start)
+                       on_solved=on_solved, initial_values=start,
+                       log_sigma_covariance=statistics.get("log_sigma_covariance"))
     block = {"campaign": {"member": contrib.name, "back_substitution": True,
                           "field_statistics": statistics,
                           "other_information_rank": int(fi.root.shape[0])}}

@@ -1,22 +1,12 @@
 """One survey's information on the campaign's field: the Schur complement at its solution.
 
 The survey's joint graph is solved on the campaign's layout
-(:func:`vgrav.pipeline.joint.method.solve_joint`). At the solution the whitened system is
-linearised and its information matrix ``H = J^T J`` factorised by the sparse ``L D L^T`` of
-:mod:`vgrav.pipeline.joint.sparse_ldl` in the solve's METIS order with the field's columns
-(sources ``q 0``, level ``l 0``) moved last. The trailing block of that factor is the Schur
-complement ``H_S = H_qq - H_qn H_nn^-1 H_nq``: the survey's own variables (trajectory, biases,
-knots, sea level, DVL terms) eliminated. With ``g = J^T b`` the gradient,
-``g_S = g_q - H_qn H_nn^-1 g_n = H_S x_q`` with ``x = H^-1 g``.
-
-The field's prior (built-in factors, zero mean, diagonal) is taken out, so that the campaign
-counts one prior:
-
-    H_d = H_S - P,   eta = H_d q_hat + g_S + P q_hat
-
-``(H_d, eta)`` is the information form of what the survey's data say about the field,
-linearised at its own solution ``q_hat``: its cost in the field is
-``1/2 q^T H_d q - eta^T q + const``.
+(:func:`vgrav.pipeline.joint.method.solve_joint`); at the solution the data's information on
+the field block (sources, level) is the Schur complement of the linearised system with the
+survey's own variables (trajectory, biases, knots, sea level, DVL terms) eliminated, the
+field's prior taken out so that the campaign counts one prior
+(:func:`vgrav.pipeline.joint.field_block.data_information`): ``(H_d, eta)``, whose cost in the
+field is ``1/2 q^T H_d q - eta^T q + const``.
 """
 
 from __future__ import annotations
@@ -29,11 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vgrav.factors.state import L, Q
-from vgrav.pipeline.joint.linear_system import LinearSystem
-from vgrav.pipeline.joint.sparse_ldl import inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.field_block import data_information
 
-__all__ = ["Contribution", "schur_complement", "survey_contribution"]
+__all__ = ["Contribution", "contribution_from_solve", "survey_contribution"]
 
 log = logging.getLogger(__name__)
 
@@ -109,62 +97,21 @@ class Contribution:
                        values=str(z["values"]))
 
 
-def schur_complement(system: LinearSystem, keep: np.ndarray, order: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """``H_S`` and ``g_S`` of the normal equations of ``system`` on the columns ``keep``.
-
-    Parameters
-    ----------
-    keep : (k,) int
-        The columns kept (in the order of the result).
-    order : (n,) int
-        A fill-reducing elimination order of all columns; ``keep`` is moved to its end.
-    """
-    n = system.layout.n
-    keep = np.asarray(keep, np.int64)
-    is_keep = np.zeros(n, bool)
-    is_keep[keep] = True
-    order = np.asarray(order, np.int64)
-    perm = np.r_[order[~is_keep[order]], keep]
-    inv = inverse_permutation(perm)
-    hess, grad = system.normal_equations(inv)
-    fac = ldl_factor(hess, perm, permuted=True)
-    m, k = n - keep.size, keep.size
-    # the trailing block of the unit lower L (its columns m.. have rows >= m only)
-    counts = np.diff(fac.lp[m:])
-    cols = np.repeat(np.arange(k), counts)
-    rows = fac.li[fac.lp[m]:fac.lp[n]] - m
-    l_kk = np.eye(k)
-    l_kk[rows, cols] = fac.lx[fac.lp[m]:fac.lp[n]]
-    s = fac.scale[keep]
-    h_s = ((l_kk * fac.d[m:]) @ l_kk.T) / np.outer(s, s)
-    h_s = 0.5 * (h_s + h_s.T)
-    x = fac.solve(grad[inv])
-    return h_s, h_s @ x[keep]
-
-
-def field_columns(system: LinearSystem) -> np.ndarray:
-    """The sources' then the level's columns."""
-    return system.layout.columns([int(Q(0)), int(L(0))])
-
-
 def contribution_from_solve(js, *, name: str, key: str, line_xy: np.ndarray,
-                            meta: dict | None = None, minus=None) -> Contribution:
+                            meta: dict | None = None, minus=None,
+                            log_sigma_covariance=None) -> Contribution:
     """The contribution of a solved survey (:class:`~vgrav.pipeline.joint.method.JointSolve`).
 
     ``minus`` (:class:`~vgrav.factors.field_information.FieldInformation`): information that
     the graph held besides the survey's own (the other surveys', in a back-substitution),
-    taken out again."""
+    taken out again. ``log_sigma_covariance``: how well the survey determined its field
+    statistics, for a solve that did not fit them (a back-substitution keeps its first
+    solve's)."""
     graph, result = js.graph, js.result
-    system = result.linearize(graph.builtin)
-    h_s, g_s = schur_complement(system, field_columns(system), result.order)
-    est = graph.to_estimate(result.values)
-    theta = np.r_[est.sources, est.level]
     fs = js.inputs.field_setup
-    prior_sigma = np.r_[fs.source_sigma, fs.config.level_prior_sigma()]
-    p = 1.0 / prior_sigma**2
-    info = h_s - np.diag(p)
-    eta = info @ theta + g_s + p * theta
+    block = data_information(graph, result, fs)
+    info, eta, theta, g_s = block.info, block.eta, block.theta, block.gradient
+    prior_sigma = block.prior_sigma
     if minus is not None:
         info = info - minus.information
         eta = eta - minus.vector
@@ -172,6 +119,11 @@ def contribution_from_solve(js, *, name: str, key: str, line_xy: np.ndarray,
     stats = {"source_sigma": [float(v) for v in cfg.source_sigma],
              "residual_sigma": float(cfg.residual_sigma),
              "gradient_sigma": float(cfg.gradient_sigma), "water": float(fs.water)}
+    fitted = getattr(js.stats, "log_sigma_covariance", None)
+    if fitted is not None:
+        log_sigma_covariance = fitted
+    if log_sigma_covariance is not None:
+        stats["log_sigma_covariance"] = np.asarray(log_sigma_covariance, float).tolist()
     return Contribution(name=name, key=key, info=info, eta=eta, theta=theta,
                         prior_sigma=prior_sigma, gradient=g_s, line_xy=line_xy,
                         statistics=stats, meta=dict(meta or {}),

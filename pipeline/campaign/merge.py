@@ -6,7 +6,9 @@ field is the inverse of that matrix. The map and its sigmas come from
 :func:`vgrav.pipeline.joint.field_products.map_product`, as for one survey.
 
 The campaign's field statistics (per-layer source sigma, unrepresented-field sigma, gradient
-sigma) are the geometric means of the surveys' fitted ones: with one survey, its own.
+sigma) are the geometric means of the surveys' fitted ones: with one survey, its own. How well
+they are known (each fit's log-sigma covariance; their mean's is the sum over M^2) is added to
+the merged map's covariance as for one survey (:mod:`vgrav.pipeline.joint.statistics_uncertainty`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from vgrav.factors.earth.ellipsoids import ELLIPSOIDS
 from vgrav.pipeline.joint.field_products import covered_nodes, map_product
 from vgrav.pipeline.joint.field_setup import FieldConfig, FieldSetup
 from vgrav.pipeline.joint.layout import FieldLayout
+from vgrav.pipeline.joint.statistics_uncertainty import statistics_covariance
 
 __all__ = ["MergedField", "campaign_statistics", "covered_nodes", "field_map", "merge"]
 
@@ -41,10 +44,16 @@ def campaign_statistics(contribs: Sequence, field_config: FieldConfig) -> dict:
         return float(np.exp(np.mean(np.log(np.asarray(values, float)))))
 
     src = np.array([c.statistics["source_sigma"] for c in contribs], float)
-    return {"source_sigma": [gmean(src[:, i]) for i in range(src.shape[1])],
-            "residual_sigma": gmean([c.statistics["residual_sigma"] for c in contribs]),
-            "gradient_sigma": gmean([c.statistics["gradient_sigma"] for c in contribs]),
-            "water": float(np.mean([c.statistics["water"] for c in contribs]))}
+    stats = {"source_sigma": [gmean(src[:, i]) for i in range(src.shape[1])],
+             "residual_sigma": gmean([c.statistics["residual_sigma"] for c in contribs]),
+             "gradient_sigma": gmean([c.statistics["gradient_sigma"] for c in contribs]),
+             "water": float(np.mean([c.statistics["water"] for c in contribs]))}
+    # the mean of M independent fits' log sigmas: covariance sum / M^2 (every survey must say)
+    covs = [c.statistics.get("log_sigma_covariance") for c in contribs]
+    if all(v is not None for v in covs) and len({np.shape(v) for v in covs}) == 1:
+        total = np.sum([np.asarray(v, float) for v in covs], axis=0) / len(covs) ** 2
+        stats["log_sigma_covariance"] = total.tolist()
+    return stats
 
 
 def campaign_config(field_config: FieldConfig, stats: dict) -> FieldConfig:
@@ -105,6 +114,11 @@ def field_map(layout: FieldLayout, field_config: FieldConfig, stats: dict, theta
     cfg = campaign_config(field_config, stats)
     fs = _field_setup(layout, cfg, stats["water"])
     n_src = layout.layer.n
+    if cfg.statistics_uncertainty and stats.get("log_sigma_covariance") is not None:
+        # as for one survey (joint.method): the statistics' own uncertainty
+        cov = cov + statistics_covariance(cov, fs.source_sigma, layout.layer.layer,
+                                          cfg.level_prior_sigma(),
+                                          np.asarray(stats["log_sigma_covariance"], float))
     return map_product(fs, ELLIPSOIDS[layout.ellipsoid], layout.grid, theta[:n_src],
                        theta[n_src:], cov, covered, constrained_fraction=constrained_fraction)
 

@@ -52,6 +52,14 @@ class FieldStatistics:
     log_likelihood : float
     n_knots : int
         Knots the fit used.
+    log_sigma_covariance : (n_layer + 2, n_layer + 2) ndarray, optional
+        Covariance of the fitted natural-log sigmas (layers, residual, gradient): the inverse
+        of the Fisher information of the knot likelihood plus the weak prior's precision. How
+        well the survey determines its own statistics; :mod:`statistics_uncertainty` carries
+        it into the map's covariance.
+    method : str
+        ``"knots"`` (this fit) or ``"evidence"`` (source and gradient sigmas replaced by the
+        data's marginal likelihood, :mod:`marginal_likelihood`).
     """
 
     source_sigma: tuple
@@ -59,6 +67,8 @@ class FieldStatistics:
     gradient_sigma: float
     log_likelihood: float
     n_knots: int
+    log_sigma_covariance: np.ndarray | None = None
+    method: str = "knots"
 
 
 def bias_covariance(t: np.ndarray, sigma_initial: float, sigma_drift: float,
@@ -159,12 +169,46 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
         return objective(theta)[0] - 0.5 * np.sum(((theta - x0) / hyper_log_sigma) ** 2)
 
     sig = np.exp(res.x)
+    fisher = _fisher_information(base, parts, np.exp(2.0 * res.x))
+    if fisher is not None:
+        precision = fisher + np.eye(fisher.shape[0]) / hyper_log_sigma**2
+        log_cov = np.linalg.inv(precision)
+        log_cov = 0.5 * (log_cov + log_cov.T)
+    else:
+        log_cov = None
     stats = FieldStatistics(source_sigma=tuple(float(v) for v in sig[:-2]),
                             residual_sigma=float(sig[-2]), gradient_sigma=float(sig[-1]),
                             log_likelihood=float(-nll(res.x) - 0.5 * n * np.log(2 * np.pi)),
-                            n_knots=n)
+                            n_knots=n, log_sigma_covariance=log_cov)
     log.info("field statistics by maximum likelihood from %d knots: source sigmas %s mGal, "
              "unrepresented field %.3g mGal, regional gradient %.3g mGal/km (started from %s)",
              n, ", ".join(f"{v:.3g}" for v in stats.source_sigma), stats.residual_sigma,
              stats.gradient_sigma, ", ".join(f"{v:.3g}" for v in initial))
+    if log_cov is not None:
+        log.info("field statistics: their own uncertainty (factor, one sigma) %s",
+                 ", ".join(f"{np.exp(v):.2f}" for v in np.sqrt(np.diag(log_cov))))
     return stats
+
+
+def _fisher_information(base: np.ndarray, parts: list, sig2: np.ndarray) -> np.ndarray | None:
+    """Fisher information of the knot likelihood in theta = log sigma.
+
+    ``I_ij = 1/2 tr(C^-1 dC_i C^-1 dC_j)`` with ``dC_i = 2 sigma_i^2 P_i`` (the expected
+    information of a zero-mean Gaussian; positive semi-definite, unlike the observed Hessian
+    away from the optimum). None when the covariance is not positive definite.
+    """
+    cov = base.copy()
+    for v, part in zip(sig2, parts, strict=True):
+        cov += v * part
+    try:
+        c = cho_factor(cov, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    scaled = [cho_solve(c, 2.0 * v * part, check_finite=False)
+              for v, part in zip(sig2, parts, strict=True)]
+    m = len(scaled)
+    info = np.empty((m, m))
+    for i in range(m):
+        for j in range(i, m):
+            info[i, j] = info[j, i] = 0.5 * np.einsum("ij,ji->", scaled[i], scaled[j])
+    return info

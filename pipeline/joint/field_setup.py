@@ -67,6 +67,21 @@ class FieldConfig:
         Gauss-Newton iterations of that first solve at most. The fit needs the knots to a
         fraction of their sigma, not the converged solution: on tsl-reference the fourth and
         fifth iterations from dead reckoning lowered the cost by 2e-4 and 7e-6 of it.
+    statistics_from : {"evidence", "knots"}
+        What ``fit_statistics`` maximises for the source sigmas: the marginal likelihood of
+        all the data (the first solve's graph with every other variable eliminated onto the
+        field, :mod:`marginal_likelihood`), or that of the first solve's vertical knot values
+        alone (:mod:`field_prior`; the unrepresented field's and the regional gradient's
+        sigmas come from the knots either way).
+    evidence_max_cost_change : float
+        The evidence rests on the first solve's linearisation: used only when that solve's
+        last iteration lowered the cost by at most this fraction of it (else the knot fit's
+        statistics; on the demo and the benchmark scenarios 1e-4, on tsl-reference 0.01).
+    statistics_uncertainty : bool
+        Add the fitted statistics' own uncertainty to the map's and the track's field
+        covariance (the Kackar-Harville correction, :mod:`statistics_uncertainty`): a small
+        survey determines the split between field and bias loosely, and its map moves with
+        the fitted sigmas.
     knot_noise_sigma : float
         The first solve's estimation noise of the vertical knot values in that fit (mGal).
     hyper_log_sigma : float
@@ -90,6 +105,9 @@ class FieldConfig:
     gradient_sigma: float = 1.0
     fit_statistics: bool = True
     first_solve_iterations: int = 3
+    statistics_from: str = "evidence"
+    evidence_max_cost_change: float = 0.05
+    statistics_uncertainty: bool = True
     knot_noise_sigma: float = 0.3
     hyper_log_sigma: float = 1.5
     max_fit_knots: int = 800

@@ -33,7 +33,7 @@ from vgrav.factors.imu_factor import ImuNoise, imu_factors, preintegration_param
 from vgrav.factors.knot_factor import knot_gravitation_family, knot_source_families
 from vgrav.factors.reference_factor import reference_field_families
 from vgrav.factors.sea_level import sea_level_families
-from vgrav.factors.state import A, B, C, Estimate, F, G, K, L, Q, S, V, W, X
+from vgrav.factors.state import A, B, C, Estimate, F, G, K, L, M, Q, S, V, W, X
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
 
 __all__ = ["BiasModel", "GraphConfig", "GraphInputs", "SurveyGraph", "TieRows", "with_field",
@@ -75,6 +75,14 @@ class GraphConfig:
     # to the IMU factors' (measured: the factorisation then fails)
     gap_position_sigma: float = 0.1
     bias_epoch: float = 60.0  # s: one bias variable per epoch (conditioning of the GM chain)
+    # deg: a bias epoch also ends once the body has turned by this much (bias_epochs: the gyro
+    # scale and misalignment terms act through each epoch's mean angular rate)
+    epoch_turn: float = 5.0
+    # the gyro triad's scale errors (ppm) and axis misalignments (arcsec, each axis towards
+    # each other one), 1 sigma: states of the solution (factors/bias_model.py); both 0: none.
+    # Navigation-grade triads after calibration: tens of ppm and of arcsec
+    gyro_scale_sigma: float = 50.0
+    gyro_misalignment_sigma: float = 30.0
     dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     gnss_loss: RobustLoss = field(default_factory=lambda: RobustLoss("cauchy", 2.5, 5.0))
@@ -130,6 +138,11 @@ class GraphInputs:
     tide_up: np.ndarray  # (K-1,) per interval, m/s^2 positive up
     accel_scale_sigma: float = 0.0  # per axis, K - 1; 0: no scale-error states
     force_epoch_b: np.ndarray | None = None  # (n_bias, 3) mean specific force per bias epoch
+    # (9,) sigmas of the gyro errors m 0 (dimensionless, rad); None: no gyro-error states
+    gyro_error_sigma: np.ndarray | None = None
+    rate_epoch_b: np.ndarray | None = None  # (n_bias, 3) mean angular rate per bias epoch
+    # (bias_index, t_bias) of bias_epochs when the inputs chose them (shorter in turns)
+    bias_epochs: tuple | None = None
     depth: object | None = None  # rows with key_index, dt, t, data (preprocess.AidingRows)
     dvl: object | None = None
     gnss: object | None = None
@@ -148,6 +161,7 @@ class SurveyGraph:
     t_bias: np.ndarray  # (n_bias,) centre time of each bias epoch
     field_setup: object = None  # FieldSetup
     force_epoch_b: np.ndarray | None = None
+    rate_epoch_b: np.ndarray | None = None
     #: where the field's factors are: the built-in prior indices and the family slice
     field_slots: tuple = ((), slice(0, 0))
 
@@ -160,7 +174,8 @@ class SurveyGraph:
         return self.field_setup.knots.n
 
 
-def bias_epochs(t_key: np.ndarray, epoch: float) -> tuple[np.ndarray, np.ndarray]:
+def bias_epochs(t_key: np.ndarray, epoch: float, *, turn_angle: np.ndarray | None = None,
+                max_turn: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Bias variable of every keyframe interval and the centre time of every epoch.
 
     A Gauss-Markov chain between per-keyframe biases of a navigation-grade gyro has steps of
@@ -168,9 +183,22 @@ def bias_epochs(t_key: np.ndarray, epoch: float) -> tuple[np.ndarray, np.ndarray
     linear system numerically indeterminate. Epochs of ``epoch`` seconds (empty ones dropped)
     keep the steps physically meaningful and the system well conditioned; within an epoch the
     bias is constant (its Gauss-Markov variation over 60 s is a fraction of its noise).
+
+    With ``turn_angle`` (K-1,), the angle the body turns in each keyframe interval (rad), an
+    epoch also ends once the body has turned by ``max_turn`` (rad): an epoch's gyro scale and
+    misalignment terms act through its mean angular rate (:mod:`vgrav.factors.bias_model`),
+    and a 60 s epoch smears a turn of a minute over its whole length (tide-given seed 22 with
+    20 arcsec misalignments: dg 5.5 mGal with 60 s epochs, 1.4 with 10 s epochs everywhere,
+    as without the misalignment). The epochs are the unit steps of the clock
+    ``t / epoch + turned angle / max_turn``.
     """
     t_mid = 0.5 * (t_key[:-1] + t_key[1:])
-    raw = np.floor((t_mid - t_key[0]) / epoch).astype(int)
+    if turn_angle is None or max_turn is None:
+        raw = np.floor((t_mid - t_key[0]) / epoch).astype(int)
+    else:
+        step = np.diff(t_key) / epoch + np.abs(turn_angle) / max_turn
+        clock = np.cumsum(step) - 0.5 * step  # at each interval's centre
+        raw = np.floor(clock).astype(int)
     used, index = np.unique(raw, return_inverse=True)
     t_bias = np.array([t_mid[index == j].mean() for j in range(used.size)])
     return index, t_bias
@@ -188,7 +216,10 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     for k in range(n_key):
         values.insert(X(k), gtsam.Pose3(gtsam.Rot3(inp.rot_eb[k]), inp.pos_e[k]))
         values.insert(V(k), inp.vel_e[k])
-    bias_index, t_bias = bias_epochs(inp.t_key, config.bias_epoch)
+    if inp.bias_epochs is not None:
+        bias_index, t_bias = inp.bias_epochs
+    else:
+        bias_index, t_bias = bias_epochs(inp.t_key, config.bias_epoch)
     for j in range(t_bias.size):
         values.insert(B(j), gtsam.imuBias.ConstantBias())
     sig = config
@@ -240,16 +271,23 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
         values.insert(K(0), np.zeros(3))
         builtin.add(gtsam.PriorFactorVector(K(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
             3, inp.accel_scale_sigma)))
+    rate = None
+    if inp.gyro_error_sigma is not None and inp.rate_epoch_b is not None:
+        rate = inp.rate_epoch_b
+        values.insert(M(0), np.zeros(9))
+        builtin.add(gtsam.PriorFactorVector(M(0), np.zeros(9), gtsam.noiseModel.Diagonal.Sigmas(
+            np.asarray(inp.gyro_error_sigma, float))))
     if t_bias.size > 1:
         pairs = np.column_stack([np.arange(t_bias.size - 1), np.arange(1, t_bias.size)])
         families.append(bias_chain_family(t_bias, pairs, bm.tau, bm.sigma_gm, bm.random_walk,
-                                          t0=t_first, force_b=force))
+                                          t0=t_first, force_b=force, rate_b=rate))
     # the split of the first epoch's bias between c and m is arbitrary; a Gauss-Markov sigma
     # far below one epoch's random-walk step would only make the system stiff
     rw = np.zeros(6) if bm.random_walk is None else bm.random_walk
     sigma_m0 = np.maximum(bm.sigma_gm, rw * np.sqrt(sig.bias_epoch))
     families.append(bias_initial_family(float(t_bias[0]), sigma_m0, t0=t_first,
-                                        force_b=None if force is None else force[0]))
+                                        force_b=None if force is None else force[0],
+                                        rate_b=None if rate is None else rate[0]))
 
     # field and sea level
     fs = inp.field_setup
@@ -314,7 +352,8 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
                 3, sig.tie_position_sigma)))
     return SurveyGraph(builtin=builtin, families=families, values=values, n_key=n_key,
                        grav_index=imu_int, grid=inp.grid, bias_index=bias_index, t_bias=t_bias,
-                       field_setup=fs, force_epoch_b=force, field_slots=field_slots)
+                       field_setup=fs, force_epoch_b=force, rate_epoch_b=rate,
+                       field_slots=field_slots)
 
 
 def with_field(graph: SurveyGraph, inp: GraphInputs) -> SurveyGraph:

@@ -23,7 +23,7 @@ from vgrav.pipeline.joint.layout import FieldLayout, SurveyExtent, shared_layout
 from vgrav.pipeline.preprocess.prepared import Prepared
 from vgrav.pipeline.preprocess.sea_surface import sea_surface
 
-__all__ = ["epoch_specific_force", "graph_inputs", "survey_extent"]
+__all__ = ["epoch_mean_rate", "graph_inputs", "survey_extent"]
 
 log = logging.getLogger(__name__)
 
@@ -103,9 +103,27 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig, *,
     imu = prep.imu
     imu_int = _imu_intervals(prep)
     keep = imu.valid
-    bias_index, t_bias = bias_epochs(t_key, config.graph.bias_epoch)
-    force = epoch_specific_force(imu.dvel_b[keep], imu.dt[keep],
-                                 bias_index[prep.sample_interval[keep]], t_bias.size)
+    g_cfg = config.graph
+    gyro_sigma = None
+    turn_angle = None
+    if g_cfg.gyro_scale_sigma > 0 or g_cfg.gyro_misalignment_sigma > 0:
+        # a zero sigma fixes its part (1e-12: rounding, not information)
+        gyro_sigma = np.maximum(np.r_[np.full(3, g_cfg.gyro_scale_sigma * 1e-6),
+                                      np.full(6, g_cfg.gyro_misalignment_sigma * ARCSEC)],
+                                1e-12)
+        # the angle turned in each keyframe interval: the norm of its summed angle increments
+        turned = np.zeros((t_key.size - 1, 3))
+        np.add.at(turned, prep.sample_interval[keep], imu.dtheta_b[keep])
+        turn_angle = np.linalg.norm(turned, axis=1)
+    bias_index, t_bias = bias_epochs(t_key, g_cfg.bias_epoch, turn_angle=turn_angle,
+                                     max_turn=np.deg2rad(g_cfg.epoch_turn))
+    if turn_angle is not None:
+        log.info("bias epochs: %d, each at most %.0f s and %.3g deg of turn (%.0f deg turned "
+                 "in all)", t_bias.size, g_cfg.bias_epoch, g_cfg.epoch_turn,
+                 np.rad2deg(turn_angle.sum()))
+    epoch = bias_index[prep.sample_interval[keep]]
+    force = epoch_mean_rate(imu.dvel_b[keep], imu.dt[keep], epoch, t_bias.size)
+    rate = epoch_mean_rate(imu.dtheta_b[keep], imu.dt[keep], epoch, t_bias.size)
 
     imu_cfg = sc.imu
     # drift: the survey's declared 1-sigma rate, else the configuration's
@@ -179,21 +197,24 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig, *,
         sample_interval=prep.sample_interval[keep], imu_intervals=imu_int, imu_noise=noise,
         bias_model=bias, grid=grid, field_setup=fs, tide_up=prep.tide_up_interval,
         accel_scale_sigma=(sc.imu.accel_scale_sigma or 0.0) * 1e-6, force_epoch_b=force,
+        gyro_error_sigma=gyro_sigma, rate_epoch_b=rate if gyro_sigma is not None else None,
+        bias_epochs=(bias_index, t_bias),
         depth=prep.depth, dvl=dvl, gnss=prep.gnss, ties=ties)
     info = {"reference_depth_m": ref_depth, "h_ref": h_ref, "lat_k": lat_k, "lon_k": lon_k,
             "x_k": x_k, "y_k": y_k, "n_imu_intervals": int(imu_int.size)}
     return inputs, info
 
 
-def epoch_specific_force(dvel_b: np.ndarray, dt: np.ndarray, epoch: np.ndarray,
-                         n_epoch: int) -> np.ndarray:
-    """Mean measured specific force of each bias epoch (m/s^2, body frame), (n_epoch, 3).
+def epoch_mean_rate(increment_b: np.ndarray, dt: np.ndarray, epoch: np.ndarray,
+                    n_epoch: int) -> np.ndarray:
+    """Mean measured rate of each bias epoch (body frame), (n_epoch, 3): the specific force
+    (m/s^2) from velocity increments, the angular rate (rad/s) from angle increments.
 
-    The scale-error rows of the bias model need it (:mod:`vgrav.factors.bias_model`); an
-    epoch without samples gets its neighbours' value.
+    The scale-error and misalignment rows of the bias model need them
+    (:mod:`vgrav.factors.bias_model`); an epoch without samples gets its neighbours' value.
     """
     sums = np.zeros((n_epoch, 3))
-    np.add.at(sums, epoch, dvel_b)
+    np.add.at(sums, epoch, increment_b)
     time_sum = np.bincount(epoch, weights=dt, minlength=n_epoch)
     ok = time_sum > 0
     force = np.zeros((n_epoch, 3))

@@ -16,9 +16,11 @@ import gtsam
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.state import A, B, F, K, L, Q, S, X
+from vgrav.factors.bias_model import gyro_rows
+from vgrav.factors.state import A, B, F, K, L, M, Q, S, X
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.joint.covariance import IndeterminateSystem, selected_covariance
+from vgrav.pipeline.joint.field_block import data_information
 from vgrav.pipeline.joint.field_prior import fit_field_statistics
 from vgrav.pipeline.joint.field_products import (
     covered_nodes,
@@ -29,8 +31,10 @@ from vgrav.pipeline.joint.field_products import (
 )
 from vgrav.pipeline.joint.graph import build_graph, with_field
 from vgrav.pipeline.joint.inputs import graph_inputs
+from vgrav.pipeline.joint.marginal_likelihood import with_evidence
 from vgrav.pipeline.joint.qr_factor import gaussian_graph, qr_factor
 from vgrav.pipeline.joint.solver import SolveResult, solve
+from vgrav.pipeline.joint.statistics_uncertainty import with_statistics_uncertainty
 from vgrav.pipeline.joint.tables import residual_table, sensor_table, track_table
 from vgrav.pipeline.preprocess.prepared import Prepared
 from vgrav.pipeline.preprocess.sea_surface import sea_surface
@@ -77,7 +81,8 @@ def _solve(graph, values, config: RunConfig, progress, *, max_iterations: int | 
 
 
 def _refit(inputs, graph, result: SolveResult, config: RunConfig, progress):
-    """The field statistics from the first solve's knots, then a solve from it with them.
+    """The field statistics from the first solve (its knots, and by default the data's
+    marginal likelihood for the source and gradient sigmas), then a solve from it with them.
 
     The knots also move to the first solve's trajectory (the dead-reckoned one they were
     placed on may be metres off), so their source kernel describes where the data were taken.
@@ -93,6 +98,21 @@ def _refit(inputs, graph, result: SolveResult, config: RunConfig, progress):
         initial=(*cfg.source_sigma, cfg.residual_sigma, cfg.gradient_sigma),
         hyper_log_sigma=cfg.hyper_log_sigma, max_knots=cfg.max_fit_knots,
         t=fs.knots.t[inside] - inputs.t_key[0], bias_process=_vertical_bias(inputs))
+    # the first solve's linear system and factor are not the final graph's: freed before the
+    # field's information and the second solve build their own (about 0.5 GB on an 8 h survey)
+    result.last_system = result.last_factor = None
+    if cfg.statistics_from == "evidence":
+        # the knots hold the first solve's split of field and bias; the data's marginal
+        # likelihood (every other variable eliminated onto the field) does not. It rests on
+        # the first solve's linearisation, which must be near the solution.
+        change = _last_cost_change(result)
+        if change <= cfg.evidence_max_cost_change:
+            stats = with_evidence(stats, data_information(graph, result, fs), fs)
+        else:
+            log.warning("field statistics: the first solve's last iteration still lowered the "
+                        "cost by %.2g of it (above [field].evidence_max_cost_change %.2g), too "
+                        "far from the solution for the data's marginal likelihood; the knot "
+                        "fit's statistics are used", change, cfg.evidence_max_cost_change)
     k_idx = np.clip(np.searchsorted(inputs.t_key, fs.knots.t), 0, inputs.t_key.size - 1)
     t_k = inputs.t_key
     k0 = np.clip(k_idx - 1, 0, t_k.size - 1)
@@ -105,14 +125,21 @@ def _refit(inputs, graph, result: SolveResult, config: RunConfig, progress):
     # only the field factors change: the IMU, bias and aiding factors and the elimination
     # order are the first solve's
     graph2 = with_field(graph, inputs)
-    # the first solve's linear system and factor are not the final graph's: freed before the
-    # second solve builds its own (about 0.5 GB on an 8 h survey)
-    result.last_system = result.last_factor = None
     result2 = _solve(graph2, result.values, config, progress, order=result.order)
     result2.history = [*result.history, *result2.history]
     result2.initial_cost = result.initial_cost
     result2.iterations += result.iterations
     return inputs, graph2, result2, stats
+
+
+def _last_cost_change(result: SolveResult) -> float:
+    """The cost decrease of a solve's last iteration relative to its cost (0 if converged)."""
+    if result.converged:
+        return 0.0
+    costs = [result.initial_cost, *(h["cost"] for h in result.history)]
+    if len(costs) < 2 or not np.isfinite(costs[-2]):
+        return float("inf")
+    return float((costs[-2] - costs[-1]) / max(abs(costs[-1]), 1e-300))
 
 
 def _vertical_bias(inputs) -> tuple:
@@ -142,9 +169,12 @@ def _covariances(graph, result: SolveResult) -> dict:
     pose_keys = [int(X(k)) for k in range(graph.n_key)]
     n_bias = graph.t_bias.size
     has_scale = graph.force_epoch_b is not None
-    bias_req = [[int(B(j)), int(K(0))] if has_scale else int(B(j)) for j in range(n_bias)]
+    has_gyro = graph.rate_epoch_b is not None
+    # each epoch's effective bias with the terms its physical bias is taken from
+    with_terms = [*([int(K(0))] if has_scale else []), *([int(M(0))] if has_gyro else [])]
+    bias_req = [[int(B(j)), *with_terms] if with_terms else int(B(j)) for j in range(n_bias)]
     knot_keys = [int(F(i)) for i in range(graph.n_knots)]
-    extra = [int(S(0)), int(A(0))] + ([int(K(0))] if has_scale else [])
+    extra = [int(S(0)), int(A(0)), *with_terms]
     def qr(layout, order):
         gfg = gaussian_graph(graph.builtin, result.families, result.values)
         return qr_factor(gfg, layout, order)
@@ -157,13 +187,19 @@ def _covariances(graph, result: SolveResult) -> dict:
     # R C_t R^T with R the body-to-ECEF rotation of the solution
     pos_cov = np.array([est.rot_eb[k] @ sel.blocks[key] @ est.rot_eb[k].T
                         for k, key in enumerate(pose_keys)])
-    if has_scale:
+    if with_terms:
         bias_cov = []
         for j in range(n_bias):
-            block = sel.blocks[(int(B(j)), int(K(0)))]
-            t = np.zeros((6, 9))
+            block = sel.blocks[(int(B(j)), *with_terms)]
+            # d physical / d (B, k, m): I, -diag(f_j) on the accelerometers, -dE w_j/dm
+            t = np.zeros((6, block.shape[0]))
             t[:, :6] = np.eye(6)
-            t[np.arange(3), 6 + np.arange(3)] = -graph.force_epoch_b[j]
+            col = 6
+            if has_scale:
+                t[np.arange(3), col + np.arange(3)] = -graph.force_epoch_b[j]
+                col += 3
+            if has_gyro:
+                t[:, col:col + 9] = gyro_rows(graph.rate_epoch_b[j:j + 1])[0]
             bias_cov.append(t @ block @ t.T)
         bias_cov = np.array(bias_cov)
     else:
@@ -171,6 +207,7 @@ def _covariances(graph, result: SolveResult) -> dict:
     return {"map": sel.joint, "pos": pos_cov, "knots": np.array([sel.blocks[k] for k in
                                                                   knot_keys]),
             "bias": bias_cov, "accel_scale": sel.blocks[int(K(0))] if has_scale else None,
+            "gyro_error": sel.blocks[int(M(0))] if has_gyro else None,
             "dvl_scale": float(np.sqrt(sel.blocks[int(S(0))][0, 0])),
             "dvl_misalignment": np.sqrt(np.diag(sel.blocks[int(A(0))]))}
 
@@ -203,12 +240,17 @@ class JointHooks:
     initial_values : gtsam.Values, optional
         The starting point of the solve (an earlier solution of the same graph) instead of
         the dead-reckoned one; ignored unless it has exactly the graph's variables.
+    log_sigma_covariance : ndarray, optional
+        How well field statistics given from elsewhere (a campaign's, with ``fit_statistics``
+        off) are known: the covariance of their log sigmas, added to the map's covariance as
+        for fitted ones.
     """
 
     layout: object | None = None
     extra_families: tuple = ()
     on_solved: object | None = None
     initial_values: object | None = None
+    log_sigma_covariance: object | None = None
 
 
 def solve_joint(prep: Prepared, survey, config: RunConfig, *, progress=None, notify=None,
@@ -297,6 +339,16 @@ def _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hook
     ell = inputs.ellipsoid
     grid = inputs.grid
     covered = covered_nodes(grid, [line_keyframes_xy(prep, info)])
+    uncertainty = None
+    log_cov = hooks.log_sigma_covariance if stats is None else stats.log_sigma_covariance
+    if log_cov is not None and fs.config.statistics_uncertainty:
+        cov, uncertainty = with_statistics_uncertainty(cov, fs, np.asarray(log_cov, float))
+        log.info("map covariance: the fitted field statistics are known to factors of %s (one "
+                 "sigma: layers, unrepresented field, gradient); their uncertainty raises a "
+                 "field parameter's variance by %.0f %% (median), %.0f %% at most",
+                 ", ".join(f"{v:.2f}" for v in uncertainty["log_sigma_factor"]),
+                 100 * uncertainty["variance_increase_median"],
+                 100 * uncertainty["variance_increase_max"])
     product, level = map_product(fs, ell, grid, est.sources, est.level, cov["map"], covered,
                                  constrained_fraction=config.map.constrained_fraction)
     from vgrav.factors.earth.geodesy import ecef_to_geodetic
@@ -336,6 +388,8 @@ def _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hook
         "unrepresented_sigma_mgal": fs.config.residual_sigma,
         "gradient_sigma_mgal_per_km": fs.config.gradient_sigma,
         "statistics_fitted": stats is not None,
+        "statistics_method": stats.method if stats is not None else None,
+        "statistics_uncertainty": uncertainty,
         "sea_level_sigma_m": fs.sea_level.sigma if fs.sea_level is not None else 0.0,
         "level": level.as_dict()}
     if fs.reference is not None:

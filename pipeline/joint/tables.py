@@ -11,7 +11,7 @@ import gtsam
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.bias_model import physical_bias
+from vgrav.factors.bias_model import GYRO_ERROR_INDEX, physical_bias
 from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.pipeline.preprocess.prepared import rejection_summary
@@ -48,11 +48,12 @@ def sensor_table(graph, est, cov: dict) -> pd.DataFrame:
     ----------
     cov : dict
         ``bias`` (n_bias, 6, 6) marginals of the physical biases, ``accel_scale`` (3, 3) or
-        None, ``dvl_scale`` (float sigma), ``dvl_misalignment`` (3,) sigmas.
+        None, ``gyro_error`` (9, 9) or None, ``dvl_scale`` (float sigma), ``dvl_misalignment``
+        (3,) sigmas.
     """
     n = graph.t_bias.size
-    force = graph.force_epoch_b
-    bias = est.bias if force is None else physical_bias(est.bias, force, est.accel_scale)
+    bias = physical_bias(est.bias, graph.force_epoch_b, est.accel_scale, graph.rate_epoch_b,
+                         est.gyro_error)
     bsig = np.sqrt(np.diagonal(cov["bias"], axis1=1, axis2=2))
     sensors = {"t": graph.t_bias}
     # SI units, as truth/sensors.csv: m/s^2, rad/s; scale factors as K = 1 + error
@@ -67,6 +68,14 @@ def sensor_table(graph, est, cov: dict) -> pd.DataFrame:
         for i, ax in enumerate("xyz"):
             sensors[f"accel_scale_{ax}"] = np.full(n, 1.0 + est.accel_scale[i])
             sensors[f"accel_scale_{ax}_sigma"] = np.full(n, ssig[i])
+    if cov.get("gyro_error") is not None:
+        gsig = np.sqrt(np.diag(cov["gyro_error"]))
+        for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
+            a, b = "xyz"[row], "xyz"[col]
+            # scale as K = 1 + error; the misalignment of axis a towards b in rad
+            name = f"gyro_scale_{a}" if row == col else f"gyro_misalignment_{a}{b}"
+            sensors[name] = np.full(n, (1.0 if row == col else 0.0) + est.gyro_error[k])
+            sensors[f"{name}_sigma"] = np.full(n, gsig[k])
     sensors["dvl_scale"] = np.full(n, 1.0 + est.dvl_scale)
     sensors["dvl_scale_sigma"] = np.full(n, cov["dvl_scale"])
     for i, ax in enumerate("xyz"):  # small rotation of the DVL frame, rad

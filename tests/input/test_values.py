@@ -325,6 +325,8 @@ def test_template_and_summary_json_pass_the_checks(tmp_path):
     ("[field]\noutside_sigma = 0\n", "field.outside_sigma: must be positive"),
     ("[field]\ngradient_sigma = inf\n", "field.gradient_sigma: must be finite, got inf"),
     ("[field]\nfit_statistics = 1\n", "field.fit_statistics: expected true or false, got 1"),
+    ("[field]\nstatistics_from = \"crossovers\"\n", "field.statistics_from: expected one of "
+     "evidence, knots, got 'crossovers'"),
     ("[field]\nfirst_solve_iterations = 0\n", "field.first_solve_iterations: must be in [1, "
      "10000], got 0"),
     ("[field]\nmax_fit_knots = 1000000\n", "field.max_fit_knots: must be in [2, 5000], got "
@@ -332,10 +334,10 @@ def test_template_and_summary_json_pass_the_checks(tmp_path):
     ("[field]\nreference_max_points = 2.5\n", "field.reference_max_points: expected an "
      "integer, got 2.5"),
     ("[field]\nsource_spacing = 1.0\n", "field: unknown key 'source_spacing' (known: "
-     "first_solve_iterations, fit_statistics, gradient_sigma, hyper_log_sigma, knot_noise_sigma,"
-     " knot_spacing, level_sigma, max_fit_knots, outside_sigma, reference_max_points, "
-     "residual_length, residual_sigma, source_layers, source_margin, source_sigma, "
-     "white_density)"),
+     "evidence_max_cost_change, first_solve_iterations, fit_statistics, gradient_sigma, "
+     "hyper_log_sigma, knot_noise_sigma, knot_spacing, level_sigma, max_fit_knots, "
+     "outside_sigma, reference_max_points, residual_length, residual_sigma, source_layers, "
+     "source_margin, source_sigma, statistics_from, statistics_uncertainty, white_density)"),
     ("field = 3\n", "field: expected a table, got 3"),
     ("[graph]\nsea_level_step = 0.001\n", "graph.sea_level_step: must be in [1, 1e+06], got "
      "0.001"),
