@@ -146,12 +146,8 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
         Gaussian-process likelihood gradient; P_i the covariance part of parameter i).
         """
         sig2 = np.exp(2.0 * theta)
-        cov = base.copy()
-        for v, part in zip(sig2, parts, strict=True):
-            cov += v * part
-        try:
-            c = cho_factor(cov, lower=True, check_finite=False)
-        except np.linalg.LinAlgError:
+        c = _covariance_factor(base, parts, sig2)
+        if c is None:
             return 1e30, np.zeros_like(theta)
         alpha = cho_solve(c, f_up, check_finite=False)
         value = 0.5 * (f_up @ alpha) + np.sum(np.log(np.diag(c[0])))
@@ -190,6 +186,18 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
     return stats
 
 
+def _covariance_factor(base: np.ndarray, parts: list, sig2: np.ndarray):
+    """Cholesky factor of ``base + sum_i sig2_i P_i`` (scipy's cho_factor), None when it is
+    not positive definite."""
+    cov = base.copy()
+    for v, part in zip(sig2, parts, strict=True):
+        cov += v * part
+    try:
+        return cho_factor(cov, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+
+
 def _fisher_information(base: np.ndarray, parts: list, sig2: np.ndarray) -> np.ndarray | None:
     """Fisher information of the knot likelihood in theta = log sigma.
 
@@ -197,12 +205,8 @@ def _fisher_information(base: np.ndarray, parts: list, sig2: np.ndarray) -> np.n
     information of a zero-mean Gaussian; positive semi-definite, unlike the observed Hessian
     away from the optimum). None when the covariance is not positive definite.
     """
-    cov = base.copy()
-    for v, part in zip(sig2, parts, strict=True):
-        cov += v * part
-    try:
-        c = cho_factor(cov, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+    c = _covariance_factor(base, parts, sig2)
+    if c is None:
         return None
     scaled = [cho_solve(c, 2.0 * v * part, check_finite=False)
               for v, part in zip(sig2, parts, strict=True)]

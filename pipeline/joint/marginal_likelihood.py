@@ -1,11 +1,12 @@
 """The field statistics by the marginal likelihood of all the survey's data.
 
 The knot fit (:mod:`field_prior`) treats a first solve's knot values as data. They are not:
-the first solve has already split the measured vertical field between the field and the
-accelerometer bias, with loose priors, and a bias excursion the crossings do not catch stays
-in the knots as field. On a small survey this biases the fitted statistics (tide-given seed 22:
-source sigmas 5.4 and 7.9 mGal where the same field on other seeds gives 0.6-1.9 and 1.6-2.9)
-and the map follows them.
+the first solve has already split the measured field between the field and the sensor errors,
+with loose priors, and whatever error the crossings do not catch stays in the knots as field.
+On the tide seeds before the gyro misalignments were modelled (their turns put several mGal
+into the field), the evidence gave map errors of 1.72, 2.18, 2.30 and 5.39 mGal where the knot
+fit gave 1.82, 2.67, 3.00 and 5.96 (seeds 2, 21, 3, 22); where the sensor model is right the
+two agree (seamount).
 
 Here every other variable (trajectory, biases, sea level, knots) is eliminated from the
 linearised graph onto the field block ``x`` (sources, level, gradient), which leaves the data's

@@ -82,7 +82,7 @@ def _solve(graph, values, config: RunConfig, progress, *, max_iterations: int | 
 
 def _refit(inputs, graph, result: SolveResult, config: RunConfig, progress):
     """The field statistics from the first solve (its knots, and by default the data's
-    marginal likelihood for the source and gradient sigmas), then a solve from it with them.
+    marginal likelihood for the source-layer sigmas), then a solve from it with them.
 
     The knots also move to the first solve's trajectory (the dead-reckoned one they were
     placed on may be metres off), so their source kernel describes where the data were taken.

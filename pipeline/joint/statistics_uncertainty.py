@@ -1,12 +1,12 @@
 """The map's error from estimating the field statistics on the survey itself.
 
 The map is the posterior mean under a prior whose sigmas (one per source layer, the regional
-gradient) were fitted to this survey's own knots (:mod:`field_prior`). Its posterior
-covariance is that of the *plug-in* estimate: it treats the fitted sigmas as known. On a small
-survey they are not: four tacks and two tie lines leave the split between a loud field and a
-wandering accelerometer bias loosely determined, and the map moves with it (tide-given seed 22:
-the fit gave source sigmas of 5.4 and 7.9 mGal, where the same field on other seeds gives
-0.6-1.9 and 1.6-2.9; fixed at the quieter values the dg map error fell from 6.0 to 2.2 mGal).
+gradient) were fitted to this survey's own data (:mod:`field_prior`, :mod:`marginal_likelihood`).
+Its posterior covariance is that of the *plug-in* estimate: it treats the fitted sigmas as
+known. On a small survey (four tacks and two tie lines) they are not, and the map moves with
+them: on tide-given seed 22, before the gyro misalignments were modelled, the fit gave source
+sigmas of 5.4 and 7.9 mGal where the same field on other seeds gives 0.6-1.9 and 1.6-2.9, and
+fixed at the quieter values the dg map error fell from 6.0 to 2.2 mGal.
 
 The first-order correction of Kackar and Harville (1984, J. Am. Stat. Assoc. 79, 853-862; for
 kriging with estimated covariance parameters: Zimmerman and Cressie 1992, Ann. Inst. Stat. Math.
