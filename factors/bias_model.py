@@ -47,8 +47,8 @@ import numpy as np
 from vgrav.factors.batch import FactorFamily, Linearization, stack_keys
 from vgrav.factors.state import B, C, K, M
 
-__all__ = ["GYRO_ERROR_INDEX", "bias_chain_family", "bias_initial_family", "gyro_error_matrix",
-           "gyro_rows", "physical_bias"]
+__all__ = ["GYRO_ERROR_INDEX", "bias_chain_family", "bias_initial_family", "error_rows",
+           "gyro_error_matrix", "gyro_rows", "physical_bias"]
 
 #: (row, column) of E of each entry of the gyro error variable ``m 0``: the three scale errors,
 #: then the six cross-axis terms (rad)
@@ -76,6 +76,18 @@ def gyro_rows(rate_b: np.ndarray) -> np.ndarray:
     out = np.zeros((rate_b.shape[0], 6, 9))
     for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
         out[:, 3 + row, k] = -rate_b[:, col]
+    return out
+
+
+def error_rows(force_b: np.ndarray | None, rate_b: np.ndarray | None) -> list[tuple]:
+    """The modelled scale and misalignment terms: ``(rows, key)`` per term, ``rows``
+    (n_epoch, 6, k) = d b_j / d term (the accelerometer scale errors ``k 0`` from the epochs'
+    specific force, the gyro errors ``m 0`` from their angular rate); a None input: no term."""
+    out = []
+    if force_b is not None:
+        out.append((_scale_rows(np.asarray(force_b, float).reshape(-1, 3)), K(0)))
+    if rate_b is not None:
+        out.append((gyro_rows(np.asarray(rate_b, float).reshape(-1, 3)), M(0)))
     return out
 
 
@@ -142,18 +154,9 @@ def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
     j_c[:, :, 6:] = (-(tj[:, None] - phi * ti[:, None]) * inv_q)[:, :, None] * eye
     keys = [B(pairs[:, 0]), B(pairs[:, 1]), np.full(n, C(0), dtype=np.uint64)]
     jacs = [j_bi, j_bj, j_c]
-    if force_b is not None:
-        force_b = np.asarray(force_b, float)
-        d_i = _scale_rows(force_b[pairs[:, 0]])
-        d_j = _scale_rows(force_b[pairs[:, 1]])
-        jacs.append(inv_q[:, :, None] * (d_j - phi[:, :, None] * d_i))
-        keys.append(np.full(n, K(0), dtype=np.uint64))
-    if rate_b is not None:
-        rate_b = np.asarray(rate_b, float)
-        g_i = gyro_rows(rate_b[pairs[:, 0]])
-        g_j = gyro_rows(rate_b[pairs[:, 1]])
-        jacs.append(inv_q[:, :, None] * (g_j - phi[:, :, None] * g_i))
-        keys.append(np.full(n, M(0), dtype=np.uint64))
+    for rows, key in error_rows(force_b, rate_b):
+        jacs.append(inv_q[:, :, None] * (rows[pairs[:, 1]] - phi[:, :, None] * rows[pairs[:, 0]]))
+        keys.append(np.full(n, key, dtype=np.uint64))
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]
@@ -183,14 +186,11 @@ def bias_initial_family(t_first: float, sigma: np.ndarray, *, t0: float = 0.0,
     j_c[0, :, 6:] = -(dt * inv)[:, None] * np.eye(6)
     keys = [[B(key_index)], [C(0)]]
     jacs = [j_b, j_c]
-    if force_b is not None:
-        force_b = np.asarray(force_b, float).reshape(1, 3)
-        jacs.append(inv[None, :, None] * _scale_rows(force_b))
-        keys.append([K(0)])
-    if rate_b is not None:
-        rate_b = np.asarray(rate_b, float).reshape(1, 3)
-        jacs.append(inv[None, :, None] * gyro_rows(rate_b))
-        keys.append([M(0)])
+    force_b = None if force_b is None else np.asarray(force_b, float).reshape(1, 3)
+    rate_b = None if rate_b is None else np.asarray(rate_b, float).reshape(1, 3)
+    for rows, key in error_rows(force_b, rate_b):
+        jacs.append(inv[None, :, None] * rows)
+        keys.append([key])
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]

@@ -16,7 +16,7 @@ import gtsam
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.bias_model import gyro_rows
+from vgrav.factors.bias_model import error_rows
 from vgrav.factors.state import A, B, F, K, L, M, Q, S, X
 from vgrav.pipeline.config import RunConfig
 from vgrav.pipeline.joint.covariance import IndeterminateSystem, selected_covariance
@@ -168,10 +168,9 @@ def _covariances(graph, result: SolveResult) -> dict:
         system, factor = result.linearize(graph.builtin), None
     pose_keys = [int(X(k)) for k in range(graph.n_key)]
     n_bias = graph.t_bias.size
-    has_scale = graph.force_epoch_b is not None
-    has_gyro = graph.rate_epoch_b is not None
     # each epoch's effective bias with the terms its physical bias is taken from
-    with_terms = [*([int(K(0))] if has_scale else []), *([int(M(0))] if has_gyro else [])]
+    terms = error_rows(graph.force_epoch_b, graph.rate_epoch_b)
+    with_terms = [int(key) for _, key in terms]
     bias_req = [[int(B(j)), *with_terms] if with_terms else int(B(j)) for j in range(n_bias)]
     knot_keys = [int(F(i)) for i in range(graph.n_knots)]
     extra = [int(S(0)), int(A(0)), *with_terms]
@@ -191,23 +190,17 @@ def _covariances(graph, result: SolveResult) -> dict:
         bias_cov = []
         for j in range(n_bias):
             block = sel.blocks[(int(B(j)), *with_terms)]
-            # d physical / d (B, k, m): I, -diag(f_j) on the accelerometers, -dE w_j/dm
-            t = np.zeros((6, block.shape[0]))
-            t[:, :6] = np.eye(6)
-            col = 6
-            if has_scale:
-                t[np.arange(3), col + np.arange(3)] = -graph.force_epoch_b[j]
-                col += 3
-            if has_gyro:
-                t[:, col:col + 9] = gyro_rows(graph.rate_epoch_b[j:j + 1])[0]
+            # d physical / d (B, k, m): I, then each term's rows at this epoch
+            t = np.concatenate([np.eye(6), *(rows[j] for rows, _ in terms)], axis=1)
             bias_cov.append(t @ block @ t.T)
         bias_cov = np.array(bias_cov)
     else:
         bias_cov = np.array([sel.blocks[int(B(j))] for j in range(n_bias)])
     return {"map": sel.joint, "pos": pos_cov, "knots": np.array([sel.blocks[k] for k in
                                                                   knot_keys]),
-            "bias": bias_cov, "accel_scale": sel.blocks[int(K(0))] if has_scale else None,
-            "gyro_error": sel.blocks[int(M(0))] if has_gyro else None,
+            "bias": bias_cov,
+            "accel_scale": sel.blocks[int(K(0))] if int(K(0)) in with_terms else None,
+            "gyro_error": sel.blocks[int(M(0))] if int(M(0)) in with_terms else None,
             "dvl_scale": float(np.sqrt(sel.blocks[int(S(0))][0, 0])),
             "dvl_misalignment": np.sqrt(np.diag(sel.blocks[int(A(0))]))}
 
