@@ -32,7 +32,8 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
-__all__ = ["FieldStatistics", "bias_covariance", "fit_field_statistics"]
+__all__ = ["FieldStatistics", "bias_covariance", "fit_field_statistics", "log_sigma_factors",
+           "minimise_with_log_prior"]
 
 log = logging.getLogger(__name__)
 
@@ -139,8 +140,8 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
 
     parts = [*kks, gm, grad]  # d cov / d (sigma_i^2), in the order of theta
 
-    def objective(theta):
-        """Negative log-likelihood plus the hyperprior, and its gradient in theta = log sigma.
+    def nll(theta):
+        """Negative log-likelihood and its gradient in theta = log sigma.
 
         d nll / d theta_i = sigma_i^2 tr((C^-1 - a a^T) P_i), a = C^-1 f (the standard
         Gaussian-process likelihood gradient; P_i the covariance part of parameter i).
@@ -148,24 +149,17 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
         sig2 = np.exp(2.0 * theta)
         c = _covariance_factor(base, parts, sig2)
         if c is None:
-            return 1e30, np.zeros_like(theta)
+            return np.inf, np.zeros_like(theta)
         alpha = cho_solve(c, f_up, check_finite=False)
         value = 0.5 * (f_up @ alpha) + np.sum(np.log(np.diag(c[0])))
         inner = cho_solve(c, np.eye(n), check_finite=False) - np.outer(alpha, alpha)
         grad_nll = np.array([v * np.einsum("ij,ji->", inner, part)
                              for v, part in zip(sig2, parts, strict=True)])
-        prior = (theta - x0) / hyper_log_sigma**2
-        return value + 0.5 * np.sum(((theta - x0) / hyper_log_sigma) ** 2), grad_nll + prior
+        return value, grad_nll
 
-    res = minimize(objective, x0, jac=True, method="L-BFGS-B",
-                   bounds=[(v - 6.0 * hyper_log_sigma, v + 6.0 * hyper_log_sigma) for v in x0],
-                   options={"maxiter": 200})
-
-    def nll(theta):
-        return objective(theta)[0] - 0.5 * np.sum(((theta - x0) / hyper_log_sigma) ** 2)
-
-    sig = np.exp(res.x)
-    fisher = _fisher_information(base, parts, np.exp(2.0 * res.x))
+    theta, _, _ = minimise_with_log_prior(nll, x0, x0, hyper_log_sigma)
+    sig = np.exp(theta)
+    fisher = _fisher_information(base, parts, np.exp(2.0 * theta))
     if fisher is not None:
         precision = fisher + np.eye(fisher.shape[0]) / hyper_log_sigma**2
         log_cov = np.linalg.inv(precision)
@@ -174,7 +168,7 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
         log_cov = None
     stats = FieldStatistics(source_sigma=tuple(float(v) for v in sig[:-2]),
                             residual_sigma=float(sig[-2]), gradient_sigma=float(sig[-1]),
-                            log_likelihood=float(-nll(res.x) - 0.5 * n * np.log(2 * np.pi)),
+                            log_likelihood=float(-nll(theta)[0] - 0.5 * n * np.log(2 * np.pi)),
                             n_knots=n, log_sigma_covariance=log_cov)
     log.info("field statistics by maximum likelihood from %d knots: source sigmas %s mGal, "
              "unrepresented field %.3g mGal, regional gradient %.3g mGal/km (started from %s)",
@@ -182,8 +176,47 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
              stats.gradient_sigma, ", ".join(f"{v:.3g}" for v in initial))
     if log_cov is not None:
         log.info("field statistics: their own uncertainty (factor, one sigma) %s",
-                 ", ".join(f"{np.exp(v):.2f}" for v in np.sqrt(np.diag(log_cov))))
+                 ", ".join(f"{v:.2f}" for v in log_sigma_factors(log_cov)))
     return stats
+
+
+def minimise_with_log_prior(nll, start: np.ndarray, centre: np.ndarray, width: float
+                            ) -> tuple[np.ndarray, object, bool]:
+    """Minimise ``nll(theta) -> (value, gradient)`` plus the weak log-normal prior
+    ``1/2 |(theta - centre) / width|^2`` of the field statistics, theta = log sigma, within
+    six widths of the centre (L-BFGS-B).
+
+    Returns
+    -------
+    theta : ndarray
+        The optimum.
+    objective : callable
+        The penalised objective ``theta -> (value, gradient)`` (its Hessian is the posterior
+        precision of theta); ``inf`` where ``nll`` is, as 1e30.
+    at_bound : bool
+        The optimum lies on the bounds: no maximum of the posterior inside them.
+    """
+    start, centre = np.asarray(start, float), np.asarray(centre, float)
+    width2 = width**2
+
+    def objective(theta):
+        value, grad = nll(theta)
+        if not np.isfinite(value):
+            return 1e30, np.zeros_like(theta)
+        return (value + 0.5 * np.sum((theta - centre) ** 2) / width2,
+                grad + (theta - centre) / width2)
+
+    lo, hi = centre - 6.0 * width, centre + 6.0 * width
+    res = minimize(objective, np.clip(start, lo, hi), jac=True, method="L-BFGS-B",
+                   bounds=list(zip(lo, hi, strict=True)), options={"maxiter": 200})
+    at_bound = bool(np.any(np.minimum(res.x - lo, hi - res.x) < 1e-3 * width))
+    return res.x, objective, at_bound
+
+
+def log_sigma_factors(log_sigma_covariance: np.ndarray) -> list[float]:
+    """One-sigma factors ``exp(sd(log sigma))`` of fitted statistics (for logs and summary)."""
+    sd = np.sqrt(np.clip(np.diag(np.asarray(log_sigma_covariance, float)), 0.0, None))
+    return [float(v) for v in np.exp(sd)]
 
 
 def _covariance_factor(base: np.ndarray, parts: list, sig2: np.ndarray):

@@ -10,8 +10,9 @@ two agree (seamount).
 
 Here every other variable (trajectory, biases, sea level, knots) is eliminated from the
 linearised graph onto the field block ``x`` (sources, level, gradient), which leaves the data's
-information on it as a Gaussian factor ``exp(-x^T I x / 2 + eta^T x)`` (the campaign's
-contribution, :func:`vgrav.pipeline.campaign.contribution.schur_complement`). With the prior
+information on it as a Gaussian factor ``exp(-x^T I x / 2 + eta^T x)`` (the Schur
+complement that also makes a campaign's survey contribution,
+:func:`vgrav.pipeline.joint.field_block.data_information`). With the prior
 ``x ~ N(0, Lambda^-1)`` the data's marginal likelihood is, up to a constant (the evidence of a
 linear-Gaussian model: MacKay 1992, Neural Computation 4, 415-447; Rasmussen and Williams 2006,
 ch. 5)::
@@ -33,9 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.optimize import minimize
 
-from vgrav.pipeline.joint.field_prior import FieldStatistics
+from vgrav.pipeline.joint.field_prior import (
+    FieldStatistics,
+    log_sigma_factors,
+    minimise_with_log_prior,
+)
 
 __all__ = ["EvidenceFit", "fit_by_evidence", "with_evidence"]
 
@@ -129,26 +133,18 @@ def fit_by_evidence(info: np.ndarray, eta: np.ndarray, layer: np.ndarray,
     x_all = np.log(np.asarray(initial, float))
     free = np.ones(x_all.size, bool)
     free[-1] = fit_gradient
-    x0 = x_all[free]
-    c0 = np.log(np.asarray(centre, float))[free]
-    width2 = hyper_log_sigma**2
 
     def full(theta):
         out = x_all.copy()
         out[free] = theta
         return out
 
-    def objective(theta):
+    def nll(theta):
         value, grad = _evidence(full(theta), info, eta, layer, level_sigma)
-        if not np.isfinite(value):
-            return 1e30, np.zeros_like(theta)
-        prior = 0.5 * np.sum((theta - c0) ** 2) / width2
-        return -value + prior, -grad[free] + (theta - c0) / width2
+        return -value, -grad[free]
 
-    bounds = [(v - 6.0 * hyper_log_sigma, v + 6.0 * hyper_log_sigma) for v in c0]
-    res = minimize(objective, np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds]),
-                   jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200})
-    theta = res.x
+    theta, objective, at_bound = minimise_with_log_prior(
+        nll, x_all[free], np.log(np.asarray(centre, float))[free], hyper_log_sigma)
     # the Hessian by central differences of the analytic gradient
     m = theta.size
     hess = np.empty((m, m))
@@ -162,18 +158,17 @@ def fit_by_evidence(info: np.ndarray, eta: np.ndarray, layer: np.ndarray,
         if np.any(np.linalg.eigvalsh(cov_free) <= 0):
             raise np.linalg.LinAlgError
     except np.linalg.LinAlgError:
-        cov_free = np.eye(m) * width2
+        cov_free = np.eye(m) * hyper_log_sigma**2
     cov = np.zeros((x_all.size, x_all.size))
     cov[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
-    lo, hi = np.array(bounds).T
-    at_bound = bool(np.any(np.minimum(theta - lo, hi - theta) < 1e-3 * hyper_log_sigma))
     theta = full(theta)
     sig = np.exp(theta)
     fit = EvidenceFit(source_sigma=tuple(float(v) for v in sig[:-1]),
                       gradient_sigma=float(sig[-1]),
                       log_evidence=float(_evidence(theta, info, eta, layer, level_sigma)[0]),
                       log_sigma_covariance=cov, at_bound=at_bound)
-    factors = ", ".join(f"{np.exp(v):.2f}" for v in np.sqrt(np.diag(cov))[free])
+    factors = ", ".join(f"{v:.2f}" for v, f in zip(log_sigma_factors(cov), free,
+                                                     strict=True) if f)
     log.info("field statistics by the data's marginal likelihood: source sigmas %s mGal "
              "(known to factors of %s), regional gradient %.3g mGal/km (%s)",
              ", ".join(f"{v:.3g}" for v in fit.source_sigma), factors, fit.gradient_sigma,
@@ -182,8 +177,8 @@ def fit_by_evidence(info: np.ndarray, eta: np.ndarray, layer: np.ndarray,
 
 
 def with_evidence(knot_stats: FieldStatistics, block, fs) -> FieldStatistics:
-    """The knot fit's statistics with the source and gradient sigmas by the evidence, or the
-    knot fit's unchanged when the evidence has no maximum inside the search's bounds.
+    """The knot fit's statistics with the source-layer sigmas by the evidence, or the knot
+    fit's unchanged when the evidence has no maximum inside the search's bounds.
 
     Parameters
     ----------

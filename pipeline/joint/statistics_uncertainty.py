@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vgrav.pipeline.joint.field_prior import log_sigma_factors
+
 __all__ = ["statistics_covariance", "with_statistics_uncertainty"]
 
 
@@ -120,8 +122,7 @@ def with_statistics_uncertainty(cov: dict, fs, log_sigma_covariance: np.ndarray
         out["knots"] = cov["knots"] + np.einsum("kim,mn,kjn->kij", rows, extra, rows)
     base = np.maximum(np.diag(cov["map"]), 1e-300)
     ratio = np.diag(extra) / base
-    info = {"log_sigma_factor": [float(np.exp(v)) for v in
-                                 np.sqrt(np.clip(np.diag(log_sigma_covariance), 0.0, None))],
+    info = {"log_sigma_factor": log_sigma_factors(log_sigma_covariance),
             "variance_increase_median": float(np.median(ratio)),
             "variance_increase_max": float(np.max(ratio))}
     return out, info
