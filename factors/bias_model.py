@@ -1,5 +1,5 @@
 """IMU bias evolution between bias epochs: constant + Gauss-Markov + random walk + linear drift,
-and the accelerometer scale errors.
+and the scale errors and axis misalignments of both triads.
 
 The bias of every accelerometer and gyro axis is modelled as::
 
@@ -7,25 +7,34 @@ The bias of every accelerometer and gyro axis is modelled as::
 
 with ``c`` (initial constant) and ``d`` (linear drift, referenced to the survey's first IMU
 sample ``t0`` so that nothing depends on where t = 0 falls) in the global bias-model variable
-``c 0``. The IMU factors of epoch j use ``b j``, the *effective* bias: an accelerometer with
-scale error k_a (``K = 1 + k_a``, variable ``k 0``) measures ``(1 + k_a) f + b``, which for the
-preintegration is the bias ``b + k_a f`` (first order; k_a f is 2e-4 m/s^2 for 20 ppm of g).
-With ``f_j`` the epoch's mean measured specific force (body frame)::
+``c 0``. The IMU factors of epoch j use ``b j``, the *effective* bias. A triad with scale
+errors and axis misalignments measures ``(I + E) u + b`` of the true specific force or
+angular rate ``u`` (``E`` 3 x 3: the scale errors on its diagonal, each axis' tilt towards
+the others off it; the 9 entries in :data:`TRIAD_ERROR_INDEX` order): for the preintegration
+that is the bias ``b + E u`` (first order; E u is 2e-4 m/s^2 for 20 ppm of g). The
+accelerometers' E is variable ``k 0``, the gyros' ``m 0``. With ``f_j`` and ``w_j`` the
+epoch's mean measured specific force and angular rate (body frame)::
 
-    b_j = B_j - diag(f_j) k_a          (accelerometer rows)
+    b_j = B_j - E_a f_j                (accelerometer rows)
+    b_j = B_j - E_g w_j                (gyro rows)
 
-and likewise a gyro triad with scale errors and axis misalignments, ``w_m = (I + E) w + b``
-(``E`` 3 x 3: the scale errors on its diagonal, each axis' tilt towards the others off it;
-variable ``m 0``, the 9 entries in :data:`GYRO_ERROR_INDEX` order), has the effective bias
-``b + E w``; with ``w_j`` the epoch's mean measured angular rate::
+Why the cross-axis terms matter for gravity:
 
-    b_j = B_j - E w_j                  (gyro rows)
-
-Why the gyro terms matter for gravity: in a turn of 180 degrees an axis tilted by 20 arcsec
-towards the vertical one turns the attitude by about 60 arcsec, a horizontal specific-force
-error of 3e-3 m/s^2 the graph must explain. Left unmodelled, the equivalent sources took it as
-a horizontal field and, one potential field for all components, put several mGal into dg
-(tide-given seed 22: dg 5.4 mGal; the same survey simulated without the misalignment 1.4).
+- gyros: in a turn of 180 degrees an axis tilted by 20 arcsec towards the vertical one turns
+  the attitude by about 60 arcsec, a horizontal specific-force error of 3e-3 m/s^2 the graph
+  must explain. Left unmodelled, the equivalent sources took it as a horizontal field and,
+  one potential field for all components, put several mGal into dg (tide-given seed 22: dg
+  5.4 mGal; the same survey simulated without the misalignment 1.4).
+- accelerometers: the vertical axis tilted by 20 arcsec towards a horizontal one reads 1e-4
+  of the horizontal specific force, which a vehicle rolled by 2 degrees in a turn makes
+  0.34 m/s^2: 3.4 mGal in the vertical channel, as long as the turn lasts (tide-given seed
+  4: dg errors of -5.3 mGal in the turns against -1.5 on the tacks).
+- the horizontal axes' tilts towards the vertical one read -g times the tilt, a constant bias
+  of that axis while the vehicle is level: 20 arcsec are 100 mGal, ten times a navigation
+  accelerometer's declared bias sigma. Without them as states that offset went into the
+  attitude (a roll and pitch 20-26 arcsec off on seed 4), and held at zero, into the vertical
+  axis' tilt towards y (41 +- 3 arcsec, true 8.7). Their split with the constant bias rests
+  on the priors.
 
 and between epochs (exact discretisation of the first-order Gauss-Markov process)::
 
@@ -35,8 +44,9 @@ and between epochs (exact discretisation of the first-order Gauss-Markov process
 With ``w = 0`` this is the Gauss-Markov discretisation, with ``s = 0`` that of the random walk;
 with both, the random walk's increment is added to the Gauss-Markov step's (the sum is what the
 IMU factors see; over a 60 s epoch the difference is below 1e-3 of q for tau >= 1 h). While the
-vehicle is level f_j is nearly constant (-g on z), so the scale error and the constant bias
-merge there; ties at other attitudes, depths or latitudes, and turns, separate them a little.
+vehicle is level f_j is nearly constant (-g on z), so the vertical scale error and the constant
+bias merge there; ties at other attitudes, depths or latitudes, and turns, separate them a
+little.
 The model is linear, so its Jacobians are constant.
 """
 
@@ -47,12 +57,12 @@ import numpy as np
 from vgrav.factors.batch import FactorFamily, Linearization, stack_keys
 from vgrav.factors.state import B, C, K, M
 
-__all__ = ["GYRO_ERROR_INDEX", "bias_chain_family", "bias_initial_family", "error_rows",
-           "gyro_error_matrix", "gyro_rows", "physical_bias"]
+__all__ = ["TRIAD_ERROR_INDEX", "bias_chain_family", "bias_initial_family", "error_matrix",
+           "error_rows", "physical_bias", "triad_rows"]
 
-#: (row, column) of E of each entry of the gyro error variable ``m 0``: the three scale errors,
-#: then the six cross-axis terms (rad)
-GYRO_ERROR_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
+#: (row, column) of E of each entry of a triad's error variable (``k 0`` accelerometers,
+#: ``m 0`` gyros): the three scale errors, then the six cross-axis terms (rad)
+TRIAD_ERROR_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 
 def _phi_q(dt: np.ndarray, tau: np.ndarray, sigma: np.ndarray, random_walk: np.ndarray):
@@ -63,53 +73,47 @@ def _phi_q(dt: np.ndarray, tau: np.ndarray, sigma: np.ndarray, random_walk: np.n
     return phi, q
 
 
-def _scale_rows(force_b: np.ndarray) -> np.ndarray:
-    """(n, 6, 3): d b_j / d k_a = -diag(f_j) on the accelerometer rows."""
-    out = np.zeros((force_b.shape[0], 6, 3))
-    idx = np.arange(3)
-    out[:, idx, idx] = -force_b
-    return out
-
-
-def gyro_rows(rate_b: np.ndarray) -> np.ndarray:
-    """(n, 6, 9): d b_j / d e = -d (E w_j) / d e on the gyro rows."""
-    out = np.zeros((rate_b.shape[0], 6, 9))
-    for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
-        out[:, 3 + row, k] = -rate_b[:, col]
+def triad_rows(signal_b: np.ndarray, offset: int) -> np.ndarray:
+    """(n, 6, 9): d b_j / d e = -d (E u_j) / d e on the rows ``offset .. offset + 2`` (0: the
+    accelerometers with ``u`` the specific force, 3: the gyros with the angular rate)."""
+    signal_b = np.asarray(signal_b, float).reshape(-1, 3)
+    out = np.zeros((signal_b.shape[0], 6, 9))
+    for k, (row, col) in enumerate(TRIAD_ERROR_INDEX):
+        out[:, offset + row, k] = -signal_b[:, col]
     return out
 
 
 def error_rows(force_b: np.ndarray | None, rate_b: np.ndarray | None) -> list[tuple]:
-    """The modelled scale and misalignment terms: ``(rows, key)`` per term, ``rows``
-    (n_epoch, 6, k) = d b_j / d term (the accelerometer scale errors ``k 0`` from the epochs'
-    specific force, the gyro errors ``m 0`` from their angular rate); a None input: no term."""
+    """The modelled scale and misalignment terms: ``(rows, key)`` per triad, ``rows``
+    (n_epoch, 6, 9) = d b_j / d term (the accelerometers' ``k 0`` from the epochs' specific
+    force, the gyros' ``m 0`` from their angular rate); a None input: no term."""
     out = []
     if force_b is not None:
-        out.append((_scale_rows(np.asarray(force_b, float).reshape(-1, 3)), K(0)))
+        out.append((triad_rows(force_b, 0), K(0)))
     if rate_b is not None:
-        out.append((gyro_rows(np.asarray(rate_b, float).reshape(-1, 3)), M(0)))
+        out.append((triad_rows(rate_b, 3), M(0)))
     return out
 
 
-def gyro_error_matrix(gyro_error: np.ndarray) -> np.ndarray:
-    """E (3, 3) from the 9 entries of ``m 0``."""
+def error_matrix(error: np.ndarray) -> np.ndarray:
+    """E (3, 3) from the 9 entries of a triad's error variable."""
     e = np.zeros((3, 3))
-    for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
-        e[row, col] = gyro_error[k]
+    for k, (row, col) in enumerate(TRIAD_ERROR_INDEX):
+        e[row, col] = error[k]
     return e
 
 
-def physical_bias(bias_eff: np.ndarray, force_b: np.ndarray | None, accel_scale: np.ndarray,
+def physical_bias(bias_eff: np.ndarray, force_b: np.ndarray | None, accel_error: np.ndarray,
                   rate_b: np.ndarray | None = None, gyro_error: np.ndarray | None = None
                   ) -> np.ndarray:
-    """b_j = B_j - diag(f_j) k_a (accelerometers), B_j - E w_j (gyros): the bias without the
+    """b_j = B_j - E_a f_j (accelerometers), B_j - E_g w_j (gyros): the bias without the
     scale-error and misalignment parts (n, 6). ``force_b`` or ``rate_b`` None: that part
     is not modelled."""
     out = np.array(bias_eff, float, copy=True)
     if force_b is not None:
-        out[:, :3] -= force_b * np.asarray(accel_scale, float)[None, :]
+        out[:, :3] -= np.asarray(force_b, float) @ error_matrix(accel_error).T
     if rate_b is not None and gyro_error is not None:
-        out[:, 3:] -= rate_b @ gyro_error_matrix(gyro_error).T
+        out[:, 3:] -= np.asarray(rate_b, float) @ error_matrix(gyro_error).T
     return out
 
 
@@ -135,7 +139,7 @@ def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
         Reference time of the drift (s): the first IMU sample.
     force_b : array (n_epoch, 3), optional
         Mean measured specific force of each epoch (m/s^2, body frame); with it the rows use
-        the physical bias and depend on the scale errors ``k 0``.
+        the physical bias and depend on the accelerometer errors ``k 0``.
     rate_b : array (n_epoch, 3), optional
         Mean measured angular rate of each epoch (rad/s, body frame); with it the gyro rows
         depend on the gyro errors ``m 0``.
@@ -160,7 +164,7 @@ def bias_chain_family(t_epoch: np.ndarray, pairs: np.ndarray, tau: np.ndarray,
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]
-        b = physical_bias(est.bias, force_b, est.accel_scale, rate_b, est.gyro_error)
+        b = physical_bias(est.bias, force_b, est.accel_error, rate_b, est.gyro_error)
         mi = b[pairs[:, 0]] - c - d * ti[:, None]
         mj = b[pairs[:, 1]] - c - d * tj[:, None]
         r = (mj - phi * mi) * inv_q
@@ -194,7 +198,7 @@ def bias_initial_family(t_first: float, sigma: np.ndarray, *, t0: float = 0.0,
 
     def evaluate(est) -> Linearization:
         c, d = est.bias_model[:6], est.bias_model[6:]
-        b = physical_bias(est.bias[key_index:key_index + 1], force_b, est.accel_scale,
+        b = physical_bias(est.bias[key_index:key_index + 1], force_b, est.accel_error,
                           rate_b, est.gyro_error)
         r = (b[0] - c - d * dt) * inv
         return Linearization(residual=r[None], jacobians=jacs)

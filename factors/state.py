@@ -14,9 +14,9 @@ symbol    variable                        type / units
 ``l 0``   level and regional gradient     c (O-frame east, north, up), mGal; gradient
                                           [gxx, gxy, gxz, gyy, gyz] mGal/km
 ``w i``   sea-level offset at knot i      [level (m), rate (m/s)] from the survey's ssh
-``k 0``   accelerometer scale errors      K - 1 per axis (dimensionless), 3-vector
-``m 0``   gyro scale and misalignment     E of w_m = (I + E) w + b, 9-vector (factors/
-                                          bias_model.GYRO_ERROR_INDEX; rad, dimensionless)
+``k 0``   accelerometer scale and         E of f_m = (I + E) f + b, 9-vector (factors/
+          misalignment                    bias_model.TRIAD_ERROR_INDEX; rad, dimensionless)
+``m 0``   gyro scale and misalignment     E of w_m = (I + E) w + b, 9-vector (the same order)
 ``s 0``   DVL scale error                 relative (dimensionless), 1-vector
 ``a 0``   DVL mounting misalignment       rotation vector (rad) of the DVL frame, 3-vector
 ``c 0``   bias model                      [accel const (3), gyro const (3),
@@ -73,13 +73,13 @@ class Estimate:
     rot_eb : (K, 3, 3)
     pos_e, vel_e : (K, 3)
     bias : (n_bias, 6)  [accel (m/s^2), gyro (rad/s)] per bias epoch, as the IMU factors use
-        them (the accelerometer part includes the scale error times the epoch's specific force)
+        them (each includes its triad's E times the epoch's mean specific force or rate)
     grav_e : (K-1, 3)  gravitation per interval (NaN where the interval has no variable)
     knots : (n_knot, 3)  mGal, O frame
     sources : (n_src,)  mGal
     level : (8,)  level (mGal, O frame) and regional gradient (mGal/km)
     sea_level : (n_sea, 2)  m, m/s
-    accel_scale : (3,)  K - 1
+    accel_error : (9,)  the accelerometer triad's scale errors and misalignments (``k 0``)
     gyro_error : (9,)  the gyro triad's scale errors and misalignments (``m 0``)
     dvl_scale : float
     bias_model : (12,)
@@ -98,7 +98,7 @@ class Estimate:
     sources: np.ndarray = field(default_factory=lambda: np.zeros(0))
     level: np.ndarray = field(default_factory=lambda: np.zeros(8))
     sea_level: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    accel_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_error: np.ndarray = field(default_factory=lambda: np.zeros(9))
     gyro_error: np.ndarray = field(default_factory=lambda: np.zeros(9))
 
     @classmethod
@@ -132,5 +132,5 @@ class Estimate:
                    dvl_scale=float(vec(S(0), np.zeros(1))[0]),
                    bias_model=vec(C(0), np.zeros(12)), dvl_misalignment=vec(A(0), np.zeros(3)),
                    knots=knots, sources=vec(Q(0), np.zeros(0)), level=vec(L(0), np.zeros(8)),
-                   sea_level=sea, accel_scale=vec(K(0), np.zeros(3)),
+                   sea_level=sea, accel_error=vec(K(0), np.zeros(9)),
                    gyro_error=vec(M(0), np.zeros(9)))

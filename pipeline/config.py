@@ -148,7 +148,8 @@ _RANGES = {
 #: Sigmas whose 0 means "off" although the default is positive (the sea-level process is left
 #: out of the graph).
 _ZERO_MEANS_OFF = {"graph.sea_level_sigma", "graph.sea_level_series_sigma",
-                   "graph.gyro_scale_sigma", "graph.gyro_misalignment_sigma"}
+                   "graph.gyro_scale_sigma", "graph.gyro_misalignment_sigma",
+                   "graph.accel_misalignment_sigma"}
 
 #: Lists of any length (at most the second number): the field model's layers, flattened
 #: (spacing, depth) pairs, and one source sigma per layer; their agreement is checked by

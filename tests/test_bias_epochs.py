@@ -4,7 +4,7 @@ gyro error terms themselves (factors/bias_model) against the rate they scale."""
 
 import numpy as np
 
-from vgrav.factors.bias_model import GYRO_ERROR_INDEX, gyro_error_matrix, physical_bias
+from vgrav.factors.bias_model import TRIAD_ERROR_INDEX, error_matrix, physical_bias
 from vgrav.pipeline.joint.graph import bias_epochs
 
 
@@ -43,11 +43,27 @@ def test_physical_gyro_bias_removes_the_scaled_rate():
     """w_m = (I + E) w + b: the effective bias b + E w_j minus E w_j is b again."""
     rng = np.random.default_rng(3)
     e = rng.normal(size=9) * 1e-4
-    mat = gyro_error_matrix(e)
-    for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
+    mat = error_matrix(e)
+    for k, (row, col) in enumerate(TRIAD_ERROR_INDEX):
         assert mat[row, col] == e[k]
     rate = rng.normal(size=(4, 3)) * 0.02
     b = rng.normal(size=(4, 6)) * 1e-6
     eff = b.copy()
     eff[:, 3:] += rate @ mat.T
-    np.testing.assert_allclose(physical_bias(eff, None, np.zeros(3), rate, e), b, atol=1e-18)
+    np.testing.assert_allclose(physical_bias(eff, None, np.zeros(9), rate, e), b, atol=1e-18)
+
+
+def test_physical_accel_bias_removes_the_scaled_and_misaligned_force():
+    """f_m = (I + E) f + b: a vertical axis tilted towards y reads E_zy f_y (a rolled vehicle)."""
+    rng = np.random.default_rng(4)
+    e = rng.normal(size=9) * 1e-4
+    roll = np.deg2rad(2.0)
+    force = np.array([[0.0, 0.0, -9.81], [0.0, 9.81 * np.sin(roll), -9.81 * np.cos(roll)]])
+    b = rng.normal(size=(2, 6)) * 1e-5
+    eff = b.copy()
+    eff[:, :3] += force @ error_matrix(e).T
+    np.testing.assert_allclose(physical_bias(eff, force, e), b, atol=1e-18)
+    # the vertical row of the rolled epoch carries E_zy f_y (index 8: (2, 1)) and E_zz f_z
+    assert TRIAD_ERROR_INDEX[8] == (2, 1)
+    expected = e[8] * force[1, 1] + e[2] * force[1, 2]
+    np.testing.assert_allclose(eff[1, 2] - b[1, 2], expected, rtol=1e-12)

@@ -68,7 +68,7 @@ def problem():
     values.insert(L(0), rng.normal(size=N_LEVEL) * 10.0)
     for i in range(3):
         values.insert(W(i), np.array([0.3, 2e-5]) * rng.normal(size=2))
-    values.insert(KS(0), rng.normal(size=3) * 3e-5)
+    values.insert(KS(0), rng.normal(size=9) * 3e-5)  # accel scale errors, misalignments
     values.insert(M(0), rng.normal(size=9) * 1e-4)  # gyro scale errors and misalignments
     values.insert(S(0), np.array([0.003]))
     values.insert(A(0), np.array([0.004, -0.006, 0.009]))

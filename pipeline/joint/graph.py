@@ -83,6 +83,11 @@ class GraphConfig:
     # Navigation-grade triads after calibration: tens of ppm and of arcsec
     gyro_scale_sigma: float = 50.0
     gyro_misalignment_sigma: float = 30.0
+    # the accelerometer triad's axis misalignments (arcsec, 1 sigma; 0: none), states beside
+    # its scale errors (whose sigma is survey.toml's [imu].accel_scale_sigma): the vertical
+    # axis reads this fraction of the horizontal specific force, which a rolled vehicle makes
+    # large (2 deg of roll in a turn, 20 arcsec: 3.4 mGal)
+    accel_misalignment_sigma: float = 30.0
     dvl_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     depth_loss: RobustLoss = field(default_factory=lambda: RobustLoss("huber", 1.345, 5.0))
     gnss_loss: RobustLoss = field(default_factory=lambda: RobustLoss("cauchy", 2.5, 5.0))
@@ -136,7 +141,8 @@ class GraphInputs:
     grid: MapGrid
     field_setup: object  # pipeline.joint.field_setup.FieldSetup
     tide_up: np.ndarray  # (K-1,) per interval, m/s^2 positive up
-    accel_scale_sigma: float = 0.0  # per axis, K - 1; 0: no scale-error states
+    # (9,) sigmas of the accelerometer errors k 0 (dimensionless, rad); None: no such states
+    accel_error_sigma: np.ndarray | None = None
     force_epoch_b: np.ndarray | None = None  # (n_bias, 3) mean specific force per bias epoch
     # (9,) sigmas of the gyro errors m 0 (dimensionless, rad); None: no gyro-error states
     gyro_error_sigma: np.ndarray | None = None
@@ -259,18 +265,18 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
         log.info("%d keyframe intervals without IMU data bridged by loose velocity and pose "
                  "links", gaps.size)
 
-    # bias model and the accelerometer scale errors
+    # bias model and the triads' scale and misalignment errors
     bm = inp.bias_model
     t_first = float(inp.t_key[0])  # drift referenced to the first sample, not to t = 0
     values.insert(C(0), np.zeros(12))
     builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12), gtsam.noiseModel.Diagonal.Sigmas(
         np.r_[bm.sigma_initial, bm.sigma_drift])))
     force = None
-    if inp.accel_scale_sigma > 0 and inp.force_epoch_b is not None:
+    if inp.accel_error_sigma is not None and inp.force_epoch_b is not None:
         force = inp.force_epoch_b
-        values.insert(K(0), np.zeros(3))
-        builtin.add(gtsam.PriorFactorVector(K(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(
-            3, inp.accel_scale_sigma)))
+        values.insert(K(0), np.zeros(9))
+        builtin.add(gtsam.PriorFactorVector(K(0), np.zeros(9), gtsam.noiseModel.Diagonal.Sigmas(
+            np.asarray(inp.accel_error_sigma, float))))
     rate = None
     if inp.gyro_error_sigma is not None and inp.rate_epoch_b is not None:
         rate = inp.rate_epoch_b

@@ -104,13 +104,10 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig, *,
     imu_int = _imu_intervals(prep)
     keep = imu.valid
     g_cfg = config.graph
-    gyro_sigma = None
+    gyro_sigma = _triad_sigmas(g_cfg.gyro_scale_sigma, g_cfg.gyro_misalignment_sigma)
+    accel_sigma = _triad_sigmas(sc.imu.accel_scale_sigma or 0.0, g_cfg.accel_misalignment_sigma)
     turn_angle = None
-    if g_cfg.gyro_scale_sigma > 0 or g_cfg.gyro_misalignment_sigma > 0:
-        # a zero sigma fixes its part (1e-12: rounding, not information)
-        gyro_sigma = np.maximum(np.r_[np.full(3, g_cfg.gyro_scale_sigma * 1e-6),
-                                      np.full(6, g_cfg.gyro_misalignment_sigma * ARCSEC)],
-                                1e-12)
+    if gyro_sigma is not None or accel_sigma is not None:
         # the angle turned in each keyframe interval: the norm of its summed angle increments
         turned = np.zeros((t_key.size - 1, 3))
         np.add.at(turned, prep.sample_interval[keep], imu.dtheta_b[keep])
@@ -196,7 +193,7 @@ def graph_inputs(prep: Prepared, survey, config: RunConfig, *,
         dvel_b=imu.dvel_b[keep], dpos_b=imu.dpos_b[keep],
         sample_interval=prep.sample_interval[keep], imu_intervals=imu_int, imu_noise=noise,
         bias_model=bias, grid=grid, field_setup=fs, tide_up=prep.tide_up_interval,
-        accel_scale_sigma=(sc.imu.accel_scale_sigma or 0.0) * 1e-6, force_epoch_b=force,
+        accel_error_sigma=accel_sigma, force_epoch_b=force if accel_sigma is not None else None,
         gyro_error_sigma=gyro_sigma, rate_epoch_b=rate if gyro_sigma is not None else None,
         bias_epochs=(bias_index, t_bias),
         depth=prep.depth, dvl=dvl, gnss=prep.gnss, ties=ties)
@@ -224,3 +221,15 @@ def epoch_mean_rate(increment_b: np.ndarray, dt: np.ndarray, epoch: np.ndarray,
         for c in range(3):
             force[~ok, c] = np.interp(idx[~ok], idx[ok], force[ok, c])
     return force
+
+
+def _triad_sigmas(scale_ppm: float, misalignment_arcsec: float) -> np.ndarray | None:
+    """The 9 prior sigmas of a triad's error variable (``factors.bias_model``: 3 scale errors,
+    then 6 axis misalignments; dimensionless and rad), None when both are zero: no states.
+
+    A zero sigma fixes its part (1e-12: rounding, not information).
+    """
+    if scale_ppm <= 0 and misalignment_arcsec <= 0:
+        return None
+    return np.maximum(np.r_[np.full(3, scale_ppm * 1e-6), np.full(6, misalignment_arcsec * ARCSEC)],
+                      1e-12)

@@ -157,8 +157,8 @@ def _covariances(graph, result: SolveResult) -> dict:
     """Posterior covariances the products need, from one factorisation.
 
     The joint block of (sources, level) for the map; marginal blocks of the keyframe
-    positions, the knots, each bias epoch with the scale errors (the physical bias is the
-    effective one minus the scale term), the DVL's scale and mounting.
+    positions, the knots, each bias epoch with the triads' error terms (the physical bias is
+    the effective one minus them), the DVL's scale and mounting.
     """
     # the solver's last factorisation, one converged step before the solution (the step is
     # far inside every sigma), saves a linearisation and a factorisation
@@ -199,7 +199,7 @@ def _covariances(graph, result: SolveResult) -> dict:
     return {"map": sel.joint, "pos": pos_cov, "knots": np.array([sel.blocks[k] for k in
                                                                   knot_keys]),
             "bias": bias_cov,
-            "accel_scale": sel.blocks[int(K(0))] if int(K(0)) in with_terms else None,
+            "accel_error": sel.blocks[int(K(0))] if int(K(0)) in with_terms else None,
             "gyro_error": sel.blocks[int(M(0))] if int(M(0)) in with_terms else None,
             "dvl_scale": float(np.sqrt(sel.blocks[int(S(0))][0, 0])),
             "dvl_misalignment": np.sqrt(np.diag(sel.blocks[int(A(0))]))}

@@ -11,7 +11,7 @@ import gtsam
 import numpy as np
 import pandas as pd
 
-from vgrav.factors.bias_model import GYRO_ERROR_INDEX, physical_bias
+from vgrav.factors.bias_model import TRIAD_ERROR_INDEX, physical_bias
 from vgrav.factors.earth.geodesy import ecef_to_geodetic, enu_to_ecef_matrix
 from vgrav.factors.earth.rotations import euler_from_rot_nb, rot_e_ned
 from vgrav.pipeline.preprocess.prepared import rejection_summary
@@ -42,17 +42,18 @@ def track_table(prep, ellipsoid, est, pos_cov: np.ndarray, field: dict, ssh: np.
 
 
 def sensor_table(graph, est, cov: dict) -> pd.DataFrame:
-    """sensors.csv: the bias epochs' physical biases, the scale errors, the DVL's terms.
+    """sensors.csv: the bias epochs' physical biases, the triads' scale and misalignment
+    errors, the DVL's terms.
 
     Parameters
     ----------
     cov : dict
-        ``bias`` (n_bias, 6, 6) marginals of the physical biases, ``accel_scale`` (3, 3) or
+        ``bias`` (n_bias, 6, 6) marginals of the physical biases, ``accel_error`` (9, 9) or
         None, ``gyro_error`` (9, 9) or None, ``dvl_scale`` (float sigma), ``dvl_misalignment``
         (3,) sigmas.
     """
     n = graph.t_bias.size
-    bias = physical_bias(est.bias, graph.force_epoch_b, est.accel_scale, graph.rate_epoch_b,
+    bias = physical_bias(est.bias, graph.force_epoch_b, est.accel_error, graph.rate_epoch_b,
                          est.gyro_error)
     bsig = np.sqrt(np.diagonal(cov["bias"], axis1=1, axis2=2))
     sensors = {"t": graph.t_bias}
@@ -63,19 +64,16 @@ def sensor_table(graph, est, cov: dict) -> pd.DataFrame:
     for i, ax in enumerate("xyz"):
         sensors[f"gyro_bias_{ax}"] = bias[:, 3 + i]
         sensors[f"gyro_bias_{ax}_sigma"] = bsig[:, 3 + i]
-    if cov.get("accel_scale") is not None:
-        ssig = np.sqrt(np.diag(cov["accel_scale"]))
-        for i, ax in enumerate("xyz"):
-            sensors[f"accel_scale_{ax}"] = np.full(n, 1.0 + est.accel_scale[i])
-            sensors[f"accel_scale_{ax}_sigma"] = np.full(n, ssig[i])
-    if cov.get("gyro_error") is not None:
-        gsig = np.sqrt(np.diag(cov["gyro_error"]))
-        for k, (row, col) in enumerate(GYRO_ERROR_INDEX):
-            a, b = "xyz"[row], "xyz"[col]
-            # scale as K = 1 + error; the misalignment of axis a towards b in rad
-            name = f"gyro_scale_{a}" if row == col else f"gyro_misalignment_{a}{b}"
-            sensors[name] = np.full(n, (1.0 if row == col else 0.0) + est.gyro_error[k])
-            sensors[f"{name}_sigma"] = np.full(n, gsig[k])
+    for triad in ("accel", "gyro"):
+        # scale factors as K = 1 + error; the misalignment of axis a towards b in rad
+        if cov.get(f"{triad}_error") is not None:
+            value = getattr(est, f"{triad}_error")
+            sigma = np.sqrt(np.diag(cov[f"{triad}_error"]))
+            for k, (row, col) in enumerate(TRIAD_ERROR_INDEX):
+                a, b = "xyz"[row], "xyz"[col]
+                name = f"{triad}_scale_{a}" if row == col else f"{triad}_misalignment_{a}{b}"
+                sensors[name] = np.full(n, (1.0 if row == col else 0.0) + value[k])
+                sensors[f"{name}_sigma"] = np.full(n, sigma[k])
     sensors["dvl_scale"] = np.full(n, 1.0 + est.dvl_scale)
     sensors["dvl_scale_sigma"] = np.full(n, cov["dvl_scale"])
     for i, ax in enumerate("xyz"):  # small rotation of the DVL frame, rad
