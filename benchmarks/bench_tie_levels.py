@@ -136,7 +136,10 @@ def main(argv: Sequence[str] | None = None) -> int:
              f"bench_consistency run of {when}). {__doc__.split(chr(10) + chr(10))[1]} "
              f"Pooled z = sqrt(mean z^2) over the surveys; the {args.method} method's level z "
              f"is the mean map error over the covered nodes divided by summary.json's level "
-             f"sigma.\n\n{text}\n")
+             f"sigma. The simulator draws a survey's random numbers from its seed alone "
+             f"(surveys/simulate.py: one SeedSequence per run), so scenarios with the same "
+             f"seeds and tie count share their tie errors: equal 'ties' own' columns are one "
+             f"set of draws, not independent confirmations.\n\n{text}\n")
     print(block)
     if args.write:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
