@@ -1100,19 +1100,25 @@ def realised_table(results: Sequence[dict]) -> str:
     lines = _head(["scenario", "quantity", "level sigma", "level rms error",
                    "level error from the field alone", "relative sigma", "relative rms error",
                    "z pooled", "z 5-95 %", "surveys with z in [0.8, 1.25]",
-                   "12-survey pools with z in [0.9, 1.1]", "relative z 5-95 %",
-                   "surveys with relative z in [0.8, 1.25]"])
+                   "12-survey pools with z in [0.9, 1.1]", "relative z pooled",
+                   "relative z 5-95 %", "surveys with relative z in [0.8, 1.25]"])
     for r in results:
-        real = r["variants"][0].get("realised")
+        bundled = r["variants"][0]
+        real = bundled.get("realised")
         if not real:
             continue
-        for c in COMPONENTS:
-            v = real[c]
+        # the estimator told survey.toml's figures, the errors drawn from the true ones
+        declared = (bundled.get("declared") or {}).get("realised")
+        for c, v, told in [*((c, real[c], "") for c in COMPONENTS),
+                           *((c, declared[c], ", declared figures") for c in COMPONENTS
+                             if declared)]:
             lines.append(_row([
-                r["scenario"], f"{c} ({UNITS[c]})", _f(v["level_sigma"]), _f(v["level_rms"]),
+                r["scenario"], f"{c} ({UNITS[c]}){told}", _f(v["level_sigma"]),
+                _f(v["level_rms"]),
                 f"{v['field_level']:+.2f}", _f(v["relative_sigma"]), _f(v["relative_rms"]),
                 _f(v["z_pooled"]), f"{v['z_p05']:.2f} .. {v['z_p95']:.2f}",
                 f"{100 * v['z_in_survey_band']:.0f} %", f"{100 * v['pooled12_in_band']:.0f} %",
+                _f(v["relative_z_pooled"]),
                 f"{v['relative_z_p05']:.2f} .. {v['relative_z_p95']:.2f}",
                 f"{100 * v['relative_z_in_survey_band']:.0f} %"]))
     return "\n".join(lines)
@@ -1232,7 +1238,10 @@ REALISED_TEXT = (
     "evaluate`'s covered nodes). 'From the field alone' is the level error with no sensor "
     "error at all: what the field's departure from a stationary Gaussian field costs. The z "
     "columns are those bench_consistency computes per survey (rms(error / sigma) over the "
-    "nodes), for an estimator whose sigma is exact by construction:")
+    "nodes), for an estimator whose sigma is exact by construction. Rows marked 'declared "
+    "figures' are the same estimator told survey.toml's sensor figures (what the processor "
+    "is told) while the errors are drawn from the true ones: its sigma is no longer exact, "
+    "and its z shows what the declaration alone does to an efficient estimator's sigmas:")
 
 ORACLE_TEXT = (
     "The same estimator given each simulated survey's own truth (bench_consistency's "
