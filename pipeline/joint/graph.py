@@ -271,18 +271,18 @@ def build_graph(inp: GraphInputs, config: GraphConfig = GraphConfig()) -> Survey
     values.insert(C(0), np.zeros(12))
     builtin.add(gtsam.PriorFactorVector(C(0), np.zeros(12), gtsam.noiseModel.Diagonal.Sigmas(
         np.r_[bm.sigma_initial, bm.sigma_drift])))
-    force = None
-    if inp.accel_error_sigma is not None and inp.force_epoch_b is not None:
-        force = inp.force_epoch_b
-        values.insert(K(0), np.zeros(9))
-        builtin.add(gtsam.PriorFactorVector(K(0), np.zeros(9), gtsam.noiseModel.Diagonal.Sigmas(
-            np.asarray(inp.accel_error_sigma, float))))
-    rate = None
-    if inp.gyro_error_sigma is not None and inp.rate_epoch_b is not None:
-        rate = inp.rate_epoch_b
-        values.insert(M(0), np.zeros(9))
-        builtin.add(gtsam.PriorFactorVector(M(0), np.zeros(9), gtsam.noiseModel.Diagonal.Sigmas(
-            np.asarray(inp.gyro_error_sigma, float))))
+    # each triad's error matrix (9 terms), where it is modelled: it needs the epochs' mean
+    # specific force (accelerometers) or angular rate (gyros)
+    signal = {}
+    for key, sigma, epoch_mean in ((K(0), inp.accel_error_sigma, inp.force_epoch_b),
+                                   (M(0), inp.gyro_error_sigma, inp.rate_epoch_b)):
+        if sigma is None or epoch_mean is None:
+            continue
+        signal[key] = epoch_mean
+        values.insert(key, np.zeros(9))
+        builtin.add(gtsam.PriorFactorVector(key, np.zeros(9), gtsam.noiseModel.Diagonal.Sigmas(
+            np.asarray(sigma, float))))
+    force, rate = signal.get(K(0)), signal.get(M(0))
     if t_bias.size > 1:
         pairs = np.column_stack([np.arange(t_bias.size - 1), np.arange(1, t_bias.size)])
         families.append(bias_chain_family(t_bias, pairs, bm.tau, bm.sigma_gm, bm.random_walk,
