@@ -112,3 +112,13 @@ def test_kackar_harville_addition_matches_a_brute_force_derivative_over_the_data
     np.testing.assert_allclose(closed, brute, rtol=1e-5, atol=1e-8 * np.abs(brute).max())
     # positive semi-definite for a positive definite S
     assert np.linalg.eigvalsh(closed).min() > -1e-10 * np.abs(closed).max()
+
+
+def test_sigma_groups_name_each_sigmas_parameters():
+    """Layers by their sources, then the gradient after the three level parameters."""
+    from vgrav.pipeline.joint.field_block import sigma_groups
+
+    groups = sigma_groups(np.array([0, 1, 0]))
+    assert [g.tolist() for g in groups] == [[0, 2], [1], [6, 7, 8, 9, 10]]
+    # a layer without sources keeps its place
+    assert [g.tolist() for g in sigma_groups(np.array([0, 0]), 2)] == [[0, 1], [], [5, 6, 7, 8, 9]]

@@ -23,11 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vgrav.factors.field_sources import N_LEVEL
 from vgrav.factors.state import L, Q
 from vgrav.pipeline.joint.linear_system import LinearSystem
 from vgrav.pipeline.joint.sparse_ldl import inverse_permutation, ldl_factor
 
-__all__ = ["FieldBlockInformation", "data_information", "field_columns", "schur_complement"]
+__all__ = ["FieldBlockInformation", "data_information", "field_columns", "schur_complement",
+           "sigma_groups"]
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,28 @@ def schur_complement(system: LinearSystem, keep: np.ndarray, order: np.ndarray
     h_s = 0.5 * (h_s + h_s.T)
     x = fac.solve(grad[inv])
     return h_s, h_s @ x[keep]
+
+
+def sigma_groups(layer: np.ndarray, n_layer: int | None = None) -> list[np.ndarray]:
+    """Indices in the field block (sources, level (3), regional gradient (5)) that each fitted
+    sigma sets: one group per source layer (its sources), then the gradient's five. The
+    level's sigma is fixed and sets none.
+
+    Parameters
+    ----------
+    layer : (n_src,) int
+        Layer index of each source.
+    n_layer : int, optional
+        Number of layers (default: the highest index plus one; a layer without sources gets
+        an empty group).
+    """
+    layer = np.asarray(layer)
+    n_src = layer.size
+    if n_layer is None:
+        n_layer = int(layer.max()) + 1 if n_src else 0
+    groups = [np.flatnonzero(layer == i) for i in range(n_layer)]
+    groups.append(n_src + 3 + np.arange(N_LEVEL - 3))
+    return groups
 
 
 def field_columns(system: LinearSystem) -> np.ndarray:

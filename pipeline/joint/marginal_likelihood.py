@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
+from vgrav.pipeline.joint.field_block import sigma_groups
 from vgrav.pipeline.joint.field_prior import (
     FieldStatistics,
     log_sigma_factors,
@@ -73,11 +74,12 @@ class EvidenceFit:
 
 
 def _precision(theta: np.ndarray, layer: np.ndarray, level_sigma: np.ndarray) -> np.ndarray:
-    """Diagonal prior precision of (sources, level (3), gradient (5)) for theta."""
-    n_layer = theta.size - 1
-    src = np.exp(-2.0 * theta[:n_layer])[layer]
-    return np.r_[src, 1.0 / np.asarray(level_sigma, float) ** 2,
-                 np.full(5, np.exp(-2.0 * theta[-1]))]
+    """Diagonal prior precision of (sources, level (3), gradient (5)) for theta (one log
+    sigma per layer, then the gradient's; the level's sigma fixed)."""
+    lam = np.r_[np.zeros(layer.size), 1.0 / np.asarray(level_sigma, float) ** 2, np.zeros(5)]
+    for value, idx in zip(theta, sigma_groups(layer, theta.size - 1), strict=True):
+        lam[idx] = np.exp(-2.0 * value)
+    return lam
 
 
 def _evidence(theta, info, eta, layer, level_sigma):
@@ -92,12 +94,8 @@ def _evidence(theta, info, eta, layer, level_sigma):
     value = (0.5 * np.sum(np.log(lam)) - np.sum(np.log(np.diag(c[0])))
              + 0.5 * float(eta @ mu))
     a_inv_diag = np.diag(cho_solve(c, np.eye(a.shape[0]), check_finite=False))
-    n_layer = theta.size - 1
-    n_src = layer.size
-    groups = [np.flatnonzero(layer == i) for i in range(n_layer)]
-    groups.append(n_src + 3 + np.arange(5))
     grad = np.empty(theta.size)
-    for i, idx in enumerate(groups):
+    for i, idx in enumerate(sigma_groups(layer, theta.size - 1)):
         # dLambda/dtheta_i = -2 Lambda on the group
         d = -2.0 * lam[idx]
         grad[i] = (0.5 * np.sum(d / lam[idx]) - 0.5 * np.sum(a_inv_diag[idx] * d)

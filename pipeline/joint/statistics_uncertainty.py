@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vgrav.pipeline.joint.field_block import sigma_groups
 from vgrav.pipeline.joint.field_prior import log_sigma_factors
 
 __all__ = ["statistics_covariance", "with_statistics_uncertainty"]
@@ -62,21 +63,18 @@ def statistics_covariance(cov: np.ndarray, source_sigma: np.ndarray, layer: np.n
         Symmetric positive semi-definite addition to ``cov``.
     """
     cov = np.asarray(cov, float)
-    n_src = source_sigma.size
     prior_var = np.r_[np.asarray(source_sigma, float) ** 2,
                       np.asarray(level_prior_sigma, float) ** 2]
-    n_layer = int(layer.max()) + 1 if n_src else 0
-    # D_i as vectors on the field block; the residual sigma (index n_layer) has none here
-    derivs, rows = [], []
-    for i in range(n_layer):
+    groups = sigma_groups(layer)
+    n_layer = len(groups) - 1
+    # D_i as vectors on the field block, for the layers and the gradient; the residual sigma
+    # (index n_layer of the fit's order) has none here
+    derivs = []
+    for idx in groups:
         d = np.zeros(prior_var.size)
-        d[:n_src][layer == i] = -2.0 / prior_var[:n_src][layer == i]
+        d[idx] = -2.0 / prior_var[idx]
         derivs.append(d)
-        rows.append(i)
-    d = np.zeros(prior_var.size)
-    d[n_src + 3:] = -2.0 / prior_var[n_src + 3:]
-    derivs.append(d)
-    rows.append(n_layer + 1)
+    rows = [*range(n_layer), n_layer + 1]
     s = np.asarray(log_sigma_covariance, float)[np.ix_(rows, rows)]
     v = np.diag(prior_var) - cov
     # M_i = P D_i; the sum over i, j of S_ij M_i V M_j^T
