@@ -173,7 +173,7 @@ def _values(runs: Iterable[dict], quantity: str, key: str) -> list[float]:
     return [float(v) for v in vals if math.isfinite(v)]
 
 
-def _pooled(values: Sequence[float]) -> float | None:
+def pooled(values: Sequence[float]) -> float | None:
     """sqrt(mean of squares): the pooled z (or rms) over surveys."""
     return math.sqrt(sum(v * v for v in values) / len(values)) if values else None
 
@@ -201,14 +201,14 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         for q, _unit in QUANTITIES:
             z = _values(ok, q, "z")
             row[q] = {
-                "z_pooled": _pooled(z),
+                "z_pooled": pooled(z),
                 "z_min": min(z) if z else None, "z_max": max(z) if z else None,
                 "z_outside": sum(not Z_SURVEY[0] <= v <= Z_SURVEY[1] for v in z),
                 "n_z": len(z),
-                "rms": _pooled(_values(ok, q, "rms")),
-                "level": _pooled(_values(ok, q, "level")),
+                "rms": pooled(_values(ok, q, "rms")),
+                "level": pooled(_values(ok, q, "level")),
                 "level_mean": _mean(_values(ok, q, "level")),
-                "demeaned": _pooled(_values(ok, q, "demeaned")),
+                "demeaned": pooled(_values(ok, q, "demeaned")),
             }
             if q == "pos":
                 continue
@@ -216,10 +216,10 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             rz = _values(ok, q, "relative_z")
             interval = honest_interval(len(lz))
             row[q].update({
-                "level_z_pooled": _pooled(lz), "n_level_z": len(lz),
+                "level_z_pooled": pooled(lz), "n_level_z": len(lz),
                 "level_z_interval": interval,
-                "level_sigma": _pooled(_values(ok, q, "level_sigma")),
-                "relative_z_pooled": _pooled(rz),
+                "level_sigma": pooled(_values(ok, q, "level_sigma")),
+                "relative_z_pooled": pooled(rz),
                 "relative_z_min": min(rz) if rz else None,
                 "relative_z_max": max(rz) if rz else None,
                 "relative_z_outside": sum(not Z_SURVEY[0] <= v <= Z_SURVEY[1] for v in rz),
@@ -306,13 +306,14 @@ def _scenario_file(name: str) -> Path:
     return path
 
 
-def _survey(work: Path, scenario: Path, seed: int) -> Path:
-    return work / scenario.stem / f"seed-{seed:03d}"
+def survey_folder(work: Path, scenario: str, seed: int) -> Path:
+    """Where the survey of ``scenario`` (its name) and ``seed`` lives under ``--work``."""
+    return work / scenario / f"seed-{seed:03d}"
 
 
 def _one_survey(work: Path, scenario: Path, seed: int, methods: Sequence[str],
                 timeout: float | None) -> list[dict[str, Any]]:
-    folder = _survey(work, scenario, seed)
+    folder = survey_folder(work, scenario.stem, seed)
     base = {"scenario": scenario.stem, "seed": seed}
     sim_wall, error = simulate_cached(scenario, seed, folder)
     if error is not None:

@@ -29,6 +29,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_consistency import honest_interval, pooled, survey_folder
+
 ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Deflection level against the ties' own errors"
 
@@ -70,11 +73,6 @@ def tie_level_z(ties: Sequence[dict], truth_track: pd.DataFrame) -> dict[str, fl
             "eta": float(np.mean(errors["eta"]) / sigma_mean), "n": n}
 
 
-def pooled(z: Sequence[float]) -> float:
-    """sqrt(mean z^2): the pooled z of a set of surveys."""
-    return float(np.sqrt(np.mean(np.square(z))))
-
-
 def table(consistency: dict, surveys: Path, method: str = "joint") -> str:
     """The markdown table: one row per scenario with tie deflections."""
     rows = []
@@ -85,7 +83,7 @@ def table(consistency: dict, surveys: Path, method: str = "joint") -> str:
         n_ties = set()
         for r in sorted((r for r in records if r["scenario"] == scenario),
                         key=lambda r: r["seed"]):
-            folder = surveys / scenario / f"seed-{r['seed']:03d}"
+            folder = survey_folder(surveys, scenario, r["seed"])
             try:
                 doc = tomllib.loads((folder / "survey.toml").read_text())
                 track = pd.read_csv(folder / "truth" / "track_field.csv")
@@ -103,15 +101,17 @@ def table(consistency: dict, surveys: Path, method: str = "joint") -> str:
                 graph[c].append(level_z)
         if not own["xi"]:
             continue
-        cells = [scenario, str(len(own["xi"])), ", ".join(map(str, sorted(n_ties)))]
+        lo, hi = honest_interval(len(own["xi"]))
+        cells = [scenario, str(len(own["xi"])), ", ".join(map(str, sorted(n_ties))),
+                 f"{lo:.2f} .. {hi:.2f}"]
         for c in ("xi", "eta"):
             corr = (float(np.corrcoef(own[c], graph[c])[0, 1]) if len(own[c]) > 2
                     else float("nan"))
             cells += [f"{pooled(own[c]):.2f}", f"{pooled(graph[c]):.2f}", f"{corr:.2f}"]
         rows.append("| " + " | ".join(cells) + " |")
-    head = ("| scenario | surveys | ties per survey | xi: ties' own level z | xi: map level z | "
-            "correlation | eta: ties' own level z | eta: map level z | correlation |\n"
-            "|---|---|---|---|---|---|---|---|---|")
+    head = ("| scenario | surveys | ties per survey | 95 % of an exact sigma's pooled z | "
+            "xi: ties' own level z | xi: map level z | correlation | eta: ties' own level z | "
+            "eta: map level z | correlation |\n|---|---|---|---|---|---|---|---|---|---|")
     return head + "\n" + "\n".join(rows)
 
 
@@ -142,7 +142,6 @@ def main(argv: Sequence[str] | None = None) -> int:
              f"set of draws, not independent confirmations.\n\n{text}\n")
     print(block)
     if args.write:
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
         from docs_section import replace_section
 
         replace_section(block, SECTION)

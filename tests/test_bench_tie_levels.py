@@ -58,6 +58,7 @@ def test_table_pools_over_the_seeds(tmp_path):
     line = next(line for line in text.splitlines() if line.startswith("| demo"))
     row = [cell.strip() for cell in line.strip("| ").split("|")]
     pooled = math.sqrt((0.36 + 1.44 + 0.09) / 3)
-    assert row[:3] == ["demo", "3", "1"]
-    assert float(row[3]) == round(pooled, 2) and float(row[4]) == round(pooled, 2)
-    assert float(row[5]) == 1.0 and float(row[8]) == -1.0
+    # sqrt(chi2_3 / 3) at 2.5 % and 97.5 %: chi2 tables give 0.216 and 9.348 for 3 dof
+    assert row[:4] == ["demo", "3", "1", "0.27 .. 1.77"]
+    assert float(row[4]) == round(pooled, 2) and float(row[5]) == round(pooled, 2)
+    assert float(row[6]) == 1.0 and float(row[9]) == -1.0
