@@ -61,6 +61,52 @@ def test_ldl_permuted_input_is_the_same(rng):
     assert np.all(inv[perm] == np.arange(perm.size))
 
 
+def _arrow(rng, n_band=400, n_border=90, spread=1e4):
+    """A banded block coupled to a dense border (the survey graph's sources and globals),
+    some of the band's columns to the whole border and some to a few of its variables."""
+    n = n_band + n_border
+    dense = np.zeros((n, n))
+    for k in range(1, 4):
+        i = np.arange(n_band - k)
+        dense[i, i + k] = rng.normal(size=i.size)
+    heavy = rng.choice(n_band, 60, replace=False)  # the knots: every source
+    dense[np.ix_(heavy, np.arange(n_band, n))] = rng.normal(size=(60, n_border))
+    light = rng.choice(n_band, 150, replace=False)  # a bias epoch: a few global terms
+    dense[light, n_band + rng.integers(0, n_border, light.size)] = rng.normal(size=light.size)
+    a = sp.csc_matrix(dense + dense.T)
+    m = (a @ a.T + sp.eye(n) * 0.5).toarray()
+    units = np.exp(rng.uniform(-1, 1, n) * np.log(spread))
+    return sp.csc_matrix(units[:, None] * m * units[None, :])
+
+
+def test_ldl_dense_border_is_the_plain_factorisation(rng, monkeypatch):
+    """The trailing dense border factorised by its Schur complement and a dense L D L^T
+    gives the plain up-looking factor (same pattern, values to rounding), and a pivot of
+    the border that is not positive is reported as such."""
+    import vgrav.pipeline.joint.sparse_ldl as module
+
+    h = _arrow(rng)
+    n = h.shape[0]
+    perm = np.arange(n)
+    counts = np.diff(ldl_factor(h, perm).lp)
+    assert module._dense_border(counts) >= 90  # the border path is the one taken
+    bordered = ldl_factor(h, perm)
+    monkeypatch.setattr(module, "_BORDER_MIN", n + 1)
+    plain = ldl_factor(h, perm)
+    np.testing.assert_array_equal(bordered.li, plain.li)
+    np.testing.assert_allclose(bordered.lx, plain.lx, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(bordered.d, plain.d, rtol=1e-9)
+    rhs = rng.normal(size=n)
+    np.testing.assert_allclose(bordered.solve(rhs), np.linalg.solve(h.toarray(), rhs),
+                               rtol=1e-8)
+    monkeypatch.undo()
+    bad = h.toarray()
+    bad[n - 5, n - 5] = bad[n - 5, n - 5] * 1e-6  # pivot n - 5 (or one after it) goes negative
+    bad[n - 5, n - 6] = bad[n - 6, n - 5] = np.sqrt(bad[n - 6, n - 6] * bad[n - 5, n - 5]) * 3
+    with pytest.raises(NotPositiveDefinite, match=r"pivot 48[5-9]"):
+        ldl_factor(sp.csc_matrix(bad), perm)
+
+
 def test_ldl_rejects_indefinite_and_empty():
     h = sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))
     with pytest.raises(NotPositiveDefinite, match="pivot 1"):

@@ -19,10 +19,19 @@ far more. Its QR is slow; scipy's SuperLU computes a full LU. Here:
 - the factorisation is the up-looking simplicial L D L^T of Davis (2005, "Algorithm 849: a
   concise sparse Cholesky factorization package", ACM TOMS 31(4)), whose columns come out with
   sorted row indices: the layout the Takahashi selected inverse
-  (:func:`vgrav.pipeline.joint.covariance.selected_inverse`) needs.
+  (:func:`vgrav.pipeline.joint.covariance.selected_inverse`) needs;
+- a dense trailing border (the factor's last columns, each with every row after it: on a
+  survey graph the field's sources and level and the triads' error terms, which the whole
+  track reaches) is not eliminated row by row: the rows before it are, then the border's
+  Schur complement is formed, its update by the columns with many border rows as one dense
+  matrix product (BLAS), and factorised densely. Up-looking, each of the border's rows would
+  otherwise revisit every earlier border row of every knot's column: on tsl-reference (430
+  border columns) that was 60 % of the work, and the factorisation takes 1.8 s instead of 2.6.
+  The pattern and the values of L are the plain factorisation's (to rounding).
 
-On tsl-reference (353 k variables, 15 M entries in L) the numeric factorisation takes 1.3 s
-against 12-18 s for SuperLU and 6-8 s for GTSAM's multifrontal QR.
+On tsl-reference (360 k variables, 17.8 M entries in L) the numeric factorisation takes
+1.8 s (2026-12-24) against 12-18 s for SuperLU with its own order and 6-8 s for GTSAM's
+multifrontal QR.
 """
 
 from __future__ import annotations
@@ -71,8 +80,15 @@ def _etree_counts(n, indptr, indices):
 
 
 @numba.njit(cache=True)
-def _numeric(n, indptr, indices, data, scale, parent, lp):
-    """Up-looking L D L^T of ``diag(scale) A diag(scale)``; returns (li, lx, d, failed row)."""
+def _numeric(n, nb, indptr, indices, data, scale, parent, lp):
+    """Up-looking L D L^T of ``diag(scale) A diag(scale)``; returns (li, lx, d, failed row).
+
+    Rows ``k >= nb`` (a dense trailing border) are only half done here: their entries of L in
+    the columns before ``nb`` (``y / d`` of the triangular solve restricted to rows below
+    ``nb``) and the row indices of their whole pattern; what the border's rows give one
+    another, their pivots and their entries in the border's columns are left to
+    :func:`_border_schur` and :func:`_border_finish`.
+    """
     li = np.empty(lp[n], np.int64)
     lx = np.empty(lp[n])
     d = np.empty(n)
@@ -84,11 +100,13 @@ def _numeric(n, indptr, indices, data, scale, parent, lp):
         top = n
         flag[k] = k
         sk = scale[k]
+        border = k >= nb
         for p in range(indptr[k], indptr[k + 1]):
             i = indices[p]
             if i > k:
                 continue
-            y[i] += data[p] * scale[i] * sk
+            if not border or i < nb:
+                y[i] += data[p] * scale[i] * sk
             length = 0
             while flag[i] != k:  # the path of i up the elimination tree: row k's pattern
                 pattern[length] = i
@@ -103,20 +121,95 @@ def _numeric(n, indptr, indices, data, scale, parent, lp):
         y[k] = 0.0
         for t in range(top, n):
             i = pattern[t]
+            p2 = lp[i] + lnz[i]
+            li[p2] = k
+            lnz[i] += 1
+            if border and i >= nb:
+                y[i] = 0.0
+                continue
             yi = y[i]
             y[i] = 0.0
-            p2 = lp[i] + lnz[i]
             for p in range(lp[i], p2):
-                y[li[p]] -= lx[p] * yi
+                r = li[p]
+                if border and r >= nb:
+                    break  # rows are sorted: the rest of the column is the border's
+                y[r] -= lx[p] * yi
             lki = yi / d[i]
             dk -= lki * yi
-            li[p2] = k
             lx[p2] = lki
-            lnz[i] += 1
+        if border:
+            continue
         if not dk > 0.0:
             return li, lx, d, k
         d[k] = dk
     return li, lx, d, -1
+
+
+@numba.njit(cache=True)
+def _border_schur(n, nb, indptr, indices, data, scale, lp, li, lx, d, heavy):
+    """The border's Schur complement ``S = A_bb - L_b D L_b^T`` over the columns before ``nb``,
+    but for the columns with ``heavy`` or more border rows, which are returned as the dense
+    ``W`` (border rows x heavy columns, ``L sqrt(d)``) for ``S -= W W^T`` by BLAS."""
+    m = n - nb
+    s = np.zeros((m, m))
+    for k in range(nb, n):
+        sk = scale[k]
+        for p in range(indptr[k], indptr[k + 1]):
+            i = indices[p]
+            if nb <= i <= k:
+                v = data[p] * scale[i] * sk
+                s[i - nb, k - nb] = v
+                s[k - nb, i - nb] = v
+    first = np.empty(nb, np.int64)
+    n_heavy = 0
+    for j in range(nb):
+        q = lp[j + 1]
+        while q > lp[j] and li[q - 1] >= nb:
+            q -= 1
+        first[j] = q
+        if lp[j + 1] - q >= heavy:
+            n_heavy += 1
+    w = np.zeros((m, n_heavy))
+    h = 0
+    for j in range(nb):
+        q0, q1 = first[j], lp[j + 1]
+        if q1 - q0 >= heavy:
+            sd = np.sqrt(d[j])
+            for p in range(q0, q1):
+                w[li[p] - nb, h] = lx[p] * sd
+            h += 1
+        else:
+            dj = d[j]
+            for p in range(q0, q1):
+                a = li[p] - nb
+                v = lx[p] * dj
+                for p2 in range(q0, p + 1):
+                    s[a, li[p2] - nb] -= v * lx[p2]
+    return s, w
+
+
+@numba.njit(cache=True)
+def _border_finish(n, nb, s, lp, li, lx, d):
+    """Dense L D L^T of the border's Schur complement (its lower triangle) into the border's
+    pivots and its columns of L; returns the first border row whose pivot is not positive."""
+    m = n - nb
+    for j in range(m):
+        dj = s[j, j]
+        for c in range(j):
+            dj -= s[j, c] * s[j, c] * s[c, c]
+        if not dj > 0.0:
+            return nb + j
+        s[j, j] = dj
+        for r in range(j + 1, m):
+            v = s[r, j]
+            for c in range(j):
+                v -= s[r, c] * s[j, c] * s[c, c]
+            s[r, j] = v / dj
+    for j in range(m):
+        d[nb + j] = s[j, j]
+        for p in range(lp[nb + j], lp[nb + j + 1]):
+            lx[p] = s[li[p] - nb, j]
+    return -1
 
 
 @numba.njit(cache=True)
@@ -196,6 +289,26 @@ class LDLFactor:
         return out[:, 0] if vec else out
 
 
+#: the dense trailing border is factorised densely only when it has this many columns or more
+#: (and at most the maximum: its Schur complement is an m x m array)
+_BORDER_MIN, _BORDER_MAX = 64, 4000
+#: a column with this many rows in the border (at least) joins the border's update by BLAS
+_HEAVY_MIN = 32
+
+
+def _dense_border(counts: np.ndarray) -> int:
+    """Columns of the factor's dense trailing triangle (0 if outside the bounds above).
+
+    Column ``j`` is in it when L's column ``j`` has every row after ``j`` (its count is
+    ``n - 1 - j``): on a survey graph the field's sources, its level and the triads' error
+    terms, which every part of the track reaches, end the order that way.
+    """
+    n = counts.size
+    tail = counts[::-1] == np.arange(n)
+    m = n if tail.all() else int(np.argmin(tail))
+    return m if _BORDER_MIN <= m <= _BORDER_MAX else 0
+
+
 def inverse_permutation(perm: np.ndarray) -> np.ndarray:
     """``inv`` with ``inv[perm[i]] = i``."""
     perm = np.asarray(perm, np.int64)
@@ -242,7 +355,15 @@ def ldl_factor(matrix: sp.spmatrix, perm: np.ndarray, *, permuted: bool = False)
     parent, counts = _etree_counts(n, indptr, indices)
     lp = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=lp[1:])
-    li, lx, d, failed = _numeric(n, indptr, indices, a.data, scale_p, parent, lp)
+    nb = n - _dense_border(counts)
+    data = a.data.astype(float)
+    li, lx, d, failed = _numeric(n, nb, indptr, indices, data, scale_p, parent, lp)
+    if failed < 0 and nb < n:
+        s, w = _border_schur(n, nb, indptr, indices, data, scale_p, lp, li, lx, d,
+                             max(_HEAVY_MIN, (n - nb) // 4))
+        if w.shape[1]:
+            s -= w @ w.T
+        failed = _border_finish(n, nb, s, lp, li, lx, d)
     if failed >= 0:
         raise NotPositiveDefinite(
             f"pivot {failed} (original index {int(perm[failed])}) is not positive",
