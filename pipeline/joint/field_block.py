@@ -26,10 +26,10 @@ import numpy as np
 from vgrav.factors.field_sources import N_LEVEL
 from vgrav.factors.state import L, Q
 from vgrav.pipeline.joint.linear_system import LinearSystem
-from vgrav.pipeline.joint.sparse_ldl import inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.sparse_ldl import LDLFactor, inverse_permutation, ldl_factor
 
 __all__ = ["FieldBlockInformation", "data_information", "field_columns", "schur_complement",
-           "sigma_groups"]
+           "sigma_groups", "trailing_schur"]
 
 
 @dataclass(frozen=True)
@@ -75,17 +75,32 @@ def schur_complement(system: LinearSystem, keep: np.ndarray, order: np.ndarray
     inv = inverse_permutation(perm)
     hess, grad = system.normal_equations(inv)
     fac = ldl_factor(hess, perm, permuted=True)
-    m, k = n - keep.size, keep.size
+    return trailing_schur(fac, grad[inv], keep.size)
+
+
+def trailing_schur(fac: LDLFactor, grad: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``H_S`` and ``g_S`` on the last ``k`` columns of ``fac``'s elimination order.
+
+    Parameters
+    ----------
+    fac : LDLFactor
+        ``L D L^T`` of the normal equations, the kept columns eliminated last.
+    grad : (n,)
+        ``g = J^T b`` in the original column order.
+    """
+    n = fac.n
+    m = n - k
     # the trailing block of the unit lower L (its columns m.. have rows >= m only)
     counts = np.diff(fac.lp[m:])
     cols = np.repeat(np.arange(k), counts)
     rows = fac.li[fac.lp[m]:fac.lp[n]] - m
     l_kk = np.eye(k)
     l_kk[rows, cols] = fac.lx[fac.lp[m]:fac.lp[n]]
+    keep = fac.perm[m:]
     s = fac.scale[keep]
     h_s = ((l_kk * fac.d[m:]) @ l_kk.T) / np.outer(s, s)
     h_s = 0.5 * (h_s + h_s.T)
-    x = fac.solve(grad[inv])
+    x = fac.solve(grad)
     return h_s, h_s @ x[keep]
 
 
@@ -116,14 +131,34 @@ def field_columns(system: LinearSystem) -> np.ndarray:
     return system.layout.columns([int(Q(0)), int(L(0))])
 
 
-def data_information(graph, result, fs) -> FieldBlockInformation:
+def data_information(graph, result, fs, *, at_last_factor: bool = False
+                     ) -> FieldBlockInformation:
     """The data's information on the field block of ``graph`` at ``result``'s values.
 
     ``fs`` is the graph's :class:`~vgrav.pipeline.joint.field_setup.FieldSetup` (the prior
-    taken out is its sources' and level's)."""
-    system = result.linearize(graph.builtin)
-    h_s, g_s = schur_complement(system, field_columns(system), result.order)
-    est = graph.to_estimate(result.values)
+    taken out is its sources' and level's). With ``at_last_factor``, and a solve whose order
+    eliminated the field block last (``solve(..., last_keys=...)``), the information is that
+    of the solve's last factorisation, at the values before its last step (``last_values``),
+    instead of a new linearisation and factorisation at the solution: the same quadratic
+    model of the cost where the last step was computed from it (``eta`` does not depend on the
+    point a quadratic is expanded at; ``H_d`` moves only with the nonlinearity and the robust
+    weights over that step)."""
+    layout_cols = None
+    fac = result.last_factor if at_last_factor else None
+    if fac is not None:
+        system = result.last_system
+        layout_cols = field_columns(system)
+        if not np.array_equal(fac.perm[-layout_cols.size:], layout_cols):
+            fac = None
+    if fac is not None:
+        grad = np.bincount(system.cols, weights=system.vals * system.b[system.rows],
+                           minlength=system.layout.n)
+        h_s, g_s = trailing_schur(fac, grad, layout_cols.size)
+        est = graph.to_estimate(result.last_values)
+    else:
+        system = result.linearize(graph.builtin)
+        h_s, g_s = schur_complement(system, field_columns(system), result.order)
+        est = graph.to_estimate(result.values)
     theta = np.r_[est.sources, est.level]
     prior_sigma = np.r_[fs.source_sigma, fs.config.level_prior_sigma()]
     p = 1.0 / prior_sigma**2

@@ -196,12 +196,15 @@ def _key_rows(builtin: gtsam.NonlinearFactorGraph | gtsam.GaussianFactorGraph,
 
 def elimination_order(builtin: gtsam.NonlinearFactorGraph | gtsam.GaussianFactorGraph,
                       families: Sequence[FactorFamily], layout: ColumnLayout, *,
-                      method: str = "metis") -> np.ndarray:
+                      method: str = "metis", last_keys: Sequence[int] = ()) -> np.ndarray:
     """Fill-reducing elimination order of the scalar columns (``perm[i]`` = column).
 
     GTSAM's METIS (nested dissection; or COLAMD) on the variables' factor graph; a variable's
     dimensions stay together, in their own order. Variables that share no factor with another
     are eliminated first (they create no fill; GTSAM 4.3's METIS wrapper crashes on them).
+    ``last_keys`` (those of them the values hold) are moved to the end, in the given order:
+    the trailing block of the factor is then their Schur complement
+    (:func:`vgrav.pipeline.joint.field_block.trailing_schur`).
     """
     sfg = gtsam.SymbolicFactorGraph()
     linked = set()
@@ -229,6 +232,11 @@ def elimination_order(builtin: gtsam.NonlinearFactorGraph | gtsam.GaussianFactor
     if key_order.size != layout.keys.size:
         raise ValueError(f"the factors name {key_order.size} variables, the values "
                          f"{layout.keys.size}")
+    held = set(layout.keys.tolist())
+    last = np.array([k for k in dict.fromkeys(int(k) for k in last_keys) if k in held],
+                    dtype=np.uint64)
+    if last.size:
+        key_order = np.r_[key_order[~np.isin(key_order, last)], last]
     return layout.columns(key_order)
 
 

@@ -73,8 +73,11 @@ def _solve(graph, values, config: RunConfig, progress, *, max_iterations: int | 
         solver_cfg = dataclasses.replace(
             solver_cfg, max_iterations=min(max_iterations, solver_cfg.max_iterations),
             reuse_factor_fraction=0.0)
+    # the field block last: the first solve's last factor then holds the data's information
+    # on it for the field statistics (field_block.data_information)
     result = solve(graph.builtin, graph.families, values, graph.to_estimate,
-                   config=solver_cfg, progress=progress, order=order)
+                   config=solver_cfg, progress=progress, order=order,
+                   last_keys=(int(Q(0)), int(L(0))))
     if not result.converged and (max_iterations is None or result.failed):
         raise SolveFailed(f"the solve did not converge: {result.message}")
     return result
@@ -98,21 +101,22 @@ def _refit(inputs, graph, result: SolveResult, config: RunConfig, progress):
         initial=(*cfg.source_sigma, cfg.residual_sigma, cfg.gradient_sigma),
         hyper_log_sigma=cfg.hyper_log_sigma, max_knots=cfg.max_fit_knots,
         t=fs.knots.t[inside] - inputs.t_key[0], bias_process=_vertical_bias(inputs))
-    # the first solve's linear system and factor are not the final graph's: freed before the
-    # field's information and the second solve build their own (about 0.5 GB on an 8 h survey)
-    result.last_system = result.last_factor = None
     if cfg.statistics_from == "evidence":
         # the knots hold the first solve's split of field and bias; the data's marginal
         # likelihood (every other variable eliminated onto the field) does not. It rests on
-        # the first solve's linearisation, which must be near the solution.
+        # the first solve's last linearisation and factor, which must be near the solution.
         change = _last_cost_change(result)
         if change <= cfg.evidence_max_cost_change:
-            stats = with_evidence(stats, data_information(graph, result, fs), fs)
+            block = data_information(graph, result, fs, at_last_factor=True)
+            stats = with_evidence(stats, block, fs)
         else:
             log.warning("field statistics: the first solve's last iteration still lowered the "
                         "cost by %.2g of it (above [field].evidence_max_cost_change %.2g), too "
                         "far from the solution for the data's marginal likelihood; the knot "
                         "fit's statistics are used", change, cfg.evidence_max_cost_change)
+    # the first solve's linear system and factor are not the final graph's: freed before the
+    # second solve builds its own (about 0.5 GB on an 8 h survey)
+    result.last_system = result.last_factor = result.last_values = None
     k_idx = np.clip(np.searchsorted(inputs.t_key, fs.knots.t), 0, inputs.t_key.size - 1)
     t_k = inputs.t_key
     k0 = np.clip(k_idx - 1, 0, t_k.size - 1)

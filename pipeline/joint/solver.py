@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -103,6 +103,8 @@ class SolveResult:
     #: converged, step): the covariances reuse them instead of factorising again
     last_system: LinearSystem | None = None
     last_factor: object | None = None
+    #: the values ``last_system`` was linearised at
+    last_values: gtsam.Values | None = None
 
     def linearize(self, builtin: gtsam.NonlinearFactorGraph) -> LinearSystem:
         """The whole system (built-in plus vectorised rows) linearised at the solution.
@@ -152,7 +154,7 @@ def _solve_gtsam(gfg: gtsam.GaussianFactorGraph, method: str) -> tuple[gtsam.Vec
 class _LdlStepper:
     """Gauss-Newton steps by the sparse L D L^T of the Jacobi-scaled normal equations."""
 
-    def __init__(self, builtin, families, values, order=None):
+    def __init__(self, builtin, families, values, order=None, last_keys=()):
         self.builtin = builtin
         self.families = families
         self.layout = ColumnLayout.from_values(values)
@@ -160,7 +162,8 @@ class _LdlStepper:
         if order is not None and np.asarray(order).size == self.layout.n:
             self.order = np.asarray(order)
         else:
-            self.order = elimination_order(builtin, families, self.layout)
+            self.order = elimination_order(builtin, families, self.layout,
+                                           last_keys=last_keys)
             log.info("solve: METIS order of %d columns in %.2f s", self.layout.n,
                      time.perf_counter() - t0)
         self.inv = inverse_permutation(self.order)
@@ -190,7 +193,7 @@ class _LdlStepper:
                 return to_vector_values(x, self.layout), True
         self.last = None
         factor = ldl_factor(hess, self.order, permuted=True)
-        self.last = (system, factor)
+        self.last = (system, factor, values)
         return to_vector_values(factor.solve(g), self.layout), False
 
 
@@ -202,7 +205,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
           values: gtsam.Values, to_estimate: Callable[[gtsam.Values], object], *,
           config: SolverConfig = SolverConfig(),
           progress: Callable[[int, float], None] | None = None,
-          order: np.ndarray | None = None) -> SolveResult:
+          order: np.ndarray | None = None, last_keys: Sequence[int] = ()) -> SolveResult:
     """Minimise the total cost of ``builtin`` plus ``families`` starting from ``values``.
 
     Parameters
@@ -214,6 +217,9 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     order : ndarray, optional
         An elimination order of the scalar columns to use (an earlier solve's of the same
         variables); by default METIS computes one.
+    last_keys : sequence of int, optional
+        Variables the computed order eliminates last (the field block, whose Schur
+        complement is then the trailing block of ``last_factor``).
     """
     if config.linear_solver not in ("ldl", "auto", "cholesky", "qr"):
         raise ValueError(f"unknown linear solver {config.linear_solver!r}")
@@ -222,7 +228,8 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
         fam.update(est)
     cost = _cost(builtin, families, values, est)
     linear_solver = config.linear_solver
-    ldl = _LdlStepper(builtin, families, values, order) if linear_solver == "ldl" else None
+    ldl = (_LdlStepper(builtin, families, values, order, last_keys)
+           if linear_solver == "ldl" else None)
     custom = None
     why = ""  # what the sparse L D L^T found, for the message if QR fails too
     result = SolveResult(values=values, converged=False, iterations=0, initial_cost=cost,
@@ -304,7 +311,7 @@ def solve(builtin: gtsam.NonlinearFactorGraph, families: list[FactorFamily],
     result.values = values
     result.order = ldl.order if ldl is not None else None
     if ldl is not None and linear_solver == "ldl" and ldl.last is not None:
-        result.last_system, result.last_factor = ldl.last
+        result.last_system, result.last_factor, result.last_values = ldl.last
     result.final_cost = cost
     if not result.converged and not result.message:
         result.message = f"not converged after {result.iterations} iterations"
