@@ -350,13 +350,13 @@ def ldl_factor(matrix: sp.spmatrix, perm: np.ndarray, *, permuted: bool = False)
                                   f"(first at original index {int(perm[bad[0]])})",
                                   index=int(perm[bad[0]]))
     scale_p = 1.0 / np.sqrt(diag)
-    indptr = a.indptr.astype(np.int64)
-    indices = a.indices.astype(np.int64)
+    # scipy's own index arrays (int32 below 2^31 entries), not copies: 0.2 s a factorisation
+    indptr, indices = a.indptr, a.indices
     parent, counts = _etree_counts(n, indptr, indices)
     lp = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=lp[1:])
     nb = n - _dense_border(counts)
-    data = a.data.astype(float)
+    data = np.asarray(a.data, float)
     li, lx, d, failed = _numeric(n, nb, indptr, indices, data, scale_p, parent, lp)
     if failed < 0 and nb < n:
         s, w = _border_schur(n, nb, indptr, indices, data, scale_p, lp, li, lx, d,
