@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -161,16 +162,35 @@ def _rotate_z(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1], v[:, 2]])
 
 
+@numba.njit(cache=True)
+def _prefix_kernel(q):
+    out = np.empty_like(q)
+    x, y, z, w = q[0, 0], q[0, 1], q[0, 2], q[0, 3]
+    out[0] = q[0]
+    for k in range(1, q.shape[0]):
+        bx, by, bz, bw = q[k, 0], q[k, 1], q[k, 2], q[k, 3]
+        # Hamilton product (x, y, z, w) (bx, by, bz, bw), as quat_mul
+        x, y, z, w = (w * bx + bw * x + y * bz - z * by,
+                      w * by + bw * y + z * bx - x * bz,
+                      w * bz + bw * z + x * by - y * bx,
+                      w * bw - x * bx - y * by - z * bz)
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x, y, z, w
+    return out
+
+
 def _prefix_product(q: np.ndarray) -> np.ndarray:
     """Inclusive prefix products ``q_0, q_0 q_1, q_0 q_1 q_2, ...`` of quaternions (n, 4),
-    by the Hillis-Steele scan: log2(n) vectorised steps."""
-    q = np.array(q, dtype=float)
-    n = len(q)
-    shift = 1
-    while shift < n:
-        q[shift:] = quat_mul(q[: n - shift], q[shift:])
-        shift *= 2
-    return q / np.linalg.norm(q, axis=1)[:, None]
+    each normalised.
+
+    One compiled pass (an 8 h survey has 5.8 M intervals: the vectorised Hillis-Steele scan,
+    23 passes over them, took 1.4 s); the rounding of the running product grows as about
+    sqrt(n) 1e-16, 3e-13 rad there.
+    """
+    q = np.ascontiguousarray(q, dtype=float)
+    if len(q) == 0:
+        return q.copy()
+    out = _prefix_kernel(q)
+    return out / np.linalg.norm(out, axis=1)[:, None]
 
 
 def _bridged_rotvecs(t_start, t_end, dtheta_b, valid, window: float):
