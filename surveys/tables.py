@@ -297,14 +297,12 @@ def load_imu(folder: Path, name: str, kind: str, errors: ErrorCollector, *,
         return None
     cols = raw.columns
     names = [n for n in cols if n != C.T]
-    for n in names:  # row 1 only marks the start time
-        if np.isnan(cols[n][0]):
-            cols[n] = cols[n].copy()
-            cols[n][0] = 0.0
     t = _frozen(cols[C.T])
 
     def stack(keys: Sequence[str]) -> np.ndarray:
-        return _frozen(np.column_stack([cols[k] for k in keys]))
+        out = np.column_stack([cols[k] for k in keys])
+        out[0, np.isnan(out[0])] = 0.0  # row 1 only marks the start time
+        return _frozen(out)
 
     if kind == "increments":
         return ImuIncrements(t, stack(C.IMU_INCREMENTS[1:4]), stack(C.IMU_INCREMENTS[4:7]),
