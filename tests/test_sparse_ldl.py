@@ -179,7 +179,13 @@ def test_assembled_system_matches_gtsam_linearization(rng):
     order = elimination_order(builtin, [fam], layout)
     assert np.array_equal(np.sort(order), np.arange(layout.n))
     hess, grad = system.normal_equations()
+    np.testing.assert_allclose(system.gradient(), ref.jacobian().T @ ref.b, rtol=1e-12,
+                               atol=1e-12 * np.abs(grad).max())
     x = ldl_factor(hess, order).solve(grad)
+    # the order with given variables last
+    last = elimination_order(builtin, [fam], layout, last_keys=[7, 3, 999])
+    np.testing.assert_array_equal(last[-layout.columns([7, 3]).size:], layout.columns([7, 3]))
+    assert np.array_equal(np.sort(last), np.arange(layout.n))
     qr = gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize()
     mine = to_vector_values(x, layout)
     for k in layout.keys.tolist():

@@ -151,9 +151,7 @@ def data_information(graph, result, fs, *, at_last_factor: bool = False
         if not np.array_equal(fac.perm[-layout_cols.size:], layout_cols):
             fac = None
     if fac is not None:
-        grad = np.bincount(system.cols, weights=system.vals * system.b[system.rows],
-                           minlength=system.layout.n)
-        h_s, g_s = trailing_schur(fac, grad, layout_cols.size)
+        h_s, g_s = trailing_schur(fac, system.gradient(), layout_cols.size)
         est = graph.to_estimate(result.last_values)
     else:
         system = result.linearize(graph.builtin)

@@ -94,6 +94,11 @@ class LinearSystem:
         cols = self.cols if col_perm_inv is None else col_perm_inv[self.cols]
         return sp.csc_matrix((self.vals, (self.rows, cols)), shape=self.shape)
 
+    def gradient(self) -> np.ndarray:
+        """``g = J^T b`` in the layout's column order (without forming ``J``)."""
+        return np.bincount(self.cols, weights=self.vals * self.b[self.rows],
+                           minlength=self.layout.n)
+
     def normal_equations(self, col_perm_inv: np.ndarray | None = None
                          ) -> tuple[sp.csc_matrix, np.ndarray]:
         """``H = J^T J`` and ``g = J^T b`` (in the relabelled order if given)."""

@@ -184,15 +184,15 @@ class _LdlStepper:
         """
         system = assemble(self.builtin, self.families, values, self.layout, cache=self.cache)
         system.order = self.order
-        hess, grad = system.normal_equations(self.inv)
-        g = grad[self.inv]
+        g = system.gradient()
         if stop_below is not None and self.last is not None:
             x = self.last[1].solve(g)
             self.predicted = 0.5 * float(g @ x)
             if self.predicted <= stop_below:
+                # the new normal equations are not needed (1 s on an 8 h survey)
                 return to_vector_values(x, self.layout), True
         self.last = None
-        factor = ldl_factor(hess, self.order, permuted=True)
+        factor = ldl_factor(system.normal_equations(self.inv)[0], self.order, permuted=True)
         self.last = (system, factor, values)
         return to_vector_values(factor.solve(g), self.layout), False
 
