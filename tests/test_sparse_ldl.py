@@ -16,7 +16,12 @@ from vgrav.pipeline.joint.linear_system import (
     elimination_order,
     to_vector_values,
 )
-from vgrav.pipeline.joint.sparse_ldl import NotPositiveDefinite, inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.sparse_ldl import (
+    NotPositiveDefinite,
+    dense_border,
+    inverse_permutation,
+    ldl_factor,
+)
 
 
 def _spd(rng, n=150, density=0.03, spread=1e6):
@@ -66,12 +71,14 @@ def _arrow(rng, n_band=400, n_border=90, spread=1e4):
     some of the band's columns to the whole border and some to a few of its variables."""
     n = n_band + n_border
     dense = np.zeros((n, n))
-    for k in range(1, 4):
+    for k in range(1, 4):  # a band, cut into blocks of 10 (so that fill stays in a block)
         i = np.arange(n_band - k)
+        i = i[(i // 10) == ((i + k) // 10)]
         dense[i, i + k] = rng.normal(size=i.size)
-    heavy = rng.choice(n_band, 60, replace=False)  # the knots: every source
-    dense[np.ix_(heavy, np.arange(n_band, n))] = rng.normal(size=(60, n_border))
-    light = rng.choice(n_band, 150, replace=False)  # a bias epoch: a few global terms
+    heavy = rng.choice(n_band // 2, 30, replace=False)  # the knots: every source
+    dense[np.ix_(heavy, np.arange(n_band, n))] = rng.normal(size=(30, n_border))
+    # the other half: a bias epoch's few global terms
+    light = n_band // 2 + rng.choice(n_band // 2, 100, replace=False)
     dense[light, n_band + rng.integers(0, n_border, light.size)] = rng.normal(size=light.size)
     a = sp.csc_matrix(dense + dense.T)
     m = (a @ a.T + sp.eye(n) * 0.5).toarray()
@@ -79,7 +86,7 @@ def _arrow(rng, n_band=400, n_border=90, spread=1e4):
     return sp.csc_matrix(units[:, None] * m * units[None, :])
 
 
-def test_ldl_dense_border_is_the_plain_factorisation(rng, monkeypatch):
+def test_ldldense_border_is_the_plain_factorisation(rng, monkeypatch):
     """The trailing dense border factorised by its Schur complement and a dense L D L^T
     gives the plain up-looking factor (same pattern, values to rounding), and a pivot of
     the border that is not positive is reported as such."""
@@ -88,8 +95,7 @@ def test_ldl_dense_border_is_the_plain_factorisation(rng, monkeypatch):
     h = _arrow(rng)
     n = h.shape[0]
     perm = np.arange(n)
-    counts = np.diff(ldl_factor(h, perm).lp)
-    assert module._dense_border(counts) >= 90  # the border path is the one taken
+    assert dense_border(np.diff(ldl_factor(h, perm).lp)) >= 90  # the border path is the one taken
     bordered = ldl_factor(h, perm)
     monkeypatch.setattr(module, "_BORDER_MIN", n + 1)
     plain = ldl_factor(h, perm)
@@ -117,10 +123,15 @@ def test_ldl_rejects_indefinite_and_empty():
         ldl_factor(sp.eye(3, format="csc"), np.array([0, 0, 1]))
 
 
-def test_selected_inverse_and_paths_on_ldl_factor(rng):
-    h = _spd(rng)
+@pytest.mark.parametrize("shape", ["random", "arrow"])
+def test_selected_inverse_and_paths_on_ldl_factor(rng, shape):
+    """Against the dense inverse; the arrow matrix has a dense border of 90 columns, which
+    the selected inverse inverts densely (its columns with many border rows and with few)."""
+    h = _spd(rng) if shape == "random" else _arrow(rng)
     n = h.shape[0]
-    perm = rng.permutation(n)
+    perm = rng.permutation(n) if shape == "random" else np.arange(n)
+    if shape == "arrow":
+        assert dense_border(np.diff(ldl_factor(h, perm).lp)) >= 90
     fac = ldl_factor(h, perm)
     inv_dense = np.linalg.inv(h.toarray())
     s = fac.scale

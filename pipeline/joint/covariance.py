@@ -25,11 +25,14 @@ from collections.abc import Sequence
 import gtsam
 import numba
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from vgrav.pipeline.joint.linear_system import ColumnLayout, LinearSystem, elimination_order
 from vgrav.pipeline.joint.sparse_ldl import (
+    HEAVY_MIN,
     LDLFactor,
     NotPositiveDefinite,
+    dense_border,
     inverse_permutation,
     ldl_factor,
 )
@@ -79,7 +82,6 @@ def _entry(indptr, indices, zval, zdiag, a, b):
     return np.nan
 
 
-@numba.njit(cache=True)
 def selected_inverse(n, indptr, indices, lval, d):
     """Entries of A^-1 on the pattern of L, for A = L D L^T (L unit lower, CSC, sorted).
 
@@ -89,16 +91,81 @@ def selected_inverse(n, indptr, indices, lval, d):
     needs ``y = Z[P, P] l`` (P its pattern, l its values); each column r_u of Z is walked once
     against the sorted tail of P (a merge: in a supernode the two lists are the same), with a
     binary search instead when column r_u is much longer than that tail.
+
+    A dense trailing border of the factor (:func:`~vgrav.pipeline.joint.sparse_ldl.dense_border`:
+    the field block and the triads' terms of a survey graph) is inverted densely first,
+    ``Z_BB = L_BB^-T D_B^-1 L_BB^-1``, and the part of ``y`` it gives each column (``Z_BB
+    l_B`` on the column's border rows) is one matrix product for the columns with many border
+    rows, instead of a merge per pair of border rows (on tsl-reference most of the work).
     """
+    counts = np.diff(indptr)
+    m = dense_border(counts)
+    nb = n - m
+    zbb = np.zeros((m, m))
+    if m:
+        l_bb = np.eye(m)
+        cols = np.repeat(np.arange(m), counts[nb:])
+        l_bb[indices[indptr[nb]:indptr[n]] - nb, cols] = lval[indptr[nb]:indptr[n]]
+        inv_l = solve_triangular(l_bb, np.eye(m), lower=True, unit_diagonal=True)
+        zbb = (inv_l.T / d[nb:]) @ inv_l
+    heavy_col, w = _border_columns(n, nb, indptr, indices, lval, max(HEAVY_MIN, m // 4))
+    yh = zbb @ w if w.shape[1] else w
+    return _selected_inverse(n, nb, indptr, indices, lval, d, zbb, heavy_col, yh)
+
+
+@numba.njit(cache=True)
+def _border_columns(n, nb, indptr, indices, lval, heavy):
+    """For the columns before ``nb`` with ``heavy`` or more border rows, their index in the
+    dense ``W`` (border rows x those columns: L's values on the border rows), else -1."""
+    index = np.full(nb, -1, np.int64)
+    first = np.empty(nb, np.int64)
+    k = 0
+    for j in range(nb):
+        q = indptr[j + 1]
+        while q > indptr[j] and indices[q - 1] >= nb:
+            q -= 1
+        first[j] = q
+        if indptr[j + 1] - q >= heavy:
+            index[j] = k
+            k += 1
+    w = np.zeros((n - nb, k))
+    for j in range(nb):
+        if index[j] >= 0:
+            for p in range(first[j], indptr[j + 1]):
+                w[indices[p] - nb, index[j]] = lval[p]
+    return index, w
+
+
+@numba.njit(cache=True)
+def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, heavy_col, yh):
     zval = np.zeros(lval.size)
     zdiag = np.zeros(n)
     y = np.zeros(n)
     for i in range(n - 1, -1, -1):
         s, e = indptr[i], indptr[i + 1]
         c = e - s
-        for t in range(c):
+        if i >= nb:  # the border: Z_BB
+            for t in range(c):
+                zval[s + t] = zbb[indices[s + t] - nb, i - nb]
+            zdiag[i] = zbb[i - nb, i - nb]
+            continue
+        cb = c  # the column's first border row
+        while cb > 0 and indices[s + cb - 1] >= nb:
+            cb -= 1
+        for t in range(cb):
             y[t] = 0.0
-        for u in range(c):
+        if heavy_col[i] >= 0:
+            h = heavy_col[i]
+            for t in range(cb, c):
+                y[t] = yh[indices[s + t] - nb, h]
+        else:
+            for t in range(cb, c):
+                rt = indices[s + t] - nb
+                acc = 0.0
+                for u in range(cb, c):
+                    acc += zbb[rt, indices[s + u] - nb] * lval[s + u]
+                y[t] = acc
+        for u in range(cb):  # pairs of two border rows are in Z_BB l_B above
             ru = indices[s + u]
             lu = lval[s + u]
             y[u] += zdiag[ru] * lu

@@ -15,10 +15,11 @@ Linear solvers (``[solver] linear_solver``):
 - ``"cholesky"``, ``"qr"``, ``"auto"``: GTSAM's multifrontal elimination (COLAMD) of the graph
   with one ``CustomFactor`` per family row (``"auto"``: Cholesky, QR from the first failure on).
 
-On tsl-reference one ``ldl`` iteration costs about 4 s against 10-13 s for GTSAM's QR. Near the
-solution a step is first computed with the previous iteration's factor; if it predicts a
-decrease below ``[solver] reuse_factor_fraction`` of the tolerance it is taken without a new
-factorisation (the convergence test is unchanged).
+On tsl-reference one ``ldl`` iteration costs about 4-5 s (assembly 1-1.7, normal equations 1,
+factorisation 1.6; 2026-12-24) against 10-13 s for GTSAM's QR. Near the solution a step is first
+computed with the previous iteration's factor from the new gradient alone; if it predicts a
+decrease below ``[solver] reuse_factor_fraction`` of the tolerance it is taken without new
+normal equations or a factorisation (the convergence test is unchanged).
 """
 
 from __future__ import annotations
@@ -72,8 +73,8 @@ class SolverConfig:
     reuse_factor_fraction : float
         With ``ldl``: an iteration whose step, computed with the previous iteration's factor,
         lowers the cost by less than this fraction of the convergence tolerance takes that
-        step without factorising again (near the solution: one factorisation of about 4 s
-        saved on an 8 h survey). 0 factorises at every iteration.
+        step without factorising again (near the solution: the normal equations and one
+        factorisation, about 3 s, saved on an 8 h survey). 0 factorises at every iteration.
     """
 
     max_iterations: int = 50

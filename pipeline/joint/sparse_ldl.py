@@ -42,7 +42,8 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["LDLFactor", "NotPositiveDefinite", "inverse_permutation", "ldl_factor"]
+__all__ = ["HEAVY_MIN", "LDLFactor", "NotPositiveDefinite", "dense_border", "inverse_permutation",
+           "ldl_factor"]
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -293,10 +294,10 @@ class LDLFactor:
 #: (and at most the maximum: its Schur complement is an m x m array)
 _BORDER_MIN, _BORDER_MAX = 64, 4000
 #: a column with this many rows in the border (at least) joins the border's update by BLAS
-_HEAVY_MIN = 32
+HEAVY_MIN = 32
 
 
-def _dense_border(counts: np.ndarray) -> int:
+def dense_border(counts: np.ndarray) -> int:
     """Columns of the factor's dense trailing triangle (0 if outside the bounds above).
 
     Column ``j`` is in it when L's column ``j`` has every row after ``j`` (its count is
@@ -355,12 +356,12 @@ def ldl_factor(matrix: sp.spmatrix, perm: np.ndarray, *, permuted: bool = False)
     parent, counts = _etree_counts(n, indptr, indices)
     lp = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=lp[1:])
-    nb = n - _dense_border(counts)
+    nb = n - dense_border(counts)
     data = np.asarray(a.data, float)
     li, lx, d, failed = _numeric(n, nb, indptr, indices, data, scale_p, parent, lp)
     if failed < 0 and nb < n:
         s, w = _border_schur(n, nb, indptr, indices, data, scale_p, lp, li, lx, d,
-                             max(_HEAVY_MIN, (n - nb) // 4))
+                             max(HEAVY_MIN, (n - nb) // 4))
         if w.shape[1]:
             s -= w @ w.T
         failed = _border_finish(n, nb, s, lp, li, lx, d)
