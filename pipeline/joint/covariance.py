@@ -32,6 +32,7 @@ from vgrav.pipeline.joint.sparse_ldl import (
     HEAVY_MIN,
     LDLFactor,
     NotPositiveDefinite,
+    border_rows,
     dense_border,
     inverse_permutation,
     ldl_factor,
@@ -117,17 +118,7 @@ def selected_inverse(n, indptr, indices, lval, d):
 def _border_columns(n, nb, indptr, indices, lval, heavy):
     """For the columns before ``nb`` with ``heavy`` or more border rows, their index in the
     dense ``W`` (border rows x those columns: L's values on the border rows), else -1."""
-    index = np.full(nb, -1, np.int64)
-    first = np.empty(nb, np.int64)
-    k = 0
-    for j in range(nb):
-        q = indptr[j + 1]
-        while q > indptr[j] and indices[q - 1] >= nb:
-            q -= 1
-        first[j] = q
-        if indptr[j + 1] - q >= heavy:
-            index[j] = k
-            k += 1
+    first, index, k = border_rows(nb, indptr, indices, heavy)
     w = np.zeros((n - nb, k))
     for j in range(nb):
         if index[j] >= 0:

@@ -42,8 +42,8 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["HEAVY_MIN", "LDLFactor", "NotPositiveDefinite", "dense_border", "inverse_permutation",
-           "ldl_factor"]
+__all__ = ["HEAVY_MIN", "LDLFactor", "NotPositiveDefinite", "border_rows", "dense_border",
+           "inverse_permutation", "ldl_factor"]
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -147,6 +147,28 @@ def _numeric(n, nb, indptr, indices, data, scale, parent, lp):
 
 
 @numba.njit(cache=True)
+def border_rows(nb, lp, li, heavy):
+    """The border rows of the columns before ``nb`` of a factor (CSC, rows sorted).
+
+    Returns ``first`` (the position in ``li`` of each column's first border row: its border
+    rows are ``li[first[j]:lp[j + 1]]``), ``index`` (each column's place among those with
+    ``heavy`` or more border rows, -1 for the others) and how many there are of those.
+    """
+    first = np.empty(nb, np.int64)
+    index = np.full(nb, -1, np.int64)
+    k = 0
+    for j in range(nb):
+        q = lp[j + 1]
+        while q > lp[j] and li[q - 1] >= nb:
+            q -= 1
+        first[j] = q
+        if lp[j + 1] - q >= heavy:
+            index[j] = k
+            k += 1
+    return first, index, k
+
+
+@numba.njit(cache=True)
 def _border_schur(n, nb, indptr, indices, data, scale, lp, li, lx, d, heavy):
     """The border's Schur complement ``S = A_bb - L_b D L_b^T`` over the columns before ``nb``,
     but for the columns with ``heavy`` or more border rows, which are returned as the dense
@@ -161,24 +183,14 @@ def _border_schur(n, nb, indptr, indices, data, scale, lp, li, lx, d, heavy):
                 v = data[p] * scale[i] * sk
                 s[i - nb, k - nb] = v
                 s[k - nb, i - nb] = v
-    first = np.empty(nb, np.int64)
-    n_heavy = 0
-    for j in range(nb):
-        q = lp[j + 1]
-        while q > lp[j] and li[q - 1] >= nb:
-            q -= 1
-        first[j] = q
-        if lp[j + 1] - q >= heavy:
-            n_heavy += 1
+    first, index, n_heavy = border_rows(nb, lp, li, heavy)
     w = np.zeros((m, n_heavy))
-    h = 0
     for j in range(nb):
         q0, q1 = first[j], lp[j + 1]
-        if q1 - q0 >= heavy:
+        if index[j] >= 0:
             sd = np.sqrt(d[j])
             for p in range(q0, q1):
-                w[li[p] - nb, h] = lx[p] * sd
-            h += 1
+                w[li[p] - nb, index[j]] = lx[p] * sd
         else:
             dj = d[j]
             for p in range(q0, q1):
