@@ -195,8 +195,17 @@ def test_assembled_system_matches_gtsam_linearization(rng):
     x = ldl_factor(hess, order).solve(grad)
     # the order with given variables last
     last = elimination_order(builtin, [fam], layout, last_keys=[7, 3, 999])
-    np.testing.assert_array_equal(last[-layout.columns([7, 3]).size:], layout.columns([7, 3]))
+    k = layout.columns([7, 3]).size
+    np.testing.assert_array_equal(last[-k:], layout.columns([7, 3]))
     assert np.array_equal(np.sort(last), np.arange(layout.n))
+    # the normal equations with those columns as their dense block: the same matrix (to the
+    # rounding of the dense block's sums), exactly symmetric
+    inv_last = inverse_permutation(last)
+    plain, g_plain = system.normal_equations(inv_last)
+    dense, g_dense = system.normal_equations(inv_last, dense_last=k)
+    assert abs(plain - dense).max() <= 1e-14 * abs(plain).max()
+    assert abs(dense - dense.T).max() == 0.0
+    np.testing.assert_array_equal(g_plain, g_dense)
     qr = gfg.eliminateMultifrontal(None, gtsam.EliminateQR).optimize()
     mine = to_vector_values(x, layout)
     for k in layout.keys.tolist():

@@ -73,7 +73,7 @@ def schur_complement(system: LinearSystem, keep: np.ndarray, order: np.ndarray
     order = np.asarray(order, np.int64)
     perm = np.r_[order[~is_keep[order]], keep]
     inv = inverse_permutation(perm)
-    hess, grad = system.normal_equations(inv)
+    hess, grad = system.normal_equations(inv, dense_last=keep.size)
     fac = ldl_factor(hess, perm, permuted=True)
     return trailing_schur(fac, grad[inv], keep.size)
 

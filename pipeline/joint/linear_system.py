@@ -99,13 +99,52 @@ class LinearSystem:
         return np.bincount(self.cols, weights=self.vals * self.b[self.rows],
                            minlength=self.layout.n)
 
-    def normal_equations(self, col_perm_inv: np.ndarray | None = None
+    def normal_equations(self, col_perm_inv: np.ndarray | None = None, *, dense_last: int = 0
                          ) -> tuple[sp.csc_matrix, np.ndarray]:
-        """``H = J^T J`` and ``g = J^T b`` (in the relabelled order if given)."""
+        """``H = J^T J`` and ``g = J^T b`` (in the relabelled order if given).
+
+        ``dense_last`` trailing columns (after the relabelling) are treated as dense: the rows
+        that reach them (a knot's row reaches every source) give their block ``B^T B`` by one
+        dense product, and the sparse product forms only the rows of ``H`` before them. A
+        sparse product costs a row's entries squared: on a 28 h survey the knots' rows of
+        1,150 sources made ``J^T J`` most of a Gauss-Newton iteration.
+        """
         jac = self.jacobian(col_perm_inv)
         jt = jac.T.tocsr()
-        hess = jt @ jac  # CSR of a symmetric matrix: the same arrays are its CSC
-        hess = sp.csc_matrix((hess.data, hess.indices, hess.indptr), shape=hess.shape)
+        n = self.layout.n
+        if not 0 < dense_last < n:
+            hess = jt @ jac  # CSR of a symmetric matrix: the same arrays are its CSC
+            hess = sp.csc_matrix((hess.data, hess.indices, hess.indptr), shape=hess.shape)
+            return hess, jt @ self.b
+        ns = n - dense_last
+        jt_s = jt[:ns]
+        top = jt_s @ jac  # H's rows before the dense columns (all its columns), CSR
+        block = jac[:, ns:]
+        # H's rows of the dense columns, their sparse part: the same sums in the same order as
+        # top's dense columns (H stays exactly symmetric)
+        sd = (jt_s @ block).T.tocsr()
+        reach, local = np.unique(block.indices, return_inverse=True)
+        b_d = np.zeros((reach.size, dense_last))
+        b_d[local, np.repeat(np.arange(dense_last), np.diff(block.indptr))] = block.data
+        h_dd = b_d.T @ b_d
+        # the dense columns' rows: their sparse part, then the dense block, one after the
+        # other in arrays allocated once (np.r_ of the 21 M entries of an 8 h survey: 0.2 s)
+        sd_counts = np.diff(sd.indptr)
+        nnz_top = top.indptr[-1]
+        indptr = np.empty(n + 1, np.int64)
+        indptr[:ns + 1] = top.indptr
+        indptr[ns + 1:] = nnz_top + np.cumsum(sd_counts + dense_last)
+        indices = np.empty(indptr[-1], top.indices.dtype)
+        data = np.empty(indptr[-1])
+        indices[:nnz_top], data[:nnz_top] = top.indices, top.data
+        start = indptr[ns:-1]
+        pos = np.repeat(start, sd_counts) + (np.arange(sd.nnz)
+                                             - np.repeat(sd.indptr[:-1], sd_counts))
+        indices[pos], data[pos] = sd.indices, sd.data
+        dense_pos = (start + sd_counts)[:, None] + np.arange(dense_last)
+        indices[dense_pos] = ns + np.arange(dense_last)
+        data[dense_pos] = h_dd
+        hess = sp.csc_matrix((data, indices, indptr), shape=(n, n))
         return hess, jt @ self.b
 
 

@@ -168,6 +168,13 @@ class _LdlStepper:
             log.info("solve: METIS order of %d columns in %.2f s", self.layout.n,
                      time.perf_counter() - t0)
         self.inv = inverse_permutation(self.order)
+        # the last keys' columns, if the order ends with them, are the normal equations'
+        # dense block (LinearSystem.normal_equations)
+        wanted = np.asarray(list(last_keys), dtype=np.uint64)
+        held = wanted[np.isin(wanted, self.layout.keys)]
+        last = self.layout.columns(held) if held.size else np.zeros(0, np.int64)
+        self.dense_last = (last.size if last.size and np.array_equal(self.order[-last.size:], last)
+                           else 0)
         self.cache: dict = {}
         self.last: tuple | None = None
         #: the cost decrease the last convergence test predicted
@@ -193,7 +200,8 @@ class _LdlStepper:
                 # the new normal equations are not needed (1 s on an 8 h survey)
                 return to_vector_values(x, self.layout), True
         self.last = None
-        factor = ldl_factor(system.normal_equations(self.inv)[0], self.order, permuted=True)
+        hess = system.normal_equations(self.inv, dense_last=self.dense_last)[0]
+        factor = ldl_factor(hess, self.order, permuted=True)
         self.last = (system, factor, values)
         return to_vector_values(factor.solve(g), self.layout), False
 
