@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg import lapack
 
 __all__ = ["HEAVY_MIN", "LDLFactor", "NotPositiveDefinite", "border_rows", "dense_border",
            "inverse_permutation", "ldl_factor"]
@@ -201,27 +202,21 @@ def _border_schur(n, nb, indptr, indices, data, scale, lp, li, lx, d, heavy):
     return s, w
 
 
-@numba.njit(cache=True)
 def _border_finish(n, nb, s, lp, li, lx, d):
-    """Dense L D L^T of the border's Schur complement (its lower triangle) into the border's
-    pivots and its columns of L; returns the first border row whose pivot is not positive."""
+    """Dense factorisation of the border's Schur complement (its lower triangle; LAPACK's
+    Cholesky ``dpotrf``) into the border's pivots and its columns of L; returns the first
+    border row whose pivot is not positive (-1 if none)."""
     m = n - nb
-    for j in range(m):
-        dj = s[j, j]
-        for c in range(j):
-            dj -= s[j, c] * s[j, c] * s[c, c]
-        if not dj > 0.0:
-            return nb + j
-        s[j, j] = dj
-        for r in range(j + 1, m):
-            v = s[r, j]
-            for c in range(j):
-                v -= s[r, c] * s[j, c] * s[c, c]
-            s[r, j] = v / dj
-    for j in range(m):
-        d[nb + j] = s[j, j]
-        for p in range(lp[nb + j], lp[nb + j + 1]):
-            lx[p] = s[li[p] - nb, j]
+    chol, info = lapack.dpotrf(s, lower=1, clean=1, overwrite_a=1)
+    if info > 0:  # the leading minor of order info is not positive definite
+        return nb + info - 1
+    if info < 0:
+        raise ValueError(f"dpotrf: argument {-info} is invalid")
+    root = np.diag(chol).copy()
+    d[nb:] = root**2
+    rows = li[lp[nb]:lp[n]] - nb
+    cols = np.repeat(np.arange(m), np.diff(lp[nb:]))
+    lx[lp[nb]:lp[n]] = chol[rows, cols] / root[cols]
     return -1
 
 
