@@ -86,7 +86,7 @@ def _arrow(rng, n_band=400, n_border=90, spread=1e4):
     return sp.csc_matrix(units[:, None] * m * units[None, :])
 
 
-def test_ldldense_border_is_the_plain_factorisation(rng, monkeypatch):
+def test_ldl_dense_border_is_the_plain_factorisation(rng, monkeypatch):
     """The trailing dense border factorised by its Schur complement and a dense L D L^T
     gives the plain up-looking factor (same pattern, values to rounding), and a pivot of
     the border that is not positive is reported as such."""
@@ -106,6 +106,15 @@ def test_ldldense_border_is_the_plain_factorisation(rng, monkeypatch):
     np.testing.assert_allclose(bordered.solve(rhs), np.linalg.solve(h.toarray(), rhs),
                                rtol=1e-8)
     monkeypatch.undo()
+    # entries held in two parts (an unsummed CSC, which the up-looking rows accept) sum
+    hc = h.tocsc()
+    parts = [(np.r_[hc.indices[a:b], hc.indices[a:b]], np.r_[hc.data[a:b], hc.data[a:b]] / 2)
+             for a, b in zip(hc.indptr[:-1], hc.indptr[1:], strict=True)]
+    split = sp.csc_matrix((np.concatenate([v for _, v in parts]),
+                           np.concatenate([i for i, _ in parts]), 2 * hc.indptr), shape=h.shape)
+    assert not split.has_canonical_format
+    np.testing.assert_allclose(split.toarray(), h.toarray(), rtol=1e-15)
+    np.testing.assert_allclose(ldl_factor(split, perm, permuted=True).d, plain.d, rtol=1e-9)
     bad = h.toarray()
     bad[n - 5, n - 5] = bad[n - 5, n - 5] * 1e-6  # pivot n - 5 (or one after it) goes negative
     bad[n - 5, n - 6] = bad[n - 6, n - 5] = np.sqrt(bad[n - 6, n - 6] * bad[n - 5, n - 5]) * 3

@@ -180,10 +180,11 @@ def _border_schur(n, nb, indptr, indices, data, scale, lp, li, lx, d, heavy):
         sk = scale[k]
         for p in range(indptr[k], indptr[k + 1]):
             i = indices[p]
-            if nb <= i <= k:
+            if nb <= i <= k:  # summed: a matrix may hold an entry in parts (duplicates)
                 v = data[p] * scale[i] * sk
-                s[i - nb, k - nb] = v
-                s[k - nb, i - nb] = v
+                s[k - nb, i - nb] += v
+                if i < k:
+                    s[i - nb, k - nb] += v
     first, index, n_heavy = border_rows(nb, lp, li, heavy)
     w = np.zeros((m, n_heavy))
     for j in range(nb):
