@@ -36,6 +36,7 @@ from vgrav.pipeline.joint.sparse_ldl import (
     dense_border,
     inverse_permutation,
     ldl_factor,
+    trailing_block,
 )
 
 __all__ = ["IndeterminateSystem", "SelectedCovariance", "selected_covariance"]
@@ -104,31 +105,30 @@ def selected_inverse(n, indptr, indices, lval, d):
     nb = n - m
     zbb = np.zeros((m, m))
     if m:
-        l_bb = np.eye(m)
-        cols = np.repeat(np.arange(m), counts[nb:])
-        l_bb[indices[indptr[nb]:indptr[n]] - nb, cols] = lval[indptr[nb]:indptr[n]]
-        inv_l = solve_triangular(l_bb, np.eye(m), lower=True, unit_diagonal=True)
+        inv_l = solve_triangular(trailing_block(indptr, indices, lval, m), np.eye(m),
+                                 lower=True, unit_diagonal=True)
         zbb = (inv_l.T / d[nb:]) @ inv_l
-    heavy_col, w = _border_columns(n, nb, indptr, indices, lval, max(HEAVY_MIN, m // 4))
+    first, heavy_col, w = _border_columns(n, nb, indptr, indices, lval, max(HEAVY_MIN, m // 4))
     yh = zbb @ w if w.shape[1] else w
-    return _selected_inverse(n, nb, indptr, indices, lval, d, zbb, heavy_col, yh)
+    return _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh)
 
 
 @numba.njit(cache=True)
 def _border_columns(n, nb, indptr, indices, lval, heavy):
-    """For the columns before ``nb`` with ``heavy`` or more border rows, their index in the
-    dense ``W`` (border rows x those columns: L's values on the border rows), else -1."""
+    """:func:`~vgrav.pipeline.joint.sparse_ldl.border_rows` (each column's first border row;
+    for the columns with ``heavy`` or more border rows their index in ``W``, else -1) and the
+    dense ``W`` (border rows x those columns: L's values on the border rows)."""
     first, index, k = border_rows(nb, indptr, indices, heavy)
     w = np.zeros((n - nb, k))
     for j in range(nb):
         if index[j] >= 0:
             for p in range(first[j], indptr[j + 1]):
                 w[indices[p] - nb, index[j]] = lval[p]
-    return index, w
+    return first, index, w
 
 
 @numba.njit(cache=True)
-def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, heavy_col, yh):
+def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh):
     zval = np.zeros(lval.size)
     zdiag = np.zeros(n)
     y = np.zeros(n)
@@ -140,9 +140,7 @@ def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, heavy_col, yh):
                 zval[s + t] = zbb[indices[s + t] - nb, i - nb]
             zdiag[i] = zbb[i - nb, i - nb]
             continue
-        cb = c  # the column's first border row
-        while cb > 0 and indices[s + cb - 1] >= nb:
-            cb -= 1
+        cb = first[i] - s  # the column's first border row
         for t in range(cb):
             y[t] = 0.0
         if heavy_col[i] >= 0:

@@ -26,7 +26,12 @@ import numpy as np
 from vgrav.factors.field_sources import N_LEVEL
 from vgrav.factors.state import L, Q
 from vgrav.pipeline.joint.linear_system import LinearSystem
-from vgrav.pipeline.joint.sparse_ldl import LDLFactor, inverse_permutation, ldl_factor
+from vgrav.pipeline.joint.sparse_ldl import (
+    LDLFactor,
+    inverse_permutation,
+    ldl_factor,
+    trailing_block,
+)
 
 __all__ = ["FieldBlockInformation", "data_information", "field_columns", "schur_complement",
            "sigma_groups", "trailing_schur"]
@@ -88,14 +93,8 @@ def trailing_schur(fac: LDLFactor, grad: np.ndarray, k: int) -> tuple[np.ndarray
     grad : (n,)
         ``g = J^T b`` in the original column order.
     """
-    n = fac.n
-    m = n - k
-    # the trailing block of the unit lower L (its columns m.. have rows >= m only)
-    counts = np.diff(fac.lp[m:])
-    cols = np.repeat(np.arange(k), counts)
-    rows = fac.li[fac.lp[m]:fac.lp[n]] - m
-    l_kk = np.eye(k)
-    l_kk[rows, cols] = fac.lx[fac.lp[m]:fac.lp[n]]
+    m = fac.n - k
+    l_kk = trailing_block(fac.lp, fac.li, fac.lx, k)
     keep = fac.perm[m:]
     s = fac.scale[keep]
     h_s = ((l_kk * fac.d[m:]) @ l_kk.T) / np.outer(s, s)
@@ -143,15 +142,10 @@ def data_information(graph, result, fs, *, at_last_factor: bool = False
     model of the cost where the last step was computed from it (``eta`` does not depend on the
     point a quadratic is expanded at; ``H_d`` moves only with the nonlinearity and the robust
     weights over that step)."""
-    layout_cols = None
-    fac = result.last_factor if at_last_factor else None
-    if fac is not None:
-        system = result.last_system
-        layout_cols = field_columns(system)
-        if not np.array_equal(fac.perm[-layout_cols.size:], layout_cols):
-            fac = None
-    if fac is not None:
-        h_s, g_s = trailing_schur(fac, system.gradient(), layout_cols.size)
+    fac, system = result.last_factor, result.last_system
+    cols = field_columns(system) if at_last_factor and fac is not None else None
+    if cols is not None and np.array_equal(fac.perm[-cols.size:], cols):
+        h_s, g_s = trailing_schur(fac, system.gradient(), cols.size)
         est = graph.to_estimate(result.last_values)
     else:
         system = result.linearize(graph.builtin)

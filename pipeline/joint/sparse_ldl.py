@@ -44,7 +44,7 @@ import scipy.sparse as sp
 from scipy.linalg import lapack
 
 __all__ = ["HEAVY_MIN", "LDLFactor", "NotPositiveDefinite", "border_rows", "dense_border",
-           "inverse_permutation", "ldl_factor"]
+           "inverse_permutation", "ldl_factor", "trailing_block"]
 
 
 class NotPositiveDefinite(RuntimeError):
@@ -316,6 +316,17 @@ def dense_border(counts: np.ndarray) -> int:
     tail = counts[::-1] == np.arange(n)
     m = n if tail.all() else int(np.argmin(tail))
     return m if _BORDER_MIN <= m <= _BORDER_MAX else 0
+
+
+def trailing_block(lp: np.ndarray, li: np.ndarray, lx: np.ndarray, k: int) -> np.ndarray:
+    """The unit lower L's last ``k`` columns and rows as a dense (k, k) array (CSC with
+    ``lp``, ``li``, ``lx``; those columns have rows in the last ``k`` only)."""
+    n = lp.size - 1
+    m = n - k
+    out = np.eye(k)
+    cols = np.repeat(np.arange(k), np.diff(lp[m:]))
+    out[li[lp[m]:lp[n]] - m, cols] = lx[lp[m]:lp[n]]
+    return out
 
 
 def inverse_permutation(perm: np.ndarray) -> np.ndarray:
