@@ -287,6 +287,54 @@ def test_pair_statistics_signs():
     assert off.loc["B", "dg_mean"] == pytest.approx(-2.0)
 
 
+def test_campaign_statistics_from_the_evidence_of_all_surveys():
+    """The campaign's source sigmas maximise the evidence of all the surveys' data: from many
+    weak surveys of a field drawn with known layer sigmas they come out near the truth, where
+    each survey's own fit is pulled to the weak prior's centre (the configuration's 10 mGal)
+    and so is the geometric mean of those fits."""
+    from vgrav.pipeline.campaign.contribution import Contribution
+    from vgrav.pipeline.campaign.merge import campaign_statistics
+    from vgrav.pipeline.joint.field_setup import FieldConfig
+    from vgrav.pipeline.joint.marginal_likelihood import fit_by_evidence
+
+    rng = np.random.default_rng(11)
+    layer = np.r_[np.zeros(60, int), np.ones(20, int)]
+    true_sigma = np.array([0.3, 2.0])
+    n = layer.size + 8
+    q = np.r_[rng.normal(size=layer.size) * true_sigma[layer], np.zeros(8)]
+    config = FieldConfig()
+    contribs, own = [], []
+    for k in range(12):
+        # each survey sees 15 random mixtures of the sources with 0.1 mGal noise
+        a = np.zeros((15, n))
+        a[:, :layer.size] = rng.normal(size=(15, layer.size)) / np.sqrt(layer.size)
+        y = a @ q + rng.normal(scale=0.1, size=15)
+        info, eta = a.T @ a / 0.01, a.T @ y / 0.01
+        fit = fit_by_evidence(info, eta, layer, np.asarray(config.level_sigma, float),
+                              (1.0, 1.0, 1.0), centre=(*config.source_sigma, 1.0),
+                              fit_gradient=False)
+        own.append(fit.source_sigma)
+        contribs.append(Contribution(
+            name=f"s{k}", key="", info=info, eta=eta, theta=np.zeros(n),
+            prior_sigma=np.ones(n), gradient=np.zeros(n), line_xy=np.zeros((0, 2)),
+            statistics={"source_sigma": list(fit.source_sigma), "residual_sigma": 0.1,
+                        "gradient_sigma": 1.0, "water": 0.0,
+                        "log_sigma_covariance": (np.eye(4) * 0.5).tolist()}, meta={}))
+    stats = campaign_statistics(contribs, config, layer)
+    assert stats["method"] == "campaign evidence"
+    merged = np.array(stats["source_sigma"])
+    gmean = np.exp(np.mean(np.log(own), axis=0))
+    assert np.all(np.abs(np.log(merged / true_sigma)) < np.log(1.5)), merged
+    assert np.all(np.abs(np.log(merged / true_sigma)) < np.abs(np.log(gmean / true_sigma))), \
+        (merged, gmean)
+    # the layers' log-sigma covariance is the campaign evidence's, sharper than one survey's
+    cov = np.asarray(stats["log_sigma_covariance"])
+    assert np.all(np.diag(cov)[:2] < 0.5 / 12) and np.allclose(cov[:2, 2:], 0.0)
+    # one survey: its own statistics, as vgrav run fitted them
+    assert campaign_statistics(contribs[:1], config, layer)["source_sigma"] == \
+        contribs[0].statistics["source_sigma"]
+
+
 def _check_back_substitution(out, members, summary):
     """Each survey's back-substituted products hold the merged map: its own solve with the
     other survey's information gives the campaign's field (to the second merge's step)."""

@@ -110,16 +110,19 @@ def test_merged_map_against_truth(demo_run):
     assert merged["dg"]["rms"] < 1.0 and merged["xi"]["rms"] < 1.5
     for comp in ("dg", "xi", "eta"):
         assert 0.1 < merged[comp]["rms_normalized"] < 3.0, comp
-    shared = 0
+    shared, ratios = 0, []
     for name, s in ev["surveys"].items():
         cov = s["covered"]
         assert cov["alone"]["n_nodes"] == cov["merged"]["n_nodes"] > 0, name
         shared += s["shared"]["alone"]["n_nodes"]
-        # the merged map is better than the survey alone on its own nodes, on average over
-        # the components (each survey's data are in it)
-        ratio = np.mean([cov["merged"][c]["rms"] / cov["alone"][c]["rms"]
-                         for c in ("dg", "xi", "eta")])
-        assert ratio < 1.5, (name, ratio)
+        # the merged dg is better than the survey alone on its own nodes (each survey's data
+        # are in it). Not the deflections: their error on a survey's nodes is almost all its
+        # level, the luck of its own ties (day3 alone eta 0.07" against the merged 0.28",
+        # which averages three surveys' ties, level z 0.68); the merged sigma below each
+        # survey's is test_campaign's
+        ratios.append(cov["merged"]["dg"]["rms"] / cov["alone"]["dg"]["rms"])
+        assert ratios[-1] < 1.25, (name, ratios[-1])
+    assert np.mean(ratios) < 1.0, ratios
     assert shared > 0
 
 

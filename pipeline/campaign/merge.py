@@ -5,15 +5,28 @@ campaign's prior on the sources and the level, counted once; the covariance of t
 field is the inverse of that matrix. The map and its sigmas come from
 :func:`vgrav.pipeline.joint.field_products.map_product`, as for one survey.
 
-The campaign's field statistics (per-layer source sigma, unrepresented-field sigma, gradient
-sigma) are the geometric means of the surveys' fitted ones: with one survey, its own. How well
-they are known (each fit's log-sigma covariance; their mean's is the sum over M^2) is added to
-the merged map's covariance as for one survey (:mod:`vgrav.pipeline.joint.statistics_uncertainty`).
+The campaign's field statistics: the per-layer source sigmas maximise the marginal likelihood
+of all the surveys' data (:func:`vgrav.pipeline.joint.marginal_likelihood.fit_by_evidence` on
+``sum_s H_s`` and ``sum_s eta_s``, the evidence one joint graph of every survey would give,
+with the weak log prior of one survey's fit counted once); the unrepresented field's and the
+regional gradient's sigmas, which each survey fits from its own knots, are the geometric means
+of the surveys' ones. With one survey, its own statistics (its run fitted them by the same
+evidence from the same data). How well they are known (the campaign evidence's log-sigma
+covariance for the layers, the mean of the surveys' for the rest: their sum over M^2) is added
+to the merged map's covariance as for one survey
+(:mod:`vgrav.pipeline.joint.statistics_uncertainty`).
+
+Why not the geometric mean of the surveys' source sigmas, as before: the evidence of one 2 h
+survey is flat where the sources are small, and its weak prior (centred on the configuration's
+10 mGal) then sets the sigma. On six-surveys seed 1 the surveys' fits of the shallow layer were
+0.18-0.36 mGal (mean 0.23), the evidence of all six 0.17 with a clear maximum (4 nats down at
+0.1, 20 at 0.4); the merged dg sigma was conservative (z 0.71 over four seeds).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,9 +36,12 @@ from vgrav.factors.earth.ellipsoids import ELLIPSOIDS
 from vgrav.pipeline.joint.field_products import covered_nodes, map_product
 from vgrav.pipeline.joint.field_setup import FieldConfig, FieldSetup
 from vgrav.pipeline.joint.layout import FieldLayout
+from vgrav.pipeline.joint.marginal_likelihood import fit_by_evidence
 from vgrav.pipeline.joint.statistics_uncertainty import statistics_covariance
 
 __all__ = ["MergedField", "campaign_statistics", "covered_nodes", "field_map", "merge"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -38,21 +54,55 @@ class MergedField:
     statistics: dict
 
 
-def campaign_statistics(contribs: Sequence, field_config: FieldConfig) -> dict:
-    """Geometric means of the surveys' fitted statistics (and the mean water constant)."""
-    def gmean(values):
-        return float(np.exp(np.mean(np.log(np.asarray(values, float)))))
+def campaign_statistics(contribs: Sequence, field_config: FieldConfig,
+                        layer: np.ndarray) -> dict:
+    """The campaign's field statistics (module docstring) and the mean water constant.
 
-    src = np.array([c.statistics["source_sigma"] for c in contribs], float)
-    stats = {"source_sigma": [gmean(src[:, i]) for i in range(src.shape[1])],
-             "residual_sigma": gmean([c.statistics["residual_sigma"] for c in contribs]),
-             "gradient_sigma": gmean([c.statistics["gradient_sigma"] for c in contribs]),
-             "water": float(np.mean([c.statistics["water"] for c in contribs]))}
+    Parameters
+    ----------
+    contribs : sequence of Contribution
+        The surveys' contributions on one layout.
+    field_config : FieldConfig
+        The weak prior of the evidence fit (``source_sigma``, ``gradient_sigma`` as its centre,
+        ``hyper_log_sigma``) and the level's prior sigma.
+    layer : (n_src,) int
+        Layer index of each source of the layout.
+    """
+    def gmean(values, axis=None):
+        return np.exp(np.mean(np.log(np.asarray(values, float)), axis=axis))
+
+    src = gmean([c.statistics["source_sigma"] for c in contribs], axis=0)
+    stats = {"source_sigma": [float(v) for v in src],
+             "residual_sigma": float(gmean([c.statistics["residual_sigma"] for c in contribs])),
+             "gradient_sigma": float(gmean([c.statistics["gradient_sigma"] for c in contribs])),
+             "water": float(np.mean([c.statistics["water"] for c in contribs])),
+             "method": "survey" if len(contribs) == 1 else "geometric mean"}
     # the mean of M independent fits' log sigmas: covariance sum / M^2 (every survey must say)
     covs = [c.statistics.get("log_sigma_covariance") for c in contribs]
+    cov = None
     if all(v is not None for v in covs) and len({np.shape(v) for v in covs}) == 1:
-        total = np.sum([np.asarray(v, float) for v in covs], axis=0) / len(covs) ** 2
-        stats["log_sigma_covariance"] = total.tolist()
+        cov = np.sum([np.asarray(v, float) for v in covs], axis=0) / len(covs) ** 2
+    if len(contribs) > 1:
+        fit = fit_by_evidence(np.sum([c.info for c in contribs], axis=0),
+                              np.sum([c.eta for c in contribs], axis=0), layer,
+                              np.asarray(field_config.level_sigma, float),
+                              (*src, stats["gradient_sigma"]),
+                              centre=(*field_config.source_sigma, field_config.gradient_sigma),
+                              hyper_log_sigma=field_config.hyper_log_sigma, fit_gradient=False)
+        if fit.at_bound:
+            log.warning("campaign field statistics: the evidence of all the surveys has no "
+                        "maximum within the search's bounds (source sigmas %s mGal); the "
+                        "geometric means of the surveys' fits are kept",
+                        ", ".join(f"{v:.3g}" for v in fit.source_sigma))
+        else:
+            stats["source_sigma"] = list(fit.source_sigma)
+            stats["method"] = "campaign evidence"
+            if cov is not None:
+                n_layer = src.size
+                cov[:n_layer, :n_layer] = fit.log_sigma_covariance[:n_layer, :n_layer]
+                cov[:n_layer, n_layer:] = cov[n_layer:, :n_layer] = 0.0
+    if cov is not None:
+        stats["log_sigma_covariance"] = cov.tolist()
     return stats
 
 
@@ -82,7 +132,7 @@ def merge(contribs: Sequence, layout: FieldLayout, field_config: FieldConfig,
           *, prior: np.ndarray | None = None) -> MergedField:
     """The merged field of the ``contribs`` with the campaign prior (``prior``: sigmas to use
     instead of the campaign statistics')."""
-    stats = campaign_statistics(contribs, field_config)
+    stats = campaign_statistics(contribs, field_config, layout.layer.layer)
     sig = prior if prior is not None else prior_sigma(layout, campaign_config(field_config,
                                                                               stats))
     info = np.diag(1.0 / sig**2)
