@@ -4,7 +4,12 @@ Kackar-Harville addition to the field covariance, each against an independent co
 import numpy as np
 import pytest
 
-from vgrav.pipeline.joint.field_prior import _fisher_information, fit_field_statistics
+from vgrav.pipeline.joint.field_prior import (
+    MAX_LOG_RANGE,
+    _fisher_information,
+    fit_field_statistics,
+    minimise_with_log_prior,
+)
 from vgrav.pipeline.joint.statistics_uncertainty import statistics_covariance
 
 
@@ -69,6 +74,25 @@ def test_fit_reports_how_well_the_knots_determine_the_statistics():
     assert np.all(sd_many[:2] < sd_few[:2])
     # the gradient basis is zero: only the prior speaks, log sigma +- 1.5
     assert sd_many[-1] == pytest.approx(1.5, rel=1e-6)
+
+
+def test_search_range_does_not_grow_with_a_wide_prior():
+    """A likelihood that keeps rising as a sigma goes to zero: the search stops at the bound
+    and says so. With a wide prior the bound stays MAX_LOG_RANGE from the centre (six widths
+    of 6 would reach e^-36 of it: a prior precision of 1e31 in the graph)."""
+    def nll(theta):  # decreasing without end as log sigma falls
+        return float(np.sum(theta)), np.ones_like(theta)
+
+    centre = np.log([10.0, 1.0])
+    # the prior's pull (theta - centre) / width^2 balances the slope 1 at centre - width^2
+    theta, _, at_bound = minimise_with_log_prior(nll, centre, centre, 1.5)
+    assert not at_bound
+    np.testing.assert_allclose(theta, centre - 2.25, atol=1e-4)
+    # beyond the range: stopped at it, not at six widths (24 and 36)
+    for width in (4.0, 6.0):
+        theta, _, at_bound = minimise_with_log_prior(nll, centre, centre, width)
+        assert at_bound, width
+        np.testing.assert_allclose(theta, centre - MAX_LOG_RANGE, atol=1e-6)
 
 
 def test_kackar_harville_addition_matches_a_brute_force_derivative_over_the_data():

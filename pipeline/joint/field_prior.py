@@ -32,8 +32,8 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
-__all__ = ["FieldStatistics", "bias_covariance", "fit_field_statistics", "log_sigma_factors",
-           "minimise_with_log_prior"]
+__all__ = ["MAX_LOG_RANGE", "FieldStatistics", "bias_covariance", "fit_field_statistics",
+           "log_sigma_factors", "minimise_with_log_prior"]
 
 log = logging.getLogger(__name__)
 
@@ -157,8 +157,14 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
                              for v, part in zip(sig2, parts, strict=True)])
         return value, grad_nll
 
-    theta, _, _ = minimise_with_log_prior(nll, x0, x0, hyper_log_sigma)
+    theta, _, at_bound = minimise_with_log_prior(nll, x0, x0, hyper_log_sigma)
     sig = np.exp(theta)
+    if at_bound:
+        log.warning("field statistics: the knots' likelihood has no maximum inside the search's "
+                    "bounds (source sigmas %s, unrepresented field %.3g mGal, gradient %.3g "
+                    "mGal/km; started from %s): a statistic at the bound is the prior's, not "
+                    "the data's", ", ".join(f"{v:.3g}" for v in sig[:-2]), sig[-2], sig[-1],
+                    ", ".join(f"{v:.3g}" for v in initial))
     fisher = _fisher_information(base, parts, np.exp(2.0 * theta))
     if fisher is not None:
         precision = fisher + np.eye(fisher.shape[0]) / hyper_log_sigma**2
@@ -180,11 +186,19 @@ def fit_field_statistics(f_up: np.ndarray, kernel_up: np.ndarray, basis_up: np.n
     return stats
 
 
+#: The search for a field statistic stays within this distance (natural log) of the weak prior's
+#: centre, whatever the prior's width: the default's six widths (6 x 1.5), a factor of about 8100
+#: either way. A wider prior (``[field].hyper_log_sigma = 6``) let the knot fit of a gravimeter
+#: survey take the unrepresented field to 2e-16 mGal (ten mGal times e^-36); its prior precision
+#: of 1e31 made the next solve's normal equations indefinite and the solve fail.
+MAX_LOG_RANGE = 9.0
+
+
 def minimise_with_log_prior(nll, start: np.ndarray, centre: np.ndarray, width: float
                             ) -> tuple[np.ndarray, object, bool]:
     """Minimise ``nll(theta) -> (value, gradient)`` plus the weak log-normal prior
     ``1/2 |(theta - centre) / width|^2`` of the field statistics, theta = log sigma, within
-    six widths of the centre (L-BFGS-B).
+    six widths of the centre and at most :data:`MAX_LOG_RANGE` from it (L-BFGS-B).
 
     Returns
     -------
@@ -206,7 +220,8 @@ def minimise_with_log_prior(nll, start: np.ndarray, centre: np.ndarray, width: f
         return (value + 0.5 * np.sum((theta - centre) ** 2) / width2,
                 grad + (theta - centre) / width2)
 
-    lo, hi = centre - 6.0 * width, centre + 6.0 * width
+    reach = min(6.0 * width, MAX_LOG_RANGE)
+    lo, hi = centre - reach, centre + reach
     res = minimize(objective, np.clip(start, lo, hi), jac=True, method="L-BFGS-B",
                    bounds=list(zip(lo, hi, strict=True)), options={"maxiter": 200})
     at_bound = bool(np.any(np.minimum(res.x - lo, hi - res.x) < 1e-3 * width))

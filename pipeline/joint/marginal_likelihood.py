@@ -63,7 +63,8 @@ class EvidenceFit:
         Inverse Hessian of the negative log posterior of theta (layers, then gradient).
     at_bound : bool
         The optimum lies on the search's bounds (six widths of the weak prior from its
-        centre): the evidence has no maximum inside them.
+        centre, at most ``field_prior.MAX_LOG_RANGE``): the evidence has no maximum inside
+        them.
     """
 
     source_sigma: tuple
@@ -200,9 +201,9 @@ def with_evidence(knot_stats: FieldStatistics, block, fs) -> FieldStatistics:
                           centre=(*cfg.source_sigma, cfg.gradient_sigma),
                           hyper_log_sigma=cfg.hyper_log_sigma, fit_gradient=False)
     if fit.at_bound:
-        log.warning("field statistics: the data's marginal likelihood has no maximum within six "
-                    "widths of [field].hyper_log_sigma of the starting values (source sigmas %s "
-                    "mGal, gradient %.3g mGal/km at the bound); the knot fit's are kept",
+        log.warning("field statistics: the data's marginal likelihood has no maximum inside the "
+                    "search's bounds around the starting values (source sigmas %s mGal, "
+                    "gradient %.3g mGal/km at the bound); the knot fit's are kept",
                     ", ".join(f"{v:.3g}" for v in fit.source_sigma), fit.gradient_sigma)
         return knot_stats
     # the combined covariance in the knot fit's order (layers, residual, gradient): the
