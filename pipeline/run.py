@@ -271,6 +271,9 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
     log.info("loaded %s", survey_dir)
     with clock.stage("preprocess"):
         prep = prepare(survey, config.preprocess)
+    # the solve and the products use the preprocessed increments; the raw samples would stay
+    # in memory through the solve's peak (0.33 GB of tsl-reference's 2 GB)
+    survey = survey.without_imu_samples()
     for line in prep.log:
         log.info("preprocess: %s", line)
     t0 = time.perf_counter()

@@ -46,7 +46,8 @@ class Survey:
         or :class:`~vgrav.surveys.tables.SeaSurfaceSeries` (``t, ssh``);
         ``config.survey.reference_field`` is None or a loaded
         :class:`~vgrav.surveys.tables.ReferenceFieldTable`.
-    imu : ImuIncrements | ImuRates | ImuRedundant
+    imu : ImuIncrements | ImuRates | ImuRedundant or None
+        None after :meth:`without_imu_samples`.
     depth, dvl, gnss : the sensor tables.
     lines : LinesTable or None
         None when lines.csv is absent (lines are then detected automatically).
@@ -69,6 +70,12 @@ class Survey:
     @property
     def warnings(self) -> tuple[Finding, ...]:
         return tuple(f for f in self.findings if f.level == "warning")
+
+    def without_imu_samples(self) -> Survey:
+        """The same survey with ``imu`` None: for a run, after the preprocessing has made the
+        increments it uses (:class:`~vgrav.pipeline.preprocess.prepare.Prepared`), so that the
+        raw samples are not held through the solve (8 h at 200 Hz: 0.33 GB)."""
+        return dataclasses.replace(self, imu=None)
 
 
 def load_survey(path: str | os.PathLike, *, strict: bool = True,

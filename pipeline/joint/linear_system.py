@@ -23,6 +23,11 @@ import scipy.sparse as sp
 
 from vgrav.factors.batch import FactorFamily
 
+#: Row and column indices of the triplets: 32 bits (a system has fewer than 2^31 rows and
+#: columns; an 8 h survey about 5 M and 0.36 M) halve the index arrays of the 16 M entries of
+#: tsl-reference's Jacobian, two of which are alive while an iteration assembles the next.
+INDEX = np.int32
+
 __all__ = ["ColumnLayout", "LinearSystem", "assemble", "elimination_order", "to_vector_values"]
 
 
@@ -91,7 +96,8 @@ class LinearSystem:
 
     def jacobian(self, col_perm_inv: np.ndarray | None = None) -> sp.csc_matrix:
         """``J`` as CSC; with ``col_perm_inv`` its columns relabelled (column q -> inv[q])."""
-        cols = self.cols if col_perm_inv is None else col_perm_inv[self.cols]
+        cols = (self.cols if col_perm_inv is None
+                else np.asarray(col_perm_inv).astype(INDEX, copy=False)[self.cols])
         return sp.csc_matrix((self.vals, (self.rows, cols)), shape=self.shape)
 
     def gradient(self) -> np.ndarray:
@@ -150,8 +156,8 @@ class LinearSystem:
 
 def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):
     trip = gfg.sparseJacobian_()
-    rows = trip[0].astype(np.int64) - 1
-    cols = trip[1].astype(np.int64) - 1
+    rows = trip[0].astype(INDEX) - 1
+    cols = trip[1].astype(INDEX) - 1
     vals = trip[2]
     # sparseJacobian_ numbers the columns over the graph's own keys in increasing order
     local_keys = np.array(sorted(int(k) for k in gfg.keyVector()), dtype=np.uint64)
@@ -162,20 +168,20 @@ def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):
     b = np.zeros(n_rows)
     np.add.at(b, rows[is_b], vals[is_b])
     keep = ~is_b
-    return rows[keep], colmap[cols[keep]], vals[keep], b
+    return rows[keep], colmap.astype(INDEX)[cols[keep]], vals[keep], b
 
 
 def _family_indices(fam: FactorFamily, layout: ColumnLayout, shapes):
     """Row (from 0) and column index of every Jacobian entry of a family, slot by slot."""
     n, m = fam.size, shapes[0][1]
-    row_ids = np.arange(n * m).reshape(n, m)
+    row_ids = np.arange(n * m, dtype=INDEX).reshape(n, m)
     rows, cols = [], []
     for slot, (_, _, d) in enumerate(shapes):
         pos = layout.index(fam.keys[:, slot])
         if not np.all(layout.dims[pos] == d):
             raise ValueError(f"family {fam.name}: slot {slot} has {d} columns, the variable "
                              f"{layout.dims[pos][layout.dims[pos] != d][0]}")
-        c = layout.offsets[pos][:, None, None] + np.arange(d)[None, None, :]
+        c = (layout.offsets[pos][:, None, None] + np.arange(d)[None, None, :]).astype(INDEX)
         rows.append(np.broadcast_to(row_ids[:, :, None], (n, m, d)).ravel())
         cols.append(np.broadcast_to(c, (n, m, d)).ravel())
     return np.concatenate(rows), np.concatenate(cols)
@@ -195,6 +201,9 @@ def _family_triplets(fam: FactorFamily, layout: ColumnLayout, row0: int, cache: 
     rows, cols = hit[2], hit[3]
     vals = np.concatenate([(jac * sw[:, None, None]).ravel() for jac in lin.jacobians])
     b = -(lin.residual * sw[:, None]).ravel()
+    if row0 + b.size > np.iinfo(INDEX).max:  # the sum below would wrap around
+        raise ValueError(f"family {fam.name}: {row0 + b.size} rows, beyond {INDEX.__name__} "
+                         "indices")
     return rows + row0, cols, vals, b
 
 
