@@ -133,6 +133,10 @@ class LinearSystem:
         b_d = np.zeros((reach.size, dense_last))
         b_d[local, np.repeat(np.arange(dense_last), np.diff(block.indptr))] = block.data
         h_dd = b_d.T @ b_d
+        g = jt @ self.b
+        # J and its transposes are not needed below: freed before H's arrays are allocated
+        # (0.28 GB of tsl-reference's peak, which fell here)
+        del jac, jt, jt_s, block, b_d, reach, local
         # the dense columns' rows: their sparse part, then the dense block, one after the
         # other in arrays allocated once (np.r_ of the 21 M entries of an 8 h survey: 0.2 s)
         sd_counts = np.diff(sd.indptr)
@@ -151,7 +155,7 @@ class LinearSystem:
         indices[dense_pos] = ns + np.arange(dense_last)
         data[dense_pos] = h_dd
         hess = sp.csc_matrix((data, indices, indptr), shape=(n, n))
-        return hess, jt @ self.b
+        return hess, g
 
 
 def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):
@@ -188,6 +192,8 @@ def _family_indices(fam: FactorFamily, layout: ColumnLayout, shapes):
 
 
 def _family_triplets(fam: FactorFamily, layout: ColumnLayout, row0: int, cache: dict | None):
+    """A family's rows (numbered from 0 within it: the caller adds ``row0``, its first row in
+    the system), columns, values and right-hand side."""
     lin = fam._lin
     if lin is None:
         raise RuntimeError(f"family {fam.name}: update() before assembling")
@@ -201,10 +207,10 @@ def _family_triplets(fam: FactorFamily, layout: ColumnLayout, row0: int, cache: 
     rows, cols = hit[2], hit[3]
     vals = np.concatenate([(jac * sw[:, None, None]).ravel() for jac in lin.jacobians])
     b = -(lin.residual * sw[:, None]).ravel()
-    if row0 + b.size > np.iinfo(INDEX).max:  # the sum below would wrap around
+    if row0 + b.size > np.iinfo(INDEX).max:  # its rows' offset sum would wrap around
         raise ValueError(f"family {fam.name}: {row0 + b.size} rows, beyond {INDEX.__name__} "
                          "indices")
-    return rows + row0, cols, vals, b
+    return rows, cols, vals, b
 
 
 def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamily],
@@ -217,22 +223,31 @@ def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamil
     caller between iterations) keeps the families' row and column indices.
     """
     rows, cols, vals, b = _gfg_triplets(builtin.linearize(values), layout)
-    parts_r, parts_c, parts_v, parts_b = [rows], [cols], [vals], [b]
+    parts = [(rows, cols, vals, 0)]
+    parts_b = [b]
     row0 = b.size
     for fam in families:
         if fam.size == 0:
             continue
         r, c, v, bb = _family_triplets(fam, layout, row0, cache)
-        parts_r.append(r)
-        parts_c.append(c)
-        parts_v.append(v)
+        parts.append((r, c, v, row0))
         parts_b.append(bb)
         row0 += bb.size
-    vals = np.concatenate(parts_v)
-    rows = np.concatenate(parts_r)
-    cols = np.concatenate(parts_c)
-    nz = vals != 0.0  # structural zeros of the families' blocks (e.g. absent components)
-    return LinearSystem(layout=layout, rows=rows[nz], cols=cols[nz], vals=vals[nz],
+    # each part's structural zeros (e.g. absent components) dropped as it is copied into the
+    # arrays of the whole system, allocated once: no concatenation of all the entries before
+    # the mask (150 MB at the peak of an 8 h survey)
+    masks = [v != 0.0 for _, _, v, _ in parts]
+    n_nz = int(sum(int(m.sum()) for m in masks))
+    out_r, out_c = np.empty(n_nz, INDEX), np.empty(n_nz, INDEX)
+    out_v = np.empty(n_nz)
+    pos = 0
+    for (r, c, v, r0), m in zip(parts, masks, strict=True):
+        k = int(m.sum())
+        np.add(r[m], r0, out=out_r[pos:pos + k])
+        out_c[pos:pos + k] = c[m]
+        out_v[pos:pos + k] = v[m]
+        pos += k
+    return LinearSystem(layout=layout, rows=out_r, cols=out_c, vals=out_v,
                         b=np.concatenate(parts_b))
 
 

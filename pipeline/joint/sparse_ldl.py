@@ -91,7 +91,8 @@ def _numeric(n, nb, indptr, indices, data, scale, parent, lp):
     another, their pivots and their entries in the border's columns are left to
     :func:`_border_schur` and :func:`_border_finish`.
     """
-    li = np.empty(lp[n], np.int64)
+    # row indices below n < 2^31: 32-bit (tsl-reference's 17.8 M entries of L: 71 MB less)
+    li = np.empty(lp[n], np.int32)
     lx = np.empty(lp[n])
     d = np.empty(n)
     y = np.zeros(n)
