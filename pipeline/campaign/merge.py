@@ -36,7 +36,7 @@ from vgrav.factors.earth.ellipsoids import ELLIPSOIDS
 from vgrav.pipeline.joint.field_products import covered_nodes, map_product
 from vgrav.pipeline.joint.field_setup import FieldConfig, FieldSetup
 from vgrav.pipeline.joint.layout import FieldLayout
-from vgrav.pipeline.joint.marginal_likelihood import fit_by_evidence
+from vgrav.pipeline.joint.marginal_likelihood import fit_source_sigmas
 from vgrav.pipeline.joint.statistics_uncertainty import statistics_covariance
 
 __all__ = ["MergedField", "campaign_statistics", "covered_nodes", "field_map", "merge"]
@@ -83,12 +83,9 @@ def campaign_statistics(contribs: Sequence, field_config: FieldConfig,
     if all(v is not None for v in covs) and len({np.shape(v) for v in covs}) == 1:
         cov = np.sum([np.asarray(v, float) for v in covs], axis=0) / len(covs) ** 2
     if len(contribs) > 1:
-        fit = fit_by_evidence(np.sum([c.info for c in contribs], axis=0),
-                              np.sum([c.eta for c in contribs], axis=0), layer,
-                              np.asarray(field_config.level_sigma, float),
-                              (*src, stats["gradient_sigma"]),
-                              centre=(*field_config.source_sigma, field_config.gradient_sigma),
-                              hyper_log_sigma=field_config.hyper_log_sigma, fit_gradient=False)
+        fit = fit_source_sigmas(np.sum([c.info for c in contribs], axis=0),
+                                np.sum([c.eta for c in contribs], axis=0), layer,
+                                field_config, src, stats["gradient_sigma"])
         if fit.at_bound:
             log.warning("campaign field statistics: the evidence of all the surveys has no "
                         "maximum within the search's bounds (source sigmas %s mGal); the "

@@ -42,7 +42,7 @@ from vgrav.pipeline.joint.field_prior import (
     minimise_with_log_prior,
 )
 
-__all__ = ["EvidenceFit", "fit_by_evidence", "with_evidence"]
+__all__ = ["EvidenceFit", "fit_by_evidence", "fit_source_sigmas", "with_evidence"]
 
 log = logging.getLogger(__name__)
 
@@ -175,6 +175,17 @@ def fit_by_evidence(info: np.ndarray, eta: np.ndarray, layer: np.ndarray,
     return fit
 
 
+def fit_source_sigmas(info: np.ndarray, eta: np.ndarray, layer: np.ndarray, config,
+                      start: tuple, gradient_sigma: float) -> EvidenceFit:
+    """:func:`fit_by_evidence` of the source-layer sigmas with the configuration's weak prior
+    (``config``: a :class:`~vgrav.pipeline.joint.field_setup.FieldConfig`; its starting values
+    are the prior's centre), from ``start`` (per layer), the gradient's sigma kept."""
+    return fit_by_evidence(info, eta, layer, np.asarray(config.level_sigma, float),
+                           (*start, gradient_sigma),
+                           centre=(*config.source_sigma, config.gradient_sigma),
+                           hyper_log_sigma=config.hyper_log_sigma, fit_gradient=False)
+
+
 def with_evidence(knot_stats: FieldStatistics, block, fs) -> FieldStatistics:
     """The knot fit's statistics with the source-layer sigmas by the evidence, or the knot
     fit's unchanged when the evidence has no maximum inside the search's bounds.
@@ -195,11 +206,8 @@ def with_evidence(knot_stats: FieldStatistics, block, fs) -> FieldStatistics:
     # errors look like a regional gradient, and the evidence of all the data took them for
     # one (long seed 8: 3.8 mGal/km against 0.8, and a relative xi error of 0.93 arcsec
     # against 0.14)
-    fit = fit_by_evidence(block.info, block.eta, fs.layer.layer,
-                          np.asarray(cfg.level_sigma, float),
-                          (*knot_stats.source_sigma, knot_stats.gradient_sigma),
-                          centre=(*cfg.source_sigma, cfg.gradient_sigma),
-                          hyper_log_sigma=cfg.hyper_log_sigma, fit_gradient=False)
+    fit = fit_source_sigmas(block.info, block.eta, fs.layer.layer, cfg,
+                            knot_stats.source_sigma, knot_stats.gradient_sigma)
     if fit.at_bound:
         log.warning("field statistics: the data's marginal likelihood has no maximum inside the "
                     "search's bounds around the starting values (source sigmas %s mGal, "
