@@ -24,8 +24,8 @@ import scipy.sparse as sp
 from vgrav.factors.batch import FactorFamily
 
 #: Row and column indices of the triplets: 32 bits (a system has fewer than 2^31 rows and
-#: columns; an 8 h survey about 5 M and 0.36 M) halve the index arrays of the 16 M entries of
-#: tsl-reference's Jacobian, two of which are alive while an iteration assembles the next.
+#: columns; tsl-reference 0.36 M columns) halve the index arrays of the 7.9 M entries of
+#: tsl-reference's Jacobian, two copies of which are alive while an iteration assembles the next.
 INDEX = np.int32
 
 __all__ = ["ColumnLayout", "LinearSystem", "assemble", "elimination_order", "to_vector_values"]
