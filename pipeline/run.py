@@ -261,7 +261,7 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
     from datetime import UTC, datetime
 
     from vgrav.pipeline.joint.method import run_joint
-    from vgrav.pipeline.preprocess.prepare import prepare
+    from vgrav.pipeline.preprocess.prepare import prepare_for_solve
     from vgrav.pipeline.products.writer import prepare_products
     from vgrav.surveys.reader import load_survey
 
@@ -270,10 +270,7 @@ def _run(survey_dir: Path, out: Path, config, clock: StageClock, buffer: _LogBuf
         survey = load_survey(survey_dir)
     log.info("loaded %s", survey_dir)
     with clock.stage("preprocess"):
-        prep = prepare(survey, config.preprocess)
-    # the solve and the products use the preprocessed increments; the raw samples would stay
-    # in memory through the solve's peak (0.33 GB of tsl-reference's 2 GB)
-    survey = survey.without_imu_samples()
+        survey, prep = prepare_for_solve(survey, config.preprocess)
     for line in prep.log:
         log.info("preprocess: %s", line)
     t0 = time.perf_counter()

@@ -72,8 +72,8 @@ class Survey:
         return tuple(f for f in self.findings if f.level == "warning")
 
     def without_imu_samples(self) -> Survey:
-        """The same survey with ``imu`` None: for a run, after the preprocessing has made the
-        increments it uses (:class:`~vgrav.pipeline.preprocess.prepare.Prepared`), so that the
+        """The same survey with ``imu`` None, once the preprocessing has made the increments a
+        solve uses (:func:`vgrav.pipeline.preprocess.prepare.prepare_for_solve`), so that the
         raw samples are not held through the solve (8 h at 200 Hz: 0.33 GB)."""
         return dataclasses.replace(self, imu=None)
 

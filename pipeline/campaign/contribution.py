@@ -136,12 +136,11 @@ def survey_contribution(survey_dir: str | Path, *, name: str, cache_key: str, co
     ``path`` when given). This is the campaign's per-survey task."""
     from vgrav.pipeline.joint.field_products import line_keyframes_xy
     from vgrav.pipeline.joint.method import JointHooks, solve_joint
-    from vgrav.pipeline.preprocess.prepare import prepare
+    from vgrav.pipeline.preprocess.prepare import prepare_for_solve
     from vgrav.surveys.reader import load_survey
 
     t0 = time.perf_counter()
-    survey = load_survey(Path(survey_dir))
-    prep = prepare(survey, config.preprocess)
+    survey, prep = prepare_for_solve(load_survey(Path(survey_dir)), config.preprocess)
     js = solve_joint(prep, survey, config, hooks=JointHooks(layout=layout))
     line_xy = line_keyframes_xy(prep, js.info)
     res = js.result

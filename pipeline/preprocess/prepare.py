@@ -59,7 +59,7 @@ from vgrav.pipeline.preprocess.segmentation import detect_lines
 from vgrav.surveys import columns as C
 from vgrav.surveys.errors import InputError
 
-__all__ = ["choose_keyframes", "imu_body_increments", "prepare"]
+__all__ = ["choose_keyframes", "imu_body_increments", "prepare", "prepare_for_solve"]
 
 log = logging.getLogger(__name__)
 
@@ -491,3 +491,19 @@ def prepare(survey, config: PreprocessConfig | None = None) -> Prepared:
                     lines=lines, lines_source=source, key_line=key_line.astype(str),
                     tide_up_key=tide_key, tide_up_interval=tide_int, redundant=redundant,
                     log=list(note))
+
+
+def prepare_for_solve(survey, config: PreprocessConfig | None = None):
+    """:func:`prepare`, and the survey without its raw IMU samples
+    (:meth:`~vgrav.surveys.reader.Survey.without_imu_samples`): the solve and the products use
+    the preprocessed increments, and the raw samples would stay in memory through the solve's
+    peak (0.33 GB of tsl-reference's 2 GB). For every solve: ``vgrav run`` and a campaign's
+    per-survey task.
+
+    Returns
+    -------
+    survey : Survey
+    prep : Prepared
+    """
+    prep = prepare(survey, config)
+    return survey.without_imu_samples(), prep
