@@ -62,6 +62,11 @@ class ColumnLayout:
             raise ValueError(f"key {gtsam.DefaultKeyFormatter(int(missing))} has no value")
         return pos
 
+    def held(self, keys: Sequence[int]) -> np.ndarray:
+        """Those of ``keys`` the layout holds, in the given order, each once (uint64)."""
+        unique = np.array(list(dict.fromkeys(int(k) for k in keys)), dtype=np.uint64)
+        return unique[np.isin(unique, self.keys)]
+
     def columns(self, keys: Sequence[int]) -> np.ndarray:
         """Scalar columns of ``keys`` (each key's dimensions consecutive)."""
         pos = self.index(np.asarray(keys, dtype=np.uint64))
@@ -237,12 +242,11 @@ def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamil
     # arrays of the whole system, allocated once: no concatenation of all the entries before
     # the mask (150 MB at the peak of an 8 h survey)
     masks = [v != 0.0 for _, _, v, _ in parts]
-    n_nz = int(sum(int(m.sum()) for m in masks))
-    out_r, out_c = np.empty(n_nz, INDEX), np.empty(n_nz, INDEX)
-    out_v = np.empty(n_nz)
+    counts = [int(m.sum()) for m in masks]
+    n_nz = sum(counts)
+    out_r, out_c, out_v = np.empty(n_nz, INDEX), np.empty(n_nz, INDEX), np.empty(n_nz)
     pos = 0
-    for (r, c, v, r0), m in zip(parts, masks, strict=True):
-        k = int(m.sum())
+    for (r, c, v, r0), m, k in zip(parts, masks, counts, strict=True):
         np.add(r[m], r0, out=out_r[pos:pos + k])
         out_c[pos:pos + k] = c[m]
         out_v[pos:pos + k] = v[m]
@@ -300,9 +304,7 @@ def elimination_order(builtin: gtsam.NonlinearFactorGraph | gtsam.GaussianFactor
     if key_order.size != layout.keys.size:
         raise ValueError(f"the factors name {key_order.size} variables, the values "
                          f"{layout.keys.size}")
-    held = set(layout.keys.tolist())
-    last = np.array([k for k in dict.fromkeys(int(k) for k in last_keys) if k in held],
-                    dtype=np.uint64)
+    last = layout.held(last_keys)
     if last.size:
         key_order = np.r_[key_order[~np.isin(key_order, last)], last]
     return layout.columns(key_order)

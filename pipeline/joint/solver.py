@@ -170,8 +170,7 @@ class _LdlStepper:
         self.inv = inverse_permutation(self.order)
         # the last keys' columns, if the order ends with them, are the normal equations'
         # dense block (LinearSystem.normal_equations)
-        wanted = np.asarray(list(last_keys), dtype=np.uint64)
-        held = wanted[np.isin(wanted, self.layout.keys)]
+        held = self.layout.held(last_keys)
         last = self.layout.columns(held) if held.size else np.zeros(0, np.int64)
         self.dense_last = (last.size if last.size and np.array_equal(self.order[-last.size:], last)
                            else 0)

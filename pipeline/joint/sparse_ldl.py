@@ -216,8 +216,7 @@ def _border_finish(n, nb, s, lp, li, lx, d):
         raise ValueError(f"dpotrf: argument {-info} is invalid")
     root = np.diag(chol).copy()
     d[nb:] = root**2
-    rows = li[lp[nb]:lp[n]] - nb
-    cols = np.repeat(np.arange(m), np.diff(lp[nb:]))
+    rows, cols = _trailing_index(lp, li, m)
     lx[lp[nb]:lp[n]] = chol[rows, cols] / root[cols]
     return -1
 
@@ -323,11 +322,17 @@ def trailing_block(lp: np.ndarray, li: np.ndarray, lx: np.ndarray, k: int) -> np
     """The unit lower L's last ``k`` columns and rows as a dense (k, k) array (CSC with
     ``lp``, ``li``, ``lx``; those columns have rows in the last ``k`` only)."""
     n = lp.size - 1
-    m = n - k
     out = np.eye(k)
-    cols = np.repeat(np.arange(k), np.diff(lp[m:]))
-    out[li[lp[m]:lp[n]] - m, cols] = lx[lp[m]:lp[n]]
+    out[_trailing_index(lp, li, k)] = lx[lp[n - k]:lp[n]]
     return out
+
+
+def _trailing_index(lp: np.ndarray, li: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(row, column) within the last ``k`` of each entry of L's last ``k`` columns (their
+    entries ``lp[n - k]:lp[n]``)."""
+    n = lp.size - 1
+    m = n - k
+    return li[lp[m]:lp[n]] - m, np.repeat(np.arange(k), np.diff(lp[m:]))
 
 
 def inverse_permutation(perm: np.ndarray) -> np.ndarray:
