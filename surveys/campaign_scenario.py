@@ -39,11 +39,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from vgrav.surveys.errors import InputError
 from vgrav.surveys.scenario import Scenario, bundled_scenarios, parse_scenario
 
 __all__ = ["CampaignScenario", "bundled_campaigns", "is_campaign_scenario",
-           "load_campaign_scenario", "simulate_campaign"]
+           "load_campaign_scenario", "shared_random_field", "simulate_campaign"]
 
 _CAMPAIGN_KEYS = {"name", "description", "base", "duration_scale"}
 _MEMBER_FIXED = {"area", "field"}
@@ -164,6 +166,41 @@ def load_campaign_scenario(spec: str | Path) -> CampaignScenario:
                             source=str(path))
 
 
+def shared_random_field(members, field_seed: int, duration_scale: float = 1.0) -> list:
+    """The members with the base's ``[field.random]`` prisms drawn once for all of them.
+
+    A survey draws its random prisms from its own seed around its own line pattern; the
+    members of a campaign must fly over one field. The prisms are drawn here from the field
+    stream of ``field_seed`` (:func:`vgrav.surveys.simulate.random_streams`) around the union
+    of the members' planned line patterns (at ``duration_scale``), and every member gets them
+    as explicit ``[[field.prism]]`` bodies (its ``[field.random] count`` set to 0). Without
+    random prisms the members are returned unchanged.
+
+    Parameters
+    ----------
+    members : sequence of (name, seed, Scenario)
+    field_seed : int
+    duration_scale : float
+    """
+    from vgrav.surveys.scenario_sections import Prism
+    from vgrav.surveys.simulate import random_streams
+    from vgrav.surveys.trajectory import planned_line_extent
+    from vgrav.surveys.truth_field import random_prisms
+
+    base = members[0][2]
+    if not base.field.random.count:
+        return list(members)
+    ext = np.array([planned_line_extent(sc.scaled(duration_scale)) for _, _, sc in members])
+    union = (ext[:, 0].min(), ext[:, 1].max(), ext[:, 2].min(), ext[:, 3].max())
+    drawn = random_prisms(base, random_streams(field_seed)["field"], union)
+    prisms = tuple(base.field.prism) + tuple(
+        Prism(east_min=float(p[0]), east_max=float(p[1]), north_min=float(p[2]),
+              north_max=float(p[3]), top=float(p[4]), bottom=float(p[5]), density=float(p[6]))
+        for p in drawn)
+    return [(name, seed, sc.replace(field={"prism": prisms, "random": {"count": 0}}))
+            for name, seed, sc in members]
+
+
 def campaign_toml(name: str, members: list[str], reference_depth: float) -> str:
     """The campaign.toml of a simulated campaign (docs/campaign.md)."""
     listed = ", ".join(f'"{m}"' for m in members)
@@ -194,13 +231,15 @@ def simulate_campaign(spec: CampaignScenario | str | Path, out_dir: str | Path, 
                          "with --force)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
+    scale = cs.duration_scale * duration_scale
+    members = shared_random_field(cs.members, cs.members[0][1] if seed is None else seed, scale)
     try:
         results = []
-        for i, (name, own_seed, sc) in enumerate(cs.members):
+        for i, (name, own_seed, sc) in enumerate(members):
             stage = None if progress is None else (
                 lambda st, f, name=name: progress(f"{name}: {st}", f))
             results.append(simulate(sc, tmp / name, seed=own_seed if seed is None else seed + i,
-                                    duration_scale=cs.duration_scale * duration_scale,
+                                    duration_scale=scale,
                                     progress=stage))
         (tmp / "campaign.toml").write_text(
             campaign_toml(cs.name, [m[0] for m in cs.members], results[0].reference_depth),

@@ -57,7 +57,8 @@ from vgrav.surveys.tidal_gravity import TidalGravity
 from vgrav.surveys.trajectory import Trajectory, build_trajectory
 from vgrav.surveys.truth_field import TruthField
 
-__all__ = ["SimulationResult", "simulate", "declared_imu", "DECLARED_FLOORS", "STREAMS"]
+__all__ = ["SimulationResult", "simulate", "declared_imu", "random_streams", "DECLARED_FLOORS",
+           "STREAMS"]
 
 #: Order of the spawned random streams (do not reorder: it would change every survey; new
 #: streams go at the end, so that the existing ones keep their draws).
@@ -89,6 +90,12 @@ class SimulationResult:
     seed: int
     reference_depth: float
     timings: dict[str, float] = field(default_factory=dict)
+
+
+def random_streams(seed: int) -> dict[str, np.random.Generator]:
+    """The simulator's independent random streams of ``seed``, by name (:data:`STREAMS`)."""
+    seqs = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {k: np.random.default_rng(v) for k, v in zip(STREAMS, seqs, strict=True)}
 
 
 def declared_imu(sc: Scenario) -> dict[str, float]:
@@ -264,9 +271,7 @@ def simulate(scenario: Scenario | str | Path, out_dir: str | Path, *, seed: int 
         raise InputError(f"{out}: exists and is not empty (choose a new folder, or replace it "
                          "with --force)")
     stages = _Stages(progress)
-    streams = dict(zip(STREAMS, np.random.SeedSequence(sc.scenario.seed).spawn(len(STREAMS)),
-                       strict=True))
-    rng = {k: np.random.default_rng(v) for k, v in streams.items()}
+    rng = random_streams(sc.scenario.seed)
 
     stages.start("trajectory")
     sea = SeaLevel.from_scenario(sc, rng["sea"])

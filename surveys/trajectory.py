@@ -62,7 +62,8 @@ from vgrav.surveys.errors import InputError
 from vgrav.surveys.jets import Jet, StepProfile
 from vgrav.surveys.path_plan import Path, plan_connection
 
-__all__ = ["Phase", "Line", "TrajectorySample", "Trajectory", "build_trajectory"]
+__all__ = ["Phase", "Line", "TrajectorySample", "Trajectory", "build_trajectory",
+           "planned_line_extent"]
 
 #: Standard gravity for the deep-water dispersion relation k = omega^2 / g.
 _G_WAVES = 9.80665
@@ -355,6 +356,14 @@ def _plan_lines(sc) -> list[Line]:
         tacks = [Line(t.line_id, t.kind, t.end, (t.heading + math.pi) % (2 * math.pi), t.length,
                       t.depth) for t in reversed(tacks)]
     return xs + tacks
+
+
+def planned_line_extent(sc) -> tuple[float, float, float, float]:
+    """(east_min, east_max, north_min, north_max) of scenario ``sc``'s planned lines (m, the
+    tangent plane of the area centre), without building the trajectory: what
+    :meth:`Trajectory.line_extent` gives once it is built."""
+    pts = np.array([p for ln in _plan_lines(sc) for p in (ln.start, ln.end)])
+    return (pts[:, 0].min(), pts[:, 0].max(), pts[:, 1].min(), pts[:, 1].max())
 
 
 def build_trajectory(sc, rng: np.random.Generator, sea=None) -> Trajectory:

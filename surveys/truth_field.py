@@ -47,7 +47,7 @@ from vgrav.factors.earth.geodesy import (
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.earth.water import water_layer_gradient
 
-__all__ = ["TruthField", "prism_gravity_tangent", "prism_potential_tangent"]
+__all__ = ["TruthField", "prism_gravity_tangent", "prism_potential_tangent", "random_prisms"]
 
 
 @numba.njit(cache=True)
@@ -143,6 +143,31 @@ def prism_potential_tangent(e, n, u, prisms, density) -> np.ndarray:
     return (G_NEWTON * out).reshape(shape)
 
 
+def random_prisms(sc, rng: np.random.Generator, extent=None) -> list[list[float]]:
+    """The ``[field.random]`` prisms of scenario ``sc``, drawn by ``rng``.
+
+    Centres uniform within ``extent`` = (east_min, east_max, north_min, north_max) (m, the
+    tangent plane of the area centre; the line pattern) widened by ``[field.random] extent``;
+    sides, top depth below the sea floor and density contrast as the table says.
+
+    Returns
+    -------
+    list of [east_min, east_max, north_min, north_max, top, bottom, density]
+        Depths below the mean sea surface (m), density contrast (kg/m^3).
+    """
+    r = sc.field.random
+    e0, e1, n0, n1 = extent if extent is not None else (0.0, 0.0, 0.0, 0.0)
+    out = []
+    for _ in range(r.count):
+        ce = rng.uniform(e0 - r.extent, e1 + r.extent)
+        cn = rng.uniform(n0 - r.extent, n1 + r.extent)
+        we, wn, th = rng.uniform(r.size_min, r.size_max, 3)
+        top = sc.area.water_depth + rng.uniform(r.depth_min, r.depth_max)
+        out.append([ce - we / 2, ce + we / 2, cn - wn / 2, cn + wn / 2, top, top + th,
+                    rng.normal(0.0, r.density_sigma)])
+    return out
+
+
 class TruthField:
     """The true gravity field of a simulated survey (see the module docstring).
 
@@ -200,16 +225,7 @@ class TruthField:
         f = sc.field
         prisms = [[p.east_min, p.east_max, p.north_min, p.north_max, p.top, p.bottom,
                    p.density] for p in f.prism]
-        r = f.random
-        if r.count:
-            e0, e1, n0, n1 = extent if extent is not None else (0.0, 0.0, 0.0, 0.0)
-            for _ in range(r.count):
-                ce = rng.uniform(e0 - r.extent, e1 + r.extent)
-                cn = rng.uniform(n0 - r.extent, n1 + r.extent)
-                we, wn, th = rng.uniform(r.size_min, r.size_max, 3)
-                top = sc.area.water_depth + rng.uniform(r.depth_min, r.depth_max)
-                prisms.append([ce - we / 2, ce + we / 2, cn - wn / 2, cn + wn / 2, top,
-                               top + th, rng.normal(0.0, r.density_sigma)])
+        prisms += random_prisms(sc, rng, extent)
         spheres = [[m.east, m.north, m.depth, m.radius, m.density] for m in f.point_mass]
         return cls(ellipsoid=sc.scenario.ellipsoid, lat0=sc.area.lat, lon0=sc.area.lon,
                    ssh=sc.scenario.sea_surface_height, water_density=sc.scenario.water_density,

@@ -157,3 +157,42 @@ def test_six_surveys_scenario():
     assert all(s.lines.tack_count == 6 and s.lines.tie_count == 2 for s in scs)
     assert sum(s.imu.accel_vrw > scs[0].imu.accel_vrw for s in scs) == 2
     assert all(s.field == scs[0].field and s.area == scs[0].area for s in scs)
+
+
+def test_random_prisms_are_drawn_once_for_the_campaign():
+    """A base with ``[field.random]`` gives every member the same prisms (one field), drawn
+    around the union of their line patterns, and another field seed another field."""
+    from pathlib import Path
+
+    from vgrav.surveys.campaign_scenario import shared_random_field
+    from vgrav.surveys.simulate import random_streams
+    from vgrav.surveys.trajectory import planned_line_extent
+    from vgrav.surveys.truth_field import TruthField, random_prisms
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "scenarios" / "campaigns"
+    cs = load_campaign_scenario(path / "six-fields.toml")
+    count = cs.members[0][2].field.random.count
+    assert count > 0
+    # each member alone would draw its own prisms from its own seed around its own pattern
+    own = [random_prisms(sc, random_streams(seed)["field"], planned_line_extent(sc))
+           for _, seed, sc in cs.members]
+    assert not np.allclose(own[0], own[1])
+    shared = shared_random_field(cs.members, 5)
+    fields = [sc.field for _, _, sc in shared]
+    assert all(f == fields[0] and f.random.count == 0 for f in fields)
+    assert len(fields[0].prism) == len(cs.members[0][2].field.prism) + count
+    ext = np.array([planned_line_extent(sc) for _, _, sc in cs.members])
+    margin = cs.members[0][2].field.random.extent
+    for p in fields[0].prism:
+        centre = (0.5 * (p.east_min + p.east_max), 0.5 * (p.north_min + p.north_max))
+        assert ext[:, 0].min() - margin <= centre[0] <= ext[:, 1].max() + margin
+        assert ext[:, 2].min() - margin <= centre[1] <= ext[:, 3].max() + margin
+    assert shared_random_field(cs.members, 5)[0][2].field == fields[0]   # reproducible
+    assert shared_random_field(cs.members, 6)[0][2].field != fields[0]
+    # the same body table for every member's truth field
+    rng = np.random.default_rng(0)
+    tables = [TruthField.from_scenario(sc, rng).body_table for _, _, sc in shared]
+    assert all(np.array_equal(t, tables[0]) for t in tables)
+    # without random prisms the members are the scenario's own
+    plain = load_campaign_scenario("six-surveys")
+    assert shared_random_field(plain.members, 5) == list(plain.members)
