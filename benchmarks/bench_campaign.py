@@ -20,6 +20,7 @@ the cost of adding a survey. Usage::
     nice .venv/bin/python benchmarks/bench_campaign.py [--scenario six-surveys]
         [--seeds 1 11 21] [--workers 1 2] [--no-tracks] [--add-last]
         [--duration-scale 1.0] [--work DIR] [--json FILE]
+    .venv/bin/python benchmarks/bench_campaign.py --from-json FILE --work DIR
 
 Prints one line per run and the markdown tables of docs/benchmarks.md, "Campaign (issue 18)".
 """
@@ -30,11 +31,14 @@ import argparse
 import json
 import resource
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 COMPONENTS = ("dg", "xi", "eta")
 
@@ -117,69 +121,82 @@ def add_last(folder: Path, out: Path, workers: int, *, tracks: bool) -> dict:
     return result
 
 
+def campaign_tie_level_z(folder: Path) -> dict | None:
+    """The ties' own level z of a simulated campaign: the mean over every member's tie
+    deflections of (declared - true), over the sigma of that mean (bench_tie_levels)."""
+    import tomllib
+
+    import pandas as pd
+    from bench_tie_levels import mean_error_z, tie_errors
+
+    from vgrav.pipeline.campaign.spec import load_campaign
+
+    errors, sigmas = {"xi": [], "eta": []}, []
+    for member in load_campaign([folder]).members.values():
+        doc = tomllib.loads((member / "survey.toml").read_text(encoding="utf-8"))
+        e, s = tie_errors(doc.get("gravity_tie", []),
+                          pd.read_csv(member / "truth" / "track_field.csv"))
+        for c in errors:
+            errors[c] += e[c]
+        sigmas += s
+    return mean_error_z(errors, sigmas)
+
+
+def level_table(evals: list[dict], work: Path) -> str:
+    """Markdown: per seed, the merged map's level z (mean error over the covered nodes over
+    summary.json's level sigma) beside the ties' own level z, and both pooled."""
+    from bench_consistency import honest_interval, pooled
+
+    rows, own, graph = [], {"xi": [], "eta": []}, {"xi": [], "eta": []}
+    dg = []
+    for ev in evals:
+        ties = campaign_tie_level_z(work / f"seed{ev['seed']}")
+        lv = ev["level"]
+        cells = [str(ev["seed"])]
+        z_dg = lv["dg"]["error"] / lv["dg"]["sigma"]
+        dg.append(z_dg)
+        cells.append(f"{lv['dg']['error']:+.3f} / {lv['dg']['sigma']:.3f} ({z_dg:+.2f})")
+        for c in ("xi", "eta"):
+            z = lv[c]["error"] / lv[c]["sigma"]
+            graph[c].append(z)
+            own[c].append(ties[c] if ties else float("nan"))
+            cells.append(f"{lv[c]['error']:+.2f} / {lv[c]['sigma']:.2f} ({z:+.2f}); "
+                         f"ties {own[c][-1]:+.2f}")
+        rows.append("| " + " | ".join(cells) + " |")
+    lo, hi = honest_interval(len(evals))
+    pooled_cells = [f"pooled z ({len(evals)} seeds; exact sigma: {lo:.2f} .. {hi:.2f})",
+                    f"{pooled(dg):.2f}"]
+    for c in ("xi", "eta"):
+        corr = (float(np.corrcoef(own[c], graph[c])[0, 1]) if len(evals) > 2
+                else float("nan"))
+        pooled_cells.append(f"map {pooled(graph[c]):.2f}; ties {pooled(own[c]):.2f}; "
+                            f"correlation {corr:.2f}")
+    head = ("| seed | dg level error / sigma mGal (z) | xi level error / sigma \" (z); "
+            "ties' own z | eta likewise |\n|---|---|---|---|")
+    return head + "\n" + "\n".join(rows) + "\n| " + " | ".join(pooled_cells) + " |"
+
+
 def _err(stats: dict) -> tuple[float, float]:
     return stats["rms"], stats["rms_normalized"]
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 11, 21])
-    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--scenario", default="demo-campaign")
-    ap.add_argument("--no-tracks", action="store_true")
-    ap.add_argument("--add-last", action="store_true")
-    ap.add_argument("--duration-scale", type=float, default=1.0)
-    ap.add_argument("--work", type=Path, default=None)
-    ap.add_argument("--json", type=Path, default=None)
-    args = ap.parse_args()
+def _saved_level(ev: dict, runs: list[dict], work: Path) -> dict:
+    """The merged level of an earlier run's first output folder (summary.json) with the
+    mean error of its evaluation."""
+    w = next(r["workers"] for r in runs if r.get("seed") == ev["seed"] and "workers" in r)
+    summary = json.loads((work / f"seed{ev['seed']}-w{w}" / "products" / "summary.json")
+                         .read_text(encoding="utf-8"))
+    return {c: {"error": ev["merged"][c]["mean"],
+                "sigma": summary["field_model"]["level"][c]["sigma"]} for c in COMPONENTS}
 
-    from vgrav.pipeline.campaign.evaluation import evaluate_campaign
-    from vgrav.pipeline.config import load_run_config
-    from vgrav.surveys.campaign_scenario import simulate_campaign
 
-    work = args.work or Path(tempfile.mkdtemp(prefix="bench-campaign-"))
-    config = load_run_config(None)
-    runs, evals = [], []
-    for seed in args.seeds:
-        folder = work / f"seed{seed}"
-        t0 = time.perf_counter()
-        sims = simulate_campaign(args.scenario, folder, seed=seed, overwrite=True,
-                                 duration_scale=args.duration_scale)
-        print(f"seed {seed}: simulated {len(sims)} surveys of {sims[0].duration / 60:.1f} min "
-              f"in {time.perf_counter() - t0:.1f} s", flush=True)
-        first = None
-        for w in args.workers:
-            r = run_once(folder, work / f"seed{seed}-w{w}", w, tracks=not args.no_tracks)
-            res = r.pop("result")
-            if first is None:
-                first = res
-                ev = evaluate_campaign(res, config)
-                evals.append({"seed": seed, **ev})
-            else:
-                diff = max(float(np.nanmax(np.abs(getattr(res.map_product, c)
-                                                  - getattr(first.map_product, c))))
-                           for c in COMPONENTS)
-                r["max_map_difference"] = diff
-            r["seed"] = seed
-            runs.append(r)
-            s = r["seconds"]
-            print(f"  {w} worker(s): wall {r['wall_s']:.1f} s (layout {s['layout']:.1f}, "
-                  f"surveys {s['surveys']:.1f}, merge {s['merge']:.2f}, back-substitution "
-                  f"{s.get('back_substitution', 0.0):.1f}), worker peak RSS "
-                  f"{', '.join(f'{m:.0f}' for m in r['worker_peak_rss_mb'])} MB, load "
-                  f"{r['load']}" + (f", map diff {r['max_map_difference']:.1e}"
-                                    if "max_map_difference" in r else ""), flush=True)
-
-        if args.add_last:
-            added = add_last(folder, work / f"seed{seed}-add", max(args.workers),
-                             tracks=not args.no_tracks)
-            runs.append({"seed": seed, "add_last": added})
-
+def print_tables(runs_all: list[dict], evals: list[dict], workers, work: Path) -> None:
+    """The markdown tables of docs/benchmarks.md from the runs and evaluations."""
     print("\n| workers | wall (s, median) | layout | surveys | merge | back-substitution | "
           "merge share | peak RSS per worker (MB) |")
     print("|---|---|---|---|---|---|---|---|")
-    runs_all, runs = runs, [r for r in runs if "add_last" not in r]
-    for w in args.workers:
+    runs = [r for r in runs_all if "add_last" not in r]
+    for w in workers:
         rs = [r for r in runs if r["workers"] == w]
 
         def med(key, rs=rs):
@@ -227,6 +244,81 @@ def main() -> int:
                   f"{a['first']['solved']} in {a['first']['wall_s']:.1f} s; the second solved "
                   f"{a['second']['solved']} and back-substituted {a['second']['updated']} in "
                   f"{a['second']['wall_s']:.1f} s ({json.dumps(a['second']['seconds'])})")
+    print("\nThe merged level (mean error over the covered nodes) against its sigma, and the "
+          "ties' own level z (every member's tie deflections):\n")
+    print(level_table(evals, work))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 11, 21])
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--scenario", default="demo-campaign")
+    ap.add_argument("--no-tracks", action="store_true")
+    ap.add_argument("--add-last", action="store_true")
+    ap.add_argument("--duration-scale", type=float, default=1.0)
+    ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--from-json", type=Path, default=None,
+                    help="print the tables of an earlier run's --json (with its --work)")
+    args = ap.parse_args()
+    if args.from_json is not None:
+        if args.work is None:
+            ap.error("--from-json needs the run's --work folder")
+        doc = json.loads(args.from_json.read_text(encoding="utf-8"))
+        evals = doc["evaluations"]
+        for ev in evals:
+            ev.setdefault("level", _saved_level(ev, doc["runs"], args.work))
+        workers = sorted({r["workers"] for r in doc["runs"] if "workers" in r})
+        print_tables(doc["runs"], evals, workers, args.work)
+        return 0
+
+    from vgrav.pipeline.campaign.evaluation import evaluate_campaign
+    from vgrav.pipeline.config import load_run_config
+    from vgrav.surveys.campaign_scenario import simulate_campaign
+
+    work = args.work or Path(tempfile.mkdtemp(prefix="bench-campaign-"))
+    config = load_run_config(None)
+    runs, evals = [], []
+    for seed in args.seeds:
+        folder = work / f"seed{seed}"
+        t0 = time.perf_counter()
+        sims = simulate_campaign(args.scenario, folder, seed=seed, overwrite=True,
+                                 duration_scale=args.duration_scale)
+        print(f"seed {seed}: simulated {len(sims)} surveys of {sims[0].duration / 60:.1f} min "
+              f"in {time.perf_counter() - t0:.1f} s", flush=True)
+        first = None
+        for w in args.workers:
+            r = run_once(folder, work / f"seed{seed}-w{w}", w, tracks=not args.no_tracks)
+            res = r.pop("result")
+            if first is None:
+                first = res
+                ev = evaluate_campaign(res, config)
+                level = {c: {"error": ev["merged"][c]["mean"], "sigma": res.level.sigma[c]}
+                         for c in COMPONENTS}
+                evals.append({"seed": seed, **ev, "level": level})
+            else:
+                diff = max(float(np.nanmax(np.abs(getattr(res.map_product, c)
+                                                  - getattr(first.map_product, c))))
+                           for c in COMPONENTS)
+                r["max_map_difference"] = diff
+            r["seed"] = seed
+            runs.append(r)
+            s = r["seconds"]
+            print(f"  {w} worker(s): wall {r['wall_s']:.1f} s (layout {s['layout']:.1f}, "
+                  f"surveys {s['surveys']:.1f}, merge {s['merge']:.2f}, back-substitution "
+                  f"{s.get('back_substitution', 0.0):.1f}), worker peak RSS "
+                  f"{', '.join(f'{m:.0f}' for m in r['worker_peak_rss_mb'])} MB, load "
+                  f"{r['load']}" + (f", map diff {r['max_map_difference']:.1e}"
+                                    if "max_map_difference" in r else ""), flush=True)
+
+        if args.add_last:
+            added = add_last(folder, work / f"seed{seed}-add", max(args.workers),
+                             tracks=not args.no_tracks)
+            runs.append({"seed": seed, "add_last": added})
+
+    runs_all = runs
+    print_tables(runs_all, evals, args.workers, work)
     if args.json:
         args.json.write_text(json.dumps({"runs": runs_all, "evaluations": evals}, indent=2,
                                         default=float), encoding="utf-8")

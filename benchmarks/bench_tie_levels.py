@@ -36,8 +36,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SECTION = "## Deflection level against the ties' own errors"
 
 
-def tie_level_z(ties: Sequence[dict], truth_track: pd.DataFrame) -> dict[str, float] | None:
-    """The ties' mean deflection error over its sigma, per component.
+def tie_errors(ties: Sequence[dict], truth_track: pd.DataFrame
+               ) -> tuple[dict[str, list[float]], list[float]]:
+    """Each tie's deflection error (declared - true, arcsec) and its declared sigma.
 
     Parameters
     ----------
@@ -50,8 +51,10 @@ def tie_level_z(ties: Sequence[dict], truth_track: pd.DataFrame) -> dict[str, fl
 
     Returns
     -------
-    dict or None
-        ``{"xi": z, "eta": z, "n": ties}``; None without tie deflections.
+    errors : dict
+        ``{"xi": [...], "eta": [...]}``, one per tie with a deflection.
+    sigmas : list
+        Their ``deflection_sigma``.
     """
     t = truth_track["t"].to_numpy(float)
     errors = {"xi": [], "eta": []}
@@ -65,12 +68,23 @@ def tie_level_z(ties: Sequence[dict], truth_track: pd.DataFrame) -> dict[str, fl
         for c in errors:
             errors[c].append(float(tie[c]) - float(truth_track[c].to_numpy(float)[at].mean()))
         sigmas.append(float(tie["deflection_sigma"]))
+    return errors, sigmas
+
+
+def mean_error_z(errors: dict[str, list[float]], sigmas: list[float]) -> dict | None:
+    """The mean of independent errors over the sigma of that mean (sqrt(sum sigma_i^2) / n),
+    per component: ``{"xi": z, "eta": z, "n": count}``; None without errors."""
     if not sigmas:
         return None
     n = len(sigmas)
     sigma_mean = np.sqrt(np.sum(np.square(sigmas))) / n
-    return {"xi": float(np.mean(errors["xi"]) / sigma_mean),
-            "eta": float(np.mean(errors["eta"]) / sigma_mean), "n": n}
+    return {c: float(np.mean(v) / sigma_mean) for c, v in errors.items()} | {"n": n}
+
+
+def tie_level_z(ties: Sequence[dict], truth_track: pd.DataFrame) -> dict[str, float] | None:
+    """The ties' mean deflection error over its sigma, per component (:func:`tie_errors`):
+    ``{"xi": z, "eta": z, "n": ties}``; None without tie deflections."""
+    return mean_error_z(*tie_errors(ties, truth_track))
 
 
 def table(consistency: dict, surveys: Path, method: str = "joint") -> str:
