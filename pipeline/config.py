@@ -99,6 +99,7 @@ class RunConfig:
 _CHOICES = {
     "solver.linear_solver": ("ldl", "auto", "cholesky", "qr"),
     "field.statistics_from": ("evidence", "knots"),
+    "field.evidence_prior_centre": ("configuration", "knots"),
     "graph.dvl_loss.kind": ("none", "huber", "cauchy"),
     "graph.depth_loss.kind": ("none", "huber", "cauchy"),
     "graph.gnss_loss.kind": ("none", "huber", "cauchy"),

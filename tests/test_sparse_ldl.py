@@ -228,10 +228,26 @@ def test_assembled_system_matches_gtsam_linearization(rng):
     c3 = layout.columns([3, 4])
     c7 = layout.columns([7])
     ct = layout.columns([100])[3:6]
-    for sel in (a, b):
+    # what the solver keeps of a factorised system (no Jacobian) with its factor
+    kept = system.factorised()
+    np.testing.assert_array_equal(kept.gradient(), system.gradient())
+    fac = ldl_factor(system.normal_equations(inverse_permutation(order))[0], order,
+                     permuted=True)
+    c = selected_covariance(kept, values, [3, 4], [7, (100, slice(3, 6))], factor=fac)
+    with pytest.raises(ValueError, match="needs its factor"):
+        selected_covariance(kept, values, [3, 4], [7])
+    for sel in (a, b, c):
         np.testing.assert_allclose(sel.joint, dense[np.ix_(c3, c3)], rtol=1e-8)
         np.testing.assert_allclose(sel.blocks[7], dense[np.ix_(c7, c7)], rtol=1e-8)
         np.testing.assert_allclose(sel.blocks[100], dense[np.ix_(ct, ct)], rtol=1e-8)
+    # releasing the triplets as J is formed gives the same matrices, bit for bit
+    n_dense = layout.columns([7, 3]).size
+    h_ref, g_ref = system.normal_equations(inv_last, dense_last=n_dense)
+    released = assemble(builtin, [fam], values, layout)
+    h_rel, g_rel = released.normal_equations(inv_last, dense_last=n_dense, release=True)
+    assert released.rows is None and released.vals is None
+    assert (h_rel != h_ref).nnz == 0
+    np.testing.assert_array_equal(g_rel, g_ref)
 
 
 def test_elimination_order_with_isolated_variables():

@@ -27,7 +27,12 @@ import numba
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from vgrav.pipeline.joint.linear_system import ColumnLayout, LinearSystem, elimination_order
+from vgrav.pipeline.joint.linear_system import (
+    ColumnLayout,
+    FactorisedSystem,
+    LinearSystem,
+    elimination_order,
+)
 from vgrav.pipeline.joint.sparse_ldl import (
     HEAVY_MIN,
     LDLFactor,
@@ -224,8 +229,8 @@ def _path_columns(n, lp, li, lx, parent, starts):
     return rows, w
 
 
-def _as_system(gfg, values: gtsam.Values) -> LinearSystem:
-    if isinstance(gfg, LinearSystem):
+def _as_system(gfg, values: gtsam.Values) -> LinearSystem | FactorisedSystem:
+    if isinstance(gfg, LinearSystem | FactorisedSystem):
         return gfg
     layout = ColumnLayout.from_values(values)
     system = LinearSystem.from_gaussian_graph(gfg, layout)
@@ -256,7 +261,8 @@ class IndeterminateSystem(RuntimeError):
         self.component = component
 
 
-def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: gtsam.Values,
+def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem | FactorisedSystem,
+                        values: gtsam.Values,
                         joint_keys: Sequence[int], block_keys: Sequence[int], *,
                         fallback=None, factor: LDLFactor | None = None) -> SelectedCovariance:
     """Joint covariance of ``joint_keys`` and marginal blocks of ``block_keys``.
@@ -267,10 +273,11 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
 
     Parameters
     ----------
-    gfg : GaussianFactorGraph or LinearSystem
+    gfg : GaussianFactorGraph, LinearSystem or FactorisedSystem
         Linearisation at the solution (whitened, so ``J^T J`` is the information matrix), as
         a GTSAM graph or as the solver's :class:`~vgrav.pipeline.joint.linear_system.LinearSystem`
-        (which brings its elimination order).
+        (which brings its elimination order), or what the solver kept of its last system
+        (:class:`~vgrav.pipeline.joint.linear_system.FactorisedSystem`, with ``factor``).
     values : Values
         The solution (for the variables' dimensions).
     fallback : callable, optional
@@ -297,6 +304,8 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem, values: g
     inv = inverse_permutation(order)
     if factor is not None and not np.array_equal(factor.perm, order):
         raise ValueError("the given factor must eliminate in the system's order")
+    if factor is None and not isinstance(system, LinearSystem):
+        raise ValueError("a factorised system (no Jacobian) needs its factor")
     try:
         try:
             fac = factor if factor is not None else ldl_factor(

@@ -86,6 +86,9 @@ class FieldConfig:
         The first solve's estimation noise of the vertical knot values in that fit (mGal).
     hyper_log_sigma : float
         Width (natural log) of the weak prior around the starting values in that fit.
+    evidence_prior_centre : {"configuration", "knots"}
+        Centre of the evidence's weak prior on the source sigmas: ``source_sigma`` above, or
+        the knot fit's sigmas (the survey's own along-track field).
     max_fit_knots : int
         Knots used by the fit at most (evenly thinned; its cost grows with their cube).
     reference_max_points : int
@@ -110,6 +113,7 @@ class FieldConfig:
     statistics_uncertainty: bool = True
     knot_noise_sigma: float = 0.3
     hyper_log_sigma: float = 1.5
+    evidence_prior_centre: str = "configuration"
     max_fit_knots: int = 800
     reference_max_points: int = 600
 

@@ -28,7 +28,8 @@ from vgrav.factors.batch import FactorFamily
 #: tsl-reference's Jacobian, two copies of which are alive while an iteration assembles the next.
 INDEX = np.int32
 
-__all__ = ["ColumnLayout", "LinearSystem", "assemble", "elimination_order", "to_vector_values"]
+__all__ = ["ColumnLayout", "FactorisedSystem", "LinearSystem", "assemble", "elimination_order",
+           "to_vector_values"]
 
 
 @dataclass(frozen=True)
@@ -110,8 +111,15 @@ class LinearSystem:
         return np.bincount(self.cols, weights=self.vals * self.b[self.rows],
                            minlength=self.layout.n)
 
-    def normal_equations(self, col_perm_inv: np.ndarray | None = None, *, dense_last: int = 0
-                         ) -> tuple[sp.csc_matrix, np.ndarray]:
+    def factorised(self, gradient: np.ndarray | None = None) -> FactorisedSystem:
+        """What a factorisation of this system needs kept of it (:class:`FactorisedSystem`):
+        its layout, order and gradient (``gradient``, if already computed), not its
+        Jacobian."""
+        return FactorisedSystem(layout=self.layout, order=self.order,
+                                grad=self.gradient() if gradient is None else gradient)
+
+    def normal_equations(self, col_perm_inv: np.ndarray | None = None, *, dense_last: int = 0,
+                         release: bool = False) -> tuple[sp.csc_matrix, np.ndarray]:
         """``H = J^T J`` and ``g = J^T b`` (in the relabelled order if given).
 
         ``dense_last`` trailing columns (after the relabelling) are treated as dense: the rows
@@ -119,16 +127,26 @@ class LinearSystem:
         dense product, and the sparse product forms only the rows of ``H`` before them. A
         sparse product costs a row's entries squared: on a 28 h survey the knots' rows of
         1,150 sources made ``J^T J`` most of a Gauss-Newton iteration.
+
+        With ``release`` the system's triplets are dropped once ``J`` is formed from them (the
+        system cannot be used again; :meth:`factorised` first): on an 8 h survey they are
+        0.13 GB of the peak, which falls in this product.
         """
         jac = self.jacobian(col_perm_inv)
-        jt = jac.T.tocsr()
+        if release:
+            self.rows = self.cols = self.vals = None
+        jt = jac.T.tocsr()  # the transpose of a CSC matrix is a CSR view of the same arrays
         n = self.layout.n
         if not 0 < dense_last < n:
             hess = jt @ jac  # CSR of a symmetric matrix: the same arrays are its CSC
             hess = sp.csc_matrix((hess.data, hess.indices, hess.indptr), shape=hess.shape)
             return hess, jt @ self.b
         ns = n - dense_last
-        jt_s = jt[:ns]
+        # J^T's rows before the dense columns as views of its arrays (slicing would copy most
+        # of J: 0.09 GB on an 8 h survey)
+        end = jt.indptr[ns]
+        jt_s = sp.csr_matrix((jt.data[:end], jt.indices[:end], jt.indptr[:ns + 1]),
+                             shape=(ns, jt.shape[1]), copy=False)
         top = jt_s @ jac  # H's rows before the dense columns (all its columns), CSR
         block = jac[:, ns:]
         # H's rows of the dense columns, their sparse part: the same sums in the same order as
@@ -161,6 +179,25 @@ class LinearSystem:
         data[dense_pos] = h_dd
         hess = sp.csc_matrix((data, indices, indptr), shape=(n, n))
         return hess, g
+
+
+@dataclass
+class FactorisedSystem:
+    """A linear system once factorised: its column layout, elimination order and gradient.
+
+    The solver keeps its last factorisation for the covariances and for a step near the
+    solution; with it this record of the system, not the system's Jacobian: the triplets of an
+    8 h survey (7.9 M entries, 0.13 GB) would otherwise stay alive beside the next
+    iteration's assembly.
+    """
+
+    layout: ColumnLayout
+    order: np.ndarray | None
+    grad: np.ndarray
+
+    def gradient(self) -> np.ndarray:
+        """``g = J^T b`` of the system that was factorised (layout's column order)."""
+        return self.grad
 
 
 def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):

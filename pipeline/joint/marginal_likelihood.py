@@ -176,13 +176,16 @@ def fit_by_evidence(info: np.ndarray, eta: np.ndarray, layer: np.ndarray,
 
 
 def fit_source_sigmas(info: np.ndarray, eta: np.ndarray, layer: np.ndarray, config,
-                      start: tuple, gradient_sigma: float) -> EvidenceFit:
+                      start: tuple, gradient_sigma: float, centre: tuple | None = None
+                      ) -> EvidenceFit:
     """:func:`fit_by_evidence` of the source-layer sigmas with the configuration's weak prior
-    (``config``: a :class:`~vgrav.pipeline.joint.field_setup.FieldConfig`; its starting values
-    are the prior's centre), from ``start`` (per layer), the gradient's sigma kept."""
+    (``config``: a :class:`~vgrav.pipeline.joint.field_setup.FieldConfig`; the prior's centre
+    is its starting values, or ``centre`` per layer), from ``start`` (per layer), the
+    gradient's sigma kept."""
+    centre = config.source_sigma if centre is None else centre
     return fit_by_evidence(info, eta, layer, np.asarray(config.level_sigma, float),
                            (*start, gradient_sigma),
-                           centre=(*config.source_sigma, config.gradient_sigma),
+                           centre=(*centre, config.gradient_sigma),
                            hyper_log_sigma=config.hyper_log_sigma, fit_gradient=False)
 
 
@@ -206,8 +209,9 @@ def with_evidence(knot_stats: FieldStatistics, block, fs) -> FieldStatistics:
     # errors look like a regional gradient, and the evidence of all the data took them for
     # one (long seed 8: 3.8 mGal/km against 0.8, and a relative xi error of 0.93 arcsec
     # against 0.14)
+    centre = knot_stats.source_sigma if cfg.evidence_prior_centre == "knots" else None
     fit = fit_source_sigmas(block.info, block.eta, fs.layer.layer, cfg,
-                            knot_stats.source_sigma, knot_stats.gradient_sigma)
+                            knot_stats.source_sigma, knot_stats.gradient_sigma, centre=centre)
     if fit.at_bound:
         log.warning("field statistics: the data's marginal likelihood has no maximum inside the "
                     "search's bounds around the starting values (source sigmas %s mGal, "

@@ -35,6 +35,7 @@ import numpy as np
 from vgrav.factors.batch import FactorFamily
 from vgrav.pipeline.joint.linear_system import (
     ColumnLayout,
+    FactorisedSystem,
     LinearSystem,
     assemble,
     elimination_order,
@@ -100,9 +101,10 @@ class SolveResult:
     families: list[FactorFamily] = field(default_factory=list)
     #: the fill-reducing elimination order of the scalar columns used by the solve
     order: np.ndarray | None = None
-    #: the last iteration's linear system and its L D L^T (at the values before the last,
-    #: converged, step): the covariances reuse them instead of factorising again
-    last_system: LinearSystem | None = None
+    #: what the last iteration's factorisation kept of its linear system (layout, order,
+    #: gradient) and its L D L^T (at the values before the last, converged, step): the
+    #: covariances reuse them instead of factorising again
+    last_system: FactorisedSystem | None = None
     last_factor: object | None = None
     #: the values ``last_system`` was linearised at
     last_values: gtsam.Values | None = None
@@ -199,9 +201,14 @@ class _LdlStepper:
                 # the new normal equations are not needed (1 s on an 8 h survey)
                 return to_vector_values(x, self.layout), True
         self.last = None
-        hess = system.normal_equations(self.inv, dense_last=self.dense_last)[0]
+        # what the factorisation keeps of the system; its triplets are released as soon as J
+        # is formed from them, and J once H is
+        kept = system.factorised(g)
+        hess = system.normal_equations(self.inv, dense_last=self.dense_last, release=True)[0]
+        del system
         factor = ldl_factor(hess, self.order, permuted=True)
-        self.last = (system, factor, values)
+        del hess
+        self.last = (kept, factor, values)
         return to_vector_values(factor.solve(g), self.layout), False
 
 
