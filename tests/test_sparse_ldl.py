@@ -8,6 +8,7 @@ import pytest
 import scipy.sparse as sp
 
 from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, stack_keys
+from vgrav.pipeline.joint import linear_system
 from vgrav.pipeline.joint.covariance import _path_columns, selected_covariance, selected_inverse
 from vgrav.pipeline.joint.linear_system import (
     ColumnLayout,
@@ -167,7 +168,7 @@ def _family(keys, jac_slots, residual, loss: RobustLoss):
     return fam
 
 
-def test_assembled_system_matches_gtsam_linearization(rng):
+def test_assembled_system_matches_gtsam_linearization(rng, monkeypatch):
     """Built-in factors plus a robust family: the same J and b as GTSAM's own linearisation
     with one CustomFactor per row, and the GN step equals GTSAM's QR step."""
     n_var = 12
@@ -242,6 +243,11 @@ def test_assembled_system_matches_gtsam_linearization(rng):
         np.testing.assert_allclose(sel.blocks[100], dense[np.ix_(ct, ct)], rtol=1e-8)
     # releasing the triplets as J is formed gives the same matrices, bit for bit
     n_dense = layout.columns([7, 3]).size
+    # the built-in factors linearised a few at a time: the same system, entry for entry
+    monkeypatch.setattr(linear_system, "BUILTIN_CHUNK", 2)
+    chunked = assemble(builtin, [fam], values, layout, cache={})
+    for name in ("rows", "cols", "vals", "b"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(system, name))
     h_ref, g_ref = system.normal_equations(inv_last, dense_last=n_dense)
     released = assemble(builtin, [fam], values, layout)
     h_rel, g_rel = released.normal_equations(inv_last, dense_last=n_dense, release=True)

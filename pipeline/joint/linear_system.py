@@ -200,17 +200,30 @@ class FactorisedSystem:
         return self.grad
 
 
-def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout):
+#: Built-in factors linearised and converted to triplets this many at a time: GTSAM's sparse
+#: Jacobian of a whole 8 h survey's built-in factors is a dense 3 x 5 M matrix of doubles,
+#: which with the linearised graph and the conversion was 0.25 GB of the solve's peak.
+BUILTIN_CHUNK = 4096
+
+
+def _gfg_triplets(gfg: gtsam.GaussianFactorGraph, layout: ColumnLayout,
+                  n_rows: int | None = None):
+    """Rows (from 0), layout columns, values and right-hand side of a linearised graph
+    (``n_rows``: its row count, if known; else up to its last entry)."""
     trip = gfg.sparseJacobian_()
     rows = trip[0].astype(INDEX) - 1
     cols = trip[1].astype(INDEX) - 1
     vals = trip[2]
+    del trip
     # sparseJacobian_ numbers the columns over the graph's own keys in increasing order
     local_keys = np.array(sorted(int(k) for k in gfg.keyVector()), dtype=np.uint64)
     colmap = layout.columns(local_keys)
     n_local = colmap.size
     is_b = cols >= n_local
-    n_rows = int(rows.max()) + 1 if rows.size else 0
+    if n_rows is None:
+        n_rows = int(rows.max()) + 1 if rows.size else 0
+    elif rows.size and rows.max() >= n_rows:
+        raise ValueError(f"the linearised graph has rows beyond its factors' {n_rows}")
     b = np.zeros(n_rows)
     np.add.at(b, rows[is_b], vals[is_b])
     keep = ~is_b
@@ -255,6 +268,28 @@ def _family_triplets(fam: FactorFamily, layout: ColumnLayout, row0: int, cache: 
     return rows, cols, vals, b
 
 
+def _builtin_chunks(builtin: gtsam.NonlinearFactorGraph, cache: dict | None
+                    ) -> list[tuple[gtsam.NonlinearFactorGraph, int]]:
+    """``builtin`` as consecutive graphs of :data:`BUILTIN_CHUNK` factors with their row
+    counts (kept in ``cache`` between iterations; the factors are shared, not copied)."""
+    hit = cache.get("builtin_chunks") if cache is not None else None
+    if hit is not None and hit[0] is builtin and hit[1] == builtin.size():
+        return hit[2]
+    chunks = []
+    for start in range(0, builtin.size(), BUILTIN_CHUNK):
+        chunk = gtsam.NonlinearFactorGraph()
+        n_rows = 0
+        for i in range(start, min(start + BUILTIN_CHUNK, builtin.size())):
+            factor = builtin.at(i)
+            if factor is not None:
+                chunk.push_back(factor)
+                n_rows += int(factor.dim())
+        chunks.append((chunk, n_rows))
+    if cache is not None:
+        cache["builtin_chunks"] = (builtin, builtin.size(), chunks)
+    return chunks
+
+
 def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamily],
              values: gtsam.Values, layout: ColumnLayout, *,
              cache: dict | None = None) -> LinearSystem:
@@ -264,10 +299,15 @@ def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamil
     their cached, robustly weighted rows are used as they are. ``cache`` (a dict kept by the
     caller between iterations) keeps the families' row and column indices.
     """
-    rows, cols, vals, b = _gfg_triplets(builtin.linearize(values), layout)
-    parts = [(rows, cols, vals, 0)]
-    parts_b = [b]
-    row0 = b.size
+    parts, parts_b = [], []
+    row0 = 0
+    for chunk, n_rows in _builtin_chunks(builtin, cache):
+        gfg = chunk.linearize(values)
+        rows, cols, vals, b = _gfg_triplets(gfg, layout, n_rows)
+        del gfg
+        parts.append((rows, cols, vals, row0))
+        parts_b.append(b)
+        row0 += b.size
     for fam in families:
         if fam.size == 0:
             continue
@@ -289,7 +329,7 @@ def assemble(builtin: gtsam.NonlinearFactorGraph, families: Sequence[FactorFamil
         out_v[pos:pos + k] = v[m]
         pos += k
     return LinearSystem(layout=layout, rows=out_r, cols=out_c, vals=out_v,
-                        b=np.concatenate(parts_b))
+                        b=np.concatenate(parts_b) if parts_b else np.zeros(0))
 
 
 def _key_rows(builtin: gtsam.NonlinearFactorGraph | gtsam.GaussianFactorGraph,

@@ -331,6 +331,9 @@ def _run_joint(prep, survey, config, progress, notify, timed, clock, stage, hook
                           "(a stretch without any absolute position or attitude: no GNSS "
                           "fix, tie or link to the rest of the survey?)") from exc
     stage["covariance"] = time.perf_counter() - t2
+    # the covariances were the last use of the solver's factorisation (0.2 GB on an 8 h
+    # survey, otherwise alive through the line values and the products)
+    result.last_system = result.last_factor = result.last_values = None
     est = graph.to_estimate(result.values)
     fs = inputs.field_setup
     ell = inputs.ellipsoid

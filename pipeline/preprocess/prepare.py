@@ -104,13 +104,20 @@ def _note_redundant(note, block: str, m: int, res, fdi) -> None:
 
 
 def imu_body_increments(survey, config: PreprocessConfig, note) -> tuple:
-    """Body-frame (t, dtheta_b, dvel_b) from any IMU kind, calibration applied."""
+    """Body-frame (t, dtheta_b, dvel_b) from any IMU kind, calibration applied.
+
+    Row 0 only marks the start time (:func:`resample_increments` ignores it). Increments
+    without a calibration are the survey's own (read-only) arrays, not copies: on an 8 h,
+    200 Hz survey a copy is 0.28 GB, at the peak of the preprocessing.
+    """
     imu = survey.imu
     sc = survey.config
     cal = survey.calibration
     t = np.asarray(imu.t, dtype=float)
     dt = np.concatenate([[0.0], np.diff(t)])
     redundant = None
+    if imu.kind == "increments" and cal is None:
+        return t, np.asarray(imu.dtheta_b, dtype=float), np.asarray(imu.dvel_b, dtype=float), None
     if imu.kind == "increments":
         dth = np.array(imu.dtheta_b, dtype=float)
         dv = np.array(imu.dvel_b, dtype=float)

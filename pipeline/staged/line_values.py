@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import pickle
 import time
 from typing import TYPE_CHECKING
 
@@ -80,11 +81,38 @@ def _child(conn, prep, survey, config) -> None:
     vlog.setLevel(logging.INFO)
     try:
         nav, raw, t_nav = _raw_stage(prep, survey, config)
-        conn.send(("ok", (nav, raw, t_nav), collector.records))
+        _send(conn, ("ok", (nav, raw, t_nav), collector.records))
     except BaseException as exc:  # reported to the parent, which falls back
-        conn.send(("error", f"{type(exc).__name__}: {exc}", collector.records))
+        _send(conn, ("error", f"{type(exc).__name__}: {exc}", collector.records))
     finally:
         conn.close()
+
+
+def _send(conn, message) -> None:
+    """``message`` through the pipe with its arrays' data out of band (pickle protocol 5):
+    the receiver reads each array's bytes into the buffer the array is then built on, instead
+    of one bytes object of the whole message and a copy of every array out of it (the
+    navigation's covariances of an 8 h survey are 0.15 GB)."""
+    buffers = []
+    head = pickle.dumps(message, protocol=5, buffer_callback=buffers.append)
+    views = [b.raw() for b in buffers]
+    conn.send((head, [v.nbytes for v in views]))
+    for view in views:
+        conn.send_bytes(view)
+
+
+def _receive(conn):
+    """The message :func:`_send` sent."""
+    head, sizes = conn.recv()
+    buffers = []
+    for size in sizes:
+        buf = bytearray(size)
+        if size:
+            conn.recv_bytes_into(buf)
+        else:
+            conn.recv_bytes()
+        buffers.append(buf)
+    return pickle.loads(head, buffers=buffers)
 
 
 class RawStage:
@@ -127,7 +155,7 @@ class RawStage:
         computes here if there is none or it failed."""
         if self._proc is not None:
             try:
-                status, payload, records = self._conn.recv()
+                status, payload, records = _receive(self._conn)
             except (EOFError, OSError) as exc:
                 status, payload, records = "error", f"no result ({exc})", []
             finally:
