@@ -129,3 +129,27 @@ def test_a_dead_kernel_warmup_does_not_hold_the_stage(small, monkeypatch):
     kw.wait(30.0)
     assert time.perf_counter() - t0 < 5.0
     proc.join(5.0)
+
+
+def test_no_fork_from_a_thread(small):
+    """A fork copies only the calling thread: from a thread other than the main one (a
+    threaded dask worker) the raw stage runs in the process, where it gives the same values
+    (a fork there hung OpenBLAS beside a matrix product of the main thread)."""
+    import threading
+
+    from vgrav.pipeline.forking import fork_context
+
+    prep, survey, config, _, _ = small
+    assert fork_context() is not None
+    seen = {}
+
+    def in_thread():
+        seen["context"] = fork_context()
+        seen["stage"] = lv.RawStage(prep, survey, config.staged, parallel=True)
+
+    worker = threading.Thread(target=in_thread)
+    worker.start()
+    worker.join()
+    assert seen["context"] is None and seen["stage"]._proc is None
+    np.testing.assert_array_equal(_values(small, seen["stage"]).to_numpy(),
+                                  _values(small, None).to_numpy())

@@ -88,7 +88,8 @@ class FieldConfig:
         Width (natural log) of the weak prior around the starting values in that fit.
     evidence_prior_centre : {"configuration", "knots"}
         Centre of the evidence's weak prior on the source sigmas: ``source_sigma`` above, or
-        the knot fit's sigmas (the survey's own along-track field).
+        the knot fit's sigmas (the survey's own along-track field; on the benchmark scenarios
+        better on tide-given, over-confident across two depths: docs/benchmarks.md).
     max_fit_knots : int
         Knots used by the fit at most (evenly thinned; its cost grows with their cube).
     reference_max_points : int

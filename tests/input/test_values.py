@@ -327,6 +327,8 @@ def test_template_and_summary_json_pass_the_checks(tmp_path):
     ("[field]\nfit_statistics = 1\n", "field.fit_statistics: expected true or false, got 1"),
     ("[field]\nstatistics_from = \"crossovers\"\n", "field.statistics_from: expected one of "
      "evidence, knots, got 'crossovers'"),
+    ("[field]\nevidence_prior_centre = \"data\"\n", "field.evidence_prior_centre: expected "
+     "one of configuration, knots, got 'data'"),
     ("[field]\nfirst_solve_iterations = 0\n", "field.first_solve_iterations: must be in [1, "
      "10000], got 0"),
     ("[field]\nmax_fit_knots = 1000000\n", "field.max_fit_knots: must be in [2, 5000], got "
@@ -334,7 +336,8 @@ def test_template_and_summary_json_pass_the_checks(tmp_path):
     ("[field]\nreference_max_points = 2.5\n", "field.reference_max_points: expected an "
      "integer, got 2.5"),
     ("[field]\nsource_spacing = 1.0\n", "field: unknown key 'source_spacing' (known: "
-     "evidence_max_cost_change, first_solve_iterations, fit_statistics, gradient_sigma, "
+     "evidence_max_cost_change, evidence_prior_centre, first_solve_iterations, "
+     "fit_statistics, gradient_sigma, "
      "hyper_log_sigma, knot_noise_sigma, knot_spacing, level_sigma, max_fit_knots, "
      "outside_sigma, reference_max_points, residual_length, residual_sigma, source_layers, "
      "source_margin, source_sigma, statistics_from, statistics_uncertainty, white_density)"),
