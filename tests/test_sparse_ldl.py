@@ -272,3 +272,21 @@ def test_elimination_order_with_isolated_variables():
     assert order[0] == layout.columns([500])[0]
     colamd = elimination_order(graph, [], layout, method="colamd")
     assert np.array_equal(np.sort(colamd), np.arange(layout.n))
+
+
+def test_grown_extends_in_place_or_copies():
+    """H's leading rows grow into the whole H without a copy where their arrays are the
+    memory's own (scipy's products return whole-array views), by a copy otherwise."""
+    prod = sp.random(300, 40, 0.1, format="csr", random_state=2)
+    prod = prod.T.tocsr() @ prod
+    data = prod.data
+    before = data.copy()
+    del prod
+    grown = linear_system._grown(data, before.size + 5)
+    del data
+    assert grown.size == before.size + 5 and grown.flags.owndata
+    np.testing.assert_array_equal(grown[:before.size], before)
+    base = np.arange(10.0)
+    part = linear_system._grown(base[2:], 12)  # an offset view: copied, the base untouched
+    np.testing.assert_array_equal(part[:8], np.arange(2.0, 10.0))
+    np.testing.assert_array_equal(base, np.arange(10.0))

@@ -167,9 +167,13 @@ class LinearSystem:
         indptr = np.empty(n + 1, np.int64)
         indptr[:ns + 1] = top.indptr
         indptr[ns + 1:] = nnz_top + np.cumsum(sd_counts + dense_last)
-        indices = np.empty(indptr[-1], top.indices.dtype)
-        data = np.empty(indptr[-1])
-        indices[:nnz_top], data[:nnz_top] = top.indices, top.data
+        # H's leading rows are its first entries: their arrays grow in place to the whole H
+        # (a large array's realloc remaps its pages), instead of being copied into new ones
+        # (both at once were 0.5 GB of an 8 h survey's peak)
+        indices, data = top.indices, top.data
+        del top
+        indices = _grown(indices, int(indptr[-1]))
+        data = _grown(data, int(indptr[-1]))
         start = indptr[ns:-1]
         pos = np.repeat(start, sd_counts) + (np.arange(sd.nnz)
                                              - np.repeat(sd.indptr[:-1], sd_counts))
@@ -179,6 +183,26 @@ class LinearSystem:
         data[dense_pos] = h_dd
         hess = sp.csc_matrix((data, indices, indptr), shape=(n, n))
         return hess, g
+
+
+def _grown(a: np.ndarray, size: int) -> np.ndarray:
+    """``a`` (1-D) extended to ``size`` entries, in place where its memory is its own or that
+    of a base array it spans exactly (scipy's sparse products return such views), else a copy;
+    the new entries are unset. The caller must drop its references to ``a``: in place, ``a``
+    no longer points at the array's memory."""
+    buf = a if a.base is None else a.base
+    whole = (isinstance(buf, np.ndarray) and buf.flags.owndata and buf.flags.c_contiguous
+             and buf.ndim == 1 and buf.dtype == a.dtype and buf.size == a.size
+             and (buf is a or buf.ctypes.data == a.ctypes.data))
+    if whole:
+        try:
+            buf.resize(size, refcheck=False)
+            return buf
+        except (ValueError, SystemError):  # pragma: no cover - a buffer numpy cannot resize
+            pass
+    out = np.empty(size, a.dtype)
+    out[:a.size] = a
+    return out
 
 
 @dataclass
