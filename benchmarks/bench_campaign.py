@@ -176,6 +176,38 @@ def level_table(evals: list[dict], work: Path) -> str:
     return head + "\n" + "\n".join(rows) + "\n| " + " | ".join(pooled_cells) + " |"
 
 
+def coverage_table(evals: list[dict]) -> str:
+    """Markdown: the merged map's dg error and sigma by the number of surveys covering a node,
+    pooled over the seeds (``merged_by_coverage`` of the evaluations)."""
+    pooled_rows = {}
+    for ev in evals:
+        for k, st in ev["merged_by_coverage"].items():
+            d = st["dg"]
+            if d["rms"] is None or not d["n"]:
+                continue
+            acc = pooled_rows.setdefault(int(k), [0, 0.0, 0.0])
+            acc[0] += d["n"]
+            acc[1] += d["n"] * d["rms"] ** 2
+            acc[2] += d["n"] * d["rms_normalized"] ** 2
+    lines = ["| covered by | nodes | dg rms error (mGal) | implied rms sigma | z |",
+             "|---|---|---|---|---|"]
+    for k in sorted(pooled_rows):
+        n, e2, z2 = pooled_rows[k]
+        rms, z = np.sqrt(e2 / n), np.sqrt(z2 / n)
+        lines.append(f"| {k} survey{'s' if k > 1 else ''} | {n} | {rms:.3f} | {rms / z:.3f} | "
+                     f"{z:.2f} |")
+    return "\n".join(lines)
+
+
+def _saved_coverage(ev: dict, runs: list[dict], work: Path) -> dict:
+    """``merged_by_coverage`` of an earlier run's first output folder."""
+    from vgrav.pipeline.campaign.evaluation import evaluate_campaign_products
+
+    w = next(r["workers"] for r in runs if r.get("seed") == ev["seed"] and "workers" in r)
+    return evaluate_campaign_products(work / f"seed{ev['seed']}-w{w}" / "products")[
+        "merged_by_coverage"]
+
+
 def _err(stats: dict) -> tuple[float, float]:
     return stats["rms"], stats["rms_normalized"]
 
@@ -247,6 +279,9 @@ def print_tables(runs_all: list[dict], evals: list[dict], workers, work: Path) -
     print("\nThe merged level (mean error over the covered nodes) against its sigma, and the "
           "ties' own level z (every member's tie deflections):\n")
     print(level_table(evals, work))
+    print("\nThe merged dg by the number of surveys whose lines cover a node, pooled over the "
+          "seeds:\n")
+    print(coverage_table(evals))
 
 
 def main() -> int:
@@ -269,6 +304,8 @@ def main() -> int:
         evals = doc["evaluations"]
         for ev in evals:
             ev.setdefault("level", _saved_level(ev, doc["runs"], args.work))
+            if "merged_by_coverage" not in ev:
+                ev["merged_by_coverage"] = _saved_coverage(ev, doc["runs"], args.work)
         workers = sorted({r["workers"] for r in doc["runs"] if "workers" in r})
         print_tables(doc["runs"], evals, workers, args.work)
         return 0

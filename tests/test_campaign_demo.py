@@ -124,6 +124,12 @@ def test_merged_map_against_truth(demo_run):
         assert ratios[-1] < 1.25, (name, ratios[-1])
     assert np.mean(ratios) < 1.0, ratios
     assert shared > 0
+    # the merged map by coverage: the nodes of every k add up to the covered nodes, and the
+    # nodes no other survey covers are those covered once
+    by = ev["merged_by_coverage"]
+    assert set(by) <= {"1", "2", "3"} and sum(v["n_nodes"] for v in by.values()) == \
+        merged["n_nodes"]
+    assert by["1"]["dg"]["rms"] is not None
 
 
 def test_evaluate_campaign_output(demo_run, capsys):
@@ -139,6 +145,8 @@ def test_evaluate_campaign_output(demo_run, capsys):
     assert "merged map error" in text and "day3 back-substituted" in text
     ev = json.loads((out / "products" / "evaluation.json").read_text())
     assert ev["merged"]["n_nodes"] >= 10 and ev["merged"]["dg"]["rms"] < 1.0
+    assert sum(v["n_nodes"] for v in ev["merged_by_coverage"].values()) == \
+        ev["merged"]["n_nodes"]
     for name in ("day1", "day2", "day3"):
         s = ev["surveys"][name]
         # the back-substituted track carries the merged field: its dg error is the map's

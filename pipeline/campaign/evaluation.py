@@ -5,7 +5,8 @@ interpolated there: the members of a simulated campaign map one field, so where 
 maps cover a node they agree (their largest difference is reported) and their mean is used.
 
 For the merged map: error statistics (:func:`vgrav.pipeline.evaluation.metrics.error_stats`:
-mean, rms, max, and z = rms(error / sigma)) over its covered nodes. For each survey: the same
+mean, rms, max, and z = rms(error / sigma)) over its covered nodes, and the same on the nodes
+exactly k surveys cover (``merged_by_coverage``). For each survey: the same
 over the survey's own covered nodes for the survey alone (its data with the campaign's prior,
 as in summary.json's ``surveys``) and for the merged map on those nodes, and the same two over
 the ``shared`` nodes (covered by this survey and at least one other).
@@ -61,6 +62,14 @@ def campaign_truth(grid, folders: list[Path]) -> tuple[dict[str, np.ndarray], fl
     return truth, spread
 
 
+def _by_coverage(product, truth: dict, mask: np.ndarray, count: np.ndarray) -> dict:
+    """The merged map's statistics on the nodes of ``mask`` that exactly k surveys cover, for
+    every k present (``{"1": ..., "2": ...}``): a stationary prior's sigma is honest on
+    average, not necessarily where few lines constrain the field (docs/campaign.md)."""
+    return {str(k): _stats(product, truth, mask & (count == k))
+            for k in range(1, int(count.max(initial=0)) + 1) if np.any(mask & (count == k))}
+
+
 def _stats(product, truth: dict, mask: np.ndarray) -> dict[str, Any]:
     out: dict[str, Any] = {"n_nodes": int(mask.sum())}
     for c in COMPONENTS:
@@ -81,6 +90,7 @@ def evaluate_campaign(result, config, folders: list[Path] | None = None) -> dict
     count = np.sum(own, axis=0)
     out: dict[str, Any] = {"truth_spread": spread,
                            "merged": _stats(product, truth, merged_mask),
+                           "merged_by_coverage": _by_coverage(product, truth, merged_mask, count),
                            "surveys": {}}
     frac = config.map.constrained_fraction
     for c, mask in zip(result.contributions, own, strict=True):
@@ -182,9 +192,12 @@ def evaluate_campaign_products(products_dir: Path) -> dict[str, Any]:
     truth, spread = campaign_truth(grid, list(folders.values()))
     has_truth = np.isfinite(truth["dg"])
     covered = covered_nodes(grid, line_xy) if line_xy else np.ones(grid.n_nodes, bool)
+    mask = covered & constrained & has_truth
     out: dict[str, Any] = {"campaign": summary.get("campaign"), "truth_spread": spread,
-                           "merged": _stats(product, truth, covered & constrained & has_truth),
-                           "surveys": {}}
+                           "merged": _stats(product, truth, mask), "surveys": {}}
+    if line_xy:
+        count = np.sum([covered_nodes(grid, [xy]) for xy in line_xy], axis=0)
+        out["merged_by_coverage"] = _by_coverage(product, truth, mask, count)
     for name, folder in folders.items():
         prod = surveys_dir / name / "products"
         if not (prod / "summary.json").is_file():
