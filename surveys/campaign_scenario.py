@@ -182,7 +182,6 @@ def shared_random_field(members, field_seed: int, duration_scale: float = 1.0) -
     field_seed : int
     duration_scale : float
     """
-    from vgrav.surveys.scenario_sections import Prism
     from vgrav.surveys.simulate import random_streams
     from vgrav.surveys.trajectory import planned_line_extent
     from vgrav.surveys.truth_field import random_prisms
@@ -192,11 +191,8 @@ def shared_random_field(members, field_seed: int, duration_scale: float = 1.0) -
         return list(members)
     ext = np.array([planned_line_extent(sc.scaled(duration_scale)) for _, _, sc in members])
     union = (ext[:, 0].min(), ext[:, 1].max(), ext[:, 2].min(), ext[:, 3].max())
-    drawn = random_prisms(base, random_streams(field_seed)["field"], union)
-    prisms = tuple(base.field.prism) + tuple(
-        Prism(east_min=float(p[0]), east_max=float(p[1]), north_min=float(p[2]),
-              north_max=float(p[3]), top=float(p[4]), bottom=float(p[5]), density=float(p[6]))
-        for p in drawn)
+    prisms = (*base.field.prism,
+              *random_prisms(base, random_streams(field_seed)["field"], union))
     return [(name, seed, sc.replace(field={"prism": prisms, "random": {"count": 0}}))
             for name, seed, sc in members]
 

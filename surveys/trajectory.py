@@ -285,9 +285,7 @@ class Trajectory:
 
     def line_extent(self, margin: float = 0.0) -> tuple[float, float, float, float]:
         """(east_min, east_max, north_min, north_max) of the planned lines plus ``margin``."""
-        pts = np.array([p for ln in self.lines for p in (ln.start, ln.end)])
-        return (pts[:, 0].min() - margin, pts[:, 0].max() + margin,
-                pts[:, 1].min() - margin, pts[:, 1].max() + margin)
+        return _lines_extent(self.lines, margin)
 
     def tangent_to_geodetic(self, east, north, h):
         """Geodetic lat, lon of tangent-plane points (east, north) at ellipsoidal height h."""
@@ -358,12 +356,17 @@ def _plan_lines(sc) -> list[Line]:
     return xs + tacks
 
 
+def _lines_extent(lines, margin: float = 0.0) -> tuple[float, float, float, float]:
+    pts = np.array([p for ln in lines for p in (ln.start, ln.end)])
+    return (pts[:, 0].min() - margin, pts[:, 0].max() + margin,
+            pts[:, 1].min() - margin, pts[:, 1].max() + margin)
+
+
 def planned_line_extent(sc) -> tuple[float, float, float, float]:
     """(east_min, east_max, north_min, north_max) of scenario ``sc``'s planned lines (m, the
     tangent plane of the area centre), without building the trajectory: what
     :meth:`Trajectory.line_extent` gives once it is built."""
-    pts = np.array([p for ln in _plan_lines(sc) for p in (ln.start, ln.end)])
-    return (pts[:, 0].min(), pts[:, 0].max(), pts[:, 1].min(), pts[:, 1].max())
+    return _lines_extent(_plan_lines(sc))
 
 
 def build_trajectory(sc, rng: np.random.Generator, sea=None) -> Trajectory:

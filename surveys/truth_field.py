@@ -46,6 +46,7 @@ from vgrav.factors.earth.geodesy import (
 )
 from vgrav.factors.earth.normal_gravity import normal_gravity_ecef
 from vgrav.factors.earth.water import water_layer_gradient
+from vgrav.surveys.scenario_sections import Prism
 
 __all__ = ["TruthField", "prism_gravity_tangent", "prism_potential_tangent", "random_prisms"]
 
@@ -143,7 +144,7 @@ def prism_potential_tangent(e, n, u, prisms, density) -> np.ndarray:
     return (G_NEWTON * out).reshape(shape)
 
 
-def random_prisms(sc, rng: np.random.Generator, extent=None) -> list[list[float]]:
+def random_prisms(sc, rng: np.random.Generator, extent=None) -> list[Prism]:
     """The ``[field.random]`` prisms of scenario ``sc``, drawn by ``rng``.
 
     Centres uniform within ``extent`` = (east_min, east_max, north_min, north_max) (m, the
@@ -152,8 +153,9 @@ def random_prisms(sc, rng: np.random.Generator, extent=None) -> list[list[float]
 
     Returns
     -------
-    list of [east_min, east_max, north_min, north_max, top, bottom, density]
-        Depths below the mean sea surface (m), density contrast (kg/m^3).
+    list of Prism
+        As ``[[field.prism]]`` tables: depths below the mean sea surface (m), density
+        contrast (kg/m^3).
     """
     r = sc.field.random
     e0, e1, n0, n1 = extent if extent is not None else (0.0, 0.0, 0.0, 0.0)
@@ -163,8 +165,10 @@ def random_prisms(sc, rng: np.random.Generator, extent=None) -> list[list[float]
         cn = rng.uniform(n0 - r.extent, n1 + r.extent)
         we, wn, th = rng.uniform(r.size_min, r.size_max, 3)
         top = sc.area.water_depth + rng.uniform(r.depth_min, r.depth_max)
-        out.append([ce - we / 2, ce + we / 2, cn - wn / 2, cn + wn / 2, top, top + th,
-                    rng.normal(0.0, r.density_sigma)])
+        out.append(Prism(east_min=float(ce - we / 2), east_max=float(ce + we / 2),
+                         north_min=float(cn - wn / 2), north_max=float(cn + wn / 2),
+                         top=float(top), bottom=float(top + th),
+                         density=float(rng.normal(0.0, r.density_sigma))))
     return out
 
 
@@ -224,8 +228,7 @@ class TruthField:
         ``extent`` = (east_min, east_max, north_min, north_max) of the line pattern."""
         f = sc.field
         prisms = [[p.east_min, p.east_max, p.north_min, p.north_max, p.top, p.bottom,
-                   p.density] for p in f.prism]
-        prisms += random_prisms(sc, rng, extent)
+                   p.density] for p in (*f.prism, *random_prisms(sc, rng, extent))]
         spheres = [[m.east, m.north, m.depth, m.radius, m.density] for m in f.point_mass]
         return cls(ellipsoid=sc.scenario.ellipsoid, lat0=sc.area.lat, lon0=sc.area.lon,
                    ssh=sc.scenario.sea_surface_height, water_density=sc.scenario.water_density,

@@ -184,7 +184,7 @@ def test_random_prisms_are_drawn_once_for_the_campaign():
     # each member alone would draw its own prisms from its own seed around its own pattern
     own = [random_prisms(sc, random_streams(seed)["field"], planned_line_extent(sc))
            for _, seed, sc in cs.members]
-    assert not np.allclose(own[0], own[1])
+    assert own[0] != own[1]
     shared = shared_random_field(cs.members, 5)
     fields = [sc.field for _, _, sc in shared]
     assert all(f == fields[0] and f.random.count == 0 for f in fields)
