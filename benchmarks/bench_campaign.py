@@ -124,18 +124,13 @@ def add_last(folder: Path, out: Path, workers: int, *, tracks: bool) -> dict:
 def campaign_tie_level_z(folder: Path) -> dict | None:
     """The ties' own level z of a simulated campaign: the mean over every member's tie
     deflections of (declared - true), over the sigma of that mean (bench_tie_levels)."""
-    import tomllib
-
-    import pandas as pd
-    from bench_tie_levels import mean_error_z, tie_errors
+    from bench_tie_levels import mean_error_z, survey_tie_errors
 
     from vgrav.pipeline.campaign.spec import load_campaign
 
     errors, sigmas = {"xi": [], "eta": []}, []
     for member in load_campaign([folder]).members.values():
-        doc = tomllib.loads((member / "survey.toml").read_text(encoding="utf-8"))
-        e, s = tie_errors(doc.get("gravity_tie", []),
-                          pd.read_csv(member / "truth" / "track_field.csv"))
+        e, s = survey_tie_errors(member)
         for c in errors:
             errors[c] += e[c]
         sigmas += s
@@ -199,13 +194,17 @@ def coverage_table(evals: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _first_products(ev: dict, runs: list[dict], work: Path) -> Path:
+    """The products folder of the first run of an evaluation's seed (the one evaluated)."""
+    w = next(r["workers"] for r in runs if r.get("seed") == ev["seed"] and "workers" in r)
+    return work / f"seed{ev['seed']}-w{w}" / "products"
+
+
 def _saved_coverage(ev: dict, runs: list[dict], work: Path) -> dict:
     """``merged_by_coverage`` of an earlier run's first output folder."""
     from vgrav.pipeline.campaign.evaluation import evaluate_campaign_products
 
-    w = next(r["workers"] for r in runs if r.get("seed") == ev["seed"] and "workers" in r)
-    return evaluate_campaign_products(work / f"seed{ev['seed']}-w{w}" / "products")[
-        "merged_by_coverage"]
+    return evaluate_campaign_products(_first_products(ev, runs, work))["merged_by_coverage"]
 
 
 def _err(stats: dict) -> tuple[float, float]:
@@ -215,8 +214,7 @@ def _err(stats: dict) -> tuple[float, float]:
 def _saved_level(ev: dict, runs: list[dict], work: Path) -> dict:
     """The merged level of an earlier run's first output folder (summary.json) with the
     mean error of its evaluation."""
-    w = next(r["workers"] for r in runs if r.get("seed") == ev["seed"] and "workers" in r)
-    summary = json.loads((work / f"seed{ev['seed']}-w{w}" / "products" / "summary.json")
+    summary = json.loads((_first_products(ev, runs, work) / "summary.json")
                          .read_text(encoding="utf-8"))
     return {c: {"error": ev["merged"][c]["mean"],
                 "sigma": summary["field_model"]["level"][c]["sigma"]} for c in COMPONENTS}

@@ -71,6 +71,14 @@ def tie_errors(ties: Sequence[dict], truth_track: pd.DataFrame
     return errors, sigmas
 
 
+def survey_tie_errors(folder: Path) -> tuple[dict[str, list[float]], list[float]]:
+    """:func:`tie_errors` of a simulated survey folder (its survey.toml ties and
+    truth/track_field.csv)."""
+    doc = tomllib.loads((folder / "survey.toml").read_text(encoding="utf-8"))
+    return tie_errors(doc.get("gravity_tie", []),
+                      pd.read_csv(folder / "truth" / "track_field.csv"))
+
+
 def mean_error_z(errors: dict[str, list[float]], sigmas: list[float]) -> dict | None:
     """The mean of independent errors over the sigma of that mean (sqrt(sum sigma_i^2) / n),
     per component: ``{"xi": z, "eta": z, "n": count}``; None without errors."""
@@ -97,13 +105,11 @@ def table(consistency: dict, surveys: Path, method: str = "joint") -> str:
         n_ties = set()
         for r in sorted((r for r in records if r["scenario"] == scenario),
                         key=lambda r: r["seed"]):
-            folder = survey_folder(surveys, scenario, r["seed"])
             try:
-                doc = tomllib.loads((folder / "survey.toml").read_text())
-                track = pd.read_csv(folder / "truth" / "track_field.csv")
+                z = mean_error_z(*survey_tie_errors(survey_folder(surveys, scenario,
+                                                                  r["seed"])))
             except OSError:
                 continue
-            z = tie_level_z(doc.get("gravity_tie", []), track)
             if z is None:
                 continue
             n_ties.add(z["n"])
