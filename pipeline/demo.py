@@ -34,18 +34,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from vgrav.pipeline import evaluate as evaluate_cmd
-    from vgrav.pipeline.run import EXIT_NOT_CONVERGED, run_survey
-    from vgrav.pipeline.solution import SolveFailed
-    from vgrav.surveys.simulate import simulate
-
     if args.campaign:
         return _campaign(args)
     from vgrav.pipeline.staged import kernel_warmup
 
     t0 = time.perf_counter()
-    # on a first run numba compiles the line values' kernels meanwhile (the run's defaults)
+    # on a first run numba compiles the line values' kernels meanwhile (the run's defaults);
+    # forked before the imports below, which take 2 s of the first run's compiling time
     kernel_warmup.start()
+    from vgrav.pipeline import evaluate as evaluate_cmd
+    from vgrav.pipeline.run import EXIT_NOT_CONVERGED, run_survey
+    from vgrav.pipeline.solution import SolveFailed
+    from vgrav.surveys.simulate import simulate
+
     survey_dir = args.workdir / Path(str(args.scenario)).stem
     print(f"[1/3] simulating {args.scenario} into {survey_dir} ...", flush=True)
     res = simulate(args.scenario, survey_dir, seed=args.seed, overwrite=True)

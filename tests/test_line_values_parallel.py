@@ -131,6 +131,44 @@ def test_a_dead_kernel_warmup_does_not_hold_the_stage(small, monkeypatch):
     proc.join(5.0)
 
 
+def test_assist_compiles_what_the_warmup_has_not_reached(small, monkeypatch):
+    """While the parent waits, it compiles the warm-up's last kernels, back to (not including)
+    the one the warm-up compiles now; nothing once the warm-up has ended, its counter is at
+    the end, or the awaited result is there."""
+    import multiprocessing as mp
+    import time
+
+    from vgrav.pipeline.staged import kernel_warmup as kw
+
+    monkeypatch.setattr(kw, "_active", None)
+    monkeypatch.setattr(kw, "_progress", None)
+    assert kw.assist() == []                    # no warm-up
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=time.sleep, args=(60,), daemon=True)  # a warm-up still busy
+    proc.start()
+    send.close()
+    try:
+        paths = tuple(kw.KERNELS)
+        counter = ctx.Value("i", 0, lock=False)
+        monkeypatch.setattr(kw, "_active", [(proc, recv)])
+        monkeypatch.setattr(kw, "_progress", [(paths, counter)])
+        assert kw.assist(stop=lambda: True) == []
+        counter.value = len(paths) - 1
+        assert kw.assist() == []                # it compiles the last one itself
+        counter.value = 2
+        assert kw.assist() == list(paths[:2:-1])  # from the end back to index 3
+        for path in paths[3:]:
+            assert kw.signature(kw.KERNELS[path]) in kw._dispatcher(path).signatures
+        counter.value = 0
+        calls = []
+        assert kw.assist(stop=lambda: calls.append(1) or len(calls) > 1) == [paths[-1]]
+    finally:
+        proc.kill()
+        proc.join(5.0)
+    assert kw.assist() == []                    # the warm-up's pipe has ended
+
+
 def test_no_fork_from_a_thread(small):
     """A fork copies only the calling thread: from a thread other than the main one (a
     threaded dask worker) the raw stage runs in the process, where it gives the same values

@@ -25,7 +25,7 @@ import logging
 import os
 import time
 
-__all__ = ["KERNELS", "codes", "compile_kernels", "signature", "start", "wait"]
+__all__ = ["KERNELS", "assist", "codes", "compile_kernels", "signature", "start", "wait"]
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +55,10 @@ GROUPS: tuple[tuple[str, ...], ...] = (
 #: the warm-ups of this process tree: [(process, read end of its pipe)], or None. A pipe ends
 #: when its warm-up process does, however it ends, so a wait can never outlive it.
 _active = None
+
+#: each warm-up's kernels and how many of them it has compiled so far (a shared counter that
+#: the warm-up raises after each): [(paths, counter)], or None. :func:`assist` reads it.
+_progress = None
 
 
 def signature(codes: str) -> tuple:
@@ -92,19 +96,22 @@ def _dispatcher(path: str):
     return getattr(importlib.import_module(module), name)
 
 
-def compile_kernels(paths=None) -> list[str]:
+def compile_kernels(paths=None, progress=None) -> list[str]:
     """Compile (or load from numba's cache) the kernels ``paths`` (default: all of
-    :data:`KERNELS`); the names of those that failed (their real first call compiles them)."""
+    :data:`KERNELS`); the names of those that failed (their real first call compiles them).
+    ``progress``: a shared counter raised by one after each kernel."""
     failed = []
     for path in paths if paths is not None else KERNELS:
         try:
             _dispatcher(path).compile(signature(KERNELS[path]))
         except Exception:  # a warm-up is an optimisation: never a failure of the run
             failed.append(path)
+        if progress is not None:
+            progress.value += 1
     return failed
 
 
-def _main(send, paths) -> None:
+def _main(send, paths, progress=None) -> None:
     # quiet: the parent owns the terminal; numba's "cannot cache" warning is the parent's too
     import warnings
 
@@ -113,7 +120,7 @@ def _main(send, paths) -> None:
     os.dup2(devnull, 2)
     warnings.simplefilter("ignore")
     try:
-        send.send(compile_kernels(paths))
+        send.send(compile_kernels(paths, progress))
     finally:
         send.close()
 
@@ -121,7 +128,7 @@ def _main(send, paths) -> None:
 def start(enabled: bool = True) -> None:
     """Fork the warm-up process unless one runs already, ``enabled`` is false, the machine has
     one core, fork is unavailable, or this is a daemonic process (a dask worker)."""
-    global _active
+    global _active, _progress
     from vgrav.pipeline.forking import flush_standard_streams, fork_context
 
     if _active is not None or not enabled or (os.cpu_count() or 1) < 2:
@@ -130,10 +137,11 @@ def start(enabled: bool = True) -> None:
     if ctx is None:
         return
     flush_standard_streams()
-    started = []
+    started, progress = [], []
     for paths in GROUPS if (os.cpu_count() or 1) >= 3 else (tuple(KERNELS),):
         recv, send = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_main, args=(send, paths), daemon=True,
+        counter = ctx.Value("i", 0, lock=False)  # one writer (the warm-up), readers only
+        proc = ctx.Process(target=_main, args=(send, paths, counter), daemon=True,
                            name="vgrav-kernel-warmup")
         try:
             proc.start()
@@ -144,8 +152,9 @@ def start(enabled: bool = True) -> None:
             break
         send.close()  # only the warm-up holds the write end: its exit ends the pipe
         started.append((proc, recv))
+        progress.append((paths, counter))
     if started:
-        _active = started
+        _active, _progress = started, progress
         log.debug("kernel warm-up: compiling the line-value kernels in process(es) %s",
                   ", ".join(str(p.pid) for p, _ in started))
 
@@ -162,3 +171,33 @@ def wait(timeout: float = 300.0) -> float:
         except (OSError, ValueError):  # a closed pipe: nothing to wait for
             pass
     return time.perf_counter() - t0
+
+
+def assist(stop=None) -> list[str]:
+    """Compile here, into numba's cache, the kernels a running warm-up has not reached yet,
+    from the last of its list backwards, while this process would otherwise wait (the parent
+    of ``vgrav run`` waiting for the raw stage's child); the kernels compiled.
+
+    On two cores the one warm-up compiles the filter's kernel (the longest) first and the
+    others after it, while the parent compiles and runs its own work; once the parent waits,
+    its core is free for the warm-up's last kernels, which the warm-up (and the raw stage's
+    child) then load from the cache. A kernel the warm-up has started is left to it.
+    ``stop()`` true ends the assistance between two kernels (the awaited result is there).
+    """
+    if _progress is None:
+        return []
+    done = []
+    for (_proc, conn), (paths, counter) in zip(_active, _progress, strict=True):
+        for index in range(len(paths) - 1, -1, -1):
+            try:
+                ended = conn.poll(0)
+            except (OSError, ValueError):
+                ended = True
+            # the kernel the warm-up compiles now (or has compiled) is at index counter.value
+            if ended or index <= counter.value or (stop is not None and stop()):
+                break
+            if not compile_kernels((paths[index],)):
+                done.append(paths[index])
+    if done:
+        log.debug("kernel warm-up: compiled %s here while waiting", ", ".join(done))
+    return done

@@ -154,6 +154,11 @@ class RawStage:
         """(nav, raw, filter seconds); waits for the child (re-logging its records), or
         computes here if there is none or it failed."""
         if self._proc is not None:
+            from vgrav.pipeline.staged import kernel_warmup
+
+            # a first run: the child may still wait for the warm-up's kernels, and this
+            # process has nothing else to do; the child is done when its pipe is readable
+            kernel_warmup.assist(stop=lambda: self._conn.poll(0))
             try:
                 status, payload, records = _receive(self._conn)
             except (EOFError, OSError) as exc:
