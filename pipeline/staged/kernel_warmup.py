@@ -9,7 +9,8 @@ compiled them. :func:`start` forks a process at the very start of ``vgrav run`` 
 argument types recorded here, into numba's on-disk cache; the raw stage's child waits for it
 (:func:`wait`) and then loads the compiled code instead of compiling it again. The filter's
 kernel (the longest) and the others compile in two processes where there are three cores or
-more (:data:`GROUPS`).
+more (:data:`GROUPS`); with two, the parent compiles the warm-up's last kernels itself once it
+waits for the raw stage (:func:`assist`).
 
 With a warm cache every compile is a cache load (well under a second). Where the cache cannot be
 written (a read-only install without a writable ``NUMBA_CACHE_DIR``) the warm-up's work is lost
