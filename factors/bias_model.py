@@ -36,14 +36,24 @@ Why the cross-axis terms matter for gravity:
   axis' tilt towards y (41 +- 3 arcsec, true 8.7). Their split with the constant bias rests
   on the priors.
 
-and between epochs (exact discretisation of the first-order Gauss-Markov process)::
+and between epochs, with ``dt = t_{j+1} - t_j``::
 
-    r = [ (b_{j+1} - c - d (t_{j+1} - t0)) - phi (b_j - c - d (t_j - t0)) ] / q,
-    phi = exp(-(t_{j+1} - t_j) / tau),   q**2 = s**2 (1 - phi**2) + w**2 (t_{j+1} - t_j)
+    r = [ (b_{j+1} - c - d (t_{j+1} - t0)) - phi (b_j - c - d (t_j - t0)) ] / q
 
-With ``w = 0`` this is the Gauss-Markov discretisation, with ``s = 0`` that of the random walk;
-with both, the random walk's increment is added to the Gauss-Markov step's (the sum is what the
-IMU factors see; over a 60 s epoch the difference is below 1e-3 of q for tau >= 1 h). While the
+- no random walk (``w = 0``): the exact discretisation of the Gauss-Markov process,
+  ``phi = exp(-dt / tau)``, ``q**2 = s**2 (1 - phi**2)``;
+- a random walk that reaches the Gauss-Markov sigma within one correlation time
+  (``w**2 tau >= s**2``; ``s = 0`` included): a random walk, ``phi = 1``, whose steps hold both
+  terms' increments, ``q**2 = w**2 dt + 2 s**2 (1 - exp(-dt / tau))`` (exact for one step;
+  beyond ``tau`` the Gauss-Markov part then grows like a random walk, an overstatement of a
+  term the random walk dominates there). A ``phi`` below 1 would hold the random walk within
+  ``w sqrt(tau / 2)`` of ``c + d t``: 1.4 mGal for the default 2 mGal/sqrt(h) and 1 h, where
+  the declared walk wanders 2.8 mGal in 2 h and 5.7 mGal in 8 h (the knot fit's
+  ``field_prior.bias_covariance`` and the filter take the walk as such);
+- a Gauss-Markov term that dominates (``w**2 tau < s**2``): its exact step with the random
+  walk's increment added, ``q**2 = s**2 (1 - phi**2) + w**2 dt``.
+
+While the
 vehicle is level f_j is nearly constant (-g on z), so the vertical scale error and the constant
 bias merge there; ties at other attitudes, depths or latitudes, and turns, separate them a
 little.
@@ -65,11 +75,20 @@ __all__ = ["TRIAD_ERROR_INDEX", "bias_chain_family", "bias_initial_family", "err
 TRIAD_ERROR_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 
+def _random_walk_dominant(tau: np.ndarray, sigma: np.ndarray,
+                         random_walk: np.ndarray) -> np.ndarray:
+    """Per axis: the random walk reaches the Gauss-Markov sigma within one correlation time
+    (``w**2 tau >= s**2``, ``w > 0``), so the chain is a random walk (module docstring)."""
+    return (random_walk > 0) & (random_walk**2 * tau >= sigma**2)
+
+
 def _phi_q(dt: np.ndarray, tau: np.ndarray, sigma: np.ndarray, random_walk: np.ndarray):
-    phi = np.exp(-dt[:, None] / tau[None, :])
-    # 1 - phi^2 via expm1 keeps precision when dt << tau
-    q2 = sigma[None, :] ** 2 * -np.expm1(-2.0 * dt[:, None] / tau[None, :])
-    q = np.sqrt(q2 + random_walk[None, :] ** 2 * dt[:, None])
+    walk = _random_walk_dominant(tau, sigma, random_walk)[None, :]
+    x = dt[:, None] / tau[None, :]
+    # 1 - exp(-x) via expm1 keeps precision when dt << tau
+    gm_step = sigma[None, :] ** 2 * np.where(walk, -2.0 * np.expm1(-x), -np.expm1(-2.0 * x))
+    phi = np.where(walk, 1.0, np.exp(-x))
+    q = np.sqrt(gm_step + random_walk[None, :] ** 2 * dt[:, None])
     return phi, q
 
 

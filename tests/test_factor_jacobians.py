@@ -334,6 +334,51 @@ def test_bias_model_drift_is_referenced_to_the_first_sample():
     np.testing.assert_allclose(r1, r0, rtol=1e-12, atol=1e-12)
 
 
+def _chain_variance(t, tau, sigma, rw):
+    """Prior variance of each epoch's bias (every axis) given the first, under the chain rows
+    alone (c and d held at zero)."""
+    n = t.size
+    pairs = np.column_stack([np.arange(n - 1), np.arange(1, n)])
+    est = Estimate(rot_eb=np.zeros((0, 3, 3)), pos_e=np.zeros((0, 3)), vel_e=np.zeros((0, 3)),
+                   bias=np.zeros((n, 6)), grav_e=np.zeros((0, 3)), bias_model=np.zeros(12))
+    jac = bias_chain_family(t, pairs, tau, sigma, rw).evaluate(est).jacobians
+    out = np.empty((n, 6))
+    for a in range(6):  # one axis at a time: the rows are diagonal in the axes
+        h = np.zeros((n, n))
+        for k, (i, j) in enumerate(pairs):
+            row = np.zeros(n)
+            row[i], row[j] = jac[0][k, a, a], jac[1][k, a, a]
+            h += np.outer(row, row)
+        cov = np.linalg.inv(h[1:, 1:])        # the first epoch given
+        out[0, a], out[1:, a] = 0.0, np.diag(cov)
+    return out
+
+
+def test_bias_chain_prior_is_the_declared_process():
+    """The chain's prior of b(T) - b(0) is the declared process's, over 8 h of 60 s epochs:
+    a random walk wanders as w^2 T (not within w sqrt(tau / 2) of c + d t), a Gauss-Markov term
+    alone as its exact 2 s^2 (1 - exp(-T / tau)) ... here given b(0): s^2 (1 - exp(-2 T / tau)),
+    and both together at least as the exact sum, by one epoch exactly."""
+    t = np.arange(0.0, 8 * 3600.0 + 1.0, 60.0)
+    tau = np.full(6, 3600.0)
+    mgal, per_sqrt_h = 1e-5, 1e-5 / 60.0
+    # the default survey: a 2 mGal/sqrt(h) walk and a negligible Gauss-Markov term
+    var = _chain_variance(t, tau, np.full(6, 1e-3 * mgal), np.full(6, 2.0 * per_sqrt_h))
+    np.testing.assert_allclose(var[-1], (2.0 * per_sqrt_h) ** 2 * t[-1], rtol=1e-6)
+    # a gravimeter: Gauss-Markov only
+    s = 0.2 * mgal
+    var = _chain_variance(t, tau, np.full(6, s), np.zeros(6))
+    np.testing.assert_allclose(var[:, 2], s**2 * -np.expm1(-2.0 * t / 3600.0), rtol=1e-9)
+    # both, the walk dominant: one epoch exact, T at least the exact sum and at most the walk
+    # with the Gauss-Markov's increments as white ones
+    s, w = 0.5 * mgal, 10.0 * per_sqrt_h
+    var = _chain_variance(t, tau, np.full(6, s), np.full(6, w))
+    exact = w**2 * t + 2.0 * s**2 * -np.expm1(-t / 3600.0)
+    np.testing.assert_allclose(var[1], exact[1], rtol=1e-9)
+    assert np.all(var[-1] >= exact[-1] * (1 - 1e-9))
+    assert np.all(var[-1] <= (w**2 + 2.0 * s**2 / 3600.0) * t[-1] * (1 + 1e-9))
+
+
 def test_robust_weights_follow_loss_derivative():
     r = np.array([0.1, 1.0, 3.0, 10.0])
     for loss in (RobustLoss("huber"), RobustLoss("cauchy", k=2.5)):
