@@ -40,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     # on a first run numba compiles the line values' kernels meanwhile (the run's defaults);
-    # forked before the imports below, which take 2 s of the first run's compiling time
+    # forked before the imports below (about 2 s), so that the compiling starts at once
     kernel_warmup.start()
     from vgrav.pipeline import evaluate as evaluate_cmd
     from vgrav.pipeline.run import EXIT_NOT_CONVERGED, run_survey
