@@ -167,11 +167,17 @@ def wait(timeout: float = 300.0) -> float:
         return 0.0
     t0 = time.perf_counter()
     for _proc, conn in _active:
-        try:  # True on its message or on the end of the pipe
-            conn.poll(max(timeout - (time.perf_counter() - t0), 0.0))
-        except (OSError, ValueError):  # a closed pipe: nothing to wait for
-            pass
+        _ended(conn, max(timeout - (time.perf_counter() - t0), 0.0))
     return time.perf_counter() - t0
+
+
+def _ended(conn, timeout: float = 0.0) -> bool:
+    """Whether a warm-up's pipe holds its result or has ended, waiting up to ``timeout`` s
+    (a closed pipe counts as ended: nothing to wait for). Nothing is read."""
+    try:
+        return conn.poll(timeout)
+    except (OSError, ValueError):
+        return True
 
 
 def assist(stop=None) -> list[str]:
@@ -190,12 +196,8 @@ def assist(stop=None) -> list[str]:
     done = []
     for (_proc, conn), (paths, counter) in zip(_active, _progress, strict=True):
         for index in range(len(paths) - 1, -1, -1):
-            try:
-                ended = conn.poll(0)
-            except (OSError, ValueError):
-                ended = True
             # the kernel the warm-up compiles now (or has compiled) is at index counter.value
-            if ended or index <= counter.value or (stop is not None and stop()):
+            if _ended(conn) or index <= counter.value or (stop is not None and stop()):
                 break
             if not compile_kernels((paths[index],)):
                 done.append(paths[index])
