@@ -31,6 +31,7 @@ from vgrav.factors.sea_level import SeaLevelModel, sea_level_families
 from vgrav.factors.state import A, B, C, Estimate, F, G, L, M, Q, S, V, W, X
 from vgrav.factors.state import K as KS
 from vgrav.factors.tie_factor import deflection_tie_family, gravity_tie_family
+from vgrav.pipeline.joint.field_prior import bias_covariance
 
 ELL = get_ellipsoid("PZ-90.11")
 K = 4
@@ -354,26 +355,39 @@ def _chain_variance(t, tau, sigma, rw):
     return out
 
 
+def _declared_variance(t, sigma, rw, tau):
+    """The declared process's variance of b(t) - b(0), and of b(t) given b(0), at times ``t``
+    (from 0), from the knot fit's exact covariance of it (field_prior.bias_covariance: the walk
+    from 0, the Gauss-Markov term stationary; no constant, no drift)."""
+    c = bias_covariance(t, 0.0, 0.0, rw, sigma, tau)
+    increment = np.diag(c) + c[0, 0] - 2.0 * c[0]
+    given = np.diag(c) - (c[0] ** 2 / c[0, 0] if c[0, 0] > 0 else 0.0)
+    return increment, given
+
+
 def test_bias_chain_prior_is_the_declared_process():
-    """The chain's prior of b(T) - b(0) is the declared process's, over 8 h of 60 s epochs:
-    a random walk wanders as w^2 T (not within w sqrt(tau / 2) of c + d t), a Gauss-Markov term
-    alone as its exact 2 s^2 (1 - exp(-T / tau)) ... here given b(0): s^2 (1 - exp(-2 T / tau)),
-    and both together at least as the exact sum, by one epoch exactly."""
+    """The chain's prior of b(T) - b(0) is the declared process's (as the knot fit takes it),
+    over 8 h of 60 s epochs: a random walk wanders as w^2 T (not within w sqrt(tau / 2) of
+    c + d t), a Gauss-Markov term alone as its exact variance given b(0), and both together at
+    least as the exact sum, by one epoch exactly."""
     t = np.arange(0.0, 8 * 3600.0 + 1.0, 60.0)
     tau = np.full(6, 3600.0)
     mgal, per_sqrt_h = 1e-5, 1e-5 / 60.0
     # the default survey: a 2 mGal/sqrt(h) walk and a negligible Gauss-Markov term
-    var = _chain_variance(t, tau, np.full(6, 1e-3 * mgal), np.full(6, 2.0 * per_sqrt_h))
-    np.testing.assert_allclose(var[-1], (2.0 * per_sqrt_h) ** 2 * t[-1], rtol=1e-6)
+    s, w = 1e-3 * mgal, 2.0 * per_sqrt_h
+    var = _chain_variance(t, tau, np.full(6, s), np.full(6, w))
+    exact, _ = _declared_variance(t, s, w, 3600.0)
+    np.testing.assert_allclose(var[-1], exact[-1], rtol=1e-6)
     # a gravimeter: Gauss-Markov only
     s = 0.2 * mgal
     var = _chain_variance(t, tau, np.full(6, s), np.zeros(6))
-    np.testing.assert_allclose(var[:, 2], s**2 * -np.expm1(-2.0 * t / 3600.0), rtol=1e-9)
+    _, given = _declared_variance(t, s, 0.0, 3600.0)
+    np.testing.assert_allclose(var[:, 2], given, rtol=1e-9, atol=1e-30)
     # both, the walk dominant: one epoch exact, T at least the exact sum and at most the walk
     # with the Gauss-Markov's increments as white ones
     s, w = 0.5 * mgal, 10.0 * per_sqrt_h
     var = _chain_variance(t, tau, np.full(6, s), np.full(6, w))
-    exact = w**2 * t + 2.0 * s**2 * -np.expm1(-t / 3600.0)
+    exact, _ = _declared_variance(t, s, w, 3600.0)
     np.testing.assert_allclose(var[1], exact[1], rtol=1e-9)
     assert np.all(var[-1] >= exact[-1] * (1 - 1e-9))
     assert np.all(var[-1] <= (w**2 + 2.0 * s**2 / 3600.0) * t[-1] * (1 + 1e-9))
