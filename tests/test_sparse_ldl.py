@@ -9,7 +9,13 @@ import scipy.sparse as sp
 
 from vgrav.factors.batch import FactorFamily, Linearization, RobustLoss, stack_keys
 from vgrav.pipeline.joint import linear_system
-from vgrav.pipeline.joint.covariance import _path_columns, selected_covariance, selected_inverse
+from vgrav.pipeline.joint.covariance import (
+    _border_rows_of_inverse,
+    _path_columns,
+    border_inverse,
+    selected_covariance,
+    selected_inverse,
+)
 from vgrav.pipeline.joint.linear_system import (
     ColumnLayout,
     LinearSystem,
@@ -159,6 +165,32 @@ def test_selected_inverse_and_paths_on_ldl_factor(rng, shape):
     joint = ((w.T / fac.d[rows]) @ w) * s[pick][:, None] * s[pick][None, :]
     np.testing.assert_allclose(joint, inv_dense[np.ix_(pick, pick)], rtol=1e-7,
                                atol=1e-9 * np.abs(inv_dense).max())
+
+
+def test_border_inverse_and_its_rows_in_every_column(rng):
+    """The dense border's block of the inverse, and chosen border rows of the inverse in every
+    column before the border (also where the factor has no entry: the light columns), against
+    the dense inverse."""
+    h = _arrow(rng)
+    n = h.shape[0]
+    perm = np.arange(n)
+    fac = ldl_factor(h, perm)
+    nb, zbb = border_inverse(fac.lp, fac.li, fac.lx, fac.d)
+    assert nb == n - dense_border(np.diff(fac.lp)) and zbb.shape == (n - nb, n - nb)
+    s = fac.scale
+    inv_dense = np.linalg.inv(h.toarray())
+    tol = 1e-9 * np.abs(inv_dense).max()
+    np.testing.assert_allclose(zbb * s[nb:, None] * s[None, nb:], inv_dense[nb:, nb:],
+                               rtol=1e-8, atol=tol)
+    sel = np.array([nb, nb + 7, n - 1])
+    r = _border_rows_of_inverse(nb, fac.lp, fac.li, fac.lx, zbb, sel)
+    np.testing.assert_allclose(r * s[:nb, None] * s[sel][None, :], inv_dense[:nb, sel],
+                               rtol=1e-7, atol=tol)
+    # the light columns reach few border rows: most of these entries are off the pattern
+    on = np.zeros((nb, sel.size), bool)
+    for j in range(nb):
+        on[j] = np.isin(sel, fac.li[fac.lp[j]:fac.lp[j + 1]])
+    assert (~on).sum() > 100
 
 
 def _family(keys, jac_slots, residual, loss: RobustLoss):

@@ -89,7 +89,22 @@ def _entry(indptr, indices, zval, zdiag, a, b):
     return np.nan
 
 
-def selected_inverse(n, indptr, indices, lval, d):
+def border_inverse(indptr, indices, lval, d) -> tuple[int, np.ndarray]:
+    """The dense trailing border of a factor (:func:`~vgrav.pipeline.joint.sparse_ldl.dense_border`)
+    and its part of the inverse, ``Z_BB = L_BB^-T D_B^-1 L_BB^-1`` (the border's rows and
+    columns of ``A^-1``); returns (its first column, ``Z_BB``), (n, an empty array) if none."""
+    counts = np.diff(indptr)
+    m = dense_border(counts)
+    nb = counts.size - m
+    zbb = np.zeros((m, m))
+    if m:
+        inv_l = solve_triangular(trailing_block(indptr, indices, lval, m), np.eye(m),
+                                 lower=True, unit_diagonal=True)
+        zbb = (inv_l.T / d[nb:]) @ inv_l
+    return nb, zbb
+
+
+def selected_inverse(n, indptr, indices, lval, d, border=None):
     """Entries of A^-1 on the pattern of L, for A = L D L^T (L unit lower, CSC, sorted).
 
     Returns the values on L's strict lower pattern (same layout as ``lval``) and the diagonal.
@@ -99,44 +114,47 @@ def selected_inverse(n, indptr, indices, lval, d):
     against the sorted tail of P (a merge: in a supernode the two lists are the same), with a
     binary search instead when column r_u is much longer than that tail.
 
-    A dense trailing border of the factor (:func:`~vgrav.pipeline.joint.sparse_ldl.dense_border`:
-    the field block and the triads' terms of a survey graph) is inverted densely first,
-    ``Z_BB = L_BB^-T D_B^-1 L_BB^-1``, and the part of ``y`` it gives each column (``Z_BB
-    l_B`` on the column's border rows) is one matrix product for the columns with many border
-    rows, instead of a merge per pair of border rows (on tsl-reference most of the work).
+    A dense trailing border of the factor (``border``: :func:`border_inverse`'s result, computed
+    here if not given) is inverted densely first, and for the columns with many border rows
+    (the knots and what the elimination passes them to) the border's part of ``y`` is dense
+    algebra: ``Z_BB l_B`` for all of them as one matrix product, and each of the column's other
+    rows ``r_u`` against the border part of column ``r_u`` of Z (kept as a dense vector once
+    computed) as a dot product and an update of the border's length, instead of a merge per
+    pair of rows. On a 28 h survey (1293 border rows reaching 17 000 columns) the merges were
+    most of the work.
     """
-    counts = np.diff(indptr)
-    m = dense_border(counts)
-    nb = n - m
-    zbb = np.zeros((m, m))
-    if m:
-        inv_l = solve_triangular(trailing_block(indptr, indices, lval, m), np.eye(m),
-                                 lower=True, unit_diagonal=True)
-        zbb = (inv_l.T / d[nb:]) @ inv_l
+    nb, zbb = border if border is not None else border_inverse(indptr, indices, lval, d)
+    m = n - nb
     first, heavy_col, w = _border_columns(n, nb, indptr, indices, lval, max(HEAVY_MIN, m // 4))
-    yh = zbb @ w if w.shape[1] else w
-    return _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh)
+    # (heavy columns, border rows): y's border part of each; w becomes Z's (see below)
+    yh = w @ zbb if w.shape[0] else w
+    return _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh, w)
 
 
 @numba.njit(cache=True)
 def _border_columns(n, nb, indptr, indices, lval, heavy):
     """:func:`~vgrav.pipeline.joint.sparse_ldl.border_rows` (each column's first border row;
     for the columns with ``heavy`` or more border rows their index in ``W``, else -1) and the
-    dense ``W`` (border rows x those columns: L's values on the border rows)."""
+    dense ``W`` (those columns x border rows: L's values on the border rows)."""
     first, index, k = border_rows(nb, indptr, indices, heavy)
-    w = np.zeros((n - nb, k))
+    w = np.zeros((k, n - nb))
     for j in range(nb):
         if index[j] >= 0:
             for p in range(first[j], indptr[j + 1]):
-                w[indices[p] - nb, index[j]] = lval[p]
+                w[index[j], indices[p] - nb] = lval[p]
     return first, index, w
 
 
 @numba.njit(cache=True)
-def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh):
+def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh, zb):
+    """The backward recursion; ``zb`` (heavy columns x border rows, L's values on input) is
+    overwritten with Z's border rows of each heavy column as it is computed."""
     zval = np.zeros(lval.size)
     zdiag = np.zeros(n)
     y = np.zeros(n)
+    m = n - nb
+    lb = np.zeros(max(m, 1))  # a heavy column's L on the border rows, dense
+    yb = np.zeros(max(m, 1))  # and its y there
     for i in range(n - 1, -1, -1):
         s, e = indptr[i], indptr[i + 1]
         c = e - s
@@ -146,12 +164,14 @@ def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh
             zdiag[i] = zbb[i - nb, i - nb]
             continue
         cb = first[i] - s  # the column's first border row
-        for t in range(cb):
+        h = heavy_col[i]
+        for t in range(cb if h < 0 else c):
             y[t] = 0.0
-        if heavy_col[i] >= 0:
-            h = heavy_col[i]
+        if h >= 0:
+            for a in range(m):
+                yb[a] = yh[h, a]
             for t in range(cb, c):
-                y[t] = yh[indices[s + t] - nb, h]
+                lb[indices[s + t] - nb] = lval[s + t]
         else:
             for t in range(cb, c):
                 rt = indices[s + t] - nb
@@ -163,31 +183,72 @@ def _selected_inverse(n, nb, indptr, indices, lval, d, zbb, first, heavy_col, yh
             ru = indices[s + u]
             lu = lval[s + u]
             y[u] += zdiag[ru] * lu
+            # column ru's border rows hold those of column i (ru is i's ancestor), so a
+            # heavy column's ru is heavy too: its border part of Z is the dense zb[hu]
+            hu = heavy_col[ru] if h >= 0 else -1
+            stop = cb if hu >= 0 else c
             cs, ce = indptr[ru], indptr[ru + 1]
-            tail = c - u - 1
-            if tail == 0:
-                continue
-            if ce - cs > 8 * tail:
-                for t in range(u + 1, c):
-                    p = _find(indices, cs, ce, indices[s + t])
-                    z = zval[p]
-                    y[t] += z * lu
-                    y[u] += z * lval[s + t]
-            else:
-                p = cs
-                for t in range(u + 1, c):
-                    rt = indices[s + t]
-                    while p < ce and indices[p] < rt:
-                        p += 1
-                    z = zval[p] if p < ce and indices[p] == rt else np.nan
-                    y[t] += z * lu
-                    y[u] += z * lval[s + t]
+            tail = stop - u - 1
+            if tail > 0:
+                if ce - cs > 8 * tail:
+                    for t in range(u + 1, stop):
+                        p = _find(indices, cs, ce, indices[s + t])
+                        z = zval[p]
+                        y[t] += z * lu
+                        y[u] += z * lval[s + t]
+                else:
+                    p = cs
+                    for t in range(u + 1, stop):
+                        rt = indices[s + t]
+                        while p < ce and indices[p] < rt:
+                            p += 1
+                        z = zval[p] if p < ce and indices[p] == rt else np.nan
+                        y[t] += z * lu
+                        y[u] += z * lval[s + t]
+            if hu >= 0:
+                acc = 0.0
+                for a in range(m):
+                    z = zb[hu, a]
+                    yb[a] += z * lu
+                    acc += z * lb[a]
+                y[u] += acc
+        if h >= 0:
+            for t in range(cb, c):
+                a = indices[s + t] - nb
+                y[t] += yb[a]
+                lb[a] = 0.0
         acc = 0.0
         for t in range(c):
             zval[s + t] = -y[t]
             acc += lval[s + t] * y[t]
         zdiag[i] = 1.0 / d[i] + acc
+        if h >= 0:
+            for a in range(m):
+                zb[h, a] = 0.0
+            for t in range(cb, c):
+                zb[h, indices[s + t] - nb] = -y[t]
     return zval, zdiag
+
+
+@numba.njit(cache=True)
+def _border_rows_of_inverse(nb, lp, li, lx, zbb, sel):
+    """Rows ``sel`` (positions in the dense trailing border, which starts at ``nb``) of the
+    inverse, in every column before the border: ``R[:, j] = Z[sel, j]``, shape (sel.size,
+    nb). Backwards from the border's ``Z_BB``: ``Z L = L^-T D^-1`` is upper triangular, so
+    below the diagonal ``Z[b, j] = -sum over t in pattern(j) of Z[b, t] L[t, j]``."""
+    k = sel.size
+    r = np.zeros((nb, k))
+    for j in range(nb - 1, -1, -1):
+        for p in range(lp[j], lp[j + 1]):
+            t = li[p]
+            v = lx[p]
+            if t >= nb:
+                for c in range(k):
+                    r[j, c] -= zbb[sel[c] - nb, t - nb] * v
+            else:
+                for c in range(k):
+                    r[j, c] -= r[t, c] * v
+    return r
 
 
 @numba.njit(cache=True)
@@ -261,6 +322,39 @@ class IndeterminateSystem(RuntimeError):
         self.component = component
 
 
+def _from_border_rows(off_pattern, blocks, border, inv, scale, fac):
+    """Fill the entries of ``off_pattern`` blocks that pair a column with the dense border
+    (and two border columns) from the border's rows of the inverse
+    (:func:`_border_rows_of_inverse`, for the border columns these blocks hold); returns the
+    blocks still incomplete."""
+    nb, zbb = border
+    if not off_pattern or not zbb.size:
+        return off_pattern
+    at_border = np.unique(np.concatenate([inv[ii][inv[ii] >= nb] for _, ii in off_pattern]))
+    if not at_border.size:
+        return off_pattern
+    r = _border_rows_of_inverse(nb, fac.lp, fac.li, fac.lx, zbb, at_border)
+    where = np.full(zbb.shape[0], -1, np.int64)
+    where[at_border - nb] = np.arange(at_border.size)
+    left = []
+    for name, ii in off_pattern:
+        pos = inv[ii]
+        block = blocks[name]
+        a, b = np.nonzero(np.isnan(block))
+        pa, pb = pos[a], pos[b]
+        lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
+        ok = hi >= nb
+        both = ok & (lo >= nb)
+        one = ok & ~both
+        vals = np.empty(a.size)
+        vals[both] = zbb[lo[both] - nb, hi[both] - nb]
+        vals[one] = r[lo[one], where[hi[one] - nb]]
+        block[a[ok], b[ok]] = vals[ok] * scale[ii[a[ok]]] * scale[ii[b[ok]]]
+        if not ok.all():
+            left.append((name, ii))
+    return left
+
+
 def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem | FactorisedSystem,
                         values: gtsam.Values,
                         joint_keys: Sequence[int], block_keys: Sequence[int], *,
@@ -329,18 +423,26 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem | Factoris
 
     joint_idx = layout.columns(joint_keys) if len(joint_keys) else np.zeros(0, np.int64)
     joint = np.zeros((joint_idx.size, joint_idx.size))
-    if joint_idx.size:
-        # Sigma = S (L D L^T)^-1 S with S the scale: W^T D^-1 W on the union of the paths
-        path_rows, w = _path_columns(n, fac.lp, fac.li, fac.lx, fac.parent, inv[joint_idx])
-        joint = (w.T / fac.d[path_rows]) @ w
-        joint *= scale[joint_idx][:, None] * scale[joint_idx][None, :]
-        log.info("covariance: joint block of %d columns from %d elimination-tree rows",
-                 joint_idx.size, path_rows.size)
-
     groups = [_as_group(b) for b in block_keys]
+    border = border_inverse(fac.lp, fac.li, fac.lx, fac.d) if joint_idx.size or groups else None
+    if joint_idx.size:
+        # Sigma = S (L D L^T)^-1 S with S the scale
+        at = inv[joint_idx]
+        if border[1].size and at.min() >= border[0]:
+            # the field block of a survey graph is the factor's dense border: its inverse
+            joint = border[1][np.ix_(at - border[0], at - border[0])]
+            log.info("covariance: joint block of %d columns from the factor's dense border "
+                     "of %d", joint_idx.size, border[1].shape[0])
+        else:  # W^T D^-1 W on the union of the paths
+            path_rows, w = _path_columns(n, fac.lp, fac.li, fac.lx, fac.parent, at)
+            joint = (w.T / fac.d[path_rows]) @ w
+            log.info("covariance: joint block of %d columns from %d elimination-tree rows",
+                     joint_idx.size, path_rows.size)
+        joint *= scale[joint_idx][:, None] * scale[joint_idx][None, :]
+
     blocks = {}
     if groups:
-        zval, zdiag = selected_inverse(n, fac.lp, fac.li, fac.lx, fac.d)
+        zval, zdiag = selected_inverse(n, fac.lp, fac.li, fac.lx, fac.d, border)
         # columns of every key at once (one vectorised look-up for 30 k keys)
         flat = [k for g in groups for k, _ in g]
         cols_all = layout.columns(flat)
@@ -368,7 +470,10 @@ def selected_covariance(gfg: gtsam.GaussianFactorGraph | LinearSystem | Factoris
             if np.isnan(blocks[name]).any():
                 off_pattern.append((name, ii))
         # Entries outside the factor's pattern (a variable whose information block is not
-        # dense, e.g. diagonal): their columns by the path method, usually a handful.
+        # dense, e.g. diagonal; a bias epoch's with the triads' terms in the border): between
+        # a column and the dense border from the border's rows of the inverse, the others by
+        # the path method, usually a handful.
+        off_pattern = _from_border_rows(off_pattern, blocks, border, inv, scale, fac)
         for name, ii in off_pattern:
             path_rows, w = _path_columns(n, fac.lp, fac.li, fac.lx, fac.parent, inv[ii])
             blocks[name] = ((w.T / fac.d[path_rows]) @ w) * (scale[ii][:, None] * scale[ii])

@@ -82,34 +82,86 @@ def _etree_counts(n, indptr, indices):
 
 
 @numba.njit(cache=True)
+def _border_pattern(n, nb, indptr, indices, parent, lp, li):
+    """The rows ``k >= nb`` of L's pattern (a dense trailing border's), written at the end of
+    each column's entries in ascending order; returns how many each column has.
+
+    Row ``k``'s pattern is the union of the elimination tree's paths from the rows of
+    ``A[:k, k]`` (Davis's ``ereach``); the rows are taken from the last down, each placed
+    before the ones already there.
+    """
+    flag = np.full(n, -1, np.int64)
+    bcount = np.zeros(n, np.int64)
+    for k in range(n - 1, nb - 1, -1):
+        flag[k] = k
+        for p in range(indptr[k], indptr[k + 1]):
+            i = indices[p]
+            if i > k:
+                continue
+            while flag[i] != k:
+                bcount[i] += 1
+                li[lp[i + 1] - bcount[i]] = k
+                flag[i] = k
+                i = parent[i]
+    return bcount
+
+
+@numba.njit(cache=True)
 def _numeric(n, nb, indptr, indices, data, scale, parent, lp):
     """Up-looking L D L^T of ``diag(scale) A diag(scale)``; returns (li, lx, d, failed row).
 
-    Rows ``k >= nb`` (a dense trailing border) are only half done here: their entries of L in
-    the columns before ``nb`` (``y / d`` of the triangular solve restricted to rows below
-    ``nb``) and the row indices of their whole pattern; what the border's rows give one
-    another, their pivots and their entries in the border's columns are left to
-    :func:`_border_schur` and :func:`_border_finish`.
+    Rows ``k >= nb`` (a dense trailing border) are only half done here: their pattern
+    (:func:`_border_pattern`) and their entries of L in the columns before ``nb``, which are
+    computed column by column (left-looking) as each column's pivot is known::
+
+        L[b, k] d[k] = A[b, k] - sum over i < k of L[b, i] d[i] L[k, i]
+
+    the ``d[i] L[k, i]`` being row ``k``'s triangular solve (``y``) of the up-looking step.
+    What the border's rows give one another, their pivots and their entries in the border's
+    columns are left to :func:`_border_schur` and :func:`_border_finish`. Row by row, as the
+    other rows, each border row would visit every column it reaches and scatter into ``y``
+    once per border row: on a 28 h survey (1293 border rows reaching 17 000 columns each)
+    that was 60 % of the factorisation; column by column each column's border entries are
+    read once per row of L it has, contiguously, into a vector of the border's length.
     """
     # row indices below n < 2^31: 32-bit (tsl-reference's 17.8 M entries of L: 71 MB less)
     li = np.empty(lp[n], np.int32)
     lx = np.empty(lp[n])
     d = np.empty(n)
     y = np.zeros(n)
+    acc = np.zeros(max(n - nb, 1))  # the border entries of the column being finished
     flag = np.empty(n, np.int64)
     pattern = np.empty(n, np.int64)
     lnz = np.zeros(n, np.int64)
-    for k in range(n):
+    bcount = _border_pattern(n, nb, indptr, indices, parent, lp, li)
+    # the border columns' entries above it (A[k, b], k < nb), by row: A[b, k] for column k
+    bp = np.zeros(nb + 1, np.int64)
+    for b in range(nb, n):
+        for p in range(indptr[b], indptr[b + 1]):
+            if indices[p] < nb:
+                bp[indices[p] + 1] += 1
+    bp = np.cumsum(bp)
+    b_row = np.empty(bp[nb], np.int64)
+    b_val = np.empty(bp[nb])
+    fill = bp[:nb].copy()
+    for b in range(nb, n):
+        for p in range(indptr[b], indptr[b + 1]):
+            i = indices[p]
+            if i < nb:
+                b_row[fill[i]] = b - nb
+                b_val[fill[i]] = data[p] * scale[i] * scale[b]
+                fill[i] += 1
+    for k in range(nb):
         top = n
         flag[k] = k
         sk = scale[k]
-        border = k >= nb
+        for p in range(bp[k], bp[k + 1]):  # summed: an entry may come in parts (duplicates)
+            acc[b_row[p]] += b_val[p]
         for p in range(indptr[k], indptr[k + 1]):
             i = indices[p]
             if i > k:
                 continue
-            if not border or i < nb:
-                y[i] += data[p] * scale[i] * sk
+            y[i] += data[p] * scale[i] * sk
             length = 0
             while flag[i] != k:  # the path of i up the elimination tree: row k's pattern
                 pattern[length] = i
@@ -127,24 +179,22 @@ def _numeric(n, nb, indptr, indices, data, scale, parent, lp):
             p2 = lp[i] + lnz[i]
             li[p2] = k
             lnz[i] += 1
-            if border and i >= nb:
-                y[i] = 0.0
-                continue
             yi = y[i]
             y[i] = 0.0
             for p in range(lp[i], p2):
-                r = li[p]
-                if border and r >= nb:
-                    break  # rows are sorted: the rest of the column is the border's
-                y[r] -= lx[p] * yi
+                y[li[p]] -= lx[p] * yi
             lki = yi / d[i]
             dk -= lki * yi
             lx[p2] = lki
-        if border:
-            continue
+            for q in range(lp[i + 1] - bcount[i], lp[i + 1]):  # L[b, i] d[i] L[k, i]
+                acc[li[q] - nb] -= lx[q] * yi
         if not dk > 0.0:
             return li, lx, d, k
         d[k] = dk
+        for q in range(lp[k + 1] - bcount[k], lp[k + 1]):
+            a = li[q] - nb
+            lx[q] = acc[a] / dk
+            acc[a] = 0.0
     return li, lx, d, -1
 
 
