@@ -75,9 +75,10 @@ SCALING: dict[int, Case] = {
     8: Case("tsl-reference (8 h)", BASE, {},
             "tsl-reference as bundled: 6 tacks x 2.6 km, 2 ties x 2.5 km, surfacing every 3 "
             "tacks"),
-    # issue 14's linear-cost check: three times the lines of the 8 h survey and more
-    24: Case("24 h", BASE, {"lines": {"tack_count": 25, "tie_length": 7600.0}},
-             "25 tacks x 2.6 km, 2 ties x 7.6 km across them, surfacing every 3 tacks"),
+    # issue 14's linear-cost check: 24.0 h simulated, three times the 8 h survey (until
+    # 2026-12-25 25 tacks and 7.6 km ties, 28.1 h)
+    24: Case("24 h", BASE, {"lines": {"tack_count": 21, "tie_length": 6400.0}},
+             "21 tacks x 2.6 km, 2 ties x 6.4 km across them, surfacing every 3 tacks"),
 }
 DEMO = Case("demo", "demo", {}, "bundled demo")
 
