@@ -27,11 +27,14 @@ far more. Its QR is slow; scipy's SuperLU computes a full LU. Here:
   matrix product (BLAS), and factorised densely. Up-looking, each of the border's rows would
   otherwise revisit every earlier border row of every knot's column: on tsl-reference (430
   border columns) that was 60 % of the work, and the factorisation takes 1.8 s instead of 2.6.
-  The pattern and the values of L are the plain factorisation's (to rounding).
+  The border rows' entries in the other columns are computed column by column (left-looking,
+  each column's as soon as its pivot is known) rather than row by row: on a 28 h survey a
+  factorisation took 14-16 s row by row and 5.1-5.2 s so (tsl-reference: 1.5-2.0 and 0.9-1.0
+  s). The pattern and the values of L are the plain factorisation's (to rounding).
 
-On tsl-reference (360 k variables, 17.8 M entries in L) the numeric factorisation takes
-1.8 s (2026-12-24) against 12-18 s for SuperLU with its own order and 6-8 s for GTSAM's
-multifrontal QR.
+On tsl-reference (360 k variables, 17.7 M entries in L) the numeric factorisation takes
+0.9-1.0 s (2026-12-25; 1.8 s on 2026-12-24) against 12-18 s for SuperLU with its own order
+and 6-8 s for GTSAM's multifrontal QR.
 """
 
 from __future__ import annotations
