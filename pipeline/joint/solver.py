@@ -193,19 +193,23 @@ class _LdlStepper:
         """
         system = assemble(self.builtin, self.families, values, self.layout, cache=self.cache)
         system.order = self.order
-        g = system.gradient()
+        g = None
         if stop_below is not None and self.last is not None:
+            g = system.gradient()
             x = self.last[1].solve(g)
             self.predicted = 0.5 * float(g @ x)
             if self.predicted <= stop_below:
                 # the new normal equations are not needed (1 s on an 8 h survey)
                 return to_vector_values(x, self.layout), True
         self.last = None
-        # what the factorisation keeps of the system; its triplets are released as soon as J
-        # is formed from them, and J once H is
-        kept = system.factorised(g)
-        hess = system.normal_equations(self.inv, dense_last=self.dense_last, release=True)[0]
-        del system
+        # the system's triplets are released as soon as J is formed from them, and J once H
+        # is; the gradient J^T b comes with H (in the elimination order) unless computed above
+        hess, g_order = system.normal_equations(self.inv, dense_last=self.dense_last,
+                                                release=True)
+        if g is None:
+            g = g_order[self.inv]
+        kept = system.factorised(g)  # what the factorisation keeps of the system
+        del system, g_order
         factor = ldl_factor(hess, self.order, permuted=True)
         del hess
         self.last = (kept, factor, values)
