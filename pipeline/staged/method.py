@@ -33,6 +33,7 @@ from vgrav.pipeline.preprocess.ekf.config import STATE_SLICES, NavigationSolutio
 from vgrav.pipeline.preprocess.ekf.run import run_ekf
 from vgrav.pipeline.preprocess.prepared import rejection_summary
 from vgrav.pipeline.solution import MapProduct, Solution, SolveFailed
+from vgrav.pipeline.staged import kernel_warmup
 from vgrav.pipeline.staged.along_track import along_track_gravity
 
 if TYPE_CHECKING:
@@ -192,6 +193,13 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> Solution:
     ell = prep.ellipsoid
     sc = survey.config
     t0 = time.perf_counter()
+    # a first run (empty numba cache): the kernel warm-up compiles the filter's kernel, this
+    # process the kernels it has not reached, and the filter then loads them from the cache
+    kernel_warmup.assist()
+    waited = kernel_warmup.wait()
+    if waited > 0.5:
+        log.info("staged: waited %.1f s for the kernel warm-up (first use: numba compiles "
+                 "the filter once into its cache)", waited)
     nav = run_ekf(prep, survey, cfg.ekf)
     stage["ekf"] = time.perf_counter() - t0
     if not (np.all(np.isfinite(nav.pos_e)) and np.all(np.isfinite(nav.cov[:, 0, 0]))):
