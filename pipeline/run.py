@@ -237,12 +237,12 @@ def run_survey(survey_dir: Path, *, out: Path | None = None, config_path: Path |
     try:
         wall = time.perf_counter()
         config = config if config is not None else load_run_config(config_path)
-        if method == "staged" or config.map.line_values:
+        if method == "staged" or (config.map.line_values and config.map.parallel_line_values):
             from vgrav.pipeline.staged import kernel_warmup
 
             # numba compiles the filter's and the along-track kernels while the survey loads
             # (and, for the joint method's line values, while it solves)
-            kernel_warmup.start(method == "staged" or config.map.parallel_line_values)
+            kernel_warmup.start()
         # the survey folder before the products folder inside it: a missing folder or a link
         # loop is named as such (and never created by the writability probe)
         folder = survey_folder(survey_dir)

@@ -26,7 +26,8 @@ import logging
 import os
 import time
 
-__all__ = ["KERNELS", "assist", "codes", "compile_kernels", "signature", "start", "wait"]
+__all__ = ["KERNELS", "assist", "before_first_use", "codes", "compile_kernels", "signature",
+           "start", "wait"]
 
 log = logging.getLogger(__name__)
 
@@ -169,6 +170,19 @@ def wait(timeout: float = 300.0) -> float:
     for _proc, conn in _active:
         _ended(conn, max(timeout - (time.perf_counter() - t0), 0.0))
     return time.perf_counter() - t0
+
+
+def before_first_use(where: str, *, compile_here: bool = False) -> float:
+    """Before this process runs the kernels: with ``compile_here``, :func:`assist` (this
+    process has nothing else to do meanwhile), then :func:`wait`, logging a wait of more than
+    half a second as ``where``'s; the seconds waited."""
+    if compile_here:
+        assist()
+    waited = wait()
+    if waited > 0.5:
+        log.info("%s: waited %.1f s for the kernel warm-up (first use: numba compiles the "
+                 "filter once into its cache)", where, waited)
+    return waited
 
 
 def _ended(conn, timeout: float = 0.0) -> bool:

@@ -49,10 +49,9 @@ def _raw_stage(prep, survey, config: StagedConfig):
     from vgrav.pipeline.staged import kernel_warmup
     from vgrav.pipeline.staged.along_track import along_track_gravity
 
-    waited = kernel_warmup.wait()  # its compiled kernels, not a second compilation here
-    if waited > 0.5:
-        log.info("line values: waited %.1f s for the kernel warm-up (first use: numba "
-                 "compiles the filter once into its cache)", waited)
+    # its compiled kernels, not a second compilation here (nor a third process compiling
+    # beside the warm-up and the solve)
+    kernel_warmup.before_first_use("line values")
     t0 = time.perf_counter()
     nav = run_ekf(prep, survey, config.ekf)
     t_nav = time.perf_counter() - t0

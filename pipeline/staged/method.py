@@ -195,11 +195,7 @@ def run_staged(prep, survey, config: RunConfig, *, progress=None) -> Solution:
     t0 = time.perf_counter()
     # a first run (empty numba cache): the kernel warm-up compiles the filter's kernel, this
     # process the kernels it has not reached, and the filter then loads them from the cache
-    kernel_warmup.assist()
-    waited = kernel_warmup.wait()
-    if waited > 0.5:
-        log.info("staged: waited %.1f s for the kernel warm-up (first use: numba compiles "
-                 "the filter once into its cache)", waited)
+    kernel_warmup.before_first_use("staged", compile_here=True)
     nav = run_ekf(prep, survey, cfg.ekf)
     stage["ekf"] = time.perf_counter() - t0
     if not (np.all(np.isfinite(nav.pos_e)) and np.all(np.isfinite(nav.cov[:, 0, 0]))):
